@@ -1,0 +1,277 @@
+//! Chamfer distance, the paper's definition:
+//! `CD(A, B) = mean_a min_b |a - b|^2 + mean_b min_a |b - a|^2` (squared L2, both ways),
+//! with the nearest index of every point.
+//!
+//! Small clouds go through a blocked brute-force kernel (both directions in one pass,
+//! vectorised with AVX2 where the CPU has it); large ones through kd-trees. Both give
+//! the same nearest neighbours as [`crate::neighbors::knn_brute`] (ties to the lower
+//! index) with bitwise-equal distances ([`crate::neighbors::sq_dist`]).
+
+use glam::Vec3;
+
+use crate::cloud::Batch;
+use crate::error::{Error, Result, check_cloud};
+
+/// Which terms to compute.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Direction {
+    /// Both terms (the paper's definition).
+    #[default]
+    Both,
+    /// Only `mean_a min_b |a - b|^2` (for example a partial observation against a
+    /// complete prediction).
+    AToB,
+}
+
+/// How the nearest neighbours are found. All give identical results.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Method {
+    /// Brute force for small clouds, kd-tree (when compiled) for large ones.
+    #[default]
+    Auto,
+    /// The blocked brute-force kernel.
+    BruteForce,
+    /// kd-trees over both clouds (feature `kdtree`).
+    KdTree,
+}
+
+/// Options of [`chamfer`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ChamferOptions {
+    /// Terms to compute.
+    pub direction: Direction,
+    /// Algorithm.
+    pub method: Method,
+}
+
+/// The Chamfer distance and the nearest neighbours behind it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Chamfer {
+    /// `a_to_b + b_to_a` (or `a_to_b` alone for [`Direction::AToB`]).
+    pub distance: f64,
+    /// `mean_a min_b |a - b|^2`.
+    pub a_to_b: f64,
+    /// `mean_b min_a |b - a|^2`; 0 for [`Direction::AToB`].
+    pub b_to_a: f64,
+    /// For each point of A, the index of its nearest point in B.
+    pub nearest_in_b: Vec<u32>,
+    /// For each point of A, the squared distance to it.
+    pub sq_dist_a: Vec<f32>,
+    /// For each point of B, the index of its nearest point in A (empty for `AToB`).
+    pub nearest_in_a: Vec<u32>,
+    /// For each point of B, the squared distance to it (empty for `AToB`).
+    pub sq_dist_b: Vec<f32>,
+}
+
+/// Above this many point pairs, [`Method::Auto`] switches from brute force to kd-trees.
+pub const BRUTE_FORCE_MAX_PAIRS: usize = 6 << 20;
+
+/// The Chamfer distance between clouds `a` and `b` (both non-empty and finite).
+pub fn chamfer(a: &[Vec3], b: &[Vec3], options: ChamferOptions) -> Result<Chamfer> {
+    check_cloud("cloud A", a)?;
+    check_cloud("cloud B", b)?;
+    let both = options.direction == Direction::Both;
+    let (nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b) = match resolve(options.method, a.len(), b.len())? {
+        Method::KdTree => kdtree_nearest(a, b, both)?,
+        _ => brute::nearest_both(a, b, both),
+    };
+    let mean = |d: &[f32]| if d.is_empty() { 0.0 } else { d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len() as f64 };
+    let a_to_b = mean(&sq_dist_a);
+    let b_to_a = mean(&sq_dist_b);
+    Ok(Chamfer { distance: a_to_b + b_to_a, a_to_b, b_to_a, nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b })
+}
+
+/// Chamfer distances between matching clouds of two batches (`B x N` and `B x M`),
+/// computed in parallel over the batch.
+pub fn chamfer_batch(a: Batch<'_>, b: Batch<'_>, options: ChamferOptions) -> Result<Vec<Chamfer>> {
+    if a.len() != b.len() {
+        return Err(Error::invalid("batch", format!("{} clouds in A but {} in B", a.len(), b.len())));
+    }
+    let results = crate::parallel::map_indices(a.len(), |i| {
+        chamfer(a.cloud(i), b.cloud(i), options)
+            .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
+    });
+    results.into_iter().collect()
+}
+
+fn resolve(method: Method, n: usize, m: usize) -> Result<Method> {
+    match method {
+        Method::Auto if cfg!(feature = "kdtree") && n.saturating_mul(m) > BRUTE_FORCE_MAX_PAIRS => Ok(Method::KdTree),
+        Method::Auto => Ok(Method::BruteForce),
+        Method::KdTree if !cfg!(feature = "kdtree") => {
+            Err(Error::invalid("method", "the kd-tree was not compiled in (feature `kdtree`)"))
+        }
+        other => Ok(other),
+    }
+}
+
+type Nearest = (Vec<u32>, Vec<f32>, Vec<u32>, Vec<f32>);
+
+#[cfg(feature = "kdtree")]
+fn kdtree_nearest(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
+    use crate::neighbors::KdTree;
+    let (ia, da) = KdTree::build(b)?.nearest_batch(a)?;
+    let (ib, db) = if both { KdTree::build(a)?.nearest_batch(b)? } else { (Vec::new(), Vec::new()) };
+    Ok((ia, da, ib, db))
+}
+
+#[cfg(not(feature = "kdtree"))]
+fn kdtree_nearest(_: &[Vec3], _: &[Vec3], _: bool) -> Result<Nearest> {
+    unreachable!("resolve() never picks the kd-tree when it is not compiled")
+}
+
+/// The blocked brute-force nearest-neighbour kernel.
+mod brute {
+    use super::*;
+
+    /// Lanes per column block (one AVX register of f32).
+    const LANES: usize = 8;
+    /// Rows of A processed together, reusing each loaded block of B.
+    const ROWS: usize = 4;
+    /// Below this many pairs one thread does the whole job.
+    const PARALLEL_MIN_PAIRS: usize = 1 << 17;
+
+    /// Structure-of-arrays copy of a cloud, padded with NaN (never nearer than anything).
+    struct Soa {
+        x: Vec<f32>,
+        y: Vec<f32>,
+        z: Vec<f32>,
+    }
+
+    impl Soa {
+        fn new(points: &[Vec3], multiple: usize) -> Soa {
+            let len = points.len().div_ceil(multiple) * multiple;
+            let mut soa = Soa { x: vec![f32::NAN; len], y: vec![f32::NAN; len], z: vec![f32::NAN; len] };
+            for (i, p) in points.iter().enumerate() {
+                soa.x[i] = p.x;
+                soa.y[i] = p.y;
+                soa.z[i] = p.z;
+            }
+            soa
+        }
+    }
+
+    /// Per-column running minimum over a range of rows.
+    struct Columns {
+        best: Vec<f32>,
+        index: Vec<u32>,
+    }
+
+    /// Nearest point of `b` for every point of `a` and, if `both`, of `a` for every
+    /// point of `b`: `(nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b)`.
+    pub(super) fn nearest_both(a: &[Vec3], b: &[Vec3], both: bool) -> Nearest {
+        let sa = Soa::new(a, ROWS);
+        let sb = Soa::new(b, LANES);
+        let rows = sa.x.len();
+        let threads = if a.len() * b.len() < PARALLEL_MIN_PAIRS { 1 } else { crate::parallel::threads() };
+        let rows_per_task = rows.div_ceil(threads).div_ceil(ROWS) * ROWS;
+        let mut row_index = vec![0u32; rows];
+        let mut row_best = vec![0f32; rows];
+        let tasks: Vec<(usize, &mut [u32], &mut [f32])> = row_index
+            .chunks_mut(rows_per_task)
+            .zip(row_best.chunks_mut(rows_per_task))
+            .enumerate()
+            .map(|(t, (ri, rb))| (t * rows_per_task, ri, rb))
+            .collect();
+        let run = |(start, ri, rb): (usize, &mut [u32], &mut [f32])| -> Columns {
+            let mut cols = Columns { best: vec![f32::INFINITY; sb.x.len()], index: vec![0; sb.x.len()] };
+            kernel_dispatch(&sa, &sb, start, ri, rb, both.then_some(&mut cols));
+            cols
+        };
+        #[cfg(feature = "parallel")]
+        let columns: Vec<Columns> = {
+            use rayon::prelude::*;
+            tasks.into_par_iter().map(run).collect()
+        };
+        #[cfg(not(feature = "parallel"))]
+        let columns: Vec<Columns> = tasks.into_iter().map(run).collect();
+
+        row_index.truncate(a.len());
+        row_best.truncate(a.len());
+        if !both {
+            return (row_index, row_best, Vec::new(), Vec::new());
+        }
+        // Merge the tasks' column minima in row order, so ties keep the lower row.
+        let mut merged = Columns { best: vec![f32::INFINITY; b.len()], index: vec![0; b.len()] };
+        for cols in &columns {
+            for j in 0..b.len() {
+                if cols.best[j] < merged.best[j] {
+                    merged.best[j] = cols.best[j];
+                    merged.index[j] = cols.index[j];
+                }
+            }
+        }
+        (row_index, row_best, merged.index, merged.best)
+    }
+
+    fn kernel_dispatch(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], cols: Option<&mut Columns>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            unsafe { kernel_avx2(sa, sb, start, ri, rb, cols) };
+            return;
+        }
+        kernel(sa, sb, start, ri, rb, cols);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn kernel_avx2(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], cols: Option<&mut Columns>) {
+        kernel(sa, sb, start, ri, rb, cols)
+    }
+
+    /// Rows `start..start + ri.len()` of A against all of B. Lanes keep the first
+    /// (lowest) index of their minimum because the scan goes in increasing order and
+    /// uses a strict `<`; the lane reduction then takes the lowest index among ties.
+    #[inline(always)]
+    fn kernel(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
+        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS).zip(rb.chunks_exact_mut(ROWS)).enumerate() {
+            let r0 = start + block * ROWS;
+            let ax: [f32; ROWS] = std::array::from_fn(|r| sa.x[r0 + r]);
+            let ay: [f32; ROWS] = std::array::from_fn(|r| sa.y[r0 + r]);
+            let az: [f32; ROWS] = std::array::from_fn(|r| sa.z[r0 + r]);
+            let mut best = [[f32::INFINITY; LANES]; ROWS];
+            let mut arg = [[0u32; LANES]; ROWS];
+            let (bxs, _) = sb.x.as_chunks::<LANES>();
+            let (bys, _) = sb.y.as_chunks::<LANES>();
+            let (bzs, _) = sb.z.as_chunks::<LANES>();
+            let mut col_blocks = cols.as_deref_mut().map(|c| (c.best.as_chunks_mut::<LANES>().0, c.index.as_chunks_mut::<LANES>().0));
+            for (c, ((bx, by), bz)) in bxs.iter().zip(bys).zip(bzs).enumerate() {
+                let j0 = c * LANES;
+                let mut d = [[0f32; LANES]; ROWS];
+                for r in 0..ROWS {
+                    for l in 0..LANES {
+                        let dx = ax[r] - bx[l];
+                        let dy = ay[r] - by[l];
+                        let dz = az[r] - bz[l];
+                        d[r][l] = dx * dx + dy * dy + dz * dz;
+                        let better = d[r][l] < best[r][l];
+                        best[r][l] = if better { d[r][l] } else { best[r][l] };
+                        arg[r][l] = if better { (j0 + l) as u32 } else { arg[r][l] };
+                    }
+                }
+                if let Some((cbs, cis)) = col_blocks.as_mut() {
+                    let (cb, ci) = (&mut cbs[c], &mut cis[c]);
+                    for r in 0..ROWS {
+                        for l in 0..LANES {
+                            let better = d[r][l] < cb[l];
+                            cb[l] = if better { d[r][l] } else { cb[l] };
+                            ci[l] = if better { (r0 + r) as u32 } else { ci[l] };
+                        }
+                    }
+                }
+            }
+            for r in 0..ROWS {
+                let (mut bd, mut bi) = (f32::INFINITY, u32::MAX);
+                for l in 0..LANES {
+                    if best[r][l] < bd || (best[r][l] == bd && arg[r][l] < bi) {
+                        bd = best[r][l];
+                        bi = arg[r][l];
+                    }
+                }
+                rb[r] = bd;
+                ri[r] = bi;
+            }
+        }
+    }
+}

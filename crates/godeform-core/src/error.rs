@@ -1,0 +1,84 @@
+//! The one error type of godeform-core, grouped by topic.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in godeform-core. Every variant names what was wrong
+/// (the argument, the file, the element) so a message can be shown to a user as it is.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// An argument or array is unusable: empty, of the wrong size, or holding NaN/Inf.
+    #[error("{what}: {reason}")]
+    InvalidInput {
+        /// The argument or element, e.g. `"target cloud"` or `"face 12"`.
+        what: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A file or byte stream does not follow its format.
+    #[error("{format}: {reason}")]
+    Format {
+        /// The format being read: `"PLY"`, `"OBJ"`, `"NPY"`.
+        format: &'static str,
+        /// What is wrong, with the line or element where it is known.
+        reason: String,
+    },
+    /// An operating-system error while reading or writing.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// An error that happened while handling a file: the file's path, then the cause.
+    #[error("{}: {source}", path.display())]
+    File {
+        /// The file that was being read or written.
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: Box<Error>,
+    },
+}
+
+/// `Result` with godeform-core's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An [`Error::InvalidInput`] for `what`.
+    pub fn invalid(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::InvalidInput { what: what.into(), reason: reason.into() }
+    }
+
+    /// An [`Error::Format`] error.
+    pub fn format(format: &'static str, reason: impl Into<String>) -> Self {
+        Error::Format { format, reason: reason.into() }
+    }
+
+    /// Wraps this error with the path of the file it concerns.
+    pub fn in_file(self, path: impl Into<PathBuf>) -> Self {
+        Error::File { path: path.into(), source: Box::new(self) }
+    }
+
+    /// The innermost error, below any [`Error::File`] wrappers.
+    pub fn root(&self) -> &Error {
+        match self {
+            Error::File { source, .. } => source.root(),
+            other => other,
+        }
+    }
+}
+
+/// Checks that every coordinate of `points` is finite and that there is at least one point.
+pub(crate) fn check_cloud(what: &str, points: &[glam::Vec3]) -> Result<()> {
+    if points.is_empty() {
+        return Err(Error::invalid(what, "the point cloud is empty"));
+    }
+    check_finite(what, points)
+}
+
+/// Checks that every coordinate of `points` is finite (an empty slice passes).
+pub(crate) fn check_finite(what: &str, points: &[glam::Vec3]) -> Result<()> {
+    match points.iter().position(|p| !p.is_finite()) {
+        Some(i) => Err(Error::invalid(
+            what,
+            format!("point {i} is not finite ({}, {}, {})", points[i].x, points[i].y, points[i].z),
+        )),
+        None => Ok(()),
+    }
+}

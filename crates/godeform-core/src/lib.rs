@@ -1,0 +1,65 @@
+//! # godeform-core
+//!
+//! The geometry under godeform: exact and fast point-cloud metrics, neighbour queries,
+//! deformation energies with gradients, and mesh/point-cloud IO. Conventions:
+//!
+//! - Points are `f32` [`glam::Vec3`]; a flat `N x 3` row-major `f32` slice converts
+//!   without copying ([`cloud::points_from_flat`]).
+//! - The canonical object frame is y up, centred at the bounding-box centre, scaled to a
+//!   bounding-box diagonal of 1 ([`frame`]).
+//! - Metrics follow the GODeform paper: Chamfer is squared L2 both ways
+//!   ([`chamfer::chamfer`]); EMD is the mean unsquared L2 cost of the optimal bijection
+//!   ([`emd::emd`]).
+//! - Every function that takes user data returns [`Result`]; bad input (NaN, empty
+//!   clouds, mismatched sizes, malformed files) is an [`Error`] naming what is wrong.
+//!
+//! ```
+//! use godeform_core::chamfer::{chamfer, ChamferOptions};
+//! use godeform_core::emd::{emd, EmdOptions};
+//! use glam::Vec3;
+//!
+//! let a = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)];
+//! let b = vec![Vec3::new(1.0, 0.0, 0.5), Vec3::new(0.0, 0.0, 0.5)];
+//! let cd = chamfer(&a, &b, ChamferOptions::default())?;
+//! assert_eq!(cd.nearest_in_b, [1, 0]);
+//! assert!((cd.distance - 0.5).abs() < 1e-6); // 0.25 each way
+//! let e = emd(&a, &b, EmdOptions::default())?;
+//! assert_eq!(e.assignment, [1, 0]);
+//! assert!((e.distance - 0.5).abs() < 1e-6);
+//! # Ok::<(), godeform_core::Error>(())
+//! ```
+//!
+//! ## Features
+//! - `io` (default): PLY, OBJ and NPY reading and writing ([`io`]). No dependencies.
+//! - `kdtree` (default): [`neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
+//! - `parallel` (default): rayon for batch queries, Chamfer, EMD cost matrices, ARAP.
+//! - `arap` (default): [`arap`] (nalgebra for the 3x3 SVD).
+//!
+//! With no features the crate depends on glam, bytemuck and thiserror only.
+#![warn(missing_docs)]
+
+pub mod chamfer;
+pub mod cloud;
+pub mod emd;
+pub mod error;
+pub mod frame;
+pub mod graph;
+pub mod laplacian;
+pub mod mesh;
+pub mod neighbors;
+mod parallel;
+pub mod rng;
+pub mod sampling;
+
+#[cfg(feature = "arap")]
+pub mod arap;
+#[cfg(feature = "io")]
+pub mod io;
+
+pub use cloud::{Batch, PointCloud};
+pub use error::{Error, Result};
+pub use mesh::TriMesh;
+pub use parallel::threads;
+
+/// Re-export of the vector type used throughout.
+pub use glam::Vec3;

@@ -1,0 +1,369 @@
+//! Nearest-neighbour queries: brute force (always available) and a kd-tree (feature
+//! `kdtree`). Both return exactly the same neighbours: ordered by squared Euclidean
+//! distance, ties broken by the lower point index, with distances computed by the same
+//! formula ([`sq_dist`]) so they agree bit for bit.
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+
+/// Squared Euclidean distance, `dx*dx + dy*dy + dz*dz` evaluated in this order in f32.
+/// Every distance in the crate goes through this formula, so results agree bitwise.
+#[inline(always)]
+pub fn sq_dist(a: Vec3, b: Vec3) -> f32 {
+    let d = a - b;
+    d.x * d.x + d.y * d.y + d.z * d.z
+}
+
+/// One neighbour: the index of a point in the searched cloud and its squared distance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neighbor {
+    /// Index into the searched cloud.
+    pub index: u32,
+    /// Squared Euclidean distance to the query.
+    pub sq_dist: f32,
+}
+
+impl Neighbor {
+    /// Whether `self` comes before `other`: nearer, or as near with a lower index.
+    #[inline(always)]
+    fn before(&self, other: &Neighbor) -> bool {
+        self.sq_dist < other.sq_dist || (self.sq_dist == other.sq_dist && self.index < other.index)
+    }
+}
+
+/// k nearest neighbours for each of a set of queries, stored row-major `queries x k`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KnnResult {
+    /// Neighbours per query.
+    pub k: usize,
+    /// Neighbour indices, `queries x k`, nearest first.
+    pub indices: Vec<u32>,
+    /// Squared distances, `queries x k`, ascending.
+    pub sq_dists: Vec<f32>,
+}
+
+/// A sorted list of the best `k` neighbours seen so far.
+struct Best {
+    k: usize,
+    items: Vec<Neighbor>,
+}
+
+impl Best {
+    fn new(k: usize, items: Vec<Neighbor>) -> Best {
+        let mut items = items;
+        items.clear();
+        Best { k, items }
+    }
+
+    /// The distance a candidate must not exceed to enter (infinite while not full).
+    #[cfg(feature = "kdtree")]
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        if self.items.len() < self.k { f32::INFINITY } else { self.items[self.k - 1].sq_dist }
+    }
+
+    #[inline(always)]
+    fn offer(&mut self, n: Neighbor) {
+        if self.items.len() == self.k {
+            if !n.before(&self.items[self.k - 1]) {
+                return;
+            }
+            self.items.pop();
+        }
+        let pos = self.items.partition_point(|x| x.before(&n));
+        self.items.insert(pos, n);
+    }
+}
+
+fn check_k(k: usize, len: usize) -> Result<()> {
+    if k == 0 || k > len {
+        return Err(Error::invalid("k", format!("must be between 1 and the cloud size {len}, got {k}")));
+    }
+    Ok(())
+}
+
+/// The `k` nearest points of `points` to `query` by brute force, nearest first.
+pub fn knn_brute(points: &[Vec3], query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
+    check_k(k, points.len())?;
+    let mut best = Best::new(k, Vec::with_capacity(k + 1));
+    for (i, &p) in points.iter().enumerate() {
+        best.offer(Neighbor { index: i as u32, sq_dist: sq_dist(p, query) });
+    }
+    Ok(best.items)
+}
+
+/// All points of `points` within distance `radius` of `query` (`sq_dist <= radius^2`),
+/// by brute force, nearest first.
+pub fn radius_brute(points: &[Vec3], query: Vec3, radius: f32) -> Vec<Neighbor> {
+    let r2 = radius * radius;
+    let mut out: Vec<Neighbor> = points
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| Neighbor { index: i as u32, sq_dist: sq_dist(p, query) })
+        .filter(|n| n.sq_dist <= r2)
+        .collect();
+    sort_neighbors(&mut out);
+    out
+}
+
+/// The `k` nearest points of `points` to every query, `queries x k` row-major, through
+/// the kd-tree when it is compiled and by brute force otherwise (same result).
+pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
+    crate::error::check_cloud("points", points)?;
+    #[cfg(feature = "kdtree")]
+    {
+        KdTree::build(points)?.knn_batch(queries, k)
+    }
+    #[cfg(not(feature = "kdtree"))]
+    {
+        check_k(k, points.len())?;
+        crate::error::check_finite("queries", queries)?;
+        let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len() * k];
+        crate::parallel::fill_rows(&mut found, k, |i, row| {
+            let mut best = Best::new(k, Vec::with_capacity(k + 1));
+            for (j, &p) in points.iter().enumerate() {
+                best.offer(Neighbor { index: j as u32, sq_dist: sq_dist(p, queries[i]) });
+            }
+            row.copy_from_slice(&best.items);
+        });
+        let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
+        Ok(KnnResult { k, indices, sq_dists })
+    }
+}
+
+fn sort_neighbors(out: &mut [Neighbor]) {
+    out.sort_unstable_by(|a, b| a.sq_dist.total_cmp(&b.sq_dist).then(a.index.cmp(&b.index)));
+}
+
+#[cfg(feature = "kdtree")]
+pub use kdtree::KdTree;
+
+#[cfg(feature = "kdtree")]
+mod kdtree {
+    use super::*;
+    use crate::parallel::fill_rows;
+
+    /// Points per leaf: small enough to prune well, large enough to scan linearly.
+    const LEAF_SIZE: usize = 12;
+    const LEAF: u32 = u32::MAX;
+
+    /// A node: an inner node splits on `dim` at `split` with children `a` (below) and
+    /// `b` (above); a leaf (`dim == LEAF`) holds tree-order points `a..b`.
+    #[derive(Clone, Copy, Debug)]
+    struct Node {
+        split: f32,
+        dim: u32,
+        a: u32,
+        b: u32,
+    }
+
+    /// A kd-tree over a point cloud for exact k-NN and radius queries. Splits at the
+    /// median of the widest dimension; queries prune by the exact distance to each cell.
+    #[derive(Clone, Debug)]
+    pub struct KdTree {
+        /// Points in tree order.
+        points: Vec<Vec3>,
+        /// Original index of each tree-order point.
+        indices: Vec<u32>,
+        nodes: Vec<Node>,
+    }
+
+    impl KdTree {
+        /// Builds the tree; the cloud must be non-empty and finite. O(N log N).
+        pub fn build(points: &[Vec3]) -> Result<KdTree> {
+            crate::error::check_cloud("points", points)?;
+            if points.len() >= u32::MAX as usize {
+                return Err(Error::invalid("points", "more than 2^32 - 1 points"));
+            }
+            let mut order: Vec<u32> = (0..points.len() as u32).collect();
+            let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
+            build_node(points, &mut order, 0, &mut nodes);
+            let tree_points = order.iter().map(|&i| points[i as usize]).collect();
+            Ok(KdTree { points: tree_points, indices: order, nodes })
+        }
+
+        /// Number of points in the tree.
+        pub fn len(&self) -> usize {
+            self.points.len()
+        }
+
+        /// Always false: a tree holds at least one point.
+        pub fn is_empty(&self) -> bool {
+            self.points.is_empty()
+        }
+
+        /// The nearest point to `query` (the lowest index among equally near ones).
+        pub fn nearest(&self, query: Vec3) -> Neighbor {
+            let mut best = Neighbor { index: u32::MAX, sq_dist: f32::INFINITY };
+            self.visit(0, query, [0.0; 3], &mut best);
+            best
+        }
+
+        /// The `k` nearest points to `query`, nearest first.
+        pub fn knn(&self, query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
+            check_k(k, self.len())?;
+            let mut best = Best::new(k, Vec::with_capacity(k + 1));
+            self.visit(0, query, [0.0; 3], &mut best);
+            Ok(best.items)
+        }
+
+        /// All points with `sq_dist <= radius^2` from `query`, nearest first.
+        pub fn within_radius(&self, query: Vec3, radius: f32) -> Vec<Neighbor> {
+            let mut within = Within { r2: radius * radius, found: Vec::new() };
+            self.visit(0, query, [0.0; 3], &mut within);
+            sort_neighbors(&mut within.found);
+            within.found
+        }
+
+        /// The nearest point to every query, in parallel: `(indices, sq_dists)`.
+        pub fn nearest_batch(&self, queries: &[Vec3]) -> Result<(Vec<u32>, Vec<f32>)> {
+            crate::error::check_finite("queries", queries)?;
+            let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len()];
+            fill_rows(&mut found, 1, |i, row| row[0] = self.nearest(queries[i]));
+            Ok(found.into_iter().map(|n| (n.index, n.sq_dist)).unzip())
+        }
+
+        /// The `k` nearest points to every query, in parallel.
+        pub fn knn_batch(&self, queries: &[Vec3], k: usize) -> Result<KnnResult> {
+            check_k(k, self.len())?;
+            crate::error::check_finite("queries", queries)?;
+            let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len() * k];
+            fill_rows(&mut found, k, |i, row| {
+                let mut best = Best::new(k, Vec::with_capacity(k + 1));
+                self.visit(0, queries[i], [0.0; 3], &mut best);
+                row.copy_from_slice(&best.items);
+            });
+            let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
+            Ok(KnnResult { k, indices, sq_dists })
+        }
+
+        /// Points within `radius` of every query, in parallel, as CSR: the neighbours of
+        /// query `i` are `neighbors[offsets[i]..offsets[i + 1]]`, nearest first.
+        pub fn radius_batch(&self, queries: &[Vec3], radius: f32) -> Result<(Vec<usize>, Vec<Neighbor>)> {
+            crate::error::check_finite("queries", queries)?;
+            if !(radius >= 0.0 && radius.is_finite()) {
+                return Err(Error::invalid("radius", format!("must be finite and non-negative, got {radius}")));
+            }
+            let lists = crate::parallel::map_indices(queries.len(), |i| self.within_radius(queries[i], radius));
+            let mut offsets = Vec::with_capacity(lists.len() + 1);
+            offsets.push(0);
+            let mut flat = Vec::with_capacity(lists.iter().map(Vec::len).sum());
+            for list in lists {
+                flat.extend_from_slice(&list);
+                offsets.push(flat.len());
+            }
+            Ok((offsets, flat))
+        }
+
+        /// Visits the leaves of the subtree at `node` that may hold a point within
+        /// `collector.bound()` of `q`, nearer side first. `off` holds the per-axis
+        /// offsets from `q` to the node's cell; the cell's squared distance is computed
+        /// from them with the formula of [`sq_dist`], so (rounding being monotone) it
+        /// never exceeds the computed distance of a point inside, and no tie is lost.
+        fn visit<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], collector: &mut C) {
+            let n = self.nodes[node];
+            if n.dim == LEAF {
+                for t in n.a as usize..n.b as usize {
+                    collector.offer(self.indices[t], sq_dist(self.points[t], q));
+                }
+                return;
+            }
+            let d = n.dim as usize;
+            let diff = q[d] - n.split;
+            let (near, far) = if diff < 0.0 { (n.a, n.b) } else { (n.b, n.a) };
+            self.visit(near as usize, q, off, collector);
+            let mut far_off = off;
+            far_off[d] = diff;
+            let far_cell = far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
+            if far_cell <= collector.bound() {
+                self.visit(far as usize, q, far_off, collector);
+            }
+        }
+    }
+
+    /// What a traversal gathers: it is offered every point of the leaves it reaches and
+    /// tells how far away a cell may be and still matter.
+    trait Collector {
+        fn bound(&self) -> f32;
+        fn offer(&mut self, index: u32, sq_dist: f32);
+    }
+
+    impl Collector for Neighbor {
+        fn bound(&self) -> f32 {
+            self.sq_dist
+        }
+        #[inline(always)]
+        fn offer(&mut self, index: u32, sq_dist: f32) {
+            let cand = Neighbor { index, sq_dist };
+            if cand.before(self) {
+                *self = cand;
+            }
+        }
+    }
+
+    impl Collector for Best {
+        fn bound(&self) -> f32 {
+            Best::bound(self)
+        }
+        #[inline(always)]
+        fn offer(&mut self, index: u32, sq_dist: f32) {
+            if sq_dist <= Best::bound(self) {
+                Best::offer(self, Neighbor { index, sq_dist });
+            }
+        }
+    }
+
+    /// Every point within a squared radius.
+    struct Within {
+        r2: f32,
+        found: Vec<Neighbor>,
+    }
+
+    impl Collector for Within {
+        fn bound(&self) -> f32 {
+            self.r2
+        }
+        #[inline(always)]
+        fn offer(&mut self, index: u32, sq_dist: f32) {
+            if sq_dist <= self.r2 {
+                self.found.push(Neighbor { index, sq_dist });
+            }
+        }
+    }
+
+    /// Builds the subtree over `order[..]` (which starts at tree position `start`) and
+    /// returns its node index.
+    fn build_node(points: &[Vec3], order: &mut [u32], start: usize, nodes: &mut Vec<Node>) -> u32 {
+        let id = nodes.len() as u32;
+        if order.len() <= LEAF_SIZE {
+            nodes.push(Node { split: 0.0, dim: LEAF, a: start as u32, b: (start + order.len()) as u32 });
+            return id;
+        }
+        let (lo, hi) = order.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
+            let p = points[i as usize];
+            (lo.min(p), hi.max(p))
+        });
+        let extent = hi - lo;
+        let dim = if extent.x >= extent.y && extent.x >= extent.z {
+            0
+        } else if extent.y >= extent.z {
+            1
+        } else {
+            2
+        };
+        let mid = order.len() / 2;
+        order.select_nth_unstable_by(mid, |&i, &j| points[i as usize][dim].total_cmp(&points[j as usize][dim]));
+        // Points below the median go left, the rest (median and above) go right, so a
+        // query exactly on the plane (diff == 0) descends right first and both sides
+        // are still searched when the bound allows.
+        let split = points[order[mid] as usize][dim];
+        nodes.push(Node { split, dim: dim as u32, a: 0, b: 0 });
+        let (left, right) = order.split_at_mut(mid);
+        let a = build_node(points, left, start, nodes);
+        let b = build_node(points, right, start + mid, nodes);
+        nodes[id as usize].a = a;
+        nodes[id as usize].b = b;
+        id
+    }
+}

@@ -1,0 +1,47 @@
+//! The crate's one switch between rayon and sequential loops (feature `parallel`).
+
+/// Calls `f(i, row)` for every `row_len`-long row of `out`, in parallel when the
+/// `parallel` feature is on. Rows are independent, so the result does not depend on
+/// the thread count.
+pub(crate) fn fill_rows<T: Send, F>(out: &mut [T], row_len: usize, f: F)
+where
+    F: Fn(usize, &mut [T]) + Sync + Send,
+{
+    if row_len == 0 {
+        return;
+    }
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        out.par_chunks_mut(row_len).with_min_len(64).enumerate().for_each(|(i, row)| f(i, row));
+    }
+    #[cfg(not(feature = "parallel"))]
+    for (i, row) in out.chunks_mut(row_len).enumerate() {
+        f(i, row);
+    }
+}
+
+/// `(0..n).map(f).collect()`, in parallel when the `parallel` feature is on; the order
+/// of the result is that of the indices either way.
+pub(crate) fn map_indices<T: Send, F>(n: usize, f: F) -> Vec<T>
+where
+    F: Fn(usize) -> T + Sync + Send,
+{
+    #[cfg(feature = "parallel")]
+    {
+        use rayon::prelude::*;
+        (0..n).into_par_iter().map(f).collect()
+    }
+    #[cfg(not(feature = "parallel"))]
+    (0..n).map(f).collect()
+}
+
+/// Number of worker threads the parallel loops use (1 without the `parallel` feature).
+pub fn threads() -> usize {
+    #[cfg(feature = "parallel")]
+    {
+        rayon::current_num_threads()
+    }
+    #[cfg(not(feature = "parallel"))]
+    1
+}

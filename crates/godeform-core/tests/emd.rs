@@ -1,0 +1,147 @@
+use godeform_core::emd::{Emd, EmdMode, EmdOptions, emd, emd_batch};
+use godeform_core::rng::Rng;
+use godeform_core::{Batch, Vec3};
+use proptest::prelude::*;
+
+use crate::common::{grid_cloud, random_cloud};
+
+/// A textbook O(n^3) Hungarian algorithm (Kuhn-Munkres with potentials) on f64 costs,
+/// written independently of the library's solver.
+fn hungarian(cost: &[Vec<f64>]) -> f64 {
+    let n = cost.len();
+    let (mut u, mut v) = (vec![0.0; n + 1], vec![0.0; n + 1]);
+    let mut p = vec![0usize; n + 1];
+    let mut way = vec![0usize; n + 1];
+    for i in 1..=n {
+        p[0] = i;
+        let mut j0 = 0;
+        let mut minv = vec![f64::INFINITY; n + 1];
+        let mut used = vec![false; n + 1];
+        loop {
+            used[j0] = true;
+            let i0 = p[j0];
+            let (mut delta, mut j1) = (f64::INFINITY, 0);
+            for j in 1..=n {
+                if !used[j] {
+                    let cur = cost[i0 - 1][j - 1] - u[i0] - v[j];
+                    if cur < minv[j] {
+                        minv[j] = cur;
+                        way[j] = j0;
+                    }
+                    if minv[j] < delta {
+                        delta = minv[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=n {
+                if used[j] {
+                    u[p[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    minv[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if p[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            p[j0] = p[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    (1..=n).map(|j| cost[p[j] - 1][j - 1]).sum::<f64>() / n as f64
+}
+
+fn cost_matrix(a: &[Vec3], b: &[Vec3]) -> Vec<Vec<f64>> {
+    a.iter().map(|p| b.iter().map(|q| p.as_dvec3().distance(q.as_dvec3())).collect()).collect()
+}
+
+fn check_permutation(e: &Emd, n: usize) {
+    let mut seen = vec![false; n];
+    for &j in &e.assignment {
+        assert!(!seen[j as usize], "column {j} assigned twice");
+        seen[j as usize] = true;
+    }
+}
+
+fn check_exact(a: &[Vec3], b: &[Vec3]) {
+    let e = emd(a, b, EmdOptions::default()).unwrap();
+    check_permutation(&e, a.len());
+    let optimum = hungarian(&cost_matrix(a, b));
+    assert!((e.distance - optimum).abs() <= 1e-5 * optimum.max(1e-12), "n = {}: {} vs {optimum}", a.len(), e.distance);
+    assert!(e.gap.abs() <= 1e-5 * optimum.max(1e-12), "gap {}", e.gap);
+}
+
+#[test]
+fn exact_matches_an_independent_hungarian_solver() {
+    let mut rng = Rng::new(5);
+    for &n in &[1usize, 2, 7, 33, 200, 513] {
+        let a = random_cloud(&mut rng, n, 1.0, 0.0);
+        let b = random_cloud(&mut rng, n, 0.5, 0.3);
+        check_exact(&a, &b);
+        // Many equal costs.
+        check_exact(&grid_cloud(&mut rng, n, 3), &grid_cloud(&mut rng, n, 3));
+    }
+}
+
+#[test]
+fn identical_clouds_have_zero_emd_and_identity_assignment() {
+    let a = random_cloud(&mut Rng::new(6), 300, 1.0, 0.0);
+    let e = emd(&a, &a, EmdOptions::default()).unwrap();
+    assert_eq!(e.distance, 0.0);
+    assert_eq!(e.assignment, (0..300).collect::<Vec<u32>>());
+}
+
+#[test]
+fn approximate_mode_reports_a_true_gap() {
+    let mut rng = Rng::new(7);
+    let a = random_cloud(&mut rng, 400, 1.0, 0.0);
+    let b = random_cloud(&mut rng, 400, 1.0, 0.2);
+    let optimum = hungarian(&cost_matrix(&a, &b));
+    for gap in [1e-1, 1e-2, 1e-3] {
+        let e = emd(&a, &b, EmdOptions { mode: EmdMode::Approximate { max_relative_gap: gap } }).unwrap();
+        check_permutation(&e, a.len());
+        assert!(e.lower_bound <= optimum * (1.0 + 1e-9), "the bound {} exceeds the optimum {optimum}", e.lower_bound);
+        assert!(e.distance >= optimum * (1.0 - 1e-9));
+        assert!(e.gap <= gap * e.distance * (1.0 + 1e-9), "gap {} above the requested {gap}", e.gap / e.distance);
+    }
+    assert!(emd(&a, &b, EmdOptions { mode: EmdMode::Approximate { max_relative_gap: 0.0 } }).is_err());
+}
+
+#[test]
+fn batches_and_bad_input() {
+    let mut rng = Rng::new(8);
+    let a = random_cloud(&mut rng, 4 * 50, 1.0, 0.0);
+    let b = random_cloud(&mut rng, 4 * 50, 1.0, 0.0);
+    let batch = emd_batch(Batch::new(&a, 50).unwrap(), Batch::new(&b, 50).unwrap(), EmdOptions::default()).unwrap();
+    for (i, e) in batch.iter().enumerate() {
+        assert_eq!(*e, emd(&a[i * 50..(i + 1) * 50], &b[i * 50..(i + 1) * 50], EmdOptions::default()).unwrap());
+    }
+    let err = emd(&a[..10], &b[..11], EmdOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("10 and 11"), "{err}");
+    assert!(emd(&[], &[], EmdOptions::default()).is_err());
+    let mut bad = a[..10].to_vec();
+    bad[0].x = f32::NAN;
+    assert!(emd(&bad, &b[..10], EmdOptions::default()).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(40))]
+    #[test]
+    fn exact_is_optimal_on_random_clouds(seed in any::<u64>(), n in 1usize..120, tied in any::<bool>()) {
+        let mut rng = Rng::new(seed);
+        let (a, b) = if tied {
+            (grid_cloud(&mut rng, n, 3), grid_cloud(&mut rng, n, 3))
+        } else {
+            (random_cloud(&mut rng, n, 1.0, 0.0), random_cloud(&mut rng, n, 1.0, 0.5))
+        };
+        check_exact(&a, &b);
+    }
+}

@@ -1,0 +1,146 @@
+use godeform_core::cloud::{Property, Scalars};
+use godeform_core::io::npy::{NpyArray, NpyData, encode_npy, parse_npy};
+use godeform_core::io::obj::parse_obj;
+use godeform_core::io::ply::{Encoding, encode_ply, parse_ply, read_ply, write_ply};
+use godeform_core::rng::Rng;
+use godeform_core::{Error, PointCloud, TriMesh, Vec3};
+use proptest::prelude::*;
+
+use crate::common::random_cloud;
+
+fn full_mesh() -> TriMesh {
+    let mut rng = Rng::new(30);
+    let positions = random_cloud(&mut rng, 5, 1.0, 0.0);
+    let normals = random_cloud(&mut rng, 5, 1.0, 0.0);
+    let n = positions.len();
+    let vertices = PointCloud {
+        positions,
+        normals: Some(normals),
+        colors: Some((0..n).map(|i| [i as u8, 200, 255 - i as u8]).collect()),
+        properties: vec![
+            Property { name: "dx".into(), values: Scalars::F32(vec![0.5, -1.25, 3.0, 1e-8, 7.0]) },
+            Property { name: "correspondence".into(), values: Scalars::U32(vec![4, 3, 2, 1, u32::MAX - 1]) },
+            Property { name: "label".into(), values: Scalars::I32(vec![-1, 0, 1, 2, i32::MIN]) },
+            Property { name: "weight".into(), values: Scalars::F64(vec![0.1, 0.2, 0.3, 0.4, 1e300]) },
+            Property { name: "flag".into(), values: Scalars::U8(vec![0, 1, 0, 1, 255]) },
+        ],
+    };
+    TriMesh { vertices, faces: vec![[0, 1, 2], [2, 3, 4]] }
+}
+
+#[test]
+fn ply_round_trips_in_every_encoding() {
+    let mesh = full_mesh();
+    for encoding in [Encoding::Ascii, Encoding::BinaryLittleEndian, Encoding::BinaryBigEndian] {
+        let bytes = encode_ply(&mesh, encoding).unwrap();
+        assert_eq!(parse_ply(&bytes).unwrap(), mesh, "{encoding:?}");
+    }
+    let dir = std::env::temp_dir().join(format!("godeform-ply-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("mesh.ply");
+    write_ply(&path, &mesh, Encoding::default()).unwrap();
+    assert_eq!(read_ply(&path).unwrap(), mesh);
+    let missing = read_ply(dir.join("missing.ply")).unwrap_err();
+    assert!(missing.to_string().contains("missing.ply"), "{missing}");
+    assert!(matches!(missing.root(), Error::Io(_)));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn ply_reads_polygons_other_elements_and_float_colours() {
+    let text = b"ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nelement vertex 4\r\nproperty double x\r\nproperty double y\r\nproperty double z\r\nproperty float red\r\nproperty float green\r\nproperty float blue\r\nproperty list uchar int extra_list\r\nelement face 1\r\nproperty uchar flags\r\nproperty list uchar uint vertex_index\r\nelement edge 1\r\nproperty int vertex1\r\nproperty int vertex2\r\nend_header\r\n0 0 0 1 0 0.5 2 7 8\r\n1 0 0 0 1 0 0\r\n1 1 0 0 0 1 1 9\r\n0 1 0 1 1 1 0\r\n3 4 0 1 2 3\r\n0 1\r\n";
+    let mesh = parse_ply(text).unwrap();
+    assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3]]);
+    assert_eq!(mesh.vertices.colors.as_ref().unwrap()[0], [255, 0, 128]);
+    assert_eq!(mesh.vertices.positions[2], Vec3::new(1.0, 1.0, 0.0));
+}
+
+#[test]
+fn bad_ply_files_get_precise_errors() {
+    let good = encode_ply(&full_mesh(), Encoding::BinaryLittleEndian).unwrap();
+    let truncated = parse_ply(&good[..good.len() - 3]).unwrap_err().to_string();
+    assert!(truncated.contains("face 1"), "{truncated}");
+    let header_only = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 1\n";
+    let e = parse_ply(header_only).unwrap_err().to_string();
+    assert!(e.contains("vertex 1"), "{e}");
+    let no_z = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n";
+    assert!(parse_ply(no_z).unwrap_err().to_string().contains("x, y, z"));
+    let bad_index = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n";
+    assert!(parse_ply(bad_index).unwrap_err().to_string().contains("face 0"));
+    let not_number = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 zero 0\n";
+    assert!(parse_ply(not_number).unwrap_err().to_string().contains("`zero`"));
+    assert!(parse_ply(b"PLY\n").is_err());
+    assert!(parse_ply(b"ply\nformat ascii 1.0\n").unwrap_err().to_string().contains("end_header"));
+}
+
+#[test]
+fn obj_reads_faces_in_every_form() {
+    let text = b"# a quad and a triangle\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\no thing\nf 1/1/1 2/1/1 3/1/1 4/1/1\nf -4//1 -3//1 -1//1\nusemtl red\n";
+    let mesh = parse_obj(text).unwrap();
+    assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3], [0, 1, 3]]);
+    assert_eq!(mesh.vertices.len(), 4);
+    assert!(parse_obj(b"v 0 0 0\nf 1 2 3\n").unwrap_err().to_string().contains("line 2"));
+    assert!(parse_obj(b"v 0 0\n").unwrap_err().to_string().contains("line 1"));
+    assert!(parse_obj(b"").is_err());
+}
+
+#[test]
+fn npy_round_trips_and_reads_fortran_order() {
+    for data in [
+        NpyData::F32(vec![1.0, -2.0, 3.5, 4.0, 5.0, 6.0]),
+        NpyData::F64(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
+        NpyData::I32(vec![1, -2, 3, 4, 5, 6]),
+        NpyData::I64(vec![1, -2, 3, 4, 5, i64::MAX]),
+        NpyData::U32(vec![1, 2, 3, 4, 5, 6]),
+        NpyData::U8(vec![1, 2, 3, 4, 5, 6]),
+    ] {
+        let array = NpyArray::new(vec![2, 3], data).unwrap();
+        let bytes = encode_npy(&array).unwrap();
+        assert_eq!((bytes.len() - array_bytes(&array)) % 64, 0, "header padded to 64 bytes");
+        assert_eq!(parse_npy(&bytes).unwrap(), array);
+    }
+    // np.asfortranarray(np.arange(6, dtype='<f4').reshape(2, 3)) as numpy writes it.
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    let header = "{'descr': '<f4', 'fortran_order': True, 'shape': (2, 3), }";
+    let padded = format!("{header:<117}\n");
+    bytes.extend_from_slice(&(padded.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(padded.as_bytes());
+    for v in [0.0f32, 3.0, 1.0, 4.0, 2.0, 5.0] {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let array = parse_npy(&bytes).unwrap();
+    assert_eq!(array.data, NpyData::F32(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]));
+    assert!(parse_npy(&bytes[..bytes.len() - 1]).unwrap_err().to_string().contains("needs 24 bytes"));
+    assert!(NpyArray::new(vec![2, 2], NpyData::U8(vec![1])).is_err());
+}
+
+fn array_bytes(a: &NpyArray) -> usize {
+    let size = match a.data {
+        NpyData::U8(_) => 1,
+        NpyData::I32(_) | NpyData::U32(_) | NpyData::F32(_) => 4,
+        NpyData::I64(_) | NpyData::F64(_) => 8,
+    };
+    a.shape.iter().product::<usize>() * size
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+    /// Arbitrary damage to valid files gives an error or a valid mesh, never a panic.
+    #[test]
+    fn damaged_files_never_panic(cut in 0usize..2000, flips in proptest::collection::vec((0usize..2000, any::<u8>()), 0..8), ascii in any::<bool>()) {
+        let encoding = if ascii { Encoding::Ascii } else { Encoding::BinaryBigEndian };
+        let mut bytes = encode_ply(&full_mesh(), encoding).unwrap();
+        for (at, value) in flips {
+            let n = bytes.len();
+            bytes[at % n] = value;
+        }
+        bytes.truncate(cut.min(bytes.len()));
+        if let Ok(mesh) = parse_ply(&bytes) {
+            prop_assert!(mesh.validate().is_ok());
+        }
+        let _ = parse_obj(&bytes);
+        let npy = encode_npy(&NpyArray::new(vec![3], NpyData::F64(vec![1.0, 2.0, 3.0])).unwrap()).unwrap();
+        let _ = parse_npy(&bytes);
+        let _ = parse_npy(&npy[..cut.min(npy.len())]);
+    }
+}

@@ -1,0 +1,10 @@
+//! Integration tests of godeform-core, one binary with a module per topic.
+
+mod common;
+
+mod chamfer;
+mod emd;
+mod energies;
+mod io;
+mod neighbors;
+mod sampling;

@@ -1,0 +1,59 @@
+use godeform_core::neighbors::{KdTree, knn, knn_brute, radius_brute};
+use godeform_core::rng::Rng;
+use proptest::prelude::*;
+
+use crate::common::{grid_cloud, random_cloud};
+
+fn check_tree_equals_brute(points: &[godeform_core::Vec3], queries: &[godeform_core::Vec3], k: usize, radius: f32) {
+    let tree = KdTree::build(points).unwrap();
+    let batch = tree.knn_batch(queries, k).unwrap();
+    let (nearest, nearest_d) = tree.nearest_batch(queries).unwrap();
+    for (qi, &q) in queries.iter().enumerate() {
+        let brute = knn_brute(points, q, k).unwrap();
+        let got = tree.knn(q, k).unwrap();
+        assert_eq!(got, brute, "query {qi}");
+        let row: Vec<u32> = batch.indices[qi * k..(qi + 1) * k].to_vec();
+        assert_eq!(row, brute.iter().map(|n| n.index).collect::<Vec<_>>());
+        assert_eq!(nearest[qi], brute[0].index);
+        assert_eq!(nearest_d[qi].to_bits(), brute[0].sq_dist.to_bits());
+        assert_eq!(tree.within_radius(q, radius), radius_brute(points, q, radius), "radius query {qi}");
+    }
+}
+
+#[test]
+fn kdtree_equals_brute_force_on_random_and_tied_clouds() {
+    let mut rng = Rng::new(1);
+    for &n in &[1usize, 7, 33, 1000, 1025] {
+        let points = random_cloud(&mut rng, n, 1.0, 0.0);
+        let queries = random_cloud(&mut rng, 50, 1.2, 0.0);
+        check_tree_equals_brute(&points, &queries, n.min(16), 0.3);
+        // Ties everywhere: points on a grid, queries on the same grid.
+        let grid = grid_cloud(&mut rng, n, 5);
+        let grid_queries = grid_cloud(&mut rng, 50, 5);
+        check_tree_equals_brute(&grid, &grid_queries, n.min(16), 0.5);
+    }
+}
+
+#[test]
+fn knn_rejects_bad_input() {
+    let points = random_cloud(&mut Rng::new(2), 10, 1.0, 0.0);
+    assert!(knn(&points, &points, 0).is_err());
+    assert!(knn(&points, &points, 11).is_err());
+    assert!(knn(&[], &points, 1).is_err());
+    let mut bad = points.clone();
+    bad[3].y = f32::NAN;
+    let err = KdTree::build(&bad).unwrap_err().to_string();
+    assert!(err.contains("point 3"), "{err}");
+    assert!(knn(&points, &bad, 2).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    #[test]
+    fn kdtree_knn_is_brute_force(seed in any::<u64>(), n in 1usize..300, k in 1usize..20, tied in any::<bool>()) {
+        let mut rng = Rng::new(seed);
+        let points = if tied { grid_cloud(&mut rng, n, 4) } else { random_cloud(&mut rng, n, 1.0, 0.0) };
+        let queries = if tied { grid_cloud(&mut rng, 20, 4) } else { random_cloud(&mut rng, 20, 1.5, 0.0) };
+        check_tree_equals_brute(&points, &queries, k.min(n), 0.4);
+    }
+}
