@@ -124,10 +124,15 @@ fn kdtree_nearest(_: &[Vec3], _: &[Vec3], _: bool) -> Result<Nearest> {
 mod brute {
     use super::*;
 
-    /// Lanes per column block (one AVX register of f32).
+    /// Lanes per column block in the portable and AVX2 kernels (one AVX register of f32).
     const LANES: usize = 8;
-    /// Rows of A processed together, reusing each loaded block of B.
+    /// Padding of the clouds' structure-of-arrays copies: a multiple of every kernel's
+    /// lane count (16 for AVX-512).
+    const PAD: usize = 16;
+    /// Rows of A processed together, reusing each loaded block of B (the AVX-512 kernel,
+    /// with twice the registers, takes twice as many).
     const ROWS: usize = 4;
+    const ROWS_512: usize = 8;
     /// Below this many pairs one thread does the whole job.
     const PARALLEL_MIN_PAIRS: usize = 1 << 17;
 
@@ -160,11 +165,11 @@ mod brute {
     /// Nearest point of `b` for every point of `a` and, if `both`, of `a` for every
     /// point of `b`: `(nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b)`.
     pub(super) fn nearest_both(a: &[Vec3], b: &[Vec3], both: bool) -> Nearest {
-        let sa = Soa::new(a, ROWS);
-        let sb = Soa::new(b, LANES);
+        let sa = Soa::new(a, ROWS_512);
+        let sb = Soa::new(b, PAD);
         let rows = sa.x.len();
         let threads = if a.len() * b.len() < PARALLEL_MIN_PAIRS { 1 } else { crate::parallel::threads() };
-        let rows_per_task = rows.div_ceil(threads).div_ceil(ROWS) * ROWS;
+        let rows_per_task = rows.div_ceil(threads).div_ceil(ROWS_512) * ROWS_512;
         let mut row_index = vec![0u32; rows];
         let mut row_best = vec![0f32; rows];
         let tasks: Vec<(usize, &mut [u32], &mut [f32])> = row_index
@@ -205,25 +210,155 @@ mod brute {
     }
 
     fn kernel_dispatch(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], cols: Option<&mut Columns>) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            unsafe { kernel_avx2(sa, sb, start, ri, rb, cols) };
-            return;
+        match crate::simd::simd() {
+            // SAFETY: `simd()` reports only levels the CPU supports.
+            #[cfg(target_arch = "x86_64")]
+            crate::simd::Simd::Avx512 => unsafe { kernel_avx512(sa, sb, start, ri, rb, cols) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            crate::simd::Simd::Avx2 => unsafe { kernel_avx2(sa, sb, start, ri, rb, cols) },
+            _ => kernel(sa, sb, start, ri, rb, cols),
         }
-        kernel(sa, sb, start, ri, rb, cols);
     }
 
+    /// [`kernel`] with AVX2 intrinsics: the same lanes, comparisons and reduction.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn kernel_avx2(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], cols: Option<&mut Columns>) {
-        kernel(sa, sb, start, ri, rb, cols)
+    fn kernel_avx2(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
+        use std::arch::x86_64::*;
+        let len = sb.x.len().min(sb.y.len()).min(sb.z.len()) / LANES * LANES;
+        if let Some(c) = cols.as_deref() {
+            assert!(c.best.len() >= len && c.index.len() >= len, "column minima cover every padded column");
+        }
+        let step = _mm256_set1_epi32(LANES as i32);
+        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS).zip(rb.chunks_exact_mut(ROWS)).enumerate() {
+            let r0 = start + block * ROWS;
+            let ax: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.x[r0 + r]));
+            let ay: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.y[r0 + r]));
+            let az: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.z[r0 + r]));
+            let row_ids: [__m256i; ROWS] = std::array::from_fn(|r| _mm256_set1_epi32((r0 + r) as i32));
+            let mut best = [_mm256_set1_ps(f32::INFINITY); ROWS];
+            let mut arg = [_mm256_setzero_si256(); ROWS];
+            let mut idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            for j0 in (0..len).step_by(LANES) {
+                // SAFETY: j0 + LANES <= len, within every array (checked above for the columns).
+                unsafe {
+                    let bx = _mm256_loadu_ps(sb.x.as_ptr().add(j0));
+                    let by = _mm256_loadu_ps(sb.y.as_ptr().add(j0));
+                    let bz = _mm256_loadu_ps(sb.z.as_ptr().add(j0));
+                    let mut d = [_mm256_setzero_ps(); ROWS];
+                    for r in 0..ROWS {
+                        let dx = _mm256_sub_ps(ax[r], bx);
+                        let dy = _mm256_sub_ps(ay[r], by);
+                        let dz = _mm256_sub_ps(az[r], bz);
+                        d[r] = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)), _mm256_mul_ps(dz, dz));
+                        let better = _mm256_cmp_ps::<_CMP_LT_OQ>(d[r], best[r]);
+                        best[r] = _mm256_blendv_ps(best[r], d[r], better);
+                        arg[r] = _mm256_blendv_epi8(arg[r], idx, _mm256_castps_si256(better));
+                    }
+                    if let Some(c) = cols.as_deref_mut() {
+                        let mut cb = _mm256_loadu_ps(c.best.as_ptr().add(j0));
+                        let mut ci = _mm256_loadu_si256(c.index.as_ptr().add(j0).cast());
+                        for r in 0..ROWS {
+                            let better = _mm256_cmp_ps::<_CMP_LT_OQ>(d[r], cb);
+                            cb = _mm256_blendv_ps(cb, d[r], better);
+                            ci = _mm256_blendv_epi8(ci, row_ids[r], _mm256_castps_si256(better));
+                        }
+                        _mm256_storeu_ps(c.best.as_mut_ptr().add(j0), cb);
+                        _mm256_storeu_si256(c.index.as_mut_ptr().add(j0).cast(), ci);
+                    }
+                }
+                idx = _mm256_add_epi32(idx, step);
+            }
+            for r in 0..ROWS {
+                let (mut lanes, mut args) = ([0f32; LANES], [0u32; LANES]);
+                // SAFETY: each array holds exactly one register.
+                unsafe {
+                    _mm256_storeu_ps(lanes.as_mut_ptr(), best[r]);
+                    _mm256_storeu_si256(args.as_mut_ptr().cast(), arg[r]);
+                }
+                (rb[r], ri[r]) = reduce_lanes(&lanes, &args);
+            }
+        }
+    }
+
+    /// [`kernel`] with AVX-512: sixteen lanes, comparisons into mask registers.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn kernel_avx512(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
+        use std::arch::x86_64::*;
+        const W: usize = 16;
+        let len = sb.x.len().min(sb.y.len()).min(sb.z.len()) / W * W;
+        if let Some(c) = cols.as_deref() {
+            assert!(c.best.len() >= len && c.index.len() >= len, "column minima cover every padded column");
+        }
+        let step = _mm512_set1_epi32(W as i32);
+        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS_512).zip(rb.chunks_exact_mut(ROWS_512)).enumerate() {
+            let r0 = start + block * ROWS_512;
+            let ax: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.x[r0 + r]));
+            let ay: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.y[r0 + r]));
+            let az: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.z[r0 + r]));
+            let row_ids: [__m512i; ROWS_512] = std::array::from_fn(|r| _mm512_set1_epi32((r0 + r) as i32));
+            let mut best = [_mm512_set1_ps(f32::INFINITY); ROWS_512];
+            let mut arg = [_mm512_setzero_si512(); ROWS_512];
+            let mut idx = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+            for j0 in (0..len).step_by(W) {
+                // SAFETY: j0 + W <= len, within every array (checked above for the columns).
+                unsafe {
+                    let bx = _mm512_loadu_ps(sb.x.as_ptr().add(j0));
+                    let by = _mm512_loadu_ps(sb.y.as_ptr().add(j0));
+                    let bz = _mm512_loadu_ps(sb.z.as_ptr().add(j0));
+                    let mut d = [_mm512_setzero_ps(); ROWS_512];
+                    for r in 0..ROWS_512 {
+                        let dx = _mm512_sub_ps(ax[r], bx);
+                        let dy = _mm512_sub_ps(ay[r], by);
+                        let dz = _mm512_sub_ps(az[r], bz);
+                        d[r] = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)), _mm512_mul_ps(dz, dz));
+                        let better = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d[r], best[r]);
+                        best[r] = _mm512_mask_mov_ps(best[r], better, d[r]);
+                        arg[r] = _mm512_mask_mov_epi32(arg[r], better, idx);
+                    }
+                    if let Some(c) = cols.as_deref_mut() {
+                        let mut cb = _mm512_loadu_ps(c.best.as_ptr().add(j0));
+                        let mut ci = _mm512_loadu_si512(c.index.as_ptr().add(j0).cast());
+                        for r in 0..ROWS_512 {
+                            let better = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d[r], cb);
+                            cb = _mm512_mask_mov_ps(cb, better, d[r]);
+                            ci = _mm512_mask_mov_epi32(ci, better, row_ids[r]);
+                        }
+                        _mm512_storeu_ps(c.best.as_mut_ptr().add(j0), cb);
+                        _mm512_storeu_si512(c.index.as_mut_ptr().add(j0).cast(), ci);
+                    }
+                }
+                idx = _mm512_add_epi32(idx, step);
+            }
+            for r in 0..ROWS_512 {
+                let (mut lanes, mut args) = ([0f32; W], [0u32; W]);
+                // SAFETY: each array holds exactly one register.
+                unsafe {
+                    _mm512_storeu_ps(lanes.as_mut_ptr(), best[r]);
+                    _mm512_storeu_si512(args.as_mut_ptr().cast(), arg[r]);
+                }
+                (rb[r], ri[r]) = reduce_lanes(&lanes, &args);
+            }
+        }
+    }
+
+    /// The lowest lane value, the lowest index among lanes that hold it.
+    fn reduce_lanes<const W: usize>(best: &[f32; W], arg: &[u32; W]) -> (f32, u32) {
+        let (mut bd, mut bi) = (f32::INFINITY, u32::MAX);
+        for l in 0..W {
+            if best[l] < bd || (best[l] == bd && arg[l] < bi) {
+                bd = best[l];
+                bi = arg[l];
+            }
+        }
+        (bd, bi)
     }
 
     /// Rows `start..start + ri.len()` of A against all of B. Lanes keep the first
     /// (lowest) index of their minimum because the scan goes in increasing order and
     /// uses a strict `<`; the lane reduction then takes the lowest index among ties.
-    #[inline(always)]
     fn kernel(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
         for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS).zip(rb.chunks_exact_mut(ROWS)).enumerate() {
             let r0 = start + block * ROWS;
@@ -262,15 +397,7 @@ mod brute {
                 }
             }
             for r in 0..ROWS {
-                let (mut bd, mut bi) = (f32::INFINITY, u32::MAX);
-                for l in 0..LANES {
-                    if best[r][l] < bd || (best[r][l] == bd && arg[r][l] < bi) {
-                        bd = best[r][l];
-                        bi = arg[r][l];
-                    }
-                }
-                rb[r] = bd;
-                ri[r] = bi;
+                (rb[r], ri[r]) = reduce_lanes(&best[r], &arg[r]);
             }
         }
     }

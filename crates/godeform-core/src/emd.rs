@@ -13,6 +13,7 @@ use glam::Vec3;
 
 use crate::cloud::Batch;
 use crate::error::{Error, Result, check_cloud};
+use crate::simd::Simd;
 
 /// How hard to solve the assignment.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -99,32 +100,43 @@ pub fn emd_batch(a: Batch<'_>, b: Batch<'_>, options: EmdOptions) -> Result<Vec<
 const EXACT_HANDOVER_EPS: f32 = 1e-4;
 /// The smallest epsilon, relative to the largest cost, that f32 prices resolve well.
 const EPS_FLOOR: f32 = 1e-6;
+/// Epsilon of the first auction phase, relative to the cost scale.
+const FIRST_EPS: f32 = 0.05;
 /// Each auction phase divides epsilon by this.
-const EPSILON_FACTOR: f32 = 6.0;
-/// Auction lanes (one AVX register of f32).
+const EPSILON_FACTOR: f32 = 4.0;
+/// Auction lanes of the portable and AVX2 code (one AVX register of f32).
 const LANES: usize = 8;
+/// Rows are padded to a multiple of this: every kernel's lane count (16 f32 for AVX-512).
+const PAD: usize = 16;
 
-/// Dense `n x n` costs `|a_i - b_j|` in f32, rows padded to a multiple of [`LANES`]
+/// Dense `n x n` costs `|a_i - b_j|` in f32, rows padded to a multiple of [`PAD`]
 /// with +infinity.
 struct CostMatrix {
     n: usize,
     stride: usize,
     data: Vec<f32>,
-    max: f32,
+    /// An upper bound on every cost (the diagonal of the joint bounding box), which sets
+    /// the scale of the auction's epsilon.
+    scale: f32,
 }
 
 impl CostMatrix {
     fn new(a: &[Vec3], b: &[Vec3]) -> CostMatrix {
         let n = a.len();
-        let stride = n.div_ceil(LANES) * LANES;
+        let stride = n.div_ceil(PAD) * PAD;
+        let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) =
+            (b.iter().map(|p| p.x).collect(), b.iter().map(|p| p.y).collect(), b.iter().map(|p| p.z).collect());
         let mut data = vec![f32::INFINITY; n * stride];
         crate::parallel::fill_rows(&mut data, stride, |i, row| {
-            for (c, &q) in row.iter_mut().zip(b) {
-                *c = crate::neighbors::sq_dist(a[i], q).sqrt();
+            let p = a[i];
+            for (((c, &x), &y), &z) in row.iter_mut().zip(&bx).zip(&by).zip(&bz) {
+                // The formula of `neighbors::sq_dist`, on structure-of-arrays data.
+                let (dx, dy, dz) = (p.x - x, p.y - y, p.z - z);
+                *c = (dx * dx + dy * dy + dz * dz).sqrt();
             }
         });
-        let max = data.iter().copied().filter(|c| c.is_finite()).fold(0.0f32, f32::max);
-        CostMatrix { n, stride, data, max }
+        let (lo, hi) = a.iter().chain(b).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+        CostMatrix { n, stride, data, scale: (hi - lo).length().max(f32::MIN_POSITIVE) }
     }
 
     fn row(&self, i: usize) -> &[f32] {
@@ -174,9 +186,9 @@ impl<'c> Assignment<'c> {
     /// duality gap is at most `target_gap` (or epsilon reaches its floor); without one,
     /// down to the exact solver's hand-over epsilon, with no gap checks.
     fn auction(&mut self, target_gap: Option<f64>) {
-        let scale = self.cost.max.max(f32::MIN_POSITIVE);
+        let scale = self.cost.scale;
         let last = scale * if target_gap.is_some() { EPS_FLOOR } else { EXACT_HANDOVER_EPS };
-        let mut eps = scale / 4.0;
+        let mut eps = scale * FIRST_EPS;
         loop {
             self.auction_phase(eps);
             if eps <= last || self.cost.n == 1 {
@@ -222,7 +234,7 @@ impl<'c> Assignment<'c> {
     /// dual objective `sum u + sum v`, which then equals the total cost.
     fn repair(&mut self) -> f64 {
         let n = self.cost.n;
-        let mut v: Vec<f64> = self.price[..n].iter().map(|&p| -f64::from(p)).collect();
+        let mut v: Vec<f64> = self.price.iter().enumerate().map(|(j, &p)| if j < n { -f64::from(p) } else { 0.0 }).collect();
         let mut u = vec![0.0f64; n];
         for i in 0..n {
             let row = &self.cost.row(i)[..n];
@@ -234,35 +246,33 @@ impl<'c> Assignment<'c> {
                 self.row_to_col[i] = NONE;
             }
         }
-        let mut path = Paths::new(n);
+        let mut path = Paths::new(self.cost, &self.col_to_row);
         for i in 0..n {
             if self.row_to_col[i] == NONE {
                 path.augment(self.cost, i, &mut u, &mut v, &mut self.row_to_col, &mut self.col_to_row);
             }
         }
-        u.iter().sum::<f64>() + v.iter().sum::<f64>()
+        u.iter().sum::<f64>() + v[..n].iter().sum::<f64>()
     }
 }
 
 /// The column with the lowest `c_j + p_j` (lowest index among ties), that value, and the
-/// second-lowest value over the other columns.
+/// second-lowest value over the other columns. `row` and `price` have the padded length.
 #[inline]
 fn best_two(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { best_two_avx2(row, price) };
+    match crate::simd::simd() {
+        // SAFETY: `simd()` reports only levels the CPU supports.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { simd::best_two_avx512(row, price) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { simd::best_two_avx2(row, price) },
+        _ => best_two_lanes(row, price),
     }
-    best_two_lanes(row, price)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn best_two_avx2(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
-    best_two_lanes(row, price)
-}
-
-#[inline(always)]
+/// Per-lane running minimum, its index and the lane's second minimum, then the
+/// reduction over lanes; [`simd::best_two_avx2`] computes exactly the same.
 fn best_two_lanes(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
     let mut m1 = [f32::INFINITY; LANES];
     let mut m2 = [f32::INFINITY; LANES];
@@ -278,14 +288,18 @@ fn best_two_lanes(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
             m1[l] = if better { v } else { m1[l] };
         }
     }
+    reduce_best_two(&m1, &m2, &arg)
+}
+
+fn reduce_best_two<const W: usize>(m1: &[f32; W], m2: &[f32; W], arg: &[u32; W]) -> (usize, f32, f32) {
     let mut best = 0;
-    for l in 1..LANES {
+    for l in 1..W {
         if m1[l] < m1[best] || (m1[l] == m1[best] && arg[l] < arg[best]) {
             best = l;
         }
     }
     let mut second = m2[best];
-    for l in 0..LANES {
+    for l in 0..W {
         if l != best {
             second = second.min(m1[l]);
         }
@@ -293,65 +307,295 @@ fn best_two_lanes(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
     (arg[best] as usize, m1[best], second)
 }
 
-/// Work arrays of the shortest augmenting path search, reused across rows.
+/// Dijkstra lanes over f64 (four to an AVX register).
+const PATH_LANES: usize = 4;
+
+/// One relaxation step of the shortest augmenting path search from row `i`, over every
+/// column `j` (arrays of the padded length): with `r = ((base + c_j) - v_j) + penalty_j`,
+/// `shortest_j` drops to `r` (recording `pred_j = i`) where that is lower; then returns
+/// the column of lowest `shortest_j + penalty_j` (columns already settled carry an
+/// infinite penalty), preferring a free column among equals, and that value.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn relax(row: &[f32], v: &[f64], penalty: &[f64], free: &[f64], shortest: &mut [f64], pred: &mut [f64], base: f64, i: f64) -> (usize, f64) {
+    match crate::simd::simd() {
+        // SAFETY: `simd()` reports only levels the CPU supports.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => unsafe { simd::relax_avx512(row, v, penalty, free, shortest, pred, base, i) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx2 => unsafe { simd::relax_avx2(row, v, penalty, free, shortest, pred, base, i) },
+        _ => relax_lanes(row, v, penalty, free, shortest, pred, base, i),
+    }
+}
+
+/// [`relax`] in plain Rust, lane by lane exactly as [`simd::relax_avx2`] does it.
+#[allow(clippy::too_many_arguments)]
+fn relax_lanes(row: &[f32], v: &[f64], penalty: &[f64], free: &[f64], shortest: &mut [f64], pred: &mut [f64], base: f64, i: f64) -> (usize, f64) {
+    let mut m = [f64::INFINITY; PATH_LANES];
+    let mut k = [-1.0f64; PATH_LANES];
+    let mut bf = [0.0f64; PATH_LANES];
+    for j0 in (0..v.len()).step_by(PATH_LANES) {
+        for l in 0..PATH_LANES {
+            let j = j0 + l;
+            let r = ((base + f64::from(row[j])) - v[j]) + penalty[j];
+            if r < shortest[j] {
+                shortest[j] = r;
+                pred[j] = i;
+            }
+            let sel = shortest[j] + penalty[j];
+            if sel < m[l] || (sel == m[l] && free[j] == 1.0 && bf[l] != 1.0) {
+                m[l] = sel;
+                k[l] = j as f64;
+                bf[l] = free[j];
+            }
+        }
+    }
+    reduce_pick(&m, &k, &bf)
+}
+
+/// Across lanes: the lowest value, then a free column, then the lowest index, so that
+/// the pick does not depend on the lane count.
+fn reduce_pick<const W: usize>(m: &[f64; W], k: &[f64; W], bf: &[f64; W]) -> (usize, f64) {
+    let mut best = 0;
+    for l in 1..W {
+        let tie = m[l] == m[best];
+        if m[l] < m[best] || (tie && bf[l] > bf[best]) || (tie && bf[l] == bf[best] && k[l] < k[best]) {
+            best = l;
+        }
+    }
+    (k[best] as usize, m[best])
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use std::arch::x86_64::*;
+
+    use super::{LANES, PATH_LANES, reduce_best_two, reduce_pick};
+
+    /// [`super::best_two_lanes`] with AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn best_two_avx2(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
+        let len = row.len().min(price.len()) / LANES * LANES;
+        let mut m1 = _mm256_set1_ps(f32::INFINITY);
+        let mut m2 = m1;
+        let mut arg = _mm256_setzero_si256();
+        let mut idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let step = _mm256_set1_epi32(LANES as i32);
+        for j0 in (0..len).step_by(LANES) {
+            // SAFETY: j0 + LANES <= len <= both lengths.
+            let v = unsafe { _mm256_add_ps(_mm256_loadu_ps(row.as_ptr().add(j0)), _mm256_loadu_ps(price.as_ptr().add(j0))) };
+            let better = _mm256_cmp_ps::<_CMP_LT_OQ>(v, m1);
+            m2 = _mm256_min_ps(_mm256_blendv_ps(v, m1, better), m2);
+            arg = _mm256_blendv_epi8(arg, idx, _mm256_castps_si256(better));
+            m1 = _mm256_blendv_ps(m1, v, better);
+            idx = _mm256_add_epi32(idx, step);
+        }
+        let (mut a1, mut a2, mut ai) = ([0f32; LANES], [0f32; LANES], [0u32; LANES]);
+        // SAFETY: the arrays hold exactly one register each.
+        unsafe {
+            _mm256_storeu_ps(a1.as_mut_ptr(), m1);
+            _mm256_storeu_ps(a2.as_mut_ptr(), m2);
+            _mm256_storeu_si256(ai.as_mut_ptr().cast(), arg);
+        }
+        reduce_best_two(&a1, &a2, &ai)
+    }
+
+    /// [`super::best_two_lanes`] with AVX-512 (sixteen lanes, mask registers).
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn best_two_avx512(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
+        const W: usize = 16;
+        let len = row.len().min(price.len()) / W * W;
+        let mut m1 = _mm512_set1_ps(f32::INFINITY);
+        let mut m2 = m1;
+        let mut arg = _mm512_setzero_si512();
+        let mut idx = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        let step = _mm512_set1_epi32(W as i32);
+        for j0 in (0..len).step_by(W) {
+            // SAFETY: j0 + W <= len <= both lengths.
+            let v = unsafe { _mm512_add_ps(_mm512_loadu_ps(row.as_ptr().add(j0)), _mm512_loadu_ps(price.as_ptr().add(j0))) };
+            let better = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, m1);
+            m2 = _mm512_min_ps(_mm512_mask_blend_ps(better, v, m1), m2);
+            arg = _mm512_mask_mov_epi32(arg, better, idx);
+            m1 = _mm512_mask_mov_ps(m1, better, v);
+            idx = _mm512_add_epi32(idx, step);
+        }
+        let (mut a1, mut a2, mut ai) = ([0f32; W], [0f32; W], [0u32; W]);
+        // SAFETY: the arrays hold exactly one register each.
+        unsafe {
+            _mm512_storeu_ps(a1.as_mut_ptr(), m1);
+            _mm512_storeu_ps(a2.as_mut_ptr(), m2);
+            _mm512_storeu_si512(ai.as_mut_ptr().cast(), arg);
+        }
+        reduce_best_two(&a1, &a2, &ai)
+    }
+
+    /// [`super::relax_lanes`] with AVX-512 (eight f64 lanes, mask registers).
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn relax_avx512(
+        row: &[f32],
+        v: &[f64],
+        penalty: &[f64],
+        free: &[f64],
+        shortest: &mut [f64],
+        pred: &mut [f64],
+        base: f64,
+        i: f64,
+    ) -> (usize, f64) {
+        const W: usize = 8;
+        let len = v.len().min(row.len()).min(penalty.len()).min(free.len()).min(shortest.len()).min(pred.len()) / W * W;
+        let basev = _mm512_set1_pd(base);
+        let iv = _mm512_set1_pd(i);
+        let one = _mm512_set1_pd(1.0);
+        let mut m = _mm512_set1_pd(f64::INFINITY);
+        let mut k = _mm512_set1_pd(-1.0);
+        let mut bf = _mm512_setzero_pd();
+        let mut jv = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let step = _mm512_set1_pd(W as f64);
+        for j0 in (0..len).step_by(W) {
+            // SAFETY: j0 + W <= len <= every array's length.
+            unsafe {
+                let c = _mm512_cvtps_pd(_mm256_loadu_ps(row.as_ptr().add(j0)));
+                let pen = _mm512_loadu_pd(penalty.as_ptr().add(j0));
+                let r = _mm512_add_pd(_mm512_sub_pd(_mm512_add_pd(basev, c), _mm512_loadu_pd(v.as_ptr().add(j0))), pen);
+                let old = _mm512_loadu_pd(shortest.as_ptr().add(j0));
+                let lower = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(r, old);
+                let s = _mm512_mask_mov_pd(old, lower, r);
+                _mm512_storeu_pd(shortest.as_mut_ptr().add(j0), s);
+                let p = _mm512_mask_mov_pd(_mm512_loadu_pd(pred.as_ptr().add(j0)), lower, iv);
+                _mm512_storeu_pd(pred.as_mut_ptr().add(j0), p);
+                let sel = _mm512_add_pd(s, pen);
+                let fr = _mm512_loadu_pd(free.as_ptr().add(j0));
+                let is_free = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(fr, one);
+                let best_free = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(bf, one);
+                let tie = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(sel, m) & is_free & !best_free;
+                let better = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(sel, m) | tie;
+                m = _mm512_mask_mov_pd(m, better, sel);
+                k = _mm512_mask_mov_pd(k, better, jv);
+                bf = _mm512_mask_mov_pd(bf, better, fr);
+            }
+            jv = _mm512_add_pd(jv, step);
+        }
+        let (mut am, mut ak, mut abf) = ([0f64; W], [0f64; W], [0f64; W]);
+        // SAFETY: the arrays hold exactly one register each.
+        unsafe {
+            _mm512_storeu_pd(am.as_mut_ptr(), m);
+            _mm512_storeu_pd(ak.as_mut_ptr(), k);
+            _mm512_storeu_pd(abf.as_mut_ptr(), bf);
+        }
+        reduce_pick(&am, &ak, &abf)
+    }
+
+    /// [`super::relax_lanes`] with AVX2.
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn relax_avx2(
+        row: &[f32],
+        v: &[f64],
+        penalty: &[f64],
+        free: &[f64],
+        shortest: &mut [f64],
+        pred: &mut [f64],
+        base: f64,
+        i: f64,
+    ) -> (usize, f64) {
+        let len = v.len().min(row.len()).min(penalty.len()).min(free.len()).min(shortest.len()).min(pred.len()) / PATH_LANES * PATH_LANES;
+        let basev = _mm256_set1_pd(base);
+        let iv = _mm256_set1_pd(i);
+        let one = _mm256_set1_pd(1.0);
+        let mut m = _mm256_set1_pd(f64::INFINITY);
+        let mut k = _mm256_set1_pd(-1.0);
+        let mut bf = _mm256_setzero_pd();
+        let mut jv = _mm256_setr_pd(0.0, 1.0, 2.0, 3.0);
+        let step = _mm256_set1_pd(PATH_LANES as f64);
+        for j0 in (0..len).step_by(PATH_LANES) {
+            // SAFETY: j0 + PATH_LANES <= len <= every array's length.
+            unsafe {
+                let c = _mm256_cvtps_pd(_mm_loadu_ps(row.as_ptr().add(j0)));
+                let pen = _mm256_loadu_pd(penalty.as_ptr().add(j0));
+                let r = _mm256_add_pd(_mm256_sub_pd(_mm256_add_pd(basev, c), _mm256_loadu_pd(v.as_ptr().add(j0))), pen);
+                let old = _mm256_loadu_pd(shortest.as_ptr().add(j0));
+                let lower = _mm256_cmp_pd::<_CMP_LT_OQ>(r, old);
+                let s = _mm256_blendv_pd(old, r, lower);
+                _mm256_storeu_pd(shortest.as_mut_ptr().add(j0), s);
+                let p = _mm256_blendv_pd(_mm256_loadu_pd(pred.as_ptr().add(j0)), iv, lower);
+                _mm256_storeu_pd(pred.as_mut_ptr().add(j0), p);
+                let sel = _mm256_add_pd(s, pen);
+                let fr = _mm256_loadu_pd(free.as_ptr().add(j0));
+                let is_free = _mm256_cmp_pd::<_CMP_EQ_OQ>(fr, one);
+                let best_free = _mm256_cmp_pd::<_CMP_EQ_OQ>(bf, one);
+                let tie = _mm256_and_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(sel, m), _mm256_andnot_pd(best_free, is_free));
+                let better = _mm256_or_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(sel, m), tie);
+                m = _mm256_blendv_pd(m, sel, better);
+                k = _mm256_blendv_pd(k, jv, better);
+                bf = _mm256_blendv_pd(bf, fr, better);
+            }
+            jv = _mm256_add_pd(jv, step);
+        }
+        let (mut am, mut ak, mut abf) = ([0f64; PATH_LANES], [0f64; PATH_LANES], [0f64; PATH_LANES]);
+        // SAFETY: the arrays hold exactly one register each.
+        unsafe {
+            _mm256_storeu_pd(am.as_mut_ptr(), m);
+            _mm256_storeu_pd(ak.as_mut_ptr(), k);
+            _mm256_storeu_pd(abf.as_mut_ptr(), bf);
+        }
+        reduce_pick(&am, &ak, &abf)
+    }
+}
+
+/// Work arrays of the shortest augmenting path search, reused across rows, all of the
+/// cost matrix's padded length (padding columns carry an infinite penalty).
 struct Paths {
     shortest: Vec<f64>,
-    pred: Vec<u32>,
+    pred: Vec<f64>,
+    penalty: Vec<f64>,
+    /// 1.0 for a column no row is assigned to, else 0.0.
+    free: Vec<f64>,
     scanned_rows: Vec<u32>,
     scanned_cols: Vec<u32>,
-    remaining: Vec<u32>,
 }
 
 impl Paths {
-    fn new(n: usize) -> Paths {
+    fn new(cost: &CostMatrix, col_to_row: &[u32]) -> Paths {
+        let mut free = vec![0.0; cost.stride];
+        for (f, &r) in free.iter_mut().zip(col_to_row) {
+            *f = if r == NONE { 1.0 } else { 0.0 };
+        }
         Paths {
-            shortest: vec![f64::INFINITY; n],
-            pred: vec![NONE; n],
-            scanned_rows: Vec::with_capacity(n),
-            scanned_cols: Vec::with_capacity(n),
-            remaining: Vec::with_capacity(n),
+            shortest: vec![f64::INFINITY; cost.stride],
+            pred: vec![0.0; cost.stride],
+            penalty: vec![f64::INFINITY; cost.stride],
+            free,
+            scanned_rows: Vec::with_capacity(cost.n),
+            scanned_cols: Vec::with_capacity(cost.n),
         }
     }
 
     /// Assigns free row `start` along a shortest augmenting path and updates the duals
-    /// (`u` rows, `v` columns, reduced cost `c_ij - u_i - v_j >= 0`).
+    /// (`u` rows, `v` columns padded with zeros; reduced cost `c_ij - u_i - v_j >= 0`).
     fn augment(&mut self, cost: &CostMatrix, start: usize, u: &mut [f64], v: &mut [f64], row_to_col: &mut [u32], col_to_row: &mut [u32]) {
         let n = cost.n;
         self.shortest.fill(f64::INFINITY);
-        self.pred.fill(NONE);
+        self.penalty[..n].fill(0.0);
         self.scanned_rows.clear();
         self.scanned_cols.clear();
-        self.remaining.clear();
-        self.remaining.extend(0..n as u32);
         let mut i = start;
-        let mut min_val = 0.0f64;
         let sink = loop {
             self.scanned_rows.push(i as u32);
-            let row = cost.row(i);
-            let base = min_val - u[i];
-            let mut lowest = f64::INFINITY;
-            let mut pick = 0usize;
-            for (k, &j) in self.remaining.iter().enumerate() {
-                let j = j as usize;
-                let r = base + f64::from(row[j]) - v[j];
-                if r < self.shortest[j] {
-                    self.shortest[j] = r;
-                    self.pred[j] = i as u32;
-                }
-                let s = self.shortest[j];
-                if s < lowest || (s == lowest && col_to_row[j] == NONE) {
-                    lowest = s;
-                    pick = k;
-                }
-            }
-            min_val = lowest;
-            let j = self.remaining.swap_remove(pick) as usize;
+            let base = match self.scanned_cols.last() {
+                Some(&j) => self.shortest[j as usize] - u[i],
+                None => -u[i],
+            };
+            let (j, _) = relax(cost.row(i), v, &self.penalty, &self.free, &mut self.shortest, &mut self.pred, base, i as f64);
+            self.penalty[j] = f64::INFINITY;
             if col_to_row[j] == NONE {
                 break j;
             }
             self.scanned_cols.push(j as u32);
             i = col_to_row[j] as usize;
         };
+        let min_val = self.shortest[sink];
         u[start] += min_val;
         for &r in &self.scanned_rows[1..] {
             let r = r as usize;
@@ -362,6 +606,7 @@ impl Paths {
             v[c] -= min_val - self.shortest[c];
         }
         let mut j = sink;
+        self.free[sink] = 0.0;
         loop {
             let i = self.pred[j] as usize;
             col_to_row[j] = i as u32;

@@ -50,6 +50,7 @@ pub mod neighbors;
 mod parallel;
 pub mod rng;
 pub mod sampling;
+pub mod simd;
 
 #[cfg(feature = "arap")]
 pub mod arap;

@@ -8,3 +8,4 @@ mod energies;
 mod io;
 mod neighbors;
 mod sampling;
+mod simd;

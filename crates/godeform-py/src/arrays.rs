@@ -1,0 +1,85 @@
+//! Borrowing numpy arrays as godeform-core slices without copying. Inputs must be
+//! C-contiguous arrays of the exact dtype; anything else is refused with a message that
+//! names the argument and says how to fix it (never a silent copy or cast).
+
+use godeform_core::Vec3;
+use numpy::{Element, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+/// A borrowed, validated C-contiguous array.
+pub struct Borrowed<'py, T: Element> {
+    array: PyReadonlyArrayDyn<'py, T>,
+}
+
+impl<'py, T: Element> Borrowed<'py, T> {
+    /// The array's shape.
+    pub fn shape(&self) -> &[usize] {
+        self.array.shape()
+    }
+
+    /// The values in C order.
+    pub fn slice(&self) -> &[T] {
+        // Contiguity was checked when borrowing, so this cannot fail.
+        self.array.as_slice().unwrap_or(&[])
+    }
+}
+
+impl Borrowed<'_, f32> {
+    /// The values as points (the last dimension is 3).
+    pub fn points(&self) -> &[Vec3] {
+        bytemuck_points(self.slice())
+    }
+}
+
+fn bytemuck_points(flat: &[f32]) -> &[Vec3] {
+    godeform_core::cloud::points_from_flat(flat).unwrap_or(&[])
+}
+
+/// Borrows `obj` (argument `name`) as a C-contiguous array of `T` with `ndim` dimensions
+/// whose trailing dimensions equal `trailing` (`None` = any size).
+pub fn borrow<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, ndim: usize, trailing: &[Option<usize>]) -> PyResult<Borrowed<'py, T>> {
+    let py = obj.py();
+    let untyped = obj
+        .cast::<PyUntypedArray>()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a numpy array, got {}", type_name(obj))))?;
+    let want = numpy::dtype::<T>(py);
+    if !untyped.dtype().is_equiv_to(&want) {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must have dtype {}, got {} (convert with .astype(np.{}))",
+            want.str()?,
+            untyped.dtype().str()?,
+            want.str()?
+        )));
+    }
+    let shape = untyped.shape();
+    if shape.len() != ndim || shape[ndim - trailing.len()..].iter().zip(trailing).any(|(&s, t)| t.is_some_and(|t| t != s)) {
+        let expected: Vec<String> = (0..ndim - trailing.len())
+            .map(|_| "_".to_owned())
+            .chain(trailing.iter().map(|t| t.map_or("_".to_owned(), |t| t.to_string())))
+            .collect();
+        return Err(PyValueError::new_err(format!("{name} must have shape ({}), got {shape:?}", expected.join(", "))));
+    }
+    if !untyped.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be C-contiguous (it is Fortran-ordered or strided); pass np.ascontiguousarray({name})"
+        )));
+    }
+    let typed = obj.cast::<PyArrayDyn<T>>().map_err(|_| PyTypeError::new_err(format!("{name} has an unexpected dtype")))?;
+    let array = typed.try_readonly().map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))?;
+    Ok(Borrowed { array })
+}
+
+/// Borrows an `N x 3` float32 point array.
+pub fn points<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Borrowed<'py, f32>> {
+    borrow(obj, name, 2, &[Some(3)])
+}
+
+/// Borrows a `B x N x 3` float32 batch of point clouds.
+pub fn batch<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Borrowed<'py, f32>> {
+    borrow(obj, name, 3, &[None, Some(3)])
+}
+
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "an unknown type".to_owned())
+}
