@@ -1,1 +1,102 @@
+//! End-to-end tests of the `godeform` binary on the shipped assets.
 
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn godeform(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_godeform"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("the godeform binary runs")
+}
+
+const TEMPLATE: &str = "assets/geometry/template.ply";
+const TARGET: &str = "assets/geometry/target.ply";
+
+#[test]
+fn metrics_on_the_shipped_clouds_agree_with_the_library() {
+    let out = godeform(&["metrics", TEMPLATE, TARGET, "--format", "json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let a = godeform_core::io::read_mesh(root().join(TEMPLATE))
+        .unwrap()
+        .vertices
+        .positions;
+    let b = godeform_core::io::read_mesh(root().join(TARGET))
+        .unwrap()
+        .vertices
+        .positions;
+    let cd = godeform_core::chamfer::chamfer(&a, &b, Default::default()).unwrap();
+    let emd = godeform_core::emd::emd(&a, &b, Default::default()).unwrap();
+    assert_eq!(json["chamfer"]["distance"].as_f64(), Some(cd.distance));
+    assert_eq!(json["emd"]["distance"].as_f64(), Some(emd.distance));
+    assert_eq!(json["a"]["points"].as_u64(), Some(1024));
+    // The two shipped shapes differ: a box and its tapered, bent version.
+    assert!(cd.distance > 1e-3 && emd.distance > 1e-2);
+
+    let text = godeform(&["metrics", TEMPLATE, TARGET]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        text.contains(&format!("CD  x 1e3: {:.4}", cd.distance * 1e3)),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("EMD x 1e2: {:.4}", emd.distance * 1e2)),
+        "{text}"
+    );
+}
+
+#[test]
+fn bad_input_exits_with_2_and_names_the_file() {
+    let out = godeform(&["metrics", TEMPLATE, "assets/geometry/missing.ply"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("missing.ply") && err.contains("No such file"),
+        "{err}"
+    );
+
+    let dir = std::env::temp_dir().join(format!("godeform-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("truncated.ply");
+    std::fs::write(&bad, "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").unwrap();
+    let out = godeform(&["metrics", bad.to_str().unwrap(), TARGET]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("truncated.ply") && err.contains("vertex 1"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn emd_is_reported_as_undefined_for_unequal_sizes() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-sizes-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mesh = godeform_core::io::read_mesh(root().join(TARGET)).unwrap();
+    let half = godeform_core::TriMesh::new(mesh.vertices.positions[..512].to_vec(), Vec::new());
+    let path = dir.join("half.ply");
+    godeform_core::io::ply::write_ply(&path, &half, Default::default()).unwrap();
+    let out = godeform(&[
+        "metrics",
+        TEMPLATE,
+        path.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert!(out.status.success());
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(json["emd"].is_null());
+    assert!(json["chamfer"]["distance"].as_f64().unwrap() > 0.0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,1 +1,46 @@
-fn main() {}
+//! The `godeform` command. Exit codes: 0 success, 2 an error (bad input, unreadable
+//! file), with the cause on stderr.
+
+mod metrics;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+/// Shape recovery by template deformation, and the geometry around it.
+#[derive(Parser)]
+#[command(name = "godeform", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Chamfer distance and EMD between two point clouds or meshes (PLY, OBJ, NPY).
+    Metrics(metrics::Args),
+}
+
+/// How results are printed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// For people.
+    #[default]
+    Text,
+    /// One JSON object on stdout.
+    Json,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Metrics(args) => metrics::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("godeform: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}

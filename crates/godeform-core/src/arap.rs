@@ -45,11 +45,17 @@ pub fn arap_energy(graph: &Graph, rest: &[Vec3], deformed: &[Vec3]) -> Result<Ar
     check_cloud("rest points", rest)?;
     check_cloud("deformed points", deformed)?;
     if rest.len() != deformed.len() {
-        return Err(Error::invalid("rest points", format!("has {} points, deformed has {}", rest.len(), deformed.len())));
+        return Err(Error::invalid(
+            "rest points",
+            format!("has {} points, deformed has {}", rest.len(), deformed.len()),
+        ));
     }
     graph.check_len("rest points", rest.len())?;
     let edge = |i: usize, j: usize| {
-        (rest[i].as_dvec3() - rest[j].as_dvec3(), deformed[i].as_dvec3() - deformed[j].as_dvec3())
+        (
+            rest[i].as_dvec3() - rest[j].as_dvec3(),
+            deformed[i].as_dvec3() - deformed[j].as_dvec3(),
+        )
     };
     let rotations = crate::parallel::map_indices(rest.len(), |i| {
         let mut s = DMat3::ZERO;
@@ -73,5 +79,11 @@ pub fn arap_energy(graph: &Graph, rest: &[Vec3], deformed: &[Vec3]) -> Result<Ar
             gradient[j] -= g;
         }
     }
-    Ok(Arap { energy: Energy { value: value / n, gradient: gradient.into_iter().map(|g| g.as_vec3()).collect() }, rotations })
+    Ok(Arap {
+        energy: Energy {
+            value: value / n,
+            gradient: gradient.into_iter().map(|g| g.as_vec3()).collect(),
+        },
+        rotations,
+    })
 }

@@ -71,21 +71,39 @@ pub fn chamfer(a: &[Vec3], b: &[Vec3], options: ChamferOptions) -> Result<Chamfe
     check_cloud("cloud A", a)?;
     check_cloud("cloud B", b)?;
     let both = options.direction == Direction::Both;
-    let (nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b) = match resolve(options.method, a.len(), b.len())? {
-        Method::KdTree => kdtree_nearest(a, b, both)?,
-        _ => brute::nearest_both(a, b, both),
+    let (nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b) =
+        match resolve(options.method, a.len(), b.len())? {
+            Method::KdTree => kdtree_nearest(a, b, both)?,
+            _ => brute::nearest_both(a, b, both),
+        };
+    let mean = |d: &[f32]| {
+        if d.is_empty() {
+            0.0
+        } else {
+            d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len() as f64
+        }
     };
-    let mean = |d: &[f32]| if d.is_empty() { 0.0 } else { d.iter().map(|&x| f64::from(x)).sum::<f64>() / d.len() as f64 };
     let a_to_b = mean(&sq_dist_a);
     let b_to_a = mean(&sq_dist_b);
-    Ok(Chamfer { distance: a_to_b + b_to_a, a_to_b, b_to_a, nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b })
+    Ok(Chamfer {
+        distance: a_to_b + b_to_a,
+        a_to_b,
+        b_to_a,
+        nearest_in_b,
+        sq_dist_a,
+        nearest_in_a,
+        sq_dist_b,
+    })
 }
 
 /// Chamfer distances between matching clouds of two batches (`B x N` and `B x M`),
 /// computed in parallel over the batch.
 pub fn chamfer_batch(a: Batch<'_>, b: Batch<'_>, options: ChamferOptions) -> Result<Vec<Chamfer>> {
     if a.len() != b.len() {
-        return Err(Error::invalid("batch", format!("{} clouds in A but {} in B", a.len(), b.len())));
+        return Err(Error::invalid(
+            "batch",
+            format!("{} clouds in A but {} in B", a.len(), b.len()),
+        ));
     }
     let results = crate::parallel::map_indices(a.len(), |i| {
         chamfer(a.cloud(i), b.cloud(i), options)
@@ -96,11 +114,14 @@ pub fn chamfer_batch(a: Batch<'_>, b: Batch<'_>, options: ChamferOptions) -> Res
 
 fn resolve(method: Method, n: usize, m: usize) -> Result<Method> {
     match method {
-        Method::Auto if cfg!(feature = "kdtree") && n.saturating_mul(m) > BRUTE_FORCE_MAX_PAIRS => Ok(Method::KdTree),
-        Method::Auto => Ok(Method::BruteForce),
-        Method::KdTree if !cfg!(feature = "kdtree") => {
-            Err(Error::invalid("method", "the kd-tree was not compiled in (feature `kdtree`)"))
+        Method::Auto if cfg!(feature = "kdtree") && n.saturating_mul(m) > BRUTE_FORCE_MAX_PAIRS => {
+            Ok(Method::KdTree)
         }
+        Method::Auto => Ok(Method::BruteForce),
+        Method::KdTree if !cfg!(feature = "kdtree") => Err(Error::invalid(
+            "method",
+            "the kd-tree was not compiled in (feature `kdtree`)",
+        )),
         other => Ok(other),
     }
 }
@@ -110,8 +131,16 @@ type Nearest = (Vec<u32>, Vec<f32>, Vec<u32>, Vec<f32>);
 #[cfg(feature = "kdtree")]
 fn kdtree_nearest(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
     use crate::neighbors::KdTree;
-    let (ia, da) = KdTree::build(b)?.nearest_batch(a)?;
-    let (ib, db) = if both { KdTree::build(a)?.nearest_batch(b)? } else { (Vec::new(), Vec::new()) };
+    use crate::neighbors::kdtree::QueryOrder;
+    let tree_b = KdTree::build(b)?;
+    if !both {
+        let (ia, da) = tree_b.nearest_batch(a)?;
+        return Ok((ia, da, Vec::new(), Vec::new()));
+    }
+    // Each cloud is queried in the order of its own tree, which is spatially coherent.
+    let tree_a = KdTree::build(a)?;
+    let (ia, da) = tree_b.nearest_in_order(a, &QueryOrder::Sorted(tree_a.order().to_vec()))?;
+    let (ib, db) = tree_a.nearest_in_order(b, &QueryOrder::Sorted(tree_b.order().to_vec()))?;
     Ok((ia, da, ib, db))
 }
 
@@ -146,7 +175,11 @@ mod brute {
     impl Soa {
         fn new(points: &[Vec3], multiple: usize) -> Soa {
             let len = points.len().div_ceil(multiple) * multiple;
-            let mut soa = Soa { x: vec![f32::NAN; len], y: vec![f32::NAN; len], z: vec![f32::NAN; len] };
+            let mut soa = Soa {
+                x: vec![f32::NAN; len],
+                y: vec![f32::NAN; len],
+                z: vec![f32::NAN; len],
+            };
             for (i, p) in points.iter().enumerate() {
                 soa.x[i] = p.x;
                 soa.y[i] = p.y;
@@ -168,7 +201,11 @@ mod brute {
         let sa = Soa::new(a, ROWS_512);
         let sb = Soa::new(b, PAD);
         let rows = sa.x.len();
-        let threads = if a.len() * b.len() < PARALLEL_MIN_PAIRS { 1 } else { crate::parallel::threads() };
+        let threads = if a.len() * b.len() < PARALLEL_MIN_PAIRS {
+            1
+        } else {
+            crate::parallel::threads()
+        };
         let rows_per_task = rows.div_ceil(threads).div_ceil(ROWS_512) * ROWS_512;
         let mut row_index = vec![0u32; rows];
         let mut row_best = vec![0f32; rows];
@@ -179,7 +216,10 @@ mod brute {
             .map(|(t, (ri, rb))| (t * rows_per_task, ri, rb))
             .collect();
         let run = |(start, ri, rb): (usize, &mut [u32], &mut [f32])| -> Columns {
-            let mut cols = Columns { best: vec![f32::INFINITY; sb.x.len()], index: vec![0; sb.x.len()] };
+            let mut cols = Columns {
+                best: vec![f32::INFINITY; sb.x.len()],
+                index: vec![0; sb.x.len()],
+            };
             kernel_dispatch(&sa, &sb, start, ri, rb, both.then_some(&mut cols));
             cols
         };
@@ -197,7 +237,10 @@ mod brute {
             return (row_index, row_best, Vec::new(), Vec::new());
         }
         // Merge the tasks' column minima in row order, so ties keep the lower row.
-        let mut merged = Columns { best: vec![f32::INFINITY; b.len()], index: vec![0; b.len()] };
+        let mut merged = Columns {
+            best: vec![f32::INFINITY; b.len()],
+            index: vec![0; b.len()],
+        };
         for cols in &columns {
             for j in 0..b.len() {
                 if cols.best[j] < merged.best[j] {
@@ -209,7 +252,14 @@ mod brute {
         (row_index, row_best, merged.index, merged.best)
     }
 
-    fn kernel_dispatch(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], cols: Option<&mut Columns>) {
+    fn kernel_dispatch(
+        sa: &Soa,
+        sb: &Soa,
+        start: usize,
+        ri: &mut [u32],
+        rb: &mut [f32],
+        cols: Option<&mut Columns>,
+    ) {
         match crate::simd::simd() {
             // SAFETY: `simd()` reports only levels the CPU supports.
             #[cfg(target_arch = "x86_64")]
@@ -224,19 +274,34 @@ mod brute {
     /// [`kernel`] with AVX2 intrinsics: the same lanes, comparisons and reduction.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn kernel_avx2(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
+    fn kernel_avx2(
+        sa: &Soa,
+        sb: &Soa,
+        start: usize,
+        ri: &mut [u32],
+        rb: &mut [f32],
+        mut cols: Option<&mut Columns>,
+    ) {
         use std::arch::x86_64::*;
         let len = sb.x.len().min(sb.y.len()).min(sb.z.len()) / LANES * LANES;
         if let Some(c) = cols.as_deref() {
-            assert!(c.best.len() >= len && c.index.len() >= len, "column minima cover every padded column");
+            assert!(
+                c.best.len() >= len && c.index.len() >= len,
+                "column minima cover every padded column"
+            );
         }
         let step = _mm256_set1_epi32(LANES as i32);
-        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS).zip(rb.chunks_exact_mut(ROWS)).enumerate() {
+        for (block, (ri, rb)) in ri
+            .chunks_exact_mut(ROWS)
+            .zip(rb.chunks_exact_mut(ROWS))
+            .enumerate()
+        {
             let r0 = start + block * ROWS;
             let ax: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.x[r0 + r]));
             let ay: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.y[r0 + r]));
             let az: [__m256; ROWS] = std::array::from_fn(|r| _mm256_set1_ps(sa.z[r0 + r]));
-            let row_ids: [__m256i; ROWS] = std::array::from_fn(|r| _mm256_set1_epi32((r0 + r) as i32));
+            let row_ids: [__m256i; ROWS] =
+                std::array::from_fn(|r| _mm256_set1_epi32((r0 + r) as i32));
             let mut best = [_mm256_set1_ps(f32::INFINITY); ROWS];
             let mut arg = [_mm256_setzero_si256(); ROWS];
             let mut idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
@@ -251,7 +316,10 @@ mod brute {
                         let dx = _mm256_sub_ps(ax[r], bx);
                         let dy = _mm256_sub_ps(ay[r], by);
                         let dz = _mm256_sub_ps(az[r], bz);
-                        d[r] = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)), _mm256_mul_ps(dz, dz));
+                        d[r] = _mm256_add_ps(
+                            _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                            _mm256_mul_ps(dz, dz),
+                        );
                         let better = _mm256_cmp_ps::<_CMP_LT_OQ>(d[r], best[r]);
                         best[r] = _mm256_blendv_ps(best[r], d[r], better);
                         arg[r] = _mm256_blendv_epi8(arg[r], idx, _mm256_castps_si256(better));
@@ -285,20 +353,35 @@ mod brute {
     /// [`kernel`] with AVX-512: sixteen lanes, comparisons into mask registers.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn kernel_avx512(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
+    fn kernel_avx512(
+        sa: &Soa,
+        sb: &Soa,
+        start: usize,
+        ri: &mut [u32],
+        rb: &mut [f32],
+        mut cols: Option<&mut Columns>,
+    ) {
         use std::arch::x86_64::*;
         const W: usize = 16;
         let len = sb.x.len().min(sb.y.len()).min(sb.z.len()) / W * W;
         if let Some(c) = cols.as_deref() {
-            assert!(c.best.len() >= len && c.index.len() >= len, "column minima cover every padded column");
+            assert!(
+                c.best.len() >= len && c.index.len() >= len,
+                "column minima cover every padded column"
+            );
         }
         let step = _mm512_set1_epi32(W as i32);
-        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS_512).zip(rb.chunks_exact_mut(ROWS_512)).enumerate() {
+        for (block, (ri, rb)) in ri
+            .chunks_exact_mut(ROWS_512)
+            .zip(rb.chunks_exact_mut(ROWS_512))
+            .enumerate()
+        {
             let r0 = start + block * ROWS_512;
             let ax: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.x[r0 + r]));
             let ay: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.y[r0 + r]));
             let az: [__m512; ROWS_512] = std::array::from_fn(|r| _mm512_set1_ps(sa.z[r0 + r]));
-            let row_ids: [__m512i; ROWS_512] = std::array::from_fn(|r| _mm512_set1_epi32((r0 + r) as i32));
+            let row_ids: [__m512i; ROWS_512] =
+                std::array::from_fn(|r| _mm512_set1_epi32((r0 + r) as i32));
             let mut best = [_mm512_set1_ps(f32::INFINITY); ROWS_512];
             let mut arg = [_mm512_setzero_si512(); ROWS_512];
             let mut idx = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
@@ -313,7 +396,10 @@ mod brute {
                         let dx = _mm512_sub_ps(ax[r], bx);
                         let dy = _mm512_sub_ps(ay[r], by);
                         let dz = _mm512_sub_ps(az[r], bz);
-                        d[r] = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)), _mm512_mul_ps(dz, dz));
+                        d[r] = _mm512_add_ps(
+                            _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                            _mm512_mul_ps(dz, dz),
+                        );
                         let better = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d[r], best[r]);
                         best[r] = _mm512_mask_mov_ps(best[r], better, d[r]);
                         arg[r] = _mm512_mask_mov_epi32(arg[r], better, idx);
@@ -359,8 +445,19 @@ mod brute {
     /// Rows `start..start + ri.len()` of A against all of B. Lanes keep the first
     /// (lowest) index of their minimum because the scan goes in increasing order and
     /// uses a strict `<`; the lane reduction then takes the lowest index among ties.
-    fn kernel(sa: &Soa, sb: &Soa, start: usize, ri: &mut [u32], rb: &mut [f32], mut cols: Option<&mut Columns>) {
-        for (block, (ri, rb)) in ri.chunks_exact_mut(ROWS).zip(rb.chunks_exact_mut(ROWS)).enumerate() {
+    fn kernel(
+        sa: &Soa,
+        sb: &Soa,
+        start: usize,
+        ri: &mut [u32],
+        rb: &mut [f32],
+        mut cols: Option<&mut Columns>,
+    ) {
+        for (block, (ri, rb)) in ri
+            .chunks_exact_mut(ROWS)
+            .zip(rb.chunks_exact_mut(ROWS))
+            .enumerate()
+        {
             let r0 = start + block * ROWS;
             let ax: [f32; ROWS] = std::array::from_fn(|r| sa.x[r0 + r]);
             let ay: [f32; ROWS] = std::array::from_fn(|r| sa.y[r0 + r]);
@@ -370,7 +467,12 @@ mod brute {
             let (bxs, _) = sb.x.as_chunks::<LANES>();
             let (bys, _) = sb.y.as_chunks::<LANES>();
             let (bzs, _) = sb.z.as_chunks::<LANES>();
-            let mut col_blocks = cols.as_deref_mut().map(|c| (c.best.as_chunks_mut::<LANES>().0, c.index.as_chunks_mut::<LANES>().0));
+            let mut col_blocks = cols.as_deref_mut().map(|c| {
+                (
+                    c.best.as_chunks_mut::<LANES>().0,
+                    c.index.as_chunks_mut::<LANES>().0,
+                )
+            });
             for (c, ((bx, by), bz)) in bxs.iter().zip(bys).zip(bzs).enumerate() {
                 let j0 = c * LANES;
                 let mut d = [[0f32; LANES]; ROWS];

@@ -75,7 +75,10 @@ pub struct PointCloud {
 impl PointCloud {
     /// A cloud of bare positions.
     pub fn from_positions(positions: Vec<Vec3>) -> Self {
-        PointCloud { positions, ..Default::default() }
+        PointCloud {
+            positions,
+            ..Default::default()
+        }
     }
 
     /// Number of points.
@@ -90,7 +93,10 @@ impl PointCloud {
 
     /// The property called `name`, if there is one.
     pub fn property(&self, name: &str) -> Option<&Scalars> {
-        self.properties.iter().find(|p| p.name == name).map(|p| &p.values)
+        self.properties
+            .iter()
+            .find(|p| p.name == name)
+            .map(|p| &p.values)
     }
 
     /// Adds (or replaces) a property; its length must equal the number of points.
@@ -103,7 +109,10 @@ impl PointCloud {
         }
         match self.properties.iter_mut().find(|p| p.name == name) {
             Some(p) => p.values = values,
-            None => self.properties.push(Property { name: name.to_owned(), values }),
+            None => self.properties.push(Property {
+                name: name.to_owned(),
+                values,
+            }),
         }
         Ok(())
     }
@@ -118,7 +127,10 @@ impl PointCloud {
         ];
         for (what, len) in lengths {
             if let Some(len) = len.filter(|&len| len != n) {
-                return Err(Error::invalid(what, format!("has {len} entries for {n} points")));
+                return Err(Error::invalid(
+                    what,
+                    format!("has {len} entries for {n} points"),
+                ));
             }
         }
         for p in &self.properties {
@@ -182,7 +194,10 @@ impl<'a> Batch<'a> {
 /// Reinterprets a flat `[x0, y0, z0, x1, ...]` slice as points, without copying.
 pub fn points_from_flat(flat: &[f32]) -> Result<&[Vec3]> {
     if !flat.len().is_multiple_of(3) {
-        return Err(Error::invalid("points", format!("{} floats is not a multiple of 3", flat.len())));
+        return Err(Error::invalid(
+            "points",
+            format!("{} floats is not a multiple of 3", flat.len()),
+        ));
     }
     Ok(bytemuck::cast_slice(flat))
 }

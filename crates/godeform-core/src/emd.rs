@@ -57,13 +57,20 @@ pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
     if a.len() != b.len() {
         return Err(Error::invalid(
             "clouds",
-            format!("EMD needs equally many points, got {} and {}", a.len(), b.len()),
+            format!(
+                "EMD needs equally many points, got {} and {}",
+                a.len(),
+                b.len()
+            ),
         ));
     }
     if let EmdMode::Approximate { max_relative_gap } = options.mode
         && !(max_relative_gap > 0.0 && max_relative_gap.is_finite())
     {
-        return Err(Error::invalid("max_relative_gap", format!("must be positive and finite, got {max_relative_gap}")));
+        return Err(Error::invalid(
+            "max_relative_gap",
+            format!("must be positive and finite, got {max_relative_gap}"),
+        ));
     }
     let cost = CostMatrix::new(a, b);
     let mut solver = Assignment::new(&cost);
@@ -78,18 +85,33 @@ pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
         }
     };
     let n = a.len() as f64;
-    let distance = solver.row_to_col.iter().enumerate().map(|(i, &j)| f64::from(a[i].distance(b[j as usize]))).sum::<f64>() / n;
+    let distance = solver
+        .row_to_col
+        .iter()
+        .enumerate()
+        .map(|(i, &j)| f64::from(a[i].distance(b[j as usize])))
+        .sum::<f64>()
+        / n;
     let lower_bound = dual / n;
-    Ok(Emd { distance, assignment: solver.row_to_col, lower_bound, gap: distance - lower_bound })
+    Ok(Emd {
+        distance,
+        assignment: solver.row_to_col,
+        lower_bound,
+        gap: distance - lower_bound,
+    })
 }
 
 /// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch.
 pub fn emd_batch(a: Batch<'_>, b: Batch<'_>, options: EmdOptions) -> Result<Vec<Emd>> {
     if a.len() != b.len() {
-        return Err(Error::invalid("batch", format!("{} clouds in A but {} in B", a.len(), b.len())));
+        return Err(Error::invalid(
+            "batch",
+            format!("{} clouds in A but {} in B", a.len(), b.len()),
+        ));
     }
     let results = crate::parallel::map_indices(a.len(), |i| {
-        emd(a.cloud(i), b.cloud(i), options).map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
+        emd(a.cloud(i), b.cloud(i), options)
+            .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
     });
     results.into_iter().collect()
 }
@@ -124,8 +146,11 @@ impl CostMatrix {
     fn new(a: &[Vec3], b: &[Vec3]) -> CostMatrix {
         let n = a.len();
         let stride = n.div_ceil(PAD) * PAD;
-        let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) =
-            (b.iter().map(|p| p.x).collect(), b.iter().map(|p| p.y).collect(), b.iter().map(|p| p.z).collect());
+        let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+            b.iter().map(|p| p.x).collect(),
+            b.iter().map(|p| p.y).collect(),
+            b.iter().map(|p| p.z).collect(),
+        );
         let mut data = vec![f32::INFINITY; n * stride];
         crate::parallel::fill_rows(&mut data, stride, |i, row| {
             let p = a[i];
@@ -135,8 +160,18 @@ impl CostMatrix {
                 *c = (dx * dx + dy * dy + dz * dz).sqrt();
             }
         });
-        let (lo, hi) = a.iter().chain(b).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| (lo.min(p), hi.max(p)));
-        CostMatrix { n, stride, data, scale: (hi - lo).length().max(f32::MIN_POSITIVE) }
+        let (lo, hi) = a
+            .iter()
+            .chain(b)
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| {
+                (lo.min(p), hi.max(p))
+            });
+        CostMatrix {
+            n,
+            stride,
+            data,
+            scale: (hi - lo).length().max(f32::MIN_POSITIVE),
+        }
     }
 
     fn row(&self, i: usize) -> &[f32] {
@@ -159,7 +194,12 @@ const NONE: u32 = u32::MAX;
 impl<'c> Assignment<'c> {
     fn new(cost: &'c CostMatrix) -> Self {
         let n = cost.n;
-        Assignment { cost, price: vec![0.0; cost.stride], row_to_col: vec![NONE; n], col_to_row: vec![NONE; n] }
+        Assignment {
+            cost,
+            price: vec![0.0; cost.stride],
+            row_to_col: vec![NONE; n],
+            col_to_row: vec![NONE; n],
+        }
     }
 
     /// Sum over rows of `min_j (c_ij + price_j)` minus the sum of prices: the dual
@@ -179,7 +219,11 @@ impl<'c> Assignment<'c> {
     }
 
     fn primal(&self) -> f64 {
-        self.row_to_col.iter().enumerate().map(|(i, &j)| f64::from(self.cost.row(i)[j as usize])).sum()
+        self.row_to_col
+            .iter()
+            .enumerate()
+            .map(|(i, &j)| f64::from(self.cost.row(i)[j as usize]))
+            .sum()
     }
 
     /// Epsilon-scaling forward auction. With a target, until the assignment's relative
@@ -187,7 +231,12 @@ impl<'c> Assignment<'c> {
     /// down to the exact solver's hand-over epsilon, with no gap checks.
     fn auction(&mut self, target_gap: Option<f64>) {
         let scale = self.cost.scale;
-        let last = scale * if target_gap.is_some() { EPS_FLOOR } else { EXACT_HANDOVER_EPS };
+        let last = scale
+            * if target_gap.is_some() {
+                EPS_FLOOR
+            } else {
+                EXACT_HANDOVER_EPS
+            };
         let mut eps = scale * FIRST_EPS;
         loop {
             self.auction_phase(eps);
@@ -215,7 +264,11 @@ impl<'c> Assignment<'c> {
         while let Some(i) = unassigned.pop() {
             let (j, best, second) = best_two(self.cost.row(i as usize), &self.price);
             // With one column (or all others infinitely expensive) bid just eps.
-            let increment = if second.is_finite() { second - best } else { 0.0 };
+            let increment = if second.is_finite() {
+                second - best
+            } else {
+                0.0
+            };
             self.price[j] += increment + eps;
             let previous = self.col_to_row[j];
             if previous != NONE {
@@ -234,11 +287,20 @@ impl<'c> Assignment<'c> {
     /// dual objective `sum u + sum v`, which then equals the total cost.
     fn repair(&mut self) -> f64 {
         let n = self.cost.n;
-        let mut v: Vec<f64> = self.price.iter().enumerate().map(|(j, &p)| if j < n { -f64::from(p) } else { 0.0 }).collect();
+        let mut v: Vec<f64> = self
+            .price
+            .iter()
+            .enumerate()
+            .map(|(j, &p)| if j < n { -f64::from(p) } else { 0.0 })
+            .collect();
         let mut u = vec![0.0f64; n];
         for i in 0..n {
             let row = &self.cost.row(i)[..n];
-            let best = row.iter().zip(&v).map(|(&c, &vj)| f64::from(c) - vj).fold(f64::INFINITY, f64::min);
+            let best = row
+                .iter()
+                .zip(&v)
+                .map(|(&c, &vj)| f64::from(c) - vj)
+                .fold(f64::INFINITY, f64::min);
             u[i] = best;
             let j = self.row_to_col[i] as usize;
             if f64::from(row[j]) - v[j] > best {
@@ -249,7 +311,14 @@ impl<'c> Assignment<'c> {
         let mut path = Paths::new(self.cost, &self.col_to_row);
         for i in 0..n {
             if self.row_to_col[i] == NONE {
-                path.augment(self.cost, i, &mut u, &mut v, &mut self.row_to_col, &mut self.col_to_row);
+                path.augment(
+                    self.cost,
+                    i,
+                    &mut u,
+                    &mut v,
+                    &mut self.row_to_col,
+                    &mut self.col_to_row,
+                );
             }
         }
         u.iter().sum::<f64>() + v[..n].iter().sum::<f64>()
@@ -284,14 +353,22 @@ fn best_two_lanes(row: &[f32], price: &[f32]) -> (usize, f32, f32) {
             let v = r[l] + p[l];
             let better = v < m1[l];
             m2[l] = m2[l].min(if better { m1[l] } else { v });
-            arg[l] = if better { (c * LANES + l) as u32 } else { arg[l] };
+            arg[l] = if better {
+                (c * LANES + l) as u32
+            } else {
+                arg[l]
+            };
             m1[l] = if better { v } else { m1[l] };
         }
     }
     reduce_best_two(&m1, &m2, &arg)
 }
 
-fn reduce_best_two<const W: usize>(m1: &[f32; W], m2: &[f32; W], arg: &[u32; W]) -> (usize, f32, f32) {
+fn reduce_best_two<const W: usize>(
+    m1: &[f32; W],
+    m2: &[f32; W],
+    arg: &[u32; W],
+) -> (usize, f32, f32) {
     let mut best = 0;
     for l in 1..W {
         if m1[l] < m1[best] || (m1[l] == m1[best] && arg[l] < arg[best]) {
@@ -317,11 +394,22 @@ const PATH_LANES: usize = 4;
 /// infinite penalty), preferring a free column among equals, and that value.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn relax(row: &[f32], v: &[f64], penalty: &[f64], free: &[f64], shortest: &mut [f64], pred: &mut [f64], base: f64, i: f64) -> (usize, f64) {
+fn relax(
+    row: &[f32],
+    v: &[f64],
+    penalty: &[f64],
+    free: &[f64],
+    shortest: &mut [f64],
+    pred: &mut [f64],
+    base: f64,
+    i: f64,
+) -> (usize, f64) {
     match crate::simd::simd() {
         // SAFETY: `simd()` reports only levels the CPU supports.
         #[cfg(target_arch = "x86_64")]
-        Simd::Avx512 => unsafe { simd::relax_avx512(row, v, penalty, free, shortest, pred, base, i) },
+        Simd::Avx512 => unsafe {
+            simd::relax_avx512(row, v, penalty, free, shortest, pred, base, i)
+        },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
         Simd::Avx2 => unsafe { simd::relax_avx2(row, v, penalty, free, shortest, pred, base, i) },
@@ -331,7 +419,16 @@ fn relax(row: &[f32], v: &[f64], penalty: &[f64], free: &[f64], shortest: &mut [
 
 /// [`relax`] in plain Rust, lane by lane exactly as [`simd::relax_avx2`] does it.
 #[allow(clippy::too_many_arguments)]
-fn relax_lanes(row: &[f32], v: &[f64], penalty: &[f64], free: &[f64], shortest: &mut [f64], pred: &mut [f64], base: f64, i: f64) -> (usize, f64) {
+fn relax_lanes(
+    row: &[f32],
+    v: &[f64],
+    penalty: &[f64],
+    free: &[f64],
+    shortest: &mut [f64],
+    pred: &mut [f64],
+    base: f64,
+    i: f64,
+) -> (usize, f64) {
     let mut m = [f64::INFINITY; PATH_LANES];
     let mut k = [-1.0f64; PATH_LANES];
     let mut bf = [0.0f64; PATH_LANES];
@@ -360,7 +457,10 @@ fn reduce_pick<const W: usize>(m: &[f64; W], k: &[f64; W], bf: &[f64; W]) -> (us
     let mut best = 0;
     for l in 1..W {
         let tie = m[l] == m[best];
-        if m[l] < m[best] || (tie && bf[l] > bf[best]) || (tie && bf[l] == bf[best] && k[l] < k[best]) {
+        if m[l] < m[best]
+            || (tie && bf[l] > bf[best])
+            || (tie && bf[l] == bf[best] && k[l] < k[best])
+        {
             best = l;
         }
     }
@@ -384,7 +484,12 @@ mod simd {
         let step = _mm256_set1_epi32(LANES as i32);
         for j0 in (0..len).step_by(LANES) {
             // SAFETY: j0 + LANES <= len <= both lengths.
-            let v = unsafe { _mm256_add_ps(_mm256_loadu_ps(row.as_ptr().add(j0)), _mm256_loadu_ps(price.as_ptr().add(j0))) };
+            let v = unsafe {
+                _mm256_add_ps(
+                    _mm256_loadu_ps(row.as_ptr().add(j0)),
+                    _mm256_loadu_ps(price.as_ptr().add(j0)),
+                )
+            };
             let better = _mm256_cmp_ps::<_CMP_LT_OQ>(v, m1);
             m2 = _mm256_min_ps(_mm256_blendv_ps(v, m1, better), m2);
             arg = _mm256_blendv_epi8(arg, idx, _mm256_castps_si256(better));
@@ -413,7 +518,12 @@ mod simd {
         let step = _mm512_set1_epi32(W as i32);
         for j0 in (0..len).step_by(W) {
             // SAFETY: j0 + W <= len <= both lengths.
-            let v = unsafe { _mm512_add_ps(_mm512_loadu_ps(row.as_ptr().add(j0)), _mm512_loadu_ps(price.as_ptr().add(j0))) };
+            let v = unsafe {
+                _mm512_add_ps(
+                    _mm512_loadu_ps(row.as_ptr().add(j0)),
+                    _mm512_loadu_ps(price.as_ptr().add(j0)),
+                )
+            };
             let better = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, m1);
             m2 = _mm512_min_ps(_mm512_mask_blend_ps(better, v, m1), m2);
             arg = _mm512_mask_mov_epi32(arg, better, idx);
@@ -444,7 +554,15 @@ mod simd {
         i: f64,
     ) -> (usize, f64) {
         const W: usize = 8;
-        let len = v.len().min(row.len()).min(penalty.len()).min(free.len()).min(shortest.len()).min(pred.len()) / W * W;
+        let len = v
+            .len()
+            .min(row.len())
+            .min(penalty.len())
+            .min(free.len())
+            .min(shortest.len())
+            .min(pred.len())
+            / W
+            * W;
         let basev = _mm512_set1_pd(base);
         let iv = _mm512_set1_pd(i);
         let one = _mm512_set1_pd(1.0);
@@ -458,7 +576,10 @@ mod simd {
             unsafe {
                 let c = _mm512_cvtps_pd(_mm256_loadu_ps(row.as_ptr().add(j0)));
                 let pen = _mm512_loadu_pd(penalty.as_ptr().add(j0));
-                let r = _mm512_add_pd(_mm512_sub_pd(_mm512_add_pd(basev, c), _mm512_loadu_pd(v.as_ptr().add(j0))), pen);
+                let r = _mm512_add_pd(
+                    _mm512_sub_pd(_mm512_add_pd(basev, c), _mm512_loadu_pd(v.as_ptr().add(j0))),
+                    pen,
+                );
                 let old = _mm512_loadu_pd(shortest.as_ptr().add(j0));
                 let lower = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(r, old);
                 let s = _mm512_mask_mov_pd(old, lower, r);
@@ -500,7 +621,15 @@ mod simd {
         base: f64,
         i: f64,
     ) -> (usize, f64) {
-        let len = v.len().min(row.len()).min(penalty.len()).min(free.len()).min(shortest.len()).min(pred.len()) / PATH_LANES * PATH_LANES;
+        let len = v
+            .len()
+            .min(row.len())
+            .min(penalty.len())
+            .min(free.len())
+            .min(shortest.len())
+            .min(pred.len())
+            / PATH_LANES
+            * PATH_LANES;
         let basev = _mm256_set1_pd(base);
         let iv = _mm256_set1_pd(i);
         let one = _mm256_set1_pd(1.0);
@@ -514,7 +643,10 @@ mod simd {
             unsafe {
                 let c = _mm256_cvtps_pd(_mm_loadu_ps(row.as_ptr().add(j0)));
                 let pen = _mm256_loadu_pd(penalty.as_ptr().add(j0));
-                let r = _mm256_add_pd(_mm256_sub_pd(_mm256_add_pd(basev, c), _mm256_loadu_pd(v.as_ptr().add(j0))), pen);
+                let r = _mm256_add_pd(
+                    _mm256_sub_pd(_mm256_add_pd(basev, c), _mm256_loadu_pd(v.as_ptr().add(j0))),
+                    pen,
+                );
                 let old = _mm256_loadu_pd(shortest.as_ptr().add(j0));
                 let lower = _mm256_cmp_pd::<_CMP_LT_OQ>(r, old);
                 let s = _mm256_blendv_pd(old, r, lower);
@@ -525,7 +657,10 @@ mod simd {
                 let fr = _mm256_loadu_pd(free.as_ptr().add(j0));
                 let is_free = _mm256_cmp_pd::<_CMP_EQ_OQ>(fr, one);
                 let best_free = _mm256_cmp_pd::<_CMP_EQ_OQ>(bf, one);
-                let tie = _mm256_and_pd(_mm256_cmp_pd::<_CMP_EQ_OQ>(sel, m), _mm256_andnot_pd(best_free, is_free));
+                let tie = _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_EQ_OQ>(sel, m),
+                    _mm256_andnot_pd(best_free, is_free),
+                );
                 let better = _mm256_or_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(sel, m), tie);
                 m = _mm256_blendv_pd(m, sel, better);
                 k = _mm256_blendv_pd(k, jv, better);
@@ -533,7 +668,8 @@ mod simd {
             }
             jv = _mm256_add_pd(jv, step);
         }
-        let (mut am, mut ak, mut abf) = ([0f64; PATH_LANES], [0f64; PATH_LANES], [0f64; PATH_LANES]);
+        let (mut am, mut ak, mut abf) =
+            ([0f64; PATH_LANES], [0f64; PATH_LANES], [0f64; PATH_LANES]);
         // SAFETY: the arrays hold exactly one register each.
         unsafe {
             _mm256_storeu_pd(am.as_mut_ptr(), m);
@@ -574,7 +710,15 @@ impl Paths {
 
     /// Assigns free row `start` along a shortest augmenting path and updates the duals
     /// (`u` rows, `v` columns padded with zeros; reduced cost `c_ij - u_i - v_j >= 0`).
-    fn augment(&mut self, cost: &CostMatrix, start: usize, u: &mut [f64], v: &mut [f64], row_to_col: &mut [u32], col_to_row: &mut [u32]) {
+    fn augment(
+        &mut self,
+        cost: &CostMatrix,
+        start: usize,
+        u: &mut [f64],
+        v: &mut [f64],
+        row_to_col: &mut [u32],
+        col_to_row: &mut [u32],
+    ) {
         let n = cost.n;
         self.shortest.fill(f64::INFINITY);
         self.penalty[..n].fill(0.0);
@@ -587,7 +731,16 @@ impl Paths {
                 Some(&j) => self.shortest[j as usize] - u[i],
                 None => -u[i],
             };
-            let (j, _) = relax(cost.row(i), v, &self.penalty, &self.free, &mut self.shortest, &mut self.pred, base, i as f64);
+            let (j, _) = relax(
+                cost.row(i),
+                v,
+                &self.penalty,
+                &self.free,
+                &mut self.shortest,
+                &mut self.pred,
+                base,
+                i as f64,
+            );
             self.penalty[j] = f64::INFINITY;
             if col_to_row[j] == NONE {
                 break j;

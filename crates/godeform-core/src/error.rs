@@ -24,16 +24,22 @@ pub enum Error {
     },
     /// An operating-system error while reading or writing.
     #[error("{0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
     /// An error that happened while handling a file: the file's path, then the cause.
-    #[error("{}: {source}", path.display())]
+    /// (The message includes the cause, so the cause is not also reported as a source.)
+    #[error("{}: {cause}", path.display())]
     File {
         /// The file that was being read or written.
         path: PathBuf,
         /// What went wrong.
-        #[source]
-        source: Box<Error>,
+        cause: Box<Error>,
     },
+}
+
+impl From<std::io::Error> for Error {
+    fn from(err: std::io::Error) -> Self {
+        Error::Io(err)
+    }
 }
 
 /// `Result` with godeform-core's [`Error`].
@@ -42,23 +48,32 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 impl Error {
     /// An [`Error::InvalidInput`] for `what`.
     pub fn invalid(what: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::InvalidInput { what: what.into(), reason: reason.into() }
+        Error::InvalidInput {
+            what: what.into(),
+            reason: reason.into(),
+        }
     }
 
     /// An [`Error::Format`] error.
     pub fn format(format: &'static str, reason: impl Into<String>) -> Self {
-        Error::Format { format, reason: reason.into() }
+        Error::Format {
+            format,
+            reason: reason.into(),
+        }
     }
 
     /// Wraps this error with the path of the file it concerns.
     pub fn in_file(self, path: impl Into<PathBuf>) -> Self {
-        Error::File { path: path.into(), source: Box::new(self) }
+        Error::File {
+            path: path.into(),
+            cause: Box::new(self),
+        }
     }
 
     /// The innermost error, below any [`Error::File`] wrappers.
     pub fn root(&self) -> &Error {
         match self {
-            Error::File { source, .. } => source.root(),
+            Error::File { cause, .. } => cause.root(),
             other => other,
         }
     }
@@ -77,7 +92,10 @@ pub(crate) fn check_finite(what: &str, points: &[glam::Vec3]) -> Result<()> {
     match points.iter().position(|p| !p.is_finite()) {
         Some(i) => Err(Error::invalid(
             what,
-            format!("point {i} is not finite ({}, {}, {})", points[i].x, points[i].y, points[i].z),
+            format!(
+                "point {i} is not finite ({}, {}, {})",
+                points[i].x, points[i].y, points[i].z
+            ),
         )),
         None => Ok(()),
     }

@@ -18,11 +18,10 @@ impl Aabb {
     /// The bounding box of `points`; an error if it is empty or not finite.
     pub fn of(points: &[Vec3]) -> Result<Aabb> {
         crate::error::check_cloud("points", points)?;
-        let (min, max) = points
-            .iter()
-            .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| {
-                (lo.min(p), hi.max(p))
-            });
+        let (min, max) = points.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), &p| (lo.min(p), hi.max(p)),
+        );
         Ok(Aabb { min, max })
     }
 
@@ -53,9 +52,15 @@ impl CanonicalFrame {
         let aabb = Aabb::of(points)?;
         let diagonal = aabb.diagonal();
         if !(diagonal > 0.0 && diagonal.is_finite()) {
-            return Err(Error::invalid("points", "all points coincide: the bounding box has no size"));
+            return Err(Error::invalid(
+                "points",
+                "all points coincide: the bounding box has no size",
+            ));
         }
-        Ok(CanonicalFrame { center: aabb.center(), scale: 1.0 / diagonal })
+        Ok(CanonicalFrame {
+            center: aabb.center(),
+            scale: 1.0 / diagonal,
+        })
     }
 
     /// Maps an input-frame point to the canonical frame.

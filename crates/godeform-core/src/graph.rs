@@ -32,24 +32,42 @@ impl Graph {
     /// The edges leaving vertex `i`: `(neighbour, weight)`.
     pub fn edges(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let range = self.offsets[i]..self.offsets[i + 1];
-        self.neighbors[range.clone()].iter().map(|&j| j as usize).zip(self.weights[range].iter().copied())
+        self.neighbors[range.clone()]
+            .iter()
+            .map(|&j| j as usize)
+            .zip(self.weights[range].iter().copied())
     }
 
     /// The k-NN graph of `points`: each point linked to its `k` nearest other points
     /// (ties to the lower index) with uniform weight `1 / k`.
     pub fn knn(points: &[Vec3], k: usize) -> Result<Graph> {
         if k == 0 || k >= points.len() {
-            return Err(Error::invalid("k", format!("must be between 1 and N - 1 = {}, got {k}", points.len().saturating_sub(1))));
+            return Err(Error::invalid(
+                "k",
+                format!(
+                    "must be between 1 and N - 1 = {}, got {k}",
+                    points.len().saturating_sub(1)
+                ),
+            ));
         }
         let found = crate::neighbors::knn(points, points, k + 1)?;
         let mut neighbors = Vec::with_capacity(points.len() * k);
         for (i, row) in found.indices.chunks_exact(k + 1).enumerate() {
             // Drop the point itself (not always first when points repeat), else the farthest.
             let own = row.iter().position(|&j| j as usize == i).unwrap_or(k);
-            neighbors.extend(row.iter().enumerate().filter(|&(c, _)| c != own).map(|(_, &j)| j));
+            neighbors.extend(
+                row.iter()
+                    .enumerate()
+                    .filter(|&(c, _)| c != own)
+                    .map(|(_, &j)| j),
+            );
         }
         let offsets = (0..=points.len()).map(|i| i * k).collect();
-        Ok(Graph { offsets, weights: vec![1.0 / k as f64; neighbors.len()], neighbors })
+        Ok(Graph {
+            offsets,
+            weights: vec![1.0 / k as f64; neighbors.len()],
+            neighbors,
+        })
     }
 
     /// The cotangent graph of `mesh`: `w_ij = (cot alpha_ij + cot beta_ij) / 2` over the
@@ -60,9 +78,14 @@ impl Graph {
         let p: Vec<DVec3> = mesh.positions().iter().map(|v| v.as_dvec3()).collect();
         let mut half = Vec::with_capacity(mesh.faces.len() * 3);
         for (f, face) in mesh.faces.iter().enumerate() {
-            let twice_area = (p[face[1] as usize] - p[face[0] as usize]).cross(p[face[2] as usize] - p[face[0] as usize]).length();
+            let twice_area = (p[face[1] as usize] - p[face[0] as usize])
+                .cross(p[face[2] as usize] - p[face[0] as usize])
+                .length();
             if !(twice_area > 0.0) {
-                return Err(Error::invalid(format!("face {f}"), format!("is degenerate (zero area): {face:?}")));
+                return Err(Error::invalid(
+                    format!("face {f}"),
+                    format!("is degenerate (zero area): {face:?}"),
+                ));
             }
             for c in 0..3 {
                 let (o, i, j) = (face[c] as usize, face[(c + 1) % 3], face[(c + 2) % 3]);
@@ -105,13 +128,20 @@ impl Graph {
                 *slot += 1;
             }
         }
-        Graph { offsets, neighbors, weights }
+        Graph {
+            offsets,
+            neighbors,
+            weights,
+        }
     }
 
     /// Checks that this graph fits `n` vertices.
     pub(crate) fn check_len(&self, what: &str, n: usize) -> Result<()> {
         if self.len() != n {
-            return Err(Error::invalid(what, format!("has {n} points but the graph has {} vertices", self.len())));
+            return Err(Error::invalid(
+                what,
+                format!("has {n} points but the graph has {} vertices", self.len()),
+            ));
         }
         Ok(())
     }

@@ -14,7 +14,10 @@ pub fn laplacian_coordinates(graph: &Graph, points: &[Vec3]) -> Result<Vec<DVec3
     Ok((0..points.len())
         .map(|i| {
             let xi = points[i].as_dvec3();
-            graph.edges(i).map(|(j, w)| w * (xi - points[j].as_dvec3())).sum()
+            graph
+                .edges(i)
+                .map(|(j, w)| w * (xi - points[j].as_dvec3()))
+                .sum()
         })
         .collect())
 }
@@ -28,7 +31,10 @@ pub fn laplacian_energy(graph: &Graph, rest: Option<&[Vec3]>, deformed: &[Vec3])
     if let Some(rest) = rest {
         check_cloud("rest points", rest)?;
         if rest.len() != deformed.len() {
-            return Err(Error::invalid("rest points", format!("has {} points, deformed has {}", rest.len(), deformed.len())));
+            return Err(Error::invalid(
+                "rest points",
+                format!("has {} points, deformed has {}", rest.len(), deformed.len()),
+            ));
         }
         for (r, d) in residual.iter_mut().zip(laplacian_coordinates(graph, rest)?) {
             *r -= d;
@@ -44,5 +50,8 @@ pub fn laplacian_energy(graph: &Graph, rest: Option<&[Vec3]>, deformed: &[Vec3])
             gradient[j] -= g;
         }
     }
-    Ok(Energy { value, gradient: gradient.into_iter().map(|g| g.as_vec3()).collect() })
+    Ok(Energy {
+        value,
+        gradient: gradient.into_iter().map(|g| g.as_vec3()).collect(),
+    })
 }

@@ -18,7 +18,10 @@ pub struct TriMesh {
 impl TriMesh {
     /// A mesh from positions and faces.
     pub fn new(positions: Vec<Vec3>, faces: Vec<[u32; 3]>) -> Self {
-        TriMesh { vertices: PointCloud::from_positions(positions), faces }
+        TriMesh {
+            vertices: PointCloud::from_positions(positions),
+            faces,
+        }
     }
 
     /// Vertex positions.
@@ -40,7 +43,9 @@ impl TriMesh {
 
     /// Total surface area.
     pub fn area(&self) -> f64 {
-        (0..self.faces.len()).map(|f| f64::from(self.face_area(f))).sum()
+        (0..self.faces.len())
+            .map(|f| f64::from(self.face_area(f)))
+            .sum()
     }
 
     /// Checks vertex attributes and that every face index is in range. Degenerate

@@ -43,7 +43,8 @@ pub struct KnnResult {
     pub sq_dists: Vec<f32>,
 }
 
-/// A sorted list of the best `k` neighbours seen so far.
+/// The best `k` neighbours seen so far, as a binary max-heap on (distance, index): the
+/// root is the worst kept neighbour, so a candidate is tested against it alone.
 struct Best {
     k: usize,
     items: Vec<Neighbor>,
@@ -60,25 +61,72 @@ impl Best {
     #[cfg(feature = "kdtree")]
     #[inline(always)]
     fn bound(&self) -> f32 {
-        if self.items.len() < self.k { f32::INFINITY } else { self.items[self.k - 1].sq_dist }
+        if self.items.len() < self.k {
+            f32::INFINITY
+        } else {
+            self.items[0].sq_dist
+        }
     }
 
+    /// Keeps `n` if it is among the best `k` so far.
     #[inline(always)]
     fn offer(&mut self, n: Neighbor) {
-        if self.items.len() == self.k {
-            if !n.before(&self.items[self.k - 1]) {
+        let items = &mut self.items;
+        if items.len() < self.k {
+            // Sift up.
+            items.push(n);
+            let mut j = items.len() - 1;
+            while j > 0 {
+                let parent = (j - 1) / 2;
+                if !items[parent].before(&items[j]) {
+                    break;
+                }
+                items.swap(parent, j);
+                j = parent;
+            }
+            return;
+        }
+        if !n.before(&items[0]) {
+            return;
+        }
+        // Replace the root and sift down.
+        let len = items.len();
+        let mut j = 0;
+        loop {
+            let (l, r) = (2 * j + 1, 2 * j + 2);
+            let mut worst = j;
+            let value = if worst == j { n } else { items[worst] };
+            let mut worst_value = value;
+            if l < len && worst_value.before(&items[l]) {
+                worst = l;
+                worst_value = items[l];
+            }
+            if r < len && worst_value.before(&items[r]) {
+                worst = r;
+            }
+            if worst == j {
+                items[j] = n;
                 return;
             }
-            self.items.pop();
+            items[j] = items[worst];
+            j = worst;
         }
-        let pos = self.items.partition_point(|x| x.before(&n));
-        self.items.insert(pos, n);
+    }
+
+    /// The kept neighbours, nearest first.
+    fn into_sorted(mut self) -> Vec<Neighbor> {
+        self.items
+            .sort_unstable_by(|a, b| a.sq_dist.total_cmp(&b.sq_dist).then(a.index.cmp(&b.index)));
+        self.items
     }
 }
 
 fn check_k(k: usize, len: usize) -> Result<()> {
     if k == 0 || k > len {
-        return Err(Error::invalid("k", format!("must be between 1 and the cloud size {len}, got {k}")));
+        return Err(Error::invalid(
+            "k",
+            format!("must be between 1 and the cloud size {len}, got {k}"),
+        ));
     }
     Ok(())
 }
@@ -88,9 +136,12 @@ pub fn knn_brute(points: &[Vec3], query: Vec3, k: usize) -> Result<Vec<Neighbor>
     check_k(k, points.len())?;
     let mut best = Best::new(k, Vec::with_capacity(k + 1));
     for (i, &p) in points.iter().enumerate() {
-        best.offer(Neighbor { index: i as u32, sq_dist: sq_dist(p, query) });
+        best.offer(Neighbor {
+            index: i as u32,
+            sq_dist: sq_dist(p, query),
+        });
     }
-    Ok(best.items)
+    Ok(best.into_sorted())
 }
 
 /// All points of `points` within distance `radius` of `query` (`sq_dist <= radius^2`),
@@ -100,7 +151,10 @@ pub fn radius_brute(points: &[Vec3], query: Vec3, radius: f32) -> Vec<Neighbor> 
     let mut out: Vec<Neighbor> = points
         .iter()
         .enumerate()
-        .map(|(i, &p)| Neighbor { index: i as u32, sq_dist: sq_dist(p, query) })
+        .map(|(i, &p)| Neighbor {
+            index: i as u32,
+            sq_dist: sq_dist(p, query),
+        })
         .filter(|n| n.sq_dist <= r2)
         .collect();
     sort_neighbors(&mut out);
@@ -113,22 +167,45 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
     crate::error::check_cloud("points", points)?;
     #[cfg(feature = "kdtree")]
     {
-        KdTree::build(points)?.knn_batch(queries, k)
+        let tree = KdTree::build(points)?;
+        if std::ptr::eq(points, queries) {
+            // Querying a cloud against itself: the tree's own order is spatially coherent.
+            tree.knn_in_order(
+                queries,
+                k,
+                &kdtree::QueryOrder::Sorted(tree.order().to_vec()),
+            )
+        } else {
+            tree.knn_batch(queries, k)
+        }
     }
     #[cfg(not(feature = "kdtree"))]
     {
         check_k(k, points.len())?;
         crate::error::check_finite("queries", queries)?;
-        let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len() * k];
+        let mut found = vec![
+            Neighbor {
+                index: 0,
+                sq_dist: 0.0
+            };
+            queries.len() * k
+        ];
         crate::parallel::fill_rows(&mut found, k, |i, row| {
             let mut best = Best::new(k, Vec::with_capacity(k + 1));
             for (j, &p) in points.iter().enumerate() {
-                best.offer(Neighbor { index: j as u32, sq_dist: sq_dist(p, queries[i]) });
+                best.offer(Neighbor {
+                    index: j as u32,
+                    sq_dist: sq_dist(p, queries[i]),
+                });
             }
-            row.copy_from_slice(&best.items);
+            row.copy_from_slice(&best.into_sorted());
         });
         let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
-        Ok(KnnResult { k, indices, sq_dists })
+        Ok(KnnResult {
+            k,
+            indices,
+            sq_dists,
+        })
     }
 }
 
@@ -140,12 +217,17 @@ fn sort_neighbors(out: &mut [Neighbor]) {
 pub use kdtree::KdTree;
 
 #[cfg(feature = "kdtree")]
-mod kdtree {
+pub(crate) mod kdtree {
     use super::*;
     use crate::parallel::fill_rows;
 
-    /// Points per leaf: small enough to prune well, large enough to scan linearly.
-    const LEAF_SIZE: usize = 12;
+    /// Points per leaf: small enough to prune well, large enough to scan with vectors
+    /// (at most 32: a leaf's hits are a `u32` bit mask).
+    const LEAF_SIZE: usize = 32;
+    const _: () = assert!(LEAF_SIZE <= 32);
+    /// Batches at least this large are queried in Morton order, so that consecutive
+    /// queries walk the same part of the tree (the results keep the caller's order).
+    const REORDER_MIN_QUERIES: usize = 2048;
     const LEAF: u32 = u32::MAX;
 
     /// A node: an inner node splits on `dim` at `split` with children `a` (below) and
@@ -162,8 +244,10 @@ mod kdtree {
     /// median of the widest dimension; queries prune by the exact distance to each cell.
     #[derive(Clone, Debug)]
     pub struct KdTree {
-        /// Points in tree order.
-        points: Vec<Vec3>,
+        /// Point coordinates in tree order, as structure of arrays.
+        xs: Vec<f32>,
+        ys: Vec<f32>,
+        zs: Vec<f32>,
         /// Original index of each tree-order point.
         indices: Vec<u32>,
         nodes: Vec<Node>,
@@ -179,23 +263,32 @@ mod kdtree {
             let mut order: Vec<u32> = (0..points.len() as u32).collect();
             let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
             build_node(points, &mut order, 0, &mut nodes);
-            let tree_points = order.iter().map(|&i| points[i as usize]).collect();
-            Ok(KdTree { points: tree_points, indices: order, nodes })
+            let coord = |axis: usize| order.iter().map(|&i| points[i as usize][axis]).collect();
+            Ok(KdTree {
+                xs: coord(0),
+                ys: coord(1),
+                zs: coord(2),
+                indices: order,
+                nodes,
+            })
         }
 
         /// Number of points in the tree.
         pub fn len(&self) -> usize {
-            self.points.len()
+            self.indices.len()
         }
 
         /// Always false: a tree holds at least one point.
         pub fn is_empty(&self) -> bool {
-            self.points.is_empty()
+            self.indices.is_empty()
         }
 
         /// The nearest point to `query` (the lowest index among equally near ones).
         pub fn nearest(&self, query: Vec3) -> Neighbor {
-            let mut best = Neighbor { index: u32::MAX, sq_dist: f32::INFINITY };
+            let mut best = Neighbor {
+                index: u32::MAX,
+                sq_dist: f32::INFINITY,
+            };
             self.visit(0, query, [0.0; 3], &mut best);
             best
         }
@@ -205,12 +298,15 @@ mod kdtree {
             check_k(k, self.len())?;
             let mut best = Best::new(k, Vec::with_capacity(k + 1));
             self.visit(0, query, [0.0; 3], &mut best);
-            Ok(best.items)
+            Ok(best.into_sorted())
         }
 
         /// All points with `sq_dist <= radius^2` from `query`, nearest first.
         pub fn within_radius(&self, query: Vec3, radius: f32) -> Vec<Neighbor> {
-            let mut within = Within { r2: radius * radius, found: Vec::new() };
+            let mut within = Within {
+                r2: radius * radius,
+                found: Vec::new(),
+            };
             self.visit(0, query, [0.0; 3], &mut within);
             sort_neighbors(&mut within.found);
             within.found
@@ -218,34 +314,93 @@ mod kdtree {
 
         /// The nearest point to every query, in parallel: `(indices, sq_dists)`.
         pub fn nearest_batch(&self, queries: &[Vec3]) -> Result<(Vec<u32>, Vec<f32>)> {
+            self.nearest_in_order(queries, &query_order(queries))
+        }
+
+        /// [`KdTree::nearest_batch`], processing the queries in the given order.
+        pub(crate) fn nearest_in_order(
+            &self,
+            queries: &[Vec3],
+            order: &QueryOrder,
+        ) -> Result<(Vec<u32>, Vec<f32>)> {
             crate::error::check_finite("queries", queries)?;
-            let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len()];
-            fill_rows(&mut found, 1, |i, row| row[0] = self.nearest(queries[i]));
-            Ok(found.into_iter().map(|n| (n.index, n.sq_dist)).unzip())
+            let mut found = vec![
+                Neighbor {
+                    index: 0,
+                    sq_dist: 0.0
+                };
+                queries.len()
+            ];
+            fill_rows(&mut found, 1, |i, row| {
+                row[0] = self.nearest(queries[order.get(i)])
+            });
+            Ok(order
+                .restore(found, 1)
+                .into_iter()
+                .map(|n| (n.index, n.sq_dist))
+                .unzip())
         }
 
         /// The `k` nearest points to every query, in parallel.
         pub fn knn_batch(&self, queries: &[Vec3], k: usize) -> Result<KnnResult> {
+            self.knn_in_order(queries, k, &query_order(queries))
+        }
+
+        /// The indices of the tree's points in tree order (spatially coherent).
+        pub fn order(&self) -> &[u32] {
+            &self.indices
+        }
+
+        /// [`KdTree::knn_batch`], processing the queries in the given order.
+        pub(crate) fn knn_in_order(
+            &self,
+            queries: &[Vec3],
+            k: usize,
+            order: &QueryOrder,
+        ) -> Result<KnnResult> {
             check_k(k, self.len())?;
             crate::error::check_finite("queries", queries)?;
-            let mut found = vec![Neighbor { index: 0, sq_dist: 0.0 }; queries.len() * k];
+            let mut found = vec![
+                Neighbor {
+                    index: 0,
+                    sq_dist: 0.0
+                };
+                queries.len() * k
+            ];
             fill_rows(&mut found, k, |i, row| {
                 let mut best = Best::new(k, Vec::with_capacity(k + 1));
-                self.visit(0, queries[i], [0.0; 3], &mut best);
-                row.copy_from_slice(&best.items);
+                self.visit(0, queries[order.get(i)], [0.0; 3], &mut best);
+                row.copy_from_slice(&best.into_sorted());
             });
-            let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
-            Ok(KnnResult { k, indices, sq_dists })
+            let (indices, sq_dists) = order
+                .restore(found, k)
+                .into_iter()
+                .map(|n| (n.index, n.sq_dist))
+                .unzip();
+            Ok(KnnResult {
+                k,
+                indices,
+                sq_dists,
+            })
         }
 
         /// Points within `radius` of every query, in parallel, as CSR: the neighbours of
         /// query `i` are `neighbors[offsets[i]..offsets[i + 1]]`, nearest first.
-        pub fn radius_batch(&self, queries: &[Vec3], radius: f32) -> Result<(Vec<usize>, Vec<Neighbor>)> {
+        pub fn radius_batch(
+            &self,
+            queries: &[Vec3],
+            radius: f32,
+        ) -> Result<(Vec<usize>, Vec<Neighbor>)> {
             crate::error::check_finite("queries", queries)?;
             if !(radius >= 0.0 && radius.is_finite()) {
-                return Err(Error::invalid("radius", format!("must be finite and non-negative, got {radius}")));
+                return Err(Error::invalid(
+                    "radius",
+                    format!("must be finite and non-negative, got {radius}"),
+                ));
             }
-            let lists = crate::parallel::map_indices(queries.len(), |i| self.within_radius(queries[i], radius));
+            let lists = crate::parallel::map_indices(queries.len(), |i| {
+                self.within_radius(queries[i], radius)
+            });
             let mut offsets = Vec::with_capacity(lists.len() + 1);
             offsets.push(0);
             let mut flat = Vec::with_capacity(lists.iter().map(Vec::len).sum());
@@ -264,8 +419,29 @@ mod kdtree {
         fn visit<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], collector: &mut C) {
             let n = self.nodes[node];
             if n.dim == LEAF {
-                for t in n.a as usize..n.b as usize {
-                    collector.offer(self.indices[t], sq_dist(self.points[t], q));
+                let (a, b) = (n.a as usize, n.b as usize);
+                // Distances of the whole leaf first (a loop the compiler vectorises), then
+                // only those within the bound are offered.
+                let mut d = [0f32; LEAF_SIZE];
+                for ((((d, &x), &y), &z), _) in d
+                    .iter_mut()
+                    .zip(&self.xs[a..b])
+                    .zip(&self.ys[a..b])
+                    .zip(&self.zs[a..b])
+                    .zip(a..b)
+                {
+                    let (dx, dy, dz) = (x - q.x, y - q.y, z - q.z);
+                    *d = dx * dx + dy * dy + dz * dz;
+                }
+                let bound = collector.bound();
+                let mut within = 0u32;
+                for (t, &dist) in d[..b - a].iter().enumerate() {
+                    within |= u32::from(dist <= bound) << t;
+                }
+                while within != 0 {
+                    let t = within.trailing_zeros() as usize;
+                    within &= within - 1;
+                    collector.offer(self.indices[a + t], d[t]);
                 }
                 return;
             }
@@ -275,11 +451,86 @@ mod kdtree {
             self.visit(near as usize, q, off, collector);
             let mut far_off = off;
             far_off[d] = diff;
-            let far_cell = far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
+            let far_cell =
+                far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
             if far_cell <= collector.bound() {
                 self.visit(far as usize, q, far_off, collector);
             }
         }
+    }
+
+    /// The order in which a batch of queries is processed: Morton (z-order) on a 2^10
+    /// grid over the queries' bounding box for large batches, as given for small ones.
+    pub(crate) enum QueryOrder {
+        Given,
+        Sorted(Vec<u32>),
+    }
+
+    impl QueryOrder {
+        /// The query processed at step `i`.
+        #[inline(always)]
+        fn get(&self, i: usize) -> usize {
+            match self {
+                QueryOrder::Given => i,
+                QueryOrder::Sorted(order) => order[i] as usize,
+            }
+        }
+
+        /// Puts rows of `row_len` results, computed in processing order, back into the
+        /// callers' order.
+        fn restore<T: Copy>(&self, found: Vec<T>, row_len: usize) -> Vec<T> {
+            match self {
+                QueryOrder::Given => found,
+                QueryOrder::Sorted(order) => {
+                    let mut step_of = vec![0u32; order.len()];
+                    for (step, &q) in order.iter().enumerate() {
+                        step_of[q as usize] = step as u32;
+                    }
+                    let mut out = Vec::with_capacity(found.len());
+                    for &step in &step_of {
+                        let step = step as usize;
+                        out.extend_from_slice(&found[step * row_len..(step + 1) * row_len]);
+                    }
+                    out
+                }
+            }
+        }
+    }
+
+    fn query_order(queries: &[Vec3]) -> QueryOrder {
+        if queries.len() < REORDER_MIN_QUERIES {
+            return QueryOrder::Given;
+        }
+        let (lo, hi) = queries
+            .iter()
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| {
+                (lo.min(p), hi.max(p))
+            });
+        let scale = 1023.0 / (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
+        // Spreads the 10 low bits of x so that two zero bits follow each.
+        let spread = |v: f32| {
+            let mut x = (v as u32 & 0x3ff) as u64;
+            x = (x | (x << 16)) & 0x30000ff;
+            x = (x | (x << 8)) & 0x300f00f;
+            x = (x | (x << 4)) & 0x30c30c3;
+            (x | (x << 2)) & 0x9249249
+        };
+        let mut keyed: Vec<(u64, u32)> = queries
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| {
+                let c = (p - lo) * scale;
+                (
+                    (spread(c.x) | (spread(c.y) << 1) | (spread(c.z) << 2)) << 32 | i as u64,
+                    i as u32,
+                )
+            })
+            .collect();
+        #[cfg(feature = "parallel")]
+        rayon::slice::ParallelSliceMut::par_sort_unstable_by_key(&mut keyed[..], |k| k.0);
+        #[cfg(not(feature = "parallel"))]
+        keyed.sort_unstable_by_key(|k| k.0);
+        QueryOrder::Sorted(keyed.into_iter().map(|k| k.1).collect())
     }
 
     /// What a traversal gathers: it is offered every point of the leaves it reaches and
@@ -332,18 +583,85 @@ mod kdtree {
         }
     }
 
+    /// Subtrees at least this large are built on two threads.
+    const PARALLEL_BUILD_MIN: usize = 1 << 15;
+
     /// Builds the subtree over `order[..]` (which starts at tree position `start`) and
     /// returns its node index.
     fn build_node(points: &[Vec3], order: &mut [u32], start: usize, nodes: &mut Vec<Node>) -> u32 {
         let id = nodes.len() as u32;
-        if order.len() <= LEAF_SIZE {
-            nodes.push(Node { split: 0.0, dim: LEAF, a: start as u32, b: (start + order.len()) as u32 });
+        #[cfg(feature = "parallel")]
+        if order.len() >= PARALLEL_BUILD_MIN {
+            let (split, dim, mid) = split_node(points, order);
+            nodes.push(Node {
+                split,
+                dim: dim as u32,
+                a: 0,
+                b: 0,
+            });
+            let (left, right) = order.split_at_mut(mid);
+            let build = |part: &mut [u32], at: usize| {
+                let mut sub = Vec::with_capacity(2 * part.len() / LEAF_SIZE + 1);
+                build_node(points, part, at, &mut sub);
+                sub
+            };
+            let (left, right) = rayon::join(|| build(left, start), || build(right, start + mid));
+            nodes[id as usize].a = append_subtree(nodes, left);
+            nodes[id as usize].b = append_subtree(nodes, right);
             return id;
         }
-        let (lo, hi) = order.iter().fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
-            let p = points[i as usize];
-            (lo.min(p), hi.max(p))
+        if order.len() <= LEAF_SIZE {
+            nodes.push(Node {
+                split: 0.0,
+                dim: LEAF,
+                a: start as u32,
+                b: (start + order.len()) as u32,
+            });
+            return id;
+        }
+        let (split, dim, mid) = split_node(points, order);
+        nodes.push(Node {
+            split,
+            dim: dim as u32,
+            a: 0,
+            b: 0,
         });
+        let (left, right) = order.split_at_mut(mid);
+        let a = build_node(points, left, start, nodes);
+        let b = build_node(points, right, start + mid, nodes);
+        nodes[id as usize].a = a;
+        nodes[id as usize].b = b;
+        id
+    }
+
+    /// Appends a subtree built on its own (node indices from 0) and returns the index
+    /// of its root.
+    #[cfg(feature = "parallel")]
+    fn append_subtree(nodes: &mut Vec<Node>, sub: Vec<Node>) -> u32 {
+        let base = nodes.len() as u32;
+        nodes.extend(sub.into_iter().map(|n| {
+            if n.dim == LEAF {
+                n
+            } else {
+                Node {
+                    a: n.a + base,
+                    b: n.b + base,
+                    ..n
+                }
+            }
+        }));
+        base
+    }
+
+    /// Splits `order` at the median of the widest dimension of its points: returns the
+    /// split value, the dimension, and the position of the median.
+    fn split_node(points: &[Vec3], order: &mut [u32]) -> (f32, usize, usize) {
+        let (lo, hi) = order
+            .iter()
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
+                let p = points[i as usize];
+                (lo.min(p), hi.max(p))
+            });
         let extent = hi - lo;
         let dim = if extent.x >= extent.y && extent.x >= extent.z {
             0
@@ -353,17 +671,12 @@ mod kdtree {
             2
         };
         let mid = order.len() / 2;
-        order.select_nth_unstable_by(mid, |&i, &j| points[i as usize][dim].total_cmp(&points[j as usize][dim]));
+        order.select_nth_unstable_by(mid, |&i, &j| {
+            points[i as usize][dim].total_cmp(&points[j as usize][dim])
+        });
         // Points below the median go left, the rest (median and above) go right, so a
         // query exactly on the plane (diff == 0) descends right first and both sides
         // are still searched when the bound allows.
-        let split = points[order[mid] as usize][dim];
-        nodes.push(Node { split, dim: dim as u32, a: 0, b: 0 });
-        let (left, right) = order.split_at_mut(mid);
-        let a = build_node(points, left, start, nodes);
-        let b = build_node(points, right, start + mid, nodes);
-        nodes[id as usize].a = a;
-        nodes[id as usize].b = b;
-        id
+        (points[order[mid] as usize][dim], dim, mid)
     }
 }

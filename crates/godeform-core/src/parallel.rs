@@ -13,7 +13,10 @@ where
     #[cfg(feature = "parallel")]
     {
         use rayon::prelude::*;
-        out.par_chunks_mut(row_len).with_min_len(64).enumerate().for_each(|(i, row)| f(i, row));
+        out.par_chunks_mut(row_len)
+            .with_min_len(64)
+            .enumerate()
+            .for_each(|(i, row)| f(i, row));
     }
     #[cfg(not(feature = "parallel"))]
     for (i, row) in out.chunks_mut(row_len).enumerate() {

@@ -18,7 +18,9 @@ impl Rng {
             z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
             z ^ (z >> 31)
         };
-        Rng { s: [splitmix(), splitmix(), splitmix(), splitmix()] }
+        Rng {
+            s: [splitmix(), splitmix(), splitmix(), splitmix()],
+        }
     }
 
     /// The next 64 random bits.

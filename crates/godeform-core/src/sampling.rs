@@ -30,7 +30,10 @@ pub fn sample_surface(mesh: &TriMesh, count: usize, seed: u64) -> Result<Surface
         cumulative.push(total);
     }
     if !(total > 0.0) {
-        return Err(Error::invalid("mesh", "has no faces of positive area to sample"));
+        return Err(Error::invalid(
+            "mesh",
+            "has no faces of positive area to sample",
+        ));
     }
     let mut rng = Rng::new(seed);
     let mut out = SurfaceSamples {
@@ -41,7 +44,9 @@ pub fn sample_surface(mesh: &TriMesh, count: usize, seed: u64) -> Result<Surface
     for _ in 0..count {
         let target = rng.next_f64() * total;
         // First face whose cumulative area exceeds the target: never a zero-area face.
-        let f = cumulative.partition_point(|&c| c <= target).min(cumulative.len() - 1);
+        let f = cumulative
+            .partition_point(|&c| c <= target)
+            .min(cumulative.len() - 1);
         let [a, b, c] = mesh.corners(f);
         // Uniform point in a triangle (Osada et al. 2002).
         let r1 = rng.next_f64().sqrt() as f32;
@@ -66,7 +71,10 @@ pub fn farthest_point_sampling(points: &[Vec3], count: usize, start: usize) -> R
         ));
     }
     if start >= points.len() {
-        return Err(Error::invalid("start", format!("index {start} is out of range for {} points", points.len())));
+        return Err(Error::invalid(
+            "start",
+            format!("index {start} is out of range for {} points", points.len()),
+        ));
     }
     let mut picked = Vec::with_capacity(count);
     if count == 0 {

@@ -60,7 +60,13 @@ fn hungarian(cost: &[Vec<f64>]) -> f64 {
 }
 
 fn cost_matrix(a: &[Vec3], b: &[Vec3]) -> Vec<Vec<f64>> {
-    a.iter().map(|p| b.iter().map(|q| p.as_dvec3().distance(q.as_dvec3())).collect()).collect()
+    a.iter()
+        .map(|p| {
+            b.iter()
+                .map(|q| p.as_dvec3().distance(q.as_dvec3()))
+                .collect()
+        })
+        .collect()
 }
 
 fn check_permutation(e: &Emd, n: usize) {
@@ -75,7 +81,12 @@ fn check_exact(a: &[Vec3], b: &[Vec3]) {
     let e = emd(a, b, EmdOptions::default()).unwrap();
     check_permutation(&e, a.len());
     let optimum = hungarian(&cost_matrix(a, b));
-    assert!((e.distance - optimum).abs() <= 1e-5 * optimum.max(1e-12), "n = {}: {} vs {optimum}", a.len(), e.distance);
+    assert!(
+        (e.distance - optimum).abs() <= 1e-5 * optimum.max(1e-12),
+        "n = {}: {} vs {optimum}",
+        a.len(),
+        e.distance
+    );
     assert!(e.gap.abs() <= 1e-5 * optimum.max(1e-12), "gap {}", e.gap);
 }
 
@@ -106,13 +117,41 @@ fn approximate_mode_reports_a_true_gap() {
     let b = random_cloud(&mut rng, 400, 1.0, 0.2);
     let optimum = hungarian(&cost_matrix(&a, &b));
     for gap in [1e-1, 1e-2, 1e-3] {
-        let e = emd(&a, &b, EmdOptions { mode: EmdMode::Approximate { max_relative_gap: gap } }).unwrap();
+        let e = emd(
+            &a,
+            &b,
+            EmdOptions {
+                mode: EmdMode::Approximate {
+                    max_relative_gap: gap,
+                },
+            },
+        )
+        .unwrap();
         check_permutation(&e, a.len());
-        assert!(e.lower_bound <= optimum * (1.0 + 1e-9), "the bound {} exceeds the optimum {optimum}", e.lower_bound);
+        assert!(
+            e.lower_bound <= optimum * (1.0 + 1e-9),
+            "the bound {} exceeds the optimum {optimum}",
+            e.lower_bound
+        );
         assert!(e.distance >= optimum * (1.0 - 1e-9));
-        assert!(e.gap <= gap * e.distance * (1.0 + 1e-9), "gap {} above the requested {gap}", e.gap / e.distance);
+        assert!(
+            e.gap <= gap * e.distance * (1.0 + 1e-9),
+            "gap {} above the requested {gap}",
+            e.gap / e.distance
+        );
     }
-    assert!(emd(&a, &b, EmdOptions { mode: EmdMode::Approximate { max_relative_gap: 0.0 } }).is_err());
+    assert!(
+        emd(
+            &a,
+            &b,
+            EmdOptions {
+                mode: EmdMode::Approximate {
+                    max_relative_gap: 0.0
+                }
+            }
+        )
+        .is_err()
+    );
 }
 
 #[test]
@@ -120,11 +159,26 @@ fn batches_and_bad_input() {
     let mut rng = Rng::new(8);
     let a = random_cloud(&mut rng, 4 * 50, 1.0, 0.0);
     let b = random_cloud(&mut rng, 4 * 50, 1.0, 0.0);
-    let batch = emd_batch(Batch::new(&a, 50).unwrap(), Batch::new(&b, 50).unwrap(), EmdOptions::default()).unwrap();
+    let batch = emd_batch(
+        Batch::new(&a, 50).unwrap(),
+        Batch::new(&b, 50).unwrap(),
+        EmdOptions::default(),
+    )
+    .unwrap();
     for (i, e) in batch.iter().enumerate() {
-        assert_eq!(*e, emd(&a[i * 50..(i + 1) * 50], &b[i * 50..(i + 1) * 50], EmdOptions::default()).unwrap());
+        assert_eq!(
+            *e,
+            emd(
+                &a[i * 50..(i + 1) * 50],
+                &b[i * 50..(i + 1) * 50],
+                EmdOptions::default()
+            )
+            .unwrap()
+        );
     }
-    let err = emd(&a[..10], &b[..11], EmdOptions::default()).unwrap_err().to_string();
+    let err = emd(&a[..10], &b[..11], EmdOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("10 and 11"), "{err}");
     assert!(emd(&[], &[], EmdOptions::default()).is_err());
     let mut bad = a[..10].to_vec();

@@ -1,9 +1,9 @@
+use glam::{DMat3, DVec3, Quat};
 use godeform_core::arap::{arap_energy, fit_rotation};
 use godeform_core::graph::{Energy, Graph};
 use godeform_core::laplacian::laplacian_energy;
 use godeform_core::rng::Rng;
 use godeform_core::{TriMesh, Vec3};
-use glam::{DMat3, DVec3, Quat};
 use proptest::prelude::*;
 
 use crate::common::random_cloud;
@@ -30,13 +30,27 @@ fn grid_mesh(rng: &mut Rng, side: usize) -> TriMesh {
 }
 
 fn perturb(rng: &mut Rng, points: &[Vec3], amount: f32) -> Vec<Vec3> {
-    points.iter().map(|&p| p + amount * Vec3::new(rng.normal() as f32, rng.normal() as f32, rng.normal() as f32)).collect()
+    points
+        .iter()
+        .map(|&p| {
+            p + amount
+                * Vec3::new(
+                    rng.normal() as f32,
+                    rng.normal() as f32,
+                    rng.normal() as f32,
+                )
+        })
+        .collect()
 }
 
 /// Central finite differences of `f` at `x` along every coordinate, compared with `grad`.
 fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
     let h = 1e-3f32;
-    let scale = grad.iter().map(|g| g.abs().max_element()).fold(0.0f32, f32::max).max(1e-6);
+    let scale = grad
+        .iter()
+        .map(|g| g.abs().max_element())
+        .fold(0.0f32, f32::max)
+        .max(1e-6);
     for i in 0..x.len() {
         for axis in 0..3 {
             let mut plus = x.to_vec();
@@ -46,14 +60,23 @@ fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
             let step = f64::from(plus[i][axis]) - f64::from(minus[i][axis]);
             let fd = (f(&plus) - f(&minus)) / step;
             let g = f64::from(grad[i][axis]);
-            assert!((fd - g).abs() <= 2e-3 * f64::from(scale), "point {i} axis {axis}: finite difference {fd}, gradient {g}");
+            assert!(
+                (fd - g).abs() <= 2e-3 * f64::from(scale),
+                "point {i} axis {axis}: finite difference {fd}, gradient {g}"
+            );
         }
     }
 }
 
 fn rigid(points: &[Vec3], seed: u64) -> Vec<Vec3> {
     let mut rng = Rng::new(seed);
-    let q = Quat::from_xyzw(rng.normal() as f32, rng.normal() as f32, rng.normal() as f32, rng.normal() as f32).normalize();
+    let q = Quat::from_xyzw(
+        rng.normal() as f32,
+        rng.normal() as f32,
+        rng.normal() as f32,
+        rng.normal() as f32,
+    )
+    .normalize();
     let t = Vec3::new(0.3, -1.2, 2.0);
     points.iter().map(|&p| q * p + t).collect()
 }
@@ -67,12 +90,19 @@ fn laplacian_gradient_matches_finite_differences() {
     let mesh = grid_mesh(&mut rng, 6);
     let cot = Graph::cotangent(&mesh).unwrap();
     let mesh_deformed = perturb(&mut rng, mesh.positions(), 0.02);
-    for (graph, rest, deformed) in [(&knn, &rest[..], &deformed[..]), (&cot, mesh.positions(), &mesh_deformed[..])] {
+    for (graph, rest, deformed) in [
+        (&knn, &rest[..], &deformed[..]),
+        (&cot, mesh.positions(), &mesh_deformed[..]),
+    ] {
         for with_rest in [true, false] {
             let r = with_rest.then_some(rest);
             let Energy { value, gradient } = laplacian_energy(graph, r, deformed).unwrap();
             assert!(value > 0.0);
-            check_gradient(|x| laplacian_energy(graph, r, x).unwrap().value, deformed, &gradient);
+            check_gradient(
+                |x| laplacian_energy(graph, r, x).unwrap().value,
+                deformed,
+                &gradient,
+            );
         }
     }
 }
@@ -86,10 +116,17 @@ fn arap_gradient_matches_finite_differences() {
     let mesh = grid_mesh(&mut rng, 6);
     let cot = Graph::cotangent(&mesh).unwrap();
     let mesh_deformed = perturb(&mut rng, mesh.positions(), 0.02);
-    for (graph, rest, deformed) in [(&knn, &rest[..], &deformed[..]), (&cot, mesh.positions(), &mesh_deformed[..])] {
+    for (graph, rest, deformed) in [
+        (&knn, &rest[..], &deformed[..]),
+        (&cot, mesh.positions(), &mesh_deformed[..]),
+    ] {
         let arap = arap_energy(graph, rest, deformed).unwrap();
         assert!(arap.energy.value > 0.0);
-        check_gradient(|x| arap_energy(graph, rest, x).unwrap().energy.value, deformed, &arap.energy.gradient);
+        check_gradient(
+            |x| arap_energy(graph, rest, x).unwrap().energy.value,
+            deformed,
+            &arap.energy.gradient,
+        );
     }
 }
 
@@ -128,7 +165,10 @@ fn graphs_and_bad_input() {
     let mut mesh = grid_mesh(&mut rng, 3);
     mesh.faces.push([0, 1, 1]);
     let err = Graph::cotangent(&mesh).unwrap_err().to_string();
-    assert!(err.contains(&format!("face {}", mesh.faces.len() - 1)), "{err}");
+    assert!(
+        err.contains(&format!("face {}", mesh.faces.len() - 1)),
+        "{err}"
+    );
 }
 
 proptest! {

@@ -18,20 +18,42 @@ fn full_mesh() -> TriMesh {
         normals: Some(normals),
         colors: Some((0..n).map(|i| [i as u8, 200, 255 - i as u8]).collect()),
         properties: vec![
-            Property { name: "dx".into(), values: Scalars::F32(vec![0.5, -1.25, 3.0, 1e-8, 7.0]) },
-            Property { name: "correspondence".into(), values: Scalars::U32(vec![4, 3, 2, 1, u32::MAX - 1]) },
-            Property { name: "label".into(), values: Scalars::I32(vec![-1, 0, 1, 2, i32::MIN]) },
-            Property { name: "weight".into(), values: Scalars::F64(vec![0.1, 0.2, 0.3, 0.4, 1e300]) },
-            Property { name: "flag".into(), values: Scalars::U8(vec![0, 1, 0, 1, 255]) },
+            Property {
+                name: "dx".into(),
+                values: Scalars::F32(vec![0.5, -1.25, 3.0, 1e-8, 7.0]),
+            },
+            Property {
+                name: "correspondence".into(),
+                values: Scalars::U32(vec![4, 3, 2, 1, u32::MAX - 1]),
+            },
+            Property {
+                name: "label".into(),
+                values: Scalars::I32(vec![-1, 0, 1, 2, i32::MIN]),
+            },
+            Property {
+                name: "weight".into(),
+                values: Scalars::F64(vec![0.1, 0.2, 0.3, 0.4, 1e300]),
+            },
+            Property {
+                name: "flag".into(),
+                values: Scalars::U8(vec![0, 1, 0, 1, 255]),
+            },
         ],
     };
-    TriMesh { vertices, faces: vec![[0, 1, 2], [2, 3, 4]] }
+    TriMesh {
+        vertices,
+        faces: vec![[0, 1, 2], [2, 3, 4]],
+    }
 }
 
 #[test]
 fn ply_round_trips_in_every_encoding() {
     let mesh = full_mesh();
-    for encoding in [Encoding::Ascii, Encoding::BinaryLittleEndian, Encoding::BinaryBigEndian] {
+    for encoding in [
+        Encoding::Ascii,
+        Encoding::BinaryLittleEndian,
+        Encoding::BinaryBigEndian,
+    ] {
         let bytes = encode_ply(&mesh, encoding).unwrap();
         assert_eq!(parse_ply(&bytes).unwrap(), mesh, "{encoding:?}");
     }
@@ -66,11 +88,26 @@ fn bad_ply_files_get_precise_errors() {
     let no_z = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n";
     assert!(parse_ply(no_z).unwrap_err().to_string().contains("x, y, z"));
     let bad_index = b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n";
-    assert!(parse_ply(bad_index).unwrap_err().to_string().contains("face 0"));
+    assert!(
+        parse_ply(bad_index)
+            .unwrap_err()
+            .to_string()
+            .contains("face 0")
+    );
     let not_number = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 zero 0\n";
-    assert!(parse_ply(not_number).unwrap_err().to_string().contains("`zero`"));
+    assert!(
+        parse_ply(not_number)
+            .unwrap_err()
+            .to_string()
+            .contains("`zero`")
+    );
     assert!(parse_ply(b"PLY\n").is_err());
-    assert!(parse_ply(b"ply\nformat ascii 1.0\n").unwrap_err().to_string().contains("end_header"));
+    assert!(
+        parse_ply(b"ply\nformat ascii 1.0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("end_header")
+    );
 }
 
 #[test]
@@ -79,8 +116,18 @@ fn obj_reads_faces_in_every_form() {
     let mesh = parse_obj(text).unwrap();
     assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3], [0, 1, 3]]);
     assert_eq!(mesh.vertices.len(), 4);
-    assert!(parse_obj(b"v 0 0 0\nf 1 2 3\n").unwrap_err().to_string().contains("line 2"));
-    assert!(parse_obj(b"v 0 0\n").unwrap_err().to_string().contains("line 1"));
+    assert!(
+        parse_obj(b"v 0 0 0\nf 1 2 3\n")
+            .unwrap_err()
+            .to_string()
+            .contains("line 2")
+    );
+    assert!(
+        parse_obj(b"v 0 0\n")
+            .unwrap_err()
+            .to_string()
+            .contains("line 1")
+    );
     assert!(parse_obj(b"").is_err());
 }
 
@@ -96,7 +143,11 @@ fn npy_round_trips_and_reads_fortran_order() {
     ] {
         let array = NpyArray::new(vec![2, 3], data).unwrap();
         let bytes = encode_npy(&array).unwrap();
-        assert_eq!((bytes.len() - array_bytes(&array)) % 64, 0, "header padded to 64 bytes");
+        assert_eq!(
+            (bytes.len() - array_bytes(&array)) % 64,
+            0,
+            "header padded to 64 bytes"
+        );
         assert_eq!(parse_npy(&bytes).unwrap(), array);
     }
     // np.asfortranarray(np.arange(6, dtype='<f4').reshape(2, 3)) as numpy writes it.
@@ -110,7 +161,12 @@ fn npy_round_trips_and_reads_fortran_order() {
     }
     let array = parse_npy(&bytes).unwrap();
     assert_eq!(array.data, NpyData::F32(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]));
-    assert!(parse_npy(&bytes[..bytes.len() - 1]).unwrap_err().to_string().contains("needs 24 bytes"));
+    assert!(
+        parse_npy(&bytes[..bytes.len() - 1])
+            .unwrap_err()
+            .to_string()
+            .contains("needs 24 bytes")
+    );
     assert!(NpyArray::new(vec![2, 2], NpyData::U8(vec![1])).is_err());
 }
 

@@ -4,7 +4,12 @@ use proptest::prelude::*;
 
 use crate::common::{grid_cloud, random_cloud};
 
-fn check_tree_equals_brute(points: &[godeform_core::Vec3], queries: &[godeform_core::Vec3], k: usize, radius: f32) {
+fn check_tree_equals_brute(
+    points: &[godeform_core::Vec3],
+    queries: &[godeform_core::Vec3],
+    k: usize,
+    radius: f32,
+) {
     let tree = KdTree::build(points).unwrap();
     let batch = tree.knn_batch(queries, k).unwrap();
     let (nearest, nearest_d) = tree.nearest_batch(queries).unwrap();
@@ -16,7 +21,11 @@ fn check_tree_equals_brute(points: &[godeform_core::Vec3], queries: &[godeform_c
         assert_eq!(row, brute.iter().map(|n| n.index).collect::<Vec<_>>());
         assert_eq!(nearest[qi], brute[0].index);
         assert_eq!(nearest_d[qi].to_bits(), brute[0].sq_dist.to_bits());
-        assert_eq!(tree.within_radius(q, radius), radius_brute(points, q, radius), "radius query {qi}");
+        assert_eq!(
+            tree.within_radius(q, radius),
+            radius_brute(points, q, radius),
+            "radius query {qi}"
+        );
     }
 }
 

@@ -22,7 +22,10 @@ fn surface_samples_are_area_weighted_seeded_and_on_their_faces() {
     );
     let s = sample_surface(&mesh, 20000, 42).unwrap();
     assert_eq!(s, sample_surface(&mesh, 20000, 42).unwrap());
-    assert_ne!(s.positions, sample_surface(&mesh, 20000, 43).unwrap().positions);
+    assert_ne!(
+        s.positions,
+        sample_surface(&mesh, 20000, 43).unwrap().positions
+    );
     let big = s.faces.iter().filter(|&&f| f == 1).count() as f64 / 20000.0;
     // Binomial standard deviation is 0.002; allow 5 of them.
     assert!((big - 0.9).abs() < 0.01, "fraction on the big face {big}");
@@ -33,7 +36,13 @@ fn surface_samples_are_area_weighted_seeded_and_on_their_faces() {
         assert!((p.z - z).abs() < 1e-6 && p.x >= -1e-6 && p.y >= -1e-6 && p.x + p.y <= size + 1e-5);
     }
     // Uniform inside a triangle: the mean is the centroid.
-    let mean_x: f64 = s.positions.iter().zip(&s.faces).filter(|(_, f)| **f == 1).map(|(p, _)| f64::from(p.x)).sum::<f64>()
+    let mean_x: f64 = s
+        .positions
+        .iter()
+        .zip(&s.faces)
+        .filter(|(_, f)| **f == 1)
+        .map(|(p, _)| f64::from(p.x))
+        .sum::<f64>()
         / s.faces.iter().filter(|&&f| f == 1).count() as f64;
     assert!((mean_x - 1.0).abs() < 0.03, "mean x {mean_x}");
     assert!(sample_surface(&TriMesh::new(vec![Vec3::ZERO; 3], vec![[0, 1, 2]]), 5, 0).is_err());
@@ -47,7 +56,12 @@ fn farthest_point_sampling_matches_its_definition() {
     assert_eq!(picked[0], 0);
     for t in 1..picked.len() {
         // Each pick maximises the distance to the earlier picks (brute force).
-        let dist = |i: usize| picked[..t].iter().map(|&j| points[i].distance_squared(points[j as usize])).fold(f32::INFINITY, f32::min);
+        let dist = |i: usize| {
+            picked[..t]
+                .iter()
+                .map(|&j| points[i].distance_squared(points[j as usize]))
+                .fold(f32::INFINITY, f32::min)
+        };
         let best = (0..points.len()).map(dist).fold(0.0f32, f32::max);
         assert_eq!(dist(picked[t] as usize), best);
     }
@@ -71,6 +85,6 @@ fn normalisation_gives_the_canonical_frame() {
     for (p, q) in points.iter().zip(&original) {
         assert!((frame.from_canonical(*p) - *q).length() < 1e-4);
     }
-    assert!(normalize(&mut vec![Vec3::ONE; 4]).is_err());
+    assert!(normalize(&mut [Vec3::ONE; 4]).is_err());
     assert!(normalize(&mut Vec::new()).is_err());
 }

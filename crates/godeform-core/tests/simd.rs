@@ -11,13 +11,30 @@ use crate::common::{grid_cloud, random_cloud};
 fn every_simd_level_gives_identical_results() {
     let mut rng = Rng::new(40);
     let cases = [
-        (random_cloud(&mut rng, 1000, 1.0, 0.0), random_cloud(&mut rng, 1000, 1.0, 0.2)),
+        (
+            random_cloud(&mut rng, 1000, 1.0, 0.0),
+            random_cloud(&mut rng, 1000, 1.0, 0.2),
+        ),
         (grid_cloud(&mut rng, 333, 4), grid_cloud(&mut rng, 333, 4)),
-        (random_cloud(&mut rng, 7, 1.0, 0.0), random_cloud(&mut rng, 7, 1.0, 0.0)),
+        (
+            random_cloud(&mut rng, 7, 1.0, 0.0),
+            random_cloud(&mut rng, 7, 1.0, 0.0),
+        ),
     ];
-    let brute = ChamferOptions { direction: Direction::Both, method: Method::BruteForce };
+    let brute = ChamferOptions {
+        direction: Direction::Both,
+        method: Method::BruteForce,
+    };
     let best = simd();
-    let reference: Vec<_> = cases.iter().map(|(a, b)| (chamfer(a, b, brute).unwrap(), emd(a, b, EmdOptions::default()).unwrap())).collect();
+    let reference: Vec<_> = cases
+        .iter()
+        .map(|(a, b)| {
+            (
+                chamfer(a, b, brute).unwrap(),
+                emd(a, b, EmdOptions::default()).unwrap(),
+            )
+        })
+        .collect();
     for level in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
         limit_simd(level);
         println!("level {:?} runs as {:?}", level, simd());

@@ -58,7 +58,10 @@ mod tests {
     #[test]
     fn parses_device_names() {
         assert_eq!("GPU".parse::<DeviceChoice>().ok(), Some(DeviceChoice::Gpu));
-        assert_eq!(" cpu ".parse::<DeviceChoice>().ok(), Some(DeviceChoice::Cpu));
+        assert_eq!(
+            " cpu ".parse::<DeviceChoice>().ok(),
+            Some(DeviceChoice::Cpu)
+        );
         assert!("cuda".parse::<DeviceChoice>().is_err());
     }
 }

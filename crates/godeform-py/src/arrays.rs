@@ -3,7 +3,10 @@
 //! names the argument and says how to fix it (never a silent copy or cast).
 
 use godeform_core::Vec3;
-use numpy::{Element, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    Element, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
@@ -38,11 +41,19 @@ fn bytemuck_points(flat: &[f32]) -> &[Vec3] {
 
 /// Borrows `obj` (argument `name`) as a C-contiguous array of `T` with `ndim` dimensions
 /// whose trailing dimensions equal `trailing` (`None` = any size).
-pub fn borrow<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, ndim: usize, trailing: &[Option<usize>]) -> PyResult<Borrowed<'py, T>> {
+pub fn borrow<'py, T: Element>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    ndim: usize,
+    trailing: &[Option<usize>],
+) -> PyResult<Borrowed<'py, T>> {
     let py = obj.py();
-    let untyped = obj
-        .cast::<PyUntypedArray>()
-        .map_err(|_| PyTypeError::new_err(format!("{name} must be a numpy array, got {}", type_name(obj))))?;
+    let untyped = obj.cast::<PyUntypedArray>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name} must be a numpy array, got {}",
+            type_name(obj)
+        ))
+    })?;
     let want = numpy::dtype::<T>(py);
     if !untyped.dtype().is_equiv_to(&want) {
         return Err(PyTypeError::new_err(format!(
@@ -53,20 +64,36 @@ pub fn borrow<'py, T: Element>(obj: &Bound<'py, PyAny>, name: &str, ndim: usize,
         )));
     }
     let shape = untyped.shape();
-    if shape.len() != ndim || shape[ndim - trailing.len()..].iter().zip(trailing).any(|(&s, t)| t.is_some_and(|t| t != s)) {
+    if shape.len() != ndim
+        || shape[ndim - trailing.len()..]
+            .iter()
+            .zip(trailing)
+            .any(|(&s, t)| t.is_some_and(|t| t != s))
+    {
         let expected: Vec<String> = (0..ndim - trailing.len())
             .map(|_| "_".to_owned())
-            .chain(trailing.iter().map(|t| t.map_or("_".to_owned(), |t| t.to_string())))
+            .chain(
+                trailing
+                    .iter()
+                    .map(|t| t.map_or("_".to_owned(), |t| t.to_string())),
+            )
             .collect();
-        return Err(PyValueError::new_err(format!("{name} must have shape ({}), got {shape:?}", expected.join(", "))));
+        return Err(PyValueError::new_err(format!(
+            "{name} must have shape ({}), got {shape:?}",
+            expected.join(", ")
+        )));
     }
     if !untyped.is_c_contiguous() {
         return Err(PyValueError::new_err(format!(
             "{name} must be C-contiguous (it is Fortran-ordered or strided); pass np.ascontiguousarray({name})"
         )));
     }
-    let typed = obj.cast::<PyArrayDyn<T>>().map_err(|_| PyTypeError::new_err(format!("{name} has an unexpected dtype")))?;
-    let array = typed.try_readonly().map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))?;
+    let typed = obj
+        .cast::<PyArrayDyn<T>>()
+        .map_err(|_| PyTypeError::new_err(format!("{name} has an unexpected dtype")))?;
+    let array = typed
+        .try_readonly()
+        .map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))?;
     Ok(Borrowed { array })
 }
 
@@ -81,5 +108,8 @@ pub fn batch<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Borrowed<'py,
 }
 
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
-    obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "an unknown type".to_owned())
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "an unknown type".to_owned())
 }

@@ -24,7 +24,11 @@ use crate::error::IntoPy;
 type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
 
 /// A flat vector as a numpy array of `shape` (moved, not copied).
-fn array<'py, T: numpy::Element>(py: Python<'py>, values: Vec<T>, shape: &[usize]) -> PyResult<Array<'py, T>> {
+fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    values: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Array<'py, T>> {
     values.into_pyarray(py).reshape(shape)
 }
 
@@ -42,19 +46,31 @@ fn chamfer_options(direction: &str, method: &str) -> PyResult<ChamferOptions> {
     let direction = match direction {
         "both" => Direction::Both,
         "a_to_b" => Direction::AToB,
-        other => return Err(PyValueError::new_err(format!("direction must be 'both' or 'a_to_b', got {other:?}"))),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "direction must be 'both' or 'a_to_b', got {other:?}"
+            )));
+        }
     };
     let method = match method {
         "auto" => Method::Auto,
         "brute" => Method::BruteForce,
         "kdtree" => Method::KdTree,
-        other => return Err(PyValueError::new_err(format!("method must be 'auto', 'brute' or 'kdtree', got {other:?}"))),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "method must be 'auto', 'brute' or 'kdtree', got {other:?}"
+            )));
+        }
     };
     Ok(ChamferOptions { direction, method })
 }
 
 fn emd_options(max_relative_gap: Option<f64>) -> EmdOptions {
-    EmdOptions { mode: max_relative_gap.map_or(EmdMode::Exact, |g| EmdMode::Approximate { max_relative_gap: g }) }
+    EmdOptions {
+        mode: max_relative_gap.map_or(EmdMode::Exact, |g| EmdMode::Approximate {
+            max_relative_gap: g,
+        }),
+    }
 }
 
 /// Chamfer distance (squared L2, mean both ways) between `a` (N, 3) and `b` (M, 3).
@@ -68,11 +84,21 @@ fn chamfer<'py>(
     b: &Bound<'py, PyAny>,
     direction: &str,
     method: &str,
-) -> PyResult<(f64, f64, f64, Array<'py, i64>, Array<'py, f32>, Array<'py, i64>, Array<'py, f32>)> {
+) -> PyResult<(
+    f64,
+    f64,
+    f64,
+    Array<'py, i64>,
+    Array<'py, f32>,
+    Array<'py, i64>,
+    Array<'py, f32>,
+)> {
     let options = chamfer_options(direction, method)?;
     let (a, b) = (points(a, "a")?, points(b, "b")?);
     let (pa, pb) = (a.points(), b.points());
-    let r = py.detach(|| godeform_core::chamfer::chamfer(pa, pb, options)).py_err()?;
+    let r = py
+        .detach(|| godeform_core::chamfer::chamfer(pa, pb, options))
+        .py_err()?;
     let (na, nb) = (r.nearest_in_b.len(), r.nearest_in_a.len());
     Ok((
         r.distance,
@@ -101,17 +127,40 @@ fn chamfer_batch<'py>(
     let (a, b) = (batch(a, "a")?, batch(b, "b")?);
     let (sa, sb) = (a.shape().to_vec(), b.shape().to_vec());
     if sa[0] != sb[0] {
-        return Err(PyValueError::new_err(format!("a holds {} clouds but b holds {}", sa[0], sb[0])));
+        return Err(PyValueError::new_err(format!(
+            "a holds {} clouds but b holds {}",
+            sa[0], sb[0]
+        )));
     }
     let (pa, pb) = (a.points(), b.points());
     let results = py
-        .detach(|| godeform_core::chamfer::chamfer_batch(Batch::new(pa, sa[1])?, Batch::new(pb, sb[1])?, options))
+        .detach(|| {
+            godeform_core::chamfer::chamfer_batch(
+                Batch::new(pa, sa[1])?,
+                Batch::new(pb, sb[1])?,
+                options,
+            )
+        })
         .py_err()?;
     let distances = results.iter().map(|r| r.distance).collect();
-    let near_b: Vec<i64> = results.iter().flat_map(|r| indices(&r.nearest_in_b)).collect();
-    let near_a: Vec<i64> = results.iter().flat_map(|r| indices(&r.nearest_in_a)).collect();
-    let m = if options.direction == Direction::Both { sb[1] } else { 0 };
-    Ok((array(py, distances, &[sa[0]])?, array(py, near_b, &[sa[0], sa[1]])?, array(py, near_a, &[sa[0], m])?))
+    let near_b: Vec<i64> = results
+        .iter()
+        .flat_map(|r| indices(&r.nearest_in_b))
+        .collect();
+    let near_a: Vec<i64> = results
+        .iter()
+        .flat_map(|r| indices(&r.nearest_in_a))
+        .collect();
+    let m = if options.direction == Direction::Both {
+        sb[1]
+    } else {
+        0
+    };
+    Ok((
+        array(py, distances, &[sa[0]])?,
+        array(py, near_b, &[sa[0], sa[1]])?,
+        array(py, near_a, &[sa[0], m])?,
+    ))
 }
 
 /// Earth mover's distance (mean unsquared L2 over the optimal bijection) between
@@ -119,12 +168,24 @@ fn chamfer_batch<'py>(
 /// Returns `(distance, assignment, lower_bound, gap)`.
 #[pyfunction]
 #[pyo3(signature = (a, b, max_relative_gap = None))]
-fn emd<'py>(py: Python<'py>, a: &Bound<'py, PyAny>, b: &Bound<'py, PyAny>, max_relative_gap: Option<f64>) -> PyResult<(f64, Array<'py, i64>, f64, f64)> {
+fn emd<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    b: &Bound<'py, PyAny>,
+    max_relative_gap: Option<f64>,
+) -> PyResult<(f64, Array<'py, i64>, f64, f64)> {
     let (a, b) = (points(a, "a")?, points(b, "b")?);
     let (pa, pb) = (a.points(), b.points());
-    let r = py.detach(|| godeform_core::emd::emd(pa, pb, emd_options(max_relative_gap))).py_err()?;
+    let r = py
+        .detach(|| godeform_core::emd::emd(pa, pb, emd_options(max_relative_gap)))
+        .py_err()?;
     let n = r.assignment.len();
-    Ok((r.distance, array(py, indices(&r.assignment), &[n])?, r.lower_bound, r.gap))
+    Ok((
+        r.distance,
+        array(py, indices(&r.assignment), &[n])?,
+        r.lower_bound,
+        r.gap,
+    ))
 }
 
 /// EMDs between matching clouds of `a` and `b` (B, N, 3), in parallel over the batch.
@@ -140,22 +201,42 @@ fn emd_batch<'py>(
     let (a, b) = (batch(a, "a")?, batch(b, "b")?);
     let (sa, sb) = (a.shape().to_vec(), b.shape().to_vec());
     if sa[..2] != sb[..2] {
-        return Err(PyValueError::new_err(format!("a and b must have the same shape for EMD, got {sa:?} and {sb:?}")));
+        return Err(PyValueError::new_err(format!(
+            "a and b must have the same shape for EMD, got {sa:?} and {sb:?}"
+        )));
     }
     let (pa, pb) = (a.points(), b.points());
     let results = py
-        .detach(|| godeform_core::emd::emd_batch(Batch::new(pa, sa[1])?, Batch::new(pb, sb[1])?, emd_options(max_relative_gap)))
+        .detach(|| {
+            godeform_core::emd::emd_batch(
+                Batch::new(pa, sa[1])?,
+                Batch::new(pb, sb[1])?,
+                emd_options(max_relative_gap),
+            )
+        })
         .py_err()?;
     let distances = results.iter().map(|r| r.distance).collect();
     let gaps = results.iter().map(|r| r.gap).collect();
-    let assignment: Vec<i64> = results.iter().flat_map(|r| indices(&r.assignment)).collect();
-    Ok((array(py, distances, &[sa[0]])?, array(py, assignment, &[sa[0], sa[1]])?, array(py, gaps, &[sa[0]])?))
+    let assignment: Vec<i64> = results
+        .iter()
+        .flat_map(|r| indices(&r.assignment))
+        .collect();
+    Ok((
+        array(py, distances, &[sa[0]])?,
+        array(py, assignment, &[sa[0], sa[1]])?,
+        array(py, gaps, &[sa[0]])?,
+    ))
 }
 
 /// The `k` nearest points of `points` (N, 3) to each query (Q, 3), nearest first, ties
 /// to the lower index. Returns `(indices (Q, k) int64, sq_dists (Q, k) float32)`.
 #[pyfunction]
-fn knn<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, queries: &Bound<'py, PyAny>, k: usize) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
+fn knn<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    queries: &Bound<'py, PyAny>,
+    k: usize,
+) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
     let tree = KdTree::new(py, points)?;
     tree.knn(py, queries, k)
 }
@@ -183,25 +264,44 @@ impl KdTree {
     }
 
     /// `(indices (Q, k) int64, sq_dists (Q, k) float32)` of the `k` nearest points.
-    fn knn<'py>(&self, py: Python<'py>, queries: &Bound<'py, PyAny>, k: usize) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
+    fn knn<'py>(
+        &self,
+        py: Python<'py>,
+        queries: &Bound<'py, PyAny>,
+        k: usize,
+    ) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
         let q = arrays::points(queries, "queries")?;
         let slice = q.points();
         let r = py.detach(|| self.tree.knn_batch(slice, k)).py_err()?;
         let n = slice.len();
-        Ok((array(py, indices(&r.indices), &[n, k])?, array(py, r.sq_dists, &[n, k])?))
+        Ok((
+            array(py, indices(&r.indices), &[n, k])?,
+            array(py, r.sq_dists, &[n, k])?,
+        ))
     }
 
     /// Points within `radius` of each query as CSR: `(offsets (Q + 1,), indices, sq_dists)`,
     /// the neighbours of query `i` being `indices[offsets[i]:offsets[i + 1]]`, nearest first.
-    fn radius<'py>(&self, py: Python<'py>, queries: &Bound<'py, PyAny>, radius: f32) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f32>)> {
+    fn radius<'py>(
+        &self,
+        py: Python<'py>,
+        queries: &Bound<'py, PyAny>,
+        radius: f32,
+    ) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f32>)> {
         let q = arrays::points(queries, "queries")?;
         let slice = q.points();
-        let (offsets, found) = py.detach(|| self.tree.radius_batch(slice, radius)).py_err()?;
+        let (offsets, found) = py
+            .detach(|| self.tree.radius_batch(slice, radius))
+            .py_err()?;
         let offsets: Vec<i64> = offsets.iter().map(|&o| o as i64).collect();
         let idx: Vec<i64> = found.iter().map(|n| i64::from(n.index)).collect();
         let d: Vec<f32> = found.iter().map(|n| n.sq_dist).collect();
         let (no, nf) = (offsets.len(), idx.len());
-        Ok((array(py, offsets, &[no])?, array(py, idx, &[nf])?, array(py, d, &[nf])?))
+        Ok((
+            array(py, offsets, &[no])?,
+            array(py, idx, &[nf])?,
+            array(py, d, &[nf])?,
+        ))
     }
 }
 
@@ -218,14 +318,22 @@ impl Graph {
     fn knn(py: Python<'_>, points: &Bound<'_, PyAny>, k: usize) -> PyResult<Graph> {
         let p = arrays::points(points, "points")?;
         let slice = p.points();
-        Ok(Graph { graph: py.detach(|| CoreGraph::knn(slice, k)).py_err()? })
+        Ok(Graph {
+            graph: py.detach(|| CoreGraph::knn(slice, k)).py_err()?,
+        })
     }
 
     /// The cotangent graph of a triangle mesh: `vertices` (N, 3) float32, `faces` (F, 3) uint32.
     #[staticmethod]
-    fn cotangent(py: Python<'_>, vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<Graph> {
+    fn cotangent(
+        py: Python<'_>,
+        vertices: &Bound<'_, PyAny>,
+        faces: &Bound<'_, PyAny>,
+    ) -> PyResult<Graph> {
         let mesh = mesh_from(vertices, faces)?;
-        Ok(Graph { graph: py.detach(|| CoreGraph::cotangent(&mesh)).py_err()? })
+        Ok(Graph {
+            graph: py.detach(|| CoreGraph::cotangent(&mesh)).py_err()?,
+        })
     }
 
     /// Number of vertices.
@@ -234,18 +342,29 @@ impl Graph {
     }
 
     /// `(offsets (N + 1,), neighbors, weights)` in CSR form.
-    fn csr<'py>(&self, py: Python<'py>) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f64>)> {
+    fn csr<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f64>)> {
         let g = &self.graph;
         let offsets: Vec<i64> = g.offsets.iter().map(|&o| o as i64).collect();
         let (no, ne) = (offsets.len(), g.neighbors.len());
-        Ok((array(py, offsets, &[no])?, array(py, indices(&g.neighbors), &[ne])?, array(py, g.weights.clone(), &[ne])?))
+        Ok((
+            array(py, offsets, &[no])?,
+            array(py, indices(&g.neighbors), &[ne])?,
+            array(py, g.weights.clone(), &[ne])?,
+        ))
     }
 }
 
 fn mesh_from(vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<TriMesh> {
     let v = points(vertices, "vertices")?;
     let f = borrow::<u32>(faces, "faces", 2, &[Some(3)])?;
-    let faces = f.slice().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let faces = f
+        .slice()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
     Ok(TriMesh::new(v.points().to_vec(), faces))
 }
 
@@ -253,33 +372,60 @@ fn mesh_from(vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<
 /// gradient: `(value, gradient (N, 3))`. `rest=None` measures plain smoothness.
 #[pyfunction]
 #[pyo3(signature = (graph, rest, deformed))]
-fn laplacian<'py>(py: Python<'py>, graph: &Graph, rest: Option<&Bound<'py, PyAny>>, deformed: &Bound<'py, PyAny>) -> PyResult<(f64, Array<'py, f32>)> {
+fn laplacian<'py>(
+    py: Python<'py>,
+    graph: &Graph,
+    rest: Option<&Bound<'py, PyAny>>,
+    deformed: &Bound<'py, PyAny>,
+) -> PyResult<(f64, Array<'py, f32>)> {
     let d = points(deformed, "deformed")?;
     let r = rest.map(|r| points(r, "rest")).transpose()?;
     let (ds, rs) = (d.points(), r.as_ref().map(|r| r.points()));
-    let e = py.detach(|| laplacian_energy(&graph.graph, rs, ds)).py_err()?;
+    let e = py
+        .detach(|| laplacian_energy(&graph.graph, rs, ds))
+        .py_err()?;
     Ok((e.value, points_array(py, &e.gradient, &[ds.len()])?))
 }
 
 /// ARAP energy on `graph` with its gradient and the per-vertex rotations:
 /// `(value, gradient (N, 3) float32, rotations (N, 3, 3) float64 row-major)`.
 #[pyfunction]
-fn arap<'py>(py: Python<'py>, graph: &Graph, rest: &Bound<'py, PyAny>, deformed: &Bound<'py, PyAny>) -> PyResult<(f64, Array<'py, f32>, Array<'py, f64>)> {
+fn arap<'py>(
+    py: Python<'py>,
+    graph: &Graph,
+    rest: &Bound<'py, PyAny>,
+    deformed: &Bound<'py, PyAny>,
+) -> PyResult<(f64, Array<'py, f32>, Array<'py, f64>)> {
     let (r, d) = (points(rest, "rest")?, points(deformed, "deformed")?);
     let (rs, ds) = (r.points(), d.points());
     let a = py.detach(|| arap_energy(&graph.graph, rs, ds)).py_err()?;
     let n = ds.len();
-    let rotations: Vec<f64> = a.rotations.iter().flat_map(|m| m.transpose().to_cols_array()).collect();
-    Ok((a.energy.value, points_array(py, &a.energy.gradient, &[n])?, array(py, rotations, &[n, 3, 3])?))
+    let rotations: Vec<f64> = a
+        .rotations
+        .iter()
+        .flat_map(|m| m.transpose().to_cols_array())
+        .collect();
+    Ok((
+        a.energy.value,
+        points_array(py, &a.energy.gradient, &[n])?,
+        array(py, rotations, &[n, 3, 3])?,
+    ))
 }
 
 /// Farthest point sampling: `count` distinct indices into `points`, from `start`.
 #[pyfunction]
 #[pyo3(signature = (points, count, start = 0))]
-fn farthest_point_sampling<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, count: usize, start: usize) -> PyResult<Array<'py, i64>> {
+fn farthest_point_sampling<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    count: usize,
+    start: usize,
+) -> PyResult<Array<'py, i64>> {
     let p = arrays::points(points, "points")?;
     let slice = p.points();
-    let picked = py.detach(|| sampling::farthest_point_sampling(slice, count, start)).py_err()?;
+    let picked = py
+        .detach(|| sampling::farthest_point_sampling(slice, count, start))
+        .py_err()?;
     array(py, indices(&picked), &[count])
 }
 
@@ -294,18 +440,31 @@ fn sample_surface<'py>(
     seed: u64,
 ) -> PyResult<(Array<'py, f32>, Array<'py, f32>, Array<'py, i64>)> {
     let mesh = mesh_from(vertices, faces)?;
-    let s = py.detach(|| sampling::sample_surface(&mesh, count, seed)).py_err()?;
-    Ok((points_array(py, &s.positions, &[count])?, points_array(py, &s.normals, &[count])?, array(py, indices(&s.faces), &[count])?))
+    let s = py
+        .detach(|| sampling::sample_surface(&mesh, count, seed))
+        .py_err()?;
+    Ok((
+        points_array(py, &s.positions, &[count])?,
+        points_array(py, &s.normals, &[count])?,
+        array(py, indices(&s.faces), &[count])?,
+    ))
 }
 
 /// The canonical frame of `points` (bounding-box centre at the origin, diagonal 1):
 /// `(normalised copy (N, 3), center (3,), scale)` with `p' = scale * (p - center)`.
 #[pyfunction]
-fn normalize<'py>(py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<(Array<'py, f32>, Array<'py, f32>, f32)> {
+fn normalize<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+) -> PyResult<(Array<'py, f32>, Array<'py, f32>, f32)> {
     let p = arrays::points(points, "points")?;
     let mut copy = p.points().to_vec();
     let f = frame::normalize(&mut copy).py_err()?;
-    Ok((points_array(py, &copy, &[copy.len()])?, array(py, f.center.to_array().to_vec(), &[3])?, f.scale))
+    Ok((
+        points_array(py, &copy, &[copy.len()])?,
+        array(py, f.center.to_array().to_vec(), &[3])?,
+        f.scale,
+    ))
 }
 
 /// Reads a mesh or point cloud (`.ply`, `.obj`, `.npy`) into a dict with `vertices`,
@@ -324,7 +483,10 @@ fn read_mesh<'py>(py: Python<'py>, path: std::path::PathBuf) -> PyResult<Bound<'
         out.set_item("normals", points_array(py, normals, &[n])?)?;
     }
     if let Some(colors) = &v.colors {
-        out.set_item("colors", array(py, colors.iter().flatten().copied().collect(), &[n, 3])?)?;
+        out.set_item(
+            "colors",
+            array(py, colors.iter().flatten().copied().collect(), &[n, 3])?,
+        )?;
     }
     let props = PyDict::new(py);
     for p in &v.properties {
@@ -363,7 +525,11 @@ fn write_ply<'py>(
         "ascii" => Encoding::Ascii,
         "binary_little_endian" => Encoding::BinaryLittleEndian,
         "binary_big_endian" => Encoding::BinaryBigEndian,
-        other => return Err(PyValueError::new_err(format!("encoding must be 'ascii', 'binary_little_endian' or 'binary_big_endian', got {other:?}"))),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "encoding must be 'ascii', 'binary_little_endian' or 'binary_big_endian', got {other:?}"
+            )));
+        }
     };
     let mut cloud = PointCloud::from_positions(points(vertices, "vertices")?.points().to_vec());
     if let Some(n) = normals {
@@ -371,7 +537,12 @@ fn write_ply<'py>(
     }
     if let Some(c) = colors {
         let c = borrow::<u8>(c, "colors", 2, &[Some(3)])?;
-        cloud.colors = Some(c.slice().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
+        cloud.colors = Some(
+            c.slice()
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect(),
+        );
     }
     if let Some(props) = properties {
         for (key, value) in props.iter() {
@@ -392,11 +563,19 @@ fn write_ply<'py>(
         }
     }
     let faces = match faces {
-        Some(f) => borrow::<u32>(f, "faces", 2, &[Some(3)])?.slice().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        Some(f) => borrow::<u32>(f, "faces", 2, &[Some(3)])?
+            .slice()
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
         None => Vec::new(),
     };
-    let mesh = TriMesh { vertices: cloud, faces };
-    py.detach(|| ply::write_ply(&path, &mesh, encoding)).py_err()
+    let mesh = TriMesh {
+        vertices: cloud,
+        faces,
+    };
+    py.detach(|| ply::write_ply(&path, &mesh, encoding))
+        .py_err()
 }
 
 /// Number of threads the Rust core computes with.

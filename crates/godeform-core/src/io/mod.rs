@@ -17,13 +17,21 @@ pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh> {
         "ply" => ply::read_ply(path),
         "obj" => obj::read_obj(path),
         "npy" => {
-            let points = npy::read_npy(path)?.to_points().map_err(|e| e.in_file(path))?;
+            let points = npy::read_npy(path)?
+                .to_points()
+                .map_err(|e| e.in_file(path))?;
             Ok(TriMesh::new(points, Vec::new()))
         }
-        other => Err(Error::invalid(path.display().to_string(), format!("unknown extension `{other}` (expected .ply, .obj or .npy)"))),
+        other => Err(Error::invalid(
+            path.display().to_string(),
+            format!("unknown extension `{other}` (expected .ply, .obj or .npy)"),
+        )),
     }
 }
 
 fn extension(path: &Path) -> String {
-    path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase()
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
 }

@@ -66,7 +66,10 @@ impl NpyArray {
     pub fn new(shape: Vec<usize>, data: NpyData) -> Result<NpyArray> {
         let count: usize = shape.iter().product();
         if count != data.len() {
-            return Err(Error::invalid("array", format!("shape {shape:?} needs {count} values, got {}", data.len())));
+            return Err(Error::invalid(
+                "array",
+                format!("shape {shape:?} needs {count} values, got {}", data.len()),
+            ));
         }
         Ok(NpyArray { shape, data })
     }
@@ -74,14 +77,28 @@ impl NpyArray {
     /// The array as `N x 3` points; `f64` values are rounded to `f32`.
     pub fn to_points(&self) -> Result<Vec<Vec3>> {
         if self.shape.len() != 2 || self.shape[1] != 3 {
-            return Err(Error::invalid("array", format!("has shape {:?}, expected (N, 3) points", self.shape)));
+            return Err(Error::invalid(
+                "array",
+                format!("has shape {:?}, expected (N, 3) points", self.shape),
+            ));
         }
         let flat: Vec<f32> = match &self.data {
             NpyData::F32(v) => v.clone(),
             NpyData::F64(v) => v.iter().map(|&x| x as f32).collect(),
-            other => return Err(Error::invalid("array", format!("has dtype {}, expected float32 or float64 points", other.descr()))),
+            other => {
+                return Err(Error::invalid(
+                    "array",
+                    format!(
+                        "has dtype {}, expected float32 or float64 points",
+                        other.descr()
+                    ),
+                ));
+            }
         };
-        Ok(flat.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect())
+        Ok(flat
+            .chunks_exact(3)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect())
     }
 }
 
@@ -101,7 +118,13 @@ pub fn write_npy(path: impl AsRef<Path>, array: &NpyArray) -> Result<()> {
 /// Writes `N x 3` points as a float32 `.npy` file.
 pub fn write_points_npy(path: impl AsRef<Path>, points: &[Vec3]) -> Result<()> {
     let flat = crate::cloud::flat_from_points(points).to_vec();
-    write_npy(path, &NpyArray { shape: vec![points.len(), 3], data: NpyData::F32(flat) })
+    write_npy(
+        path,
+        &NpyArray {
+            shape: vec![points.len(), 3],
+            data: NpyData::F32(flat),
+        },
+    )
 }
 
 /// Encodes an array as `.npy` bytes.
@@ -109,14 +132,26 @@ pub fn encode_npy(array: &NpyArray) -> Result<Vec<u8>> {
     let array = NpyArray::new(array.shape.clone(), array.data.clone())?;
     let shape = match array.shape.len() {
         1 => format!("({},)", array.shape[0]),
-        _ => format!("({})", array.shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")),
+        _ => format!(
+            "({})",
+            array
+                .shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     };
-    let mut header = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}", array.data.descr());
+    let mut header = format!(
+        "{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}",
+        array.data.descr()
+    );
     // Pad so that the data starts at a multiple of 64 bytes, ending with a newline.
     let unpadded = MAGIC.len() + 4 + header.len() + 1;
     header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
     header.push('\n');
-    let header_len = u16::try_from(header.len()).map_err(|_| Error::invalid("array", "has too many dimensions for an NPY header"))?;
+    let header_len = u16::try_from(header.len())
+        .map_err(|_| Error::invalid("array", "has too many dimensions for an NPY header"))?;
     let mut out = Vec::with_capacity(MAGIC.len() + 4 + header.len() + array.data.len() * 8);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
@@ -149,20 +184,35 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NpyArray> {
     let (header_len, header_start) = match major {
         1 => (usize::from(u16::from_le_bytes([bytes[8], bytes[9]])), 10),
         2 | 3 => {
-            let b = bytes.get(8..12).ok_or_else(|| Error::format(FORMAT, "truncated header"))?;
+            let b = bytes
+                .get(8..12)
+                .ok_or_else(|| Error::format(FORMAT, "truncated header"))?;
             (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize, 12)
         }
-        v => return Err(Error::format(FORMAT, format!("unsupported format version {v}"))),
+        v => {
+            return Err(Error::format(
+                FORMAT,
+                format!("unsupported format version {v}"),
+            ));
+        }
     };
     let header = bytes
         .get(header_start..header_start + header_len)
         .ok_or_else(|| Error::format(FORMAT, "the file ends inside the header"))?;
-    let header = std::str::from_utf8(header).map_err(|_| Error::format(FORMAT, "the header is not text"))?;
-    let descr = dict_value(header, "descr")?.trim_matches(|c| c == '\'' || c == '"').to_owned();
+    let header =
+        std::str::from_utf8(header).map_err(|_| Error::format(FORMAT, "the header is not text"))?;
+    let descr = dict_value(header, "descr")?
+        .trim_matches(|c| c == '\'' || c == '"')
+        .to_owned();
     let fortran = match dict_value(header, "fortran_order")? {
         "True" => true,
         "False" => false,
-        other => return Err(Error::format(FORMAT, format!("bad fortran_order `{other}`"))),
+        other => {
+            return Err(Error::format(
+                FORMAT,
+                format!("bad fortran_order `{other}`"),
+            ));
+        }
     };
     let shape_text = dict_value(header, "shape")?;
     let shape: Vec<usize> = shape_text
@@ -171,9 +221,15 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NpyArray> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse().map_err(|_| Error::format(FORMAT, format!("bad shape `{shape_text}`"))))
+        .map(|s| {
+            s.parse()
+                .map_err(|_| Error::format(FORMAT, format!("bad shape `{shape_text}`")))
+        })
         .collect::<Result<_>>()?;
-    let count = shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).ok_or_else(|| Error::format(FORMAT, "the shape overflows"))?;
+    let count = shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .ok_or_else(|| Error::format(FORMAT, "the shape overflows"))?;
     let body = &bytes[header_start + header_len..];
     let (kind, big_endian) = match descr.as_bytes().first() {
         Some(b'<') | Some(b'|') | Some(b'=') => (&descr[1..], false),
@@ -184,11 +240,24 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NpyArray> {
         "u1" => 1,
         "i4" | "u4" | "f4" => 4,
         "i8" | "f8" => 8,
-        _ => return Err(Error::format(FORMAT, format!("unsupported dtype `{descr}` (expected u1, i4, i8, u4, f4 or f8)"))),
+        _ => {
+            return Err(Error::format(
+                FORMAT,
+                format!("unsupported dtype `{descr}` (expected u1, i4, i8, u4, f4 or f8)"),
+            ));
+        }
     };
-    let needed = count.checked_mul(size).ok_or_else(|| Error::format(FORMAT, "the shape overflows"))?;
+    let needed = count
+        .checked_mul(size)
+        .ok_or_else(|| Error::format(FORMAT, "the shape overflows"))?;
     if body.len() < needed {
-        return Err(Error::format(FORMAT, format!("shape {shape:?} needs {needed} bytes of data, the file has {}", body.len())));
+        return Err(Error::format(
+            FORMAT,
+            format!(
+                "shape {shape:?} needs {needed} bytes of data, the file has {}",
+                body.len()
+            ),
+        ));
     }
     let words = body[..needed].chunks_exact(size).map(|c| {
         let mut buf = [0u8; 8];
@@ -200,9 +269,21 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NpyArray> {
     });
     let mut data = match kind {
         "u1" => NpyData::U8(words.map(|b| b[0]).collect()),
-        "i4" => NpyData::I32(words.map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()),
-        "u4" => NpyData::U32(words.map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()),
-        "f4" => NpyData::F32(words.map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()),
+        "i4" => NpyData::I32(
+            words
+                .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        ),
+        "u4" => NpyData::U32(
+            words
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        ),
+        "f4" => NpyData::F32(
+            words
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        ),
         "i8" => NpyData::I64(words.map(i64::from_le_bytes).collect()),
         _ => NpyData::F64(words.map(f64::from_le_bytes).collect()),
     };
@@ -223,7 +304,11 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NpyArray> {
 fn dict_value<'h>(header: &'h str, key: &str) -> Result<&'h str> {
     let missing = || Error::format(FORMAT, format!("the header has no `{key}`"));
     let start = header.find(&format!("'{key}'")).ok_or_else(missing)? + key.len() + 2;
-    let rest = header[start..].trim_start().strip_prefix(':').ok_or_else(missing)?.trim_start();
+    let rest = header[start..]
+        .trim_start()
+        .strip_prefix(':')
+        .ok_or_else(missing)?
+        .trim_start();
     let mut depth = 0;
     for (i, c) in rest.char_indices() {
         match c {

@@ -33,30 +33,44 @@ pub fn parse_obj(data: &[u8]) -> Result<TriMesh> {
         match words.next() {
             Some("v") => {
                 let values: Vec<f32> = words
-                    .map(|w| w.parse::<f32>().map_err(|_| err(format!("`{w}` is not a number"))))
+                    .map(|w| {
+                        w.parse::<f32>()
+                            .map_err(|_| err(format!("`{w}` is not a number")))
+                    })
                     .collect::<Result<_>>()?;
                 if values.len() < 3 {
-                    return Err(err(format!("a vertex needs 3 coordinates, got {}", values.len())));
+                    return Err(err(format!(
+                        "a vertex needs 3 coordinates, got {}",
+                        values.len()
+                    )));
                 }
                 positions.push(Vec3::new(values[0], values[1], values[2]));
                 if values.len() >= 6 {
-                    colors.push([3, 4, 5].map(|k| (values[k].clamp(0.0, 1.0) * 255.0).round() as u8));
+                    colors
+                        .push([3, 4, 5].map(|k| (values[k].clamp(0.0, 1.0) * 255.0).round() as u8));
                 }
             }
             Some("f") => {
                 polygon.clear();
                 for w in words {
                     let first = w.split('/').next().unwrap_or("");
-                    let i: i64 = first.parse().map_err(|_| err(format!("`{w}` is not a vertex reference")))?;
+                    let i: i64 = first
+                        .parse()
+                        .map_err(|_| err(format!("`{w}` is not a vertex reference")))?;
                     let n = positions.len() as i64;
                     let index = if i > 0 { i - 1 } else { n + i };
                     if i == 0 || index < 0 || index >= n {
-                        return Err(err(format!("vertex reference {i} is out of range ({n} vertices so far)")));
+                        return Err(err(format!(
+                            "vertex reference {i} is out of range ({n} vertices so far)"
+                        )));
                     }
                     polygon.push(index as u32);
                 }
                 if polygon.len() < 3 {
-                    return Err(err(format!("a face needs at least 3 vertices, got {}", polygon.len())));
+                    return Err(err(format!(
+                        "a face needs at least 3 vertices, got {}",
+                        polygon.len()
+                    )));
                 }
                 for t in 1..polygon.len() - 1 {
                     faces.push([polygon[0], polygon[t], polygon[t + 1]]);

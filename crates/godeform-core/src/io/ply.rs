@@ -114,7 +114,9 @@ struct Header {
 }
 
 fn parse_header(data: &[u8]) -> Result<Header> {
-    let err = |line: usize, reason: String| Error::format(FORMAT, format!("header line {line}: {reason}"));
+    let err = |line: usize, reason: String| {
+        Error::format(FORMAT, format!("header line {line}: {reason}"))
+    };
     if !data.starts_with(b"ply") {
         return Err(Error::format(FORMAT, "the file does not start with `ply`"));
     }
@@ -130,7 +132,9 @@ fn parse_header(data: &[u8]) -> Result<Header> {
             .ok_or_else(|| Error::format(FORMAT, "the header has no `end_header` line"))?;
         let raw = &data[pos..pos + end];
         pos += end + 1;
-        let line = std::str::from_utf8(raw).map_err(|_| err(line_no, "is not valid text".into()))?.trim();
+        let line = std::str::from_utf8(raw)
+            .map_err(|_| err(line_no, "is not valid text".into()))?
+            .trim();
         let words: Vec<&str> = line.split_ascii_whitespace().collect();
         match words.as_slice() {
             ["ply"] if line_no == 1 => {}
@@ -147,26 +151,54 @@ fn parse_header(data: &[u8]) -> Result<Header> {
             }
             ["comment", ..] | ["obj_info", ..] | [] => {}
             ["element", name, count] => {
-                let count = count.parse().map_err(|_| err(line_no, format!("bad element count `{count}`")))?;
-                elements.push(ElementDecl { name: (*name).to_owned(), count, properties: Vec::new() });
+                let count = count
+                    .parse()
+                    .map_err(|_| err(line_no, format!("bad element count `{count}`")))?;
+                elements.push(ElementDecl {
+                    name: (*name).to_owned(),
+                    count,
+                    properties: Vec::new(),
+                });
             }
             ["property", "list", count, item, name] => {
-                let ty = |t: &str| Ty::parse(t).ok_or_else(|| err(line_no, format!("unknown type `{t}`")));
+                let ty = |t: &str| {
+                    Ty::parse(t).ok_or_else(|| err(line_no, format!("unknown type `{t}`")))
+                };
                 let (count, item) = (ty(count)?, ty(item)?);
                 if !count.is_integer() {
-                    return Err(err(line_no, "a list count must have an integer type".into()));
+                    return Err(err(
+                        line_no,
+                        "a list count must have an integer type".into(),
+                    ));
                 }
-                let element = elements.last_mut().ok_or_else(|| err(line_no, "property before any element".into()))?;
-                element.properties.push(PropertyDecl::List { name: (*name).to_owned(), count, item });
+                let element = elements
+                    .last_mut()
+                    .ok_or_else(|| err(line_no, "property before any element".into()))?;
+                element.properties.push(PropertyDecl::List {
+                    name: (*name).to_owned(),
+                    count,
+                    item,
+                });
             }
             ["property", ty, name] => {
-                let ty = Ty::parse(ty).ok_or_else(|| err(line_no, format!("unknown type `{ty}`")))?;
-                let element = elements.last_mut().ok_or_else(|| err(line_no, "property before any element".into()))?;
-                element.properties.push(PropertyDecl::Scalar { name: (*name).to_owned(), ty });
+                let ty =
+                    Ty::parse(ty).ok_or_else(|| err(line_no, format!("unknown type `{ty}`")))?;
+                let element = elements
+                    .last_mut()
+                    .ok_or_else(|| err(line_no, "property before any element".into()))?;
+                element.properties.push(PropertyDecl::Scalar {
+                    name: (*name).to_owned(),
+                    ty,
+                });
             }
             ["end_header"] => {
-                let encoding = encoding.ok_or_else(|| err(line_no, "`end_header` before any `format` line".into()))?;
-                return Ok(Header { encoding, elements, body_start: pos });
+                let encoding = encoding
+                    .ok_or_else(|| err(line_no, "`end_header` before any `format` line".into()))?;
+                return Ok(Header {
+                    encoding,
+                    elements,
+                    body_start: pos,
+                });
             }
             _ => return Err(err(line_no, format!("cannot read `{line}`"))),
         }
@@ -193,7 +225,10 @@ impl Values for AsciiValues<'_> {
             .parse()
             .map_err(|_| Error::format(FORMAT, format!("{}: `{token}` is not a number", what())))?;
         if ty.is_integer() && value.fract() != 0.0 {
-            return Err(Error::format(FORMAT, format!("{}: `{token}` is not an integer", what())));
+            return Err(Error::format(
+                FORMAT,
+                format!("{}: `{token}` is not an integer", what()),
+            ));
         }
         Ok(value)
     }
@@ -253,12 +288,27 @@ pub fn parse_ply(data: &[u8]) -> Result<TriMesh> {
     let body = &data[header.body_start..];
     match header.encoding {
         Encoding::Ascii => {
-            let text = std::str::from_utf8(body).map_err(|_| Error::format(FORMAT, "the ASCII body is not valid text"))?;
-            read_body(&header, &mut AsciiValues { tokens: text.split_ascii_whitespace() }, body.len())
+            let text = std::str::from_utf8(body)
+                .map_err(|_| Error::format(FORMAT, "the ASCII body is not valid text"))?;
+            read_body(
+                &header,
+                &mut AsciiValues {
+                    tokens: text.split_ascii_whitespace(),
+                },
+                body.len(),
+            )
         }
         Encoding::BinaryLittleEndian | Encoding::BinaryBigEndian => {
             let big_endian = header.encoding == Encoding::BinaryBigEndian;
-            read_body(&header, &mut BinaryValues { data: body, pos: 0, big_endian }, body.len())
+            read_body(
+                &header,
+                &mut BinaryValues {
+                    data: body,
+                    pos: 0,
+                    big_endian,
+                },
+                body.len(),
+            )
         }
     }
 }
@@ -285,7 +335,11 @@ fn read_body(header: &Header, values: &mut dyn Values, body_len: usize) -> Resul
     Ok(mesh)
 }
 
-fn read_vertices(element: &ElementDecl, values: &mut dyn Values, reserve: usize) -> Result<PointCloud> {
+fn read_vertices(
+    element: &ElementDecl,
+    values: &mut dyn Values,
+    reserve: usize,
+) -> Result<PointCloud> {
     let mut slots = Vec::with_capacity(element.properties.len());
     let mut extras: Vec<Property> = Vec::new();
     let mut has = [[false; 3]; 3];
@@ -297,7 +351,10 @@ fn read_vertices(element: &ElementDecl, values: &mut dyn Values, reserve: usize)
                 "nx" | "ny" | "nz" => VertexSlot::Normal(axis(&name[1..])),
                 "red" | "green" | "blue" => VertexSlot::Color(channel(name), *ty),
                 _ => {
-                    extras.push(Property { name: name.clone(), values: ty.empty_scalars() });
+                    extras.push(Property {
+                        name: name.clone(),
+                        values: ty.empty_scalars(),
+                    });
                     VertexSlot::Extra(extras.len() - 1)
                 }
             },
@@ -311,7 +368,10 @@ fn read_vertices(element: &ElementDecl, values: &mut dyn Values, reserve: usize)
         slots.push(slot);
     }
     if has[0] != [true; 3] {
-        return Err(Error::format(FORMAT, "the vertex element lacks one of the properties x, y, z"));
+        return Err(Error::format(
+            FORMAT,
+            "the vertex element lacks one of the properties x, y, z",
+        ));
     }
     let with_normals = has[1] == [true; 3];
     let with_colors = has[2] == [true; 3];
@@ -333,7 +393,11 @@ fn read_vertices(element: &ElementDecl, values: &mut dyn Values, reserve: usize)
                         VertexSlot::Position(a) => pos[*a] = v as f32,
                         VertexSlot::Normal(a) => normal[*a] = v as f32,
                         VertexSlot::Color(c, ty) => {
-                            color[*c] = if ty.is_integer() { v.clamp(0.0, 255.0) as u8 } else { (v * 255.0).round().clamp(0.0, 255.0) as u8 }
+                            color[*c] = if ty.is_integer() {
+                                v.clamp(0.0, 255.0) as u8
+                            } else {
+                                (v * 255.0).round().clamp(0.0, 255.0) as u8
+                            }
                         }
                         VertexSlot::Extra(e) => push_scalar(&mut cloud.properties[*e].values, v),
                         VertexSlot::SkipList => {}
@@ -384,7 +448,12 @@ fn decl_name(decl: &PropertyDecl) -> &str {
     }
 }
 
-fn read_faces(element: &ElementDecl, values: &mut dyn Values, reserve: usize, faces: &mut Vec<[u32; 3]>) -> Result<()> {
+fn read_faces(
+    element: &ElementDecl,
+    values: &mut dyn Values,
+    reserve: usize,
+    faces: &mut Vec<[u32; 3]>,
+) -> Result<()> {
     let index_prop = element
         .properties
         .iter()
@@ -399,13 +468,19 @@ fn read_faces(element: &ElementDecl, values: &mut dyn Values, reserve: usize, fa
                 PropertyDecl::List { count, item, .. } if k == index_prop => {
                     let len = values.next(*count, &what)?;
                     if len < 3.0 {
-                        return Err(Error::format(FORMAT, format!("face {row} has {len} vertices; a face needs at least 3")));
+                        return Err(Error::format(
+                            FORMAT,
+                            format!("face {row} has {len} vertices; a face needs at least 3"),
+                        ));
                     }
                     polygon.clear();
                     for _ in 0..len as usize {
                         let v = values.next(*item, &what)?;
                         if !(0.0..=f64::from(u32::MAX - 1)).contains(&v) || v.fract() != 0.0 {
-                            return Err(Error::format(FORMAT, format!("face {row} has an invalid vertex index {v}")));
+                            return Err(Error::format(
+                                FORMAT,
+                                format!("face {row} has an invalid vertex index {v}"),
+                            ));
                         }
                         polygon.push(v as u32);
                     }
@@ -423,10 +498,18 @@ fn read_faces(element: &ElementDecl, values: &mut dyn Values, reserve: usize, fa
     Ok(())
 }
 
-fn skip_list(values: &mut dyn Values, count: Ty, item: Ty, what: &dyn Fn() -> String) -> Result<()> {
+fn skip_list(
+    values: &mut dyn Values,
+    count: Ty,
+    item: Ty,
+    what: &dyn Fn() -> String,
+) -> Result<()> {
     let len = values.next(count, what)?;
     if len < 0.0 {
-        return Err(Error::format(FORMAT, format!("{}: negative list length {len}", what())));
+        return Err(Error::format(
+            FORMAT,
+            format!("{}: negative list length {len}", what()),
+        ));
     }
     for _ in 0..len as usize {
         values.next(item, what)?;
@@ -457,8 +540,19 @@ pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh, encoding: Encoding) -> 
 }
 
 /// Writes a point cloud as PLY.
-pub fn write_ply_cloud(path: impl AsRef<Path>, cloud: &PointCloud, encoding: Encoding) -> Result<()> {
-    write_ply(path, &TriMesh { vertices: cloud.clone(), faces: Vec::new() }, encoding)
+pub fn write_ply_cloud(
+    path: impl AsRef<Path>,
+    cloud: &PointCloud,
+    encoding: Encoding,
+) -> Result<()> {
+    write_ply(
+        path,
+        &TriMesh {
+            vertices: cloud.clone(),
+            faces: Vec::new(),
+        },
+        encoding,
+    )
 }
 
 /// Encodes `mesh` as PLY bytes.
@@ -466,8 +560,16 @@ pub fn encode_ply(mesh: &TriMesh, encoding: Encoding) -> Result<Vec<u8>> {
     mesh.validate()?;
     let v = &mesh.vertices;
     for p in &v.properties {
-        if matches!(p.name.as_str(), "x" | "y" | "z" | "nx" | "ny" | "nz" | "red" | "green" | "blue") || p.name.contains(char::is_whitespace) || p.name.is_empty() {
-            return Err(Error::invalid(format!("property {:?}", p.name), "is reserved or not a valid PLY name"));
+        if matches!(
+            p.name.as_str(),
+            "x" | "y" | "z" | "nx" | "ny" | "nz" | "red" | "green" | "blue"
+        ) || p.name.contains(char::is_whitespace)
+            || p.name.is_empty()
+        {
+            return Err(Error::invalid(
+                format!("property {:?}", p.name),
+                "is reserved or not a valid PLY name",
+            ));
         }
     }
     let mut out = Vec::with_capacity(64 + v.len() * 16 + mesh.faces.len() * 13);
@@ -493,12 +595,20 @@ pub fn encode_ply(mesh: &TriMesh, encoding: Encoding) -> Result<Vec<u8>> {
         };
         columns.push((&p.name, ty));
     }
-    writeln!(out, "ply\nformat {format} 1.0\ncomment written by godeform\nelement vertex {}", v.len())?;
+    writeln!(
+        out,
+        "ply\nformat {format} 1.0\ncomment written by godeform\nelement vertex {}",
+        v.len()
+    )?;
     for (name, ty) in &columns {
         writeln!(out, "property {} {name}", ty.name())?;
     }
     if !mesh.faces.is_empty() {
-        writeln!(out, "element face {}\nproperty list uchar int vertex_indices", mesh.faces.len())?;
+        writeln!(
+            out,
+            "element face {}\nproperty list uchar int vertex_indices",
+            mesh.faces.len()
+        )?;
     }
     writeln!(out, "end_header")?;
     let mut row = Vec::with_capacity(columns.len());
@@ -511,17 +621,31 @@ pub fn encode_ply(mesh: &TriMesh, encoding: Encoding) -> Result<Vec<u8>> {
         if let Some(c) = &v.colors {
             row.extend(c[i].map(f64::from));
         }
-        row.extend(v.properties.iter().map(|p| p.values.get_f64(i).unwrap_or(0.0)));
-        write_row(&mut out, encoding, columns.iter().map(|c| c.1).zip(row.iter().copied()))?;
+        row.extend(
+            v.properties
+                .iter()
+                .map(|p| p.values.get_f64(i).unwrap_or(0.0)),
+        );
+        write_row(
+            &mut out,
+            encoding,
+            columns.iter().map(|c| c.1).zip(row.iter().copied()),
+        )?;
     }
     for face in &mesh.faces {
-        let cells = [(Ty::U8, 3.0)].into_iter().chain(face.iter().map(|&i| (Ty::I32, f64::from(i))));
+        let cells = [(Ty::U8, 3.0)]
+            .into_iter()
+            .chain(face.iter().map(|&i| (Ty::I32, f64::from(i))));
         write_row(&mut out, encoding, cells)?;
     }
     Ok(out)
 }
 
-fn write_row(out: &mut Vec<u8>, encoding: Encoding, cells: impl Iterator<Item = (Ty, f64)>) -> Result<()> {
+fn write_row(
+    out: &mut Vec<u8>,
+    encoding: Encoding,
+    cells: impl Iterator<Item = (Ty, f64)>,
+) -> Result<()> {
     let mut first = true;
     for (ty, value) in cells {
         match encoding {
@@ -539,7 +663,11 @@ fn write_row(out: &mut Vec<u8>, encoding: Encoding, cells: impl Iterator<Item = 
                 let le = encoding == Encoding::BinaryLittleEndian;
                 macro_rules! put {
                     ($v:expr) => {
-                        out.extend_from_slice(&if le { $v.to_le_bytes() } else { $v.to_be_bytes() })
+                        out.extend_from_slice(&if le {
+                            $v.to_le_bytes()
+                        } else {
+                            $v.to_be_bytes()
+                        })
                     };
                 }
                 match ty {

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Sets up everything godeform needs on a fresh machine, and is quick when it already is:
+# the Rust toolchain check, the Python virtual environment (reused when present, at
+# $GODEFORM_VENV, default ~/.cache/godeform/venv), its packages, the release build of
+# the `godeform` binary, and the Python extension built into the environment.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
+
+if ! command -v cargo >/dev/null; then
+  echo "setup: cargo is not installed; install Rust (https://rustup.rs) first" >&2
+  exit 2
+fi
+
+if [ ! -x "$venv/bin/python" ]; then
+  echo "setup: creating the Python environment at $venv"
+  mkdir -p "$(dirname "$venv")"
+  python3 -m venv "$venv"
+fi
+if ! "$venv/bin/python" -m pip install -q --disable-pip-version-check -r requirements-dev.txt; then
+  echo "setup: installing Python packages into $venv failed" >&2
+  exit 2
+fi
+
+echo "setup: building the godeform binary (release)"
+cargo build --release --locked -p godeform-cli
+
+echo "setup: building the Python extension into $venv"
+(cd crates/godeform-py && VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH" maturin develop --release --locked -q)
+echo "setup: done (Python: $venv/bin/python)"

@@ -1,0 +1,55 @@
+"""Inputs are borrowed without copies, and anything else is refused with a clear message."""
+
+import numpy as np
+import pytest
+
+import godeform
+
+
+def test_refuses_wrong_dtype_layout_and_shape(rng):
+    a = rng.random((10, 3)).astype(np.float32)
+    with pytest.raises(TypeError, match=r"a must have dtype float32, got float64"):
+        godeform.chamfer(a.astype(np.float64), a)
+    with pytest.raises(ValueError, match=r"b must be C-contiguous"):
+        godeform.chamfer(a, np.asfortranarray(a))
+    with pytest.raises(ValueError, match=r"C-contiguous"):
+        godeform.chamfer(rng.random((20, 3)).astype(np.float32)[::2], a)
+    with pytest.raises(ValueError, match=r"shape \(_, 3\), got \[10, 2\]"):
+        godeform.chamfer(a[:, :2].copy(), a)
+    with pytest.raises(TypeError, match=r"must be a numpy array, got list"):
+        godeform.chamfer([[0.0, 0.0, 0.0]], a)
+    with pytest.raises(ValueError, match=r"shape \(_, _, 3\)"):
+        godeform.chamfer_batch(a, a)
+
+
+def test_bad_values_name_what_is_wrong(rng):
+    a = rng.random((10, 3)).astype(np.float32)
+    bad = a.copy()
+    bad[4, 1] = np.nan
+    with pytest.raises(ValueError, match=r"cloud B: point 4 is not finite"):
+        godeform.chamfer(a, bad)
+    with pytest.raises(ValueError, match=r"equally many points, got 10 and 9"):
+        godeform.emd(a, a[:9].copy())
+    with pytest.raises(ValueError, match=r"empty"):
+        godeform.chamfer(a, np.zeros((0, 3), np.float32))
+    with pytest.raises(ValueError, match=r"direction must be"):
+        godeform.chamfer(a, a, direction="sideways")
+
+
+def test_file_errors_map_to_python_exceptions(tmp_path):
+    with pytest.raises(FileNotFoundError, match="missing.ply"):
+        godeform.read_mesh(tmp_path / "missing.ply")
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n")
+    with pytest.raises(ValueError, match=r"bad.ply: PLY: the file ends before vertex 1"):
+        godeform.read_mesh(bad)
+    with pytest.raises(ValueError, match=r"unknown extension"):
+        godeform.read_mesh(tmp_path / "mesh.stl")
+
+
+def test_outputs_are_fresh_numpy_arrays(rng):
+    a = rng.random((50, 3)).astype(np.float32)
+    r = godeform.chamfer(a, a)
+    assert r.nearest_in_b.dtype == np.int64 and r.nearest_in_b.flags.c_contiguous
+    np.testing.assert_array_equal(r.nearest_in_b, np.arange(50))
+    assert r.distance == 0.0

@@ -1,0 +1,54 @@
+"""Exact EMD against scipy's linear_sum_assignment and POT's ot.emd."""
+
+import numpy as np
+import ot
+import pytest
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
+
+import godeform
+from conftest import grid_cloud, random_cloud
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 33, 100, 500, 1025])
+@pytest.mark.parametrize("tied", [False, True])
+def test_exact_matches_scipy_and_pot(rng, n, tied):
+    a = grid_cloud(rng, n, 3) if tied else random_cloud(rng, n)
+    b = grid_cloud(rng, n, 3) if tied else random_cloud(rng, n, 0.7, 0.2)
+    cost = cdist(a.astype(np.float64), b.astype(np.float64))
+    rows, cols = linear_sum_assignment(cost)
+    optimum = cost[rows, cols].mean()
+    r = godeform.emd(a, b)
+    assert sorted(r.assignment.tolist()) == list(range(n)), "a bijection"
+    assert r.distance == pytest.approx(optimum, rel=1e-5, abs=1e-9)
+    assert cost[np.arange(n), r.assignment].mean() == pytest.approx(r.distance, rel=1e-6, abs=1e-9)
+    assert abs(r.gap) <= 1e-5 * max(optimum, 1e-9)
+    if n <= 500:
+        weights = np.full(n, 1.0 / n)
+        assert ot.emd2(weights, weights, cost) == pytest.approx(optimum, rel=1e-6, abs=1e-9)
+
+
+def test_approximate_mode_certifies_its_gap(rng):
+    a, b = random_cloud(rng, 800), random_cloud(rng, 800, 1.0, 0.1)
+    cost = cdist(a.astype(np.float64), b.astype(np.float64))
+    rows, cols = linear_sum_assignment(cost)
+    optimum = cost[rows, cols].mean()
+    for gap in (1e-1, 1e-2, 1e-3):
+        r = godeform.emd(a, b, max_relative_gap=gap)
+        assert sorted(r.assignment.tolist()) == list(range(800))
+        assert r.lower_bound <= optimum * (1 + 1e-9) <= r.distance * (1 + 2e-9)
+        assert r.gap <= gap * r.distance * (1 + 1e-9)
+    with pytest.raises(ValueError, match="max_relative_gap"):
+        godeform.emd(a, b, max_relative_gap=-1.0)
+
+
+def test_batches(rng):
+    a = random_cloud(rng, 3 * 64).reshape(3, 64, 3)
+    b = random_cloud(rng, 3 * 64).reshape(3, 64, 3)
+    distances, assignments, gaps = godeform.emd_batch(a, b)
+    for i in range(3):
+        one = godeform.emd(a[i], b[i])
+        assert distances[i] == one.distance
+        np.testing.assert_array_equal(assignments[i], one.assignment)
+    with pytest.raises(ValueError, match="same shape"):
+        godeform.emd_batch(a, b[:, :10].copy())
