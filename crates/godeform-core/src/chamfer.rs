@@ -99,17 +99,7 @@ pub fn chamfer(a: &[Vec3], b: &[Vec3], options: ChamferOptions) -> Result<Chamfe
 /// Chamfer distances between matching clouds of two batches (`B x N` and `B x M`),
 /// computed in parallel over the batch.
 pub fn chamfer_batch(a: Batch<'_>, b: Batch<'_>, options: ChamferOptions) -> Result<Vec<Chamfer>> {
-    if a.len() != b.len() {
-        return Err(Error::invalid(
-            "batch",
-            format!("{} clouds in A but {} in B", a.len(), b.len()),
-        ));
-    }
-    let results = crate::parallel::map_indices(a.len(), |i| {
-        chamfer(a.cloud(i), b.cloud(i), options)
-            .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
-    });
-    results.into_iter().collect()
+    a.zip_map(&b, |x, y| chamfer(x, y, options))
 }
 
 fn resolve(method: Method, n: usize, m: usize) -> Result<Method> {
@@ -146,7 +136,7 @@ fn kdtree_nearest(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
 
 #[cfg(not(feature = "kdtree"))]
 fn kdtree_nearest(_: &[Vec3], _: &[Vec3], _: bool) -> Result<Nearest> {
-    unreachable!("resolve() never picks the kd-tree when it is not compiled")
+    Err(Error::invalid("method", "the kd-tree was not compiled in (feature `kdtree`)"))
 }
 
 /// The blocked brute-force nearest-neighbour kernel.

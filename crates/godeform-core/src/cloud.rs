@@ -185,6 +185,26 @@ impl<'a> Batch<'a> {
         &self.points[b * self.n..(b + 1) * self.n]
     }
 
+    /// `f(a_i, b_i)` for the matching clouds of `self` and `other`, in parallel; an error
+    /// names the batch element it came from.
+    pub fn zip_map<T, F>(&self, other: &Batch<'_>, f: F) -> Result<Vec<T>>
+    where
+        T: Send,
+        F: Fn(&[Vec3], &[Vec3]) -> Result<T> + Sync + Send,
+    {
+        if self.len() != other.len() {
+            return Err(Error::invalid(
+                "batch",
+                format!("{} clouds in A but {} in B", self.len(), other.len()),
+            ));
+        }
+        let results = crate::parallel::map_indices(self.len(), |i| {
+            f(self.cloud(i), other.cloud(i))
+                .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
+        });
+        results.into_iter().collect()
+    }
+
     /// The clouds in order.
     pub fn iter(&self) -> impl Iterator<Item = &'a [Vec3]> + 'a {
         self.points.chunks_exact(self.n)

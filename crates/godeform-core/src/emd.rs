@@ -103,17 +103,7 @@ pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
 
 /// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch.
 pub fn emd_batch(a: Batch<'_>, b: Batch<'_>, options: EmdOptions) -> Result<Vec<Emd>> {
-    if a.len() != b.len() {
-        return Err(Error::invalid(
-            "batch",
-            format!("{} clouds in A but {} in B", a.len(), b.len()),
-        ));
-    }
-    let results = crate::parallel::map_indices(a.len(), |i| {
-        emd(a.cloud(i), b.cloud(i), options)
-            .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
-    });
-    results.into_iter().collect()
+    a.zip_map(&b, |x, y| emd(x, y, options))
 }
 
 /// Epsilon, relative to the largest cost, at which the exact solver hands over from the

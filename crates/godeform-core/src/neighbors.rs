@@ -183,29 +183,47 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
     {
         check_k(k, points.len())?;
         crate::error::check_finite("queries", queries)?;
-        let mut found = vec![
-            Neighbor {
-                index: 0,
-                sq_dist: 0.0
-            };
-            queries.len() * k
-        ];
-        crate::parallel::fill_rows(&mut found, k, |i, row| {
-            let mut best = Best::new(k, Vec::with_capacity(k + 1));
+        let found = search_rows(queries.len(), k, |i, best| {
             for (j, &p) in points.iter().enumerate() {
                 best.offer(Neighbor {
                     index: j as u32,
                     sq_dist: sq_dist(p, queries[i]),
                 });
             }
-            row.copy_from_slice(&best.into_sorted());
         });
+        Ok(KnnResult::from_rows(found, k))
+    }
+}
+
+/// Runs `search(i, best)` for each of `count` queries, in parallel, and returns the
+/// `k` best of each, nearest first, as `count x k` rows.
+fn search_rows<F>(count: usize, k: usize, search: F) -> Vec<Neighbor>
+where
+    F: Fn(usize, &mut Best) + Sync + Send,
+{
+    let mut found = vec![
+        Neighbor {
+            index: 0,
+            sq_dist: 0.0
+        };
+        count * k
+    ];
+    crate::parallel::fill_rows(&mut found, k, |i, row| {
+        let mut best = Best::new(k, Vec::with_capacity(k + 1));
+        search(i, &mut best);
+        row.copy_from_slice(&best.into_sorted());
+    });
+    found
+}
+
+impl KnnResult {
+    fn from_rows(found: Vec<Neighbor>, k: usize) -> KnnResult {
         let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
-        Ok(KnnResult {
+        KnnResult {
             k,
             indices,
             sq_dists,
-        })
+        }
     }
 }
 
@@ -360,28 +378,10 @@ pub(crate) mod kdtree {
         ) -> Result<KnnResult> {
             check_k(k, self.len())?;
             crate::error::check_finite("queries", queries)?;
-            let mut found = vec![
-                Neighbor {
-                    index: 0,
-                    sq_dist: 0.0
-                };
-                queries.len() * k
-            ];
-            fill_rows(&mut found, k, |i, row| {
-                let mut best = Best::new(k, Vec::with_capacity(k + 1));
-                self.visit(0, queries[order.get(i)], [0.0; 3], &mut best);
-                row.copy_from_slice(&best.into_sorted());
+            let found = search_rows(queries.len(), k, |i, best| {
+                self.visit(0, queries[order.get(i)], [0.0; 3], best)
             });
-            let (indices, sq_dists) = order
-                .restore(found, k)
-                .into_iter()
-                .map(|n| (n.index, n.sq_dist))
-                .unzip();
-            Ok(KnnResult {
-                k,
-                indices,
-                sq_dists,
-            })
+            Ok(KnnResult::from_rows(order.restore(found, k), k))
         }
 
         /// Points within `radius` of every query, in parallel, as CSR: the neighbours of
@@ -584,38 +584,21 @@ pub(crate) mod kdtree {
     }
 
     /// Subtrees at least this large are built on two threads.
+    #[cfg(feature = "parallel")]
     const PARALLEL_BUILD_MIN: usize = 1 << 15;
 
     /// Builds the subtree over `order[..]` (which starts at tree position `start`) and
     /// returns its node index.
     fn build_node(points: &[Vec3], order: &mut [u32], start: usize, nodes: &mut Vec<Node>) -> u32 {
         let id = nodes.len() as u32;
-        #[cfg(feature = "parallel")]
-        if order.len() >= PARALLEL_BUILD_MIN {
-            let (split, dim, mid) = split_node(points, order);
-            nodes.push(Node {
-                split,
-                dim: dim as u32,
-                a: 0,
-                b: 0,
-            });
-            let (left, right) = order.split_at_mut(mid);
-            let build = |part: &mut [u32], at: usize| {
-                let mut sub = Vec::with_capacity(2 * part.len() / LEAF_SIZE + 1);
-                build_node(points, part, at, &mut sub);
-                sub
-            };
-            let (left, right) = rayon::join(|| build(left, start), || build(right, start + mid));
-            nodes[id as usize].a = append_subtree(nodes, left);
-            nodes[id as usize].b = append_subtree(nodes, right);
-            return id;
-        }
-        if order.len() <= LEAF_SIZE {
+        let len = order.len();
+        if len <= LEAF_SIZE {
+            let (a, b) = (start as u32, (start + len) as u32);
             nodes.push(Node {
                 split: 0.0,
                 dim: LEAF,
-                a: start as u32,
-                b: (start + order.len()) as u32,
+                a,
+                b,
             });
             return id;
         }
@@ -627,8 +610,26 @@ pub(crate) mod kdtree {
             b: 0,
         });
         let (left, right) = order.split_at_mut(mid);
-        let a = build_node(points, left, start, nodes);
-        let b = build_node(points, right, start + mid, nodes);
+        #[cfg(feature = "parallel")]
+        let (a, b) = if len >= PARALLEL_BUILD_MIN {
+            let build = |part: &mut [u32], at: usize| {
+                let mut sub = Vec::with_capacity(2 * part.len() / LEAF_SIZE + 1);
+                build_node(points, part, at, &mut sub);
+                sub
+            };
+            let (l, r) = rayon::join(|| build(left, start), || build(right, start + mid));
+            (append_subtree(nodes, l), append_subtree(nodes, r))
+        } else {
+            (
+                build_node(points, left, start, nodes),
+                build_node(points, right, start + mid, nodes),
+            )
+        };
+        #[cfg(not(feature = "parallel"))]
+        let (a, b) = (
+            build_node(points, left, start, nodes),
+            build_node(points, right, start + mid, nodes),
+        );
         nodes[id as usize].a = a;
         nodes[id as usize].b = b;
         id

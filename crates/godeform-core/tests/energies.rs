@@ -81,26 +81,33 @@ fn rigid(points: &[Vec3], seed: u64) -> Vec<Vec3> {
     points.iter().map(|&p| q * p + t).collect()
 }
 
+/// Random (rest, deformed) pairs on a k-NN graph of a cloud and on a cotangent graph of
+/// a bumpy grid mesh.
+fn energy_cases(seed: u64) -> Vec<(Graph, Vec<Vec3>, Vec<Vec3>)> {
+    let mut rng = Rng::new(seed);
+    let rest = random_cloud(&mut rng, 50, 1.0, 0.0);
+    let deformed = perturb(&mut rng, &rest, 0.05);
+    let mesh = grid_mesh(&mut rng, 6);
+    let mesh_deformed = perturb(&mut rng, mesh.positions(), 0.02);
+    vec![
+        (Graph::knn(&rest, 8).unwrap(), rest, deformed),
+        (
+            Graph::cotangent(&mesh).unwrap(),
+            mesh.positions().to_vec(),
+            mesh_deformed,
+        ),
+    ]
+}
+
 #[test]
 fn laplacian_gradient_matches_finite_differences() {
-    let mut rng = Rng::new(10);
-    let rest = random_cloud(&mut rng, 60, 1.0, 0.0);
-    let deformed = perturb(&mut rng, &rest, 0.05);
-    let knn = Graph::knn(&rest, 8).unwrap();
-    let mesh = grid_mesh(&mut rng, 6);
-    let cot = Graph::cotangent(&mesh).unwrap();
-    let mesh_deformed = perturb(&mut rng, mesh.positions(), 0.02);
-    for (graph, rest, deformed) in [
-        (&knn, &rest[..], &deformed[..]),
-        (&cot, mesh.positions(), &mesh_deformed[..]),
-    ] {
-        for with_rest in [true, false] {
-            let r = with_rest.then_some(rest);
-            let Energy { value, gradient } = laplacian_energy(graph, r, deformed).unwrap();
+    for (graph, rest, deformed) in energy_cases(10) {
+        for r in [Some(&rest[..]), None] {
+            let Energy { value, gradient } = laplacian_energy(&graph, r, &deformed).unwrap();
             assert!(value > 0.0);
             check_gradient(
-                |x| laplacian_energy(graph, r, x).unwrap().value,
-                deformed,
+                |x| laplacian_energy(&graph, r, x).unwrap().value,
+                &deformed,
                 &gradient,
             );
         }
@@ -109,24 +116,11 @@ fn laplacian_gradient_matches_finite_differences() {
 
 #[test]
 fn arap_gradient_matches_finite_differences() {
-    let mut rng = Rng::new(11);
-    let rest = random_cloud(&mut rng, 50, 1.0, 0.0);
-    let deformed = perturb(&mut rng, &rest, 0.05);
-    let knn = Graph::knn(&rest, 10).unwrap();
-    let mesh = grid_mesh(&mut rng, 6);
-    let cot = Graph::cotangent(&mesh).unwrap();
-    let mesh_deformed = perturb(&mut rng, mesh.positions(), 0.02);
-    for (graph, rest, deformed) in [
-        (&knn, &rest[..], &deformed[..]),
-        (&cot, mesh.positions(), &mesh_deformed[..]),
-    ] {
-        let arap = arap_energy(graph, rest, deformed).unwrap();
+    for (graph, rest, deformed) in energy_cases(11) {
+        let arap = arap_energy(&graph, &rest, &deformed).unwrap();
         assert!(arap.energy.value > 0.0);
-        check_gradient(
-            |x| arap_energy(graph, rest, x).unwrap().energy.value,
-            deformed,
-            &arap.energy.gradient,
-        );
+        let energy = |x: &[Vec3]| arap_energy(&graph, &rest, x).unwrap().energy.value;
+        check_gradient(energy, &deformed, &arap.energy.gradient);
     }
 }
 

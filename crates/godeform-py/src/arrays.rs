@@ -21,22 +21,17 @@ impl<'py, T: Element> Borrowed<'py, T> {
         self.array.shape()
     }
 
-    /// The values in C order.
-    pub fn slice(&self) -> &[T] {
-        // Contiguity was checked when borrowing, so this cannot fail.
-        self.array.as_slice().unwrap_or(&[])
+    /// The values in C order (contiguity was checked when borrowing).
+    pub fn slice(&self) -> PyResult<&[T]> {
+        self.array.as_slice().map_err(|e| PyValueError::new_err(format!("array is not contiguous: {e}")))
     }
 }
 
 impl Borrowed<'_, f32> {
     /// The values as points (the last dimension is 3).
-    pub fn points(&self) -> &[Vec3] {
-        bytemuck_points(self.slice())
+    pub fn points(&self) -> PyResult<&[Vec3]> {
+        godeform_core::cloud::points_from_flat(self.slice()?).map_err(crate::error::to_py)
     }
-}
-
-fn bytemuck_points(flat: &[f32]) -> &[Vec3] {
-    godeform_core::cloud::points_from_flat(flat).unwrap_or(&[])
 }
 
 /// Borrows `obj` (argument `name`) as a C-contiguous array of `T` with `ndim` dimensions

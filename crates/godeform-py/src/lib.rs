@@ -95,7 +95,7 @@ fn chamfer<'py>(
 )> {
     let options = chamfer_options(direction, method)?;
     let (a, b) = (points(a, "a")?, points(b, "b")?);
-    let (pa, pb) = (a.points(), b.points());
+    let (pa, pb) = (a.points()?, b.points()?);
     let r = py
         .detach(|| godeform_core::chamfer::chamfer(pa, pb, options))
         .py_err()?;
@@ -132,7 +132,7 @@ fn chamfer_batch<'py>(
             sa[0], sb[0]
         )));
     }
-    let (pa, pb) = (a.points(), b.points());
+    let (pa, pb) = (a.points()?, b.points()?);
     let results = py
         .detach(|| {
             godeform_core::chamfer::chamfer_batch(
@@ -175,7 +175,7 @@ fn emd<'py>(
     max_relative_gap: Option<f64>,
 ) -> PyResult<(f64, Array<'py, i64>, f64, f64)> {
     let (a, b) = (points(a, "a")?, points(b, "b")?);
-    let (pa, pb) = (a.points(), b.points());
+    let (pa, pb) = (a.points()?, b.points()?);
     let r = py
         .detach(|| godeform_core::emd::emd(pa, pb, emd_options(max_relative_gap)))
         .py_err()?;
@@ -205,7 +205,7 @@ fn emd_batch<'py>(
             "a and b must have the same shape for EMD, got {sa:?} and {sb:?}"
         )));
     }
-    let (pa, pb) = (a.points(), b.points());
+    let (pa, pb) = (a.points()?, b.points()?);
     let results = py
         .detach(|| {
             godeform_core::emd::emd_batch(
@@ -253,7 +253,7 @@ impl KdTree {
     #[new]
     fn new(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<KdTree> {
         let p = arrays::points(points, "points")?;
-        let slice = p.points();
+        let slice = p.points()?;
         let tree = py.detach(|| CoreKdTree::build(slice)).py_err()?;
         Ok(KdTree { tree })
     }
@@ -271,7 +271,7 @@ impl KdTree {
         k: usize,
     ) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
         let q = arrays::points(queries, "queries")?;
-        let slice = q.points();
+        let slice = q.points()?;
         let r = py.detach(|| self.tree.knn_batch(slice, k)).py_err()?;
         let n = slice.len();
         Ok((
@@ -289,7 +289,7 @@ impl KdTree {
         radius: f32,
     ) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f32>)> {
         let q = arrays::points(queries, "queries")?;
-        let slice = q.points();
+        let slice = q.points()?;
         let (offsets, found) = py
             .detach(|| self.tree.radius_batch(slice, radius))
             .py_err()?;
@@ -317,7 +317,7 @@ impl Graph {
     #[staticmethod]
     fn knn(py: Python<'_>, points: &Bound<'_, PyAny>, k: usize) -> PyResult<Graph> {
         let p = arrays::points(points, "points")?;
-        let slice = p.points();
+        let slice = p.points()?;
         Ok(Graph {
             graph: py.detach(|| CoreGraph::knn(slice, k)).py_err()?,
         })
@@ -361,11 +361,11 @@ fn mesh_from(vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<
     let v = points(vertices, "vertices")?;
     let f = borrow::<u32>(faces, "faces", 2, &[Some(3)])?;
     let faces = f
-        .slice()
+        .slice()?
         .chunks_exact(3)
         .map(|c| [c[0], c[1], c[2]])
         .collect();
-    Ok(TriMesh::new(v.points().to_vec(), faces))
+    Ok(TriMesh::new(v.points()?.to_vec(), faces))
 }
 
 /// Laplacian energy `(1/N) sum_i |delta_i(X') - delta_i(X)|^2` on `graph` and its
@@ -380,7 +380,7 @@ fn laplacian<'py>(
 ) -> PyResult<(f64, Array<'py, f32>)> {
     let d = points(deformed, "deformed")?;
     let r = rest.map(|r| points(r, "rest")).transpose()?;
-    let (ds, rs) = (d.points(), r.as_ref().map(|r| r.points()));
+    let (ds, rs) = (d.points()?, r.as_ref().map(|r| r.points()).transpose()?);
     let e = py
         .detach(|| laplacian_energy(&graph.graph, rs, ds))
         .py_err()?;
@@ -397,7 +397,7 @@ fn arap<'py>(
     deformed: &Bound<'py, PyAny>,
 ) -> PyResult<(f64, Array<'py, f32>, Array<'py, f64>)> {
     let (r, d) = (points(rest, "rest")?, points(deformed, "deformed")?);
-    let (rs, ds) = (r.points(), d.points());
+    let (rs, ds) = (r.points()?, d.points()?);
     let a = py.detach(|| arap_energy(&graph.graph, rs, ds)).py_err()?;
     let n = ds.len();
     let rotations: Vec<f64> = a
@@ -422,7 +422,7 @@ fn farthest_point_sampling<'py>(
     start: usize,
 ) -> PyResult<Array<'py, i64>> {
     let p = arrays::points(points, "points")?;
-    let slice = p.points();
+    let slice = p.points()?;
     let picked = py
         .detach(|| sampling::farthest_point_sampling(slice, count, start))
         .py_err()?;
@@ -458,7 +458,7 @@ fn normalize<'py>(
     points: &Bound<'py, PyAny>,
 ) -> PyResult<(Array<'py, f32>, Array<'py, f32>, f32)> {
     let p = arrays::points(points, "points")?;
-    let mut copy = p.points().to_vec();
+    let mut copy = p.points()?.to_vec();
     let f = frame::normalize(&mut copy).py_err()?;
     Ok((
         points_array(py, &copy, &[copy.len()])?,
@@ -531,14 +531,14 @@ fn write_ply<'py>(
             )));
         }
     };
-    let mut cloud = PointCloud::from_positions(points(vertices, "vertices")?.points().to_vec());
+    let mut cloud = PointCloud::from_positions(points(vertices, "vertices")?.points()?.to_vec());
     if let Some(n) = normals {
-        cloud.normals = Some(points(n, "normals")?.points().to_vec());
+        cloud.normals = Some(points(n, "normals")?.points()?.to_vec());
     }
     if let Some(c) = colors {
         let c = borrow::<u8>(c, "colors", 2, &[Some(3)])?;
         cloud.colors = Some(
-            c.slice()
+            c.slice()?
                 .chunks_exact(3)
                 .map(|c| [c[0], c[1], c[2]])
                 .collect(),
@@ -549,22 +549,22 @@ fn write_ply<'py>(
             let name: String = key.extract()?;
             let what = format!("properties[{name:?}]");
             let values = if let Ok(a) = borrow::<f32>(&value, &what, 1, &[]) {
-                Scalars::F32(a.slice().to_vec())
+                Scalars::F32(a.slice()?.to_vec())
             } else if let Ok(a) = borrow::<f64>(&value, &what, 1, &[]) {
-                Scalars::F64(a.slice().to_vec())
+                Scalars::F64(a.slice()?.to_vec())
             } else if let Ok(a) = borrow::<i32>(&value, &what, 1, &[]) {
-                Scalars::I32(a.slice().to_vec())
+                Scalars::I32(a.slice()?.to_vec())
             } else if let Ok(a) = borrow::<u32>(&value, &what, 1, &[]) {
-                Scalars::U32(a.slice().to_vec())
+                Scalars::U32(a.slice()?.to_vec())
             } else {
-                Scalars::U8(borrow::<u8>(&value, &what, 1, &[])?.slice().to_vec())
+                Scalars::U8(borrow::<u8>(&value, &what, 1, &[])?.slice()?.to_vec())
             };
             cloud.properties.push(Property { name, values });
         }
     }
     let faces = match faces {
         Some(f) => borrow::<u32>(f, "faces", 2, &[Some(3)])?
-            .slice()
+            .slice()?
             .chunks_exact(3)
             .map(|c| [c[0], c[1], c[2]])
             .collect(),
