@@ -4,7 +4,7 @@
 
 Each row is measured in a fresh child process so that its peak memory (the growth of
 the process's high-water RSS during the timed calls) belongs to it alone. Times are the
-best of several repetitions after a warm-up. Prints a Markdown table: our time, the
+best of several repetitions (at least half a second of them) after a warm-up. Prints a Markdown table: our time, the
 reference's time, the ratio (reference / ours, > 1 means godeform is faster), and peak
 extra memory of each.
 """
@@ -103,11 +103,14 @@ def measure(impl: str, n: int, reps: int) -> dict:
     if n <= 2048 or reps > 1:
         f(a[: min(n, 256)], b[: min(n, 256)])  # load libraries, start thread pools
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    best, value = float("inf"), None
-    for _ in range(reps):
+    best, value, done, began = float("inf"), None, 0, time.perf_counter()
+    # At least `reps` calls and at least half a second of them, so that short rows are
+    # timed on a machine whose cores are all awake (a VM's idle vCPU takes a while).
+    while done < reps or time.perf_counter() - began < 0.5:
         start = time.perf_counter()
         value = f(a, b)
         best = min(best, time.perf_counter() - start)
+        done += 1
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
     return {"seconds": best, "value": float(value), "peak_mib": peak / 1024}
 

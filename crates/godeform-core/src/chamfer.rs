@@ -188,6 +188,9 @@ mod brute {
     /// Nearest point of `b` for every point of `a` and, if `both`, of `a` for every
     /// point of `b`: `(nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b)`.
     pub(super) fn nearest_both(a: &[Vec3], b: &[Vec3], both: bool) -> Nearest {
+        if a.len() * b.len() >= PARALLEL_MIN_PAIRS {
+            crate::parallel::wake();
+        }
         let sa = Soa::new(a, ROWS_512);
         let sb = Soa::new(b, PAD);
         let rows = sa.x.len();
