@@ -1,12 +1,27 @@
 #!/usr/bin/env bash
 # Sets up everything godeform needs on a fresh machine, and is quick when it already is:
-# the Rust toolchain check, the Python virtual environment (reused when present, at
+# Mesa's software Vulkan driver (Debian packages), the Rust toolchain check, the Python virtual environment (reused when present, at
 # $GODEFORM_VENV, default ~/.cache/godeform/venv), its packages, the release build of
 # the `godeform` binary, and the Python extension built into the environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
+
+# Mesa's software Vulkan (lavapipe) gives wgpu an adapter on machines without a GPU, so
+# the WGSL kernels run in the tests.
+missing=()
+for pkg in mesa-vulkan-drivers libvulkan1; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing ${missing[*]}"
+    apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${missing[@]}" >/dev/null
+  else
+    echo "setup: ${missing[*]} not installed (needs root: apt-get install ${missing[*]}); the GPU tests will be skipped" >&2
+  fi
+fi
 
 if ! command -v cargo >/dev/null; then
   echo "setup: cargo is not installed; install Rust (https://rustup.rs) first" >&2

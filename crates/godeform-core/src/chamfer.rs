@@ -136,7 +136,10 @@ fn kdtree_nearest(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
 
 #[cfg(not(feature = "kdtree"))]
 fn kdtree_nearest(_: &[Vec3], _: &[Vec3], _: bool) -> Result<Nearest> {
-    Err(Error::invalid("method", "the kd-tree was not compiled in (feature `kdtree`)"))
+    Err(Error::invalid(
+        "method",
+        "the kd-tree was not compiled in (feature `kdtree`)",
+    ))
 }
 
 /// The blocked brute-force nearest-neighbour kernel.

@@ -23,7 +23,9 @@ impl<'py, T: Element> Borrowed<'py, T> {
 
     /// The values in C order (contiguity was checked when borrowing).
     pub fn slice(&self) -> PyResult<&[T]> {
-        self.array.as_slice().map_err(|e| PyValueError::new_err(format!("array is not contiguous: {e}")))
+        self.array
+            .as_slice()
+            .map_err(|e| PyValueError::new_err(format!("array is not contiguous: {e}")))
     }
 }
 

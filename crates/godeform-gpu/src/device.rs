@@ -1,0 +1,60 @@
+//! Choosing a backend: `--device auto|cpu|gpu` and `GODEFORM_DEVICE`.
+
+use std::str::FromStr;
+use std::sync::Arc;
+
+use crate::cpu::Cpu;
+use crate::error::{Error, Result};
+use crate::gpu::Wgpu;
+use crate::ops::Backend;
+
+/// Which backend to run on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum DeviceChoice {
+    /// A hardware GPU when there is one, else the CPU (saying so on stderr).
+    #[default]
+    Auto,
+    /// The CPU backend.
+    Cpu,
+    /// A GPU adapter, software adapters such as lavapipe included; none is an error.
+    Gpu,
+}
+
+impl FromStr for DeviceChoice {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(DeviceChoice::Auto),
+            "cpu" => Ok(DeviceChoice::Cpu),
+            "gpu" => Ok(DeviceChoice::Gpu),
+            _ => Err(Error::UnknownDevice(s.to_owned())),
+        }
+    }
+}
+
+impl DeviceChoice {
+    /// The choice in the environment variable `GODEFORM_DEVICE`, `Auto` when unset.
+    pub fn from_env() -> Result<DeviceChoice> {
+        match std::env::var("GODEFORM_DEVICE") {
+            Ok(v) => v.parse(),
+            Err(_) => Ok(DeviceChoice::Auto),
+        }
+    }
+
+    /// Opens the chosen backend. `Auto` falls back to the CPU when no hardware GPU is
+    /// found, printing one line that says so; `Gpu` without an adapter is an error.
+    pub fn open(self) -> Result<Arc<dyn Backend>> {
+        match self {
+            DeviceChoice::Cpu => Ok(Arc::new(Cpu)),
+            DeviceChoice::Gpu => Ok(Arc::new(Wgpu::new(true)?)),
+            DeviceChoice::Auto => match Wgpu::new(false) {
+                Ok(gpu) => Ok(Arc::new(gpu)),
+                Err(e) => {
+                    eprintln!("godeform: {e}; running on the CPU");
+                    Ok(Arc::new(Cpu))
+                }
+            },
+        }
+    }
+}

@@ -1,0 +1,534 @@
+//! The wgpu backend: a device context that compiles each kernel once, keeps a pool of
+//! storage buffers to reuse instead of allocating per call, and runs the WGSL kernels.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, Weak};
+
+use wgpu::util::DeviceExt;
+
+use crate::error::{Error, Result};
+use crate::ops::{self, Activation, Backend, Matmul};
+use crate::tensor::{Storage, Tensor, check_len};
+
+/// The WGSL prelude shared by every kernel.
+const COMMON: &str = include_str!("shaders/common.wgsl");
+
+/// The kernels: name and WGSL source (without the prelude).
+const KERNELS: &[(&str, &str)] = &[
+    ("matmul", include_str!("shaders/matmul.wgsl")),
+    ("elementwise", include_str!("shaders/elementwise.wgsl")),
+    ("rows", include_str!("shaders/rows.wgsl")),
+    ("copy", include_str!("shaders/copy.wgsl")),
+];
+
+/// Every kernel's complete WGSL source (prelude included), for validation in tests.
+pub fn shader_sources() -> Vec<(&'static str, String)> {
+    KERNELS
+        .iter()
+        .map(|(name, src)| (*name, format!("{COMMON}\n{src}")))
+        .collect()
+}
+
+/// Storage buffers are allocated in power-of-two sizes (at least this many bytes), so
+/// that a freed buffer can serve the next request of its size class.
+const MIN_BUFFER_BYTES: u64 = 256;
+
+/// Freed buffers by size class.
+#[derive(Default)]
+struct Pool {
+    free: HashMap<u64, Vec<wgpu::Buffer>>,
+}
+
+/// A storage buffer owned by a tensor; it goes back to the pool when dropped.
+#[derive(Debug)]
+pub(crate) struct GpuBuffer {
+    buffer: Option<wgpu::Buffer>,
+    /// Number of f32 values in use (the buffer may be larger).
+    len: usize,
+    pool: Weak<Mutex<Pool>>,
+}
+
+impl GpuBuffer {
+    fn raw(&self) -> Result<&wgpu::Buffer> {
+        self.buffer
+            .as_ref()
+            .ok_or_else(|| Error::Gpu("buffer used after release".into()))
+    }
+}
+
+impl Drop for GpuBuffer {
+    fn drop(&mut self) {
+        if let (Some(buffer), Some(pool)) = (self.buffer.take(), self.pool.upgrade())
+            && let Ok(mut pool) = pool.lock()
+        {
+            pool.free.entry(buffer.size()).or_default().push(buffer);
+        }
+    }
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Pool({} size classes)", self.free.len())
+    }
+}
+
+/// The wgpu backend on one adapter.
+pub struct Wgpu {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    limits: wgpu::Limits,
+    pipelines: Mutex<HashMap<&'static str, Arc<wgpu::ComputePipeline>>>,
+    pool: Arc<Mutex<Pool>>,
+    /// A 4-byte buffer bound where a kernel's optional input is absent.
+    dummy: wgpu::Buffer,
+}
+
+impl std::fmt::Debug for Wgpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Wgpu({})", self.info.name)
+    }
+}
+
+impl Wgpu {
+    /// Opens the first adapter wgpu finds (a real GPU first; software adapters such as
+    /// Mesa's lavapipe only when `allow_software`).
+    pub fn new(allow_software: bool) -> Result<Wgpu> {
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+        let mut found: Vec<wgpu::Adapter> = adapters
+            .into_iter()
+            .filter(|a| allow_software || a.get_info().device_type != wgpu::DeviceType::Cpu)
+            .collect();
+        // Discrete, then integrated, then anything else.
+        found.sort_by_key(|a| match a.get_info().device_type {
+            wgpu::DeviceType::DiscreteGpu => 0,
+            wgpu::DeviceType::IntegratedGpu => 1,
+            wgpu::DeviceType::VirtualGpu => 2,
+            _ => 3,
+        });
+        let adapter = found.into_iter().next().ok_or_else(|| {
+            Error::NoAdapter(if allow_software {
+                "wgpu found no adapter (on Linux, install a Vulkan driver such as mesa-vulkan-drivers)".into()
+            } else {
+                "wgpu found no hardware adapter".into()
+            })
+        })?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("godeform"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| Error::Gpu(format!("{}: cannot open the device: {e}", info.name)))?;
+        let dummy = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dummy"),
+            size: 4,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        Ok(Wgpu {
+            device,
+            queue,
+            info,
+            limits,
+            pipelines: Mutex::default(),
+            pool: Arc::default(),
+            dummy,
+        })
+    }
+
+    /// The adapter's description.
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.info
+    }
+
+    /// Whether this is a software (CPU) adapter, whose speed says nothing about GPUs.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    fn pipeline(&self, name: &'static str) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut cache = self
+            .pipelines
+            .lock()
+            .map_err(|_| Error::Gpu("pipeline cache poisoned".into()))?;
+        if let Some(p) = cache.get(name) {
+            return Ok(p.clone());
+        }
+        let src = KERNELS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| Error::Gpu(format!("no kernel {name}")))?
+            .1;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(format!("{COMMON}\n{src}").into()),
+            });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!("kernel {name}: {e}")));
+        }
+        let pipeline = Arc::new(pipeline);
+        cache.insert(name, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// A buffer for `len` f32 values, from the pool when one of its size class is free.
+    fn alloc(&self, len: usize) -> Result<GpuBuffer> {
+        let bytes = ((len.max(1) * 4) as u64)
+            .next_power_of_two()
+            .max(MIN_BUFFER_BYTES);
+        if bytes > self.limits.max_storage_buffer_binding_size
+            || bytes > self.limits.max_buffer_size
+        {
+            return Err(Error::Gpu(format!(
+                "a tensor of {len} values exceeds the adapter's largest storage buffer ({} bytes)",
+                self.limits.max_storage_buffer_binding_size
+            )));
+        }
+        let reused = self
+            .pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.free.get_mut(&bytes).and_then(Vec::pop));
+        let buffer = reused.unwrap_or_else(|| {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: None,
+                size: bytes,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        });
+        Ok(GpuBuffer {
+            buffer: Some(buffer),
+            len,
+            pool: Arc::downgrade(&self.pool),
+        })
+    }
+
+    fn tensor(shape: Vec<usize>, buffer: GpuBuffer) -> Tensor {
+        Tensor {
+            shape,
+            storage: Storage::Gpu(Arc::new(buffer)),
+        }
+    }
+
+    /// Runs kernel `name` once: `params` as the uniform at binding 0, then `inputs` and
+    /// finally `output` at the following bindings, over a grid of `groups` workgroups
+    /// (x, y, z), folding x into y beyond the adapter's per-dimension limit.
+    fn dispatch(
+        &self,
+        name: &'static str,
+        params: &[u32],
+        inputs: &[&wgpu::Buffer],
+        output: &GpuBuffer,
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let pipeline = self.pipeline(name)?;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let uniform = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("params"),
+                contents: bytemuck::cast_slice(params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+        let out = output.raw()?;
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: uniform.as_entire_binding(),
+        }];
+        for (i, b) in inputs.iter().chain(std::iter::once(&out)).enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32 + 1,
+                resource: b.as_entire_binding(),
+            });
+        }
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(name),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        let max = self.limits.max_compute_workgroups_per_dimension.max(1);
+        let [x, y, z] = groups;
+        let (x, y) = if x > max {
+            (max, y * x.div_ceil(max))
+        } else {
+            (x, y)
+        };
+        if y > max || z > max {
+            return Err(Error::Gpu(format!(
+                "{name}: a grid of {groups:?} workgroups exceeds the adapter's limit {max}"
+            )));
+        }
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(name) });
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(name),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            if x > 0 && y > 0 && z > 0 {
+                pass.dispatch_workgroups(x, y, z);
+            }
+        }
+        self.queue.submit([encoder.finish()]);
+        match pollster::block_on(scope.pop()) {
+            Some(e) => Err(Error::Gpu(format!("kernel {name}: {e}"))),
+            None => Ok(()),
+        }
+    }
+
+    /// Waits until the queue is idle (for benchmarks: the clock stops after this).
+    pub fn synchronize(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(e.to_string()))
+    }
+
+    fn elementwise(
+        &self,
+        x: &Tensor,
+        y: Option<&Tensor>,
+        op: u32,
+        scalar: f32,
+        what: &'static str,
+    ) -> Result<Tensor> {
+        let xb = x.gpu(what)?;
+        let yb = match y {
+            Some(y) => y.gpu(what)?.raw()?,
+            None => &self.dummy,
+        };
+        let out = self.alloc(x.len())?;
+        let len = x.len() as u32;
+        self.dispatch(
+            "elementwise",
+            &[len, op, scalar.to_bits(), 0],
+            &[xb.raw()?, yb],
+            &out,
+            [len.div_ceil(256), 1, 1],
+        )?;
+        Ok(Self::tensor(x.shape.clone(), out))
+    }
+
+    fn rows(
+        &self,
+        x: &Tensor,
+        gamma: Option<(&Tensor, &Tensor)>,
+        op: u32,
+        eps: f32,
+        what: &'static str,
+    ) -> Result<Tensor> {
+        let (rows, cols) = x.rows_cols(what)?;
+        let (g, b) = match gamma {
+            Some((g, b)) => (g.gpu(what)?.raw()?, b.gpu(what)?.raw()?),
+            None => (&self.dummy, &self.dummy),
+        };
+        let out = self.alloc(x.len())?;
+        self.dispatch(
+            "rows",
+            &[rows as u32, cols as u32, op, eps.to_bits()],
+            &[x.gpu(what)?.raw()?, g, b],
+            &out,
+            [rows as u32, 1, 1],
+        )?;
+        Ok(Self::tensor(x.shape.clone(), out))
+    }
+}
+
+impl Backend for Wgpu {
+    fn name(&self) -> String {
+        let kind = if self.is_software() {
+            "software adapter"
+        } else {
+            "GPU"
+        };
+        format!("{} ({kind}, {:?})", self.info.name, self.info.backend)
+    }
+
+    fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor> {
+        check_len("upload", shape, data.len())?;
+        let buffer = self.alloc(data.len())?;
+        if !data.is_empty() {
+            self.queue
+                .write_buffer(buffer.raw()?, 0, bytemuck::cast_slice(data));
+        }
+        Ok(Self::tensor(shape.to_vec(), buffer))
+    }
+
+    fn download(&self, t: &Tensor) -> Result<Vec<f32>> {
+        let src = t.gpu("download")?;
+        let bytes = (src.len * 4) as u64;
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("download"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("download"),
+            });
+        encoder.copy_buffer_to_buffer(src.raw()?, 0, &staging, 0, bytes);
+        self.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.synchronize()?;
+        rx.recv()
+            .map_err(|e| Error::Gpu(format!("download: {e}")))?
+            .map_err(|e| Error::Gpu(format!("download: {e}")))?;
+        let view = staging
+            .get_mapped_range(..)
+            .map_err(|e| Error::Gpu(format!("download: {e}")))?;
+        let values = bytemuck::cast_slice(&view).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(values)
+    }
+
+    fn matmul(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        bias: Option<&Tensor>,
+        spec: Matmul,
+    ) -> Result<Tensor> {
+        let d = spec.dims(a, b, bias)?;
+        let out = self.alloc(d.batch * d.m * d.n)?;
+        let bias_buf = match bias {
+            Some(t) => t.gpu("matmul")?.raw()?,
+            None => &self.dummy,
+        };
+        let flags = u32::from(spec.trans_a)
+            | (u32::from(spec.trans_b) << 1)
+            | (u32::from(bias.is_some()) << 2)
+            | (spec.activation.code() << 8);
+        let b_stride = if d.b_batched { d.k * d.n } else { 0 };
+        let params = [
+            d.m as u32,
+            d.n as u32,
+            d.k as u32,
+            (d.m * d.k) as u32,
+            b_stride as u32,
+            flags,
+            0,
+            0,
+        ];
+        let groups = [
+            d.n.div_ceil(16) as u32,
+            d.m.div_ceil(16) as u32,
+            d.batch as u32,
+        ];
+        self.dispatch(
+            "matmul",
+            &params,
+            &[a.gpu("matmul")?.raw()?, b.gpu("matmul")?.raw()?, bias_buf],
+            &out,
+            groups,
+        )?;
+        Ok(Self::tensor(d.out_shape, out))
+    }
+
+    fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
+        ops::check_norm_params(x, gamma, beta)?;
+        self.rows(x, Some((gamma, beta)), 0, eps, "layer_norm")
+    }
+
+    fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
+        self.elementwise(x, None, activation.code(), 0.0, "activation")
+    }
+
+    fn add(&self, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+        ops::same_shape("add", a, b)?;
+        self.elementwise(a, Some(b), 5, 0.0, "add")
+    }
+
+    fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor> {
+        self.elementwise(x, None, 4, s, "scale")
+    }
+
+    fn softmax(&self, x: &Tensor) -> Result<Tensor> {
+        self.rows(x, None, 1, 0.0, "softmax")
+    }
+
+    fn concat(&self, parts: &[&Tensor]) -> Result<Tensor> {
+        let shape = ops::concat_shape(parts)?;
+        let cols = shape[shape.len() - 1];
+        let rows: usize = shape[..shape.len() - 1].iter().product();
+        let out = self.alloc(rows * cols)?;
+        let mut offset = 0;
+        for p in parts {
+            let (_, pc) = p.rows_cols("concat")?;
+            let params = [
+                rows as u32,
+                pc as u32,
+                cols as u32,
+                offset as u32,
+                0,
+                0,
+                0,
+                0,
+            ];
+            self.dispatch(
+                "copy",
+                &params,
+                &[p.gpu("concat")?.raw()?, &self.dummy],
+                &out,
+                [((rows * pc) as u32).div_ceil(256), 1, 1],
+            )?;
+            offset += pc;
+        }
+        Ok(Self::tensor(shape, out))
+    }
+
+    fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
+        let (rows, cols) = x.rows_cols("gather_rows")?;
+        ops::check_rows(indices, rows)?;
+        let idx = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("indices"),
+                contents: bytemuck::cast_slice(if indices.is_empty() { &[0u32] } else { indices }),
+                usage: wgpu::BufferUsages::STORAGE,
+            });
+        let out = self.alloc(indices.len() * cols)?;
+        let n = indices.len();
+        let params = [n as u32, cols as u32, cols as u32, 0, 1, 0, 0, 0];
+        self.dispatch(
+            "copy",
+            &params,
+            &[x.gpu("gather_rows")?.raw()?, &idx],
+            &out,
+            [((n * cols) as u32).div_ceil(256), 1, 1],
+        )?;
+        Ok(Self::tensor(vec![n, cols], out))
+    }
+}

@@ -1,0 +1,220 @@
+//! The operations every backend provides, with their shape rules (shared by the CPU and
+//! GPU implementations so that both accept and refuse exactly the same inputs).
+
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+
+/// A pointwise activation, fused into a matmul or applied alone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Activation {
+    /// The identity.
+    #[default]
+    None,
+    /// `max(x, 0)`.
+    Relu,
+    /// `x * Phi(x)` with the exact normal CDF (PyTorch's default `nn.GELU()`).
+    Gelu,
+    /// `x * sigmoid(x)`.
+    Silu,
+}
+
+impl Activation {
+    /// The code the shaders use.
+    pub(crate) fn code(self) -> u32 {
+        match self {
+            Activation::None => 0,
+            Activation::Relu => 1,
+            Activation::Gelu => 2,
+            Activation::Silu => 3,
+        }
+    }
+
+    /// Applies the activation to one value (the CPU backend's definition).
+    pub fn apply(self, x: f32) -> f32 {
+        match self {
+            Activation::None => x,
+            Activation::Relu => x.max(0.0),
+            Activation::Gelu => 0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2)),
+            Activation::Silu => x / (1.0 + (-x).exp()),
+        }
+    }
+}
+
+/// A batched matrix product `out = act(op(A) op(B) + bias)`.
+///
+/// `A` is `[..batch, m, k]` (`[..batch, k, m]` with `trans_a`); `B` is `[..batch, k, n]`
+/// (`[..batch, n, k]` with `trans_b`) or 2-D and shared by the whole batch (a weight);
+/// `bias` has `n` values. The output is `[..batch, m, n]`. A linear layer with PyTorch's
+/// `[out, in]` weight is `trans_b` with a 2-D `B`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Matmul {
+    /// Read A transposed.
+    pub trans_a: bool,
+    /// Read B transposed.
+    pub trans_b: bool,
+    /// Applied after the bias.
+    pub activation: Activation,
+}
+
+/// The sizes of a checked matmul.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) struct MatmulDims {
+    pub batch: usize,
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    /// Whether B has one matrix per batch element (else it is shared).
+    pub b_batched: bool,
+    pub out_shape: Vec<usize>,
+}
+
+impl Matmul {
+    pub(crate) fn dims(&self, a: &Tensor, b: &Tensor, bias: Option<&Tensor>) -> Result<MatmulDims> {
+        const OP: &str = "matmul";
+        let (sa, sb) = (a.shape(), b.shape());
+        if sa.len() < 2 || sb.len() < 2 {
+            return Err(Error::shape(
+                OP,
+                format!("A {sa:?} and B {sb:?} must have at least 2 dimensions"),
+            ));
+        }
+        let (lead, mat) = sa.split_at(sa.len() - 2);
+        let (m, k) = if self.trans_a {
+            (mat[1], mat[0])
+        } else {
+            (mat[0], mat[1])
+        };
+        let (b_lead, b_mat) = sb.split_at(sb.len() - 2);
+        let (kb, n) = if self.trans_b {
+            (b_mat[1], b_mat[0])
+        } else {
+            (b_mat[0], b_mat[1])
+        };
+        if k != kb {
+            return Err(Error::shape(
+                OP,
+                format!("inner sizes differ: A {sa:?} gives k = {k}, B {sb:?} gives {kb}"),
+            ));
+        }
+        let b_batched = !b_lead.is_empty();
+        if b_batched && b_lead != lead {
+            return Err(Error::shape(
+                OP,
+                format!("batch dimensions differ: A {sa:?}, B {sb:?}"),
+            ));
+        }
+        if let Some(bias) = bias
+            && bias.len() != n
+        {
+            return Err(Error::shape(
+                OP,
+                format!("bias has {} values for {n} output columns", bias.len()),
+            ));
+        }
+        let mut out_shape = lead.to_vec();
+        out_shape.extend([m, n]);
+        Ok(MatmulDims {
+            batch: lead.iter().product(),
+            m,
+            n,
+            k,
+            b_batched,
+            out_shape,
+        })
+    }
+}
+
+/// Checks two tensors for an elementwise binary operation.
+pub(crate) fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
+    if a.shape() != b.shape() {
+        return Err(Error::shape(
+            op,
+            format!("shapes differ: {:?} and {:?}", a.shape(), b.shape()),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks layer-norm parameters against `x`'s last dimension.
+pub(crate) fn check_norm_params(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+) -> Result<(usize, usize)> {
+    let (rows, cols) = x.rows_cols("layer_norm")?;
+    if gamma.len() != cols || beta.len() != cols {
+        return Err(Error::shape(
+            "layer_norm",
+            format!(
+                "gamma ({}) and beta ({}) must have the last dimension's {cols} values",
+                gamma.len(),
+                beta.len()
+            ),
+        ));
+    }
+    Ok((rows, cols))
+}
+
+/// The output shape of concatenating `parts` along the last dimension.
+pub(crate) fn concat_shape(parts: &[&Tensor]) -> Result<Vec<usize>> {
+    let first = parts
+        .first()
+        .ok_or_else(|| Error::shape("concat", "no tensors to concatenate"))?;
+    let (lead, _) = first
+        .shape()
+        .split_at(first.shape().len().saturating_sub(1));
+    let mut cols = 0;
+    for p in parts {
+        let s = p.shape();
+        if s.is_empty() || &s[..s.len() - 1] != lead {
+            return Err(Error::shape(
+                "concat",
+                format!("leading dimensions differ: {:?} and {s:?}", first.shape()),
+            ));
+        }
+        cols += s[s.len() - 1];
+    }
+    let mut shape = lead.to_vec();
+    shape.push(cols);
+    Ok(shape)
+}
+
+/// Checks row indices for a gather from `rows` rows.
+pub(crate) fn check_rows(indices: &[u32], rows: usize) -> Result<()> {
+    if let Some(&bad) = indices.iter().find(|&&i| i as usize >= rows) {
+        return Err(Error::shape(
+            "gather_rows",
+            format!("row index {bad} is out of range for {rows} rows"),
+        ));
+    }
+    Ok(())
+}
+
+/// The operations of the network, on one backend. Tensors must live on the backend
+/// that is asked to use them.
+pub trait Backend: Send + Sync {
+    /// A short description, e.g. `"CPU (2 threads)"` or the adapter's name.
+    fn name(&self) -> String;
+    /// Copies host values into a tensor of `shape` on this backend.
+    fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor>;
+    /// Copies a tensor's values back to the host.
+    fn download(&self, t: &Tensor) -> Result<Vec<f32>>;
+    /// `act(op(A) op(B) + bias)`, see [`Matmul`].
+    fn matmul(&self, a: &Tensor, b: &Tensor, bias: Option<&Tensor>, spec: Matmul)
+    -> Result<Tensor>;
+    /// Layer norm over the last dimension: `(x - mean) / sqrt(var + eps) * gamma + beta`,
+    /// with the biased variance (PyTorch's definition).
+    fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor>;
+    /// An activation applied to every value.
+    fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor>;
+    /// `a + b` (same shapes).
+    fn add(&self, a: &Tensor, b: &Tensor) -> Result<Tensor>;
+    /// `x * s`.
+    fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor>;
+    /// Softmax over the last dimension (max-subtracted).
+    fn softmax(&self, x: &Tensor) -> Result<Tensor>;
+    /// Concatenation along the last dimension.
+    fn concat(&self, parts: &[&Tensor]) -> Result<Tensor>;
+    /// Rows `indices` of `x` viewed as `rows x cols` (last dimension = cols).
+    fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor>;
+}

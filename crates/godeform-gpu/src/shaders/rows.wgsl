@@ -1,0 +1,72 @@
+// Row-wise kernels, one workgroup of 256 invocations per row: layer norm (op 0) and
+// softmax (op 1) over the last dimension, with tree reductions in workgroup memory.
+
+struct Params {
+    rows: u32,
+    cols: u32,
+    op: u32,
+    eps: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> gamma: array<f32>;
+@group(0) @binding(3) var<storage, read> beta: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+
+const WG: u32 = 256u;
+var<workgroup> scratch: array<f32, 256>;
+
+// Sum (max when want_max) of every invocation's `value`, returned to all of them.
+fn reduce(value: f32, lid: u32, want_max: bool) -> f32 {
+    scratch[lid] = value;
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
+        if lid < stride {
+            let other = scratch[lid + stride];
+            scratch[lid] = select(scratch[lid] + other, max(scratch[lid], other), want_max);
+        }
+        workgroupBarrier();
+    }
+    let total = scratch[0];
+    workgroupBarrier();
+    return total;
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    // Every invocation of a workgroup takes the same branch: the row is uniform.
+    let row = wg.y * groups.x + wg.x;
+    let valid = row < p.rows;
+    let base = row * p.cols;
+    if p.op == 0u {
+        var sum = 0.0;
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            sum += x[base + j];
+        }
+        let mean = reduce(sum, lid, false) / f32(p.cols);
+        var sq = 0.0;
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            let d = x[base + j] - mean;
+            sq += d * d;
+        }
+        let inv = inverseSqrt(reduce(sq, lid, false) / f32(p.cols) + p.eps);
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            out[base + j] = (x[base + j] - mean) * inv * gamma[j] + beta[j];
+        }
+    } else {
+        var m = -3.4028235e38;
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            m = max(m, x[base + j]);
+        }
+        let row_max = reduce(m, lid, true);
+        var sum = 0.0;
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            sum += exp(x[base + j] - row_max);
+        }
+        let inv = 1.0 / reduce(sum, lid, false);
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            out[base + j] = exp(x[base + j] - row_max) * inv;
+        }
+    }
+}

@@ -1,0 +1,81 @@
+//! A small f32 tensor: a shape and storage on one backend (host memory or a GPU buffer).
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+
+/// An immutable f32 tensor in row-major (C) order. Cloning is cheap (shared storage).
+#[derive(Clone, Debug)]
+pub struct Tensor {
+    pub(crate) shape: Vec<usize>,
+    pub(crate) storage: Storage,
+}
+
+/// Where a tensor's values live.
+#[derive(Clone, Debug)]
+pub(crate) enum Storage {
+    /// Host memory, for the CPU backend.
+    Host(Arc<Vec<f32>>),
+    /// A buffer of the wgpu backend.
+    Gpu(Arc<crate::gpu::GpuBuffer>),
+}
+
+impl Tensor {
+    /// The dimensions.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// Whether the tensor holds no value.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `(rows, cols)`: the last dimension and the product of the others.
+    pub(crate) fn rows_cols(&self, op: &'static str) -> Result<(usize, usize)> {
+        let (&cols, lead) = self
+            .shape
+            .split_last()
+            .ok_or_else(|| Error::shape(op, "a scalar has no last dimension"))?;
+        Ok((lead.iter().product(), cols))
+    }
+
+    pub(crate) fn host(&self, op: &'static str) -> Result<&[f32]> {
+        match &self.storage {
+            Storage::Host(v) => Ok(v),
+            Storage::Gpu(_) => Err(Error::WrongBackend {
+                op,
+                found: "the GPU",
+                expected: "the CPU",
+            }),
+        }
+    }
+
+    pub(crate) fn gpu(&self, op: &'static str) -> Result<&crate::gpu::GpuBuffer> {
+        match &self.storage {
+            Storage::Gpu(b) => Ok(b),
+            Storage::Host(_) => Err(Error::WrongBackend {
+                op,
+                found: "the CPU",
+                expected: "the GPU",
+            }),
+        }
+    }
+}
+
+/// Checks that `shape` holds `len` values.
+pub(crate) fn check_len(op: &'static str, shape: &[usize], len: usize) -> Result<()> {
+    let want: usize = shape.iter().product();
+    if want != len {
+        return Err(Error::shape(
+            op,
+            format!("shape {shape:?} needs {want} values, got {len}"),
+        ));
+    }
+    Ok(())
+}

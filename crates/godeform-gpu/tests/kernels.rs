@@ -1,0 +1,298 @@
+//! Each kernel against a float64 reference on every backend.
+
+use godeform_core::rng::Rng;
+use godeform_gpu::{Activation, Matmul};
+
+use crate::backends::{Under, all};
+
+fn random(rng: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.normal() as f32).collect()
+}
+
+/// Asserts `got` equals `want` within `tol` relative to the largest |want| (and the
+/// same absolute floor), naming the worst element.
+fn assert_close(what: &str, got: &[f32], want: &[f64], tol: f64) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    let scale = want.iter().fold(1e-6f64, |m, v| m.max(v.abs()));
+    let (worst, err) = got
+        .iter()
+        .zip(want)
+        .map(|(&g, &w)| (f64::from(g) - w).abs())
+        .enumerate()
+        .fold((0, 0.0), |acc, (i, e)| if e > acc.1 { (i, e) } else { acc });
+    assert!(
+        err <= tol * scale,
+        "{what}: element {worst} is {} instead of {} (error {err:.3e}, allowed {:.3e})",
+        got[worst],
+        want[worst],
+        tol * scale
+    );
+}
+
+fn gelu64(x: f64) -> f64 {
+    0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
+}
+
+fn act64(a: Activation, x: f64) -> f64 {
+    match a {
+        Activation::None => x,
+        Activation::Relu => x.max(0.0),
+        Activation::Gelu => gelu64(x),
+        Activation::Silu => x / (1.0 + (-x).exp()),
+    }
+}
+
+#[test]
+fn matmul_with_transposes_batches_bias_and_activations() {
+    let mut rng = Rng::new(1);
+    let cases = [
+        (1, 1, 1, 1),
+        (7, 33, 5, 2),
+        (33, 7, 1025, 1),
+        (1000, 17, 33, 1),
+        (5, 1025, 64, 3),
+    ];
+    for Under { backend, tol } in all() {
+        for &(m, n, k, batch) in &cases {
+            for (trans_a, trans_b, shared_b, act) in [
+                (false, false, false, Activation::None),
+                (true, false, false, Activation::Relu),
+                (false, true, true, Activation::Gelu),
+                (true, true, true, Activation::Silu),
+            ] {
+                let a = random(&mut rng, batch * m * k);
+                let bb = if shared_b { 1 } else { batch };
+                let b = random(&mut rng, bb * k * n);
+                let bias = random(&mut rng, n);
+                let a_shape = if trans_a {
+                    vec![batch, k, m]
+                } else {
+                    vec![batch, m, k]
+                };
+                let b_shape = match (shared_b, trans_b) {
+                    (true, true) => vec![n, k],
+                    (true, false) => vec![k, n],
+                    (false, true) => vec![batch, n, k],
+                    (false, false) => vec![batch, k, n],
+                };
+                let mut want = vec![0f64; batch * m * n];
+                for bi in 0..batch {
+                    let boff = if shared_b { 0 } else { bi * k * n };
+                    for i in 0..m {
+                        for j in 0..n {
+                            let mut s = f64::from(bias[j]);
+                            for p in 0..k {
+                                let av = if trans_a {
+                                    a[bi * m * k + p * m + i]
+                                } else {
+                                    a[bi * m * k + i * k + p]
+                                };
+                                let bv = if trans_b {
+                                    b[boff + j * k + p]
+                                } else {
+                                    b[boff + p * n + j]
+                                };
+                                s += f64::from(av) * f64::from(bv);
+                            }
+                            want[(bi * m + i) * n + j] = act64(act, s);
+                        }
+                    }
+                }
+                let spec = Matmul {
+                    trans_a,
+                    trans_b,
+                    activation: act,
+                };
+                let ta = backend.upload(&a, &a_shape).unwrap();
+                let tb = backend.upload(&b, &b_shape).unwrap();
+                let tbias = backend.upload(&bias, &[n]).unwrap();
+                let out = backend.matmul(&ta, &tb, Some(&tbias), spec).unwrap();
+                assert_eq!(out.shape(), [batch, m, n]);
+                let what = format!(
+                    "{}: matmul {m}x{n}x{k} batch {batch} {spec:?}",
+                    backend.name()
+                );
+                // Products of k terms: the tolerance grows with sqrt(k).
+                assert_close(
+                    &what,
+                    &backend.download(&out).unwrap(),
+                    &want,
+                    tol * (k as f64).sqrt().max(1.0),
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn matmul_rejects_mismatched_shapes() {
+    for Under { backend, .. } in all() {
+        let a = backend.upload(&[0.0; 6], &[2, 3]).unwrap();
+        let b = backend.upload(&[0.0; 8], &[4, 2]).unwrap();
+        let err = backend
+            .matmul(&a, &b, None, Matmul::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("inner sizes differ"), "{err}");
+        let bias = backend.upload(&[0.0; 3], &[3]).unwrap();
+        let b = backend.upload(&[0.0; 6], &[3, 2]).unwrap();
+        assert!(
+            backend
+                .matmul(&a, &b, Some(&bias), Matmul::default())
+                .is_err()
+        );
+        assert!(backend.upload(&[0.0; 5], &[2, 3]).is_err());
+    }
+}
+
+#[test]
+fn rowwise_kernels_match_the_reference() {
+    let mut rng = Rng::new(2);
+    for Under { backend, tol } in all() {
+        for &(rows, cols) in &[(1usize, 1usize), (7, 33), (33, 1000), (3, 1025), (1000, 7)] {
+            let x: Vec<f32> = random(&mut rng, rows * cols)
+                .iter()
+                .map(|v| v * 3.0 + 1.0)
+                .collect();
+            let gamma = random(&mut rng, cols);
+            let beta = random(&mut rng, cols);
+            let eps = 1e-5f32;
+            let mut ln = vec![0f64; rows * cols];
+            let mut sm = vec![0f64; rows * cols];
+            for r in 0..rows {
+                let row: Vec<f64> = x[r * cols..(r + 1) * cols]
+                    .iter()
+                    .map(|&v| f64::from(v))
+                    .collect();
+                let mean = row.iter().sum::<f64>() / cols as f64;
+                let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / cols as f64;
+                let max = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let z: f64 = row.iter().map(|v| (v - max).exp()).sum();
+                for j in 0..cols {
+                    ln[r * cols + j] = (row[j] - mean) / (var + f64::from(eps)).sqrt()
+                        * f64::from(gamma[j])
+                        + f64::from(beta[j]);
+                    sm[r * cols + j] = (row[j] - max).exp() / z;
+                }
+            }
+            let tx = backend.upload(&x, &[rows, cols]).unwrap();
+            let tg = backend.upload(&gamma, &[cols]).unwrap();
+            let tbeta = backend.upload(&beta, &[cols]).unwrap();
+            let name = backend.name();
+            let out = backend.layer_norm(&tx, &tg, &tbeta, eps).unwrap();
+            assert_close(
+                &format!("{name}: layer_norm {rows}x{cols}"),
+                &backend.download(&out).unwrap(),
+                &ln,
+                tol * 10.0,
+            );
+            let out = backend.softmax(&tx).unwrap();
+            assert_close(
+                &format!("{name}: softmax {rows}x{cols}"),
+                &backend.download(&out).unwrap(),
+                &sm,
+                tol * 10.0,
+            );
+        }
+    }
+}
+
+#[test]
+fn elementwise_concat_and_gather_match_the_reference() {
+    let mut rng = Rng::new(3);
+    for Under { backend, tol } in all() {
+        let name = backend.name();
+        for &n in &[1usize, 7, 33, 1000, 1025, 70_001] {
+            let x = random(&mut rng, n);
+            let y = random(&mut rng, n);
+            let tx = backend.upload(&x, &[n]).unwrap();
+            let ty = backend.upload(&y, &[n]).unwrap();
+            for act in [Activation::Relu, Activation::Gelu, Activation::Silu] {
+                let want: Vec<f64> = x.iter().map(|&v| act64(act, f64::from(v))).collect();
+                let got = backend
+                    .download(&backend.activation(&tx, act).unwrap())
+                    .unwrap();
+                assert_close(&format!("{name}: {act:?} of {n}"), &got, &want, tol);
+            }
+            let sum: Vec<f64> = x
+                .iter()
+                .zip(&y)
+                .map(|(&a, &b)| f64::from(a) + f64::from(b))
+                .collect();
+            assert_close(
+                &format!("{name}: add {n}"),
+                &backend.download(&backend.add(&tx, &ty).unwrap()).unwrap(),
+                &sum,
+                tol,
+            );
+            let scaled: Vec<f64> = x.iter().map(|&a| f64::from(a) * -0.75).collect();
+            assert_close(
+                &format!("{name}: scale {n}"),
+                &backend
+                    .download(&backend.scale(&tx, -0.75).unwrap())
+                    .unwrap(),
+                &scaled,
+                tol,
+            );
+        }
+        // Concatenation along the last dimension of [2, 3, c] parts, and row gathers.
+        let parts: Vec<Vec<f32>> = [1usize, 7, 33]
+            .iter()
+            .map(|&c| random(&mut rng, 6 * c))
+            .collect();
+        let tensors: Vec<_> = parts
+            .iter()
+            .zip([1usize, 7, 33])
+            .map(|(p, c)| backend.upload(p, &[2, 3, c]).unwrap())
+            .collect();
+        let cat = backend.concat(&tensors.iter().collect::<Vec<_>>()).unwrap();
+        assert_eq!(cat.shape(), [2, 3, 41]);
+        let mut want = Vec::new();
+        for r in 0..6 {
+            for (p, c) in parts.iter().zip([1usize, 7, 33]) {
+                want.extend(p[r * c..(r + 1) * c].iter().map(|&v| f64::from(v)));
+            }
+        }
+        assert_close(
+            &format!("{name}: concat"),
+            &backend.download(&cat).unwrap(),
+            &want,
+            0.0,
+        );
+        let table = random(&mut rng, 1025 * 5);
+        let t = backend.upload(&table, &[1025, 5]).unwrap();
+        let idx: Vec<u32> = (0..300).map(|_| rng.below(1025) as u32).collect();
+        let g = backend.gather_rows(&t, &idx).unwrap();
+        let want: Vec<f64> = idx
+            .iter()
+            .flat_map(|&i| {
+                table[i as usize * 5..i as usize * 5 + 5]
+                    .iter()
+                    .map(|&v| f64::from(v))
+            })
+            .collect();
+        assert_close(
+            &format!("{name}: gather_rows"),
+            &backend.download(&g).unwrap(),
+            &want,
+            0.0,
+        );
+        assert!(backend.gather_rows(&t, &[1025]).is_err());
+        assert!(backend.add(&t, &g).is_err());
+    }
+}
+
+#[test]
+fn tensors_from_another_backend_are_refused() {
+    let backends = all();
+    if backends.len() < 2 {
+        return;
+    }
+    let cpu_tensor = backends[0].backend.upload(&[1.0, 2.0], &[2]).unwrap();
+    let err = backends[1]
+        .backend
+        .scale(&cpu_tensor, 2.0)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("lives on the CPU"), "{err}");
+}
