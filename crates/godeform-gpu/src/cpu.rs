@@ -5,7 +5,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::ops::{self, Activation, Backend, Matmul};
+use crate::ops::{self, Activation, Attention, Backend, Matmul};
 use crate::tensor::{Storage, Tensor, check_len};
 
 /// The CPU backend, always available.
@@ -21,6 +21,62 @@ fn host(shape: Vec<usize>, data: Vec<f32>) -> Tensor {
 
 /// Rows per rayon task for the row-wise kernels.
 const ROWS_PER_TASK: usize = 8;
+/// Queries per block in attention: the block's scores (`QUERY_BLOCK x nk`) are the
+/// only scores held at a time.
+const QUERY_BLOCK: usize = 64;
+
+/// `dst = lhs * rhs` for row-major-or-strided f32 matrices with gemm: `lhs` is `m x k`
+/// with strides `(lhs_rs, lhs_cs)`, `rhs` is `k x n` with `(rhs_rs, rhs_cs)`, `dst` is
+/// `m x n` with row stride `dst_rs` and unit column stride.
+///
+/// # Safety
+/// The pointers must cover the matrices their strides describe, and `dst` must not
+/// alias the inputs.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_into(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: usize,
+    lhs: *const f32,
+    lhs_rs: usize,
+    lhs_cs: usize,
+    rhs: *const f32,
+    rhs_rs: usize,
+    rhs_cs: usize,
+    parallel: bool,
+) {
+    let parallelism = if parallel {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_rs as isize,
+            false,
+            lhs,
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs,
+            rhs_cs as isize,
+            rhs_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        )
+    }
+}
 
 impl Backend for Cpu {
     fn name(&self) -> String {
@@ -56,29 +112,22 @@ impl Backend for Cpu {
             let b_mat = &bv[b_off..b_off + d.k * d.n];
             let o = &mut out[bi * d.m * d.n..(bi + 1) * d.m * d.n];
             if d.k > 0 {
-                // SAFETY: the pointers cover m*k, k*n and m*n values with the given strides
+                // SAFETY: the slices cover m*k, k*n and m*n values with these strides
                 // (checked by `dims`), and the output does not alias the inputs.
                 unsafe {
-                    gemm::gemm(
+                    gemm_into(
                         d.m,
                         d.n,
                         d.k,
                         o.as_mut_ptr(),
-                        1,
-                        d.n as isize,
-                        false,
+                        d.n,
                         a_mat.as_ptr(),
-                        a_cs as isize,
-                        a_rs as isize,
+                        a_rs,
+                        a_cs,
                         b_mat.as_ptr(),
-                        b_cs as isize,
-                        b_rs as isize,
-                        0.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::Rayon(0),
+                        b_rs,
+                        b_cs,
+                        true,
                     );
                 }
             }
@@ -91,6 +140,163 @@ impl Backend for Cpu {
             });
         }
         Ok(host(d.out_shape, out))
+    }
+
+    fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
+        let (_, cols) = x.rows_cols("l2_normalize")?;
+        let xv = x.host("l2_normalize")?;
+        let mut out = vec![0f32; xv.len()];
+        out.par_chunks_mut(cols.max(1))
+            .zip(xv.par_chunks(cols.max(1)))
+            .with_min_len(ROWS_PER_TASK)
+            .for_each(|(o, r)| {
+                let inv = 1.0 / r.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+                for (o, &v) in o.iter_mut().zip(r) {
+                    *o = v * inv;
+                }
+            });
+        Ok(host(x.shape.clone(), out))
+    }
+
+    fn attention(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        mask: Option<&Tensor>,
+        spec: Attention,
+    ) -> Result<Tensor> {
+        const OP: &str = "attention";
+        let d = spec.dims(q, k, v, mask)?;
+        let (qv, kv, vv) = (q.host(OP)?, k.host(OP)?, v.host(OP)?);
+        let mask = mask.map(|m| m.host(OP)).transpose()?;
+        let h = spec.heads;
+        let scale = spec.scale_for(d.dq);
+        let (q_rs, v_rs) = (h * d.dq, h * d.dv);
+        let mut out = vec![0f32; d.batch * d.nq * v_rs];
+        // One task per (batch, head, block of queries); each writes its own output rows.
+        let blocks = d.nq.div_ceil(QUERY_BLOCK);
+        let tasks: Vec<(usize, usize, usize)> = (0..d.batch)
+            .flat_map(|b| (0..h).flat_map(move |hh| (0..blocks).map(move |qb| (b, hh, qb))))
+            .collect();
+        let results: Vec<(usize, usize, usize, Vec<f32>)> = tasks
+            .into_par_iter()
+            .map(|(b, hh, qb)| {
+                let q0 = qb * QUERY_BLOCK;
+                let rows = QUERY_BLOCK.min(d.nq - q0);
+                let mut scores = vec![0f32; rows * d.nk];
+                let mut block = vec![0f32; rows * d.dv];
+                if d.nk > 0 && d.dq > 0 {
+                    // SAFETY: q rows q0.. of head hh (rows x dq, row stride h*dq), k of head hh
+                    // read transposed (dq x nk), all within the checked tensors.
+                    unsafe {
+                        gemm_into(
+                            rows,
+                            d.nk,
+                            d.dq,
+                            scores.as_mut_ptr(),
+                            d.nk,
+                            qv.as_ptr().add((b * d.nq + q0) * q_rs + hh * d.dq),
+                            q_rs,
+                            1,
+                            kv.as_ptr().add(b * d.nk * q_rs + hh * d.dq),
+                            1,
+                            q_rs,
+                            false,
+                        );
+                    }
+                }
+                let key_mask = mask.map(|m| &m[b * d.nk..(b + 1) * d.nk]);
+                for row in scores.chunks_mut(d.nk.max(1)) {
+                    let mut max = f32::NEG_INFINITY;
+                    for (j, s) in row.iter_mut().enumerate() {
+                        if key_mask.is_some_and(|m| m[j] <= 0.5) {
+                            *s = f32::NEG_INFINITY;
+                        } else {
+                            *s *= scale;
+                            max = max.max(*s);
+                        }
+                    }
+                    let mut sum = 0.0;
+                    for s in row.iter_mut() {
+                        *s = if max == f32::NEG_INFINITY {
+                            0.0
+                        } else {
+                            (*s - max).exp()
+                        };
+                        sum += *s;
+                    }
+                    if sum > 0.0 {
+                        for s in row.iter_mut() {
+                            *s /= sum;
+                        }
+                    }
+                }
+                if d.nk > 0 && d.dv > 0 {
+                    // SAFETY: scores (rows x nk) and v of head hh (nk x dv, row stride h*dv).
+                    unsafe {
+                        gemm_into(
+                            rows,
+                            d.dv,
+                            d.nk,
+                            block.as_mut_ptr(),
+                            d.dv,
+                            scores.as_ptr(),
+                            d.nk,
+                            1,
+                            vv.as_ptr().add(b * d.nk * v_rs + hh * d.dv),
+                            v_rs,
+                            1,
+                            false,
+                        );
+                    }
+                }
+                (b, hh, q0, block)
+            })
+            .collect();
+        for (b, hh, q0, block) in results {
+            for (r, vals) in block.chunks(d.dv.max(1)).enumerate() {
+                let o = (b * d.nq + q0 + r) * v_rs + hh * d.dv;
+                out[o..o + d.dv].copy_from_slice(vals);
+            }
+        }
+        Ok(host(vec![d.batch, d.nq, v_rs], out))
+    }
+
+    fn rope(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        heads: usize,
+        first: usize,
+    ) -> Result<Tensor> {
+        let (n, dh) = ops::check_rope(x, cos, sin, heads, first)?;
+        let (xv, c, s) = (x.host("rope")?, cos.host("rope")?, sin.host("rope")?);
+        let half = dh / 2;
+        let mut out = xv.to_vec();
+        out.par_chunks_mut(heads * dh)
+            .enumerate()
+            .for_each(|(row, o)| {
+                let token = row % n;
+                if token < first {
+                    return;
+                }
+                let t = (token - first) * dh;
+                let xr = &xv[row * heads * dh..(row + 1) * heads * dh];
+                for hh in 0..heads {
+                    let xh = &xr[hh * dh..(hh + 1) * dh];
+                    for i in 0..dh {
+                        let partner = if i < half {
+                            -xh[i + half]
+                        } else {
+                            xh[i - half]
+                        };
+                        o[hh * dh + i] = xh[i] * c[t + i] + partner * s[t + i];
+                    }
+                }
+            });
+        Ok(host(x.shape.clone(), out))
     }
 
     fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex, Weak};
 use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, Backend, Matmul};
+use crate::ops::{self, Activation, Attention, Backend, Matmul};
 use crate::tensor::{Storage, Tensor, check_len};
 
 /// The WGSL prelude shared by every kernel.
@@ -19,6 +19,8 @@ const KERNELS: &[(&str, &str)] = &[
     ("elementwise", include_str!("shaders/elementwise.wgsl")),
     ("rows", include_str!("shaders/rows.wgsl")),
     ("copy", include_str!("shaders/copy.wgsl")),
+    ("attention", include_str!("shaders/attention.wgsl")),
+    ("rope", include_str!("shaders/rope.wgsl")),
 ];
 
 /// Every kernel's complete WGSL source (prelude included), for validation in tests.
@@ -530,5 +532,75 @@ impl Backend for Wgpu {
             [((n * cols) as u32).div_ceil(256), 1, 1],
         )?;
         Ok(Self::tensor(vec![n, cols], out))
+    }
+
+    fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
+        self.rows(x, None, 2, 1e-12, "l2_normalize")
+    }
+
+    fn attention(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        mask: Option<&Tensor>,
+        spec: Attention,
+    ) -> Result<Tensor> {
+        const OP: &str = "attention";
+        let d = spec.dims(q, k, v, mask)?;
+        let out = self.alloc(d.batch * d.nq * spec.heads * d.dv)?;
+        let mask_buf = match mask {
+            Some(m) => m.gpu(OP)?.raw()?,
+            None => &self.dummy,
+        };
+        let params = [
+            d.nq as u32,
+            d.nk as u32,
+            spec.heads as u32,
+            d.dq as u32,
+            d.dv as u32,
+            u32::from(mask.is_some()),
+            spec.scale_for(d.dq).to_bits(),
+            0,
+        ];
+        let inputs = [
+            q.gpu(OP)?.raw()?,
+            k.gpu(OP)?.raw()?,
+            v.gpu(OP)?.raw()?,
+            mask_buf,
+        ];
+        let groups = [d.nq.div_ceil(16) as u32, spec.heads as u32, d.batch as u32];
+        self.dispatch("attention", &params, &inputs, &out, groups)?;
+        Ok(Self::tensor(vec![d.batch, d.nq, spec.heads * d.dv], out))
+    }
+
+    fn rope(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        heads: usize,
+        first: usize,
+    ) -> Result<Tensor> {
+        let (n, dh) = ops::check_rope(x, cos, sin, heads, first)?;
+        let out = self.alloc(x.len())?;
+        let len = x.len() as u32;
+        let params = [
+            len,
+            n as u32,
+            heads as u32,
+            dh as u32,
+            first as u32,
+            0,
+            0,
+            0,
+        ];
+        let inputs = [
+            x.gpu("rope")?.raw()?,
+            cos.gpu("rope")?.raw()?,
+            sin.gpu("rope")?.raw()?,
+        ];
+        self.dispatch("rope", &params, &inputs, &out, [len.div_ceil(256), 1, 1])?;
+        Ok(Self::tensor(x.shape.clone(), out))
     }
 }

@@ -124,6 +124,123 @@ impl Matmul {
     }
 }
 
+/// Multi-head attention `softmax(q k^T * scale) v` per head, keys optionally masked.
+///
+/// `q` is `[B, nq, heads * dq]`, `k` is `[B, nk, heads * dq]`, `v` is `[B, nk, heads * dv]`
+/// (queries and keys/values may come from different sources: cross-attention), the mask
+/// `[B, nk]` holds 1 for keys to attend to and 0 for padding. The output is
+/// `[B, nq, heads * dv]`. A query whose keys are all masked gets zeros.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Attention {
+    /// Number of heads.
+    pub heads: usize,
+    /// Score scale; `None` is `1 / sqrt(dq)`.
+    pub scale: Option<f32>,
+}
+
+/// The sizes of a checked attention.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) struct AttentionDims {
+    pub batch: usize,
+    pub nq: usize,
+    pub nk: usize,
+    pub dq: usize,
+    pub dv: usize,
+}
+
+impl Attention {
+    pub(crate) fn dims(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<AttentionDims> {
+        const OP: &str = "attention";
+        let (sq, sk, sv) = (q.shape(), k.shape(), v.shape());
+        if sq.len() != 3 || sk.len() != 3 || sv.len() != 3 {
+            return Err(Error::shape(
+                OP,
+                format!("q {sq:?}, k {sk:?} and v {sv:?} must be [batch, tokens, width]"),
+            ));
+        }
+        let h = self.heads;
+        if h == 0 || sq[2] % h != 0 || sv[2] % h != 0 {
+            return Err(Error::shape(
+                OP,
+                format!(
+                    "widths {} and {} must be multiples of {h} heads",
+                    sq[2], sv[2]
+                ),
+            ));
+        }
+        if sk[0] != sq[0] || sv[0] != sq[0] || sk[1] != sv[1] || sk[2] != sq[2] {
+            return Err(Error::shape(
+                OP,
+                format!("q {sq:?}, k {sk:?} and v {sv:?} do not fit together"),
+            ));
+        }
+        if let Some(m) = mask
+            && m.shape() != [sq[0], sk[1]]
+        {
+            return Err(Error::shape(
+                OP,
+                format!(
+                    "the key mask is {:?}, expected [{}, {}]",
+                    m.shape(),
+                    sq[0],
+                    sk[1]
+                ),
+            ));
+        }
+        Ok(AttentionDims {
+            batch: sq[0],
+            nq: sq[1],
+            nk: sk[1],
+            dq: sq[2] / h,
+            dv: sv[2] / h,
+        })
+    }
+
+    pub(crate) fn scale_for(&self, dq: usize) -> f32 {
+        self.scale.unwrap_or(1.0 / (dq.max(1) as f32).sqrt())
+    }
+}
+
+/// Checks a rotary embedding's tables: `x` is `[B, n, heads * dh]` and `cos`, `sin` are
+/// `[n - first, dh]` with `dh` even. Returns `(n, dh)`.
+pub(crate) fn check_rope(
+    x: &Tensor,
+    cos: &Tensor,
+    sin: &Tensor,
+    heads: usize,
+    first: usize,
+) -> Result<(usize, usize)> {
+    const OP: &str = "rope";
+    let s = x.shape();
+    if s.len() != 3 || heads == 0 || s[2] % heads != 0 || (s[2] / heads) % 2 != 0 || first > s[1] {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "x {s:?} must be [batch, tokens, heads * even head size] with at least {first} tokens"
+            ),
+        ));
+    }
+    let (n, dh) = (s[1], s[2] / heads);
+    let want = [n - first, dh];
+    if cos.shape() != want || sin.shape() != want {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "cos {:?} and sin {:?} must be {want:?}",
+                cos.shape(),
+                sin.shape()
+            ),
+        ));
+    }
+    Ok((n, dh))
+}
+
 /// Checks two tensors for an elementwise binary operation.
 pub(crate) fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
     if a.shape() != b.shape() {
@@ -217,4 +334,58 @@ pub trait Backend: Send + Sync {
     fn concat(&self, parts: &[&Tensor]) -> Result<Tensor>;
     /// Rows `indices` of `x` viewed as `rows x cols` (last dimension = cols).
     fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor>;
+    /// `x / max(|x|, 1e-12)` over the last dimension (PyTorch's `F.normalize`).
+    fn l2_normalize(&self, x: &Tensor) -> Result<Tensor>;
+    /// Fused multi-head attention, see [`Attention`].
+    fn attention(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        mask: Option<&Tensor>,
+        spec: Attention,
+    ) -> Result<Tensor>;
+    /// Rotary position embedding on tokens `first..` of `x` `[B, n, heads * dh]` with
+    /// tables `cos`, `sin` `[n - first, dh]`: `x * cos + rotate_half(x) * sin` per head,
+    /// `rotate_half(x) = (-x[dh/2..], x[..dh/2])` (Hugging Face's convention; DINOv3
+    /// skips its class and register tokens this way).
+    fn rope(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        heads: usize,
+        first: usize,
+    ) -> Result<Tensor>;
+
+    /// Geometry-guided propagation (the paper's Eq. for F_complete): for every point j of
+    /// `g_all` `[B, N, C]`, `out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i` over the
+    /// visible points i of `g_vis` `[B, M, C]` with features `f_vis` `[B, M, D]`, padded
+    /// points excluded by `mask` `[B, M]`. Fused: the N x M affinities are never stored.
+    fn propagate(
+        &self,
+        g_all: &Tensor,
+        g_vis: &Tensor,
+        f_vis: &Tensor,
+        mask: Option<&Tensor>,
+        tau: f32,
+    ) -> Result<Tensor> {
+        if !(tau > 0.0 && tau.is_finite()) {
+            return Err(Error::shape(
+                "propagate",
+                format!("tau must be positive, got {tau}"),
+            ));
+        }
+        let (q, k) = (self.l2_normalize(g_all)?, self.l2_normalize(g_vis)?);
+        self.attention(
+            &q,
+            &k,
+            f_vis,
+            mask,
+            Attention {
+                heads: 1,
+                scale: Some(1.0 / tau),
+            },
+        )
+    }
 }

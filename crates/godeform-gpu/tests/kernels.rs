@@ -1,4 +1,15 @@
-//! Each kernel against a float64 reference on every backend.
+//! Each kernel against a float64 reference on every backend, on random inputs of
+//! awkward sizes. Tolerances, relative to the largest magnitude of the reference, with
+//! `tol` = 1e-5 on the CPU and 1e-4 on wgpu (`backends::all`):
+//!
+//! | kernel | tolerance |
+//! |---|---|
+//! | matmul (k-term sums) | `tol * sqrt(k)` |
+//! | layer norm, softmax | `10 * tol` |
+//! | activations, add, scale | `tol` |
+//! | attention, propagation | `4 * tol` |
+//! | rope | `tol` |
+//! | concat, gather (copies) | exact |
 
 use godeform_core::rng::Rng;
 use godeform_gpu::{Activation, Matmul};
@@ -295,4 +306,325 @@ fn tensors_from_another_backend_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("lives on the CPU"), "{err}");
+}
+
+/// Attention per head in f64: softmax over the attended keys of q.k * scale, times v.
+#[allow(clippy::too_many_arguments)]
+fn attention64(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    mask: Option<&[f32]>,
+    b: usize,
+    nq: usize,
+    nk: usize,
+    heads: usize,
+    dq: usize,
+    dv: usize,
+    scale: f64,
+) -> Vec<f64> {
+    let mut out = vec![0f64; b * nq * heads * dv];
+    for bi in 0..b {
+        for h in 0..heads {
+            for i in 0..nq {
+                let qi = &q[(bi * nq + i) * heads * dq + h * dq..][..dq];
+                let scores: Vec<Option<f64>> = (0..nk)
+                    .map(|j| {
+                        if mask.is_some_and(|m| m[bi * nk + j] <= 0.5) {
+                            return None;
+                        }
+                        let kj = &k[(bi * nk + j) * heads * dq + h * dq..][..dq];
+                        Some(
+                            scale
+                                * qi.iter()
+                                    .zip(kj)
+                                    .map(|(&a, &c)| f64::from(a) * f64::from(c))
+                                    .sum::<f64>(),
+                        )
+                    })
+                    .collect();
+                let max = scores
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let weights: Vec<f64> = scores
+                    .iter()
+                    .map(|s| s.map_or(0.0, |s| (s - max).exp()))
+                    .collect();
+                let z: f64 = weights.iter().sum();
+                if z == 0.0 {
+                    continue;
+                }
+                for d in 0..dv {
+                    let acc: f64 = (0..nk)
+                        .map(|j| weights[j] * f64::from(v[(bi * nk + j) * heads * dv + h * dv + d]))
+                        .sum();
+                    out[(bi * nq + i) * heads * dv + h * dv + d] = acc / z;
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn fused_attention_matches_the_reference() {
+    use godeform_gpu::ops::Attention;
+    let mut rng = Rng::new(4);
+    // (batch, queries, keys, heads, dq, dv, masked): self- and cross-attention, head
+    // sizes below, at and above the kernel's 64-wide chunks, padded keys.
+    let cases = [
+        (1, 1, 1, 1, 1, 1, false),
+        (2, 7, 33, 3, 8, 5, false),
+        (1, 33, 1025, 2, 64, 64, true),
+        (1, 1000, 7, 1, 65, 130, true),
+        (2, 17, 40, 4, 16, 16, true),
+    ];
+    for Under { backend, tol } in all() {
+        let name = backend.name();
+        for &(b, nq, nk, heads, dq, dv, masked) in &cases {
+            let q = random(&mut rng, b * nq * heads * dq);
+            let k = random(&mut rng, b * nk * heads * dq);
+            let v = random(&mut rng, b * nk * heads * dv);
+            // Mask out about a third of the keys, and all keys of the last batch element
+            // beyond the first, so that a fully-masked row never happens but sparse ones do.
+            let mask: Vec<f32> = (0..b * nk)
+                .map(|i| {
+                    if (i % nk) == 0 || rng.next_f64() > 0.33 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let scale = 1.0 / (dq as f64).sqrt();
+            let want = attention64(
+                &q,
+                &k,
+                &v,
+                masked.then_some(&mask[..]),
+                b,
+                nq,
+                nk,
+                heads,
+                dq,
+                dv,
+                scale,
+            );
+            let tq = backend.upload(&q, &[b, nq, heads * dq]).unwrap();
+            let tk = backend.upload(&k, &[b, nk, heads * dq]).unwrap();
+            let tv = backend.upload(&v, &[b, nk, heads * dv]).unwrap();
+            let tm = backend.upload(&mask, &[b, nk]).unwrap();
+            let spec = Attention { heads, scale: None };
+            let out = backend
+                .attention(&tq, &tk, &tv, masked.then_some(&tm), spec)
+                .unwrap();
+            assert_eq!(out.shape(), [b, nq, heads * dv]);
+            let what = format!(
+                "{name}: attention b{b} nq{nq} nk{nk} h{heads} dq{dq} dv{dv} masked {masked}"
+            );
+            assert_close(&what, &backend.download(&out).unwrap(), &want, tol * 4.0);
+        }
+        // A fully masked row gives zeros, not NaN.
+        let t = backend.upload(&[1.0, 2.0, 3.0, 4.0], &[1, 2, 2]).unwrap();
+        let none = backend.upload(&[0.0, 0.0], &[1, 2]).unwrap();
+        let out = backend
+            .download(
+                &backend
+                    .attention(
+                        &t,
+                        &t,
+                        &t,
+                        Some(&none),
+                        Attention {
+                            heads: 1,
+                            scale: None,
+                        },
+                    )
+                    .unwrap(),
+            )
+            .unwrap();
+        assert_eq!(out, [0.0; 4], "{name}");
+        let bad = backend.upload(&[0.0; 3], &[1, 3]).unwrap();
+        assert!(
+            backend
+                .attention(
+                    &t,
+                    &t,
+                    &t,
+                    Some(&bad),
+                    Attention {
+                        heads: 1,
+                        scale: None
+                    }
+                )
+                .is_err()
+        );
+        assert!(
+            backend
+                .attention(
+                    &t,
+                    &t,
+                    &t,
+                    None,
+                    Attention {
+                        heads: 3,
+                        scale: None
+                    }
+                )
+                .is_err()
+        );
+    }
+}
+
+#[test]
+fn propagation_matches_its_definition() {
+    let mut rng = Rng::new(5);
+    for Under { backend, tol } in all() {
+        let name = backend.name();
+        for &(b, n, m, c, dim) in &[
+            (1usize, 1usize, 1usize, 3usize, 1usize),
+            (2, 1025, 33, 32, 7),
+            (1, 100, 512, 256, 130),
+        ] {
+            let g_all = random(&mut rng, b * n * c);
+            let g_vis = random(&mut rng, b * m * c);
+            let f = random(&mut rng, b * m * dim);
+            let mask: Vec<f32> = (0..b * m)
+                .map(|i| {
+                    if i % m == 0 || rng.next_f64() > 0.2 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let tau = 0.1;
+            // out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i, computed directly.
+            let unit = |x: &[f32]| -> Vec<f64> {
+                let norm = x
+                    .iter()
+                    .map(|&v| f64::from(v).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+                    .max(1e-12);
+                x.iter().map(|&v| f64::from(v) / norm).collect()
+            };
+            let mut want = vec![0f64; b * n * dim];
+            for bi in 0..b {
+                let vis: Vec<Vec<f64>> = (0..m)
+                    .map(|i| unit(&g_vis[(bi * m + i) * c..][..c]))
+                    .collect();
+                for j in 0..n {
+                    let gj = unit(&g_all[(bi * n + j) * c..][..c]);
+                    let s: Vec<f64> = vis
+                        .iter()
+                        .map(|gi| gi.iter().zip(&gj).map(|(a, b)| a * b).sum::<f64>() / tau)
+                        .collect();
+                    let max = (0..m)
+                        .filter(|&i| mask[bi * m + i] > 0.5)
+                        .map(|i| s[i])
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    let w: Vec<f64> = (0..m)
+                        .map(|i| {
+                            if mask[bi * m + i] > 0.5 {
+                                (s[i] - max).exp()
+                            } else {
+                                0.0
+                            }
+                        })
+                        .collect();
+                    let z: f64 = w.iter().sum();
+                    for d in 0..dim {
+                        want[(bi * n + j) * dim + d] = (0..m)
+                            .map(|i| w[i] * f64::from(f[(bi * m + i) * dim + d]))
+                            .sum::<f64>()
+                            / z;
+                    }
+                }
+            }
+            let up = |x: &[f32], s: &[usize]| backend.upload(x, s).unwrap();
+            let out = backend
+                .propagate(
+                    &up(&g_all, &[b, n, c]),
+                    &up(&g_vis, &[b, m, c]),
+                    &up(&f, &[b, m, dim]),
+                    Some(&up(&mask, &[b, m])),
+                    tau as f32,
+                )
+                .unwrap();
+            assert_close(
+                &format!("{name}: propagate b{b} n{n} m{m} c{c} d{dim}"),
+                &backend.download(&out).unwrap(),
+                &want,
+                tol * 4.0,
+            );
+        }
+    }
+}
+
+#[test]
+fn rope_matches_the_hugging_face_formula() {
+    let mut rng = Rng::new(6);
+    for Under { backend, tol } in all() {
+        let (b, n, heads, dh, first) = (2usize, 37usize, 3usize, 8usize, 5usize);
+        let x = random(&mut rng, b * n * heads * dh);
+        let cos: Vec<f32> = (0..(n - first) * dh)
+            .map(|i| (i as f32 * 0.37).cos())
+            .collect();
+        let sin: Vec<f32> = (0..(n - first) * dh)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
+        let mut want = vec![0f64; x.len()];
+        for row in 0..b * n {
+            let t = row % n;
+            for h in 0..heads {
+                for i in 0..dh {
+                    let at = row * heads * dh + h * dh;
+                    let xi = f64::from(x[at + i]);
+                    want[at + i] = if t < first {
+                        xi
+                    } else {
+                        let half = dh / 2;
+                        let rot = if i < half {
+                            -f64::from(x[at + i + half])
+                        } else {
+                            f64::from(x[at + i - half])
+                        };
+                        let c = f64::from(cos[(t - first) * dh + i]);
+                        let s = f64::from(sin[(t - first) * dh + i]);
+                        xi * c + rot * s
+                    };
+                }
+            }
+        }
+        let out = backend
+            .rope(
+                &backend.upload(&x, &[b, n, heads * dh]).unwrap(),
+                &backend.upload(&cos, &[n - first, dh]).unwrap(),
+                &backend.upload(&sin, &[n - first, dh]).unwrap(),
+                heads,
+                first,
+            )
+            .unwrap();
+        assert_close(
+            &format!("{}: rope", backend.name()),
+            &backend.download(&out).unwrap(),
+            &want,
+            tol,
+        );
+        let short = backend.upload(&cos[..dh], &[1, dh]).unwrap();
+        assert!(
+            backend
+                .rope(
+                    &backend.upload(&x, &[b, n, heads * dh]).unwrap(),
+                    &short,
+                    &short,
+                    heads,
+                    first
+                )
+                .is_err()
+        );
+    }
 }

@@ -1,5 +1,6 @@
-// Row-wise kernels, one workgroup of 256 invocations per row: layer norm (op 0) and
-// softmax (op 1) over the last dimension, with tree reductions in workgroup memory.
+// Row-wise kernels, one workgroup of 256 invocations per row: layer norm (op 0),
+// softmax (op 1) and L2 normalisation x / max(|x|, eps) (op 2) over the last
+// dimension, with tree reductions in workgroup memory.
 
 struct Params {
     rows: u32,
@@ -53,6 +54,15 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) groups: v
         let inv = inverseSqrt(reduce(sq, lid, false) / f32(p.cols) + p.eps);
         for (var j = lid; valid && j < p.cols; j += WG) {
             out[base + j] = (x[base + j] - mean) * inv * gamma[j] + beta[j];
+        }
+    } else if p.op == 2u {
+        var sq = 0.0;
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            sq += x[base + j] * x[base + j];
+        }
+        let inv = 1.0 / max(sqrt(reduce(sq, lid, false)), p.eps);
+        for (var j = lid; valid && j < p.cols; j += WG) {
+            out[base + j] = x[base + j] * inv;
         }
     } else {
         var m = -3.4028235e38;

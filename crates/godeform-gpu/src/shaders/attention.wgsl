@@ -1,0 +1,138 @@
+// Fused multi-head attention with online softmax (flash-style): out = softmax(q k^T *
+// scale, masked) v per head, the score matrix never stored. A workgroup owns 16 query
+// rows of one (batch, head) and walks the keys 16 at a time: scores in workgroup
+// memory, running max and sum per row, and the owned output rows in the output buffer
+// rescaled as the maximum grows. Works for any head sizes (scores are accumulated over
+// 64-wide chunks of the query/key dimension).
+// Grid: (query tiles, heads, batch). Layouts: q [B, nq, heads * dq], k [B, nk, heads * dq],
+// v [B, nk, heads * dv], mask [B, nk] (> 0.5 = attend), out [B, nq, heads * dv].
+
+struct Params {
+    nq: u32,
+    nk: u32,
+    heads: u32,
+    dq: u32,
+    dv: u32,
+    has_mask: u32,
+    scale: f32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> q: array<f32>;
+@group(0) @binding(2) var<storage, read> k: array<f32>;
+@group(0) @binding(3) var<storage, read> v: array<f32>;
+@group(0) @binding(4) var<storage, read> mask: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+
+const QT: u32 = 16u;
+const KT: u32 = 16u;
+const DC: u32 = 64u;
+const WG: u32 = 256u;
+// Scores of masked keys; anything below half of it is treated as masked.
+const MASKED: f32 = -3.0e38;
+
+var<workgroup> q_tile: array<array<f32, 64>, 16>;
+var<workgroup> k_tile: array<array<f32, 64>, 16>;
+var<workgroup> weights: array<array<f32, 16>, 16>;
+var<workgroup> row_max: array<f32, 16>;
+var<workgroup> row_sum: array<f32, 16>;
+var<workgroup> row_rescale: array<f32, 16>;
+
+@compute @workgroup_size(256, 1, 1)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let q0 = wg.x * QT;
+    let h = wg.y;
+    let b = wg.z;
+    let qi = lid / KT;
+    let kj = lid % KT;
+    let q_stride = p.heads * p.dq;
+    let v_stride = p.heads * p.dv;
+    let block = QT * p.dv;
+
+    for (var e = lid; e < block; e += WG) {
+        let r = e / p.dv;
+        if q0 + r < p.nq {
+            out[(b * p.nq + q0 + r) * v_stride + h * p.dv + e % p.dv] = 0.0;
+        }
+    }
+    if lid < QT {
+        row_max[lid] = MASKED;
+        row_sum[lid] = 0.0;
+    }
+    workgroupBarrier();
+
+    let key_tiles = (p.nk + KT - 1u) / KT;
+    let chunks = (p.dq + DC - 1u) / DC;
+    for (var t = 0u; t < key_tiles; t++) {
+        let k0 = t * KT;
+        var s = 0.0;
+        for (var c = 0u; c < chunks; c++) {
+            let d0 = c * DC;
+            for (var e = lid; e < QT * DC; e += WG) {
+                let r = e / DC;
+                let d = d0 + e % DC;
+                let row_q = q0 + r;
+                let row_k = k0 + r;
+                q_tile[r][e % DC] = select(0.0, q[(b * p.nq + row_q) * q_stride + h * p.dq + d], row_q < p.nq && d < p.dq);
+                k_tile[r][e % DC] = select(0.0, k[(b * p.nk + row_k) * q_stride + h * p.dq + d], row_k < p.nk && d < p.dq);
+            }
+            workgroupBarrier();
+            for (var d = 0u; d < DC; d++) {
+                s = fma(q_tile[qi][d], k_tile[kj][d], s);
+            }
+            workgroupBarrier();
+        }
+        let key = k0 + kj;
+        var attend = key < p.nk;
+        if attend && p.has_mask != 0u {
+            attend = mask[b * p.nk + key] > 0.5;
+        }
+        weights[qi][kj] = select(MASKED, s * p.scale, attend);
+        workgroupBarrier();
+
+        if lid < QT {
+            let old_max = row_max[lid];
+            var new_max = old_max;
+            for (var j = 0u; j < KT; j++) {
+                new_max = max(new_max, weights[lid][j]);
+            }
+            var sum = 0.0;
+            for (var j = 0u; j < KT; j++) {
+                let w = select(0.0, exp(weights[lid][j] - new_max), weights[lid][j] > 0.5 * MASKED);
+                weights[lid][j] = w;
+                sum += w;
+            }
+            let rescale = exp(old_max - new_max);
+            row_rescale[lid] = rescale;
+            row_sum[lid] = row_sum[lid] * rescale + sum;
+            row_max[lid] = new_max;
+        }
+        workgroupBarrier();
+
+        for (var e = lid; e < block; e += WG) {
+            let r = e / p.dv;
+            let d = e % p.dv;
+            if q0 + r < p.nq {
+                let o = (b * p.nq + q0 + r) * v_stride + h * p.dv + d;
+                var acc = out[o] * row_rescale[r];
+                for (var j = 0u; j < KT; j++) {
+                    let key_j = k0 + j;
+                    if key_j < p.nk {
+                        acc = fma(weights[r][j], v[(b * p.nk + key_j) * v_stride + h * p.dv + d], acc);
+                    }
+                }
+                out[o] = acc;
+            }
+        }
+        workgroupBarrier();
+    }
+
+    for (var e = lid; e < block; e += WG) {
+        let r = e / p.dv;
+        if q0 + r < p.nq {
+            let o = (b * p.nq + q0 + r) * v_stride + h * p.dv + e % p.dv;
+            out[o] = select(0.0, out[o] / row_sum[r], row_sum[r] > 0.0);
+        }
+    }
+}
