@@ -218,7 +218,12 @@ pub(crate) fn check_rope(
 ) -> Result<(usize, usize)> {
     const OP: &str = "rope";
     let s = x.shape();
-    if s.len() != 3 || heads == 0 || s[2] % heads != 0 || (s[2] / heads) % 2 != 0 || first > s[1] {
+    if s.len() != 3
+        || heads == 0
+        || !s[2].is_multiple_of(heads)
+        || !(s[2] / heads).is_multiple_of(2)
+        || first > s[1]
+    {
         return Err(Error::shape(
             OP,
             format!(
