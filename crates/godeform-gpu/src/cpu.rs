@@ -5,7 +5,8 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::ops::{self, Activation, Attention, Backend, Matmul};
+use crate::ops::{self, Activation, Attention, Backend, Matmul, Segment};
+use crate::sparse::NeighborTable;
 use crate::tensor::{Storage, Tensor, check_len};
 
 /// The CPU backend, always available.
@@ -25,7 +26,7 @@ const ROWS_PER_TASK: usize = 8;
 /// only scores held at a time.
 const QUERY_BLOCK: usize = 64;
 
-/// `dst = lhs * rhs` for row-major-or-strided f32 matrices with gemm: `lhs` is `m x k`
+/// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`) for strided f32 matrices with gemm: `lhs` is `m x k`
 /// with strides `(lhs_rs, lhs_cs)`, `rhs` is `k x n` with `(rhs_rs, rhs_cs)`, `dst` is
 /// `m x n` with row stride `dst_rs` and unit column stride.
 ///
@@ -46,6 +47,7 @@ unsafe fn gemm_into(
     rhs_rs: usize,
     rhs_cs: usize,
     parallel: bool,
+    accumulate: bool,
 ) {
     let parallelism = if parallel {
         gemm::Parallelism::Rayon(0)
@@ -61,14 +63,14 @@ unsafe fn gemm_into(
             dst,
             1,
             dst_rs as isize,
-            false,
+            accumulate,
             lhs,
             lhs_cs as isize,
             lhs_rs as isize,
             rhs,
             rhs_cs as isize,
             rhs_rs as isize,
-            0.0,
+            if accumulate { 1.0 } else { 0.0 },
             1.0,
             false,
             false,
@@ -128,6 +130,7 @@ impl Backend for Cpu {
                         b_rs,
                         b_cs,
                         true,
+                        false,
                     );
                 }
             }
@@ -203,6 +206,7 @@ impl Backend for Cpu {
                             1,
                             q_rs,
                             false,
+                            false,
                         );
                     }
                 }
@@ -247,6 +251,7 @@ impl Backend for Cpu {
                             vv.as_ptr().add(b * d.nk * v_rs + hh * d.dv),
                             v_rs,
                             1,
+                            false,
                             false,
                         );
                     }
@@ -395,4 +400,179 @@ impl Backend for Cpu {
         }
         Ok(host(vec![indices.len(), cols], out))
     }
+
+    fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c, n) = ops::check_bilinear(grid, points)?;
+        let (g, p) = (grid.host("bilinear")?, points.host("bilinear")?);
+        let mut out = vec![0f32; b * n * c];
+        out.par_chunks_mut(c.max(1))
+            .enumerate()
+            .for_each(|(pt, o)| {
+                let base = (pt / n.max(1)) * h * w;
+                let x = p[pt * 2].clamp(0.0, (w - 1) as f32);
+                let y = p[pt * 2 + 1].clamp(0.0, (h - 1) as f32);
+                let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+                let at = |yy: usize, xx: usize| {
+                    &g[(base + yy * w + xx) * c..(base + yy * w + xx + 1) * c]
+                };
+                let (v00, v01, v10, v11) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+                for ch in 0..c {
+                    o[ch] = (v00[ch] * (1.0 - fx) + v01[ch] * fx) * (1.0 - fy)
+                        + (v10[ch] * (1.0 - fx) + v11[ch] * fx) * fy;
+                }
+            });
+        Ok(host(vec![b, n, c], out))
+    }
+
+    fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor> {
+        let (b, c, h, w) = ops::check_patchify(images, patch)?;
+        let img = images.host("patchify")?;
+        let (pw, patches, cols) = (w / patch, (h / patch) * (w / patch), c * patch * patch);
+        let mut out = vec![0f32; b * patches * cols];
+        out.par_chunks_mut(cols.max(1))
+            .enumerate()
+            .for_each(|(row, o)| {
+                let (bi, pi) = (row / patches, row % patches);
+                let (py, px) = (pi / pw, pi % pw);
+                for ch in 0..c {
+                    for ky in 0..patch {
+                        let src = ((bi * c + ch) * h + py * patch + ky) * w + px * patch;
+                        o[(ch * patch + ky) * patch..(ch * patch + ky + 1) * patch]
+                            .copy_from_slice(&img[src..src + patch]);
+                    }
+                }
+            });
+        Ok(host(vec![b, patches, cols], out))
+    }
+
+    fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
+        let (b, n, q) = ops::check_knn(points, queries, k)?;
+        let (pv, qv) = (
+            godeform_core::cloud::points_from_flat(points.host("knn")?),
+            godeform_core::cloud::points_from_flat(queries.host("knn")?),
+        );
+        let (pv, qv) = (pv.map_err(core_err)?, qv.map_err(core_err)?);
+        let (mut idx, mut dist) = (Vec::with_capacity(b * q * k), Vec::with_capacity(b * q * k));
+        for bi in 0..b {
+            let r = godeform_core::neighbors::knn(
+                &pv[bi * n..(bi + 1) * n],
+                &qv[bi * q..(bi + 1) * q],
+                k,
+            )
+            .map_err(core_err)?;
+            idx.extend(r.indices);
+            dist.extend(r.sq_dists);
+        }
+        Ok((idx, host(vec![b, q, k], dist)))
+    }
+
+    fn farthest_point_sampling(
+        &self,
+        points: &Tensor,
+        count: usize,
+        start: usize,
+    ) -> Result<Vec<u32>> {
+        let (b, n) = ops::check_fps(points, count, start)?;
+        let pv = godeform_core::cloud::points_from_flat(points.host("farthest_point_sampling")?)
+            .map_err(core_err)?;
+        let mut out = Vec::with_capacity(b * count);
+        for bi in 0..b {
+            out.extend(
+                godeform_core::sampling::farthest_point_sampling(
+                    &pv[bi * n..(bi + 1) * n],
+                    count,
+                    start,
+                )
+                .map_err(core_err)?,
+            );
+        }
+        Ok(out)
+    }
+
+    fn sparse_conv(
+        &self,
+        x: &Tensor,
+        nb: &NeighborTable,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let (cin, cout) = ops::check_sparse_conv(x, nb, weight, bias)?;
+        let (xv, wv) = (x.host("sparse_conv")?, weight.host("sparse_conv")?);
+        let n = nb.n;
+        let mut out = vec![0f32; n * cout];
+        if let Some(b) = bias {
+            let b = b.host("sparse_conv")?;
+            out.par_chunks_mut(cout.max(1))
+                .for_each(|row| row.copy_from_slice(b));
+        }
+        // Per kernel offset: gather the neighbours' features (zeros where absent), then
+        // out += gathered [N, Cin] x weight[k] [Cin, Cout].
+        let mut gathered = vec![0f32; n * cin];
+        for k in 0..nb.k {
+            gathered
+                .par_chunks_mut(cin.max(1))
+                .enumerate()
+                .for_each(|(i, g)| match nb.table[i * nb.k + k] {
+                    j if j >= 0 => g.copy_from_slice(&xv[j as usize * cin..(j as usize + 1) * cin]),
+                    _ => g.fill(0.0),
+                });
+            if n > 0 && cin > 0 && cout > 0 {
+                // SAFETY: gathered is n x cin, weight[k] is cin x cout, out is n x cout.
+                unsafe {
+                    gemm_into(
+                        n,
+                        cout,
+                        cin,
+                        out.as_mut_ptr(),
+                        cout,
+                        gathered.as_ptr(),
+                        cin,
+                        1,
+                        wv.as_ptr().add(k * cin * cout),
+                        cout,
+                        1,
+                        true,
+                        true,
+                    );
+                }
+            }
+        }
+        Ok(host(vec![n, cout], out))
+    }
+
+    fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
+        let (rows, c) = x.rows_cols("segment_reduce")?;
+        ops::check_segments(offsets, rows)?;
+        let xv = x.host("segment_reduce")?;
+        let segments = offsets.len() - 1;
+        let mut out = vec![0f32; segments * c];
+        out.par_chunks_mut(c.max(1)).enumerate().for_each(|(s, o)| {
+            let (start, end) = (offsets[s] as usize, offsets[s + 1] as usize);
+            if start == end {
+                return;
+            }
+            o.copy_from_slice(&xv[start * c..(start + 1) * c]);
+            for r in start + 1..end {
+                for (acc, &v) in o.iter_mut().zip(&xv[r * c..(r + 1) * c]) {
+                    *acc = match op {
+                        Segment::Max => acc.max(v),
+                        Segment::Mean => *acc + v,
+                    };
+                }
+            }
+            if op == Segment::Mean {
+                let count = (end - start) as f32;
+                o.iter_mut().for_each(|v| *v /= count);
+            }
+        });
+        Ok(host(vec![segments, c], out))
+    }
+}
+
+/// A godeform-core error on data that godeform-gpu already checked (kept as an error
+/// rather than a panic should the two ever disagree).
+fn core_err(e: godeform_core::Error) -> crate::error::Error {
+    crate::error::Error::shape("geometry", e.to_string())
 }

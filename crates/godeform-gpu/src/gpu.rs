@@ -7,7 +7,8 @@ use std::sync::{Arc, Mutex, Weak};
 use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, Attention, Backend, Matmul};
+use crate::ops::{self, Activation, Attention, Backend, Matmul, Segment};
+use crate::sparse::NeighborTable;
 use crate::tensor::{Storage, Tensor, check_len};
 
 /// The WGSL prelude shared by every kernel.
@@ -21,6 +22,12 @@ const KERNELS: &[(&str, &str)] = &[
     ("copy", include_str!("shaders/copy.wgsl")),
     ("attention", include_str!("shaders/attention.wgsl")),
     ("rope", include_str!("shaders/rope.wgsl")),
+    ("bilinear", include_str!("shaders/bilinear.wgsl")),
+    ("patchify", include_str!("shaders/patchify.wgsl")),
+    ("knn", include_str!("shaders/knn.wgsl")),
+    ("fps", include_str!("shaders/fps.wgsl")),
+    ("sparse_conv", include_str!("shaders/sparse_conv.wgsl")),
+    ("segment", include_str!("shaders/segment.wgsl")),
 ];
 
 /// Every kernel's complete WGSL source (prelude included), for validation in tests.
@@ -308,6 +315,21 @@ impl Wgpu {
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
             .map_err(|e| Error::Gpu(e.to_string()))
+    }
+
+    /// A storage buffer holding `values` (index tables and offsets, stored as f32).
+    fn table(&self, values: &[f32]) -> wgpu::Buffer {
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("table"),
+                contents: bytemuck::cast_slice(if values.is_empty() { &[0f32] } else { values }),
+                usage: wgpu::BufferUsages::STORAGE,
+            })
+    }
+
+    /// Downloads a tensor of indices stored as f32.
+    fn download_indices(&self, t: &Tensor) -> Result<Vec<u32>> {
+        Ok(self.download(t)?.into_iter().map(|v| v as u32).collect())
     }
 
     fn elementwise(
@@ -602,5 +624,145 @@ impl Backend for Wgpu {
         ];
         self.dispatch("rope", &params, &inputs, &out, [len.div_ceil(256), 1, 1])?;
         Ok(Self::tensor(x.shape.clone(), out))
+    }
+
+    fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c, n) = ops::check_bilinear(grid, points)?;
+        let out = self.alloc(b * n * c)?;
+        let params = [b as u32, n as u32, h as u32, w as u32, c as u32, 0, 0, 0];
+        let inputs = [grid.gpu("bilinear")?.raw()?, points.gpu("bilinear")?.raw()?];
+        self.dispatch(
+            "bilinear",
+            &params,
+            &inputs,
+            &out,
+            [((b * n * c) as u32).div_ceil(256), 1, 1],
+        )?;
+        Ok(Self::tensor(vec![b, n, c], out))
+    }
+
+    fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor> {
+        let (b, c, h, w) = ops::check_patchify(images, patch)?;
+        let (patches, cols) = ((h / patch) * (w / patch), c * patch * patch);
+        let out = self.alloc(b * patches * cols)?;
+        let params = [
+            b as u32,
+            c as u32,
+            h as u32,
+            w as u32,
+            patch as u32,
+            0,
+            0,
+            0,
+        ];
+        let groups = [((b * patches * cols) as u32).div_ceil(256), 1, 1];
+        self.dispatch(
+            "patchify",
+            &params,
+            &[images.gpu("patchify")?.raw()?],
+            &out,
+            groups,
+        )?;
+        Ok(Self::tensor(vec![b, patches, cols], out))
+    }
+
+    fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
+        let (b, n, q) = ops::check_knn(points, queries, k)?;
+        let idx = self.alloc(b * q * k)?;
+        let dist = self.alloc(b * q * k)?;
+        let params = [b as u32, q as u32, n as u32, k as u32];
+        let inputs = [
+            points.gpu("knn")?.raw()?,
+            queries.gpu("knn")?.raw()?,
+            idx.raw()?,
+        ];
+        self.dispatch(
+            "knn",
+            &params,
+            &inputs,
+            &dist,
+            [((b * q) as u32).div_ceil(64), 1, 1],
+        )?;
+        let idx = Self::tensor(vec![b, q, k], idx);
+        Ok((
+            self.download_indices(&idx)?,
+            Self::tensor(vec![b, q, k], dist),
+        ))
+    }
+
+    fn farthest_point_sampling(
+        &self,
+        points: &Tensor,
+        count: usize,
+        start: usize,
+    ) -> Result<Vec<u32>> {
+        let (b, n) = ops::check_fps(points, count, start)?;
+        let scratch = self.alloc(b * n)?;
+        let out = self.alloc(b * count)?;
+        let params = [b as u32, n as u32, count as u32, start as u32];
+        let inputs = [
+            points.gpu("farthest_point_sampling")?.raw()?,
+            scratch.raw()?,
+        ];
+        self.dispatch("fps", &params, &inputs, &out, [b as u32, 1, 1])?;
+        self.download_indices(&Self::tensor(vec![b, count], out))
+    }
+
+    fn sparse_conv(
+        &self,
+        x: &Tensor,
+        nb: &NeighborTable,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        const OP: &str = "sparse_conv";
+        let (cin, cout) = ops::check_sparse_conv(x, nb, weight, bias)?;
+        let table = self.table(&nb.table.iter().map(|&j| j as f32).collect::<Vec<_>>());
+        let out = self.alloc(nb.n * cout)?;
+        let bias_buf = match bias {
+            Some(b) => b.gpu(OP)?.raw()?,
+            None => &self.dummy,
+        };
+        let params = [
+            nb.n as u32,
+            nb.k as u32,
+            cin as u32,
+            cout as u32,
+            u32::from(bias.is_some()),
+            0,
+            0,
+            0,
+        ];
+        let inputs = [x.gpu(OP)?.raw()?, &table, weight.gpu(OP)?.raw()?, bias_buf];
+        self.dispatch(
+            "sparse_conv",
+            &params,
+            &inputs,
+            &out,
+            [((nb.n * cout) as u32).div_ceil(256), 1, 1],
+        )?;
+        Ok(Self::tensor(vec![nb.n, cout], out))
+    }
+
+    fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
+        let (rows, c) = x.rows_cols("segment_reduce")?;
+        ops::check_segments(offsets, rows)?;
+        let segments = offsets.len() - 1;
+        let table = self.table(&offsets.iter().map(|&o| o as f32).collect::<Vec<_>>());
+        let out = self.alloc(segments * c)?;
+        let code = match op {
+            Segment::Max => 0,
+            Segment::Mean => 1,
+        };
+        let params = [segments as u32, c as u32, code, 0];
+        let inputs = [x.gpu("segment_reduce")?.raw()?, &table];
+        self.dispatch(
+            "segment",
+            &params,
+            &inputs,
+            &out,
+            [((segments * c) as u32).div_ceil(256), 1, 1],
+        )?;
+        Ok(Self::tensor(vec![segments, c], out))
     }
 }

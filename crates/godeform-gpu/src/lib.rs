@@ -22,11 +22,12 @@ pub mod device;
 pub mod error;
 mod gpu;
 pub mod ops;
+pub mod sparse;
 pub mod tensor;
 
 pub use cpu::Cpu;
 pub use device::DeviceChoice;
 pub use error::{Error, Result};
 pub use gpu::{Wgpu, shader_sources};
-pub use ops::{Activation, Backend, Matmul};
+pub use ops::{Activation, Attention, Backend, Matmul, Segment};
 pub use tensor::Tensor;

@@ -246,6 +246,161 @@ pub(crate) fn check_rope(
     Ok((n, dh))
 }
 
+/// The largest `k` of [`Backend::knn`].
+pub const MAX_K: usize = 32;
+
+/// How [`Backend::segment_reduce`] combines a segment's rows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Segment {
+    /// Channel-wise maximum.
+    Max,
+    /// Channel-wise mean.
+    Mean,
+}
+
+/// Checks `[B, N, 3]` point batches; returns `(B, N)`.
+pub(crate) fn check_points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
+    match t.shape() {
+        [b, n, 3] => Ok((*b, *n)),
+        s => Err(Error::shape(
+            op,
+            format!("{what} must be [batch, points, 3], got {s:?}"),
+        )),
+    }
+}
+
+/// Checks a bilinear lookup; returns `(B, H, W, C, N)`.
+pub(crate) fn check_bilinear(
+    grid: &Tensor,
+    points: &Tensor,
+) -> Result<(usize, usize, usize, usize, usize)> {
+    const OP: &str = "bilinear";
+    match (grid.shape(), points.shape()) {
+        ([b, h, w, c], [pb, n, 2]) if b == pb && *h > 0 && *w > 0 => Ok((*b, *h, *w, *c, *n)),
+        (g, p) => Err(Error::shape(
+            OP,
+            format!("grid {g:?} must be [B, H, W, C] (H, W > 0) and points {p:?} [B, N, 2]"),
+        )),
+    }
+}
+
+/// Checks a patchify; returns `(B, C, H, W)`.
+pub(crate) fn check_patchify(
+    images: &Tensor,
+    patch: usize,
+) -> Result<(usize, usize, usize, usize)> {
+    match images.shape() {
+        [b, c, h, w] if patch > 0 && h % patch == 0 && w % patch == 0 => Ok((*b, *c, *h, *w)),
+        s => Err(Error::shape(
+            "patchify",
+            format!(
+                "images {s:?} must be [B, C, H, W] with H and W multiples of the patch size {patch}"
+            ),
+        )),
+    }
+}
+
+/// Checks a sparse convolution; returns `(cin, cout)`.
+pub(crate) fn check_sparse_conv(
+    x: &Tensor,
+    nb: &crate::sparse::NeighborTable,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+) -> Result<(usize, usize)> {
+    const OP: &str = "sparse_conv";
+    let (n, cin) = match x.shape() {
+        [n, c] => (*n, *c),
+        s => {
+            return Err(Error::shape(
+                OP,
+                format!("features must be [voxels, channels], got {s:?}"),
+            ));
+        }
+    };
+    let cout = match weight.shape() {
+        [k, ci, co] if *k == nb.k && *ci == cin => *co,
+        s => {
+            return Err(Error::shape(
+                OP,
+                format!("weight {s:?} must be [{}, {cin}, out channels]", nb.k),
+            ));
+        }
+    };
+    if nb.n != n || nb.table.len() != n * nb.k {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "the neighbour table is for {} voxels, the features for {n}",
+                nb.n
+            ),
+        ));
+    }
+    if let Some(&bad) = nb.table.iter().find(|&&j| j >= n as i32) {
+        return Err(Error::shape(
+            OP,
+            format!("neighbour index {bad} is out of range for {n} voxels"),
+        ));
+    }
+    if let Some(b) = bias
+        && b.len() != cout
+    {
+        return Err(Error::shape(
+            OP,
+            format!("bias has {} values for {cout} output channels", b.len()),
+        ));
+    }
+    Ok((cin, cout))
+}
+
+/// Checks segment offsets over `rows` rows: non-decreasing, from 0 to `rows`.
+pub(crate) fn check_segments(offsets: &[u32], rows: usize) -> Result<()> {
+    let ok = offsets.first() == Some(&0)
+        && offsets.last().is_some_and(|&l| l as usize == rows)
+        && offsets.windows(2).all(|w| w[0] <= w[1]);
+    if !ok {
+        return Err(Error::shape(
+            "segment_reduce",
+            format!("offsets must rise from 0 to the {rows} rows"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks the arguments of `knn`; returns `(B, N, Q)`.
+pub(crate) fn check_knn(
+    points: &Tensor,
+    queries: &Tensor,
+    k: usize,
+) -> Result<(usize, usize, usize)> {
+    let (b, n) = check_points("knn", "points", points)?;
+    let (bq, q) = check_points("knn", "queries", queries)?;
+    if b != bq {
+        return Err(Error::shape(
+            "knn",
+            format!("{b} point clouds but {bq} query sets"),
+        ));
+    }
+    if k == 0 || k > n || k > MAX_K {
+        return Err(Error::shape(
+            "knn",
+            format!("k must be between 1 and min(N = {n}, {MAX_K}), got {k}"),
+        ));
+    }
+    Ok((b, n, q))
+}
+
+/// Checks the arguments of farthest point sampling; returns `(B, N)`.
+pub(crate) fn check_fps(points: &Tensor, count: usize, start: usize) -> Result<(usize, usize)> {
+    let (b, n) = check_points("farthest_point_sampling", "points", points)?;
+    if count > n || (count > 0 && start >= n) {
+        return Err(Error::shape(
+            "farthest_point_sampling",
+            format!("cannot pick {count} points from {n} starting at {start}"),
+        ));
+    }
+    Ok((b, n))
+}
+
 /// Checks two tensors for an elementwise binary operation.
 pub(crate) fn same_shape(op: &'static str, a: &Tensor, b: &Tensor) -> Result<()> {
     if a.shape() != b.shape() {
@@ -362,6 +517,39 @@ pub trait Backend: Send + Sync {
         heads: usize,
         first: usize,
     ) -> Result<Tensor>;
+    /// Bilinear samples of `grid` `[B, H, W, C]` at `points` `[B, N, 2]` given as (x, y)
+    /// in grid units with cell centres at integers, clamped to the grid: PyTorch's
+    /// `grid_sample(align_corners=False, padding_mode="border")`. Out: `[B, N, C]`.
+    fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor>;
+    /// Non-overlapping `patch x patch` patches of `images` `[B, C, H, W]` as rows
+    /// `[B, (H/patch) (W/patch), C patch^2]` in (channel, row, column) order, so that a
+    /// matmul with a Conv2d weight `[D, C, patch, patch]` (trans_b) embeds them.
+    fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor>;
+    /// The `k <= MAX_K` nearest of `points` `[B, N, 3]` to each of `queries` `[B, Q, 3]`
+    /// by brute force: `(indices [B, Q, k] on the host, squared distances [B, Q, k])`,
+    /// nearest first, ties to the lower index. `k = 1` gives the nearest-neighbour
+    /// distances of a Chamfer term.
+    fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)>;
+    /// Farthest point sampling of each cloud of `points` `[B, N, 3]` from point `start`:
+    /// `[B, count]` indices (ties to the lowest index; godeform-core's definition).
+    fn farthest_point_sampling(
+        &self,
+        points: &Tensor,
+        count: usize,
+        start: usize,
+    ) -> Result<Vec<u32>>;
+    /// Submanifold sparse convolution of voxel features `x` `[N, Cin]` over the
+    /// neighbour table `nb` with `weight` `[K, Cin, Cout]` and optional `bias` `[Cout]`.
+    fn sparse_conv(
+        &self,
+        x: &Tensor,
+        nb: &crate::sparse::NeighborTable,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor>;
+    /// Max or mean of `x` `[N, C]` over each segment of rows `offsets[s]..offsets[s+1]`:
+    /// `[S, C]`, zeros for an empty segment (serialized pooling).
+    fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor>;
 
     /// Geometry-guided propagation (the paper's Eq. for F_complete): for every point j of
     /// `g_all` `[B, N, C]`, `out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i` over the

@@ -628,3 +628,294 @@ fn rope_matches_the_hugging_face_formula() {
         );
     }
 }
+
+#[test]
+fn bilinear_sampling_matches_grid_sample_with_border_padding() {
+    let mut rng = Rng::new(7);
+    for Under { backend, tol } in all() {
+        for &(b, h, w, c, n) in &[
+            (1usize, 1usize, 1usize, 1usize, 5usize),
+            (2, 7, 5, 33, 100),
+            (1, 32, 32, 64, 1025),
+        ] {
+            let grid = random(&mut rng, b * h * w * c);
+            // Positions inside and well outside the grid (clamped), in grid units.
+            let pts: Vec<f32> = (0..b * n)
+                .flat_map(|_| {
+                    [
+                        (rng.next_f64() * (w as f64 + 4.0) - 2.0) as f32,
+                        (rng.next_f64() * (h as f64 + 4.0) - 2.0) as f32,
+                    ]
+                })
+                .collect();
+            let mut want = vec![0f64; b * n * c];
+            for bi in 0..b {
+                for i in 0..n {
+                    let x = f64::from(pts[(bi * n + i) * 2]).clamp(0.0, (w - 1) as f64);
+                    let y = f64::from(pts[(bi * n + i) * 2 + 1]).clamp(0.0, (h - 1) as f64);
+                    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+                    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+                    for ch in 0..c {
+                        let g = |yy: usize, xx: usize| {
+                            f64::from(grid[((bi * h + yy) * w + xx) * c + ch])
+                        };
+                        want[(bi * n + i) * c + ch] = g(y0, x0) * (1.0 - fx) * (1.0 - fy)
+                            + g(y0, x1) * fx * (1.0 - fy)
+                            + g(y1, x0) * (1.0 - fx) * fy
+                            + g(y1, x1) * fx * fy;
+                    }
+                }
+            }
+            let out = backend
+                .bilinear(
+                    &backend.upload(&grid, &[b, h, w, c]).unwrap(),
+                    &backend.upload(&pts, &[b, n, 2]).unwrap(),
+                )
+                .unwrap();
+            assert_close(
+                &format!("{}: bilinear {h}x{w}x{c}", backend.name()),
+                &backend.download(&out).unwrap(),
+                &want,
+                tol,
+            );
+        }
+    }
+}
+
+#[test]
+fn patchify_then_matmul_is_a_strided_convolution() {
+    use godeform_gpu::Matmul;
+    let mut rng = Rng::new(8);
+    for Under { backend, tol } in all() {
+        let (b, c, h, w, s, d) = (2usize, 3usize, 28usize, 14usize, 7usize, 5usize);
+        let img = random(&mut rng, b * c * h * w);
+        let weight = random(&mut rng, d * c * s * s);
+        let bias = random(&mut rng, d);
+        let (ph, pw) = (h / s, w / s);
+        let mut want = vec![0f64; b * ph * pw * d];
+        for bi in 0..b {
+            for py in 0..ph {
+                for px in 0..pw {
+                    for o in 0..d {
+                        let mut acc = f64::from(bias[o]);
+                        for ch in 0..c {
+                            for ky in 0..s {
+                                for kx in 0..s {
+                                    acc += f64::from(
+                                        img[((bi * c + ch) * h + py * s + ky) * w + px * s + kx],
+                                    ) * f64::from(weight[((o * c + ch) * s + ky) * s + kx]);
+                                }
+                            }
+                        }
+                        want[((bi * ph + py) * pw + px) * d + o] = acc;
+                    }
+                }
+            }
+        }
+        let patches = backend
+            .patchify(&backend.upload(&img, &[b, c, h, w]).unwrap(), s)
+            .unwrap();
+        assert_eq!(patches.shape(), [b, ph * pw, c * s * s]);
+        let wt = backend.upload(&weight, &[d, c * s * s]).unwrap();
+        let bt = backend.upload(&bias, &[d]).unwrap();
+        let out = backend
+            .matmul(
+                &patches,
+                &wt,
+                Some(&bt),
+                Matmul {
+                    trans_b: true,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        assert_close(
+            &format!("{}: patch embedding", backend.name()),
+            &backend.download(&out).unwrap(),
+            &want,
+            tol * 12.0,
+        );
+        assert!(
+            backend
+                .patchify(&backend.upload(&img, &[b, c, h, w]).unwrap(), 5)
+                .is_err()
+        );
+    }
+}
+
+#[test]
+fn knn_and_fps_equal_the_geometry_core() {
+    let mut rng = Rng::new(9);
+    for Under { backend, .. } in all() {
+        let name = backend.name();
+        for &(b, n, q, k) in &[
+            (1usize, 1usize, 1usize, 1usize),
+            (2, 33, 7, 5),
+            (1, 1025, 1000, 16),
+            (3, 200, 50, 32),
+        ] {
+            let pts = random(&mut rng, b * n * 3);
+            let qs = random(&mut rng, b * q * 3);
+            let (idx, d2) = backend
+                .knn(
+                    &backend.upload(&pts, &[b, n, 3]).unwrap(),
+                    &backend.upload(&qs, &[b, q, 3]).unwrap(),
+                    k,
+                )
+                .unwrap();
+            let d2 = backend.download(&d2).unwrap();
+            let p3 = godeform_core::cloud::points_from_flat(&pts).unwrap();
+            let q3 = godeform_core::cloud::points_from_flat(&qs).unwrap();
+            for bi in 0..b {
+                let want = godeform_core::neighbors::knn(
+                    &p3[bi * n..(bi + 1) * n],
+                    &q3[bi * q..(bi + 1) * q],
+                    k,
+                )
+                .unwrap();
+                let at = bi * q * k..(bi + 1) * q * k;
+                assert_eq!(
+                    idx[at.clone()],
+                    want.indices[..],
+                    "{name}: knn indices b{b} n{n} q{q} k{k}"
+                );
+                for (g, w) in d2[at].iter().zip(&want.sq_dists) {
+                    assert!(
+                        (g - w).abs() <= 1e-6 * w.max(1e-6),
+                        "{name}: knn distance {g} vs {w}"
+                    );
+                }
+            }
+            let count = n.min(64);
+            let picked = backend
+                .farthest_point_sampling(&backend.upload(&pts, &[b, n, 3]).unwrap(), count, n / 3)
+                .unwrap();
+            for bi in 0..b {
+                let want = godeform_core::sampling::farthest_point_sampling(
+                    &p3[bi * n..(bi + 1) * n],
+                    count,
+                    n / 3,
+                )
+                .unwrap();
+                assert_eq!(
+                    picked[bi * count..(bi + 1) * count],
+                    want[..],
+                    "{name}: fps b{bi} n{n}"
+                );
+            }
+        }
+        let t = backend.upload(&[0.0; 6], &[1, 2, 3]).unwrap();
+        assert!(backend.knn(&t, &t, 3).is_err());
+        assert!(backend.farthest_point_sampling(&t, 3, 0).is_err());
+    }
+}
+
+#[test]
+fn sparse_convolution_matches_a_dense_reference() {
+    use godeform_gpu::sparse::neighbor_table;
+    let mut rng = Rng::new(10);
+    // Active voxels: a random subset of an 8^3 grid.
+    let mut coords = Vec::new();
+    for z in 0..8 {
+        for y in 0..8 {
+            for x in 0..8 {
+                if rng.next_f64() < 0.3 {
+                    coords.push([x, y, z]);
+                }
+            }
+        }
+    }
+    let nb = neighbor_table(&coords, 3).unwrap();
+    // The table against a brute-force search over the coordinates.
+    for (i, c) in coords.iter().enumerate() {
+        for (o, off) in (-1..=1)
+            .flat_map(|dz| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dx| [dx, dy, dz])))
+            .enumerate()
+        {
+            let target = [c[0] + off[0], c[1] + off[1], c[2] + off[2]];
+            let want = coords
+                .iter()
+                .position(|&d| d == target)
+                .map_or(-1, |j| j as i32);
+            assert_eq!(nb.table[i * 27 + o], want);
+        }
+    }
+    assert!(neighbor_table(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
+    for Under { backend, tol } in all() {
+        let (n, cin, cout) = (coords.len(), 7usize, 33usize);
+        let x = random(&mut rng, n * cin);
+        let w = random(&mut rng, 27 * cin * cout);
+        let bias = random(&mut rng, cout);
+        let mut want = vec![0f64; n * cout];
+        for i in 0..n {
+            for o in 0..cout {
+                let mut acc = f64::from(bias[o]);
+                for k in 0..27 {
+                    let j = nb.table[i * 27 + k];
+                    if j >= 0 {
+                        for c in 0..cin {
+                            acc += f64::from(x[j as usize * cin + c])
+                                * f64::from(w[(k * cin + c) * cout + o]);
+                        }
+                    }
+                }
+                want[i * cout + o] = acc;
+            }
+        }
+        let out = backend
+            .sparse_conv(
+                &backend.upload(&x, &[n, cin]).unwrap(),
+                &nb,
+                &backend.upload(&w, &[27, cin, cout]).unwrap(),
+                Some(&backend.upload(&bias, &[cout]).unwrap()),
+            )
+            .unwrap();
+        assert_close(
+            &format!("{}: sparse_conv", backend.name()),
+            &backend.download(&out).unwrap(),
+            &want,
+            tol * 15.0,
+        );
+    }
+}
+
+#[test]
+fn segment_max_and_mean_match_the_reference() {
+    use godeform_gpu::Segment;
+    let mut rng = Rng::new(11);
+    for Under { backend, tol } in all() {
+        let (rows, c) = (1025usize, 33usize);
+        let x = random(&mut rng, rows * c);
+        // Random segment boundaries, some segments empty.
+        let mut offsets: Vec<u32> = (0..40).map(|_| rng.below(rows as u64 + 1) as u32).collect();
+        offsets.extend([0, rows as u32, 500, 500]);
+        offsets.sort();
+        let t = backend.upload(&x, &[rows, c]).unwrap();
+        for op in [Segment::Max, Segment::Mean] {
+            let mut want = Vec::new();
+            for s in offsets.windows(2) {
+                for ch in 0..c {
+                    let vals: Vec<f64> = (s[0]..s[1])
+                        .map(|r| f64::from(x[r as usize * c + ch]))
+                        .collect();
+                    want.push(match (op, vals.is_empty()) {
+                        (_, true) => 0.0,
+                        (Segment::Max, false) => {
+                            vals.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                        }
+                        (Segment::Mean, false) => vals.iter().sum::<f64>() / vals.len() as f64,
+                    });
+                }
+            }
+            let out = backend.segment_reduce(&t, &offsets, op).unwrap();
+            assert_close(
+                &format!("{}: segment {op:?}", backend.name()),
+                &backend.download(&out).unwrap(),
+                &want,
+                tol * 10.0,
+            );
+        }
+        assert!(backend.segment_reduce(&t, &[0, 5], Segment::Max).is_err());
+    }
+}
