@@ -1,6 +1,7 @@
 //! The `godeform` command. Exit codes: 0 success, 2 an error (bad input, unreadable
 //! file), with the cause on stderr.
 
+mod bench;
 mod metrics;
 
 use std::process::ExitCode;
@@ -19,6 +20,8 @@ struct Cli {
 enum Command {
     /// Chamfer distance and EMD between two point clouds or meshes (PLY, OBJ, NPY).
     Metrics(metrics::Args),
+    /// Benchmarks (`godeform bench kernels`).
+    Bench(bench::Args),
 }
 
 /// How results are printed.
@@ -35,6 +38,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Metrics(args) => metrics::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -135,13 +135,14 @@ impl Backend for Cpu {
                 }
             }
         }
-        if bias.is_some() || spec.activation != Activation::None {
-            out.par_chunks_mut(d.n.max(1)).for_each(|row| {
-                for (j, v) in row.iter_mut().enumerate() {
-                    *v = spec.activation.apply(*v + bias.map_or(0.0, |b| b[j]));
+        out.par_chunks_mut(d.n.max(1))
+            .with_min_len(ROWS_PER_TASK)
+            .for_each(|row| {
+                if let Some(b) = bias {
+                    row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
                 }
+                spec.activation.apply_all(row);
             });
-        }
         Ok(host(d.out_shape, out))
     }
 
@@ -221,15 +222,15 @@ impl Backend for Cpu {
                             max = max.max(*s);
                         }
                     }
-                    let mut sum = 0.0;
-                    for s in row.iter_mut() {
-                        *s = if max == f32::NEG_INFINITY {
-                            0.0
-                        } else {
-                            (*s - max).exp()
-                        };
-                        sum += *s;
+                    if max == f32::NEG_INFINITY {
+                        row.fill(0.0);
+                    } else {
+                        // Masked keys hold -inf, whose exp is 0.
+                        for s in row.iter_mut() {
+                            *s = crate::math::exp(*s - max);
+                        }
                     }
+                    let sum: f32 = row.iter().sum();
                     if sum > 0.0 {
                         for s in row.iter_mut() {
                             *s /= sum;
@@ -362,7 +363,7 @@ impl Backend for Cpu {
                 let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let mut sum = 0.0;
                 for (o, &v) in o.iter_mut().zip(r) {
-                    *o = (v - max).exp();
+                    *o = crate::math::exp(v - max);
                     sum += *o;
                 }
                 for o in o.iter_mut() {

@@ -309,14 +309,6 @@ impl Wgpu {
         }
     }
 
-    /// Waits until the queue is idle (for benchmarks: the clock stops after this).
-    pub fn synchronize(&self) -> Result<()> {
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map(|_| ())
-            .map_err(|e| Error::Gpu(e.to_string()))
-    }
-
     /// A storage buffer holding `values` (index tables and offsets, stored as f32).
     fn table(&self, values: &[f32]) -> wgpu::Buffer {
         self.device
@@ -390,6 +382,13 @@ impl Backend for Wgpu {
             "GPU"
         };
         format!("{} ({kind}, {:?})", self.info.name, self.info.backend)
+    }
+
+    fn synchronize(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(e.to_string()))
     }
 
     fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor> {

@@ -21,6 +21,7 @@ mod cpu;
 pub mod device;
 pub mod error;
 mod gpu;
+pub mod math;
 pub mod ops;
 pub mod sparse;
 pub mod tensor;

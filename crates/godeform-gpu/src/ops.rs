@@ -12,7 +12,8 @@ pub enum Activation {
     None,
     /// `max(x, 0)`.
     Relu,
-    /// `x * Phi(x)` with the exact normal CDF (PyTorch's default `nn.GELU()`).
+    /// `x * Phi(x)` with the normal CDF through erf (PyTorch's default `nn.GELU()`;
+    /// erf to 1.5e-7, see [`crate::math::erf`]).
     Gelu,
     /// `x * sigmoid(x)`.
     Silu,
@@ -29,13 +30,30 @@ impl Activation {
         }
     }
 
+    /// Applies the activation to every value of `xs` in place: one match, then a loop
+    /// the compiler can vectorise.
+    pub fn apply_all(self, xs: &mut [f32]) {
+        fn each(xs: &mut [f32], f: impl Fn(f32) -> f32) {
+            xs.iter_mut().for_each(|x| *x = f(*x));
+        }
+        match self {
+            Activation::None => {}
+            Activation::Relu => each(xs, |x| Activation::Relu.apply(x)),
+            Activation::Gelu => each(xs, |x| Activation::Gelu.apply(x)),
+            Activation::Silu => each(xs, |x| Activation::Silu.apply(x)),
+        }
+    }
+
     /// Applies the activation to one value (the CPU backend's definition).
+    #[inline(always)]
     pub fn apply(self, x: f32) -> f32 {
         match self {
             Activation::None => x,
             Activation::Relu => x.max(0.0),
-            Activation::Gelu => 0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2)),
-            Activation::Silu => x / (1.0 + (-x).exp()),
+            Activation::Gelu => {
+                0.5 * x * (1.0 + crate::math::erf(x * std::f32::consts::FRAC_1_SQRT_2))
+            }
+            Activation::Silu => x / (1.0 + crate::math::exp(-x)),
         }
     }
 }
@@ -474,6 +492,11 @@ pub trait Backend: Send + Sync {
     fn name(&self) -> String;
     /// Copies host values into a tensor of `shape` on this backend.
     fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor>;
+    /// Waits until all submitted work has finished (a no-op on the CPU); benchmarks stop
+    /// their clocks after it.
+    fn synchronize(&self) -> Result<()> {
+        Ok(())
+    }
     /// Copies a tensor's values back to the host.
     fn download(&self, t: &Tensor) -> Result<Vec<f32>>;
     /// `act(op(A) op(B) + bias)`, see [`Matmul`].

@@ -2,7 +2,7 @@
 // of an invocation in a 2-D grid of workgroups (the grid is 2-D so that more than
 // 65535 workgroups can be launched).
 
-// erf with |error| < 1.5e-7 (Abramowitz and Stegun 7.1.26).
+// erf (Abramowitz and Stegun 7.1.26): error 1.5e-7 in exact arithmetic, below 1e-6 in f32.
 fn erf_approx(x: f32) -> f32 {
     let t = 1.0 / (1.0 + 0.3275911 * abs(x));
     let poly = ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t;

@@ -1,0 +1,244 @@
+//! `godeform bench kernels`: the network's kernels at the model's sizes on every
+//! available backend, as GFLOP/s (or GB/s) and as a fraction of a ceiling measured in
+//! the same run (each backend's own large square matmul).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use godeform_core::rng::Rng;
+use godeform_gpu::{Attention, Backend, Cpu, Matmul, Tensor, Wgpu};
+use serde_json::json;
+
+use crate::Format;
+
+/// Arguments of `godeform bench`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(clap::Subcommand)]
+enum What {
+    /// Matmul, attention, propagation and row kernels at the model's sizes.
+    Kernels(KernelArgs),
+}
+
+#[derive(clap::Args)]
+struct KernelArgs {
+    /// Seconds of repetitions per row (the best one is reported).
+    #[arg(long, default_value_t = 1.0)]
+    seconds: f64,
+    /// Skip the wgpu backend (by default it runs when an adapter exists, software
+    /// adapters included, whose numbers are CPU numbers and are labelled so).
+    #[arg(long)]
+    cpu_only: bool,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    format: Format,
+}
+
+/// A benchmark job: the backend and the row's uploaded inputs in, the result out.
+type Job = Box<dyn Fn(&dyn Backend, &[Tensor]) -> godeform_gpu::Result<Tensor>>;
+
+/// One benchmark row: a name, the work it does (FLOPs or bytes), the shapes of its
+/// random inputs (uploaded once, before timing), and the job.
+struct Row {
+    name: String,
+    work: f64,
+    unit: &'static str,
+    shapes: Vec<Vec<usize>>,
+    run: Job,
+}
+
+fn random(rng: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| rng.normal() as f32).collect()
+}
+
+/// The rows, the first being the ceiling: a square matmul of side `side`.
+fn rows(side: usize) -> Vec<Row> {
+    let flop = |m: usize, n: usize, k: usize| 2.0 * (m * n * k) as f64;
+    vec![
+        Row {
+            name: format!("ceiling: matmul {side} x {side} x {side}"),
+            work: flop(side, side, side),
+            unit: "GFLOP/s",
+            shapes: vec![vec![side, side], vec![side, side]],
+            run: Box::new(|b, t| b.matmul(&t[0], &t[1], None, Matmul::default())),
+        },
+        Row {
+            name: "linear: 1024 x 768 -> 768, bias".into(),
+            work: flop(1024, 768, 768),
+            unit: "GFLOP/s",
+            shapes: vec![vec![1024, 768], vec![768, 768], vec![768]],
+            run: Box::new(|b, t| {
+                b.matmul(
+                    &t[0],
+                    &t[1],
+                    Some(&t[2]),
+                    Matmul {
+                        trans_b: true,
+                        ..Default::default()
+                    },
+                )
+            }),
+        },
+        Row {
+            name: "linear: 1024 x 768 -> 768, bias + GELU".into(),
+            work: flop(1024, 768, 768),
+            unit: "GFLOP/s",
+            shapes: vec![vec![1024, 768], vec![768, 768], vec![768]],
+            run: Box::new(|b, t| {
+                let spec = Matmul {
+                    trans_b: true,
+                    activation: godeform_gpu::Activation::Gelu,
+                    ..Default::default()
+                };
+                b.matmul(&t[0], &t[1], Some(&t[2]), spec)
+            }),
+        },
+        Row {
+            name: "matmul at attention's sizes: 8 x (1024 x 64 . 64 x 1024)".into(),
+            work: 8.0 * flop(1024, 1024, 64),
+            unit: "GFLOP/s",
+            shapes: vec![vec![8, 1024, 64], vec![8, 1024, 64]],
+            run: Box::new(|b, t| {
+                b.matmul(
+                    &t[0],
+                    &t[1],
+                    None,
+                    Matmul {
+                        trans_b: true,
+                        ..Default::default()
+                    },
+                )
+            }),
+        },
+        Row {
+            name: "attention: 1024 q x 1024 k, 512 wide, 8 heads".into(),
+            work: 2.0 * 2.0 * (1024.0 * 1024.0 * 512.0),
+            unit: "GFLOP/s",
+            shapes: vec![vec![1, 1024, 512], vec![1, 1024, 512], vec![1, 1024, 512]],
+            run: Box::new(|b, t| {
+                b.attention(
+                    &t[0],
+                    &t[1],
+                    &t[2],
+                    None,
+                    Attention {
+                        heads: 8,
+                        scale: None,
+                    },
+                )
+            }),
+        },
+        Row {
+            name: "propagation: N 1024, M 512, 256-d geometry, 768-d features".into(),
+            work: 2.0 * 1024.0 * 512.0 * (256.0 + 768.0),
+            unit: "GFLOP/s",
+            shapes: vec![vec![1, 1024, 256], vec![1, 512, 256], vec![1, 512, 768]],
+            run: Box::new(|b, t| b.propagate(&t[0], &t[1], &t[2], None, 0.1)),
+        },
+        Row {
+            name: "layer norm: 1024 x 768 (bytes read + written)".into(),
+            work: 2.0 * 4.0 * 1024.0 * 768.0,
+            unit: "GB/s",
+            shapes: vec![vec![1024, 768], vec![768], vec![768]],
+            run: Box::new(|b, t| b.layer_norm(&t[0], &t[1], &t[2], 1e-6)),
+        },
+    ]
+}
+
+/// Best time of a row over `seconds` of repetitions (at least 3) after a warm-up run.
+fn time(backend: &dyn Backend, row: &Row, seconds: f64) -> Result<f64> {
+    let context = || format!("{} on {}", row.name, backend.name());
+    let mut rng = Rng::new(7);
+    let inputs: Vec<Tensor> = row
+        .shapes
+        .iter()
+        .map(|s| backend.upload(&random(&mut rng, s.iter().product()), s))
+        .collect::<godeform_gpu::Result<_>>()
+        .with_context(context)?;
+    (row.run)(backend, &inputs).with_context(context)?;
+    backend.synchronize()?;
+    let (mut best, mut count, began) = (f64::INFINITY, 0, Instant::now());
+    while count < 3 || began.elapsed().as_secs_f64() < seconds {
+        let start = Instant::now();
+        let out = (row.run)(backend, &inputs).with_context(context)?;
+        backend.synchronize()?;
+        best = best.min(start.elapsed().as_secs_f64());
+        drop(out);
+        count += 1;
+    }
+    Ok(best)
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let What::Kernels(args) = &args.what;
+    // The ceiling's side: 2048 on real hardware; a software adapter gets 1024 (its
+    // 2048-cube product takes over 20 s).
+    let mut backends: Vec<(Arc<dyn Backend>, usize)> = vec![(Arc::new(Cpu), 2048)];
+    let mut software = false;
+    if !args.cpu_only {
+        match Wgpu::new(true) {
+            Ok(gpu) => {
+                software = gpu.is_software();
+                backends.push((Arc::new(gpu), if software { 1024 } else { 2048 }));
+            }
+            Err(e) => eprintln!("godeform: {e}; benchmarking the CPU only"),
+        }
+    }
+    let mut results = Vec::new();
+    for (backend, side) in &backends {
+        let mut ceiling = None;
+        for row in rows(*side) {
+            let seconds = time(backend.as_ref(), &row, args.seconds)?;
+            let rate = row.work / seconds / 1e9;
+            let fraction = if row.unit == "GFLOP/s" {
+                ceiling.map(|c| rate / c)
+            } else {
+                None
+            };
+            if ceiling.is_none() {
+                ceiling = Some(rate);
+            }
+            results.push(json!({
+                "backend": backend.name(),
+                "kernel": row.name,
+                "seconds": seconds,
+                "rate": rate,
+                "unit": row.unit,
+                "of_ceiling": fraction,
+            }));
+        }
+    }
+    match args.format {
+        Format::Json => println!("{}", serde_json::Value::Array(results)),
+        Format::Text => {
+            println!("| backend | kernel | time | rate | of ceiling |");
+            println!("|---|---|---:|---:|---:|");
+            for r in &results {
+                let fraction = r["of_ceiling"]
+                    .as_f64()
+                    .map_or("".to_owned(), |f| format!("{:.0}%", f * 100.0));
+                println!(
+                    "| {} | {} | {:.3} ms | {:.1} {} | {} |",
+                    r["backend"].as_str().unwrap_or(""),
+                    r["kernel"].as_str().unwrap_or(""),
+                    r["seconds"].as_f64().unwrap_or(0.0) * 1e3,
+                    r["rate"].as_f64().unwrap_or(0.0),
+                    r["unit"].as_str().unwrap_or(""),
+                    fraction
+                );
+            }
+            if software {
+                println!(
+                    "\nThe wgpu rows ran on a software adapter: they are CPU numbers, not GPU numbers."
+                );
+            }
+        }
+    }
+    Ok(())
+}
