@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use godeform_core::rng::Rng;
-use godeform_gpu::{Attention, Backend, Cpu, Matmul, Tensor, Wgpu};
+use godeform_gpu::{Attention, Backend, Cpu, DeviceChoice, Matmul, Tensor, Wgpu};
 use serde_json::json;
 
 use crate::Format;
@@ -30,10 +30,11 @@ struct KernelArgs {
     /// Seconds of repetitions per row (the best one is reported).
     #[arg(long, default_value_t = 1.0)]
     seconds: f64,
-    /// Skip the wgpu backend (by default it runs when an adapter exists, software
-    /// adapters included, whose numbers are CPU numbers and are labelled so).
-    #[arg(long)]
-    cpu_only: bool,
+    /// The backend to measure: auto, cpu or gpu (also GODEFORM_DEVICE). Without either,
+    /// every available backend: the CPU and any wgpu adapter, software adapters
+    /// included (their numbers are CPU numbers and are labelled so).
+    #[arg(long, value_name = "DEVICE")]
+    device: Option<String>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -179,17 +180,27 @@ pub fn run(args: &Args) -> Result<()> {
     let What::Kernels(args) = &args.what;
     // The ceiling's side: 2048 on real hardware; a software adapter gets 1024 (its
     // 2048-cube product takes over 20 s).
-    let mut backends: Vec<(Arc<dyn Backend>, usize)> = vec![(Arc::new(Cpu), 2048)];
-    let mut software = false;
-    if !args.cpu_only {
-        match Wgpu::new(true) {
-            Ok(gpu) => {
-                software = gpu.is_software();
-                backends.push((Arc::new(gpu), if software { 1024 } else { 2048 }));
+    let chosen = match &args.device {
+        Some(d) => Some(d.parse::<DeviceChoice>()?),
+        None if std::env::var_os("GODEFORM_DEVICE").is_some() => Some(DeviceChoice::from_env()?),
+        None => None,
+    };
+    let mut backends: Vec<Arc<dyn Backend>> = Vec::new();
+    match chosen {
+        Some(choice) => backends.push(choice.open()?),
+        None => {
+            backends.push(Arc::new(Cpu));
+            match Wgpu::new(true) {
+                Ok(gpu) => backends.push(Arc::new(gpu)),
+                Err(e) => eprintln!("godeform: {e}; benchmarking the CPU only"),
             }
-            Err(e) => eprintln!("godeform: {e}; benchmarking the CPU only"),
         }
     }
+    let software = backends.iter().any(|b| b.is_software());
+    let backends: Vec<(Arc<dyn Backend>, usize)> = backends
+        .into_iter()
+        .map(|b| (b.clone(), if b.is_software() { 1024 } else { 2048 }))
+        .collect();
     let mut results = Vec::new();
     for (backend, side) in &backends {
         let mut ceiling = None;

@@ -155,11 +155,6 @@ impl Wgpu {
         &self.info
     }
 
-    /// Whether this is a software (CPU) adapter, whose speed says nothing about GPUs.
-    pub fn is_software(&self) -> bool {
-        self.info.device_type == wgpu::DeviceType::Cpu
-    }
-
     fn pipeline(&self, name: &'static str) -> Result<Arc<wgpu::ComputePipeline>> {
         let mut cache = self
             .pipelines
@@ -382,6 +377,10 @@ impl Backend for Wgpu {
             "GPU"
         };
         format!("{} ({kind}, {:?})", self.info.name, self.info.backend)
+    }
+
+    fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
     }
 
     fn synchronize(&self) -> Result<()> {

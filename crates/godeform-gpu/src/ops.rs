@@ -492,6 +492,11 @@ pub trait Backend: Send + Sync {
     fn name(&self) -> String;
     /// Copies host values into a tensor of `shape` on this backend.
     fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor>;
+    /// Whether this backend is a software rendition of a GPU (such as Mesa's lavapipe),
+    /// whose speed says nothing about GPUs.
+    fn is_software(&self) -> bool {
+        false
+    }
     /// Waits until all submitted work has finished (a no-op on the CPU); benchmarks stop
     /// their clocks after it.
     fn synchronize(&self) -> Result<()> {
