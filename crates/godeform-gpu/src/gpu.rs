@@ -304,6 +304,14 @@ impl Wgpu {
         }
     }
 
+    /// The buffer of an optional input, or the dummy buffer where it is absent.
+    fn optional<'a>(&'a self, t: Option<&'a Tensor>, op: &'static str) -> Result<&'a wgpu::Buffer> {
+        match t {
+            Some(t) => t.gpu(op)?.raw(),
+            None => Ok(&self.dummy),
+        }
+    }
+
     /// A storage buffer holding `values` (index tables and offsets, stored as f32).
     fn table(&self, values: &[f32]) -> wgpu::Buffer {
         self.device
@@ -328,10 +336,7 @@ impl Wgpu {
         what: &'static str,
     ) -> Result<Tensor> {
         let xb = x.gpu(what)?;
-        let yb = match y {
-            Some(y) => y.gpu(what)?.raw()?,
-            None => &self.dummy,
-        };
+        let yb = self.optional(y, what)?;
         let out = self.alloc(x.len())?;
         let len = x.len() as u32;
         self.dispatch(
@@ -445,10 +450,7 @@ impl Backend for Wgpu {
     ) -> Result<Tensor> {
         let d = spec.dims(a, b, bias)?;
         let out = self.alloc(d.batch * d.m * d.n)?;
-        let bias_buf = match bias {
-            Some(t) => t.gpu("matmul")?.raw()?,
-            None => &self.dummy,
-        };
+        let bias_buf = self.optional(bias, "matmul")?;
         let flags = u32::from(spec.trans_a)
             | (u32::from(spec.trans_b) << 1)
             | (u32::from(bias.is_some()) << 2)
@@ -569,10 +571,7 @@ impl Backend for Wgpu {
         const OP: &str = "attention";
         let d = spec.dims(q, k, v, mask)?;
         let out = self.alloc(d.batch * d.nq * spec.heads * d.dv)?;
-        let mask_buf = match mask {
-            Some(m) => m.gpu(OP)?.raw()?,
-            None => &self.dummy,
-        };
+        let mask_buf = self.optional(mask, OP)?;
         let params = [
             d.nq as u32,
             d.nk as u32,
@@ -717,10 +716,7 @@ impl Backend for Wgpu {
         let (cin, cout) = ops::check_sparse_conv(x, nb, weight, bias)?;
         let table = self.table(&nb.table.iter().map(|&j| j as f32).collect::<Vec<_>>());
         let out = self.alloc(nb.n * cout)?;
-        let bias_buf = match bias {
-            Some(b) => b.gpu(OP)?.raw()?,
-            None => &self.dummy,
-        };
+        let bias_buf = self.optional(bias, OP)?;
         let params = [
             nb.n as u32,
             nb.k as u32,
