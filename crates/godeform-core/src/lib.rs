@@ -38,6 +38,7 @@
 //! With no features the crate depends on glam, bytemuck and thiserror only.
 #![warn(missing_docs)]
 
+pub mod camera;
 pub mod chamfer;
 pub mod cloud;
 pub mod emd;
@@ -48,6 +49,7 @@ pub mod laplacian;
 pub mod mesh;
 pub mod neighbors;
 mod parallel;
+pub mod render;
 pub mod rng;
 pub mod sampling;
 pub mod simd;

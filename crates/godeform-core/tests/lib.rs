@@ -7,5 +7,6 @@ mod emd;
 mod energies;
 mod io;
 mod neighbors;
+mod render;
 mod sampling;
 mod simd;

@@ -1,5 +1,7 @@
-//! File formats (feature `io`): PLY, OBJ and NPY.
+//! File formats (feature `io`): PLY, OBJ, NPY, PNG images and camera JSON.
 
+pub mod camera_json;
+pub mod image;
 pub mod npy;
 pub mod obj;
 pub mod ply;

@@ -1,0 +1,169 @@
+//! PNG images: RGB (8-bit), masks (8-bit grey, 0 or 255) and depth maps (16-bit grey,
+//! `round(depth * DEPTH_SCALE)`, 0 = no surface), read and written.
+
+use std::io::BufWriter;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::render::Image;
+
+/// Depth PNG units per world unit: 1e4, so 16 bits cover depths up to 6.55 (the
+/// canonical frame's objects have a diagonal of 1 and cameras stand about 2.5 away).
+pub const DEPTH_SCALE: f32 = 10_000.0;
+
+fn write_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<()> {
+    let file = std::fs::File::create(path).map_err(|e| Error::from(e).in_file(path))?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), width, height);
+    encoder.set_color(color);
+    encoder.set_depth(depth);
+    let fail = |e: png::EncodingError| Error::format("PNG", e.to_string()).in_file(path);
+    let mut writer = encoder.write_header().map_err(fail)?;
+    writer.write_image_data(data).map_err(fail)?;
+    writer.finish().map_err(fail)
+}
+
+/// Reads a PNG as `(width, height, colour type, bit depth, bytes)`.
+fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
+    let file = std::fs::File::open(path).map_err(|e| Error::from(e).in_file(path))?;
+    let fail = |e: png::DecodingError| Error::format("PNG", e.to_string()).in_file(path);
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(fail)?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| Error::format("PNG", "the image is too large").in_file(path))?;
+    let mut buf = vec![0; size];
+    let info = reader.next_frame(&mut buf).map_err(fail)?;
+    buf.truncate(info.buffer_size());
+    Ok((
+        info.width,
+        info.height,
+        info.color_type,
+        info.bit_depth,
+        buf,
+    ))
+}
+
+/// Writes an RGB image.
+pub fn write_rgb(path: impl AsRef<Path>, image: &Image<[u8; 3]>) -> Result<()> {
+    let data: Vec<u8> = image.pixels.iter().flatten().copied().collect();
+    write_png(
+        path.as_ref(),
+        image.width,
+        image.height,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &data,
+    )
+}
+
+/// Writes a mask as 8-bit grey (255 = covered).
+pub fn write_mask(path: impl AsRef<Path>, mask: &Image<bool>) -> Result<()> {
+    let data: Vec<u8> = mask
+        .pixels
+        .iter()
+        .map(|&m| if m { 255 } else { 0 })
+        .collect();
+    write_png(
+        path.as_ref(),
+        mask.width,
+        mask.height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Eight,
+        &data,
+    )
+}
+
+/// Writes a depth map as 16-bit grey in units of `1 / DEPTH_SCALE`; depths beyond the
+/// 16-bit range are an error, not clipped.
+pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
+    let path = path.as_ref();
+    let mut data = Vec::with_capacity(depth.pixels.len() * 2);
+    for &d in &depth.pixels {
+        let q = (d * DEPTH_SCALE).round();
+        if !(0.0..=65535.0).contains(&q) {
+            return Err(Error::invalid(
+                "depth",
+                format!(
+                    "{d} does not fit a 16-bit depth PNG (0 to {})",
+                    65535.0 / DEPTH_SCALE
+                ),
+            )
+            .in_file(path));
+        }
+        data.extend_from_slice(&(q as u16).to_be_bytes());
+    }
+    write_png(
+        path,
+        depth.width,
+        depth.height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &data,
+    )
+}
+
+/// Reads an 8-bit RGB (or RGBA, alpha dropped, or grey) PNG.
+pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
+    let path = path.as_ref();
+    let (width, height, color, depth, buf) = read_png(path)?;
+    if depth != png::BitDepth::Eight {
+        return Err(
+            Error::format("PNG", format!("expected 8-bit colour, got {depth:?}")).in_file(path),
+        );
+    }
+    let pixels = match color {
+        png::ColorType::Rgb => buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        png::ColorType::Rgba => buf.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
+        png::ColorType::Grayscale => buf.iter().map(|&g| [g; 3]).collect(),
+        other => {
+            return Err(
+                Error::format("PNG", format!("unsupported colour type {other:?}")).in_file(path),
+            );
+        }
+    };
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
+}
+
+/// Reads a mask written by [`write_mask`] (any grey value above 127 is covered).
+pub fn read_mask(path: impl AsRef<Path>) -> Result<Image<bool>> {
+    let rgb = read_rgb(path)?;
+    Ok(Image {
+        width: rgb.width,
+        height: rgb.height,
+        pixels: rgb.pixels.iter().map(|p| p[0] > 127).collect(),
+    })
+}
+
+/// Reads a depth map written by [`write_depth`].
+pub fn read_depth(path: impl AsRef<Path>) -> Result<Image<f32>> {
+    let path = path.as_ref();
+    let (width, height, color, depth, buf) = read_png(path)?;
+    if color != png::ColorType::Grayscale || depth != png::BitDepth::Sixteen {
+        return Err(Error::format(
+            "PNG",
+            format!("a depth map must be 16-bit grey, got {color:?} {depth:?}"),
+        )
+        .in_file(path));
+    }
+    let pixels = buf
+        .chunks_exact(2)
+        .map(|c| f32::from(u16::from_be_bytes([c[0], c[1]])) / DEPTH_SCALE)
+        .collect();
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
+}
