@@ -100,3 +100,48 @@ fn emd_is_reported_as_undefined_for_unequal_sizes() {
     assert!(json["chamfer"]["distance"].as_f64().unwrap() > 0.0);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn shapes_sheet_writes_a_grid_of_renders() {
+    let dir = std::env::temp_dir().join(format!("godeform-sheet-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("sheet.png");
+    let run = godeform(&[
+        "shapes",
+        "sheet",
+        out.to_str().unwrap(),
+        "--per-category",
+        "3",
+        "--resolution",
+        "40",
+        "--categories",
+        "mug,chair",
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let sheet = godeform_core::io::image::read_rgb(&out).unwrap();
+    assert_eq!((sheet.width, sheet.height), (120, 80));
+    // Every tile shows something: not all background.
+    for row in 0..2u32 {
+        for col in 0..3u32 {
+            let drawn = (0..40)
+                .flat_map(|y| (0..40).map(move |x| (x, y)))
+                .filter(|&(x, y)| *sheet.get(col * 40 + x, row * 40 + y) != [255, 255, 255])
+                .count();
+            assert!(drawn > 50, "tile ({row}, {col}) has {drawn} drawn pixels");
+        }
+    }
+    let bad = godeform(&[
+        "shapes",
+        "sheet",
+        out.to_str().unwrap(),
+        "--categories",
+        "sofa",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown category"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

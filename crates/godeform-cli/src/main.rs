@@ -3,6 +3,7 @@
 
 mod bench;
 mod metrics;
+mod shapes;
 
 use std::process::ExitCode;
 
@@ -22,6 +23,8 @@ enum Command {
     Metrics(metrics::Args),
     /// Benchmarks (`godeform bench kernels`).
     Bench(bench::Args),
+    /// The procedural shape families (`godeform shapes sheet OUT.png`).
+    Shapes(shapes::Args),
 }
 
 /// How results are printed.
@@ -39,6 +42,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Metrics(args) => metrics::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Shapes(args) => shapes::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -52,6 +52,7 @@ mod parallel;
 pub mod render;
 pub mod rng;
 pub mod sampling;
+pub mod shapes;
 pub mod simd;
 
 #[cfg(feature = "arap")]

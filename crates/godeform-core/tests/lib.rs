@@ -9,4 +9,5 @@ mod io;
 mod neighbors;
 mod render;
 mod sampling;
+mod shapes;
 mod simd;

@@ -1,0 +1,872 @@
+//! The generators, one per category, each with several structural variants.
+
+use glam::{Mat3, Vec3};
+
+use super::Shape;
+use super::primitives::{ShapeBuilder, arc};
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+
+/// The paper's categories: seven seen in training, four unseen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Category {
+    /// Seen.
+    Chair,
+    /// Seen.
+    Table,
+    /// Seen.
+    Airplane,
+    /// Seen.
+    Car,
+    /// Seen.
+    Cabinet,
+    /// Seen.
+    Bowl,
+    /// Seen.
+    Bottle,
+    /// Unseen.
+    Mug,
+    /// Unseen.
+    Teapot,
+    /// Unseen.
+    LotionPump,
+    /// Unseen.
+    Camera,
+}
+
+impl Category {
+    /// Every category, seen first.
+    pub const ALL: [Category; 11] = [
+        Category::Chair,
+        Category::Table,
+        Category::Airplane,
+        Category::Car,
+        Category::Cabinet,
+        Category::Bowl,
+        Category::Bottle,
+        Category::Mug,
+        Category::Teapot,
+        Category::LotionPump,
+        Category::Camera,
+    ];
+
+    /// The name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Category::Chair => "chair",
+            Category::Table => "table",
+            Category::Airplane => "airplane",
+            Category::Car => "car",
+            Category::Cabinet => "cabinet",
+            Category::Bowl => "bowl",
+            Category::Bottle => "bottle",
+            Category::Mug => "mug",
+            Category::Teapot => "teapot",
+            Category::LotionPump => "lotion_pump",
+            Category::Camera => "camera",
+        }
+    }
+
+    /// Whether the category is among those the model is trained on.
+    pub fn seen(self) -> bool {
+        !matches!(
+            self,
+            Category::Mug | Category::Teapot | Category::LotionPump | Category::Camera
+        )
+    }
+
+    /// The structural variants the generator chooses from.
+    pub fn variants(self) -> &'static [&'static str] {
+        match self {
+            Category::Chair => &["four_legged", "sofa", "swivel", "stool_with_back"],
+            Category::Table => &["rectangular", "round_pedestal", "two_tier"],
+            Category::Airplane => &["airliner", "delta_jet", "propeller"],
+            Category::Car => &["sedan", "suv", "pickup", "sports"],
+            Category::Cabinet => &["drawers", "two_door", "open_shelves"],
+            Category::Bowl => &["deep", "shallow_dish", "footed"],
+            Category::Bottle => &["wine", "water", "jug"],
+            Category::Mug => &["straight", "tapered", "wide_cup"],
+            Category::Teapot => &["round", "tall", "squat"],
+            Category::LotionPump => &["round", "tall_slim", "squat"],
+            Category::Camera => &["dslr", "compact", "instant"],
+        }
+    }
+}
+
+impl std::str::FromStr for Category {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Category> {
+        Category::ALL
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "category",
+                    format!(
+                        "unknown category {s:?} (expected one of {})",
+                        Category::ALL.map(|c| c.name()).join(", ")
+                    ),
+                )
+            })
+    }
+}
+
+/// Uniform in `[lo, hi)`.
+fn u(rng: &mut Rng, lo: f32, hi: f32) -> f32 {
+    lo + (hi - lo) * rng.next_f64() as f32
+}
+
+const SEG: usize = 24;
+
+/// Generates one shape of `category`; the result depends only on the category and seed.
+pub fn generate(category: Category, seed: u64) -> Result<Shape> {
+    let mut rng = Rng::new(seed ^ (category as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let variants = category.variants();
+    let variant = variants[rng.below(variants.len() as u64) as usize];
+    let mut b = ShapeBuilder::new();
+    match category {
+        Category::Chair => chair(&mut b, &mut rng, variant),
+        Category::Table => table(&mut b, &mut rng, variant),
+        Category::Airplane => airplane(&mut b, &mut rng, variant),
+        Category::Car => car(&mut b, &mut rng, variant),
+        Category::Cabinet => cabinet(&mut b, &mut rng, variant),
+        Category::Bowl => bowl(&mut b, &mut rng, variant),
+        Category::Bottle => bottle(&mut b, &mut rng, variant),
+        Category::Mug => mug(&mut b, &mut rng, variant),
+        Category::Teapot => teapot(&mut b, &mut rng, variant),
+        Category::LotionPump => lotion_pump(&mut b, &mut rng, variant),
+        Category::Camera => camera(&mut b, &mut rng, variant),
+    }
+    let (mut mesh, face_parts, parts) = b.finish();
+    crate::frame::normalize(&mut mesh.vertices.positions)?;
+    Ok(Shape {
+        category,
+        variant,
+        mesh,
+        face_parts,
+        parts,
+    })
+}
+
+fn chair(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let (w, d) = (u(rng, 0.4, 0.6), u(rng, 0.4, 0.6));
+    let seat_h = u(rng, 0.4, 0.5);
+    let t = u(rng, 0.04, 0.08);
+    let back_h = u(rng, 0.35, 0.6);
+    match variant {
+        "sofa" => {
+            let w = w * u(rng, 2.5, 3.5);
+            let (seat_h, t) = (seat_h * 0.8, t * 3.0);
+            b.cuboid(
+                "seat",
+                Vec3::new(0.0, seat_h - t / 2.0, 0.0),
+                Vec3::new(w, t, d * 1.4),
+            );
+            b.cuboid(
+                "back",
+                Vec3::new(0.0, seat_h + back_h * 0.4, -d * 0.6),
+                Vec3::new(w, back_h * 1.2, t),
+            );
+            let arm_h = u(rng, 0.15, 0.3);
+            for s in [-1.0, 1.0] {
+                b.cuboid(
+                    "arm",
+                    Vec3::new(s * (w / 2.0 + t / 2.0), seat_h + arm_h / 2.0 - t, 0.0),
+                    Vec3::new(t, arm_h + t, d * 1.4),
+                );
+            }
+            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                b.cuboid(
+                    "leg",
+                    Vec3::new(
+                        sx * (w / 2.0 - 0.05),
+                        (seat_h - t) / 2.0,
+                        sz * (d * 0.7 - 0.05),
+                    ),
+                    Vec3::new(0.06, seat_h - t, 0.06),
+                );
+            }
+        }
+        "swivel" => {
+            b.cuboid("seat", Vec3::new(0.0, seat_h, 0.0), Vec3::new(w, t, d));
+            b.cuboid(
+                "back",
+                Vec3::new(0.0, seat_h + back_h / 2.0 + 0.05, -d / 2.0),
+                Vec3::new(w * 0.9, back_h, t),
+            );
+            b.cylinder(
+                "column",
+                Vec3::new(0.0, 0.08, 0.0),
+                0.03,
+                0.03,
+                seat_h - 0.08,
+                SEG,
+            );
+            let spokes = 5;
+            let reach = u(rng, 0.25, 0.35);
+            for i in 0..spokes {
+                let a = std::f32::consts::TAU * i as f32 / spokes as f32;
+                let tip = Vec3::new(reach * a.cos(), 0.05, reach * a.sin());
+                b.rod("base", Vec3::new(0.0, 0.08, 0.0), tip, 0.02, 10);
+                b.ellipsoid("wheel", tip - Vec3::Y * 0.025, Vec3::splat(0.03), 6, 10);
+            }
+        }
+        "stool_with_back" => {
+            let r = w * 0.5;
+            b.cylinder("seat", Vec3::new(0.0, seat_h, 0.0), r, r, t, SEG);
+            let legs = 3 + rng.below(2) as usize;
+            for i in 0..legs {
+                let a = std::f32::consts::TAU * i as f32 / legs as f32;
+                let foot = Vec3::new(r * 1.1 * a.cos(), 0.0, r * 1.1 * a.sin());
+                b.rod(
+                    "leg",
+                    foot,
+                    Vec3::new(r * 0.7 * a.cos(), seat_h, r * 0.7 * a.sin()),
+                    0.02,
+                    10,
+                );
+            }
+            b.rod(
+                "back",
+                Vec3::new(0.0, seat_h, -r * 0.8),
+                Vec3::new(0.0, seat_h + back_h * 0.6, -r * 0.9),
+                0.02,
+                10,
+            );
+            b.cuboid(
+                "back",
+                Vec3::new(0.0, seat_h + back_h * 0.7, -r * 0.9),
+                Vec3::new(w * 0.7, back_h * 0.3, t * 0.6),
+            );
+        }
+        _ => {
+            b.cuboid("seat", Vec3::new(0.0, seat_h, 0.0), Vec3::new(w, t, d));
+            let leg = u(rng, 0.03, 0.06);
+            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                b.cuboid(
+                    "leg",
+                    Vec3::new(sx * (w / 2.0 - leg), seat_h / 2.0, sz * (d / 2.0 - leg)),
+                    Vec3::new(leg, seat_h, leg),
+                );
+            }
+            let slats = rng.below(3);
+            if slats == 0 {
+                b.cuboid(
+                    "back",
+                    Vec3::new(0.0, seat_h + back_h / 2.0, -d / 2.0 + t / 2.0),
+                    Vec3::new(w, back_h, t),
+                );
+            } else {
+                for s in [-1.0, 1.0] {
+                    b.cuboid(
+                        "back",
+                        Vec3::new(
+                            s * (w / 2.0 - leg),
+                            seat_h + back_h / 2.0,
+                            -d / 2.0 + leg / 2.0,
+                        ),
+                        Vec3::new(leg, back_h, leg),
+                    );
+                }
+                for i in 0..=slats {
+                    let y = seat_h + back_h * (0.45 + 0.5 * i as f32 / slats as f32);
+                    b.cuboid(
+                        "back",
+                        Vec3::new(0.0, y, -d / 2.0 + leg / 2.0),
+                        Vec3::new(w, back_h * 0.12, leg * 0.8),
+                    );
+                }
+            }
+        }
+    }
+}
+
+fn table(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let h = u(rng, 0.6, 0.8);
+    let t = u(rng, 0.03, 0.07);
+    match variant {
+        "round_pedestal" => {
+            let r = u(rng, 0.35, 0.6);
+            b.cylinder("top", Vec3::new(0.0, h - t, 0.0), r, r, t, 40);
+            b.cylinder(
+                "pedestal",
+                Vec3::new(0.0, 0.05, 0.0),
+                u(rng, 0.03, 0.07),
+                u(rng, 0.03, 0.06),
+                h - t - 0.05,
+                SEG,
+            );
+            let foot = r * u(rng, 0.4, 0.7);
+            b.cylinder("base", Vec3::ZERO, foot, foot * 0.8, 0.05, 32);
+        }
+        "two_tier" => {
+            let (w, d) = (u(rng, 0.8, 1.6), u(rng, 0.5, 0.9));
+            b.cuboid("top", Vec3::new(0.0, h - t / 2.0, 0.0), Vec3::new(w, t, d));
+            b.cuboid(
+                "shelf",
+                Vec3::new(0.0, h * u(rng, 0.2, 0.4), 0.0),
+                Vec3::new(w * 0.92, t * 0.8, d * 0.92),
+            );
+            let leg = u(rng, 0.04, 0.07);
+            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                b.cuboid(
+                    "leg",
+                    Vec3::new(sx * (w / 2.0 - leg), (h - t) / 2.0, sz * (d / 2.0 - leg)),
+                    Vec3::new(leg, h - t, leg),
+                );
+            }
+        }
+        _ => {
+            let (w, d) = (u(rng, 0.8, 2.0), u(rng, 0.5, 1.0));
+            b.cuboid("top", Vec3::new(0.0, h - t / 2.0, 0.0), Vec3::new(w, t, d));
+            let leg = u(rng, 0.04, 0.09);
+            let inset = u(rng, 0.0, 0.1);
+            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                b.cuboid(
+                    "leg",
+                    Vec3::new(
+                        sx * (w / 2.0 - leg - inset),
+                        (h - t) / 2.0,
+                        sz * (d / 2.0 - leg - inset),
+                    ),
+                    Vec3::new(leg, h - t, leg),
+                );
+            }
+            if rng.below(2) == 0 {
+                b.cuboid(
+                    "apron",
+                    Vec3::new(0.0, h - t - 0.04, 0.0),
+                    Vec3::new(w - 2.0 * inset - leg, 0.08, d - 2.0 * inset - leg),
+                );
+            }
+        }
+    }
+}
+
+fn airplane(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Nose towards +z, wings along x.
+    let len = u(rng, 2.0, 3.0);
+    let r = len * u(rng, 0.04, 0.07);
+    let fuselage: Vec<(f32, f32)> = (0..=12)
+        .map(|i| {
+            let t = i as f32 / 12.0;
+            let taper = if t < 0.15 {
+                (t / 0.15).sqrt()
+            } else if t > 0.75 {
+                1.0 - 0.7 * ((t - 0.75) / 0.25)
+            } else {
+                1.0
+            };
+            (r * taper.max(0.05), len * t)
+        })
+        .collect();
+    // The lathe runs along y; turn it to lie along z.
+    let mut body = ShapeBuilder::new();
+    body.lathe("fuselage", Vec3::ZERO, &fuselage, SEG);
+    let (mesh, _, _) = body.finish();
+    let turn = Mat3::from_rotation_x(std::f32::consts::FRAC_PI_2);
+    let v: Vec<Vec3> = mesh
+        .positions()
+        .iter()
+        .map(|&p| turn * (p - Vec3::Y * len / 2.0))
+        .collect();
+    b.add("fuselage", &v, &mesh.faces);
+    let span = len
+        * match variant {
+            "delta_jet" => u(rng, 0.5, 0.7),
+            "propeller" => u(rng, 0.9, 1.2),
+            _ => u(rng, 0.8, 1.1),
+        };
+    let chord = len
+        * if variant == "delta_jet" {
+            u(rng, 0.35, 0.5)
+        } else {
+            u(rng, 0.1, 0.16)
+        };
+    let sweep = match variant {
+        "airliner" => u(rng, 0.3, 0.5),
+        "delta_jet" => 0.9,
+        _ => 0.0,
+    };
+    for s in [-1.0f32, 1.0] {
+        let ang = s * sweep.atan();
+        let wing_c = Vec3::new(s * span / 4.0, 0.0, -span / 4.0 * sweep);
+        b.oriented_box(
+            "wing",
+            wing_c,
+            Vec3::new(span / 2.0, r * 0.25, chord),
+            Mat3::from_rotation_y(ang),
+        );
+        b.oriented_box(
+            "stabilizer",
+            Vec3::new(s * span * 0.12, r * 0.3, -len * 0.45),
+            Vec3::new(span * 0.22, r * 0.15, chord * 0.5),
+            Mat3::IDENTITY,
+        );
+    }
+    b.oriented_box(
+        "fin",
+        Vec3::new(0.0, r * 1.5, -len * 0.42),
+        Vec3::new(r * 0.15, r * 2.5, chord * 0.7),
+        Mat3::IDENTITY,
+    );
+    match variant {
+        "airliner" => {
+            let engines = if rng.below(2) == 0 { 1 } else { 2 };
+            for s in [-1.0f32, 1.0] {
+                for e in 0..engines {
+                    let x = s * span * (0.15 + 0.15 * e as f32);
+                    let z = -x.abs() * sweep + chord * 0.3;
+                    b.rod(
+                        "engine",
+                        Vec3::new(x, -r * 0.8, z - chord * 0.5),
+                        Vec3::new(x, -r * 0.8, z + chord * 0.4),
+                        r * 0.45,
+                        16,
+                    );
+                }
+            }
+        }
+        "propeller" => {
+            b.cylinder(
+                "engine",
+                Vec3::new(0.0, len / 2.0, 0.0),
+                r * 0.6,
+                r * 0.3,
+                r * 0.5,
+                12,
+            );
+            for i in 0..3 {
+                let a = std::f32::consts::TAU * i as f32 / 3.0;
+                b.oriented_box(
+                    "propeller",
+                    Vec3::new(0.0, 0.0, len / 2.0 + r * 0.2),
+                    Vec3::new(r * 0.3, r * 4.0, r * 0.08),
+                    Mat3::from_rotation_z(a),
+                );
+            }
+        }
+        _ => {}
+    }
+}
+
+fn car(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Length along z (front +z), width along x.
+    let (l, w) = (u(rng, 3.8, 4.8), u(rng, 1.6, 1.9));
+    let (clear, body_h, cab_h) = match variant {
+        "suv" => (u(rng, 0.3, 0.4), u(rng, 0.7, 0.9), u(rng, 0.6, 0.8)),
+        "sports" => (u(rng, 0.12, 0.18), u(rng, 0.45, 0.55), u(rng, 0.3, 0.4)),
+        _ => (u(rng, 0.18, 0.25), u(rng, 0.55, 0.7), u(rng, 0.45, 0.55)),
+    };
+    let wheel_r = u(rng, 0.3, 0.4) * if variant == "suv" { 1.15 } else { 1.0 };
+    b.cuboid(
+        "body",
+        Vec3::new(0.0, clear + body_h / 2.0, 0.0),
+        Vec3::new(w, body_h, l),
+    );
+    let (cab_len, cab_z) = match variant {
+        "pickup" => (l * 0.3, l * 0.15),
+        "sports" => (l * 0.35, -l * 0.05),
+        _ => (l * u(rng, 0.45, 0.6), -l * 0.05),
+    };
+    // A cabin narrower at the roof.
+    let y0 = clear + body_h;
+    let (hw, hl) = (w * 0.47, cab_len / 2.0);
+    let roof = u(rng, 0.7, 0.85);
+    let v = vec![
+        Vec3::new(-hw, y0, cab_z - hl),
+        Vec3::new(hw, y0, cab_z - hl),
+        Vec3::new(-hw, y0, cab_z + hl),
+        Vec3::new(hw, y0, cab_z + hl),
+        Vec3::new(-hw * 0.9, y0 + cab_h, cab_z - hl * roof),
+        Vec3::new(hw * 0.9, y0 + cab_h, cab_z - hl * roof),
+        Vec3::new(-hw * 0.9, y0 + cab_h, cab_z + hl * roof * 0.8),
+        Vec3::new(hw * 0.9, y0 + cab_h, cab_z + hl * roof * 0.8),
+    ];
+    const F: [[u32; 3]; 12] = [
+        [0, 1, 2],
+        [1, 3, 2],
+        [4, 6, 5],
+        [5, 6, 7],
+        [0, 4, 1],
+        [1, 4, 5],
+        [2, 3, 6],
+        [3, 7, 6],
+        [0, 2, 4],
+        [2, 6, 4],
+        [1, 5, 3],
+        [3, 5, 7],
+    ];
+    b.add("cabin", &v, &F);
+    if variant == "pickup" {
+        b.cuboid(
+            "bed",
+            Vec3::new(0.0, y0 + 0.12, -l * 0.25),
+            Vec3::new(w * 0.95, 0.24, l * 0.45),
+        );
+    }
+    let axle = l * u(rng, 0.3, 0.36);
+    for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+        let c = Vec3::new(sx * (w / 2.0 - 0.1), wheel_r, sz * axle);
+        b.rod("wheel", c - Vec3::X * 0.12, c + Vec3::X * 0.12, wheel_r, 20);
+    }
+}
+
+fn cabinet(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let (w, h, d) = (u(rng, 0.5, 1.2), u(rng, 0.6, 1.8), u(rng, 0.35, 0.6));
+    let legs = rng.below(2) == 0;
+    let y0 = if legs { u(rng, 0.08, 0.18) } else { 0.0 };
+    let t = 0.03;
+    match variant {
+        "open_shelves" => {
+            for s in [-1.0, 1.0] {
+                b.cuboid(
+                    "side",
+                    Vec3::new(s * (w / 2.0 - t / 2.0), y0 + h / 2.0, 0.0),
+                    Vec3::new(t, h, d),
+                );
+            }
+            b.cuboid(
+                "back",
+                Vec3::new(0.0, y0 + h / 2.0, -d / 2.0 + t / 2.0),
+                Vec3::new(w, h, t),
+            );
+            let shelves = 2 + rng.below(4) as usize;
+            for i in 0..=shelves {
+                b.cuboid(
+                    "shelf",
+                    Vec3::new(0.0, y0 + t / 2.0 + (h - t) * i as f32 / shelves as f32, 0.0),
+                    Vec3::new(w, t, d),
+                );
+            }
+        }
+        _ => {
+            b.cuboid(
+                "body",
+                Vec3::new(0.0, y0 + h / 2.0, 0.0),
+                Vec3::new(w, h, d),
+            );
+            if variant == "drawers" {
+                let n = 2 + rng.below(4) as usize;
+                for i in 0..n {
+                    let ch = h / n as f32;
+                    let y = y0 + ch * (i as f32 + 0.5);
+                    b.cuboid(
+                        "drawer",
+                        Vec3::new(0.0, y, d / 2.0 + t / 2.0),
+                        Vec3::new(w * 0.94, ch * 0.9, t),
+                    );
+                    b.cuboid(
+                        "handle",
+                        Vec3::new(0.0, y, d / 2.0 + t * 1.5),
+                        Vec3::new(w * 0.2, 0.02, t),
+                    );
+                }
+            } else {
+                for s in [-1.0, 1.0] {
+                    b.cuboid(
+                        "door",
+                        Vec3::new(s * w / 4.0, y0 + h / 2.0, d / 2.0 + t / 2.0),
+                        Vec3::new(w / 2.0 * 0.96, h * 0.96, t),
+                    );
+                    b.cuboid(
+                        "handle",
+                        Vec3::new(s * w * 0.06, y0 + h / 2.0, d / 2.0 + t * 1.5),
+                        Vec3::new(0.02, h * 0.15, t),
+                    );
+                }
+            }
+        }
+    }
+    if legs {
+        for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+            b.cuboid(
+                "leg",
+                Vec3::new(sx * (w / 2.0 - 0.04), y0 / 2.0, sz * (d / 2.0 - 0.04)),
+                Vec3::new(0.04, y0, 0.04),
+            );
+        }
+    }
+}
+
+/// A thin-walled open vessel: the outer surface from the `outer` profile (part
+/// "outside"), then the rim and the same profile shrunk by the wall thickness (part
+/// "inside").
+fn vessel(b: &mut ShapeBuilder, base: Vec3, outer: &[(f32, f32)], wall: f32) {
+    let mut outside: Vec<(f32, f32)> = vec![(0.0, outer[0].1)];
+    outside.extend_from_slice(outer);
+    b.lathe("outside", base, &outside, 32);
+    let mut inside: Vec<(f32, f32)> = vec![outer[outer.len() - 1]];
+    inside.extend(
+        outer
+            .iter()
+            .rev()
+            .map(|&(r, y)| ((r - wall).max(0.0), y.max(outer[0].1 + wall))),
+    );
+    inside.push((0.0, outer[0].1 + wall));
+    b.lathe("inside", base, &inside, 32);
+}
+
+fn bowl(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let r = u(rng, 0.5, 0.8);
+    let (depth, foot) = match variant {
+        "shallow_dish" => (r * u(rng, 0.15, 0.25), 0.0),
+        "footed" => (r * u(rng, 0.4, 0.6), r * u(rng, 0.15, 0.3)),
+        _ => (r * u(rng, 0.5, 0.8), 0.0),
+    };
+    let bottom = r * u(rng, 0.3, 0.5);
+    let outer: Vec<(f32, f32)> = (0..=10)
+        .map(|i| {
+            let t = i as f32 / 10.0;
+            (bottom + (r - bottom) * t.powf(0.6), foot + depth * t)
+        })
+        .collect();
+    vessel(b, Vec3::ZERO, &outer, r * 0.04);
+    if foot > 0.0 {
+        b.cylinder("foot", Vec3::ZERO, bottom * 0.8, bottom * 0.5, foot, 32);
+    }
+}
+
+fn bottle(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let r = u(rng, 0.12, 0.2);
+    let h = u(rng, 0.8, 1.2);
+    let (body, shoulder, neck_r) = match variant {
+        "wine" => (h * 0.55, h * 0.2, r * 0.3),
+        "jug" => (h * 0.5, h * 0.15, r * 0.45),
+        _ => (h * 0.65, h * 0.1, r * 0.45),
+    };
+    let neck_h = h - body - shoulder;
+    let profile = [
+        (0.0, 0.0),
+        (r * 0.95, 0.0),
+        (r, 0.02),
+        (r, body),
+        (r * 0.7, body + shoulder * 0.5),
+        (neck_r, body + shoulder),
+        (neck_r, body + shoulder + neck_h),
+        (0.0, body + shoulder + neck_h),
+    ];
+    let r = if variant == "jug" { r * 1.6 } else { r };
+    let profile: Vec<(f32, f32)> = profile
+        .iter()
+        .map(|&(pr, y)| {
+            (
+                if variant == "jug" && y <= body {
+                    pr * 1.6
+                } else {
+                    pr
+                },
+                y,
+            )
+        })
+        .collect();
+    b.lathe("body", Vec3::ZERO, &profile, SEG);
+    let top = profile[profile.len() - 1].1;
+    b.cylinder(
+        "cap",
+        Vec3::new(0.0, top - neck_h * 0.2, 0.0),
+        neck_r * 1.15,
+        neck_r * 1.15,
+        neck_h * 0.35,
+        SEG,
+    );
+    if variant == "jug" {
+        let path = arc(
+            Vec3::new(r * 0.9, body * 0.6, 0.0),
+            Vec3::Y,
+            Vec3::X,
+            body * 0.3,
+            0.0,
+            std::f32::consts::PI,
+            10,
+        );
+        b.tube("handle", &path, r * 0.1, 10);
+    }
+}
+
+fn mug(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let r = u(rng, 0.3, 0.45);
+    // Height against the diameter: a mug is about as tall as wide or taller, a cup lower.
+    let h = 2.0
+        * r
+        * match variant {
+            "wide_cup" => u(rng, 0.5, 0.7),
+            _ => u(rng, 1.0, 1.4),
+        };
+    let top_r = if variant == "tapered" {
+        r * u(rng, 1.15, 1.35)
+    } else {
+        r
+    };
+    let outer = [(r, 0.0), (top_r, h)];
+    vessel(b, Vec3::ZERO, &outer, r * 0.08);
+    let hr = h * u(rng, 0.25, 0.35);
+    let centre = Vec3::new((r + top_r) / 2.0 + hr * 0.35, h * 0.5, 0.0);
+    let path = arc(
+        centre,
+        Vec3::Y,
+        Vec3::X,
+        hr,
+        -0.05,
+        std::f32::consts::PI + 0.05,
+        12,
+    );
+    let path: Vec<Vec3> = path
+        .into_iter()
+        .map(|p| Vec3::new(p.x.max(centre.x - hr * 0.3), p.y, p.z))
+        .collect();
+    b.tube("handle", &path, r * u(rng, 0.07, 0.11), 12);
+}
+
+fn teapot(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let r = u(rng, 0.45, 0.6);
+    let h = match variant {
+        "tall" => r * u(rng, 1.6, 2.0),
+        "squat" => r * u(rng, 0.8, 1.0),
+        _ => r * u(rng, 1.1, 1.4),
+    };
+    b.ellipsoid(
+        "body",
+        Vec3::new(0.0, h / 2.0, 0.0),
+        Vec3::new(r, h / 2.0, r),
+        16,
+        32,
+    );
+    b.cylinder(
+        "lid",
+        Vec3::new(0.0, h * 0.95, 0.0),
+        r * 0.5,
+        r * 0.35,
+        h * 0.08,
+        24,
+    );
+    b.ellipsoid(
+        "lid",
+        Vec3::new(0.0, h * 1.06, 0.0),
+        Vec3::splat(r * 0.1),
+        6,
+        12,
+    );
+    let spout = [
+        Vec3::new(r * 0.8, h * 0.35, 0.0),
+        Vec3::new(r * 1.2, h * 0.5, 0.0),
+        Vec3::new(r * 1.45, h * 0.8, 0.0),
+    ];
+    b.tube("spout", &spout, r * u(rng, 0.08, 0.12), 12);
+    let path = arc(
+        Vec3::new(-r * 1.0, h * 0.55, 0.0),
+        Vec3::Y,
+        -Vec3::X,
+        h * 0.25,
+        -0.2,
+        std::f32::consts::PI + 0.2,
+        12,
+    );
+    b.tube("handle", &path, r * 0.07, 12);
+}
+
+fn lotion_pump(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let (r, h) = match variant {
+        "tall_slim" => (u(rng, 0.15, 0.2), u(rng, 0.9, 1.2)),
+        "squat" => (u(rng, 0.3, 0.4), u(rng, 0.4, 0.55)),
+        _ => (u(rng, 0.22, 0.3), u(rng, 0.6, 0.8)),
+    };
+    let profile = [
+        (0.0, 0.0),
+        (r, 0.0),
+        (r, h),
+        (r * 0.6, h + r * 0.25),
+        (r * 0.3, h + r * 0.3),
+        (0.0, h + r * 0.3),
+    ];
+    b.lathe("bottle", Vec3::ZERO, &profile, SEG);
+    let top = h + r * 0.3;
+    let stem = u(rng, 0.1, 0.2);
+    b.cylinder(
+        "pump",
+        Vec3::new(0.0, top, 0.0),
+        r * 0.12,
+        r * 0.12,
+        stem,
+        16,
+    );
+    let head_h = 0.06;
+    b.cylinder(
+        "pump",
+        Vec3::new(0.0, top + stem, 0.0),
+        r * 0.3,
+        r * 0.28,
+        head_h,
+        16,
+    );
+    let reach = u(rng, 0.12, 0.2);
+    b.rod(
+        "nozzle",
+        Vec3::new(0.0, top + stem + head_h * 0.6, 0.0),
+        Vec3::new(reach, top + stem + head_h * 0.4, 0.0),
+        0.02,
+        10,
+    );
+}
+
+fn camera(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Lens towards +z.
+    let (w, h, d) = match variant {
+        "compact" => (u(rng, 0.9, 1.1), u(rng, 0.55, 0.65), u(rng, 0.2, 0.3)),
+        "instant" => (u(rng, 1.0, 1.2), u(rng, 0.8, 1.0), u(rng, 0.6, 0.8)),
+        _ => (u(rng, 1.2, 1.4), u(rng, 0.8, 0.95), u(rng, 0.6, 0.75)),
+    };
+    b.cuboid("body", Vec3::new(0.0, h / 2.0, 0.0), Vec3::new(w, h, d));
+    let (lens_r, lens_l, lens_x) = match variant {
+        "compact" => (h * 0.3, d * 0.6, w * 0.1),
+        "instant" => (h * 0.22, d * 0.3, 0.0),
+        _ => (h * 0.32, d * u(rng, 0.8, 1.6), w * 0.05),
+    };
+    let lens_y = if variant == "instant" {
+        h * 0.6
+    } else {
+        h * 0.45
+    };
+    b.rod(
+        "lens",
+        Vec3::new(lens_x, lens_y, d / 2.0),
+        Vec3::new(lens_x, lens_y, d / 2.0 + lens_l),
+        lens_r,
+        32,
+    );
+    match variant {
+        "dslr" => {
+            b.cuboid(
+                "viewfinder",
+                Vec3::new(lens_x, h + h * 0.12, -d * 0.05),
+                Vec3::new(w * 0.3, h * 0.25, d * 0.6),
+            );
+            b.cuboid(
+                "grip",
+                Vec3::new(-w * 0.42, h * 0.45, d * 0.55),
+                Vec3::new(w * 0.16, h * 0.85, d * 0.3),
+            );
+        }
+        "instant" => {
+            b.cuboid(
+                "flash",
+                Vec3::new(w * 0.3, h * 0.85, d / 2.0 + 0.03),
+                Vec3::new(w * 0.25, h * 0.15, 0.06),
+            );
+            b.cuboid(
+                "slot",
+                Vec3::new(0.0, h * 0.12, d / 2.0 + 0.02),
+                Vec3::new(w * 0.7, h * 0.05, 0.04),
+            );
+        }
+        _ => {
+            b.cuboid(
+                "flash",
+                Vec3::new(-w * 0.3, h * 0.8, d / 2.0 + 0.01),
+                Vec3::new(w * 0.15, h * 0.12, 0.02),
+            );
+            b.cylinder("button", Vec3::new(w * 0.3, h, 0.0), 0.05, 0.05, 0.04, 12);
+        }
+    }
+}

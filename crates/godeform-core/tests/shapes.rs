@@ -1,0 +1,66 @@
+use std::collections::BTreeSet;
+
+use godeform_core::frame::Aabb;
+use godeform_core::sampling::sample_surface;
+use godeform_core::shapes::{Category, generate};
+
+#[test]
+fn every_category_gives_valid_labelled_shapes_in_the_canonical_frame() {
+    for category in Category::ALL {
+        let mut variants = BTreeSet::new();
+        for seed in 0..40 {
+            let shape = generate(category, seed).unwrap();
+            assert_eq!(
+                shape,
+                generate(category, seed).unwrap(),
+                "{} seed {seed} is deterministic",
+                category.name()
+            );
+            shape.mesh.validate().unwrap();
+            assert_eq!(shape.face_parts.len(), shape.mesh.faces.len());
+            assert!(
+                shape
+                    .face_parts
+                    .iter()
+                    .all(|&p| (p as usize) < shape.parts.len())
+            );
+            assert!(
+                shape.parts.len() >= 2,
+                "{} has parts {:?}",
+                category.name(),
+                shape.parts
+            );
+            let aabb = Aabb::of(shape.mesh.positions()).unwrap();
+            assert!(aabb.center().length() < 1e-5 && (aabb.diagonal() - 1.0).abs() < 1e-5);
+            // A surface to sample: some faces of positive area.
+            let samples = sample_surface(&shape.mesh, 1024, seed).unwrap();
+            assert_eq!(samples.positions.len(), 1024);
+            variants.insert(shape.variant);
+        }
+        // The variants are all reachable.
+        assert_eq!(
+            variants.len(),
+            category.variants().len(),
+            "{}: {variants:?}",
+            category.name()
+        );
+    }
+}
+
+#[test]
+fn seeds_give_different_proportions_and_names_parse() {
+    let a = generate(Category::Chair, 1).unwrap();
+    let b = generate(Category::Chair, 2).unwrap();
+    assert_ne!(a.mesh, b.mesh);
+    for c in Category::ALL {
+        assert_eq!(c.name().parse::<Category>().unwrap(), c);
+    }
+    assert_eq!(Category::ALL.iter().filter(|c| c.seen()).count(), 7);
+    assert!(
+        "sofa"
+            .parse::<Category>()
+            .unwrap_err()
+            .to_string()
+            .contains("unknown category")
+    );
+}
