@@ -2,6 +2,7 @@
 //! file), with the cause on stderr.
 
 mod bench;
+mod dataset;
 mod metrics;
 mod shapes;
 
@@ -25,6 +26,8 @@ enum Command {
     Bench(bench::Args),
     /// The procedural shape families (`godeform shapes sheet OUT.png`).
     Shapes(shapes::Args),
+    /// Datasets (`godeform dataset generate OUT`).
+    Dataset(dataset::Args),
 }
 
 /// How results are printed.
@@ -43,6 +46,7 @@ fn main() -> ExitCode {
         Command::Metrics(args) => metrics::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Shapes(args) => shapes::run(&args),
+        Command::Dataset(args) => dataset::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

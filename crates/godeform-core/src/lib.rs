@@ -41,6 +41,8 @@
 pub mod camera;
 pub mod chamfer;
 pub mod cloud;
+#[cfg(feature = "io")]
+pub mod dataset;
 pub mod emd;
 pub mod error;
 pub mod frame;

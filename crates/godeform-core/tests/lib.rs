@@ -3,6 +3,7 @@
 mod common;
 
 mod chamfer;
+mod dataset;
 mod emd;
 mod energies;
 mod io;

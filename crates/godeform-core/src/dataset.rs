@@ -1,0 +1,344 @@
+//! The procedural dataset of the paper's protocol (feature `io`): per seen category,
+//! `shapes_per_category` shapes of which `templates` are templates and the rest are
+//! split 9:1 into train and test targets; per unseen category 5 templates and 20 test
+//! targets. Templates get K views, targets one random view; every shape gets its mesh
+//! and N surface points with part labels. The layout is described in docs/DATASET.md.
+//!
+//! Generation is deterministic for a seed and resumable: each shape is written to a
+//! temporary folder and renamed into place when complete, and a rerun skips the shapes
+//! that are there.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{Intrinsics, random_view, template_views};
+use crate::cloud::{PointCloud, Scalars};
+use crate::error::{Error, Result};
+use crate::io::npy::{NpyArray, NpyData, write_npy};
+use crate::io::ply::{Encoding, write_ply};
+use crate::render::{FaceColors, RenderOptions, part_color, render_mesh};
+use crate::rng::Rng;
+use crate::sampling::sample_surface;
+use crate::shapes::{Category, generate};
+
+/// What to generate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetConfig {
+    /// Seed of everything.
+    pub seed: u64,
+    /// Shapes per seen category.
+    pub shapes_per_category: usize,
+    /// Templates per seen category.
+    pub templates: usize,
+    /// Templates per unseen category.
+    pub unseen_templates: usize,
+    /// Targets per unseen category.
+    pub unseen_targets: usize,
+    /// Image side, pixels.
+    pub resolution: u32,
+    /// Surface points per shape (N).
+    pub points: usize,
+    /// Points of the dense ground-truth sample of targets.
+    pub dense_points: usize,
+    /// Views per template (K).
+    pub views: usize,
+    /// Vertical field of view of every camera, degrees.
+    pub fov_degrees: f32,
+    /// Distance of the template cameras from the object centre (canonical units).
+    pub camera_distance: f32,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        DatasetConfig {
+            seed: 0,
+            shapes_per_category: 500,
+            templates: 50,
+            unseen_templates: 5,
+            unseen_targets: 20,
+            resolution: 512,
+            points: 1024,
+            dense_points: 16384,
+            views: 16,
+            fov_degrees: 40.0,
+            camera_distance: 2.0,
+        }
+    }
+}
+
+/// A shape's role in the protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// A category template (K views).
+    Template,
+    /// A training target (one view).
+    Train,
+    /// A test target (one view).
+    Test,
+}
+
+/// One shape of the dataset.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Entry {
+    /// Folder name under `shapes/<category>/`, e.g. `chair_0007`.
+    pub id: String,
+    /// Category name.
+    pub category: String,
+    /// Whether the category is seen in training.
+    pub seen: bool,
+    /// Template or target split.
+    pub role: Role,
+    /// Generator seed of the shape.
+    pub shape_seed: u64,
+    /// Structural variant.
+    pub variant: String,
+}
+
+/// A (target, template) pair of the random template setting.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Pair {
+    /// Target id.
+    pub target: String,
+    /// Template id (same category).
+    pub template: String,
+}
+
+/// `manifest.json`: the settings, every shape, and the random-setting pairs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Layout version.
+    pub version: u32,
+    /// The settings it was generated with.
+    pub config: DatasetConfig,
+    /// Every shape, templates first within each category.
+    pub shapes: Vec<Entry>,
+    /// For each test target, its seeded random template.
+    pub random_pairs: Vec<Pair>,
+}
+
+/// The shape list and pairs of `config` (no files).
+pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
+    if config.templates == 0 || config.templates >= config.shapes_per_category {
+        return Err(Error::invalid(
+            "templates",
+            format!(
+                "must be between 1 and shapes_per_category - 1 = {}",
+                config.shapes_per_category.saturating_sub(1)
+            ),
+        ));
+    }
+    if config.views == 0 || config.points == 0 || config.resolution == 0 {
+        return Err(Error::invalid(
+            "dataset",
+            "views, points and resolution must be positive",
+        ));
+    }
+    let mut shapes = Vec::new();
+    let mut random_pairs = Vec::new();
+    let mut rng = Rng::new(config.seed ^ 0x005E_ED0F_DA7A);
+    for category in Category::ALL {
+        let (total, templates) = if category.seen() {
+            (config.shapes_per_category, config.templates)
+        } else {
+            (
+                config.unseen_templates + config.unseen_targets,
+                config.unseen_templates,
+            )
+        };
+        let mut category_templates = Vec::new();
+        for i in 0..total {
+            let shape_seed = config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add((category as u64) << 32 | i as u64);
+            let role = if i < templates {
+                Role::Template
+            } else if !category.seen() || (i - templates) % 10 == 9 {
+                Role::Test
+            } else {
+                Role::Train
+            };
+            let id = format!("{}_{i:04}", category.name());
+            let variant = generate(category, shape_seed)?.variant.to_owned();
+            if role == Role::Template {
+                category_templates.push(id.clone());
+            }
+            if role == Role::Test {
+                let t = &category_templates[rng.below(category_templates.len() as u64) as usize];
+                random_pairs.push(Pair {
+                    target: id.clone(),
+                    template: t.clone(),
+                });
+            }
+            shapes.push(Entry {
+                id,
+                category: category.name().to_owned(),
+                seen: category.seen(),
+                role,
+                shape_seed,
+                variant,
+            });
+        }
+    }
+    Ok(Manifest {
+        version: 1,
+        config: config.clone(),
+        shapes,
+        random_pairs,
+    })
+}
+
+/// The folder of a shape.
+pub fn shape_dir(root: &Path, entry: &Entry) -> PathBuf {
+    root.join("shapes").join(&entry.category).join(&entry.id)
+}
+
+/// Writes one shape's files into its folder (through a temporary folder renamed into
+/// place, so a folder that exists is complete).
+pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result<()> {
+    let category: Category = entry.category.parse()?;
+    let shape = generate(category, entry.shape_seed)?;
+    let final_dir = shape_dir(root, entry);
+    let tmp = final_dir.with_file_name(format!(".{}.partial", entry.id));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::from(e).in_file(&tmp))?;
+    }
+    let mkdir = |p: &Path| std::fs::create_dir_all(p).map_err(|e| Error::from(e).in_file(p));
+    mkdir(&tmp)?;
+    write_ply(
+        tmp.join("mesh.ply"),
+        &shape.mesh,
+        Encoding::BinaryLittleEndian,
+    )?;
+    write_npy(
+        tmp.join("face_parts.npy"),
+        &NpyArray::new(
+            vec![shape.face_parts.len()],
+            NpyData::U32(shape.face_parts.clone()),
+        )?,
+    )?;
+    std::fs::write(
+        tmp.join("parts.json"),
+        serde_json::to_string(&shape.parts).map_err(|e| Error::format("JSON", e.to_string()))?,
+    )
+    .map_err(|e| Error::from(e).in_file(tmp.join("parts.json")))?;
+    // Points with normals and part labels; the dense sample without normals, to keep it small.
+    let labelled = |count: usize, seed: u64, normals: bool| -> Result<PointCloud> {
+        let s = sample_surface(&shape.mesh, count, seed)?;
+        let mut cloud = PointCloud {
+            positions: s.positions,
+            normals: normals.then_some(s.normals),
+            ..Default::default()
+        };
+        cloud.set_property(
+            "part",
+            Scalars::U32(
+                s.faces
+                    .iter()
+                    .map(|&f| shape.face_parts[f as usize])
+                    .collect(),
+            ),
+        )?;
+        Ok(cloud)
+    };
+    let save_cloud = |name: &str, cloud: PointCloud| {
+        write_ply(
+            tmp.join(name),
+            &crate::TriMesh {
+                vertices: cloud,
+                faces: Vec::new(),
+            },
+            Encoding::BinaryLittleEndian,
+        )
+    };
+    save_cloud(
+        "points.ply",
+        labelled(config.points, entry.shape_seed, true)?,
+    )?;
+    if entry.role != Role::Template {
+        save_cloud(
+            "dense.ply",
+            labelled(config.dense_points, entry.shape_seed ^ 1, false)?,
+        )?;
+    }
+    let k = Intrinsics::from_fov(config.fov_degrees, config.resolution, config.resolution)?;
+    let cameras = match entry.role {
+        Role::Template => template_views(config.views, config.camera_distance, k)?,
+        _ => vec![random_view(
+            &mut Rng::new(entry.shape_seed ^ 2),
+            config.camera_distance,
+            k,
+        )?],
+    };
+    let colors: Vec<[u8; 3]> = shape.face_parts.iter().map(|&p| part_color(p)).collect();
+    for (v, camera) in cameras.iter().enumerate() {
+        let dir = tmp.join("views").join(format!("{v:02}"));
+        mkdir(&dir)?;
+        let r = render_mesh(
+            &shape.mesh,
+            FaceColors::PerFace(&colors),
+            camera,
+            &RenderOptions::default(),
+        )?;
+        crate::io::image::write_rgb(dir.join("rgb.png"), &r.rgb)?;
+        crate::io::image::write_depth(dir.join("depth.png"), &r.depth)?;
+        crate::io::image::write_mask(dir.join("mask.png"), &r.mask)?;
+        crate::io::camera_json::write_camera(dir.join("camera.json"), camera)?;
+    }
+    if final_dir.exists() {
+        std::fs::remove_dir_all(&final_dir).map_err(|e| Error::from(e).in_file(&final_dir))?;
+    }
+    std::fs::rename(&tmp, &final_dir).map_err(|e| Error::from(e).in_file(&final_dir))
+}
+
+/// Generates (or resumes) the dataset at `root`: writes `manifest.json` first (a rerun
+/// with other settings is refused), then every shape not yet there, in parallel.
+/// `progress(done, total, id)` is called after each shape.
+pub fn generate_dataset(
+    root: &Path,
+    config: &DatasetConfig,
+    progress: impl Fn(usize, usize, &str) + Sync,
+) -> Result<Manifest> {
+    let manifest = plan(config)?;
+    std::fs::create_dir_all(root).map_err(|e| Error::from(e).in_file(root))?;
+    let path = root.join("manifest.json");
+    if path.exists() {
+        let old: Manifest = serde_json::from_str(
+            &std::fs::read_to_string(&path).map_err(|e| Error::from(e).in_file(&path))?,
+        )
+        .map_err(|e| Error::format("manifest", e.to_string()).in_file(&path))?;
+        if old.config != manifest.config {
+            return Err(Error::invalid(
+                root.display().to_string(),
+                "holds a dataset generated with other settings; choose another folder",
+            ));
+        }
+    } else {
+        let text = serde_json::to_string_pretty(&manifest)
+            .map_err(|e| Error::format("manifest", e.to_string()))?;
+        std::fs::write(&path, text).map_err(|e| Error::from(e).in_file(&path))?;
+    }
+    for entry in &manifest.shapes {
+        let dir = shape_dir(root, entry);
+        if let Some(parent) = dir.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
+        }
+    }
+    let todo: Vec<&Entry> = manifest
+        .shapes
+        .iter()
+        .filter(|e| !shape_dir(root, e).exists())
+        .collect();
+    let total = manifest.shapes.len();
+    let done = std::sync::atomic::AtomicUsize::new(total - todo.len());
+    let results = crate::parallel::map_indices(todo.len(), |i| {
+        let r = write_shape(root, todo[i], config);
+        let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        progress(n, total, &todo[i].id);
+        r
+    });
+    results.into_iter().collect::<Result<Vec<()>>>()?;
+    Ok(manifest)
+}

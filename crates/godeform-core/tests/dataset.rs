@@ -1,0 +1,146 @@
+use std::path::{Path, PathBuf};
+
+use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
+use godeform_core::io::ply::read_ply;
+
+fn config() -> DatasetConfig {
+    DatasetConfig {
+        seed: 5,
+        shapes_per_category: 12,
+        templates: 2,
+        resolution: 24,
+        points: 64,
+        dense_points: 128,
+        views: 3,
+        ..DatasetConfig::default()
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("godeform-ds-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn generates_the_protocol_deterministically_and_resumes() {
+    let (a, b) = (tmp("a"), tmp("b"));
+    let m = generate_dataset(&a, &config(), |_, _, _| {}).unwrap();
+    // Seen: 2 templates and 10 targets, 9 train : 1 test; unseen: 5 templates, 20 test.
+    for entry in &m.shapes {
+        let dir = shape_dir(&a, entry);
+        let views = std::fs::read_dir(dir.join("views")).unwrap().count();
+        assert_eq!(
+            views,
+            if entry.role == Role::Template { 3 } else { 1 },
+            "{}",
+            entry.id
+        );
+        let points = read_ply(dir.join("points.ply")).unwrap();
+        assert_eq!(points.vertices.len(), 64);
+        assert!(points.vertices.property("part").is_some() && points.vertices.normals.is_some());
+        assert_eq!(dir.join("dense.ply").exists(), entry.role != Role::Template);
+    }
+    let count = |cat: &str, role: Role| {
+        m.shapes
+            .iter()
+            .filter(|e| e.category == cat && e.role == role)
+            .count()
+    };
+    assert_eq!(
+        (
+            count("chair", Role::Template),
+            count("chair", Role::Train),
+            count("chair", Role::Test)
+        ),
+        (2, 9, 1)
+    );
+    assert_eq!(
+        (
+            count("mug", Role::Template),
+            count("mug", Role::Train),
+            count("mug", Role::Test)
+        ),
+        (5, 0, 20)
+    );
+    assert_eq!(
+        m.random_pairs.len(),
+        m.shapes.iter().filter(|e| e.role == Role::Test).count()
+    );
+    for p in &m.random_pairs {
+        let (t, s) = (
+            m.shapes.iter().find(|e| e.id == p.target).unwrap(),
+            m.shapes.iter().find(|e| e.id == p.template).unwrap(),
+        );
+        assert_eq!(
+            (t.category.as_str(), s.role),
+            (s.category.as_str(), Role::Template)
+        );
+    }
+
+    // The same seed gives the same bytes.
+    generate_dataset(&b, &config(), |_, _, _| {}).unwrap();
+    let reference = files(&a);
+    assert_eq!(files(&b), reference);
+
+    // An interrupted run: a missing shape and a stale partial folder are redone.
+    let victim = shape_dir(&a, &m.shapes[3]);
+    std::fs::remove_dir_all(&victim).unwrap();
+    std::fs::create_dir_all(victim.with_file_name(format!(".{}.partial", m.shapes[3].id))).unwrap();
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    generate_dataset(&a, &config(), |_, _, _| {
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(
+        calls.into_inner(),
+        1,
+        "only the missing shape is generated again"
+    );
+    assert_eq!(files(&a), reference);
+
+    // Other settings in the same folder are refused.
+    let err = generate_dataset(
+        &a,
+        &DatasetConfig {
+            resolution: 32,
+            ..config()
+        },
+        |_, _, _| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("other settings"), "{err}");
+    assert!(
+        generate_dataset(
+            &tmp("c"),
+            &DatasetConfig {
+                templates: 12,
+                ..config()
+            },
+            |_, _, _| {}
+        )
+        .is_err()
+    );
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
+}
