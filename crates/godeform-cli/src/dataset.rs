@@ -1,9 +1,10 @@
-//! `godeform dataset generate OUT`: the procedural dataset of the paper's protocol.
+//! `godeform dataset generate OUT` and `godeform dataset import MESHES OUT`: datasets
+//! of the paper's protocol (layout: docs/DATASET.md).
 
 use std::path::PathBuf;
 
 use anyhow::Result;
-use godeform_core::dataset::{DatasetConfig, Role, generate_dataset};
+use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, import_dataset};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Arguments of `godeform dataset`.
@@ -15,22 +16,22 @@ pub struct Args {
 
 #[derive(clap::Subcommand)]
 enum What {
-    /// Generates (or resumes) a dataset: templates with K views, targets with one view,
-    /// points with part labels, a manifest (layout: docs/DATASET.md).
+    /// Generates (or resumes) the procedural dataset: templates with K views, targets
+    /// with one view, labelled points, a manifest.
     Generate(GenerateArgs),
+    /// Imports (or resumes importing) meshes laid out as <category>/<id>/model.obj (or
+    /// model.ply, or ShapeNetCore v2's models/model_normalized.obj), each normalised to
+    /// the canonical frame.
+    Import(ImportArgs),
 }
 
+/// Settings shared by both subcommands.
 #[derive(clap::Args)]
-struct GenerateArgs {
-    /// Output folder (created; an interrupted run resumes in it).
-    out: PathBuf,
+struct Settings {
     /// Seed of everything.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Shapes per seen category.
-    #[arg(long, default_value_t = 500)]
-    shapes_per_category: usize,
-    /// Templates per seen category.
+    /// Templates per (seen) category.
     #[arg(long, default_value_t = 50)]
     templates: usize,
     /// Image side in pixels.
@@ -44,37 +45,92 @@ struct GenerateArgs {
     points: usize,
 }
 
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// Output folder (created; an interrupted run resumes in it).
+    out: PathBuf,
+    /// Shapes per seen category.
+    #[arg(long, default_value_t = 500)]
+    shapes_per_category: usize,
+    #[command(flatten)]
+    settings: Settings,
+}
+
+#[derive(clap::Args)]
+struct ImportArgs {
+    /// The folder of <category>/<id>/ mesh folders.
+    meshes: PathBuf,
+    /// Output folder (created; an interrupted run resumes in it).
+    out: PathBuf,
+    /// Categories to treat as unseen (5 templates, the rest test targets).
+    #[arg(long, value_delimiter = ',')]
+    unseen: Vec<String>,
+    #[command(flatten)]
+    settings: Settings,
+}
+
+fn config(s: &Settings, shapes_per_category: usize) -> DatasetConfig {
+    DatasetConfig {
+        seed: s.seed,
+        shapes_per_category,
+        templates: s.templates,
+        resolution: s.resolution,
+        views: s.views,
+        points: s.points,
+        ..DatasetConfig::default()
+    }
+}
+
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let What::Generate(a) = &args.what;
-    let config = DatasetConfig {
-        seed: a.seed,
-        shapes_per_category: a.shapes_per_category,
-        templates: a.templates,
-        resolution: a.resolution,
-        views: a.views,
-        points: a.points,
-        ..DatasetConfig::default()
-    };
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} shapes, {eta} left  {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let manifest = generate_dataset(&a.out, &config, |done, total, id| {
+    let progress = |done: usize, total: usize, id: &str| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
         bar.set_message(id.to_owned());
-    })?;
+    };
+    let (out, manifest) = match &args.what {
+        What::Generate(a) => (
+            &a.out,
+            generate_dataset(
+                &a.out,
+                &config(&a.settings, a.shapes_per_category),
+                progress,
+            )?,
+        ),
+        What::Import(a) => (
+            &a.out,
+            import_dataset(
+                &a.meshes,
+                &a.out,
+                &config(&a.settings, 0),
+                &a.unseen,
+                progress,
+            )?,
+        ),
+    };
     bar.finish_and_clear();
-    let count = |r: Role| manifest.shapes.iter().filter(|e| e.role == r).count();
+    summary(out, &manifest);
+    Ok(())
+}
+
+fn summary(out: &std::path::Path, m: &Manifest) {
+    let count = |r: Role| m.shapes.iter().filter(|e| e.role == r).count();
+    let mut categories: Vec<&str> = m.shapes.iter().map(|e| e.category.as_str()).collect();
+    categories.dedup();
     eprintln!(
         "{}: {} templates, {} train and {} test targets in {} categories",
-        a.out.display(),
+        out.display(),
         count(Role::Template),
         count(Role::Train),
         count(Role::Test),
-        godeform_core::shapes::Category::ALL.len()
+        categories.len()
     );
-    Ok(())
+    for s in &m.skipped {
+        eprintln!("skipped {s}: no model.obj, model.ply or models/model_normalized.obj");
+    }
 }

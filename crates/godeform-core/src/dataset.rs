@@ -49,6 +49,19 @@ pub struct DatasetConfig {
     pub camera_distance: f32,
 }
 
+impl DatasetConfig {
+    /// Checks the settings every dataset needs.
+    fn check(&self) -> Result<()> {
+        if self.views == 0 || self.points == 0 || self.dense_points == 0 || self.resolution == 0 {
+            return Err(Error::invalid(
+                "dataset settings",
+                "views, points and resolution must be positive",
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Default for DatasetConfig {
     fn default() -> Self {
         DatasetConfig {
@@ -92,8 +105,11 @@ pub struct Entry {
     pub role: Role,
     /// Generator seed of the shape.
     pub shape_seed: u64,
-    /// Structural variant.
+    /// Structural variant (`"imported"` for imported meshes).
     pub variant: String,
+    /// For an imported shape, its mesh file relative to the import root.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
 }
 
 /// A (target, template) pair of the random template setting.
@@ -116,6 +132,12 @@ pub struct Manifest {
     pub shapes: Vec<Entry>,
     /// For each test target, its seeded random template.
     pub random_pairs: Vec<Pair>,
+    /// For an imported dataset, the folder the meshes came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_root: Option<String>,
+    /// Imported shape folders without a mesh file, skipped.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<String>,
 }
 
 /// The shape list and pairs of `config` (no files).
@@ -129,12 +151,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
             ),
         ));
     }
-    if config.views == 0 || config.points == 0 || config.resolution == 0 {
-        return Err(Error::invalid(
-            "dataset",
-            "views, points and resolution must be positive",
-        ));
-    }
+    config.check()?;
     let mut shapes = Vec::new();
     let mut random_pairs = Vec::new();
     let mut rng = Rng::new(config.seed ^ 0x005E_ED0F_DA7A);
@@ -153,13 +170,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
                 .seed
                 .wrapping_mul(1_000_003)
                 .wrapping_add((category as u64) << 32 | i as u64);
-            let role = if i < templates {
-                Role::Template
-            } else if !category.seen() || (i - templates) % 10 == 9 {
-                Role::Test
-            } else {
-                Role::Train
-            };
+            let role = role_of(i, templates, category.seen());
             let id = format!("{}_{i:04}", category.name());
             let variant = generate(category, shape_seed)?.variant.to_owned();
             if role == Role::Template {
@@ -179,6 +190,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
                 role,
                 shape_seed,
                 variant,
+                source: None,
             });
         }
     }
@@ -187,6 +199,131 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
         config: config.clone(),
         shapes,
         random_pairs,
+        source_root: None,
+        skipped: Vec::new(),
+    })
+}
+
+/// The role of shape `i` of a category with `templates` templates: templates first,
+/// then targets, every tenth a test target (all of them in an unseen category).
+fn role_of(i: usize, templates: usize, seen: bool) -> Role {
+    if i < templates {
+        Role::Template
+    } else if !seen || (i - templates) % 10 == 9 {
+        Role::Test
+    } else {
+        Role::Train
+    }
+}
+
+/// The mesh file of an imported shape folder: `model.obj`, `model.ply`, or ShapeNetCore
+/// v2's `models/model_normalized.obj`.
+fn find_mesh(dir: &Path) -> Option<PathBuf> {
+    ["model.obj", "model.ply", "models/model_normalized.obj"]
+        .iter()
+        .map(|n| dir.join(n))
+        .find(|p| p.is_file())
+}
+
+/// Sorted subfolders of `d`, hidden ones left out.
+fn subfolders(d: &Path) -> Result<Vec<PathBuf>> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(d)
+        .map_err(|e| Error::from(e).in_file(d))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_dir()
+                && !p
+                    .file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
+        .collect();
+    out.sort();
+    Ok(out)
+}
+
+/// The shape list of a folder of meshes laid out as `<category>/<id>/model.obj` (or
+/// `.ply`), ShapeNet style: categories and ids in sorted order; the categories named in
+/// `unseen` get `config.unseen_templates` templates and only test targets, the others
+/// `config.templates` templates and a 9:1 train/test split.
+pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> Result<Manifest> {
+    config.check()?;
+    let name = |p: &Path| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let rel = |p: &Path| {
+        p.strip_prefix(meshes)
+            .unwrap_or(p)
+            .to_string_lossy()
+            .into_owned()
+    };
+    let (mut shapes, mut random_pairs, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
+    let mut rng = Rng::new(config.seed ^ 0x0001_4D90_47ED);
+    for (c, cat_dir) in subfolders(meshes)?.iter().enumerate() {
+        let category = name(cat_dir);
+        let seen = !unseen.contains(&category);
+        let templates = if seen {
+            config.templates
+        } else {
+            config.unseen_templates
+        };
+        let mut found = Vec::new();
+        for dir in subfolders(cat_dir)? {
+            match find_mesh(&dir) {
+                Some(mesh) => found.push((name(&dir), rel(&mesh))),
+                None => skipped.push(rel(&dir)),
+            }
+        }
+        if found.len() <= templates {
+            return Err(Error::invalid(
+                cat_dir.display().to_string(),
+                format!(
+                    "has {} meshes; {templates} templates need at least one more",
+                    found.len()
+                ),
+            ));
+        }
+        let mut category_templates = Vec::new();
+        for (i, (id, source)) in found.into_iter().enumerate() {
+            let role = role_of(i, templates, seen);
+            let shape_seed = config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(((c as u64) << 32) | i as u64);
+            if role == Role::Template {
+                category_templates.push(id.clone());
+            } else if role == Role::Test {
+                let t = &category_templates[rng.below(category_templates.len() as u64) as usize];
+                random_pairs.push(Pair {
+                    target: id.clone(),
+                    template: t.clone(),
+                });
+            }
+            shapes.push(Entry {
+                id,
+                category: category.clone(),
+                seen,
+                role,
+                shape_seed,
+                variant: "imported".into(),
+                source: Some(source),
+            });
+        }
+    }
+    if shapes.is_empty() {
+        return Err(Error::invalid(
+            meshes.display().to_string(),
+            "has no <category>/<id>/model.obj or model.ply",
+        ));
+    }
+    Ok(Manifest {
+        version: 1,
+        config: config.clone(),
+        shapes,
+        random_pairs,
+        source_root: Some(meshes.display().to_string()),
+        skipped,
     })
 }
 
@@ -197,9 +334,22 @@ pub fn shape_dir(root: &Path, entry: &Entry) -> PathBuf {
 
 /// Writes one shape's files into its folder (through a temporary folder renamed into
 /// place, so a folder that exists is complete).
-pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result<()> {
-    let category: Category = entry.category.parse()?;
-    let shape = generate(category, entry.shape_seed)?;
+pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()> {
+    let config = &manifest.config;
+    // The surface with a part label per face: generated, or an imported mesh (one part).
+    let (mesh, face_parts, parts) = match (&entry.source, &manifest.source_root) {
+        (Some(source), Some(source_root)) => {
+            let mut mesh = crate::io::read_mesh(Path::new(source_root).join(source))?;
+            crate::frame::normalize(&mut mesh.vertices.positions)?;
+            mesh.vertices.normals = None;
+            let faces = mesh.faces.len();
+            (mesh, vec![0; faces], vec!["mesh".to_owned()])
+        }
+        _ => {
+            let shape = generate(entry.category.parse()?, entry.shape_seed)?;
+            (shape.mesh, shape.face_parts, shape.parts)
+        }
+    };
     let final_dir = shape_dir(root, entry);
     let tmp = final_dir.with_file_name(format!(".{}.partial", entry.id));
     if tmp.exists() {
@@ -207,26 +357,19 @@ pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result
     }
     let mkdir = |p: &Path| std::fs::create_dir_all(p).map_err(|e| Error::from(e).in_file(p));
     mkdir(&tmp)?;
-    write_ply(
-        tmp.join("mesh.ply"),
-        &shape.mesh,
-        Encoding::BinaryLittleEndian,
-    )?;
+    write_ply(tmp.join("mesh.ply"), &mesh, Encoding::BinaryLittleEndian)?;
     write_npy(
         tmp.join("face_parts.npy"),
-        &NpyArray::new(
-            vec![shape.face_parts.len()],
-            NpyData::U32(shape.face_parts.clone()),
-        )?,
+        &NpyArray::new(vec![face_parts.len()], NpyData::U32(face_parts.clone()))?,
     )?;
     std::fs::write(
         tmp.join("parts.json"),
-        serde_json::to_string(&shape.parts).map_err(|e| Error::format("JSON", e.to_string()))?,
+        serde_json::to_string(&parts).map_err(|e| Error::format("JSON", e.to_string()))?,
     )
     .map_err(|e| Error::from(e).in_file(tmp.join("parts.json")))?;
     // Points with normals and part labels; the dense sample without normals, to keep it small.
     let labelled = |count: usize, seed: u64, normals: bool| -> Result<PointCloud> {
-        let s = sample_surface(&shape.mesh, count, seed)?;
+        let s = sample_surface(&mesh, count, seed)?;
         let mut cloud = PointCloud {
             positions: s.positions,
             normals: normals.then_some(s.normals),
@@ -234,12 +377,7 @@ pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result
         };
         cloud.set_property(
             "part",
-            Scalars::U32(
-                s.faces
-                    .iter()
-                    .map(|&f| shape.face_parts[f as usize])
-                    .collect(),
-            ),
+            Scalars::U32(s.faces.iter().map(|&f| face_parts[f as usize]).collect()),
         )?;
         Ok(cloud)
     };
@@ -272,12 +410,12 @@ pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result
             k,
         )?],
     };
-    let colors: Vec<[u8; 3]> = shape.face_parts.iter().map(|&p| part_color(p)).collect();
+    let colors: Vec<[u8; 3]> = face_parts.iter().map(|&p| part_color(p)).collect();
     for (v, camera) in cameras.iter().enumerate() {
         let dir = tmp.join("views").join(format!("{v:02}"));
         mkdir(&dir)?;
         let r = render_mesh(
-            &shape.mesh,
+            &mesh,
             FaceColors::PerFace(&colors),
             camera,
             &RenderOptions::default(),
@@ -293,15 +431,35 @@ pub fn write_shape(root: &Path, entry: &Entry, config: &DatasetConfig) -> Result
     std::fs::rename(&tmp, &final_dir).map_err(|e| Error::from(e).in_file(&final_dir))
 }
 
-/// Generates (or resumes) the dataset at `root`: writes `manifest.json` first (a rerun
-/// with other settings is refused), then every shape not yet there, in parallel.
-/// `progress(done, total, id)` is called after each shape.
+/// Generates (or resumes) the procedural dataset of `config` at `root`; see [`build`].
 pub fn generate_dataset(
     root: &Path,
     config: &DatasetConfig,
     progress: impl Fn(usize, usize, &str) + Sync,
 ) -> Result<Manifest> {
-    let manifest = plan(config)?;
+    build(root, plan(config)?, progress)
+}
+
+/// Imports (or resumes importing) the meshes under `meshes` into a dataset at `root`;
+/// see [`plan_import`] and [`build`].
+pub fn import_dataset(
+    meshes: &Path,
+    root: &Path,
+    config: &DatasetConfig,
+    unseen: &[String],
+    progress: impl Fn(usize, usize, &str) + Sync,
+) -> Result<Manifest> {
+    build(root, plan_import(meshes, config, unseen)?, progress)
+}
+
+/// Writes the dataset of `manifest` at `root`: `manifest.json` first (a folder holding
+/// another dataset is refused), then every shape not yet there, in parallel;
+/// `progress(done, total, id)` is called after each shape.
+pub fn build(
+    root: &Path,
+    manifest: Manifest,
+    progress: impl Fn(usize, usize, &str) + Sync,
+) -> Result<Manifest> {
     std::fs::create_dir_all(root).map_err(|e| Error::from(e).in_file(root))?;
     let path = root.join("manifest.json");
     if path.exists() {
@@ -309,7 +467,7 @@ pub fn generate_dataset(
             &std::fs::read_to_string(&path).map_err(|e| Error::from(e).in_file(&path))?,
         )
         .map_err(|e| Error::format("manifest", e.to_string()).in_file(&path))?;
-        if old.config != manifest.config {
+        if old != manifest {
             return Err(Error::invalid(
                 root.display().to_string(),
                 "holds a dataset generated with other settings; choose another folder",
@@ -334,7 +492,7 @@ pub fn generate_dataset(
     let total = manifest.shapes.len();
     let done = std::sync::atomic::AtomicUsize::new(total - todo.len());
     let results = crate::parallel::map_indices(todo.len(), |i| {
-        let r = write_shape(root, todo[i], config);
+        let r = write_shape(root, todo[i], &manifest);
         let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         progress(n, total, &todo[i].id);
         r

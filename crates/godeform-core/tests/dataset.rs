@@ -144,3 +144,73 @@ fn generates_the_protocol_deterministically_and_resumes() {
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
 }
+
+#[test]
+fn imports_a_folder_of_meshes_made_of_open_parts() {
+    let meshes = tmp("meshes");
+    let out = tmp("imported");
+    // Each "shape": two open quads and a stray triangle, as separate parts, in OBJ.
+    for (cat, count) in [("lamp", 4), ("vase", 3)] {
+        for i in 0..count {
+            let dir = meshes.join(cat).join(format!("id{i}"));
+            std::fs::create_dir_all(&dir).unwrap();
+            let s = 1.0 + i as f32;
+            let obj = format!(
+                "o a\nv 0 0 0\nv {s} 0 0\nv {s} {s} 0\nv 0 {s} 0\nf 1 2 3 4\no b\nv 0 0 1\nv 1 0 1\nv 1 0 2\nv 0 0 2\nf 5 6 7 8\no c\nv 3 3 3\nv 3 4 3\nv 4 3 4\nf 9 10 11\n"
+            );
+            std::fs::write(dir.join("model.obj"), obj).unwrap();
+        }
+    }
+    std::fs::create_dir_all(meshes.join("lamp").join("empty")).unwrap();
+    let cfg = DatasetConfig {
+        templates: 1,
+        unseen_templates: 1,
+        ..config()
+    };
+    let m = godeform_core::dataset::import_dataset(
+        &meshes,
+        &out,
+        &cfg,
+        &["vase".to_owned()],
+        |_, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(m.skipped, ["lamp/empty"]);
+    let roles: Vec<(String, Role)> = m.shapes.iter().map(|e| (e.id.clone(), e.role)).collect();
+    assert_eq!(
+        roles[..4].iter().map(|r| r.1).collect::<Vec<_>>(),
+        [Role::Template, Role::Train, Role::Train, Role::Train]
+    );
+    assert!(
+        m.shapes
+            .iter()
+            .filter(|e| e.category == "vase")
+            .skip(1)
+            .all(|e| e.role == Role::Test && !e.seen)
+    );
+    for e in &m.shapes {
+        let dir = shape_dir(&out, e);
+        let mesh = read_ply(dir.join("mesh.ply")).unwrap();
+        let aabb = godeform_core::frame::Aabb::of(mesh.positions()).unwrap();
+        assert!(
+            (aabb.diagonal() - 1.0).abs() < 1e-5,
+            "normalised to the canonical frame"
+        );
+        assert!(dir.join("views/00/rgb.png").exists() && dir.join("points.ply").exists());
+    }
+    // Too few meshes for the templates asked for.
+    let err = godeform_core::dataset::import_dataset(
+        &meshes,
+        &tmp("x"),
+        &DatasetConfig {
+            templates: 4,
+            ..cfg
+        },
+        &[],
+        |_, _, _| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("has 4 meshes"), "{err}");
+    std::fs::remove_dir_all(&meshes).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+}
