@@ -1,8 +1,10 @@
-//! The `godeform` command. Exit codes: 0 success, 2 an error (bad input, unreadable
-//! file), with the cause on stderr.
+//! The `godeform` command. Exit codes: 0 success, 1 a finished run that failed a check
+//! (`eval` with pairs it could not score), 2 an error (bad input, unreadable file), with
+//! the cause on stderr.
 
 mod bench;
 mod dataset;
+mod eval;
 mod metrics;
 mod shapes;
 
@@ -28,6 +30,8 @@ enum Command {
     Shapes(shapes::Args),
     /// Datasets (`godeform dataset generate OUT`).
     Dataset(dataset::Args),
+    /// CD, EMD and S-IoU of methods over a dataset, in the paper's Table 1 layout.
+    Eval(eval::Args),
 }
 
 /// How results are printed.
@@ -43,13 +47,14 @@ pub enum Format {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Metrics(args) => metrics::run(&args),
-        Command::Bench(args) => bench::run(&args),
-        Command::Shapes(args) => shapes::run(&args),
-        Command::Dataset(args) => dataset::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Metrics(args) => metrics::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Bench(args) => bench::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Shapes(args) => shapes::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Dataset(args) => dataset::run(&args).map(|()| ExitCode::SUCCESS),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(err) => {
             eprintln!("godeform: error: {err:#}");
             ExitCode::from(2)

@@ -45,6 +45,8 @@ pub mod cloud;
 pub mod dataset;
 pub mod emd;
 pub mod error;
+#[cfg(feature = "io")]
+pub mod eval;
 pub mod frame;
 pub mod graph;
 pub mod laplacian;

@@ -6,6 +6,7 @@ mod chamfer;
 mod dataset;
 mod emd;
 mod energies;
+mod eval;
 mod io;
 mod neighbors;
 mod render;

@@ -1,0 +1,175 @@
+//! `godeform eval DATASET`: the paper's Table 1 for the methods asked for.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use godeform_core::dataset::Manifest;
+use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use crate::Format;
+
+/// Arguments of `godeform eval`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// A dataset made by `godeform dataset generate` or `import`.
+    dataset: PathBuf,
+    /// Methods to score: `identity` (the template itself) or `predictions:DIR` (one
+    /// PLY per pair, DIR/<target>__<template>.ply). Repeatable.
+    #[arg(long = "method", default_value = "identity")]
+    methods: Vec<String>,
+    /// Template selections: random, oracle (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "random,oracle")]
+    selection: Vec<String>,
+    /// Only these categories (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    category: Vec<String>,
+    /// At most this many test targets per category.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// The JSON-lines file of per-pair results (appended to; a rerun resumes from it).
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// World radius of the S-IoU splats (canonical units).
+    #[arg(long, default_value_t = 0.015)]
+    splat_radius: f32,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    format: Format,
+}
+
+fn parse_method(s: &str) -> Result<Method> {
+    match s.split_once(':') {
+        None if s == "identity" => Ok(Method::Identity),
+        Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions(dir.into())),
+        _ => bail!("--method {s:?}: expected identity or predictions:DIR"),
+    }
+}
+
+fn parse_selection(s: &str) -> Result<Selection> {
+    match s {
+        "random" => Ok(Selection::Random),
+        "oracle" => Ok(Selection::Oracle),
+        _ => bail!("--selection {s:?}: expected random or oracle"),
+    }
+}
+
+/// Runs the command; exit code 1 when some pair could not be scored.
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let path = args.dataset.join("manifest.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("{}: cannot read the dataset manifest", path.display()))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a godeform manifest", path.display()))?;
+    let options = EvalOptions {
+        methods: args
+            .methods
+            .iter()
+            .map(|m| parse_method(m))
+            .collect::<Result<_>>()?,
+        selections: args
+            .selection
+            .iter()
+            .map(|s| parse_selection(s))
+            .collect::<Result<_>>()?,
+        categories: args.category.clone(),
+        limit: args.limit,
+        splat_radius: args.splat_radius,
+    };
+    let results = args
+        .results
+        .clone()
+        .unwrap_or_else(|| args.dataset.join("eval").join("results.jsonl"));
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let (all, skipped) = evaluate(
+        &args.dataset,
+        &manifest,
+        &options,
+        &results,
+        |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )?;
+    bar.finish_and_clear();
+    let wanted: Vec<String> = options.methods.iter().map(Method::name).collect();
+    let all: Vec<_> = all
+        .into_iter()
+        .filter(|r| wanted.contains(&r.method) && options.selections.contains(&r.selection))
+        .collect();
+    let columns: Vec<(bool, Selection)> = [true, false]
+        .iter()
+        .flat_map(|&seen| options.selections.iter().map(move |&s| (seen, s)))
+        .collect();
+    match args.format {
+        Format::Json => {
+            let table: Vec<_> = wanted
+                .iter()
+                .map(|m| {
+                    let cells: Vec<_> = columns.iter().map(|&(seen, s)| json!({"seen": seen, "selection": s, "scores": cell(&all, m, seen, s)})).collect();
+                    json!({"method": m, "cells": cells})
+                })
+                .collect();
+            let skipped: Vec<_> = skipped
+                .iter()
+                .map(|s| json!({"pair": s.what, "reason": s.reason}))
+                .collect();
+            println!(
+                "{}",
+                json!({"table": table, "skipped": skipped, "results": results})
+            );
+        }
+        Format::Text => {
+            let head: Vec<String> = columns
+                .iter()
+                .map(|(seen, s)| {
+                    format!(
+                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU %",
+                        if *seen { "seen" } else { "unseen" },
+                        s
+                    )
+                    .to_lowercase()
+                })
+                .collect();
+            println!("| method | {} |", head.join(" | "));
+            println!("|---|{}", "---|".repeat(columns.len()));
+            for m in &wanted {
+                let cells: Vec<String> = columns
+                    .iter()
+                    .map(|&(seen, s)| {
+                        let c = cell(&all, m, seen, s);
+                        if c.pairs == 0 {
+                            "-".into()
+                        } else {
+                            format!(
+                                "{:.2} / {:.2} / {:.1} ({} pairs)",
+                                c.cd * 1e3,
+                                c.emd * 1e2,
+                                c.siou * 100.0,
+                                c.pairs
+                            )
+                        }
+                    })
+                    .collect();
+                println!("| {m} | {} |", cells.join(" | "));
+            }
+            for s in &skipped {
+                eprintln!("skipped {}: {}", s.what, s.reason);
+            }
+            if !skipped.is_empty() {
+                eprintln!("{} pairs could not be scored", skipped.len());
+            }
+        }
+    }
+    Ok(if skipped.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

@@ -1,0 +1,315 @@
+//! Evaluation of deformations on a dataset (feature `io`): CD, exact EMD and S-IoU of
+//! each method's prediction for every test target under the template selections
+//! `random` (the manifest's seeded pairs) and `oracle` (the template with the lowest
+//! ground-truth CD: an upper bound for retrieval), summarised in the layout of the
+//! paper's Table 1. Results are appended to a JSON-lines file as they come, so an
+//! interrupted run resumes where it stopped.
+
+use std::collections::HashSet;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::Vec3;
+use crate::chamfer::{ChamferOptions, chamfer};
+use crate::dataset::{Entry, Manifest, Role, shape_dir};
+use crate::emd::{EmdOptions, emd};
+use crate::error::{Error, Result};
+use crate::io::camera_json::read_camera;
+use crate::io::ply::read_ply;
+use crate::render::silhouette_iou;
+
+/// How the template of a target is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Selection {
+    /// The manifest's seeded random template of the target's category.
+    Random,
+    /// The template of lowest ground-truth Chamfer distance to the target.
+    Oracle,
+}
+
+/// A method whose predictions are scored.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The template itself, undeformed.
+    Identity,
+    /// Predictions of another method: `DIR/<target>__<template>.ply`, N points each, in
+    /// correspondence with the template's points.
+    Predictions(PathBuf),
+}
+
+impl Method {
+    /// The name used in tables and result files.
+    pub fn name(&self) -> String {
+        match self {
+            Method::Identity => "identity".into(),
+            Method::Predictions(dir) => format!("predictions:{}", dir.display()),
+        }
+    }
+}
+
+/// The scores of one (method, selection, target, template).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairResult {
+    /// Method name.
+    pub method: String,
+    /// Template selection.
+    pub selection: Selection,
+    /// Target id.
+    pub target: String,
+    /// Template id.
+    pub template: String,
+    /// Category name.
+    pub category: String,
+    /// Whether the category is seen in training.
+    pub seen: bool,
+    /// Chamfer distance (squared L2, both ways), canonical units.
+    pub cd: f64,
+    /// Exact EMD (mean L2 of the optimal bijection).
+    pub emd: f64,
+    /// Silhouette IoU from the target's camera.
+    pub siou: f64,
+}
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Methods, rows of the table.
+    pub methods: Vec<Method>,
+    /// Template selections.
+    pub selections: Vec<Selection>,
+    /// Only these categories (all when empty).
+    pub categories: Vec<String>,
+    /// At most this many targets per category.
+    pub limit: Option<usize>,
+    /// World radius of the splats of S-IoU.
+    pub splat_radius: f32,
+}
+
+/// A pair that could not be scored, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Skipped {
+    /// `method / selection / target`.
+    pub what: String,
+    /// The error.
+    pub reason: String,
+}
+
+fn points(path: &Path) -> Result<Vec<Vec3>> {
+    Ok(read_ply(path)?.vertices.positions)
+}
+
+/// The template chosen for `target` under `selection`.
+fn template_for(
+    root: &Path,
+    manifest: &Manifest,
+    target: &Entry,
+    selection: Selection,
+    gt: &[Vec3],
+) -> Result<String> {
+    match selection {
+        Selection::Random => manifest
+            .random_pairs
+            .iter()
+            .find(|p| p.target == target.id)
+            .map(|p| p.template.clone())
+            .ok_or_else(|| {
+                Error::invalid(
+                    format!("target {}", target.id),
+                    "has no random pair in the manifest",
+                )
+            }),
+        Selection::Oracle => {
+            let mut best: Option<(f64, String)> = None;
+            for t in manifest
+                .shapes
+                .iter()
+                .filter(|e| e.category == target.category && e.role == Role::Template)
+            {
+                let cd = chamfer(
+                    &points(&shape_dir(root, t).join("points.ply"))?,
+                    gt,
+                    ChamferOptions::default(),
+                )?
+                .distance;
+                if best.as_ref().is_none_or(|(b, _)| cd < *b) {
+                    best = Some((cd, t.id.clone()));
+                }
+            }
+            best.map(|b| b.1).ok_or_else(|| {
+                Error::invalid(format!("category {}", target.category), "has no template")
+            })
+        }
+    }
+}
+
+fn score(
+    root: &Path,
+    manifest: &Manifest,
+    target: &Entry,
+    method: &Method,
+    selection: Selection,
+    radius: f32,
+) -> Result<PairResult> {
+    let dir = shape_dir(root, target);
+    let gt = points(&dir.join("points.ply"))?;
+    let template = template_for(root, manifest, target, selection, &gt)?;
+    let entry = manifest
+        .shapes
+        .iter()
+        .find(|e| e.id == template)
+        .ok_or_else(|| Error::invalid(format!("template {template}"), "is not in the manifest"))?;
+    let predicted = match method {
+        Method::Identity => points(&shape_dir(root, entry).join("points.ply"))?,
+        Method::Predictions(d) => points(&d.join(format!("{}__{template}.ply", target.id)))?,
+    };
+    let camera = read_camera(dir.join("views/00/camera.json"))?;
+    Ok(PairResult {
+        method: method.name(),
+        selection,
+        target: target.id.clone(),
+        template,
+        category: target.category.clone(),
+        seen: target.seen,
+        cd: chamfer(&predicted, &gt, ChamferOptions::default())?.distance,
+        emd: emd(&predicted, &gt, EmdOptions::default())?.distance,
+        siou: silhouette_iou(&predicted, &gt, &camera, radius)?,
+    })
+}
+
+/// Scores every (method, selection, test target) not yet in `results` (a JSON-lines
+/// file, appended to as pairs finish), in parallel; returns all results (old and new)
+/// and the pairs that could not be scored. `progress(done, total)` follows the work.
+pub fn evaluate(
+    root: &Path,
+    manifest: &Manifest,
+    options: &EvalOptions,
+    results: &Path,
+    progress: impl Fn(usize, usize) + Sync,
+) -> Result<(Vec<PairResult>, Vec<Skipped>)> {
+    let mut done: Vec<PairResult> = Vec::new();
+    if results.exists() {
+        let text = std::fs::read_to_string(results).map_err(|e| Error::from(e).in_file(results))?;
+        for (i, line) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+        {
+            // A line cut short by an interruption is dropped and its pair redone.
+            match serde_json::from_str::<PairResult>(line) {
+                Ok(r) => done.push(r),
+                Err(_) if i + 1 == text.lines().count() => {}
+                Err(e) => {
+                    return Err(
+                        Error::format("results", format!("line {}: {e}", i + 1)).in_file(results)
+                    );
+                }
+            }
+        }
+    }
+    let seen_keys: HashSet<(String, Selection, String)> = done
+        .iter()
+        .map(|r| (r.method.clone(), r.selection, r.target.clone()))
+        .collect();
+    let mut per_category = std::collections::HashMap::new();
+    let targets: Vec<&Entry> = manifest
+        .shapes
+        .iter()
+        .filter(|e| {
+            e.role == Role::Test
+                && (options.categories.is_empty() || options.categories.contains(&e.category))
+        })
+        .filter(|e| {
+            let n = per_category.entry(e.category.clone()).or_insert(0usize);
+            *n += 1;
+            options.limit.is_none_or(|l| *n <= l)
+        })
+        .collect();
+    let mut jobs: Vec<(&Method, Selection, &Entry)> = Vec::new();
+    for m in &options.methods {
+        for &s in &options.selections {
+            for &t in &targets {
+                if !seen_keys.contains(&(m.name(), s, t.id.clone())) {
+                    jobs.push((m, s, t));
+                }
+            }
+        }
+    }
+    if let Some(parent) = results.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(results)
+        .map_err(|e| Error::from(e).in_file(results))?;
+    let file = std::sync::Mutex::new(file);
+    let total = done.len() + jobs.len();
+    let counter = std::sync::atomic::AtomicUsize::new(done.len());
+    let outcomes = crate::parallel::map_indices(jobs.len(), |i| {
+        let (method, selection, target) = jobs[i];
+        let outcome = score(
+            root,
+            manifest,
+            target,
+            method,
+            selection,
+            options.splat_radius,
+        );
+        if let Ok(r) = &outcome
+            && let (Ok(line), Ok(mut f)) = (serde_json::to_string(r), file.lock())
+        {
+            let _ = writeln!(f, "{line}");
+        }
+        progress(
+            counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
+            total,
+        );
+        outcome.map_err(|e| Skipped {
+            what: format!("{} / {:?} / {}", method.name(), selection, target.id),
+            reason: e.to_string(),
+        })
+    });
+    let mut skipped = Vec::new();
+    for o in outcomes {
+        match o {
+            Ok(r) => done.push(r),
+            Err(s) => skipped.push(s),
+        }
+    }
+    Ok((done, skipped))
+}
+
+/// One cell of the table: means over pairs, and their count.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Cell {
+    /// Mean CD.
+    pub cd: f64,
+    /// Mean EMD.
+    pub emd: f64,
+    /// Mean S-IoU.
+    pub siou: f64,
+    /// Pairs averaged.
+    pub pairs: usize,
+}
+
+/// The mean scores of `method` over the pairs of (`seen`, `selection`).
+pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selection) -> Cell {
+    let rows: Vec<&PairResult> = results
+        .iter()
+        .filter(|r| r.method == method && r.seen == seen && r.selection == selection)
+        .collect();
+    let n = rows.len();
+    if n == 0 {
+        return Cell::default();
+    }
+    let mean = |f: fn(&PairResult) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / n as f64;
+    Cell {
+        cd: mean(|r| r.cd),
+        emd: mean(|r| r.emd),
+        siou: mean(|r| r.siou),
+        pairs: n,
+    }
+}

@@ -1,0 +1,101 @@
+use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
+use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate};
+
+#[test]
+fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
+    let root = std::env::temp_dir().join(format!("godeform-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let config = DatasetConfig {
+        shapes_per_category: 13,
+        templates: 3,
+        resolution: 32,
+        points: 128,
+        dense_points: 64,
+        views: 2,
+        ..DatasetConfig::default()
+    };
+    let m = generate_dataset(&root, &config, |_, _, _| {}).unwrap();
+    // "Perfect" predictions: each target's own points, saved under the pair's name.
+    let perfect = root.join("perfect");
+    std::fs::create_dir_all(&perfect).unwrap();
+    for p in &m.random_pairs {
+        let target = m.shapes.iter().find(|e| e.id == p.target).unwrap();
+        std::fs::copy(
+            shape_dir(&root, target).join("points.ply"),
+            perfect.join(format!("{}__{}.ply", p.target, p.template)),
+        )
+        .unwrap();
+    }
+    let options = EvalOptions {
+        methods: vec![Method::Identity, Method::Predictions(perfect.clone())],
+        selections: vec![Selection::Random, Selection::Oracle],
+        categories: vec![],
+        limit: None,
+        splat_radius: 0.02,
+    };
+    let results = root.join("eval/results.jsonl");
+    let (all, skipped) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
+    let tests = m.shapes.iter().filter(|e| e.role == Role::Test).count();
+    assert_eq!(all.len() + skipped.len(), 4 * tests);
+    // Perfect predictions exist for the random pairs only: the oracle's are skipped
+    // unless the oracle happens to pick the same template.
+    assert!(
+        skipped
+            .iter()
+            .all(|s| s.what.contains("perfect") && s.what.contains("Oracle")),
+        "{skipped:?}"
+    );
+    for r in all.iter().filter(|r| r.method.starts_with("predictions")) {
+        assert!(r.cd == 0.0 && r.emd == 0.0 && r.siou == 1.0, "{r:?}");
+    }
+    // The oracle's template is never worse in CD than the random one.
+    for r in all
+        .iter()
+        .filter(|r| r.method == "identity" && r.selection == Selection::Random)
+    {
+        let o = all
+            .iter()
+            .find(|o| {
+                o.method == "identity" && o.selection == Selection::Oracle && o.target == r.target
+            })
+            .unwrap();
+        assert!(
+            o.cd <= r.cd + 1e-12,
+            "{} oracle {} > random {}",
+            r.target,
+            o.cd,
+            r.cd
+        );
+    }
+    let seen = cell(&all, "identity", true, Selection::Random);
+    assert_eq!(
+        seen.pairs,
+        m.shapes
+            .iter()
+            .filter(|e| e.role == Role::Test && e.seen)
+            .count()
+    );
+    assert!(
+        seen.cd > 0.0 && seen.siou > 0.0 && seen.siou < 1.0,
+        "{seen:?}"
+    );
+
+    // A rerun scores nothing new; a line cut short by an interruption is redone.
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    let count = |_: usize, _: usize| {
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    };
+    let (again, _) = evaluate(&root, &m, &options, &results, count).unwrap();
+    assert_eq!(again.len(), all.len());
+    let skipped_count = skipped.len();
+    assert_eq!(
+        calls.swap(0, std::sync::atomic::Ordering::Relaxed),
+        skipped_count,
+        "only the skipped pairs are tried again"
+    );
+    let text = std::fs::read_to_string(&results).unwrap();
+    std::fs::write(&results, &text[..text.len() - 20]).unwrap();
+    let (again, _) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
+    assert_eq!(again.len(), all.len());
+    std::fs::remove_dir_all(&root).unwrap();
+}
