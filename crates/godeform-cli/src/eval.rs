@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::dataset::Manifest;
-use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate};
+use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate, merge_results};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -32,6 +32,14 @@ pub struct Args {
     /// The JSON-lines file of per-pair results (appended to; a rerun resumes from it).
     #[arg(long)]
     results: Option<PathBuf>,
+    /// Only every N-th target from the I-th (0-based), for spreading an evaluation over
+    /// the jobs of a cluster scheduler; each shard writes its own results file.
+    #[arg(long, value_name = "I/N")]
+    shard: Option<String>,
+    /// Compute nothing: print the table of the results files already in
+    /// DATASET/eval/ (for example the shards of one evaluation), merged.
+    #[arg(long)]
+    merge: bool,
     /// World radius of the S-IoU splats (canonical units).
     #[arg(long, default_value_t = 0.015)]
     splat_radius: f32,
@@ -63,7 +71,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .with_context(|| format!("{}: cannot read the dataset manifest", path.display()))?;
     let manifest: Manifest = serde_json::from_str(&text)
         .with_context(|| format!("{}: not a godeform manifest", path.display()))?;
+    let shard = match &args.shard {
+        Some(s) => {
+            let parsed = s.split_once('/').and_then(|(i, n)| {
+                Some((
+                    i.trim().parse::<usize>().ok()?,
+                    n.trim().parse::<usize>().ok()?,
+                ))
+            });
+            match parsed {
+                Some((i, n)) if n > 0 && i < n => Some((i, n)),
+                _ => bail!("--shard {s:?}: expected I/N with 0 <= I < N"),
+            }
+        }
+        None => None,
+    };
     let options = EvalOptions {
+        shard,
         methods: args
             .methods
             .iter()
@@ -78,26 +102,38 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         limit: args.limit,
         splat_radius: args.splat_radius,
     };
-    let results = args
-        .results
-        .clone()
-        .unwrap_or_else(|| args.dataset.join("eval").join("results.jsonl"));
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {eta} left")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    let (all, skipped) = evaluate(
-        &args.dataset,
-        &manifest,
-        &options,
-        &results,
-        |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        },
-    )?;
-    bar.finish_and_clear();
+    let eval_dir = args.dataset.join("eval");
+    let results = args.results.clone().unwrap_or_else(|| match shard {
+        Some((i, n)) => eval_dir.join(format!("results.shard{i}of{n}.jsonl")),
+        None => eval_dir.join("results.jsonl"),
+    });
+    let (all, skipped) = if args.merge {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&eval_dir)
+            .with_context(|| format!("{}: no results to merge", eval_dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+            .collect();
+        files.sort();
+        (merge_results(&files)?, Vec::new())
+    } else {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {eta} left")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        let out = evaluate(
+            &args.dataset,
+            &manifest,
+            &options,
+            &results,
+            |done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            },
+        )?;
+        bar.finish_and_clear();
+        out
+    };
     let wanted: Vec<String> = options.methods.iter().map(Method::name).collect();
     let all: Vec<_> = all
         .into_iter()

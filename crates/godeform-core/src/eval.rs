@@ -86,6 +86,10 @@ pub struct EvalOptions {
     pub limit: Option<usize>,
     /// World radius of the splats of S-IoU.
     pub splat_radius: f32,
+    /// `(i, n)`: only every n-th target from the i-th (0-based), so that n jobs of a
+    /// cluster scheduler can share an evaluation; their result files merge with
+    /// [`merge_results`].
+    pub shard: Option<(usize, usize)>,
 }
 
 /// A pair that could not be scored, and why.
@@ -189,26 +193,19 @@ pub fn evaluate(
     results: &Path,
     progress: impl Fn(usize, usize) + Sync,
 ) -> Result<(Vec<PairResult>, Vec<Skipped>)> {
-    let mut done: Vec<PairResult> = Vec::new();
-    if results.exists() {
-        let text = std::fs::read_to_string(results).map_err(|e| Error::from(e).in_file(results))?;
-        for (i, line) in text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty())
-        {
-            // A line cut short by an interruption is dropped and its pair redone.
-            match serde_json::from_str::<PairResult>(line) {
-                Ok(r) => done.push(r),
-                Err(_) if i + 1 == text.lines().count() => {}
-                Err(e) => {
-                    return Err(
-                        Error::format("results", format!("line {}: {e}", i + 1)).in_file(results)
-                    );
-                }
-            }
-        }
+    if let Some((k, n)) = options.shard
+        && (n == 0 || k >= n)
+    {
+        return Err(Error::invalid(
+            "shard",
+            format!("{k}/{n}: expected I/N with 0 <= I < N"),
+        ));
     }
+    let mut done = if results.exists() {
+        read_results(results)?
+    } else {
+        Vec::new()
+    };
     let seen_keys: HashSet<(String, Selection, String)> = done
         .iter()
         .map(|r| (r.method.clone(), r.selection, r.target.clone()))
@@ -226,6 +223,9 @@ pub fn evaluate(
             *n += 1;
             options.limit.is_none_or(|l| *n <= l)
         })
+        .enumerate()
+        .filter(|(i, _)| options.shard.is_none_or(|(k, n)| i % n == k))
+        .map(|(_, e)| e)
         .collect();
     let mut jobs: Vec<(&Method, Selection, &Entry)> = Vec::new();
     for m in &options.methods {
@@ -280,6 +280,43 @@ pub fn evaluate(
         }
     }
     Ok((done, skipped))
+}
+
+/// Reads a JSON-lines results file; a last line cut short by an interruption is
+/// dropped (its pair is redone by the next run).
+pub fn read_results(path: &Path) -> Result<Vec<PairResult>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::from(e).in_file(path))?;
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (i, line) in lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        match serde_json::from_str::<PairResult>(line) {
+            Ok(r) => out.push(r),
+            Err(_) if i + 1 == lines.len() => {}
+            Err(e) => {
+                return Err(Error::format("results", format!("line {}: {e}", i + 1)).in_file(path));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The results of several files (for example the shards of one evaluation) as one
+/// list, each (method, selection, target) once.
+pub fn merge_results(paths: &[PathBuf]) -> Result<Vec<PairResult>> {
+    let mut seen = HashSet::new();
+    let mut out = Vec::new();
+    for p in paths {
+        for r in read_results(p)? {
+            if seen.insert((r.method.clone(), r.selection, r.target.clone())) {
+                out.push(r);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// One cell of the table: means over pairs, and their count.

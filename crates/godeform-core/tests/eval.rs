@@ -32,6 +32,7 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
         categories: vec![],
         limit: None,
         splat_radius: 0.02,
+        shard: None,
     };
     let results = root.join("eval/results.jsonl");
     let (all, skipped) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
@@ -97,5 +98,60 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
     std::fs::write(&results, &text[..text.len() - 20]).unwrap();
     let (again, _) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
     assert_eq!(again.len(), all.len());
+
+    // Three shards cover the targets once; their merged results equal the whole run.
+    let identity = EvalOptions {
+        methods: vec![Method::Identity],
+        ..options.clone()
+    };
+    let files: Vec<_> = (0..3)
+        .map(|k| root.join(format!("eval/shard{k}.jsonl")))
+        .collect();
+    for (k, f) in files.iter().enumerate() {
+        evaluate(
+            &root,
+            &m,
+            &EvalOptions {
+                shard: Some((k, 3)),
+                ..identity.clone()
+            },
+            f,
+            |_, _| {},
+        )
+        .unwrap();
+    }
+    let key = |r: &godeform_core::eval::PairResult| {
+        (
+            r.selection == Selection::Oracle,
+            r.target.clone(),
+            r.cd.to_bits(),
+        )
+    };
+    let mut merged: Vec<_> = godeform_core::eval::merge_results(&files)
+        .unwrap()
+        .iter()
+        .map(key)
+        .collect();
+    let mut whole: Vec<_> = all
+        .iter()
+        .filter(|r| r.method == "identity")
+        .map(key)
+        .collect();
+    merged.sort();
+    whole.sort();
+    assert_eq!(merged, whole);
+    assert!(
+        evaluate(
+            &root,
+            &m,
+            &EvalOptions {
+                shard: Some((3, 3)),
+                ..identity
+            },
+            &files[0],
+            |_, _| {}
+        )
+        .is_err()
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }
