@@ -172,7 +172,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
                 .wrapping_add((category as u64) << 32 | i as u64);
             let role = role_of(i, templates, category.seen());
             let id = format!("{}_{i:04}", category.name());
-            let variant = generate(category, shape_seed)?.variant.to_owned();
+            let variant = crate::shapes::variant(category, shape_seed).to_owned();
             if role == Role::Template {
                 category_templates.push(id.clone());
             }

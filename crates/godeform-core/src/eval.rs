@@ -5,7 +5,7 @@
 //! paper's Table 1. Results are appended to a JSON-lines file as they come, so an
 //! interrupted run resumes where it stopped.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -105,9 +105,24 @@ fn points(path: &Path) -> Result<Vec<Vec3>> {
     Ok(read_ply(path)?.vertices.positions)
 }
 
+/// The points of every template, read once per evaluation (an unreadable file is an
+/// error for the pairs that need it, not for the whole run).
+type Templates = HashMap<String, std::result::Result<Vec<Vec3>, String>>;
+
+fn template_points<'a>(templates: &'a Templates, id: &str) -> Result<&'a [Vec3]> {
+    match templates.get(id) {
+        Some(Ok(p)) => Ok(p),
+        Some(Err(e)) => Err(Error::invalid(format!("template {id}"), e.clone())),
+        None => Err(Error::invalid(
+            format!("template {id}"),
+            "is not a template of the manifest",
+        )),
+    }
+}
+
 /// The template chosen for `target` under `selection`.
 fn template_for(
-    root: &Path,
+    templates: &Templates,
     manifest: &Manifest,
     target: &Entry,
     selection: Selection,
@@ -133,7 +148,7 @@ fn template_for(
                 .filter(|e| e.category == target.category && e.role == Role::Template)
             {
                 let cd = chamfer(
-                    &points(&shape_dir(root, t).join("points.ply"))?,
+                    template_points(templates, &t.id)?,
                     gt,
                     ChamferOptions::default(),
                 )?
@@ -151,6 +166,7 @@ fn template_for(
 
 fn score(
     root: &Path,
+    templates: &Templates,
     manifest: &Manifest,
     target: &Entry,
     method: &Method,
@@ -159,14 +175,9 @@ fn score(
 ) -> Result<PairResult> {
     let dir = shape_dir(root, target);
     let gt = points(&dir.join("points.ply"))?;
-    let template = template_for(root, manifest, target, selection, &gt)?;
-    let entry = manifest
-        .shapes
-        .iter()
-        .find(|e| e.id == template)
-        .ok_or_else(|| Error::invalid(format!("template {template}"), "is not in the manifest"))?;
+    let template = template_for(templates, manifest, target, selection, &gt)?;
     let predicted = match method {
-        Method::Identity => points(&shape_dir(root, entry).join("points.ply"))?,
+        Method::Identity => template_points(templates, &template)?.to_vec(),
         Method::Predictions(d) => points(&d.join(format!("{}__{template}.ply", target.id)))?,
     };
     let camera = read_camera(dir.join("views/00/camera.json"))?;
@@ -248,10 +259,24 @@ pub fn evaluate(
     let file = std::sync::Mutex::new(file);
     let total = done.len() + jobs.len();
     let counter = std::sync::atomic::AtomicUsize::new(done.len());
+    let template_ids: Vec<&Entry> = manifest
+        .shapes
+        .iter()
+        .filter(|e| e.role == Role::Template)
+        .collect();
+    let loaded = crate::parallel::map_indices(template_ids.len(), |i| {
+        points(&shape_dir(root, template_ids[i]).join("points.ply")).map_err(|e| e.to_string())
+    });
+    let templates: Templates = template_ids
+        .iter()
+        .map(|e| e.id.clone())
+        .zip(loaded)
+        .collect();
     let outcomes = crate::parallel::map_indices(jobs.len(), |i| {
         let (method, selection, target) = jobs[i];
         let outcome = score(
             root,
+            &templates,
             manifest,
             target,
             method,

@@ -2,7 +2,7 @@ use std::collections::BTreeSet;
 
 use godeform_core::frame::Aabb;
 use godeform_core::sampling::sample_surface;
-use godeform_core::shapes::{Category, generate};
+use godeform_core::shapes::{Category, generate, variant};
 
 #[test]
 fn every_category_gives_valid_labelled_shapes_in_the_canonical_frame() {
@@ -35,6 +35,7 @@ fn every_category_gives_valid_labelled_shapes_in_the_canonical_frame() {
             // A surface to sample: some faces of positive area.
             let samples = sample_surface(&shape.mesh, 1024, seed).unwrap();
             assert_eq!(samples.positions.len(), 1024);
+            assert_eq!(variant(category, seed), shape.variant);
             variants.insert(shape.variant);
         }
         // The variants are all reachable.

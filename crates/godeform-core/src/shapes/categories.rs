@@ -119,11 +119,23 @@ fn u(rng: &mut Rng, lo: f32, hi: f32) -> f32 {
 
 const SEG: usize = 24;
 
-/// Generates one shape of `category`; the result depends only on the category and seed.
-pub fn generate(category: Category, seed: u64) -> Result<Shape> {
+/// The generator's random stream for a shape, after its first draw: the variant.
+fn start(category: Category, seed: u64) -> (Rng, &'static str) {
     let mut rng = Rng::new(seed ^ (category as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let variants = category.variants();
     let variant = variants[rng.below(variants.len() as u64) as usize];
+    (rng, variant)
+}
+
+/// The structural variant [`generate`] builds for this category and seed, without
+/// building it.
+pub fn variant(category: Category, seed: u64) -> &'static str {
+    start(category, seed).1
+}
+
+/// Generates one shape of `category`; the result depends only on the category and seed.
+pub fn generate(category: Category, seed: u64) -> Result<Shape> {
+    let (mut rng, variant) = start(category, seed);
     let mut b = ShapeBuilder::new();
     match category {
         Category::Chair => chair(&mut b, &mut rng, variant),

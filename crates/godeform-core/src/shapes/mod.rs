@@ -5,7 +5,7 @@
 mod categories;
 mod primitives;
 
-pub use categories::{Category, generate};
+pub use categories::{Category, generate, variant};
 pub use primitives::ShapeBuilder;
 
 use crate::mesh::TriMesh;
