@@ -145,3 +145,132 @@ fn shapes_sheet_writes_a_grid_of_renders() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown category"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `godeform fit` on a generated dataset pair writes a PLY in correspondence with the
+/// template, a panel of four tiles and an MCAP recording that reads back.
+#[test]
+fn fit_writes_points_panel_and_a_recording_that_reads_back() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-fit-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        data.to_str().unwrap(),
+        "--shapes-per-category",
+        "4",
+        "--templates",
+        "1",
+        "--resolution",
+        "64",
+        "--views",
+        "1",
+        "--points",
+        "256",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shapes = data.join("shapes/chair");
+    let (template, target) = (shapes.join("chair_0000"), shapes.join("chair_0001"));
+    let path = |d: &Path, f: &str| d.join(f).to_str().unwrap().to_owned();
+    let (ply, png, mcap) = (
+        dir.join("fit.ply"),
+        dir.join("panel.png"),
+        dir.join("fit.mcap"),
+    );
+    let out = godeform(&[
+        "fit",
+        "--template",
+        &path(&template, "points.ply"),
+        "--depth",
+        &path(&target, "views/00/depth.png"),
+        "--camera",
+        &path(&target, "views/00/camera.json"),
+        "--image",
+        &path(&target, "views/00/rgb.png"),
+        "--ground-truth",
+        &path(&target, "points.ply"),
+        "--out",
+        ply.to_str().unwrap(),
+        "--render",
+        png.to_str().unwrap(),
+        "--mcap",
+        mcap.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["cd"].as_f64().unwrap() < report["cd_before"].as_f64().unwrap());
+    assert!(report["energy"].as_f64().unwrap() < report["energy_before"].as_f64().unwrap());
+
+    // The PLY: deformed points, displacement from the template, template index.
+    let template_points = godeform_core::io::read_mesh(template.join("points.ply"))
+        .unwrap()
+        .vertices
+        .positions;
+    let fitted = godeform_core::io::ply::read_ply(&ply).unwrap().vertices;
+    assert_eq!(fitted.len(), template_points.len());
+    let index = fitted.property("template_index").unwrap();
+    let dx = fitted.property("dx").unwrap();
+    for i in 0..fitted.len() {
+        assert_eq!(index.get_f64(i), Some(i as f64));
+        let expected = fitted.positions[i].x - template_points[i].x;
+        assert!((dx.get_f64(i).unwrap() - f64::from(expected)).abs() < 1e-6);
+    }
+
+    // The panel: image, template, result, ground truth side by side.
+    let panel = godeform_core::io::image::read_rgb(&png).unwrap();
+    assert_eq!((panel.width, panel.height), (4 * 64, 64));
+
+    // The recording: Foxglove messages on the expected topics, the deformed cloud's
+    // bytes equal to the PLY's points.
+    let bytes = std::fs::read(&mcap).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let schema = message.channel.schema.as_ref().unwrap();
+        assert_eq!(message.channel.message_encoding, "json");
+        assert_eq!(schema.encoding, "jsonschema");
+        let json: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+        if message.channel.topic == "/deformed" {
+            assert_eq!(schema.name, "foxglove.PointCloud");
+            use base64::Engine;
+            let data = base64::engine::general_purpose::STANDARD
+                .decode(json["data"].as_str().unwrap())
+                .unwrap();
+            assert_eq!(data.len(), 16 * fitted.len());
+            for (chunk, p) in data.chunks_exact(16).zip(&fitted.positions) {
+                let x = f32::from_le_bytes(chunk[0..4].try_into().unwrap());
+                let z = f32::from_le_bytes(chunk[8..12].try_into().unwrap());
+                assert_eq!((x, z), (p.x, p.z));
+            }
+        }
+        if message.channel.topic == "/target/image" {
+            assert_eq!(schema.name, "foxglove.RawImage");
+            assert_eq!(json["width"], 64);
+        }
+        *topics.entry(message.channel.topic.clone()).or_insert(0) += 1;
+    }
+    let expected = [
+        "/deformed",
+        "/ground_truth",
+        "/target/calibration",
+        "/target/image",
+        "/template",
+        "/tf",
+    ];
+    assert_eq!(
+        topics.keys().map(String::as_str).collect::<Vec<_>>(),
+        expected
+    );
+    assert!(topics.values().all(|&n| n == 1));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

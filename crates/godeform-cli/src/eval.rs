@@ -10,14 +10,16 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
+use crate::fit::FitArgs;
 
 /// Arguments of `godeform eval`.
 #[derive(clap::Args)]
 pub struct Args {
     /// A dataset made by `godeform dataset generate` or `import`.
     dataset: PathBuf,
-    /// Methods to score: `identity` (the template itself) or `predictions:DIR` (one
-    /// PLY per pair, DIR/<target>__<template>.ply). Repeatable.
+    /// Methods to score: `identity` (the template itself), `fit` (the classical
+    /// baseline, see `godeform fit`) or `predictions:DIR` (one PLY per pair,
+    /// DIR/<target>__<template>.ply). Repeatable.
     #[arg(long = "method", default_value = "identity")]
     methods: Vec<String>,
     /// Template selections: random, oracle (comma-separated).
@@ -26,6 +28,9 @@ pub struct Args {
     /// Only these categories (comma-separated).
     #[arg(long, value_delimiter = ',')]
     category: Vec<String>,
+    /// Only seen or unseen categories.
+    #[arg(long, value_enum)]
+    split: Option<Split>,
     /// At most this many test targets per category.
     #[arg(long)]
     limit: Option<usize>,
@@ -43,16 +48,29 @@ pub struct Args {
     /// World radius of the S-IoU splats (canonical units).
     #[arg(long, default_value_t = 0.015)]
     splat_radius: f32,
+    /// Settings of `--method fit`.
+    #[command(flatten)]
+    fit: FitArgs,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
 }
 
-fn parse_method(s: &str) -> Result<Method> {
+/// Which categories to evaluate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Split {
+    /// Categories seen in training (unseen test objects).
+    Seen,
+    /// Categories never seen in training.
+    Unseen,
+}
+
+fn parse_method(s: &str, fit: &FitArgs) -> Result<Method> {
     match s.split_once(':') {
         None if s == "identity" => Ok(Method::Identity),
+        None if s == "fit" => Ok(Method::Fit(fit.options())),
         Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions(dir.into())),
-        _ => bail!("--method {s:?}: expected identity or predictions:DIR"),
+        _ => bail!("--method {s:?}: expected identity, fit or predictions:DIR"),
     }
 }
 
@@ -91,7 +109,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         methods: args
             .methods
             .iter()
-            .map(|m| parse_method(m))
+            .map(|m| parse_method(m, &args.fit))
             .collect::<Result<_>>()?,
         selections: args
             .selection
@@ -99,6 +117,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             .map(|s| parse_selection(s))
             .collect::<Result<_>>()?,
         categories: args.category.clone(),
+        seen: args.split.map(|s| s == Split::Seen),
         limit: args.limit,
         splat_radius: args.splat_radius,
     };

@@ -5,7 +5,10 @@
 mod bench;
 mod dataset;
 mod eval;
+mod fit;
 mod metrics;
+mod outputs;
+mod recording;
 mod shapes;
 
 use std::process::ExitCode;
@@ -32,6 +35,8 @@ enum Command {
     Dataset(dataset::Args),
     /// CD, EMD and S-IoU of methods over a dataset, in the paper's Table 1 layout.
     Eval(eval::Args),
+    /// The classical baseline: a template fitted to a depth map's partial cloud.
+    Fit(fit::Args),
 }
 
 /// How results are printed.
@@ -48,6 +53,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
+        Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Metrics(args) => metrics::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Bench(args) => bench::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Shapes(args) => shapes::run(&args).map(|()| ExitCode::SUCCESS),

@@ -182,6 +182,17 @@ impl Camera {
         self.world_from_camera.inverse()
     }
 
+    /// The world point seen at `pixel` (continuous, pixel centres at `i + 0.5`) at
+    /// camera-frame depth `depth`: the inverse of [`Camera::project`].
+    pub fn unproject(&self, pixel: Vec2, depth: f32) -> Vec3 {
+        let k = &self.intrinsics;
+        self.world_from_camera.apply(Vec3::new(
+            (pixel.x - k.cx) / k.fx * depth,
+            (pixel.y - k.cy) / k.fy * depth,
+            depth,
+        ))
+    }
+
     /// Projects a world point; `None` when it is not in front of the camera (z <= 1e-6).
     pub fn project(&self, p: Vec3) -> Option<Projection> {
         project_camera(&self.intrinsics, self.camera_from_world().apply(p))

@@ -16,9 +16,11 @@ use crate::chamfer::{ChamferOptions, chamfer};
 use crate::dataset::{Entry, Manifest, Role, shape_dir};
 use crate::emd::{EmdOptions, emd};
 use crate::error::{Error, Result};
+use crate::fit::{FitOptions, fit};
 use crate::io::camera_json::read_camera;
+use crate::io::image::read_depth;
 use crate::io::ply::read_ply;
-use crate::render::silhouette_iou;
+use crate::render::{depth_points, silhouette_iou};
 
 /// How the template of a target is chosen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -31,10 +33,13 @@ pub enum Selection {
 }
 
 /// A method whose predictions are scored.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Method {
     /// The template itself, undeformed.
     Identity,
+    /// The classical baseline: the template fitted to the partial cloud of the target
+    /// view's ground-truth depth ([`crate::fit`]).
+    Fit(FitOptions),
     /// Predictions of another method: `DIR/<target>__<template>.ply`, N points each, in
     /// correspondence with the template's points.
     Predictions(PathBuf),
@@ -45,6 +50,7 @@ impl Method {
     pub fn name(&self) -> String {
         match self {
             Method::Identity => "identity".into(),
+            Method::Fit(_) => "fit".into(),
             Method::Predictions(dir) => format!("predictions:{}", dir.display()),
         }
     }
@@ -82,6 +88,8 @@ pub struct EvalOptions {
     pub selections: Vec<Selection>,
     /// Only these categories (all when empty).
     pub categories: Vec<String>,
+    /// Only seen (`Some(true)`) or unseen (`Some(false)`) categories; both when `None`.
+    pub seen: Option<bool>,
     /// At most this many targets per category.
     pub limit: Option<usize>,
     /// World radius of the splats of S-IoU.
@@ -176,11 +184,17 @@ fn score(
     let dir = shape_dir(root, target);
     let gt = points(&dir.join("points.ply"))?;
     let template = template_for(templates, manifest, target, selection, &gt)?;
+    let camera = read_camera(dir.join("views/00/camera.json"))?;
     let predicted = match method {
         Method::Identity => template_points(templates, &template)?.to_vec(),
+        Method::Fit(options) => {
+            let path = dir.join("views/00/depth.png");
+            let partial =
+                depth_points(&read_depth(&path)?, &camera).map_err(|e| e.in_file(&path))?;
+            fit(template_points(templates, &template)?, &partial, *options)?.points
+        }
         Method::Predictions(d) => points(&d.join(format!("{}__{template}.ply", target.id)))?,
     };
-    let camera = read_camera(dir.join("views/00/camera.json"))?;
     Ok(PairResult {
         method: method.name(),
         selection,
@@ -227,6 +241,7 @@ pub fn evaluate(
         .iter()
         .filter(|e| {
             e.role == Role::Test
+                && options.seen.is_none_or(|seen| e.seen == seen)
                 && (options.categories.is_empty() || options.categories.contains(&e.category))
         })
         .filter(|e| {
@@ -282,12 +297,8 @@ pub fn evaluate(
             method,
             selection,
             options.splat_radius,
-        );
-        if let Ok(r) = &outcome
-            && let (Ok(line), Ok(mut f)) = (serde_json::to_string(r), file.lock())
-        {
-            let _ = writeln!(f, "{line}");
-        }
+        )
+        .and_then(|r| record(&file, results, &r).map(|()| r));
         progress(
             counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1,
             total,
@@ -305,6 +316,17 @@ pub fn evaluate(
         }
     }
     Ok((done, skipped))
+}
+
+/// Appends one result to the results file (a whole line per write, so a crash never
+/// leaves half a line behind another).
+fn record(file: &std::sync::Mutex<std::fs::File>, path: &Path, r: &PairResult) -> Result<()> {
+    let line = serde_json::to_string(r).map_err(|e| Error::format("JSON", e.to_string()))? + "\n";
+    let mut f = file
+        .lock()
+        .map_err(|_| Error::invalid("results file", "a writer panicked"))?;
+    f.write_all(line.as_bytes())
+        .map_err(|e| Error::from(e).in_file(path))
 }
 
 /// Reads a JSON-lines results file; a last line cut short by an interruption is

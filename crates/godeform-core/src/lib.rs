@@ -33,7 +33,9 @@
 //! - `io` (default): PLY, OBJ and NPY reading and writing ([`io`]). No dependencies.
 //! - `kdtree` (default): [`neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
 //! - `parallel` (default): rayon for batch queries, Chamfer, EMD cost matrices, ARAP.
-//! - `arap` (default): [`arap`] (nalgebra for the 3x3 SVD).
+//! - `arap` (default): [`arap`] (nalgebra for the 3x3 SVD) and the [`fit`] baseline;
+//!   with `io` also [`eval`].
+//! - `parry` (default): [`visibility`], exact ray casts against meshes (parry3d).
 //!
 //! With no features the crate depends on glam, bytemuck and thiserror only.
 #![warn(missing_docs)]
@@ -45,7 +47,7 @@ pub mod cloud;
 pub mod dataset;
 pub mod emd;
 pub mod error;
-#[cfg(feature = "io")]
+#[cfg(all(feature = "io", feature = "arap"))]
 pub mod eval;
 pub mod frame;
 pub mod graph;
@@ -61,8 +63,12 @@ pub mod simd;
 
 #[cfg(feature = "arap")]
 pub mod arap;
+#[cfg(feature = "arap")]
+pub mod fit;
 #[cfg(feature = "io")]
 pub mod io;
+#[cfg(feature = "parry")]
+pub mod visibility;
 
 pub use cloud::{Batch, PointCloud};
 pub use error::{Error, Result};

@@ -318,6 +318,63 @@ pub fn splat_points(
     camera: &Camera,
     radius: f32,
 ) -> Result<(Image<bool>, Image<f32>)> {
+    let s = splat(points, camera, radius)?;
+    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    let depth = s
+        .depth
+        .into_iter()
+        .map(|d| if d.is_finite() { d } else { 0.0 })
+        .collect();
+    Ok((
+        Image {
+            width: w,
+            height: h,
+            pixels: s.covered,
+        },
+        Image {
+            width: w,
+            height: h,
+            pixels: depth,
+        },
+    ))
+}
+
+/// Splats `points` like [`splat_points`], each pixel taking the colour of its nearest
+/// disk (`colors[i]` for point i), `background` elsewhere: a picture of a point cloud.
+pub fn splat_colors(
+    points: &[Vec3],
+    colors: &[[u8; 3]],
+    camera: &Camera,
+    radius: f32,
+    background: [u8; 3],
+) -> Result<Image<[u8; 3]>> {
+    if colors.len() != points.len() {
+        return Err(Error::invalid(
+            "point colours",
+            format!("{} colours for {} points", colors.len(), points.len()),
+        ));
+    }
+    let s = splat(points, camera, radius)?;
+    Ok(Image {
+        width: camera.intrinsics.width,
+        height: camera.intrinsics.height,
+        pixels: s
+            .nearest
+            .iter()
+            .map(|&i| colors.get(i as usize).copied().unwrap_or(background))
+            .collect(),
+    })
+}
+
+/// Per pixel: covered by a disk, depth of the nearest disk centre (infinite for none)
+/// and that disk's point index (`u32::MAX` for none).
+struct Splats {
+    covered: Vec<bool>,
+    depth: Vec<f32>,
+    nearest: Vec<u32>,
+}
+
+fn splat(points: &[Vec3], camera: &Camera, radius: f32) -> Result<Splats> {
     crate::error::check_finite("points", points)?;
     if !(radius > 0.0 && radius.is_finite()) {
         return Err(Error::invalid(
@@ -344,7 +401,7 @@ pub fn splat_points(
     );
     let npix = k.width as usize * k.height as usize;
     let mut depth = vec![f32::INFINITY; npix];
-    let mut covered = vec![false; npix];
+    let mut covered = vec![(false, u32::MAX); npix];
     let w = k.width as usize;
     for_each_band(
         &k,
@@ -365,9 +422,9 @@ pub fn splat_points(
                         let p = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
                         if p.distance_squared(c) <= r * r {
                             let j = (y as usize - row0 as usize) * w + x as usize;
-                            covered[j] = true;
                             if z < depth[j] {
                                 depth[j] = z;
+                                covered[j] = (true, i);
                             }
                         }
                     }
@@ -375,23 +432,42 @@ pub fn splat_points(
             }
         },
     );
-    let (wd, h) = (k.width, k.height);
-    let depth = depth
-        .into_iter()
-        .map(|d| if d.is_finite() { d } else { 0.0 })
-        .collect();
-    Ok((
-        Image {
-            width: wd,
-            height: h,
-            pixels: covered,
-        },
-        Image {
-            width: wd,
-            height: h,
-            pixels: depth,
-        },
-    ))
+    let (covered, nearest) = covered.into_iter().unzip();
+    Ok(Splats {
+        covered,
+        depth,
+        nearest,
+    })
+}
+
+/// The world points of a depth image (camera-frame z, 0 where nothing was seen) taken
+/// from `camera`, one per covered pixel at the pixel centre, in row-major pixel order:
+/// the partial point cloud a depth sensor gives.
+pub fn depth_points(depth: &Image<f32>, camera: &Camera) -> Result<Vec<Vec3>> {
+    let k = &camera.intrinsics;
+    if (depth.width, depth.height) != (k.width, k.height) {
+        return Err(Error::invalid(
+            "depth image",
+            format!(
+                "is {}x{} but the camera is {}x{}",
+                depth.width, depth.height, k.width, k.height
+            ),
+        ));
+    }
+    let mut points = Vec::new();
+    for (i, &z) in depth.pixels.iter().enumerate() {
+        if !(z.is_finite() && z >= 0.0) {
+            return Err(Error::invalid(
+                "depth image",
+                format!("pixel {i} holds {z}; depths must be finite and >= 0"),
+            ));
+        }
+        if z > 0.0 {
+            let (x, y) = (i as u32 % depth.width, i as u32 / depth.width);
+            points.push(camera.unproject(Vec2::new(x as f32 + 0.5, y as f32 + 0.5), z));
+        }
+    }
+    Ok(points)
 }
 
 /// Silhouette IoU, the paper's S-IoU: `|A and B| / |A or B|` of the masks of `predicted`

@@ -22,3 +22,29 @@ pub fn grid_cloud(rng: &mut Rng, n: usize, cells: u64) -> Vec<Vec3> {
         })
         .collect()
 }
+
+/// Asserts that `grad` is the gradient of `f` at `x` by central differences (step
+/// 1e-3), within 2e-3 of the largest gradient component.
+pub fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
+    let h = 1e-3f32;
+    let scale = grad
+        .iter()
+        .map(|g| g.abs().max_element())
+        .fold(0.0f32, f32::max)
+        .max(1e-6);
+    for i in 0..x.len() {
+        for axis in 0..3 {
+            let mut plus = x.to_vec();
+            let mut minus = x.to_vec();
+            plus[i][axis] += h;
+            minus[i][axis] -= h;
+            let step = f64::from(plus[i][axis]) - f64::from(minus[i][axis]);
+            let fd = (f(&plus) - f(&minus)) / step;
+            let g = f64::from(grad[i][axis]);
+            assert!(
+                (fd - g).abs() <= 2e-3 * f64::from(scale),
+                "point {i} axis {axis}: finite difference {fd}, gradient {g}"
+            );
+        }
+    }
+}

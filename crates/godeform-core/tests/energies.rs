@@ -6,7 +6,7 @@ use godeform_core::rng::Rng;
 use godeform_core::{TriMesh, Vec3};
 use proptest::prelude::*;
 
-use crate::common::random_cloud;
+use crate::common::{check_gradient, random_cloud};
 
 /// A bumpy grid mesh of `side x side` vertices.
 fn grid_mesh(rng: &mut Rng, side: usize) -> TriMesh {
@@ -41,31 +41,6 @@ fn perturb(rng: &mut Rng, points: &[Vec3], amount: f32) -> Vec<Vec3> {
                 )
         })
         .collect()
-}
-
-/// Central finite differences of `f` at `x` along every coordinate, compared with `grad`.
-fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
-    let h = 1e-3f32;
-    let scale = grad
-        .iter()
-        .map(|g| g.abs().max_element())
-        .fold(0.0f32, f32::max)
-        .max(1e-6);
-    for i in 0..x.len() {
-        for axis in 0..3 {
-            let mut plus = x.to_vec();
-            let mut minus = x.to_vec();
-            plus[i][axis] += h;
-            minus[i][axis] -= h;
-            let step = f64::from(plus[i][axis]) - f64::from(minus[i][axis]);
-            let fd = (f(&plus) - f(&minus)) / step;
-            let g = f64::from(grad[i][axis]);
-            assert!(
-                (fd - g).abs() <= 2e-3 * f64::from(scale),
-                "point {i} axis {axis}: finite difference {fd}, gradient {g}"
-            );
-        }
-    }
 }
 
 fn rigid(points: &[Vec3], seed: u64) -> Vec<Vec3> {

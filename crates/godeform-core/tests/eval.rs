@@ -1,5 +1,6 @@
 use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
 use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate};
+use godeform_core::fit::FitOptions;
 
 #[test]
 fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
@@ -33,6 +34,7 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
         limit: None,
         splat_radius: 0.02,
         shard: None,
+        seen: None,
     };
     let results = root.join("eval/results.jsonl");
     let (all, skipped) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
@@ -153,5 +155,24 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
         )
         .is_err()
     );
+
+    // The fit baseline on the unseen split only: better than identity on average.
+    let fitting = EvalOptions {
+        methods: vec![Method::Identity, Method::Fit(FitOptions::default())],
+        selections: vec![Selection::Random],
+        seen: Some(false),
+        limit: Some(3),
+        ..options.clone()
+    };
+    let (fitted, skipped) =
+        evaluate(&root, &m, &fitting, &root.join("eval/fit.jsonl"), |_, _| {}).unwrap();
+    assert!(skipped.is_empty(), "{skipped:?}");
+    assert!(fitted.iter().all(|r| !r.seen));
+    let (id, fit) = (
+        cell(&fitted, "identity", false, Selection::Random),
+        cell(&fitted, "fit", false, Selection::Random),
+    );
+    assert_eq!((id.pairs, fit.pairs), (12, 12));
+    assert!(fit.cd < id.cd, "fit {fit:?} identity {id:?}");
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -7,6 +7,7 @@ mod dataset;
 mod emd;
 mod energies;
 mod eval;
+mod fit;
 mod io;
 mod neighbors;
 mod render;

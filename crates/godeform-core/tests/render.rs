@@ -360,3 +360,85 @@ fn images_and_cameras_round_trip_through_their_files() {
     assert!(err.contains("height"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The rasteriser against parry's ray casts through the same pixel centres, on
+/// generated shapes of every category from random views: the same coverage and depth
+/// except on silhouette and crease pixels.
+#[test]
+fn rasterised_depth_matches_ray_casts() {
+    use godeform_core::shapes::{Category, generate};
+    use godeform_core::visibility::RayScene;
+    let mut rng = Rng::new(21);
+    for (c, category) in Category::ALL.iter().enumerate() {
+        let shape = generate(*category, c as u64).unwrap();
+        let camera = random_view(&mut rng, 2.0, intrinsics(96)).unwrap();
+        let raster = render_mesh(
+            &shape.mesh,
+            FaceColors::Uniform([255, 255, 255]),
+            &camera,
+            &RenderOptions::default(),
+        )
+        .unwrap();
+        let rays = RayScene::new(&shape.mesh).unwrap().depth(&camera);
+        let (mut both, mut differ, mut agree_depth) = (0usize, 0usize, 0usize);
+        for (r, d) in rays.pixels.iter().zip(&raster.depth.pixels) {
+            if (*r > 0.0) != (*d > 0.0) {
+                differ += 1;
+            } else if *r > 0.0 {
+                both += 1;
+                if (r - d).abs() < 1e-4 * r {
+                    agree_depth += 1;
+                }
+            }
+        }
+        assert!(both > 300, "{category:?}: {both} covered pixels");
+        assert!(
+            differ * 50 < both,
+            "{category:?}: coverage differs at {differ} of {both}"
+        );
+        assert!(
+            agree_depth * 100 > 98 * both,
+            "{category:?}: depth agrees at {agree_depth} of {both}"
+        );
+    }
+}
+
+/// Ray-cast visibility of surface points against the z-test on the rasterised depth
+/// that the model's lifting uses.
+#[test]
+fn ray_cast_visibility_agrees_with_the_depth_test() {
+    use godeform_core::sampling::sample_surface;
+    use godeform_core::shapes::{Category, generate};
+    use godeform_core::visibility::RayScene;
+    let shape = generate(Category::Chair, 3).unwrap();
+    let points = sample_surface(&shape.mesh, 2000, 1).unwrap().positions;
+    let scene = RayScene::new(&shape.mesh).unwrap();
+    for camera in template_views(4, 2.0, intrinsics(256)).unwrap() {
+        let seen = scene.visible(&camera, &points, 2e-3).unwrap();
+        let depth = render_mesh(
+            &shape.mesh,
+            FaceColors::Uniform([255, 255, 255]),
+            &camera,
+            &RenderOptions::default(),
+        )
+        .unwrap()
+        .depth;
+        let z_test: Vec<bool> = points
+            .iter()
+            .map(|&p| {
+                let pr = camera.project(p).unwrap();
+                let (x, y) = (pr.pixel.x as u32, pr.pixel.y as u32);
+                let d = *depth.get(x.min(255), y.min(255));
+                d > 0.0 && pr.depth <= d + 0.01
+            })
+            .collect();
+        // The z-test is discrete (one depth per pixel): it misses some visible points
+        // on grazing and thin parts, and lets a few just-hidden ones through.
+        let visible = seen.iter().filter(|&&v| v).count();
+        let passed = z_test.iter().filter(|&&v| v).count();
+        let both = seen.iter().zip(&z_test).filter(|(a, b)| **a && **b).count();
+        assert!(visible > 300 && visible < 1900, "{visible} visible");
+        assert!(both * 100 >= 92 * passed, "precision: {both} of {passed}");
+        assert!(both * 100 >= 85 * visible, "recall: {both} of {visible}");
+    }
+}

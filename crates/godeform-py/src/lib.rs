@@ -8,6 +8,7 @@ mod error;
 use godeform_core::arap::arap_energy;
 use godeform_core::chamfer::{ChamferOptions, Direction, Method};
 use godeform_core::emd::{EmdMode, EmdOptions};
+use godeform_core::fit::FitOptions;
 use godeform_core::graph::Graph as CoreGraph;
 use godeform_core::io::ply::{self, Encoding};
 use godeform_core::laplacian::laplacian_energy;
@@ -412,6 +413,41 @@ fn arap<'py>(
     ))
 }
 
+/// The `fit` baseline: `template` deformed onto `partial` (one-sided Chamfer + ARAP +
+/// Laplacian, L-BFGS): `(points (N, 3), energy, initial_energy, chamfer, iterations)`.
+#[pyfunction]
+#[pyo3(signature = (template, partial, arap_weight = None, laplacian_weight = None, neighbors = None, iterations = None))]
+fn fit<'py>(
+    py: Python<'py>,
+    template: &Bound<'py, PyAny>,
+    partial: &Bound<'py, PyAny>,
+    arap_weight: Option<f64>,
+    laplacian_weight: Option<f64>,
+    neighbors: Option<usize>,
+    iterations: Option<usize>,
+) -> PyResult<(Array<'py, f32>, f64, f64, f64, usize)> {
+    let d = FitOptions::default();
+    let options = FitOptions {
+        arap_weight: arap_weight.unwrap_or(d.arap_weight),
+        laplacian_weight: laplacian_weight.unwrap_or(d.laplacian_weight),
+        neighbors: neighbors.unwrap_or(d.neighbors),
+        iterations: iterations.unwrap_or(d.iterations),
+        ..d
+    };
+    let (t, p) = (points(template, "template")?, points(partial, "partial")?);
+    let (ts, ps) = (t.points()?, p.points()?);
+    let f = py
+        .detach(|| godeform_core::fit::fit(ts, ps, options))
+        .py_err()?;
+    Ok((
+        points_array(py, &f.points, &[ts.len()])?,
+        f.energy,
+        f.initial_energy,
+        f.chamfer,
+        f.iterations,
+    ))
+}
+
 /// Farthest point sampling: `count` distinct indices into `points`, from `start`.
 #[pyfunction]
 #[pyo3(signature = (points, count, start = 0))]
@@ -594,6 +630,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(laplacian, m)?)?;
     m.add_function(wrap_pyfunction!(arap, m)?)?;
     m.add_function(wrap_pyfunction!(farthest_point_sampling, m)?)?;
+    m.add_function(wrap_pyfunction!(fit, m)?)?;
     m.add_function(wrap_pyfunction!(sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(normalize, m)?)?;
     m.add_function(wrap_pyfunction!(read_mesh, m)?)?;

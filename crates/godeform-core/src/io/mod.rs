@@ -10,6 +10,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::mesh::TriMesh;
+use crate::render::Image;
 
 /// Reads a mesh or point cloud by extension: `.ply`, `.obj`, or `.npy` holding `N x 3`
 /// points (a mesh with no faces).
@@ -27,6 +28,41 @@ pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh> {
         other => Err(Error::invalid(
             path.display().to_string(),
             format!("unknown extension `{other}` (expected .ply, .obj or .npy)"),
+        )),
+    }
+}
+
+/// Reads a depth map by extension: a 16-bit PNG written by [`image::write_depth`], or a
+/// `.npy` `H x W` float array of camera-frame depths (0 where nothing was seen).
+pub fn read_depth_map(path: impl AsRef<Path>) -> Result<Image<f32>> {
+    let path = path.as_ref();
+    match extension(path).as_str() {
+        "png" => image::read_depth(path),
+        "npy" => {
+            let array = npy::read_npy(path)?;
+            let pixels: Vec<f32> = match (&array.shape[..], &array.data) {
+                ([_, _], npy::NpyData::F32(v)) => v.clone(),
+                ([_, _], npy::NpyData::F64(v)) => v.iter().map(|&x| x as f32).collect(),
+                _ => {
+                    return Err(Error::invalid(
+                        "depth array",
+                        format!(
+                            "has shape {:?}; expected a float32 or float64 (H, W) array",
+                            array.shape
+                        ),
+                    )
+                    .in_file(path));
+                }
+            };
+            Ok(Image {
+                width: array.shape[1] as u32,
+                height: array.shape[0] as u32,
+                pixels,
+            })
+        }
+        other => Err(Error::invalid(
+            path.display().to_string(),
+            format!("unknown depth extension `{other}` (expected .png or .npy)"),
         )),
     }
 }

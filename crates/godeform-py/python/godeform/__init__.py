@@ -30,6 +30,8 @@ __all__ = [
     "emd",
     "emd_batch",
     "farthest_point_sampling",
+    "fit",
+    "FitResult",
     "knn",
     "laplacian",
     "normalize",
@@ -122,6 +124,39 @@ def laplacian(graph: Graph, rest: np.ndarray | None, deformed: np.ndarray):
     smoothness. Returns ``(value, gradient (N, 3))``.
     """
     return _native.laplacian(graph, rest, deformed)
+
+
+class FitResult(NamedTuple):
+    """The ``fit`` baseline's outcome."""
+
+    points: np.ndarray
+    """(N, 3) float32 deformed template, in correspondence with the template."""
+    energy: float
+    """The objective at ``points``."""
+    initial_energy: float
+    """The objective at the template."""
+    chamfer: float
+    """The one-sided Chamfer term at ``points`` (partial to deformed, squared L2 mean)."""
+    iterations: int
+    """L-BFGS iterations taken."""
+
+
+def fit(
+    template: np.ndarray,
+    partial: np.ndarray,
+    arap_weight: float | None = None,
+    laplacian_weight: float | None = None,
+    neighbors: int | None = None,
+    iterations: int | None = None,
+) -> FitResult:
+    """Deforms ``template`` (N, 3) onto the partial cloud ``partial`` (M, 3).
+
+    Minimises ``mean_p min_j |p - x'_j|^2 + arap_weight * ARAP + laplacian_weight * Lap``
+    on the template's ``neighbors``-NN graph (uniform weights) with L-BFGS; ``None``
+    takes the defaults of ``godeform fit``. Partial clouds above 2048 points are
+    reduced by farthest point sampling.
+    """
+    return FitResult(*_native.fit(template, partial, arap_weight, laplacian_weight, neighbors, iterations))
 
 
 def arap(graph: Graph, rest: np.ndarray, deformed: np.ndarray):

@@ -1,0 +1,166 @@
+//! `godeform fit`: the classical baseline, the template deformed onto the partial cloud
+//! of a depth map (one-sided Chamfer + ARAP + Laplacian, L-BFGS).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use godeform_core::Vec3;
+use godeform_core::chamfer::{ChamferOptions, chamfer};
+use godeform_core::fit::{FitOptions, fit};
+use godeform_core::io::camera_json::read_camera;
+use godeform_core::io::image::read_rgb;
+use godeform_core::io::{read_depth_map, read_mesh};
+use godeform_core::render::depth_points;
+use godeform_core::sampling::sample_surface;
+use serde_json::json;
+
+use crate::Format;
+use crate::outputs::{Deformation, write_deformation_ply, write_mcap, write_panel};
+
+/// The optimiser's settings, shared by `godeform fit` and `godeform eval --method fit`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct FitArgs {
+    /// Weight of the ARAP energy.
+    #[arg(long, default_value_t = FitOptions::default().arap_weight)]
+    arap_weight: f64,
+    /// Weight of the Laplacian energy.
+    #[arg(long, default_value_t = FitOptions::default().laplacian_weight)]
+    laplacian_weight: f64,
+    /// Neighbours per template point in the energies' graph.
+    #[arg(long, default_value_t = FitOptions::default().neighbors)]
+    fit_neighbors: usize,
+    /// At most this many L-BFGS iterations.
+    #[arg(long, default_value_t = FitOptions::default().iterations)]
+    fit_iterations: usize,
+}
+
+impl FitArgs {
+    /// The core's options.
+    pub fn options(&self) -> FitOptions {
+        FitOptions {
+            arap_weight: self.arap_weight,
+            laplacian_weight: self.laplacian_weight,
+            neighbors: self.fit_neighbors,
+            iterations: self.fit_iterations,
+            ..FitOptions::default()
+        }
+    }
+}
+
+/// Arguments of `godeform fit`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The template: a point cloud (.ply, .npy), or a mesh whose surface is sampled.
+    #[arg(long)]
+    template: PathBuf,
+    /// Points sampled from a mesh template.
+    #[arg(long, default_value_t = 1024)]
+    points: usize,
+    /// The target's depth map: 16-bit PNG (as `godeform dataset` writes) or .npy (H x W,
+    /// camera-frame z in canonical units, 0 where nothing was seen).
+    #[arg(long)]
+    depth: PathBuf,
+    /// The target camera (JSON, as `godeform dataset` writes).
+    #[arg(long)]
+    camera: PathBuf,
+    /// The target's RGB image, for the panel and the recording.
+    #[arg(long)]
+    image: Option<PathBuf>,
+    /// Ground-truth target points: adds them to the pictures and reports the CD.
+    #[arg(long)]
+    ground_truth: Option<PathBuf>,
+    /// Where to write the deformed points (PLY with displacements and template indices).
+    #[arg(long, default_value = "fit.ply")]
+    out: PathBuf,
+    /// Also write a PNG panel: image, template, result, ground truth.
+    #[arg(long)]
+    render: Option<PathBuf>,
+    /// Also write an MCAP recording (Foxglove) of the same.
+    #[arg(long)]
+    mcap: Option<PathBuf>,
+    #[command(flatten)]
+    fit: FitArgs,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    format: Format,
+}
+
+/// The points of a template file: its vertices, or `count` surface samples of a mesh.
+pub fn template_points(path: &Path, count: usize) -> Result<Vec<Vec3>> {
+    let mesh = read_mesh(path)?;
+    if mesh.faces.is_empty() {
+        Ok(mesh.vertices.positions)
+    } else {
+        Ok(sample_surface(&mesh, count, 0)
+            .with_context(|| format!("{}: sampling the mesh", path.display()))?
+            .positions)
+    }
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let template = template_points(&args.template, args.points)?;
+    let camera = read_camera(&args.camera)?;
+    let partial = depth_points(&read_depth_map(&args.depth)?, &camera)
+        .with_context(|| args.depth.display().to_string())?;
+    let image = args.image.as_deref().map(read_rgb).transpose()?;
+    let truth = match &args.ground_truth {
+        Some(p) => Some(read_mesh(p)?.vertices.positions),
+        None => None,
+    };
+    let start = std::time::Instant::now();
+    let result = fit(&template, &partial, args.fit.options()).context("fit")?;
+    let seconds = start.elapsed().as_secs_f64();
+    write_deformation_ply(&args.out, &template, &result.points)?;
+    let deformation = Deformation {
+        template: &template,
+        deformed: &result.points,
+        camera: &camera,
+        image: image.as_ref(),
+        truth: truth.as_deref(),
+    };
+    if let Some(path) = &args.render {
+        write_panel(path, &deformation)?;
+    }
+    if let Some(path) = &args.mcap {
+        write_mcap(path, &deformation)?;
+    }
+    let cd = |points: &[Vec3]| -> Result<Option<f64>> {
+        truth
+            .as_deref()
+            .map(|t| Ok(chamfer(points, t, ChamferOptions::default())?.distance))
+            .transpose()
+    };
+    let (cd_before, cd_after) = (cd(&template)?, cd(&result.points)?);
+    match args.format {
+        Format::Json => println!(
+            "{}",
+            json!({
+                "out": args.out, "render": args.render, "mcap": args.mcap,
+                "partial_points": partial.len(), "iterations": result.iterations,
+                "energy_before": result.initial_energy, "energy": result.energy,
+                "one_sided_chamfer": result.chamfer, "seconds": seconds,
+                "cd_before": cd_before, "cd": cd_after,
+            })
+        ),
+        Format::Text => {
+            println!(
+                "fitted {} template points to {} depth points in {} iterations ({seconds:.2} s): energy {:.4e} -> {:.4e}",
+                template.len(),
+                partial.len(),
+                result.iterations,
+                result.initial_energy,
+                result.energy
+            );
+            if let (Some(b), Some(a)) = (cd_before, cd_after) {
+                println!(
+                    "CD to the ground truth x1e3: {:.3} -> {:.3}",
+                    b * 1e3,
+                    a * 1e3
+                );
+            }
+            println!("wrote {}", args.out.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,162 @@
+//! What every deformation command writes (`fit` now, `deform` with the model): the
+//! deformed points as PLY, a PNG panel, and an MCAP recording for Foxglove.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use godeform_core::TriMesh;
+use godeform_core::Vec3;
+use godeform_core::camera::Camera;
+use godeform_core::cloud::{PointCloud, Scalars};
+use godeform_core::frame::Aabb;
+use godeform_core::io::ply::{Encoding, write_ply};
+use godeform_core::render::{Image, splat_colors};
+
+use crate::recording::Recording;
+
+/// World radius of the disks points are drawn with (canonical units).
+const SPLAT_RADIUS: f32 = 0.012;
+/// Colour of the ground truth in pictures.
+const TRUTH_COLOR: [u8; 3] = [150, 150, 150];
+/// Background of pictures.
+const BACKGROUND: [u8; 3] = [255, 255, 255];
+
+/// A deformation and what is known around it.
+pub struct Deformation<'a> {
+    /// The template points.
+    pub template: &'a [Vec3],
+    /// The deformed points, `deformed[i]` the image of `template[i]`.
+    pub deformed: &'a [Vec3],
+    /// The target's camera.
+    pub camera: &'a Camera,
+    /// The target image, when there is one.
+    pub image: Option<&'a Image<[u8; 3]>>,
+    /// Ground-truth target points, when known.
+    pub truth: Option<&'a [Vec3]>,
+}
+
+/// A colour per template point from its position in the template's bounding box, the
+/// same on the template and on its deformation, so correspondences show as colours.
+pub fn correspondence_colors(template: &[Vec3]) -> Result<Vec<[u8; 3]>> {
+    let b = Aabb::of(template).context("template points")?;
+    let size = (b.max - b.min).max(Vec3::splat(1e-9));
+    Ok(template
+        .iter()
+        .map(|&p| {
+            let t = (p - b.min) / size;
+            [t.x, t.y, t.z].map(|v| (40.0 + 200.0 * v.clamp(0.0, 1.0)) as u8)
+        })
+        .collect())
+}
+
+/// Writes the deformed points with, per point, the displacement from the template
+/// (`dx, dy, dz`, float) and the template index (`template_index`, uint), binary PLY.
+pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) -> Result<()> {
+    let mut cloud = PointCloud::from_positions(deformed.to_vec());
+    for (axis, name) in ["dx", "dy", "dz"].iter().enumerate() {
+        let values = deformed
+            .iter()
+            .zip(template)
+            .map(|(d, t)| (*d - *t)[axis])
+            .collect();
+        cloud.set_property(name, Scalars::F32(values))?;
+    }
+    cloud.set_property(
+        "template_index",
+        Scalars::U32((0..deformed.len() as u32).collect()),
+    )?;
+    write_ply(
+        path,
+        &TriMesh {
+            vertices: cloud,
+            faces: Vec::new(),
+        },
+        Encoding::BinaryLittleEndian,
+    )?;
+    Ok(())
+}
+
+/// The panel's tiles, left to right: target image (when given), template, result,
+/// ground truth (when known), all from the target camera.
+fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
+    let k = d.camera.intrinsics;
+    let colors = correspondence_colors(d.template)?;
+    let mut tiles = Vec::new();
+    if let Some(image) = d.image {
+        if (image.width, image.height) != (k.width, k.height) {
+            bail!(
+                "the target image is {}x{} but its camera is {}x{}",
+                image.width,
+                image.height,
+                k.width,
+                k.height
+            );
+        }
+        tiles.push(image.clone());
+    }
+    tiles.push(splat_colors(
+        d.template,
+        &colors,
+        d.camera,
+        SPLAT_RADIUS,
+        BACKGROUND,
+    )?);
+    tiles.push(splat_colors(
+        d.deformed,
+        &colors,
+        d.camera,
+        SPLAT_RADIUS,
+        BACKGROUND,
+    )?);
+    if let Some(truth) = d.truth {
+        let grey = vec![TRUTH_COLOR; truth.len()];
+        tiles.push(splat_colors(
+            truth,
+            &grey,
+            d.camera,
+            SPLAT_RADIUS,
+            BACKGROUND,
+        )?);
+    }
+    Ok(tiles)
+}
+
+/// Writes the PNG panel (see [`tiles`]); points coloured by [`correspondence_colors`].
+pub fn write_panel(path: &Path, d: &Deformation<'_>) -> Result<()> {
+    let tiles = tiles(d)?;
+    let (w, h) = (d.camera.intrinsics.width, d.camera.intrinsics.height);
+    let mut panel = Image::filled(w * tiles.len() as u32, h, BACKGROUND);
+    for (t, tile) in tiles.iter().enumerate() {
+        for y in 0..h as usize {
+            let row = &tile.pixels[y * w as usize..(y + 1) * w as usize];
+            let start = y * panel.width as usize + t * w as usize;
+            panel.pixels[start..start + w as usize].copy_from_slice(row);
+        }
+    }
+    godeform_core::io::image::write_rgb(path, &panel)?;
+    Ok(())
+}
+
+/// Writes the MCAP recording: `/target/image` (when given), `/target/calibration` and
+/// `/tf`, then `/template`, `/deformed` and `/ground_truth` (when known) point clouds.
+pub fn write_mcap(path: &Path, d: &Deformation<'_>) -> Result<()> {
+    let mut rec = Recording::create(path)?;
+    write_frame(&mut rec, 0, d)?;
+    rec.finish()
+}
+
+/// Writes one deformation at time `ns` into an open recording.
+pub fn write_frame(rec: &mut Recording, ns: u64, d: &Deformation<'_>) -> Result<()> {
+    if let Some(image) = d.image {
+        rec.image("/target/image", ns, image)?;
+    }
+    rec.camera("/target/calibration", ns, d.camera)?;
+    let colors = correspondence_colors(d.template)?;
+    rec.points("/template", ns, d.template, &colors)?;
+    rec.points("/deformed", ns, d.deformed, &colors)?;
+    if let Some(truth) = d.truth {
+        rec.points("/ground_truth", ns, truth, &vec![TRUTH_COLOR; truth.len()])
+            .context("ground truth")?;
+    }
+    Ok(())
+}

@@ -1,0 +1,235 @@
+//! MCAP recordings for Foxglove: images, camera calibrations and poses, and point
+//! clouds as Foxglove's well-known messages (`foxglove.RawImage`,
+//! `foxglove.CameraCalibration`, `foxglove.FrameTransform`, `foxglove.PointCloud`),
+//! JSON-encoded with JSON schemas, byte fields in base64. Point clouds live in the
+//! frame `object` (the canonical frame); the camera in the frame `camera`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use base64::Engine;
+use godeform_core::Vec3;
+use godeform_core::camera::Camera;
+use godeform_core::render::Image;
+use serde_json::{Value, json};
+
+/// The frame of the canonical object coordinates.
+pub const OBJECT_FRAME: &str = "object";
+/// The frame of the camera (OpenCV axes).
+pub const CAMERA_FRAME: &str = "camera";
+
+/// An MCAP file being written; [`Recording::finish`] completes it.
+pub struct Recording {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: HashMap<&'static str, u16>,
+    channels: HashMap<String, (u16, u32)>,
+}
+
+fn time(ns: u64) -> Value {
+    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+}
+
+fn base64(bytes: &[u8]) -> String {
+    base64::engine::general_purpose::STANDARD.encode(bytes)
+}
+
+/// The JSON schema of a Foxglove message (the fields godeform writes).
+fn schema(name: &str) -> Value {
+    let time = json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}});
+    let vector = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}});
+    let quaternion = json!({"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}});
+    let bytes = json!({"type": "string", "contentEncoding": "base64"});
+    let numbers = json!({"type": "array", "items": {"type": "number"}});
+    let properties = match name {
+        "foxglove.RawImage" => json!({
+            "timestamp": time, "frame_id": {"type": "string"},
+            "width": {"type": "integer"}, "height": {"type": "integer"},
+            "encoding": {"type": "string"}, "step": {"type": "integer"}, "data": bytes,
+        }),
+        "foxglove.CameraCalibration" => json!({
+            "timestamp": time, "frame_id": {"type": "string"},
+            "width": {"type": "integer"}, "height": {"type": "integer"},
+            "distortion_model": {"type": "string"},
+            "D": numbers, "K": numbers, "R": numbers, "P": numbers,
+        }),
+        "foxglove.FrameTransform" => json!({
+            "timestamp": time, "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"}, "translation": vector, "rotation": quaternion,
+        }),
+        _ => json!({
+            "timestamp": time, "frame_id": {"type": "string"},
+            "pose": {"type": "object", "properties": {"position": vector, "orientation": quaternion}},
+            "point_stride": {"type": "integer"},
+            "fields": {"type": "array", "items": {"type": "object", "properties": {
+                "name": {"type": "string"}, "offset": {"type": "integer"}, "type": {"type": "integer"}}}},
+            "data": bytes,
+        }),
+    };
+    json!({"title": name, "type": "object", "properties": properties})
+}
+
+impl Recording {
+    /// Creates (or replaces) the MCAP file at `path`.
+    pub fn create(path: &Path) -> Result<Recording> {
+        let file =
+            File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+        let writer = mcap::Writer::new(BufWriter::new(file))
+            .with_context(|| format!("{}: cannot start the MCAP file", path.display()))?;
+        Ok(Recording {
+            path: path.to_owned(),
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+        })
+    }
+
+    fn write(
+        &mut self,
+        topic: &str,
+        schema_name: &'static str,
+        ns: u64,
+        message: Value,
+    ) -> Result<()> {
+        let context = || format!("{}: cannot write {topic}", self.path.display());
+        let schema_id = match self.schemas.get(schema_name) {
+            Some(&id) => id,
+            None => {
+                let data = serde_json::to_vec(&schema(schema_name))?;
+                let id = self
+                    .writer
+                    .add_schema(schema_name, "jsonschema", &data)
+                    .with_context(context)?;
+                self.schemas.insert(schema_name, id);
+                id
+            }
+        };
+        let (channel_id, sequence) = match self.channels.get(topic) {
+            Some(&c) => c,
+            None => {
+                let id = self
+                    .writer
+                    .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                    .with_context(context)?;
+                (id, 0)
+            }
+        };
+        self.writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time: ns,
+                    publish_time: ns,
+                },
+                &serde_json::to_vec(&message)?,
+            )
+            .with_context(context)?;
+        self.channels
+            .insert(topic.to_owned(), (channel_id, sequence + 1));
+        Ok(())
+    }
+
+    /// An RGB image on `topic`, in the camera frame, at `ns` nanoseconds.
+    pub fn image(&mut self, topic: &str, ns: u64, image: &Image<[u8; 3]>) -> Result<()> {
+        let data: Vec<u8> = image.pixels.iter().flatten().copied().collect();
+        self.write(
+            topic,
+            "foxglove.RawImage",
+            ns,
+            json!({
+                "timestamp": time(ns), "frame_id": CAMERA_FRAME,
+                "width": image.width, "height": image.height,
+                "encoding": "rgb8", "step": 3 * image.width, "data": base64(&data),
+            }),
+        )
+    }
+
+    /// The camera: its calibration on `topic` and its pose (object from camera) on `/tf`.
+    /// Foxglove (like ROS) puts pixel centres at integers, godeform at `i + 0.5`.
+    pub fn camera(&mut self, topic: &str, ns: u64, camera: &Camera) -> Result<()> {
+        let k = camera.intrinsics;
+        let (cx, cy) = (k.cx as f64 - 0.5, k.cy as f64 - 0.5);
+        let (fx, fy) = (k.fx as f64, k.fy as f64);
+        self.write(
+            topic,
+            "foxglove.CameraCalibration",
+            ns,
+            json!({
+                "timestamp": time(ns), "frame_id": CAMERA_FRAME,
+                "width": k.width, "height": k.height, "distortion_model": "plumb_bob",
+                "D": [0.0, 0.0, 0.0, 0.0, 0.0],
+                "K": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+                "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                "P": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            }),
+        )?;
+        let pose = camera.world_from_camera;
+        let q = glam::Quat::from_mat3(&pose.rotation);
+        let t = pose.translation;
+        self.write(
+            "/tf",
+            "foxglove.FrameTransform",
+            ns,
+            json!({
+                "timestamp": time(ns), "parent_frame_id": OBJECT_FRAME,
+                "child_frame_id": CAMERA_FRAME,
+                "translation": {"x": t.x, "y": t.y, "z": t.z},
+                "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w},
+            }),
+        )
+    }
+
+    /// A point cloud on `topic` in the object frame, one colour per point: fields
+    /// x, y, z (float32) and red, green, blue, alpha (uint8), 16 bytes per point.
+    pub fn points(
+        &mut self,
+        topic: &str,
+        ns: u64,
+        points: &[Vec3],
+        colors: &[[u8; 3]],
+    ) -> Result<()> {
+        let mut data = Vec::with_capacity(16 * points.len());
+        for (p, c) in points.iter().zip(colors) {
+            for v in [p.x, p.y, p.z] {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            data.extend_from_slice(&[c[0], c[1], c[2], 255]);
+        }
+        // Foxglove's numeric types: 1 = UINT8, 7 = FLOAT32.
+        let fields: Vec<Value> = [
+            ("x", 0, 7),
+            ("y", 4, 7),
+            ("z", 8, 7),
+            ("red", 12, 1),
+            ("green", 13, 1),
+            ("blue", 14, 1),
+            ("alpha", 15, 1),
+        ]
+        .iter()
+        .map(|(name, offset, ty)| json!({"name": name, "offset": offset, "type": ty}))
+        .collect();
+        self.write(
+            topic,
+            "foxglove.PointCloud",
+            ns,
+            json!({
+                "timestamp": time(ns), "frame_id": OBJECT_FRAME,
+                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                         "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                "point_stride": 16, "fields": fields, "data": base64(&data),
+            }),
+        )
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<()> {
+        self.writer
+            .finish()
+            .with_context(|| format!("{}: cannot finish the MCAP file", self.path.display()))?;
+        Ok(())
+    }
+}
