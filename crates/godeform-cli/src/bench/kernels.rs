@@ -12,21 +12,9 @@ use serde_json::json;
 
 use crate::Format;
 
-/// Arguments of `godeform bench`.
+/// Arguments of `godeform bench kernels`.
 #[derive(clap::Args)]
-pub struct Args {
-    #[command(subcommand)]
-    what: What,
-}
-
-#[derive(clap::Subcommand)]
-enum What {
-    /// Matmul, attention, propagation and row kernels at the model's sizes.
-    Kernels(KernelArgs),
-}
-
-#[derive(clap::Args)]
-struct KernelArgs {
+pub struct KernelArgs {
     /// Seconds of repetitions per row (the best one is reported).
     #[arg(long, default_value_t = 1.0)]
     seconds: f64,
@@ -175,9 +163,8 @@ fn time(backend: &dyn Backend, row: &Row, seconds: f64) -> Result<f64> {
     Ok(best)
 }
 
-/// Runs the command.
-pub fn run(args: &Args) -> Result<()> {
-    let What::Kernels(args) = &args.what;
+/// Runs `godeform bench kernels`.
+pub fn run(args: &KernelArgs) -> Result<()> {
     // The ceiling's side: 2048 on real hardware; a software adapter gets 1024 (its
     // 2048-cube product takes over 20 s).
     let chosen = match &args.device {
