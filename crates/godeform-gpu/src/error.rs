@@ -28,6 +28,15 @@ pub enum Error {
         /// Where it should be.
         expected: &'static str,
     },
+    /// A weights or config file that cannot be used: missing key, wrong shape or dtype,
+    /// unreadable file, a config that does not fit the weights.
+    #[error("{file}: {reason}")]
+    Weights {
+        /// The file (or directory) concerned.
+        file: String,
+        /// What is wrong, naming the key or field.
+        reason: String,
+    },
     /// An error reported by the GPU driver or wgpu's validation.
     #[error("GPU: {0}")]
     Gpu(String),

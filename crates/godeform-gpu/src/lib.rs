@@ -22,6 +22,7 @@ pub mod device;
 pub mod error;
 mod gpu;
 pub mod math;
+pub mod model;
 pub mod ops;
 pub mod sparse;
 pub mod tensor;

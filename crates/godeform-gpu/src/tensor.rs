@@ -36,6 +36,15 @@ impl Tensor {
         self.len() == 0
     }
 
+    /// The same values under another shape with as many values (no copy).
+    pub fn reshape(&self, shape: &[usize]) -> Result<Tensor> {
+        check_len("reshape", shape, self.len())?;
+        Ok(Tensor {
+            shape: shape.to_vec(),
+            storage: self.storage.clone(),
+        })
+    }
+
     /// `(rows, cols)`: the last dimension and the product of the others.
     pub(crate) fn rows_cols(&self, op: &'static str) -> Result<(usize, usize)> {
         let (&cols, lead) = self

@@ -2,5 +2,6 @@
 //! available backend matches a float64 reference on random inputs of awkward sizes.
 
 mod backends;
+mod encoder;
 mod kernels;
 mod shaders;

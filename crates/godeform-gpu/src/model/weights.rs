@@ -1,0 +1,121 @@
+//! Named weight tensors from safetensors files, with errors that name the file and key.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::{Error, Result};
+
+/// Every tensor of a safetensors file as f32, by key; `take` records which were used.
+pub struct Weights {
+    file: String,
+    tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    used: BTreeSet<String>,
+}
+
+/// IEEE half precision to f32 (exact).
+fn f16_to_f32(bits: u16) -> f32 {
+    let negative = bits >> 15 == 1;
+    let exp = u32::from((bits >> 10) & 0x1f);
+    let mant = u32::from(bits & 0x3ff);
+    let sign = u32::from(negative) << 31;
+    match exp {
+        // Zero and subnormals: mant * 2^-24.
+        0 => {
+            let v = mant as f32 * 2f32.powi(-24);
+            if negative { -v } else { v }
+        }
+        0x1f => f32::from_bits(sign | 0x7f80_0000 | (mant << 13)),
+        e => f32::from_bits(sign | ((e + 112) << 23) | (mant << 13)),
+    }
+}
+
+impl Weights {
+    /// Reads `path` (safetensors; F32, F16, BF16 and F64 tensors are converted to f32).
+    pub fn read(path: &Path) -> Result<Weights> {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| Error::Weights {
+            file: file.clone(),
+            reason: format!("cannot read: {e}"),
+        })?;
+        Weights::parse(&bytes, file)
+    }
+
+    /// Parses safetensors `bytes`; `file` names them in errors.
+    pub fn parse(bytes: &[u8], file: String) -> Result<Weights> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| Error::Weights {
+            file: file.clone(),
+            reason: format!("not a safetensors file: {e}"),
+        })?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            let data = view.data();
+            let values: Vec<f32> = match view.dtype() {
+                Dtype::F32 => data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect(),
+                Dtype::F64 => data
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+                    .collect(),
+                Dtype::F16 => data
+                    .chunks_exact(2)
+                    .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                    .collect(),
+                Dtype::BF16 => data
+                    .chunks_exact(2)
+                    .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+                    .collect(),
+                other => {
+                    return Err(Error::Weights {
+                        file,
+                        reason: format!("tensor {name} has dtype {other:?}; expected a float type"),
+                    });
+                }
+            };
+            tensors.insert(name, (view.shape().to_vec(), values));
+        }
+        Ok(Weights {
+            file,
+            tensors,
+            used: BTreeSet::new(),
+        })
+    }
+
+    /// The file the weights came from.
+    pub fn file(&self) -> &str {
+        &self.file
+    }
+
+    /// Whether `key` is present.
+    pub fn contains(&self, key: &str) -> bool {
+        self.tensors.contains_key(key)
+    }
+
+    /// The values of `key`, which must have exactly `shape`.
+    pub fn take(&mut self, key: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        let (found, values) = self.tensors.get(key).ok_or_else(|| Error::Weights {
+            file: self.file.clone(),
+            reason: format!("missing tensor {key} (expected shape {shape:?})"),
+        })?;
+        if found != shape {
+            return Err(Error::Weights {
+                file: self.file.clone(),
+                reason: format!("tensor {key} has shape {found:?}, expected {shape:?}"),
+            });
+        }
+        self.used.insert(key.to_owned());
+        Ok(values.clone())
+    }
+
+    /// Keys present but never taken.
+    pub fn unused(&self) -> Vec<&str> {
+        self.tensors
+            .keys()
+            .filter(|k| !self.used.contains(*k))
+            .map(String::as_str)
+            .collect()
+    }
+}
