@@ -454,15 +454,14 @@ impl Backend for Cpu {
             godeform_core::cloud::points_from_flat(points.host("knn")?),
             godeform_core::cloud::points_from_flat(queries.host("knn")?),
         );
-        let (pv, qv) = (pv.map_err(core_err)?, qv.map_err(core_err)?);
+        let (pv, qv) = (pv?, qv?);
         let (mut idx, mut dist) = (Vec::with_capacity(b * q * k), Vec::with_capacity(b * q * k));
         for bi in 0..b {
             let r = godeform_core::neighbors::knn(
                 &pv[bi * n..(bi + 1) * n],
                 &qv[bi * q..(bi + 1) * q],
                 k,
-            )
-            .map_err(core_err)?;
+            )?;
             idx.extend(r.indices);
             dist.extend(r.sq_dists);
         }
@@ -476,18 +475,14 @@ impl Backend for Cpu {
         start: usize,
     ) -> Result<Vec<u32>> {
         let (b, n) = ops::check_fps(points, count, start)?;
-        let pv = godeform_core::cloud::points_from_flat(points.host("farthest_point_sampling")?)
-            .map_err(core_err)?;
+        let pv = godeform_core::cloud::points_from_flat(points.host("farthest_point_sampling")?)?;
         let mut out = Vec::with_capacity(b * count);
         for bi in 0..b {
-            out.extend(
-                godeform_core::sampling::farthest_point_sampling(
-                    &pv[bi * n..(bi + 1) * n],
-                    count,
-                    start,
-                )
-                .map_err(core_err)?,
-            );
+            out.extend(godeform_core::sampling::farthest_point_sampling(
+                &pv[bi * n..(bi + 1) * n],
+                count,
+                start,
+            )?);
         }
         Ok(out)
     }
@@ -570,10 +565,4 @@ impl Backend for Cpu {
         });
         Ok(host(vec![segments, c], out))
     }
-}
-
-/// A godeform-core error on data that godeform-gpu already checked (kept as an error
-/// rather than a panic should the two ever disagree).
-fn core_err(e: godeform_core::Error) -> crate::error::Error {
-    crate::error::Error::shape("geometry", e.to_string())
 }

@@ -37,6 +37,9 @@ pub enum Error {
         /// What is wrong, naming the key or field.
         reason: String,
     },
+    /// Bad geometry handed to godeform-core (k-NN, FPS): empty or non-finite clouds.
+    #[error("{0}")]
+    Geometry(#[from] godeform_core::Error),
     /// An error reported by the GPU driver or wgpu's validation.
     #[error("GPU: {0}")]
     Gpu(String),

@@ -4,6 +4,7 @@
 
 mod arrays;
 mod error;
+mod model;
 
 use godeform_core::arap::arap_energy;
 use godeform_core::chamfer::{ChamferOptions, Direction, Method};
@@ -637,6 +638,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(write_ply, m)?)?;
     m.add_function(wrap_pyfunction!(threads, m)?)?;
     m.add_class::<KdTree>()?;
+    m.add_class::<model::Model>()?;
+    m.add_class::<model::PreparedTemplate>()?;
     m.add_class::<Graph>()?;
     Ok(())
 }

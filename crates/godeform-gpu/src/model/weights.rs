@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 /// Every tensor of a safetensors file as f32, by key; `take` records which were used.
 pub struct Weights {
     file: String,
+    prefix: String,
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     used: BTreeSet<String>,
 }
@@ -79,6 +80,7 @@ impl Weights {
         }
         Ok(Weights {
             file,
+            prefix: String::new(),
             tensors,
             used: BTreeSet::new(),
         })
@@ -89,13 +91,20 @@ impl Weights {
         &self.file
     }
 
-    /// Whether `key` is present.
+    /// Whether `key` (after the prefix) is present.
     pub fn contains(&self, key: &str) -> bool {
-        self.tensors.contains_key(key)
+        self.tensors.contains_key(&format!("{}{key}", self.prefix))
     }
 
-    /// The values of `key`, which must have exactly `shape`.
+    /// Prepends `prefix` to the keys of later calls (`"encoder."` for the image encoder
+    /// inside the network's file; `""` for none).
+    pub fn set_prefix(&mut self, prefix: &str) {
+        self.prefix = prefix.to_owned();
+    }
+
+    /// The values of `key` (after the prefix), which must have exactly `shape`.
     pub fn take(&mut self, key: &str, shape: &[usize]) -> Result<Vec<f32>> {
+        let key = &format!("{}{key}", self.prefix);
         let (found, values) = self.tensors.get(key).ok_or_else(|| Error::Weights {
             file: self.file.clone(),
             reason: format!("missing tensor {key} (expected shape {shape:?})"),

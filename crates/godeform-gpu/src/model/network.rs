@@ -1,0 +1,467 @@
+//! The GODeform network (DESIGN.md "The model") as in `godeform.model.network`: template
+//! preparation (step 2), the condition (steps 3 to 8) and the flow's velocity (steps 9
+//! and 10), from the files `godeform.model.save` writes (safetensors + JSON config).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use godeform_core::Vec3;
+
+use crate::error::{Error, Result};
+use crate::model::backbone::Backbone;
+use crate::model::config::ModelConfig;
+use crate::model::geometry::GeometryEncoder;
+use crate::model::layers::{Block, Linear, Loader};
+use crate::model::vit::Vit;
+use crate::model::weights::Weights;
+use crate::ops::{Activation, Backend};
+use crate::tensor::Tensor;
+
+/// The K rendered views of one template, at the encoder's input size S.
+pub struct TemplateViews {
+    /// `[K, 3, S, S]` encoder inputs (preprocessed).
+    pub pixels: Tensor,
+    /// `fx, fy, cx, cy` per view, pixels of the S x S image.
+    pub intrinsics: Vec<[f32; 4]>,
+    /// `world_from_camera` per view, row-major 4x4.
+    pub world_from_camera: Vec<[[f32; 4]; 4]>,
+    /// `K x S x S` camera-z depth maps, 0 where nothing was drawn.
+    pub depth: Vec<f32>,
+}
+
+/// What a deformation needs from a template (host memory, cacheable).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PreparedTemplate {
+    /// The N template points S.
+    pub points: Vec<Vec3>,
+    /// The K views' cameras E^k.
+    pub world_from_camera: Vec<[[f32; 4]; 4]>,
+    /// `K x D` global tokens of the views.
+    pub global_tokens: Vec<f32>,
+    /// `K x M` template indices of the selected visible points (0 where padded).
+    pub visible_index: Vec<u32>,
+    /// `K x M`, false for padding.
+    pub visible_mask: Vec<bool>,
+    /// `K x M x D` lifted patch features (0 where padded).
+    pub visible_features: Vec<f32>,
+}
+
+/// The network on one backend.
+pub struct GoDeform {
+    /// Its configuration.
+    pub config: ModelConfig,
+    backend: Arc<dyn Backend>,
+    /// The image encoder.
+    pub encoder: Vit,
+    pose_embed: Linear,
+    aggregation: (Linear, Block, Vec<Block>),
+    geometry: GeometryEncoder,
+    alignment: (Linear, Block, Vec<Block>),
+    time_embed: (Linear, Linear),
+    backbone: Backbone,
+}
+
+/// `x / max(|x|, 1e-12)` (PyTorch's `F.normalize`).
+fn normalized(x: &[f32]) -> Vec<f32> {
+    let norm = x.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    x.iter().map(|v| v / norm).collect()
+}
+
+/// `[P^k]` rows 0..3 flattened: `P^k = (E^{k*})^-1 E^k` with the rigid inverse.
+fn relative_pose(primary: &[[f32; 4]; 4], e: &[[f32; 4]; 4]) -> [f32; 12] {
+    let mut inv = [[0f32; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            inv[i][j] = primary[j][i];
+        }
+        inv[i][3] = -(0..3).map(|j| primary[j][i] * primary[j][3]).sum::<f32>();
+    }
+    inv[3][3] = 1.0;
+    let mut out = [0f32; 12];
+    for i in 0..3 {
+        for j in 0..4 {
+            out[i * 4 + j] = (0..4).map(|m| inv[i][m] * e[m][j]).sum();
+        }
+    }
+    out
+}
+
+impl GoDeform {
+    /// Loads `weights` (safetensors) and `config` (JSON).
+    pub fn load(weights: &Path, config: &Path, backend: Arc<dyn Backend>) -> Result<GoDeform> {
+        let file = config.display().to_string();
+        let text = std::fs::read_to_string(config).map_err(|e| Error::Weights {
+            file: file.clone(),
+            reason: format!("cannot read: {e}"),
+        })?;
+        let config = ModelConfig::from_json(&text, &file)?;
+        let mut w = Weights::read(weights)?;
+        let model = GoDeform::from_weights(config, &mut w, backend)?;
+        let unused = w.unused();
+        if let Some(key) = unused
+            .iter()
+            .find(|k| **k != "encoder.embeddings.mask_token")
+        {
+            return Err(Error::Weights {
+                file: w.file().to_owned(),
+                reason: format!("unexpected tensor {key}: the config does not use it"),
+            });
+        }
+        Ok(model)
+    }
+
+    /// Builds the network of `config` from `w`.
+    pub fn from_weights(
+        config: ModelConfig,
+        w: &mut Weights,
+        backend: Arc<dyn Backend>,
+    ) -> Result<GoDeform> {
+        w.set_prefix("encoder.");
+        let encoder = Vit::load(config.vit(), w, backend.clone())?;
+        w.set_prefix("");
+        let b = backend.as_ref();
+        let mut l = Loader {
+            weights: w,
+            backend: b,
+        };
+        let (d, s, eps) = (
+            config.encoder.hidden_size,
+            &config.stream,
+            config.layer_norm_eps,
+        );
+        let stream = |l: &mut Loader<'_>,
+                      p: &str,
+                      proj: &str,
+                      layers: usize|
+         -> Result<(Linear, Block, Vec<Block>)> {
+            Ok((
+                l.linear(&format!("{p}.{proj}"), d, s.width)?,
+                l.block(
+                    &format!("{p}.cross"),
+                    s.width,
+                    s.heads,
+                    s.mlp_ratio,
+                    eps,
+                    Some(s.width),
+                )?,
+                (0..layers)
+                    .map(|i| {
+                        l.block(
+                            &format!("{p}.layers.{i}"),
+                            s.width,
+                            s.heads,
+                            s.mlp_ratio,
+                            eps,
+                            None,
+                        )
+                    })
+                    .collect::<Result<_>>()?,
+            ))
+        };
+        let t = &config.time;
+        let model = GoDeform {
+            pose_embed: l.linear("pose_embed", 12, d)?,
+            aggregation: stream(&mut l, "aggregation", "in_proj", s.aggregation_layers)?,
+            geometry: GeometryEncoder::load(&mut l, &config.geometry, eps)?,
+            alignment: stream(&mut l, "alignment", "target_proj", s.alignment_layers)?,
+            time_embed: (
+                l.linear("time_embed.fc1", t.frequency_dim, t.width)?,
+                l.linear("time_embed.fc2", t.width, t.width)?,
+            ),
+            backbone: Backbone::load(&mut l, &config.backbone, 3 + s.width + t.width, eps)?,
+            encoder,
+            config,
+            backend,
+        };
+        Ok(model)
+    }
+
+    /// The backend it runs on.
+    pub fn backend(&self) -> &dyn Backend {
+        self.backend.as_ref()
+    }
+
+    /// Step 2 for one template: encodes its views, keeps M visible points per view (in
+    /// front, inside the image, on a drawn pixel and within the depth tolerance of it;
+    /// all in index order when at most M, else farthest point sampling among them from
+    /// the first) and lifts their features bilinearly from the patch grid.
+    pub fn prepare_template(
+        &self,
+        points: &[Vec3],
+        views: &TemplateViews,
+    ) -> Result<PreparedTemplate> {
+        let b = self.backend();
+        let c = &self.config;
+        let (k, s, m) = (
+            c.template.num_views,
+            c.encoder.image_size,
+            c.template.num_visible,
+        );
+        let patch = c.encoder.patch_size;
+        let bad = |what: &str, why: String| {
+            Err(Error::shape("prepare_template", format!("{what}: {why}")))
+        };
+        if points.len() != c.template.num_points {
+            return bad(
+                "points",
+                format!(
+                    "{} points, the config wants {}",
+                    points.len(),
+                    c.template.num_points
+                ),
+            );
+        }
+        if views.pixels.shape() != [k, 3, s, s]
+            || views.intrinsics.len() != k
+            || views.world_from_camera.len() != k
+            || views.depth.len() != k * s * s
+        {
+            return bad(
+                "views",
+                format!(
+                    "need {k} views of {s} x {s} pixels (images {:?})",
+                    views.pixels.shape()
+                ),
+            );
+        }
+        if let Some(i) = points.iter().position(|p| !p.is_finite()) {
+            return bad("points", format!("point {i} is not finite"));
+        }
+        let out = self.encoder.forward(&views.pixels)?;
+        let tol = c.template.depth_tolerance as f32;
+        let (mut index, mut mask, mut uv) = (
+            Vec::with_capacity(k * m),
+            Vec::with_capacity(k * m),
+            Vec::with_capacity(k * m * 2),
+        );
+        for v in 0..k {
+            let e = &views.world_from_camera[v];
+            let [fx, fy, cx, cy] = views.intrinsics[v];
+            let depth = &views.depth[v * s * s..(v + 1) * s * s];
+            let projected: Vec<(f32, f32, bool)> = points
+                .iter()
+                .map(|p| {
+                    let d = [p.x - e[0][3], p.y - e[1][3], p.z - e[2][3]];
+                    let cam = [0, 1, 2].map(|i| (d[0] * e[0][i] + d[1] * e[1][i]) + d[2] * e[2][i]);
+                    let z = cam[2];
+                    let (u, vv) = (fx * (cam[0] / z) + cx, fy * (cam[1] / z) + cy);
+                    let inside = z > 0.0 && u >= 0.0 && u < s as f32 && vv >= 0.0 && vv < s as f32;
+                    let col = (u.floor() as i64).clamp(0, s as i64 - 1) as usize;
+                    let row = (vv.floor() as i64).clamp(0, s as i64 - 1) as usize;
+                    let dz = depth[row * s + col];
+                    (u, vv, inside && dz > 0.0 && (z - dz).abs() <= tol)
+                })
+                .collect();
+            let mut candidates: Vec<u32> = (0..points.len() as u32)
+                .filter(|&i| projected[i as usize].2)
+                .collect();
+            if candidates.len() > m {
+                let cloud: Vec<Vec3> = candidates.iter().map(|&i| points[i as usize]).collect();
+                let chosen = godeform_core::sampling::farthest_point_sampling(&cloud, m, 0)
+                    .map_err(|e| Error::shape("prepare_template", e.to_string()))?;
+                candidates = chosen.iter().map(|&j| candidates[j as usize]).collect();
+            }
+            for slot in 0..m {
+                let i = candidates.get(slot).copied().unwrap_or(0);
+                index.push(i);
+                mask.push(slot < candidates.len());
+                let (u, vv, _) = projected[i as usize];
+                uv.extend_from_slice(&[u / patch as f32 - 0.5, vv / patch as f32 - 0.5]);
+            }
+        }
+        let (gh, gw) = out.grid;
+        let dim = c.encoder.hidden_size;
+        let grid = out.patches.reshape(&[k, gh, gw, dim])?;
+        let mut features = b.download(&b.bilinear(&grid, &b.upload(&uv, &[k, m, 2])?)?)?;
+        for (row, &keep) in features.chunks_exact_mut(dim).zip(&mask) {
+            if !keep {
+                row.iter_mut().for_each(|x| *x = 0.0);
+            }
+        }
+        Ok(PreparedTemplate {
+            points: points.to_vec(),
+            world_from_camera: views.world_from_camera.clone(),
+            global_tokens: b.download(&out.global)?,
+            visible_index: index,
+            visible_mask: mask,
+            visible_features: features,
+        })
+    }
+
+    /// Steps 3 to 8: the condition c `[B, N, width]` for prepared templates and their
+    /// targets' patch tokens `[B, T, D]` and global tokens (host, `B x D`).
+    pub fn condition(
+        &self,
+        templates: &[&PreparedTemplate],
+        target_tokens: &Tensor,
+        target_global: &[f32],
+    ) -> Result<Tensor> {
+        let b = self.backend();
+        let c = &self.config;
+        let (k, m, d) = (
+            c.template.num_views,
+            c.template.num_visible,
+            c.encoder.hidden_size,
+        );
+        let batch = templates.len();
+        if target_global.len() != batch * d || target_tokens.shape().first() != Some(&batch) {
+            return Err(Error::shape(
+                "condition",
+                format!("{batch} templates need {batch} targets"),
+            ));
+        }
+        // 3. Primary views; 4. pose vectors (all B K of them, then the identity's).
+        let mut primaries = Vec::with_capacity(batch);
+        let mut poses = Vec::with_capacity(batch * k * 12 + 12);
+        for (i, t) in templates.iter().enumerate() {
+            let target = normalized(&target_global[i * d..(i + 1) * d]);
+            let mut best = (f32::NEG_INFINITY, 0);
+            for v in 0..k {
+                let g = normalized(&t.global_tokens[v * d..(v + 1) * d]);
+                let sim: f32 = g.iter().zip(&target).map(|(a, b)| a * b).sum();
+                if sim > best.0 {
+                    best = (sim, v);
+                }
+            }
+            primaries.push(best.1);
+            for e in &t.world_from_camera {
+                poses.extend_from_slice(&relative_pose(&t.world_from_camera[best.1], e));
+            }
+        }
+        poses.extend_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+        let e = b.download(&self.pose_embed.apply(
+            b,
+            &b.upload(&poses, &[batch * k + 1, 12])?,
+            Activation::None,
+        )?)?;
+        let e_star = &e[batch * k * d..];
+        // Queries f*^{k*} + e*, keys f^k + e^k, masks (on the host: the features are).
+        let (mut queries, mut keys) = (
+            Vec::with_capacity(batch * m * d),
+            Vec::with_capacity(batch * k * m * d),
+        );
+        let (mut key_mask, mut query_mask, mut vis_rows) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, t) in templates.iter().enumerate() {
+            let p = primaries[i];
+            for v in 0..k {
+                let ev = &e[(i * k + v) * d..(i * k + v + 1) * d];
+                for slot in 0..m {
+                    let f = &t.visible_features[(v * m + slot) * d..(v * m + slot + 1) * d];
+                    keys.extend(f.iter().zip(ev).map(|(a, b)| a + b));
+                    key_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
+                    if v == p {
+                        queries.extend(f.iter().zip(e_star).map(|(a, b)| a + b));
+                        query_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
+                        vis_rows.push(
+                            (i * c.template.num_points) as u32 + t.visible_index[v * m + slot],
+                        );
+                    }
+                }
+            }
+        }
+        let (in_proj, cross, layers) = &self.aggregation;
+        let q0 = in_proj.apply(b, &b.upload(&queries, &[batch, m, d])?, Activation::None)?;
+        let kv = in_proj.apply(b, &b.upload(&keys, &[batch, k * m, d])?, Activation::None)?;
+        let key_mask = b.upload(&key_mask, &[batch, k * m])?;
+        let query_mask = b.upload(&query_mask, &[batch, m])?;
+        let mut x = cross.apply(b, &q0, Some(&kv), Some(&key_mask))?;
+        for layer in layers {
+            x = layer.apply(b, &x, None, Some(&query_mask))?;
+        }
+        let partial = b.add(&x, &q0)?;
+        // 6. Geometry; 7. propagation from the primary view's visible points.
+        let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
+        let g = self.geometry.forward(b, &clouds)?;
+        let n = c.template.num_points;
+        let out_dim = c.geometry.out_dim;
+        let g_vis = b
+            .gather_rows(&g.reshape(&[batch * n, out_dim])?, &vis_rows)?
+            .reshape(&[batch, m, out_dim])?;
+        let complete = b.propagate(
+            &g,
+            &g_vis,
+            &partial,
+            Some(&query_mask),
+            c.propagation.tau as f32,
+        )?;
+        // 8. Alignment with the target's patch tokens.
+        let (target_proj, cross, layers) = &self.alignment;
+        let mut x = cross.apply(
+            b,
+            &complete,
+            Some(&target_proj.apply(b, target_tokens, Activation::None)?),
+            None,
+        )?;
+        for layer in layers {
+            x = layer.apply(b, &x, None, None)?;
+        }
+        Ok(x)
+    }
+
+    /// v(x, t, c) `[B, N, 3]` for points `x` (host, `B x N x 3` flat), times `t` (one per
+    /// cloud, in [0, 1]) and condition `c` `[B, N, width]`.
+    pub fn velocity(&self, x: &[f32], t: &[f32], c: &Tensor) -> Result<Tensor> {
+        let b = self.backend();
+        let cfg = &self.config.time;
+        let batch = t.len();
+        let n = x.len() / 3 / batch.max(1);
+        let half = cfg.frequency_dim / 2;
+        let freq: Vec<f32> = (0..half)
+            .map(|m| (-(cfg.max_period.ln() as f32) * m as f32 / half as f32).exp())
+            .collect();
+        let mut emb = Vec::with_capacity(batch * cfg.frequency_dim);
+        for &ti in t {
+            let a: Vec<f32> = freq.iter().map(|f| ti * cfg.scale as f32 * f).collect();
+            emb.extend(a.iter().map(|v| v.cos()));
+            emb.extend(a.iter().map(|v| v.sin()));
+        }
+        let (fc1, fc2) = &self.time_embed;
+        let h = fc1.apply(
+            b,
+            &b.upload(&emb, &[batch, cfg.frequency_dim])?,
+            Activation::Silu,
+        )?;
+        let temb = fc2.apply(b, &h, Activation::None)?;
+        let rows: Vec<u32> = (0..batch * n).map(|r| (r / n) as u32).collect();
+        let temb = b
+            .gather_rows(&temb, &rows)?
+            .reshape(&[batch, n, cfg.width])?;
+        let xt = b.upload(x, &[batch, n, 3])?;
+        let features = b.concat(&[&xt, c, &temb])?;
+        self.backbone.forward(b, x, batch, &features)
+    }
+
+    /// The deformed templates `B x N` (host): `steps` Euler steps of the flow from
+    /// x = S, `x += (1 / steps) v(x, i / steps, c)`; one step is `S + v(S, 0, c)`.
+    pub fn deform(
+        &self,
+        templates: &[&PreparedTemplate],
+        c: &Tensor,
+        steps: usize,
+    ) -> Result<Vec<Vec<Vec3>>> {
+        if steps == 0 {
+            return Err(Error::shape("deform", "steps must be at least 1"));
+        }
+        let mut x: Vec<f32> = templates
+            .iter()
+            .flat_map(|t| t.points.iter().flat_map(|p| p.to_array()))
+            .collect();
+        let batch = templates.len();
+        for i in 0..steps {
+            let t = vec![i as f32 / steps as f32; batch];
+            let v = self.backend().download(&self.velocity(&x, &t, c)?)?;
+            x.iter_mut()
+                .zip(&v)
+                .for_each(|(a, dv)| *a += (1.0 / steps as f32) * dv);
+        }
+        let n = x.len() / 3 / batch.max(1);
+        Ok(x.chunks_exact(3 * n.max(1))
+            .map(|cloud| {
+                cloud
+                    .chunks_exact(3)
+                    .map(|p| Vec3::new(p[0], p[1], p[2]))
+                    .collect()
+            })
+            .collect())
+    }
+}

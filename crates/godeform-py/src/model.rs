@@ -1,0 +1,355 @@
+//! The Rust inference of the network (`godeform_gpu::model`) on numpy arrays: for the
+//! parity tests against the PyTorch reference and for fast evaluation from Python.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use godeform_core::Vec3;
+use godeform_gpu::model::{GoDeform, PreparedTemplate as Prepared, TemplateViews};
+use godeform_gpu::{Backend, DeviceChoice};
+use numpy::{IntoPyArray, PyArrayMethods};
+use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::prelude::*;
+
+use crate::arrays::borrow;
+
+type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
+
+fn gpu_err(e: godeform_gpu::Error) -> PyErr {
+    match e {
+        godeform_gpu::Error::Gpu(_) | godeform_gpu::Error::NoAdapter(_) => {
+            PyOSError::new_err(e.to_string())
+        }
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
+
+fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    values: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Array<'py, T>> {
+    values.into_pyarray(py).reshape(shape)
+}
+
+/// A prepared template (the cacheable template side), as arrays.
+#[pyclass(module = "godeform._native")]
+pub struct PreparedTemplate {
+    inner: Prepared,
+    views: usize,
+    visible: usize,
+    dim: usize,
+}
+
+#[pymethods]
+impl PreparedTemplate {
+    /// From arrays: points (N, 3), world_from_camera (K, 4, 4), global_tokens (K, D),
+    /// visible_index (K, M) int64, visible_mask (K, M) bool, visible_features (K, M, D).
+    #[new]
+    fn new(
+        points: &Bound<'_, PyAny>,
+        world_from_camera: &Bound<'_, PyAny>,
+        global_tokens: &Bound<'_, PyAny>,
+        visible_index: &Bound<'_, PyAny>,
+        visible_mask: &Bound<'_, PyAny>,
+        visible_features: &Bound<'_, PyAny>,
+    ) -> PyResult<Self> {
+        let p = crate::arrays::points(points, "points")?;
+        let e = borrow::<f32>(
+            world_from_camera,
+            "world_from_camera",
+            3,
+            &[Some(4), Some(4)],
+        )?;
+        let k = e.shape()[0];
+        let g = borrow::<f32>(global_tokens, "global_tokens", 2, &[None])?;
+        let dim = g.shape()[1];
+        let idx = borrow::<i64>(visible_index, "visible_index", 2, &[None])?;
+        let m = idx.shape()[1];
+        let mask = borrow::<bool>(visible_mask, "visible_mask", 2, &[Some(m)])?;
+        let f = borrow::<f32>(
+            visible_features,
+            "visible_features",
+            3,
+            &[Some(m), Some(dim)],
+        )?;
+        let n = p.shape()[0];
+        if g.shape()[0] != k || idx.shape()[0] != k || mask.shape()[0] != k || f.shape()[0] != k {
+            return Err(PyValueError::new_err(format!(
+                "every array must have the {k} views of world_from_camera first"
+            )));
+        }
+        let index = idx
+            .slice()?
+            .iter()
+            .map(|&i| {
+                u32::try_from(i)
+                    .ok()
+                    .filter(|&i| (i as usize) < n)
+                    .ok_or_else(|| {
+                        PyValueError::new_err(format!("visible_index holds {i}, outside 0..{n}"))
+                    })
+            })
+            .collect::<PyResult<_>>()?;
+        let cameras = e
+            .slice()?
+            .chunks_exact(16)
+            .map(|c| std::array::from_fn(|r| std::array::from_fn(|col| c[r * 4 + col])))
+            .collect();
+        Ok(PreparedTemplate {
+            inner: Prepared {
+                points: p.points()?.to_vec(),
+                world_from_camera: cameras,
+                global_tokens: g.slice()?.to_vec(),
+                visible_index: index,
+                visible_mask: mask.slice()?.to_vec(),
+                visible_features: f.slice()?.to_vec(),
+            },
+            views: k,
+            visible: m,
+            dim,
+        })
+    }
+
+    /// (K, D) global tokens of the views.
+    #[getter]
+    fn global_tokens<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, f32>> {
+        array(
+            py,
+            self.inner.global_tokens.clone(),
+            &[self.views, self.dim],
+        )
+    }
+
+    /// (K, M) int64 indices of the visible points.
+    #[getter]
+    fn visible_index<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, i64>> {
+        array(
+            py,
+            self.inner
+                .visible_index
+                .iter()
+                .map(|&i| i64::from(i))
+                .collect(),
+            &[self.views, self.visible],
+        )
+    }
+
+    /// (K, M) bool, false for padding.
+    #[getter]
+    fn visible_mask<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, bool>> {
+        array(
+            py,
+            self.inner.visible_mask.clone(),
+            &[self.views, self.visible],
+        )
+    }
+
+    /// (K, M, D) lifted features.
+    #[getter]
+    fn visible_features<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, f32>> {
+        array(
+            py,
+            self.inner.visible_features.clone(),
+            &[self.views, self.visible, self.dim],
+        )
+    }
+}
+
+/// The network loaded from `weights` (safetensors) and `config` (JSON) on `device`
+/// (`"cpu"`, `"gpu"` or `"auto"`).
+#[pyclass(module = "godeform._native")]
+pub struct Model {
+    model: GoDeform,
+}
+
+impl Model {
+    fn backend(&self) -> &dyn Backend {
+        self.model.backend()
+    }
+
+    fn tokens(
+        &self,
+        tokens: &Bound<'_, PyAny>,
+        global: &Bound<'_, PyAny>,
+    ) -> PyResult<(godeform_gpu::Tensor, Vec<f32>)> {
+        let d = self.model.config.encoder.hidden_size;
+        let t = borrow::<f32>(tokens, "target_tokens", 3, &[Some(d)])?;
+        let g = borrow::<f32>(global, "target_global", 2, &[Some(d)])?;
+        if g.shape()[0] != t.shape()[0] {
+            return Err(PyValueError::new_err(
+                "target_tokens and target_global need the same batch",
+            ));
+        }
+        Ok((
+            self.backend()
+                .upload(t.slice()?, t.shape())
+                .map_err(gpu_err)?,
+            g.slice()?.to_vec(),
+        ))
+    }
+}
+
+#[pymethods]
+impl Model {
+    #[new]
+    #[pyo3(signature = (weights, config, device = "cpu"))]
+    fn new(weights: PathBuf, config: PathBuf, device: &str) -> PyResult<Self> {
+        let backend: Arc<dyn Backend> = device
+            .parse::<DeviceChoice>()
+            .and_then(DeviceChoice::open)
+            .map_err(gpu_err)?;
+        Ok(Model {
+            model: GoDeform::load(&weights, &config, backend).map_err(gpu_err)?,
+        })
+    }
+
+    /// The backend's name.
+    #[getter]
+    fn device(&self) -> String {
+        self.backend().name()
+    }
+
+    /// Encoder inputs (B, 3, S, S) -> (patch tokens (B, T, D), global tokens (B, D)).
+    fn encode<'py>(
+        &self,
+        py: Python<'py>,
+        pixels: &Bound<'py, PyAny>,
+    ) -> PyResult<(Array<'py, f32>, Array<'py, f32>)> {
+        let p = borrow::<f32>(pixels, "pixels", 4, &[Some(3), None, None])?;
+        let b = self.backend();
+        let (values, shape) = (p.slice()?, p.shape().to_vec());
+        let out = py
+            .detach(|| {
+                let x = b.upload(values, &shape)?;
+                let o = self.model.encoder.forward(&x)?;
+                Ok::<_, godeform_gpu::Error>((
+                    b.download(&o.patches)?,
+                    o.patches.shape().to_vec(),
+                    b.download(&o.global)?,
+                    o.global.shape().to_vec(),
+                ))
+            })
+            .map_err(gpu_err)?;
+        Ok((array(py, out.0, &out.1)?, array(py, out.2, &out.3)?))
+    }
+
+    /// Step 2 for one template: points (N, 3), pixels (K, 3, S, S), intrinsics (K, 4),
+    /// world_from_camera (K, 4, 4), depth (K, S, S).
+    fn prepare_template(
+        &self,
+        py: Python<'_>,
+        points: &Bound<'_, PyAny>,
+        pixels: &Bound<'_, PyAny>,
+        intrinsics: &Bound<'_, PyAny>,
+        world_from_camera: &Bound<'_, PyAny>,
+        depth: &Bound<'_, PyAny>,
+    ) -> PyResult<PreparedTemplate> {
+        let p = crate::arrays::points(points, "points")?;
+        let px = borrow::<f32>(pixels, "pixels", 4, &[Some(3), None, None])?;
+        let k = borrow::<f32>(intrinsics, "intrinsics", 2, &[Some(4)])?;
+        let e = borrow::<f32>(
+            world_from_camera,
+            "world_from_camera",
+            3,
+            &[Some(4), Some(4)],
+        )?;
+        let d = borrow::<f32>(depth, "depth", 3, &[None, None])?;
+        let b = self.backend();
+        let views = TemplateViews {
+            pixels: b.upload(px.slice()?, px.shape()).map_err(gpu_err)?,
+            intrinsics: k
+                .slice()?
+                .chunks_exact(4)
+                .map(|c| [c[0], c[1], c[2], c[3]])
+                .collect(),
+            world_from_camera: e
+                .slice()?
+                .chunks_exact(16)
+                .map(|c| std::array::from_fn(|r| std::array::from_fn(|col| c[r * 4 + col])))
+                .collect(),
+            depth: d.slice()?.to_vec(),
+        };
+        let pts: Vec<Vec3> = p.points()?.to_vec();
+        let inner = py
+            .detach(|| self.model.prepare_template(&pts, &views))
+            .map_err(gpu_err)?;
+        let c = &self.model.config;
+        Ok(PreparedTemplate {
+            inner,
+            views: c.template.num_views,
+            visible: c.template.num_visible,
+            dim: c.encoder.hidden_size,
+        })
+    }
+
+    /// Steps 3 to 8: the condition (B, N, width) for B templates and the targets'
+    /// patch tokens (B, T, D) and global tokens (B, D).
+    fn condition<'py>(
+        &self,
+        py: Python<'py>,
+        templates: Vec<PyRef<'py, PreparedTemplate>>,
+        target_tokens: &Bound<'py, PyAny>,
+        target_global: &Bound<'py, PyAny>,
+    ) -> PyResult<Array<'py, f32>> {
+        let (tokens, global) = self.tokens(target_tokens, target_global)?;
+        let refs: Vec<&Prepared> = templates.iter().map(|t| &t.inner).collect();
+        let b = self.backend();
+        let (values, shape) = py
+            .detach(|| {
+                let c = self.model.condition(&refs, &tokens, &global)?;
+                Ok::<_, godeform_gpu::Error>((b.download(&c)?, c.shape().to_vec()))
+            })
+            .map_err(gpu_err)?;
+        array(py, values, &shape)
+    }
+
+    /// The deformed templates (B, N, 3) after `steps` Euler steps of the flow.
+    #[pyo3(signature = (templates, target_tokens, target_global, steps = 1))]
+    fn deform<'py>(
+        &self,
+        py: Python<'py>,
+        templates: Vec<PyRef<'py, PreparedTemplate>>,
+        target_tokens: &Bound<'py, PyAny>,
+        target_global: &Bound<'py, PyAny>,
+        steps: usize,
+    ) -> PyResult<Array<'py, f32>> {
+        let (tokens, global) = self.tokens(target_tokens, target_global)?;
+        let refs: Vec<&Prepared> = templates.iter().map(|t| &t.inner).collect();
+        let clouds = py
+            .detach(|| {
+                let c = self.model.condition(&refs, &tokens, &global)?;
+                self.model.deform(&refs, &c, steps)
+            })
+            .map_err(gpu_err)?;
+        let n = clouds.first().map_or(0, Vec::len);
+        let flat: Vec<f32> = clouds
+            .iter()
+            .flat_map(|c| godeform_core::cloud::flat_from_points(c).to_vec())
+            .collect();
+        array(py, flat, &[clouds.len(), n, 3])
+    }
+
+    /// v(x, t, c) (B, N, 3) for points x (B, N, 3), times t (B,) and condition c (B, N, width).
+    fn velocity<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        t: &Bound<'py, PyAny>,
+        c: &Bound<'py, PyAny>,
+    ) -> PyResult<Array<'py, f32>> {
+        let xs = crate::arrays::batch(x, "x")?;
+        let ts = borrow::<f32>(t, "t", 1, &[])?;
+        let cs = borrow::<f32>(c, "c", 3, &[None, None])?;
+        let b = self.backend();
+        let (xv, tv, cv, cshape) = (xs.slice()?, ts.slice()?, cs.slice()?, cs.shape().to_vec());
+        let (values, shape) = py
+            .detach(|| {
+                let ct = b.upload(cv, &cshape)?;
+                let v = self.model.velocity(xv, tv, &ct)?;
+                Ok::<_, godeform_gpu::Error>((b.download(&v)?, v.shape().to_vec()))
+            })
+            .map_err(gpu_err)?;
+        array(py, values, &shape)
+    }
+}

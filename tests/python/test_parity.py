@@ -1,0 +1,132 @@
+"""The Rust inference (godeform-gpu, through ``godeform._native.Model``) against the
+PyTorch reference on the same random weights: template preparation, the condition and
+the deformation, within 1e-4 of the reference's magnitude on the CPU backend and 1e-3 on
+wgpu (lavapipe in CI, where ``GODEFORM_REQUIRE_GPU=1`` makes a missing adapter a failure).
+"""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from godeform import _native
+from godeform.model import GODeform, paper, save, tiny
+
+from test_model import small_encoder, synthetic
+
+
+def randomised(config, seed):
+    """The network with every parameter perturbed (norms near 1, biases nonzero), eval mode."""
+    torch.manual_seed(seed)
+    model = GODeform(config).eval()
+    g = torch.Generator().manual_seed(seed + 1)
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            noise = torch.randn(p.shape, generator=g)
+            p.add_(0.05 * noise if p.dim() > 1 else 0.2 * noise)
+    return model
+
+
+def arr(t):
+    """A C-contiguous float32 (or index/bool) numpy copy of a tensor slice."""
+    return np.ascontiguousarray(t.numpy())
+
+
+def close(what, got, want, tol):
+    got, want = np.asarray(got, np.float64), np.asarray(want, np.float64)
+    assert got.shape == want.shape, f"{what}: {got.shape} vs {want.shape}"
+    scale = np.abs(want).max()
+    worst = np.abs(got - want).max()
+    assert worst <= tol * scale, f"{what}: worst error {worst:.3g} at scale {scale:.3g}"
+
+
+def rust_model(model, tmp_path, device):
+    weights, config = tmp_path / "model.safetensors", tmp_path / "config.json"
+    save(model, weights, config)
+    try:
+        return _native.Model(str(weights), str(config), device)
+    except OSError as e:
+        if device == "gpu" and os.environ.get("GODEFORM_REQUIRE_GPU") != "1":
+            pytest.skip(f"no wgpu adapter: {e}")
+        raise
+
+
+def check(config, tmp_path, device, tol, batch=2, seed=0):
+    model = randomised(config, seed)
+    points, views, target = synthetic(config, batch=batch, seed=seed)
+    rust = rust_model(model, tmp_path, device)
+    with torch.no_grad():
+        prepared = model.prepare_template(points, views)
+        tokens, global_token = model.encode(target)
+        cond = model.condition(prepared, tokens, global_token)
+        out1 = model(prepared, tokens, global_token, steps=1)
+        x1 = points + 0.5 * model.velocity(points, torch.zeros(batch), cond)
+        v1 = model.velocity(x1, torch.full((batch,), 0.5), cond)
+    r_tokens, r_global = rust.encode(arr(target))
+    close("patch tokens", r_tokens, tokens, tol)
+    close("global tokens", r_global, global_token, tol)
+    templates = []
+    for b in range(batch):
+        t = rust.prepare_template(arr(points[b]), arr(views.pixels[b]), arr(views.intrinsics[b]),
+                                  arr(views.world_from_camera[b]), arr(views.depth[b]))
+        assert np.array_equal(t.visible_mask, arr(prepared.visible_mask[b]))
+        assert np.array_equal(t.visible_index, arr(prepared.visible_index[b]))
+        close("lifted features", t.visible_features, prepared.visible_features[b], tol)
+        close("view global tokens", t.global_tokens, prepared.global_tokens[b], tol)
+        templates.append(t)
+    # Downstream stages start from the reference's encoder outputs, so that each stage's
+    # tolerance is its own.
+    exact = [_native.PreparedTemplate(arr(points[b]), arr(views.world_from_camera[b]),
+                                      arr(prepared.global_tokens[b]), arr(prepared.visible_index[b]),
+                                      arr(prepared.visible_mask[b]), arr(prepared.visible_features[b]))
+             for b in range(batch)]
+    r_cond = rust.condition(exact, arr(tokens), arr(global_token))
+    close("condition", r_cond, cond, tol)
+    # The velocity at moved points (the second Euler step's input). Whole multi-step runs
+    # are not compared: a last-bit difference in x can move a point across a grid cell
+    # of the backbone's voxelisation, and then the two sides rightly differ.
+    close("velocity at the half-step points", rust.velocity(arr(x1), np.full(batch, 0.5, np.float32), arr(cond)), v1, tol)
+    d1 = out1 - points
+    close("deformation, 1 step", rust.deform(exact, arr(tokens), arr(global_token)) - arr(points), d1, tol)
+    # Rust's own Euler steps compose its velocities (from its own condition).
+    half = arr(points) + 0.5 * rust.velocity(arr(points), np.zeros(batch, np.float32), r_cond)
+    two = half + 0.5 * rust.velocity(np.ascontiguousarray(half, np.float32), np.full(batch, 0.5, np.float32), r_cond)
+    close("2 Euler steps", rust.deform(exact, arr(tokens), arr(global_token), steps=2), two, 1e-6)
+    # End to end from Rust's own template preparation and target encoding.
+    close("end to end", rust.deform(templates, r_tokens, r_global) - arr(points), d1, 10 * tol)
+
+
+def test_tiny_config_matches_pytorch_on_the_cpu(tmp_path):
+    check(tiny(), tmp_path, "cpu", 1e-4)
+
+
+def test_tiny_config_with_a_small_encoder_matches_pytorch_on_wgpu(tmp_path):
+    # Lavapipe runs the kernels on the CPU at under 1 GFLOP/s: the full tiny encoder
+    # would take a minute here, and it is the same code path.
+    check(small_encoder(tiny()), tmp_path, "gpu", 1e-3)
+
+
+def test_paper_config_with_a_small_encoder_matches_pytorch_on_the_cpu(tmp_path):
+    check(small_encoder(paper()), tmp_path, "cpu", 1e-4, batch=1)
+
+
+def test_loading_errors_name_the_key(tmp_path):
+    model = randomised(tiny(), 0)
+    weights, config = tmp_path / "model.safetensors", tmp_path / "config.json"
+    save(model, weights, config)
+    from safetensors.torch import load_file, save_file
+    state = load_file(str(weights))
+    del state["aggregation.cross.norm_context.weight"]
+    save_file(state, str(tmp_path / "missing.safetensors"))
+    with pytest.raises(ValueError, match="missing tensor aggregation.cross.norm_context.weight"):
+        _native.Model(str(tmp_path / "missing.safetensors"), str(config))
+    state = load_file(str(weights))
+    state["extra.weight"] = torch.zeros(2)
+    save_file(state, str(tmp_path / "extra.safetensors"))
+    with pytest.raises(ValueError, match="unexpected tensor extra.weight"):
+        _native.Model(str(tmp_path / "extra.safetensors"), str(config))
+    text = config.read_text().replace('"tau": 0.1', '"tau": -1.0')
+    (tmp_path / "bad.json").write_text(text)
+    with pytest.raises(ValueError, match="propagation.tau: must be positive"):
+        _native.Model(str(weights), str(tmp_path / "bad.json"))
