@@ -130,3 +130,24 @@ def test_loading_errors_name_the_key(tmp_path):
     (tmp_path / "bad.json").write_text(text)
     with pytest.raises(ValueError, match="propagation.tau: must be positive"):
         _native.Model(str(weights), str(tmp_path / "bad.json"))
+
+
+@pytest.mark.parametrize("method", ["dinov3", "dinov2"])
+def test_preprocessing_matches_the_reference(tmp_path, method):
+    import dataclasses
+
+    from godeform.model import preprocess
+    from godeform.model.config import IMAGENET_MEAN, IMAGENET_STD, PreprocessConfig
+
+    config = small_encoder(tiny())
+    if method == "dinov2":
+        encoder = dataclasses.replace(config.encoder, kind="dinov2", num_register_tokens=0, rope_theta=0.0,
+                                      position_grid=4, key_bias=True)
+        config = config.replace(encoder=encoder, preprocess=PreprocessConfig(
+            method="dinov2", shortest_edge=72, rescale_factor=1 / 255, image_mean=IMAGENET_MEAN, image_std=IMAGENET_STD))
+    rust = rust_model(randomised(config, 0), tmp_path, "cpu")
+    rng = np.random.default_rng(0)
+    for h, w in [(64, 64), (50, 90), (120, 70), (64, 200), (31, 33)]:
+        image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        want = preprocess(image, config.encoder, config.preprocess)[0].numpy()
+        close(f"{method} {h}x{w}", rust.preprocess(image), want, 1e-5)

@@ -4,12 +4,14 @@
 
 mod bench;
 mod dataset;
+mod deform;
 mod eval;
 mod fit;
 mod metrics;
 mod outputs;
 mod recording;
 mod shapes;
+mod template;
 
 use std::process::ExitCode;
 
@@ -37,6 +39,10 @@ enum Command {
     Eval(eval::Args),
     /// The classical baseline: a template fitted to a depth map's partial cloud.
     Fit(fit::Args),
+    /// The network's deformation of a template onto the object in each image.
+    Deform(deform::Args),
+    /// Templates for the network (`godeform template prepare t.ply`).
+    Template(template::Args),
 }
 
 /// How results are printed.
@@ -54,6 +60,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
         Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Deform(args) => deform::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Template(args) => template::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Metrics(args) => metrics::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Bench(args) => bench::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Shapes(args) => shapes::run(&args).map(|()| ExitCode::SUCCESS),

@@ -210,6 +210,22 @@ impl Model {
         self.backend().name()
     }
 
+    /// The encoder input (3, S, S) float32 of an RGB image (H, W, 3) uint8, as the
+    /// Hugging Face processor of the configured encoder prepares it.
+    fn preprocess<'py>(
+        &self,
+        py: Python<'py>,
+        image: &Bound<'py, PyAny>,
+    ) -> PyResult<Array<'py, f32>> {
+        let im = borrow::<u8>(image, "image", 3, &[Some(3)])?;
+        let (h, w) = (im.shape()[0], im.shape()[1]);
+        let s = self.model.config.encoder.image_size;
+        let out =
+            godeform_gpu::model::preprocess::preprocess(im.slice()?, w, h, &self.model.config)
+                .map_err(gpu_err)?;
+        array(py, out, &[3, s, s])
+    }
+
     /// Encoder inputs (B, 3, S, S) -> (patch tokens (B, T, D), global tokens (B, D)).
     fn encode<'py>(
         &self,

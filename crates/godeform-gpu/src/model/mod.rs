@@ -8,6 +8,7 @@ pub mod config;
 pub mod geometry;
 pub mod layers;
 pub mod network;
+pub mod preprocess;
 pub mod vit;
 pub mod weights;
 

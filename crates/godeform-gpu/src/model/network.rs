@@ -50,6 +50,10 @@ pub struct PreparedTemplate {
 pub struct GoDeform {
     /// Its configuration.
     pub config: ModelConfig,
+    /// The weights file's digest ([`Weights::digest`]).
+    pub digest: String,
+    /// The weights file's metadata.
+    pub metadata: std::collections::BTreeMap<String, String>,
     backend: Arc<dyn Backend>,
     /// The image encoder.
     pub encoder: Vit,
@@ -89,13 +93,13 @@ fn relative_pose(primary: &[[f32; 4]; 4], e: &[[f32; 4]; 4]) -> [f32; 12] {
 impl GoDeform {
     /// Loads `weights` (safetensors) and `config` (JSON).
     pub fn load(weights: &Path, config: &Path, backend: Arc<dyn Backend>) -> Result<GoDeform> {
+        let mut w = Weights::read(weights)?;
         let file = config.display().to_string();
         let text = std::fs::read_to_string(config).map_err(|e| Error::Weights {
             file: file.clone(),
             reason: format!("cannot read: {e}"),
         })?;
         let config = ModelConfig::from_json(&text, &file)?;
-        let mut w = Weights::read(weights)?;
         let model = GoDeform::from_weights(config, &mut w, backend)?;
         let unused = w.unused();
         if let Some(key) = unused
@@ -172,6 +176,8 @@ impl GoDeform {
             encoder,
             config,
             backend,
+            digest: w.digest.clone(),
+            metadata: w.metadata.clone(),
         };
         Ok(model)
     }
@@ -288,6 +294,21 @@ impl GoDeform {
         })
     }
 
+    /// Step 3: the view of `template` whose global token is most cosine-similar to the
+    /// target's (`D` values; the first on ties).
+    pub fn primary_view(&self, template: &PreparedTemplate, target_global: &[f32]) -> usize {
+        let d = self.config.encoder.hidden_size;
+        let target = normalized(target_global);
+        let mut best = (f32::NEG_INFINITY, 0);
+        for (v, g) in template.global_tokens.chunks_exact(d).enumerate() {
+            let sim: f32 = normalized(g).iter().zip(&target).map(|(a, b)| a * b).sum();
+            if sim > best.0 {
+                best = (sim, v);
+            }
+        }
+        best.1
+    }
+
     /// Steps 3 to 8: the condition c `[B, N, width]` for prepared templates and their
     /// targets' patch tokens `[B, T, D]` and global tokens (host, `B x D`).
     pub fn condition(
@@ -314,18 +335,10 @@ impl GoDeform {
         let mut primaries = Vec::with_capacity(batch);
         let mut poses = Vec::with_capacity(batch * k * 12 + 12);
         for (i, t) in templates.iter().enumerate() {
-            let target = normalized(&target_global[i * d..(i + 1) * d]);
-            let mut best = (f32::NEG_INFINITY, 0);
-            for v in 0..k {
-                let g = normalized(&t.global_tokens[v * d..(v + 1) * d]);
-                let sim: f32 = g.iter().zip(&target).map(|(a, b)| a * b).sum();
-                if sim > best.0 {
-                    best = (sim, v);
-                }
-            }
-            primaries.push(best.1);
+            let primary = self.primary_view(t, &target_global[i * d..(i + 1) * d]);
+            primaries.push(primary);
             for e in &t.world_from_camera {
-                poses.extend_from_slice(&relative_pose(&t.world_from_camera[best.1], e));
+                poses.extend_from_slice(&relative_pose(&t.world_from_camera[primary], e));
             }
         }
         poses.extend_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
@@ -463,5 +476,134 @@ impl GoDeform {
                     .collect()
             })
             .collect())
+    }
+}
+
+impl PreparedTemplate {
+    /// The template as safetensors bytes (all f32: `points [N, 3]`, `world_from_camera
+    /// [K, 4, 4]`, `global_tokens [K, D]`, `visible_index [K, M]` (exact below 2^24),
+    /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`), with `weights`
+    /// (the digest of the network's weights) and `config` in the metadata, so that a
+    /// cache made with other weights is recognised.
+    pub fn to_safetensors(&self, weights: &str, config: &str) -> Result<Vec<u8>> {
+        use safetensors::tensor::TensorView;
+        let (k, n) = (self.world_from_camera.len(), self.points.len());
+        let m = self.visible_index.len() / k.max(1);
+        let d = self.global_tokens.len() / k.max(1);
+        let tensors: Vec<(&str, Vec<f32>, Vec<usize>)> = vec![
+            (
+                "points",
+                self.points.iter().flat_map(|p| p.to_array()).collect(),
+                vec![n, 3],
+            ),
+            (
+                "world_from_camera",
+                self.world_from_camera
+                    .iter()
+                    .flatten()
+                    .flatten()
+                    .copied()
+                    .collect(),
+                vec![k, 4, 4],
+            ),
+            ("global_tokens", self.global_tokens.clone(), vec![k, d]),
+            (
+                "visible_index",
+                self.visible_index.iter().map(|&i| i as f32).collect(),
+                vec![k, m],
+            ),
+            (
+                "visible_mask",
+                self.visible_mask
+                    .iter()
+                    .map(|&v| f32::from(u8::from(v)))
+                    .collect(),
+                vec![k, m],
+            ),
+            (
+                "visible_features",
+                self.visible_features.clone(),
+                vec![k, m, d],
+            ),
+        ];
+        let bytes: Vec<(&str, Vec<u8>, Vec<usize>)> = tensors
+            .into_iter()
+            .map(|(name, v, shape)| (name, bytemuck::cast_slice(&v).to_vec(), shape))
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(name, b, shape)| {
+                Ok((
+                    *name,
+                    TensorView::new(safetensors::Dtype::F32, shape.clone(), b)
+                        .map_err(|e| Error::shape("template cache", e.to_string()))?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let metadata = [
+            ("weights".to_owned(), weights.to_owned()),
+            ("config".to_owned(), config.to_owned()),
+            ("format".to_owned(), "godeform-template-1".to_owned()),
+        ];
+        safetensors::serialize(views, Some(metadata.into_iter().collect()))
+            .map_err(|e| Error::shape("template cache", e.to_string()))
+    }
+
+    /// Reads a template written by [`PreparedTemplate::to_safetensors`] for a network
+    /// with `k` views, `m` visible points and `d`-wide features; returns it and the
+    /// digest of the weights it was made with.
+    pub fn from_weights_file(
+        w: &mut Weights,
+        k: usize,
+        m: usize,
+        d: usize,
+    ) -> Result<(PreparedTemplate, String)> {
+        if w.metadata.get("format").map(String::as_str) != Some("godeform-template-1") {
+            return Err(Error::Weights {
+                file: w.file().to_owned(),
+                reason: "not a prepared template (run `godeform template prepare`)".into(),
+            });
+        }
+        let points_shape = match w.shape("points").as_deref() {
+            Some(&[n, 3]) => vec![n, 3],
+            other => {
+                return Err(Error::Weights {
+                    file: w.file().to_owned(),
+                    reason: format!("points must have shape [N, 3], got {other:?}"),
+                });
+            }
+        };
+        let points = w.take("points", &points_shape)?;
+        let cameras = w.take("world_from_camera", &[k, 4, 4])?;
+        let index = w.take("visible_index", &[k, m])?;
+        let mask = w.take("visible_mask", &[k, m])?;
+        let n = points_shape[0];
+        if let Some(bad) = index
+            .iter()
+            .find(|&&i| !(i >= 0.0 && (i as usize) < n && i.fract() == 0.0))
+        {
+            return Err(Error::Weights {
+                file: w.file().to_owned(),
+                reason: format!("visible_index holds {bad}, not an index below {n}"),
+            });
+        }
+        let template = PreparedTemplate {
+            points: points
+                .chunks_exact(3)
+                .map(|c| Vec3::new(c[0], c[1], c[2]))
+                .collect(),
+            world_from_camera: cameras
+                .chunks_exact(16)
+                .map(|c| std::array::from_fn(|r| std::array::from_fn(|col| c[r * 4 + col])))
+                .collect(),
+            global_tokens: w.take("global_tokens", &[k, d])?,
+            visible_index: index.iter().map(|&i| i as u32).collect(),
+            visible_mask: mask.iter().map(|&v| v != 0.0).collect(),
+            visible_features: w.take("visible_features", &[k, m, d])?,
+        };
+        Ok((
+            template,
+            w.metadata.get("weights").cloned().unwrap_or_default(),
+        ))
     }
 }

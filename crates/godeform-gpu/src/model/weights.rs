@@ -11,6 +11,11 @@ use crate::error::{Error, Result};
 pub struct Weights {
     file: String,
     prefix: String,
+    /// The file's `__metadata__` strings.
+    pub metadata: BTreeMap<String, String>,
+    /// FNV-1a (64 bit) of the file's bytes, in hex: names these exact weights (caches
+    /// derived from them record it).
+    pub digest: String,
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     used: BTreeSet<String>,
 }
@@ -49,6 +54,18 @@ impl Weights {
             file: file.clone(),
             reason: format!("not a safetensors file: {e}"),
         })?;
+        let metadata = SafeTensors::read_metadata(bytes)
+            .ok()
+            .and_then(|(_, m)| m.metadata().clone())
+            .map(|m| m.into_iter().collect())
+            .unwrap_or_default();
+        let digest = format!(
+            "{:016x}",
+            bytes
+                .iter()
+                .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b))
+                    .wrapping_mul(0x0100_0000_01b3))
+        );
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             let data = view.data();
@@ -81,6 +98,8 @@ impl Weights {
         Ok(Weights {
             file,
             prefix: String::new(),
+            metadata,
+            digest,
             tensors,
             used: BTreeSet::new(),
         })
@@ -117,6 +136,13 @@ impl Weights {
         }
         self.used.insert(key.to_owned());
         Ok(values.clone())
+    }
+
+    /// The shape of `key` (after the prefix), if present.
+    pub fn shape(&self, key: &str) -> Option<Vec<usize>> {
+        self.tensors
+            .get(&format!("{}{key}", self.prefix))
+            .map(|(s, _)| s.clone())
     }
 
     /// Keys present but never taken.

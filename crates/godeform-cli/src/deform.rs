@@ -1,0 +1,235 @@
+//! `godeform deform --template t.ply --image x.png`: the network's deformation of a
+//! template onto the object in each image, with the outputs of every deformation
+//! command (PLY in correspondence with the template, PNG panel, MCAP, JSON).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use godeform_core::camera::Camera;
+use godeform_core::io::image::read_rgb;
+use godeform_core::render::Image;
+use godeform_gpu::model::preprocess::preprocess;
+use godeform_gpu::model::{GoDeform, PreparedTemplate};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use crate::Format;
+use crate::outputs::{Deformation, write_deformation_ply, write_mcap, write_panel};
+use crate::template::{ModelArgs, cameras, load_prepared, trained_steps};
+
+/// Arguments of `godeform deform`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The template: prepared (`godeform template prepare`, .safetensors), a dataset shape
+    /// folder, a mesh (PLY/OBJ) or a point-only PLY.
+    #[arg(long)]
+    template: PathBuf,
+    /// Target images (RGB PNG). Repeatable.
+    #[arg(long = "image")]
+    images: Vec<PathBuf>,
+    /// A text file listing target images, one path per line (relative to the file).
+    #[arg(long)]
+    images_from: Option<PathBuf>,
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Euler steps of the flow (1 is the paper's).
+    #[arg(long, default_value_t = 1)]
+    steps: usize,
+    /// Images encoded per batch.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Output PLY (one image), or folder for `<image stem>.ply` (several; default
+    /// `deformed/`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write a PNG panel (image, template, result) from the primary template view;
+    /// with several images, a folder.
+    #[arg(long)]
+    render: Option<PathBuf>,
+    /// Also write an MCAP recording (Foxglove); with several images, a folder.
+    #[arg(long)]
+    mcap: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    format: Format,
+}
+
+fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
+    let mut images = args.images.clone();
+    if let Some(list) = &args.images_from {
+        let text = std::fs::read_to_string(list)
+            .with_context(|| format!("{}: cannot read", list.display()))?;
+        let base = list.parent().unwrap_or(Path::new("."));
+        images.extend(
+            text.lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .map(|l| base.join(l)),
+        );
+    }
+    if images.is_empty() {
+        bail!("no target image: give --image x.png (repeatable) or --images-from list.txt");
+    }
+    Ok(images)
+}
+
+/// Nearest-neighbour resize for the panel (display only).
+fn resized(image: &Image<[u8; 3]>, w: u32, h: u32) -> Image<[u8; 3]> {
+    let pixels = (0..h * w)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            *image.get(
+                (x * image.width / w).min(image.width - 1),
+                (y * image.height / h).min(image.height - 1),
+            )
+        })
+        .collect();
+    Image {
+        width: w,
+        height: h,
+        pixels,
+    }
+}
+
+/// Where output `kind` of image `i` goes: the path itself for one image, else
+/// `<path>/<stem>.<ext>`.
+fn output(path: &Path, many: bool, image: &Path, ext: &str) -> Result<PathBuf> {
+    if !many {
+        return Ok(path.to_owned());
+    }
+    std::fs::create_dir_all(path).with_context(|| format!("{}: cannot create", path.display()))?;
+    let stem = image
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "image".into());
+    Ok(path.join(format!("{stem}.{ext}")))
+}
+
+struct Done {
+    image: PathBuf,
+    out: PathBuf,
+    primary_view: usize,
+}
+
+fn deform_batch(
+    model: &GoDeform,
+    template: &PreparedTemplate,
+    images: &[(PathBuf, Image<[u8; 3]>)],
+    steps: usize,
+) -> Result<(Vec<Vec<godeform_core::Vec3>>, Vec<usize>)> {
+    let s = model.config.encoder.image_size;
+    let mut pixels = Vec::with_capacity(images.len() * 3 * s * s);
+    for (path, im) in images {
+        let bytes: Vec<u8> = im.pixels.iter().flatten().copied().collect();
+        pixels.extend(
+            preprocess(&bytes, im.width as usize, im.height as usize, &model.config)
+                .with_context(|| path.display().to_string())?,
+        );
+    }
+    let b = model.backend();
+    let encoded = model
+        .encoder
+        .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
+    let global = b.download(&encoded.global)?;
+    let refs = vec![template; images.len()];
+    let c = model.condition(&refs, &encoded.patches, &global)?;
+    let d = model.config.encoder.hidden_size;
+    let primaries = global
+        .chunks_exact(d)
+        .map(|g| model.primary_view(template, g))
+        .collect();
+    Ok((model.deform(&refs, &c, steps)?, primaries))
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let images = image_list(args)?;
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let model = args.model.load()?;
+    let start = Instant::now();
+    let template = load_prepared(&model, &args.template)?;
+    let prepared_in = start.elapsed().as_secs_f64();
+    let many = images.len() > 1;
+    let out_base = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
+    let cams: Vec<Camera> = cameras(&model)?;
+    let bar = ProgressBar::new(images.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut done = Vec::new();
+    let began = Instant::now();
+    for chunk in images.chunks(args.batch) {
+        let loaded: Vec<(PathBuf, Image<[u8; 3]>)> = chunk
+            .iter()
+            .map(|p| Ok((p.clone(), read_rgb(p)?)))
+            .collect::<Result<_>>()?;
+        let (clouds, primaries) = deform_batch(&model, &template, &loaded, args.steps)?;
+        for (((path, image), deformed), primary) in loaded.iter().zip(&clouds).zip(primaries) {
+            let out = output(&out_base, many, path, "ply")?;
+            write_deformation_ply(&out, &template.points, deformed)?;
+            let camera = &cams[primary];
+            let shown = resized(image, camera.intrinsics.width, camera.intrinsics.height);
+            let d = Deformation {
+                template: &template.points,
+                deformed,
+                camera,
+                image: Some(&shown),
+                truth: None,
+            };
+            if let Some(p) = &args.render {
+                write_panel(&output(p, many, path, "png")?, &d)?;
+            }
+            if let Some(p) = &args.mcap {
+                write_mcap(&output(p, many, path, "mcap")?, &d)?;
+            }
+            done.push(Done {
+                image: path.clone(),
+                out,
+                primary_view: primary,
+            });
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = began.elapsed().as_secs_f64();
+    match args.format {
+        Format::Json => {
+            let results: Vec<_> = done
+                .iter()
+                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view}))
+                .collect();
+            println!(
+                "{}",
+                json!({
+                    "results": results, "device": model.backend().name(), "steps": args.steps,
+                    "trained_steps": trained_steps(&model), "template_seconds": prepared_in,
+                    "seconds_per_image": seconds / images.len() as f64,
+                })
+            );
+        }
+        Format::Text => {
+            for d in &done {
+                println!(
+                    "{} -> {} (primary view {})",
+                    d.image.display(),
+                    d.out.display(),
+                    d.primary_view
+                );
+            }
+            println!(
+                "{} images in {seconds:.2} s ({:.0} ms each) on {}; template ready in {prepared_in:.2} s",
+                images.len(),
+                1e3 * seconds / images.len() as f64,
+                model.backend().name()
+            );
+        }
+    }
+    Ok(())
+}

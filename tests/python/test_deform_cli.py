@@ -1,0 +1,109 @@
+"""`godeform template prepare` and `godeform deform` end to end against the PyTorch
+reference: the CLI's deformed points equal the PyTorch model's on the CLI's own
+prepared template and the reference preprocessing of the image."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.numpy import load_file
+
+import godeform
+from godeform.model import PreparedTemplate, preprocess, save, tiny
+
+from test_model import small_encoder
+from test_parity import close, randomised
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARY = ROOT / "target" / "release" / "godeform"
+
+
+def run(*args):
+    if not BINARY.exists():
+        pytest.skip(f"{BINARY} is not built (bash scripts/setup.sh builds it)")
+    out = subprocess.run([str(BINARY), *map(str, args)], capture_output=True, text=True)
+    return out
+
+
+def png(path, image):
+    from PIL import Image
+
+    Image.fromarray(image).save(path)
+
+
+def test_prepare_and_deform_match_pytorch(tmp_path):
+    config = small_encoder(tiny())
+    model = randomised(config, 3)
+    weights, cfg = tmp_path / "model.safetensors", tmp_path / "config.json"
+    save(model, weights, cfg)
+    # A point-only template: an ellipsoid of N points, rendered by splatting.
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(config.template.num_points, 3))
+    points = (0.4 * p / np.linalg.norm(p, axis=1, keepdims=True) * [1.0, 0.6, 0.8]).astype(np.float32)
+    template = tmp_path / "ellipsoid.ply"
+    godeform.write_ply(str(template), points)
+    images = []
+    for i, (h, w) in enumerate([(64, 64), (80, 120)]):
+        images.append(rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+        png(tmp_path / f"target{i}.png", images[-1])
+
+    out = run("template", "prepare", template, "--weights", weights, "--config", cfg, "--device", "cpu", "--format", "json")
+    assert out.returncode == 0, out.stderr
+    assert "untrained" in out.stderr
+    report = json.loads(out.stdout)
+    cache = Path(report["out"])
+    assert cache == tmp_path / "ellipsoid.ply.template.safetensors"
+    assert report["views"] == config.template.num_views and min(report["visible_points"]) > 0
+
+    out = run("deform", "--template", cache, "--image", tmp_path / "target0.png", "--image", tmp_path / "target1.png",
+              "--weights", weights, "--config", cfg, "--device", "cpu", "--out", tmp_path / "out",
+              "--render", tmp_path / "panels", "--mcap", tmp_path / "rec", "--format", "json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert [Path(r["out"]).name for r in report["results"]] == ["target0.ply", "target1.ply"]
+    assert (tmp_path / "panels" / "target1.png").exists() and (tmp_path / "rec" / "target0.mcap").exists()
+
+    # The PyTorch model on the same prepared template and images.
+    t = load_file(str(cache))
+    prepared = PreparedTemplate(
+        points=torch.from_numpy(t["points"])[None],
+        world_from_camera=torch.from_numpy(t["world_from_camera"])[None],
+        global_tokens=torch.from_numpy(t["global_tokens"])[None],
+        visible_index=torch.from_numpy(t["visible_index"]).long()[None],
+        visible_mask=torch.from_numpy(t["visible_mask"]).bool()[None],
+        visible_features=torch.from_numpy(t["visible_features"])[None],
+    )
+    assert np.array_equal(t["points"], godeform.read_mesh(str(template))["vertices"])
+    for i, image in enumerate(images):
+        with torch.no_grad():
+            tokens, g = model.encode(preprocess(image, config.encoder, config.preprocess))
+            want = model(prepared, tokens, g)[0].numpy()
+        got = godeform.read_mesh(str(tmp_path / "out" / f"target{i}.ply"))["vertices"]
+        close(f"image {i}", got - points, want - points, 1e-3)
+        assert report["results"][i]["primary_view"] == int(
+            torch.argmax(torch.nn.functional.normalize(prepared.global_tokens[0], dim=-1) @ torch.nn.functional.normalize(g[0], dim=-1)))
+
+
+def test_deform_errors_are_clear(tmp_path):
+    out = run("deform", "--template", tmp_path / "missing.ply", "--image", tmp_path / "x.png", "--weights", tmp_path / "w.safetensors")
+    assert out.returncode == 2
+    assert "w.safetensors: cannot read" in out.stderr
+    out = run("deform", "--template", tmp_path / "t.ply")
+    assert out.returncode == 2 and "no target image" in out.stderr
+
+
+def test_a_template_prepared_with_other_weights_is_refused(tmp_path):
+    config = small_encoder(tiny())
+    for name, seed in [("a", 0), ("b", 1)]:
+        save(randomised(config, seed), tmp_path / f"{name}.safetensors", tmp_path / f"{name}.json")
+    rng = np.random.default_rng(1)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    png(tmp_path / "x.png", rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
+    out = run("template", "prepare", tmp_path / "t.ply", "--weights", tmp_path / "a.safetensors", "--config", tmp_path / "a.json", "--device", "cpu")
+    assert out.returncode == 0, out.stderr
+    out = run("deform", "--template", tmp_path / "t.ply.template.safetensors", "--image", tmp_path / "x.png",
+              "--weights", tmp_path / "b.safetensors", "--config", tmp_path / "b.json", "--device", "cpu", "--out", tmp_path / "o.ply")
+    assert out.returncode == 2 and "prepared with other weights" in out.stderr, out.stderr
