@@ -126,6 +126,31 @@ pub struct BackboneConfig {
     pub head_hidden: usize,
 }
 
+/// The ablation switches of the Python trainer (all on: the full network). The Rust
+/// inference runs the full network only; a config with a switch off is refused.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+#[allow(missing_docs)]
+pub struct AblationConfig {
+    pub view_aggregation: bool,
+    pub primary_view_selection: bool,
+    pub pose_embedding: bool,
+    pub propagation: bool,
+    pub relational_alignment: bool,
+}
+
+impl Default for AblationConfig {
+    fn default() -> Self {
+        AblationConfig {
+            view_aggregation: true,
+            primary_view_selection: true,
+            pose_embedding: true,
+            propagation: true,
+            relational_alignment: true,
+        }
+    }
+}
+
 /// The whole network.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -141,6 +166,8 @@ pub struct ModelConfig {
     pub time: TimeConfig,
     pub backbone: BackboneConfig,
     pub layer_norm_eps: f64,
+    #[serde(default)]
+    pub ablation: AblationConfig,
 }
 
 /// The serialization orders the backbone knows.
