@@ -107,3 +107,33 @@ def test_a_template_prepared_with_other_weights_is_refused(tmp_path):
     out = run("deform", "--template", tmp_path / "t.ply.template.safetensors", "--image", tmp_path / "x.png",
               "--weights", tmp_path / "b.safetensors", "--config", tmp_path / "b.json", "--device", "cpu", "--out", tmp_path / "o.ply")
     assert out.returncode == 2 and "prepared with other weights" in out.stderr, out.stderr
+
+
+def test_a_hugging_face_encoder_replaces_the_networks_own(tmp_path):
+    from transformers import DINOv3ViTConfig, DINOv3ViTModel
+
+    config = small_encoder(tiny())
+    model = randomised(config, 2)
+    save(model, tmp_path / "m.safetensors", tmp_path / "m.json")
+    e = config.encoder
+    hf = DINOv3ViTModel(DINOv3ViTConfig(
+        hidden_size=e.hidden_size, num_hidden_layers=e.num_layers, num_attention_heads=e.num_heads,
+        intermediate_size=e.intermediate_size, patch_size=e.patch_size, image_size=e.image_size,
+        num_register_tokens=e.num_register_tokens, layer_norm_eps=e.layer_norm_eps, rope_theta=e.rope_theta))
+    missing, unexpected = hf.load_state_dict(model.encoder.state_dict(), strict=False)
+    assert not unexpected and set(missing) <= {"embeddings.mask_token"}
+    hf.save_pretrained(tmp_path / "hf")
+    rng = np.random.default_rng(2)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    png(tmp_path / "x.png", rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
+    common = ["--template", tmp_path / "t.ply", "--image", tmp_path / "x.png", "--weights", tmp_path / "m.safetensors",
+              "--config", tmp_path / "m.json", "--device", "cpu"]
+    own = run("deform", *common, "--out", tmp_path / "own.ply")
+    assert own.returncode == 0, own.stderr
+    hf_run = run("deform", *common, "--backbone", "dinov3", "--backbone-weights", tmp_path / "hf", "--out", tmp_path / "hf.ply")
+    assert hf_run.returncode == 0, hf_run.stderr
+    a = godeform.read_mesh(str(tmp_path / "own.ply"))["vertices"]
+    b = godeform.read_mesh(str(tmp_path / "hf.ply"))["vertices"]
+    assert np.array_equal(a, b)
+    wrong = run("deform", *common, "--backbone", "dinov2", "--backbone-weights", tmp_path / "hf", "--out", tmp_path / "w.ply")
+    assert wrong.returncode == 2 and "the network was built for dinov3" in wrong.stderr

@@ -40,6 +40,23 @@ pub struct ModelArgs {
     /// Backend: auto, cpu or gpu (also GODEFORM_DEVICE).
     #[arg(long, value_name = "DEVICE")]
     device: Option<String>,
+    /// The image encoder's architecture when --backbone-weights is given (must be the
+    /// network's).
+    #[arg(long, value_enum, requires = "backbone_weights")]
+    backbone: Option<Backbone>,
+    /// A Hugging Face checkpoint folder (config.json + model.safetensors) of the image
+    /// encoder, used instead of the network's own encoder weights.
+    #[arg(long, value_name = "DIR")]
+    backbone_weights: Option<PathBuf>,
+}
+
+/// Foundation encoders.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backbone {
+    /// `DINOv3ViTModel`.
+    Dinov3,
+    /// `Dinov2Model`.
+    Dinov2,
 }
 
 /// The default model folder: `assets/model` under the current directory, or the one
@@ -70,7 +87,25 @@ impl ModelArgs {
             None => DeviceChoice::from_env()?,
         };
         let backend = choice.open()?;
-        let model = GoDeform::load(&weights, &config, backend)?;
+        let model = GoDeform::load_with_encoder(
+            &weights,
+            &config,
+            self.backbone_weights.as_deref(),
+            backend,
+        )?;
+        if let Some(kind) = self.backbone {
+            let want = if kind == Backbone::Dinov3 {
+                "dinov3"
+            } else {
+                "dinov2"
+            };
+            if model.config.encoder.kind != want {
+                bail!(
+                    "--backbone {want}: the network was built for {}",
+                    model.config.encoder.kind
+                );
+            }
+        }
         if trained_steps(&model) == 0 {
             eprintln!(
                 "godeform: warning: {} carries no training record (metadata godeform.trained_steps): these weights are untrained and the shapes they give mean nothing",

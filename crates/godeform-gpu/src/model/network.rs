@@ -93,6 +93,19 @@ fn relative_pose(primary: &[[f32; 4]; 4], e: &[[f32; 4]; 4]) -> [f32; 12] {
 impl GoDeform {
     /// Loads `weights` (safetensors) and `config` (JSON).
     pub fn load(weights: &Path, config: &Path, backend: Arc<dyn Backend>) -> Result<GoDeform> {
+        GoDeform::load_with_encoder(weights, config, None, backend)
+    }
+
+    /// Like [`GoDeform::load`], with the image encoder taken from a Hugging Face
+    /// checkpoint folder (`config.json` + `model.safetensors` of a `DINOv3ViTModel` or
+    /// `Dinov2Model`) instead of the network's `encoder.*` tensors; its architecture and
+    /// sizes must be those of the network's config.
+    pub fn load_with_encoder(
+        weights: &Path,
+        config: &Path,
+        encoder: Option<&Path>,
+        backend: Arc<dyn Backend>,
+    ) -> Result<GoDeform> {
         let mut w = Weights::read(weights)?;
         let file = config.display().to_string();
         let text = std::fs::read_to_string(config).map_err(|e| Error::Weights {
@@ -100,12 +113,47 @@ impl GoDeform {
             reason: format!("cannot read: {e}"),
         })?;
         let config = ModelConfig::from_json(&text, &file)?;
-        let model = GoDeform::from_weights(config, &mut w, backend)?;
+        let external = match encoder {
+            Some(dir) => {
+                let vit = Vit::from_pretrained(dir, backend.clone())?;
+                let want = config.vit();
+                let got = &vit.config;
+                let fits = got.family == want.family
+                    && got.hidden == want.hidden
+                    && got.layers == want.layers
+                    && got.heads == want.heads
+                    && got.patch == want.patch
+                    && got.registers == want.registers;
+                if !fits {
+                    return Err(Error::Weights {
+                        file: dir.display().to_string(),
+                        reason: format!(
+                            "this encoder ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers) is not the network's ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers)",
+                            got.family,
+                            got.hidden,
+                            got.layers,
+                            got.heads,
+                            got.patch,
+                            got.registers,
+                            want.family,
+                            want.hidden,
+                            want.layers,
+                            want.heads,
+                            want.patch,
+                            want.registers
+                        ),
+                    });
+                }
+                Some(vit)
+            }
+            None => None,
+        };
+        let model = GoDeform::build(config, &mut w, external, backend)?;
         let unused = w.unused();
-        if let Some(key) = unused
-            .iter()
-            .find(|k| **k != "encoder.embeddings.mask_token")
-        {
+        if let Some(key) = unused.iter().find(|k| {
+            **k != "encoder.embeddings.mask_token"
+                && !(encoder.is_some() && k.starts_with("encoder."))
+        }) {
             return Err(Error::Weights {
                 file: w.file().to_owned(),
                 reason: format!("unexpected tensor {key}: the config does not use it"),
@@ -114,15 +162,23 @@ impl GoDeform {
         Ok(model)
     }
 
-    /// Builds the network of `config` from `w`.
-    pub fn from_weights(
+    /// Builds the network of `config` from `w`, with `encoder` when given (else the
+    /// `encoder.*` tensors of `w`).
+    fn build(
         config: ModelConfig,
         w: &mut Weights,
+        encoder: Option<Vit>,
         backend: Arc<dyn Backend>,
     ) -> Result<GoDeform> {
-        w.set_prefix("encoder.");
-        let encoder = Vit::load(config.vit(), w, backend.clone())?;
-        w.set_prefix("");
+        let encoder = match encoder {
+            Some(e) => e,
+            None => {
+                w.set_prefix("encoder.");
+                let e = Vit::load(config.vit(), w, backend.clone())?;
+                w.set_prefix("");
+                e
+            }
+        };
         let b = backend.as_ref();
         let mut l = Loader {
             weights: w,
