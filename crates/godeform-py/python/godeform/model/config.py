@@ -15,6 +15,7 @@ import typing
 from dataclasses import dataclass
 
 __all__ = [
+    "AblationConfig",
     "BackboneConfig",
     "EncoderConfig",
     "GeometryConfig",
@@ -261,8 +262,44 @@ class BackboneConfig:
 
 
 @dataclass(frozen=True)
+class AblationConfig:
+    """Switches for the paper's ablations (its Table 2). All True (the default) is the full
+    network, whose forward pass and weight keys these switches leave exactly as they are;
+    each False replaces one component (details in :meth:`godeform.model.GODeform.condition`):
+
+    - ``view_aggregation`` False, "single view": the aggregation's keys and values are the
+      primary view's visible points only (the network as if the template had one view).
+    - ``primary_view_selection`` False: k* = 0 (the first view) instead of the argmax of
+      the global-token cosine similarity.
+    - ``pose_embedding`` False: e^k = e* = 0; there is no ``pose_embed`` module.
+    - ``propagation`` False: the primary view's visible points keep their fused features and
+      every other point gets their (masked) mean; there is no ``geometry`` module.
+    - ``relational_alignment`` False: FiLM by the mean of the target's patch tokens instead
+      of cross-attention to them, ``c = F_complete (1 + gamma) + beta`` with ``(gamma, beta) =
+      alignment.target_proj(mean tokens)`` (then the ``alignment.layers`` as before).
+
+    (The sixth ablation, no flow matching, changes only the training objective; see
+    :mod:`godeform.train`.) In JSON the whole ``ablation`` object may be left out (the full
+    network; ``to_json`` leaves it out then, so the full network's JSON is unchanged) and
+    so may any of its fields (True).
+    """
+
+    view_aggregation: bool = True
+    primary_view_selection: bool = True
+    pose_embedding: bool = True
+    propagation: bool = True
+    relational_alignment: bool = True
+
+    @property
+    def full(self) -> bool:
+        """Whether this is the full network (no switch off)."""
+        return self == AblationConfig()
+
+
+@dataclass(frozen=True)
 class GODeformConfig:
-    """The whole network. ``layer_norm_eps`` is used by every layer norm outside the encoder."""
+    """The whole network. ``layer_norm_eps`` is used by every layer norm outside the encoder;
+    ``ablation`` switches components off for the ablation study (default: none)."""
 
     name: str
     encoder: EncoderConfig
@@ -274,14 +311,20 @@ class GODeformConfig:
     time: TimeConfig
     backbone: BackboneConfig
     layer_norm_eps: float
+    ablation: AblationConfig = AblationConfig()
 
     def to_json(self) -> str:
-        """The config as indented JSON (floats written exactly)."""
-        return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
+        """The config as indented JSON (floats written exactly); the ``ablation`` object only
+        when some switch is off."""
+        data = dataclasses.asdict(self)
+        if self.ablation.full:
+            del data["ablation"]
+        return json.dumps(data, indent=2) + "\n"
 
     @classmethod
     def from_json(cls, text: str) -> GODeformConfig:
-        """Parses and validates JSON written by ``to_json``; strict about fields and types."""
+        """Parses and validates JSON written by ``to_json``; strict about fields and types
+        (only fields with a default, ``ablation`` and its switches, may be left out)."""
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
@@ -350,22 +393,32 @@ class GODeformConfig:
         need(self.layer_norm_eps > 0, "layer_norm_eps", "must be positive")
 
 
+def from_data(cls, data, path: str = ""):
+    """Builds the (frozen) dataclass ``cls`` from parsed JSON ``data``, strictly: unknown
+    fields, missing fields without a default and values of the wrong type are a
+    ``ValueError`` naming the field (``path`` prefixes the names, e.g. ``"optim."``)."""
+    return _build(cls, data, path)
+
+
 def _build(cls, data, path: str):
     """Builds dataclass ``cls`` from parsed JSON ``data``; ``path`` names the field."""
     where = path or "config"
     if not isinstance(data, dict):
         raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    fields = dataclasses.fields(cls)
+    names = [f.name for f in fields]
     for key in data:
         if key not in names:
             raise ValueError(f"unknown field '{path}{key}'")
     values = {}
-    for name in names:
-        field = f"{path}{name}"
-        if name not in data:
-            raise ValueError(f"missing field '{field}'")
-        values[name] = _value(hints[name], data[name], field)
+    for f in fields:
+        field = f"{path}{f.name}"
+        if f.name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ValueError(f"missing field '{field}'")
+            continue
+        values[f.name] = _value(hints[f.name], data[f.name], field)
     return cls(**values)
 
 

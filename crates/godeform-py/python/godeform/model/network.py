@@ -1,7 +1,10 @@
 """The GODeform network (DESIGN.md "The model"), the reference the Rust inference follows.
 
 Module tree (= weight keys): ``encoder`` (:class:`ViT`, HF names), ``pose_embed``,
-``aggregation``, ``geometry``, ``alignment``, ``time_embed``, ``backbone``.
+``aggregation``, ``geometry``, ``alignment``, ``time_embed``, ``backbone``. The ablation
+switches of ``config.ablation`` (:class:`~godeform.model.config.AblationConfig`) drop
+``pose_embed`` or ``geometry`` and swap ``alignment`` for :class:`FiLMAlignment`; with all
+switches on (the default) the module tree and forward pass are the full network's.
 
 A deformation: :meth:`GODeform.prepare_template` once per template (cacheable), then
 :meth:`GODeform.encode` of the target image, :meth:`GODeform.condition` and one or more
@@ -23,7 +26,7 @@ from .template import PreparedTemplate, Views, prepare
 from .transformer import Block
 from .vit import ViT
 
-__all__ = ["GODeform", "relative_poses"]
+__all__ = ["GODeform", "FiLMAlignment", "mean_fill", "relative_poses"]
 
 IDENTITY_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -79,6 +82,36 @@ class Alignment(nn.Module):
         return x
 
 
+class FiLMAlignment(nn.Module):
+    """The "no relational alignment" ablation of step 8: FiLM by pooled target features,
+    ``(gamma, beta) = target_proj(mean_t tokens_t)`` (split in halves of ``width``),
+    ``x = F_complete (1 + gamma) + beta``, then ``layers`` self-attention blocks."""
+
+    def __init__(self, dim: int, s: StreamConfig, eps: float):
+        super().__init__()
+        self.target_proj = nn.Linear(dim, 2 * s.width)
+        self.layers = nn.ModuleList(Block(s.width, s.heads, s.mlp_ratio, eps) for _ in range(s.alignment_layers))
+
+    def forward(self, f_complete: torch.Tensor, target_tokens: torch.Tensor) -> torch.Tensor:
+        gamma, beta = self.target_proj(target_tokens.mean(dim=1)).chunk(2, dim=-1)
+        x = f_complete * (1 + gamma[:, None, :]) + beta[:, None, :]
+        for layer in self.layers:
+            x = layer(x)
+        return x
+
+
+def mean_fill(partial: torch.Tensor, index: torch.Tensor, mask: torch.Tensor, num_points: int) -> torch.Tensor:
+    """The "no propagation" ablation of step 7: features (B, N, D) where the visible points
+    ``index`` (B, M) (``mask`` True) keep their rows of ``partial`` (B, M, D) and every other
+    point gets the mean of those rows (zeros when none is visible)."""
+    b, m, d = partial.shape
+    weights = mask.to(partial.dtype)[..., None]
+    mean = (partial * weights).sum(dim=1) / weights.sum(dim=1).clamp(min=1)
+    out = mean[:, None, :].expand(b, num_points + 1, d)
+    rows = torch.where(mask, index, num_points)  # padding goes to a spare row, then dropped
+    return out.scatter(1, rows[..., None].expand(-1, -1, d), partial)[:, :num_points]
+
+
 class TimeEmbedding(nn.Module):
     """``fc2(silu(fc1([cos(a), sin(a)])))`` with ``a_m = (t * scale) f_m``,
     ``f_m = exp(-ln(max_period) m / half)`` for m < half = frequency_dim / 2 (float32)."""
@@ -105,11 +138,14 @@ class GODeform(nn.Module):
         self.config = config
         c = config
         dim, width, eps = c.encoder.hidden_size, c.stream.width, c.layer_norm_eps
+        a = c.ablation
         self.encoder = ViT(c.encoder).requires_grad_(False)
-        self.pose_embed = nn.Linear(12, dim)
+        if a.pose_embedding:
+            self.pose_embed = nn.Linear(12, dim)
         self.aggregation = Aggregation(dim, c.stream, eps)
-        self.geometry = GeometryEncoder(c.geometry, eps)
-        self.alignment = Alignment(dim, c.stream, eps)
+        if a.propagation:
+            self.geometry = GeometryEncoder(c.geometry, eps)
+        self.alignment = Alignment(dim, c.stream, eps) if a.relational_alignment else FiLMAlignment(dim, c.stream, eps)
         self.time_embed = TimeEmbedding(c.time.frequency_dim, c.time.max_period, c.time.scale, c.time.width)
         self.backbone = Backbone(3 + width + c.time.width, c.backbone, eps)
 
@@ -130,21 +166,40 @@ class GODeform(nn.Module):
         4. e^k = ``pose_embed(relative_poses)``, e* = ``pose_embed(identity [I | 0])``.
         5. :class:`Aggregation`; 6. G = ``geometry(points)``; 7. :func:`propagate` with the
            G rows of the primary view's visible points and its mask; 8. :class:`Alignment`.
+
+        The ablation switches (``config.ablation``) change: 3. k* = 0
+        (``primary_view_selection``); 4. e^k = e* = 0 (``pose_embedding``); 5. keys and
+        values from view k* only (``view_aggregation``); 6-7. :func:`mean_fill` instead
+        (``propagation``); 8. :class:`FiLMAlignment` (``relational_alignment``).
         """
+        a = self.config.ablation
         b = template.points.shape[0]
         rows = torch.arange(b, device=template.points.device)
-        similarity = (F.normalize(template.global_tokens, dim=-1) @ F.normalize(target_global, dim=-1)[:, :, None]).squeeze(-1)
-        primary = similarity.argmax(dim=-1)
-        e = self.pose_embed(relative_poses(template.world_from_camera, primary))
-        e_star = self.pose_embed(torch.tensor(IDENTITY_POSE, device=e.device))
+        if a.primary_view_selection:
+            similarity = (F.normalize(template.global_tokens, dim=-1) @ F.normalize(target_global, dim=-1)[:, :, None]).squeeze(-1)
+            primary = similarity.argmax(dim=-1)
+        else:
+            primary = torch.zeros(b, dtype=torch.long, device=rows.device)
         features, mask = template.visible_features, template.visible_mask
+        if a.pose_embedding:
+            e = self.pose_embed(relative_poses(template.world_from_camera, primary))
+            e_star = self.pose_embed(torch.tensor(IDENTITY_POSE, device=e.device))
+        else:
+            e = torch.zeros(*features.shape[:2], features.shape[-1], device=features.device)
+            e_star = torch.zeros(features.shape[-1], device=features.device)
         queries = features[rows, primary] + e_star
-        keys = (features + e[:, :, None, :]).flatten(1, 2)
         primary_mask = mask[rows, primary]
-        partial = self.aggregation(queries, keys, mask.flatten(1, 2), primary_mask)
-        g = self.geometry(template.points)
-        g_vis = gather_points(g, template.visible_index[rows, primary])
-        complete = propagate(g, g_vis, partial, primary_mask, self.config.propagation.tau)
+        if a.view_aggregation:
+            keys = (features + e[:, :, None, :]).flatten(1, 2)
+            partial = self.aggregation(queries, keys, mask.flatten(1, 2), primary_mask)
+        else:
+            partial = self.aggregation(queries, features[rows, primary] + e[rows, primary][:, None, :], primary_mask, primary_mask)
+        if a.propagation:
+            g = self.geometry(template.points)
+            g_vis = gather_points(g, template.visible_index[rows, primary])
+            complete = propagate(g, g_vis, partial, primary_mask, self.config.propagation.tau)
+        else:
+            complete = mean_fill(partial, template.visible_index[rows, primary], primary_mask, template.points.shape[1])
         return self.alignment(complete, target_tokens)
 
     def velocity(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,182 @@
+"""The trainer's configuration: every loss weight, switch and optimiser setting of a run, as
+one frozen dataclass tree saved as JSON in the run folder and inside every checkpoint.
+
+JSON is parsed strictly (an unknown field or a value of the wrong type is a ``ValueError``
+naming the field); fields left out take the defaults below, which are the paper's
+objective (``L = FM + 100 CD + Lap + ARAP + reg + 5 sil``) and schedule (Adam, constant
+learning rate, cosine annealing from half-way).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..model import GODeformConfig, paper, tiny
+from ..model.config import AblationConfig, from_data
+
+__all__ = ["LossWeights", "OptimConfig", "SilhouetteConfig", "TrainConfig", "model_config"]
+
+PRESETS = {"tiny": tiny, "paper": paper}
+SILHOUETTE_VIEWS = ("target", "template")
+SILHOUETTE_REFERENCES = ("mask", "points")
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the objective's terms (see :mod:`godeform.train.objective`); 0 drops a
+    term (it is then neither computed nor logged)."""
+
+    flow_matching: float = 1.0
+    chamfer: float = 100.0
+    laplacian: float = 1.0
+    arap: float = 1.0
+    regularization: float = 1.0
+    silhouette: float = 5.0
+
+
+@dataclass(frozen=True)
+class SilhouetteConfig:
+    """The silhouette term: the predicted points softly splatted into camera images
+    (:func:`godeform.train.silhouette.soft_silhouette`), compared by soft IoU.
+
+    ``views``: ``"target"`` (default), the target's own camera (the one its input image was
+    rendered with); or ``"template"``, the template's K cameras.
+    ``reference``: ``"mask"`` (default), the target's rendered ``mask.png`` area-averaged to
+    ``resolution`` (target view only: the dataset renders targets in one view); or
+    ``"points"``, the target's ground-truth points splatted the same way as the
+    prediction (zero loss at the ground truth; the mask's solid fill cannot be matched
+    exactly by N splatted points, which biases the optimum slightly).
+    """
+
+    views: str = "target"
+    reference: str = "mask"
+    resolution: int = 128
+    """Side of the silhouette images, px (camera intrinsics are scaled to it)."""
+    sigma: float = 1.0
+    """Standard deviation of each point's Gaussian footprint, px at ``resolution``."""
+    opacity: float = 0.9
+    """A point's occupancy at its own centre (< 1, so that the product stays differentiable)."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam and the learning-rate schedule: ``lr`` constant for the first ``anneal_from``
+    fraction of ``steps``, then cosine annealing to ``min_lr`` at the last step."""
+
+    lr: float = 1e-4
+    betas: tuple[float, ...] = (0.9, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    batch_size: int = 8
+    """The global batch: split evenly over the DDP processes."""
+    steps: int = 20000
+    """Optimiser steps of the whole run (the schedule's length)."""
+    anneal_from: float = 0.5
+    min_lr: float = 0.0
+    grad_clip: float = 0.0
+    """Maximum global gradient norm; 0 disables clipping."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run."""
+
+    seed: int = 0
+    """Seeds the model's initialisation, the pairs, the flow times: everything."""
+    model: str = "tiny"
+    """A preset (``"tiny"``, ``"paper"``) or the path of a model config JSON."""
+    encoder_weights: str = ""
+    """Safetensors of the frozen image encoder (Hugging Face names, e.g. a DINOv3
+    ``model.safetensors``); empty: the seeded random initialisation (for tests only)."""
+    ablation: AblationConfig = AblationConfig()
+    """The model's ablation switches (merged into the model config)."""
+    flow_matching: bool = True
+    """False: the "no flow matching" ablation, direct regression of x1 - x0 by v(S, 0, c)."""
+    loss: LossWeights = LossWeights()
+    graph_neighbors: int = 8
+    """k of the template's uniform k-NN graph for the Laplacian and ARAP terms."""
+    silhouette: SilhouetteConfig = SilhouetteConfig()
+    optim: OptimConfig = OptimConfig()
+    cache_dir: str = ""
+    """Where image features are cached; empty: ``$XDG_CACHE_HOME/godeform/features``
+    (``~/.cache/godeform/features``)."""
+    checkpoint_minutes: float = 5.0
+    """Wall-clock minutes between checkpoints (one is always written at the end)."""
+    log_every: int = 1
+    """Steps between log lines."""
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "config") -> TrainConfig:
+        """Parses and validates trainer JSON (missing fields take their defaults)."""
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{source}: not valid JSON: {e}") from None
+        try:
+            config = from_data(cls, data)
+            config.validate()
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+        return config
+
+    def replace(self, **changes) -> TrainConfig:
+        config = dataclasses.replace(self, **changes)
+        config.validate()
+        return config
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first field the trainer cannot use."""
+        o, s, w = self.optim, self.silhouette, self.loss
+
+        def need(ok: bool, field: str, why: str) -> None:
+            if not ok:
+                raise ValueError(f"{field}: {why}")
+
+        need(self.model in PRESETS or self.model.endswith(".json"), "model", f"expected one of {sorted(PRESETS)} or a .json path, got {self.model!r}")
+        for name in ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"):
+            need(getattr(w, name) >= 0, f"loss.{name}", "must be non-negative")
+        need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")
+        need(s.views in SILHOUETTE_VIEWS, "silhouette.views", f"expected one of {SILHOUETTE_VIEWS}, got {s.views!r}")
+        need(s.reference in SILHOUETTE_REFERENCES, "silhouette.reference", f"expected one of {SILHOUETTE_REFERENCES}, got {s.reference!r}")
+        need(s.views == "target" or s.reference == "points", "silhouette.reference", "the template's views have no masks of the target: use 'points' with views 'template'")
+        need(s.resolution > 0, "silhouette.resolution", "must be positive")
+        need(s.sigma > 0, "silhouette.sigma", "must be positive")
+        need(0 < s.opacity < 1, "silhouette.opacity", "must be in (0, 1)")
+        need(o.lr > 0, "optim.lr", "must be positive")
+        need(len(o.betas) == 2 and all(0 <= b < 1 for b in o.betas), "optim.betas", "needs two values in [0, 1)")
+        need(o.eps > 0, "optim.eps", "must be positive")
+        need(o.weight_decay >= 0, "optim.weight_decay", "must be non-negative")
+        need(o.batch_size > 0, "optim.batch_size", "must be positive")
+        need(o.steps > 0, "optim.steps", "must be positive")
+        need(0 <= o.anneal_from <= 1, "optim.anneal_from", "must be in [0, 1]")
+        need(0 <= o.min_lr <= o.lr, "optim.min_lr", "must be in [0, optim.lr]")
+        need(o.grad_clip >= 0, "optim.grad_clip", "must be non-negative")
+        need(self.checkpoint_minutes > 0, "checkpoint_minutes", "must be positive")
+        need(self.log_every > 0, "log_every", "must be positive")
+
+
+def model_config(config: TrainConfig, base: Path | None = None) -> GODeformConfig:
+    """The network a run trains: the preset or JSON file ``config.model`` (a relative path
+    is taken from ``base``) with ``config.ablation`` as its ablation switches."""
+    if config.model in PRESETS:
+        model = PRESETS[config.model]()
+    else:
+        path = Path(config.model)
+        path = path if path.is_absolute() or base is None else base / path
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise FileNotFoundError(f"model config {path}: {e.strerror}") from None
+        try:
+            model = GODeformConfig.from_json(text)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+    if not model.ablation.full and model.ablation != config.ablation:
+        raise ValueError(f"model config {config.model} has its own ablation switches; set them in the trainer's 'ablation' instead")
+    return model.replace(ablation=config.ablation)

@@ -1,0 +1,119 @@
+"""The training objective (DESIGN.md "Training"), one module so that DDP wraps it whole.
+
+For a batch of pairs (template S = x0, target points P, its image features):
+
+- ``x1 = P[phi]``, phi the exact EMD bijection from the Rust core (:func:`correspondence`):
+  template point i flows to target point phi(i).
+- ``FM = mean_{b,i} |v(x_t, t, c)_i - (x1 - x0)_i|^2`` with ``t ~ U[0, 1]`` per pair and
+  ``x_t = (1 - t) x0 + t x1`` (squared L2 of the velocity error, averaged over points).
+  With ``flow_matching`` off (the "no flow matching" ablation), direct regression instead:
+  ``FM = mean |v(S, 0, c) - (x1 - x0)|^2``, and no x_t is drawn.
+- At the t = 0 prediction ``T = S + D``, ``D = v(S, 0, c)``:
+  ``CD`` = Chamfer(T, P) (squared L2, mean both ways, :func:`godeform.torch.chamfer_distance`);
+  ``Lap`` = ``(1/N) sum_i |delta_i(T) - delta_i(S)|^2`` and ``ARAP`` =
+  ``(1/N) sum_i sum_j w_ij |T_i - T_j - R_i (S_i - S_j)|^2`` (optimal rotations R_i) on the
+  template's uniform ``graph_neighbors``-NN graph (:func:`godeform.torch.laplacian_loss`, :func:`godeform.torch.arap_loss`);
+  ``reg = mean_{b,i} |D_i|^2``; ``sil`` = 1 - soft IoU of T's soft splatting
+  (:mod:`godeform.train.silhouette`) into the target's camera against the target's mask
+  by default (see :class:`~godeform.train.config.SilhouetteConfig` for the template's
+  cameras, and for the ground-truth points as the reference).
+- ``L = w_fm FM + w_cd CD + w_lap Lap + w_arap ARAP + w_reg reg + w_sil sil`` (the paper's
+  weights 1, 100, 1, 1, 1, 5 by default); every term is a mean over the batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+import godeform
+import godeform.torch as gt
+
+from ..model import GODeform, PreparedTemplate
+from .config import TrainConfig
+from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silhouette
+
+__all__ = ["Batch", "Objective", "TERMS", "correspondence"]
+
+TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette")
+
+
+def correspondence(template: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(N,) int64: the exact minimum-EMD bijection from template points to target points
+    (N, 3) (``godeform.emd``), so that ``target[phi]`` is x1 in the template's order."""
+    if template.shape != target.shape:
+        raise ValueError(f"template and target need the same number of points, got {template.shape} and {target.shape}")
+    return godeform.emd(np.ascontiguousarray(template, np.float32), np.ascontiguousarray(target, np.float32)).assignment
+
+
+class Batch:
+    """What one training step needs, assembled by the trainer from the feature cache."""
+
+    def __init__(self, template: PreparedTemplate, template_intrinsics: torch.Tensor, target: dict[str, torch.Tensor], x1: torch.Tensor, t: torch.Tensor, graphs: list):
+        self.template = template
+        """Prepared templates (B, ...); ``template.points`` is x0."""
+        self.template_intrinsics = template_intrinsics
+        """(B, K, 4) of the stored template views."""
+        self.target = target
+        """Target cache entries stacked: tokens, global_token, points, intrinsics, world_from_camera, mask."""
+        self.x1 = x1
+        """(B, N, 3) target points in the template's order (EMD bijection)."""
+        self.t = t
+        """(B,) flow times."""
+        self.graphs = graphs
+        """The templates' k-NN ``godeform.Graph``s."""
+
+
+class Objective(nn.Module):
+    """``forward(batch) -> (L, {term: value})`` for the network ``model`` (its only
+    parameters), weighted by ``config.loss``; terms of weight 0 are skipped."""
+
+    def __init__(self, model: GODeform, config: TrainConfig):
+        super().__init__()
+        self.model = model
+        self.config = config
+
+    def silhouette(self, prediction: torch.Tensor, batch: Batch) -> torch.Tensor:
+        s = self.config.silhouette
+        target = batch.target
+        source = target["mask"].shape[-1]
+        if s.views == "target":
+            intrinsics = scale_intrinsics(target["intrinsics"][:, None], source, s.resolution)
+            cameras = target["world_from_camera"][:, None]
+        else:
+            intrinsics = scale_intrinsics(batch.template_intrinsics, source, s.resolution)
+            cameras = batch.template.world_from_camera
+        if s.reference == "mask":
+            reference = resize_mask(target["mask"][:, None], s.resolution)
+        else:
+            with torch.no_grad():
+                reference = soft_silhouette(target["points"], intrinsics, cameras, s.resolution, s.sigma, s.opacity)
+        predicted = soft_silhouette(prediction, intrinsics, cameras, s.resolution, s.sigma, s.opacity)
+        return soft_iou_loss(predicted, reference)
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        w, model = self.config.loss, self.model
+        x0, x1 = batch.template.points, batch.x1
+        c = model.condition(batch.template, batch.target["tokens"], batch.target["global_token"])
+        zeros = torch.zeros(x0.shape[0], device=x0.device)
+        d = model.velocity(x0, zeros, c)
+        terms = {}
+        if self.config.flow_matching and w.flow_matching > 0:
+            tt = batch.t[:, None, None]
+            v = model.velocity((1 - tt) * x0 + tt * x1, batch.t, c)
+            terms["flow_matching"] = ((v - (x1 - x0)) ** 2).sum(-1).mean()
+        elif not self.config.flow_matching:
+            terms["flow_matching"] = ((d - (x1 - x0)) ** 2).sum(-1).mean()
+        prediction = x0 + d
+        if w.chamfer > 0:
+            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"])
+        if w.laplacian > 0:
+            terms["laplacian"] = gt.laplacian_loss(prediction, x0, graphs=batch.graphs)
+        if w.arap > 0:
+            terms["arap"] = gt.arap_loss(prediction, x0, graphs=batch.graphs)
+        terms["regularization"] = (d**2).sum(-1).mean()
+        if w.silhouette > 0:
+            terms["silhouette"] = self.silhouette(prediction, batch)
+        total = sum(getattr(w, name) * value for name, value in terms.items())
+        return total, terms

@@ -1,0 +1,414 @@
+"""The trainer (godeform.train): data and cache, the objective's terms, the EMD
+correspondence, the schedule, resume = straight run, DDP on two CPU processes, the
+ablation switches, export and the command line.
+
+Runs on a dataset generated here by ``godeform dataset generate`` (``$GODEFORM_BIN``, else
+``target/release/godeform``, else ``target/debug/godeform``, which ``cargo test`` builds)
+at the smallest sizes (32 px, 2 views, 256 points) with a network shrunk to match;
+skipped with a message when no binary has been built. Torch runs on one thread in these tests:
+with the two cores busy (a compiler next door) two OpenMP threads on tiny ops were 100x
+slower than one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import linear_sum_assignment
+
+from godeform.model import GODeform, load, tiny
+from godeform.model.config import AblationConfig, GODeformConfig, StreamConfig, TemplateConfig, TimeConfig
+from godeform.train import (
+    Batch,
+    CheckpointError,
+    Dataset,
+    DatasetError,
+    FeatureCache,
+    Objective,
+    OptimConfig,
+    PairPlan,
+    TrainConfig,
+    correspondence,
+    lr_factor,
+    model_config,
+    train,
+)
+from godeform.train.__main__ import main
+from godeform.train.silhouette import soft_silhouette
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARIES = [Path(p) for p in (os.environ.get("GODEFORM_BIN"),) if p] + [ROOT / "target" / build / "godeform" for build in ("release", "debug")]
+ABLATIONS = ["view_aggregation", "primary_view_selection", "pose_embedding", "propagation", "relational_alignment"]
+
+
+def small_model() -> GODeformConfig:
+    """The tiny network shrunk to what the 32 px / 2 view / 256 point dataset needs."""
+    b = tiny()
+    return b.replace(
+        name="test",
+        encoder=dataclasses.replace(b.encoder, image_size=32, patch_size=8, hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64),
+        template=TemplateConfig(num_points=256, num_views=2, num_visible=64, depth_tolerance=0.02),
+        stream=StreamConfig(width=32, heads=2, mlp_ratio=2, aggregation_layers=1, alignment_layers=1),
+        geometry=dataclasses.replace(b.geometry, num_groups=16, group_size=16, pointnet_widths=(16, 32, 32), width=32, depth=1, heads=2, mlp_ratio=2, pos_hidden=16, out_dim=16),
+        time=TimeConfig(frequency_dim=16, max_period=10000.0, scale=1000.0, width=16),
+        backbone=dataclasses.replace(
+            b.backbone,
+            enc_channels=(16, 32),
+            enc_depths=(1, 1),
+            enc_heads=(2, 2),
+            enc_patch_size=(64, 64),
+            dec_channels=(16,),
+            dec_depths=(1,),
+            dec_heads=(2,),
+            dec_patch_size=(64,),
+            head_hidden=16,
+        ),
+    )
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    binary = next((b for b in BINARIES if b.exists()), None)
+    if binary is None:
+        pytest.skip(f"no godeform binary at {', '.join(map(str, BINARIES))} (cargo build --release -p godeform-cli): the trainer tests generate their dataset with it")
+    root = tmp_path_factory.mktemp("train") / "dataset"
+    args = ["dataset", "generate", str(root), "--shapes-per-category", "4", "--templates", "2", "--resolution", "32", "--views", "2", "--points", "256", "--seed", "3"]
+    subprocess.run([str(binary), *args], check=True, capture_output=True)
+    (root.parent / "model.json").write_text(small_model().to_json())
+    return root
+
+
+def config_for(dataset: Path, cache: Path, **changes) -> TrainConfig:
+    optim = OptimConfig(batch_size=4, steps=4, lr=1e-3)
+    base = TrainConfig(model=str(dataset.parent / "model.json"), cache_dir=str(cache), optim=optim)
+    base = base.replace(silhouette=dataclasses.replace(base.silhouette, resolution=32))
+    return base.replace(**changes)
+
+
+def batch_for(model: GODeform, config: TrainConfig, ds: Dataset, cache: FeatureCache, pairs, t) -> Batch:
+    """A training batch assembled the way the trainer does it."""
+    import godeform
+
+    template, intrinsics = cache.template([p[1] for p in pairs])
+    target = cache.target([p[0] for p in pairs])
+    x1 = torch.stack([p[torch.from_numpy(correspondence(x0.numpy(), p.numpy()))] for x0, p in zip(template.points, target["points"])])
+    graphs = [godeform.Graph.knn(np.ascontiguousarray(x0.numpy()), config.graph_neighbors) for x0 in template.points]
+    return Batch(template, intrinsics, target, x1, t, graphs)
+
+
+def setup(dataset, tmp_path, **changes):
+    config = config_for(dataset, tmp_path / "cache", **changes)
+    torch.manual_seed(config.seed)
+    model = GODeform(model_config(config))
+    ds = Dataset(dataset, model.config)
+    cache = FeatureCache(config.cache_dir, model, ds)
+    plan = PairPlan(ds, config.seed, config.optim.batch_size)
+    return config, model, ds, cache, plan
+
+
+# ---------------------------------------------------------------- geometry pieces
+
+
+def test_emd_correspondence_is_the_linear_sum_assignment(rng):
+    a = rng.normal(size=(60, 3)).astype(np.float32)
+    b = (rng.normal(size=(60, 3)) + 0.3).astype(np.float32)
+    phi = correspondence(a, b)
+    assert sorted(phi.tolist()) == list(range(60))
+    cost = np.linalg.norm(a[:, None].astype(np.float64) - b[None].astype(np.float64), axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    assert np.array_equal(phi[rows], cols)
+
+
+def test_soft_silhouette_of_one_point():
+    e = torch.eye(4)
+    e[2, 3] = -2.0  # camera at z = -2 looking along +z at the origin
+    image = soft_silhouette(torch.zeros(1, 1, 3), torch.tensor([[[10.0, 10.0, 8.0, 8.0]]]), e[None, None], 16, 1.0, 0.9)
+    assert image.shape == (1, 1, 16, 16)
+    # the point lands on the corner between pixels (7, 7) and (8, 8): four equal pixels
+    torch.testing.assert_close(image[0, 0, 7:9, 7:9], torch.full((2, 2), 0.9 * float(np.exp(-0.25))))
+    assert image[0, 0, 0, 0] == 0 and image[0, 0, 12, 12] == 0
+    p = torch.tensor([[[0.05, 0.02, 0.0]]], requires_grad=True)
+    soft_silhouette(p, torch.tensor([[[10.0, 10.0, 8.0, 8.0]]]), e[None, None], 16, 1.0, 0.9)[0, 0, 7, 7].backward()
+    assert p.grad[0, 0, 0] < 0 and p.grad[0, 0, 1] < 0  # moving away from pixel (7, 7) lowers it
+
+
+def test_lr_schedule_is_constant_then_cosine():
+    o = OptimConfig(lr=1e-3, steps=100, anneal_from=0.5, min_lr=1e-4)
+    assert [lr_factor(s, o) for s in (0, 25, 49, 50)] == [1.0, 1.0, 1.0, 1.0]
+    assert lr_factor(75, o) == pytest.approx(0.1 + 0.9 * 0.5)
+    assert lr_factor(100, o) == pytest.approx(0.1)
+    assert all(lr_factor(s, o) >= lr_factor(s + 1, o) for s in range(100))
+
+
+# ---------------------------------------------------------------- config
+
+
+def test_train_config_json_round_trip_and_strictness():
+    config = TrainConfig().replace(flow_matching=False, ablation=AblationConfig(propagation=False))
+    assert TrainConfig.from_json(config.to_json()) == config
+    assert TrainConfig.from_json('{"optim": {"lr": 0.01}}').optim == OptimConfig(lr=0.01)
+    with pytest.raises(ValueError, match="unknown field 'optim.learning_rate'"):
+        TrainConfig.from_json('{"optim": {"learning_rate": 0.01}}')
+    with pytest.raises(ValueError, match="loss.chamfer: expected float"):
+        TrainConfig.from_json('{"loss": {"chamfer": "100"}}')
+    with pytest.raises(ValueError, match="silhouette.reference"):
+        TrainConfig.from_json('{"silhouette": {"views": "template", "reference": "mask"}}')
+
+
+def test_the_full_network_config_is_unchanged_by_the_switches():
+    assert "ablation" not in json.loads(tiny().to_json())
+    ablated = tiny().replace(ablation=AblationConfig(pose_embedding=False))
+    assert GODeformConfig.from_json(ablated.to_json()) == ablated
+    assert json.loads(ablated.to_json())["ablation"]["pose_embedding"] is False
+    with pytest.raises(ValueError, match="ablation.propagation: expected bool"):
+        GODeformConfig.from_json(json.dumps(json.loads(tiny().to_json()) | {"ablation": {"propagation": 0}}))
+
+
+# ---------------------------------------------------------------- data, cache, objective
+
+
+def test_dataset_errors_name_the_file(dataset, tmp_path):
+    with pytest.raises(DatasetError, match=r"manifest.json: the dataset has 2 views per template, the model config's template.num_views is 8"):
+        Dataset(dataset, tiny())
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy, ignore=shutil.ignore_patterns("dense.ply", "mesh.ply"))
+    ds = Dataset(copy, small_model())
+    id = ds.ids("template")[0]
+    from PIL import Image
+
+    rgb = ds.view_files(id, 1)["rgb"]
+    Image.new("RGB", (16, 16)).save(rgb)
+    with pytest.raises(DatasetError, match=rf"{rgb}: 16 x 16 pixels, .*camera.json says 32 x 32"):
+        ds.template_views(id)
+    camera = ds.view_files(id, 0)["camera"]
+    camera.write_text("{}")
+    with pytest.raises(DatasetError, match=rf"{camera}: needs fx"):
+        ds.view(id, 0)
+    with pytest.raises(DatasetError, match="manifest.json: missing"):
+        Dataset(tmp_path / "nowhere", small_model())
+
+
+def test_cache_detects_stale_and_corrupt_entries(dataset, tmp_path):
+    config, model, ds, cache, plan = setup(dataset, tmp_path)
+    ids = ds.ids("train")[:3]
+    first = [cache.get("targets", i) for i in ids]
+    assert cache.stats == {"hits": 0, "computed": 3, "stale": 0, "corrupt": 0}
+    fresh = FeatureCache(config.cache_dir, model, ds)  # a new process: checks every entry once
+
+    def same(a, b):
+        return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    assert all(same(e, fresh.get("targets", i)) for e, i in zip(first, ids))
+    assert fresh.stats["hits"] == 3
+    path = [fresh.path("targets", i) for i in ids]
+    path[0].write_bytes(path[0].read_bytes()[:-100])  # truncated
+    data = bytearray(path[1].read_bytes())
+    data[-5] ^= 0xFF  # one flipped bit pattern inside a tensor
+    path[1].write_bytes(bytes(data))
+    rgb = ds.view_files(ids[2], 0)["rgb"]
+    os.utime(rgb, ns=(rgb.stat().st_atime_ns, rgb.stat().st_mtime_ns + 10**9))  # a newer source
+    again = FeatureCache(config.cache_dir, model, ds)
+    entries = [again.get("targets", i) for i in ids]
+    assert again.stats == {"hits": 0, "computed": 3, "stale": 1, "corrupt": 2}
+    assert all(same(e, f) for e, f in zip(first, entries))
+    other = GODeform(model.config)  # another encoder initialisation: another key
+    assert FeatureCache(config.cache_dir, other, ds).key != cache.key
+
+
+def terms_of(dataset, tmp_path, **changes):
+    config, model, ds, cache, plan = setup(dataset, tmp_path, **changes)
+    _, pairs, t = plan.batch(0)
+    batch = batch_for(model, config, ds, cache, pairs, t)
+    return model, Objective(model, config), batch
+
+
+@pytest.mark.parametrize("silhouette", [("target", "mask"), ("template", "points")])
+def test_every_term_is_finite_and_has_gradients(dataset, tmp_path, silhouette):
+    model, objective, batch = terms_of(dataset, tmp_path)
+    objective.config = objective.config.replace(silhouette=dataclasses.replace(objective.config.silhouette, views=silhouette[0], reference=silhouette[1]))
+    total, terms = objective(batch)
+    assert set(terms) == {"flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"}
+    params = [p for p in model.parameters() if p.requires_grad]
+    for name, value in terms.items():
+        assert torch.isfinite(value) and value > 0, name
+        grads = torch.autograd.grad(value, params, retain_graph=True, allow_unused=True)
+        assert any(g is not None and g.abs().max() > 0 for g in grads), name
+        assert all(g is None or torch.isfinite(g).all() for g in grads), name
+    w = objective.config.loss
+    assert torch.allclose(total, sum(getattr(w, n) * v for n, v in terms.items()))
+
+
+def test_loss_decreases_when_overfitting_one_pair(dataset, tmp_path):
+    config, model, ds, cache, plan = setup(dataset, tmp_path)
+    objective = Objective(model, config)
+    pair = plan.batch(0)[1][:1]
+    batch = batch_for(model, config, ds, cache, pair, torch.tensor([0.5]))
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=2e-3)
+    losses = []
+    for _ in range(40):
+        loss, _ = objective(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0], losses
+
+
+@pytest.mark.parametrize("switch", ABLATIONS + ["flow_matching"])
+def test_each_ablation_switch_trains(dataset, tmp_path, switch):
+    changes = {"flow_matching": False} if switch == "flow_matching" else {"ablation": AblationConfig(**{switch: False})}
+    model, objective, batch = terms_of(dataset, tmp_path, **changes)
+    keys = model.state_dict().keys()
+    assert any(k.startswith("pose_embed.") for k in keys) == (switch != "pose_embedding")
+    assert any(k.startswith("geometry.") for k in keys) == (switch != "propagation")
+    assert any(k.startswith("alignment.cross.") for k in keys) == (switch != "relational_alignment")
+    total, terms = objective(batch)
+    total.backward()
+    for name, p in model.named_parameters():  # DDP needs every trainable parameter used
+        if p.requires_grad:
+            assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().max() > 0, name
+
+
+def test_ablations_change_what_they_say(dataset, tmp_path):
+    model, objective, batch = terms_of(dataset, tmp_path)
+    template, tokens, glob = batch.template, batch.target["tokens"], batch.target["global_token"]
+    state = model.state_dict()
+
+    def condition(**switch):
+        m = GODeform(model.config.replace(ablation=AblationConfig(**switch)))
+        m.load_state_dict({k: v for k, v in state.items() if k in m.state_dict()}, strict=False)
+        with torch.no_grad():
+            return m.condition(template, tokens, glob)
+
+    full = condition()
+    # single view = the full network given only the primary view's features
+    similarity = torch.nn.functional.normalize(template.global_tokens, dim=-1) @ torch.nn.functional.normalize(glob, dim=-1)[:, :, None]
+    primary = similarity.squeeze(-1).argmax(-1)
+    only = dataclasses.replace(template, visible_mask=template.visible_mask & (torch.arange(template.visible_mask.shape[1])[None, :, None] == primary[:, None, None]))
+    with torch.no_grad():
+        torch.testing.assert_close(condition(view_aggregation=False), model.condition(only, tokens, glob))
+    # no primary-view selection: as if view 0 were the most similar one
+    k = template.global_tokens.shape[1]
+    sign = torch.where(torch.arange(k) == 0, 1.0, -1.0)[None, :, None]
+    forced = dataclasses.replace(template, global_tokens=sign * glob[:, None, :].expand(-1, k, -1))
+    with torch.no_grad():
+        torch.testing.assert_close(condition(primary_view_selection=False), model.condition(forced, tokens, glob))
+    assert not torch.equal(condition(pose_embedding=False), full)
+    assert not torch.equal(condition(propagation=False), full)
+
+
+# ---------------------------------------------------------------- the loop
+
+
+def test_a_short_run_writes_everything_and_hits_the_cache(dataset, tmp_path):
+    config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=5, lr=1e-3), log_every=1)
+    result = train(dataset, tmp_path / "run", config)
+    run = tmp_path / "run"
+    plan = PairPlan(Dataset(dataset, small_model()), config.seed, 4)
+    entries = len(plan.template_ids()) + len(plan.targets)
+    assert result.finished and result.step == 5 and 5 > plan.steps_per_epoch  # two epochs
+    assert result.cache_stats["computed"] == entries  # every entry encoded once, none again
+    assert result.cache_stats["hits"] >= 5 * 4 * 2
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4, 5]
+    assert all(np.isfinite(r[k]) for r in log for k in ("loss", "flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"))
+    assert (run / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert TrainConfig.from_json((run / "config.json").read_text()) == config
+    exported = load(run / "model.safetensors", run / "model.json")
+    assert all(torch.equal(a, b) for a, b in zip(exported.state_dict().values(), result.model.state_dict().values()))
+    again = train(dataset, tmp_path / "run-again", config)  # a second run reads everything from the cache
+    assert again.cache_stats["computed"] == 0
+    assert all(torch.equal(a, b) for a, b in zip(again.model.state_dict().values(), result.model.state_dict().values()))
+    with pytest.raises(CheckpointError, match="exists; pass --resume"):
+        train(dataset, run, config)
+
+
+def test_encoder_weights_are_loaded_and_key_the_cache(dataset, tmp_path):
+    from safetensors.torch import save_file
+
+    torch.manual_seed(5)
+    encoder = GODeform(small_model()).encoder
+    save_file({k: v.contiguous() for k, v in encoder.state_dict().items()}, str(tmp_path / "encoder.safetensors"))
+    config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=1))
+    plain = train(dataset, tmp_path / "plain", config)
+    loaded = train(dataset, tmp_path / "loaded", config.replace(encoder_weights=str(tmp_path / "encoder.safetensors")))
+    assert all(torch.equal(a, b) for a, b in zip(loaded.model.encoder.state_dict().values(), encoder.state_dict().values()))
+    assert loaded.cache_stats["computed"] == plain.cache_stats["computed"] > 0  # another encoder: its own features
+    assert len(list((tmp_path / "cache").iterdir())) == 2
+
+
+def test_resume_gives_the_straight_run(dataset, tmp_path):
+    config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=6, lr=1e-3, anneal_from=0.3))
+    straight = train(dataset, tmp_path / "straight", config)
+    first = train(dataset, tmp_path / "split", config, stop_after=3)
+    assert not first.finished and first.step == 3
+    assert not (tmp_path / "split" / "model.safetensors").exists()
+    second = train(dataset, tmp_path / "split", resume=True)
+    assert second.finished and second.step == 6
+    for (name, a), b in zip(straight.model.state_dict().items(), second.model.state_dict().values()):
+        assert torch.equal(a, b), name
+    log = lambda run: [json.loads(line)["loss"] for line in (tmp_path / run / "log.jsonl").read_text().splitlines()]  # noqa: E731
+    assert log("split") == log("straight")
+    with pytest.raises(CheckpointError, match="another config"):
+        train(dataset, tmp_path / "split", config.replace(seed=5), resume=True)
+
+
+def _ddp_worker(rank, world, port, dataset, run, config_json, out):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    result = train(dataset, run, TrainConfig.from_json(config_json))
+    torch.save(result.model.state_dict(), Path(out) / f"rank{rank}.pt")
+    torch.distributed.destroy_process_group()
+
+
+def test_ddp_on_two_processes_keeps_the_ranks_equal(dataset, tmp_path):
+    config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=3, lr=1e-3))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    torch.multiprocessing.spawn(_ddp_worker, args=(2, port, str(dataset), str(tmp_path / "ddp"), config.to_json(), str(tmp_path)), nprocs=2, join=True)
+    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    assert len((tmp_path / "ddp" / "log.jsonl").read_text().splitlines()) == 3
+    # the global batch is split, not changed: one process with the whole batch sees the
+    # same first loss (later ones drift apart: Adam amplifies rounding in tiny gradients)
+    train(dataset, tmp_path / "single", config)
+    first = [json.loads((tmp_path / run / "log.jsonl").read_text().splitlines()[0]) for run in ("ddp", "single")]
+    for term in ("loss", "flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"):
+        assert first[0][term] == pytest.approx(first[1][term], rel=1e-5), term
+
+
+def test_command_line(dataset, tmp_path, capsys):
+    assert main(["config"]) == 0
+    assert TrainConfig.from_json(capsys.readouterr().out) == TrainConfig()
+    args = ["run", str(dataset), str(tmp_path / "run"), "--set", f"model={dataset.parent / 'model.json'}", "--set", f"cache_dir={tmp_path / 'cache'}"]
+    args += ["--set", "optim.steps=2", "--set", "optim.batch_size=2", "--set", "silhouette.resolution=32", "--set", "loss.silhouette=0"]
+    assert main(args + ["--stop-after", "1"]) == 0
+    assert main(["run", str(dataset), str(tmp_path / "run"), "--resume"]) == 0
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2] and "silhouette" not in log[0]
+    assert main(["export", str(tmp_path / "run" / "checkpoint.pt"), str(tmp_path / "out")]) == 0
+    assert load(tmp_path / "out" / "model.safetensors", tmp_path / "out" / "model.json").config == small_model()
+    assert main(["run", str(tmp_path / "nowhere"), str(tmp_path / "run2"), "--set", "optim.lr=-1"]) == 2
+    assert "optim.lr: must be positive" in capsys.readouterr().err
+    assert main(["run", str(tmp_path / "nowhere"), str(tmp_path / "run2")]) == 2
+    assert "manifest.json: missing" in capsys.readouterr().err
