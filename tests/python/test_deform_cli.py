@@ -60,11 +60,14 @@ def test_prepare_and_deform_match_pytorch(tmp_path):
 
     out = run("deform", "--template", cache, "--image", tmp_path / "target0.png", "--image", tmp_path / "target1.png",
               "--weights", weights, "--config", cfg, "--device", "cpu", "--out", tmp_path / "out",
-              "--render", tmp_path / "panels", "--mcap", tmp_path / "rec", "--format", "json")
+              "--render", tmp_path / "panels", "--mcap", tmp_path / "rec", "--profile", "--format", "json")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
     assert [Path(r["out"]).name for r in report["results"]] == ["target0.ply", "target1.ply"]
     assert (tmp_path / "panels" / "target1.png").exists() and (tmp_path / "rec" / "target0.mcap").exists()
+    stages = {s["stage"]: s for s in report["profile"]}
+    assert {"encode targets", "view-adaptive aggregation", "propagation", "backbone"} <= set(stages)
+    assert all(s["seconds"] > 0 for s in stages.values()) and stages["encode targets"]["gflop"] > 0
 
     # The PyTorch model on the same prepared template and images.
     t = load_file(str(cache))

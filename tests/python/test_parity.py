@@ -151,3 +151,14 @@ def test_preprocessing_matches_the_reference(tmp_path, method):
         image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         want = preprocess(image, config.encoder, config.preprocess)[0].numpy()
         close(f"{method} {h}x{w}", rust.preprocess(image), want, 1e-5)
+
+
+def test_shipped_preset_configs_are_the_presets():
+    from pathlib import Path
+
+    from godeform.model.config import GODeformConfig
+
+    here = Path(__file__).resolve().parents[2] / "assets" / "configs"
+    for preset in (paper, tiny):
+        text = (here / f"{preset.__name__}.json").read_text()
+        assert GODeformConfig.from_json(text) == preset(), f"assets/configs/{preset.__name__}.json is stale: run assets/configs/make.py"

@@ -50,6 +50,10 @@ pub struct Args {
     /// Also write an MCAP recording (Foxglove); with several images, a folder.
     #[arg(long)]
     mcap: Option<PathBuf>,
+    /// Print the time, FLOPs and GFLOP/s of each stage (summed over the images) on
+    /// stderr (in the JSON with --format json).
+    #[arg(long)]
+    profile: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -132,6 +136,7 @@ fn deform_batch(
         .encoder
         .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
     let global = b.download(&encoded.global)?;
+    model.mark("encode targets")?;
     let refs = vec![template; images.len()];
     let c = model.condition(&refs, &encoded.patches, &global)?;
     let d = model.config.encoder.hidden_size;
@@ -148,7 +153,7 @@ pub fn run(args: &Args) -> Result<()> {
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
-    let model = args.model.load()?;
+    let (model, profiler) = args.model.load(args.profile)?;
     let start = Instant::now();
     let template = load_prepared(&model, &args.template)?;
     let prepared_in = start.elapsed().as_secs_f64();
@@ -166,6 +171,9 @@ pub fn run(args: &Args) -> Result<()> {
     let mut done = Vec::new();
     let began = Instant::now();
     for chunk in images.chunks(args.batch) {
+        if let Some(p) = &profiler {
+            p.start()?;
+        }
         let loaded: Vec<(PathBuf, Image<[u8; 3]>)> = chunk
             .iter()
             .map(|p| Ok((p.clone(), read_rgb(p)?)))
@@ -199,6 +207,24 @@ pub fn run(args: &Args) -> Result<()> {
     }
     bar.finish_and_clear();
     let seconds = began.elapsed().as_secs_f64();
+    let stages: Vec<_> = profiler.map(|p| p.take()).unwrap_or_default();
+    let stage_json: Vec<_> = stages
+        .iter()
+        .map(|t| json!({"stage": t.stage, "seconds": t.seconds, "gflop": t.flops as f64 / 1e9, "gflops": t.flops as f64 / t.seconds / 1e9}))
+        .collect();
+    if args.format == Format::Text && !stages.is_empty() {
+        eprintln!("| stage | ms | GFLOP | GFLOP/s |");
+        eprintln!("|---|---:|---:|---:|");
+        for t in &stages {
+            eprintln!(
+                "| {} | {:.2} | {:.3} | {:.1} |",
+                t.stage,
+                t.seconds * 1e3,
+                t.flops as f64 / 1e9,
+                t.flops as f64 / t.seconds / 1e9
+            );
+        }
+    }
     match args.format {
         Format::Json => {
             let results: Vec<_> = done
@@ -211,6 +237,7 @@ pub fn run(args: &Args) -> Result<()> {
                     "results": results, "device": model.backend().name(), "steps": args.steps,
                     "trained_steps": trained_steps(&model), "template_seconds": prepared_in,
                     "seconds_per_image": seconds / images.len() as f64,
+                    "profile": stage_json,
                 })
             );
         }

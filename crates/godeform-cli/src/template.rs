@@ -3,6 +3,7 @@
 //! `godeform template prepare`, which caches the template side of a deformation.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
@@ -16,6 +17,7 @@ use godeform_core::sampling::{farthest_point_sampling, sample_surface};
 use godeform_gpu::DeviceChoice;
 use godeform_gpu::model::preprocess::preprocess;
 use godeform_gpu::model::{GoDeform, PreparedTemplate, TemplateViews, Weights};
+use godeform_gpu::profile::{Counting, Profiler};
 use serde_json::json;
 
 use crate::Format;
@@ -70,8 +72,9 @@ fn default_model_dir() -> Option<PathBuf> {
 }
 
 impl ModelArgs {
-    /// Loads the network, saying on stderr when the weights carry no training record.
-    pub fn load(&self) -> Result<GoDeform> {
+    /// Loads the network, saying on stderr when the weights carry no training record;
+    /// with `profile`, on a FLOP-counting backend with a stage profiler attached.
+    pub fn load(&self, profile: bool) -> Result<(GoDeform, Option<Arc<Profiler>>)> {
         let weights = match &self.weights {
             Some(w) => w.clone(),
             None => default_model_dir()
@@ -86,13 +89,21 @@ impl ModelArgs {
             Some(d) => d.parse::<DeviceChoice>()?,
             None => DeviceChoice::from_env()?,
         };
-        let backend = choice.open()?;
-        let model = GoDeform::load_with_encoder(
+        let mut backend = choice.open()?;
+        let counter = profile.then(|| Arc::new(Counting::new(backend.clone())));
+        if let Some(c) = &counter {
+            backend = c.clone();
+        }
+        let mut model = GoDeform::load_with_encoder(
             &weights,
             &config,
             self.backbone_weights.as_deref(),
             backend,
         )?;
+        let profiler = counter.map(|c| Arc::new(Profiler::new(c)));
+        if let Some(p) = &profiler {
+            model.set_profiler(p.clone());
+        }
         if let Some(kind) = self.backbone {
             let want = if kind == Backbone::Dinov3 {
                 "dinov3"
@@ -112,7 +123,7 @@ impl ModelArgs {
                 weights.display()
             );
         }
-        Ok(model)
+        Ok((model, profiler))
     }
 }
 
@@ -338,7 +349,7 @@ pub fn cache_path(template: &Path) -> PathBuf {
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let What::Prepare(a) = &args.what;
-    let model = a.model.load()?;
+    let (model, _) = a.model.load(false)?;
     let start = std::time::Instant::now();
     let template = read_template(&a.template, model.config.template.num_points)?;
     let prepared = prepare(&model, &template)?;

@@ -24,6 +24,7 @@ mod gpu;
 pub mod math;
 pub mod model;
 pub mod ops;
+pub mod profile;
 pub mod sparse;
 pub mod tensor;
 

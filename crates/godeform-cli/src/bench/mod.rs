@@ -3,6 +3,7 @@
 
 mod data;
 mod kernels;
+mod model;
 
 use anyhow::Result;
 
@@ -19,6 +20,8 @@ enum What {
     Kernels(kernels::KernelArgs),
     /// Rendering (against parry ray casts), dataset generation and evaluation.
     Data(data::DataArgs),
+    /// The network's per-image latency per stage, against the GEMM rate.
+    Model(model::ModelArgs),
 }
 
 /// Runs the command.
@@ -26,5 +29,6 @@ pub fn run(args: &Args) -> Result<()> {
     match &args.what {
         What::Kernels(a) => kernels::run(a),
         What::Data(a) => data::run(a),
+        What::Model(a) => model::run(a),
     }
 }

@@ -15,6 +15,7 @@ use crate::model::layers::{Block, Linear, Loader};
 use crate::model::vit::Vit;
 use crate::model::weights::Weights;
 use crate::ops::{Activation, Backend};
+use crate::profile::Profiler;
 use crate::tensor::Tensor;
 
 /// The K rendered views of one template, at the encoder's input size S.
@@ -54,6 +55,7 @@ pub struct GoDeform {
     pub digest: String,
     /// The weights file's metadata.
     pub metadata: std::collections::BTreeMap<String, String>,
+    profiler: Option<Arc<Profiler>>,
     backend: Arc<dyn Backend>,
     /// The image encoder.
     pub encoder: Vit,
@@ -162,6 +164,15 @@ impl GoDeform {
         Ok(model)
     }
 
+    /// The network of `config` with [`Weights::synthetic`] random weights (benchmarks).
+    pub fn synthetic(
+        config: ModelConfig,
+        seed: u64,
+        backend: Arc<dyn Backend>,
+    ) -> Result<GoDeform> {
+        GoDeform::build(config, &mut Weights::synthetic(seed), None, backend)
+    }
+
     /// Builds the network of `config` from `w`, with `encoder` when given (else the
     /// `encoder.*` tensors of `w`).
     fn build(
@@ -234,6 +245,7 @@ impl GoDeform {
             backend,
             digest: w.digest.clone(),
             metadata: w.metadata.clone(),
+            profiler: None,
         };
         Ok(model)
     }
@@ -241,6 +253,20 @@ impl GoDeform {
     /// The backend it runs on.
     pub fn backend(&self) -> &dyn Backend {
         self.backend.as_ref()
+    }
+
+    /// Times the stages of later calls with `profiler` (whose counting backend must be
+    /// the one the network was loaded on).
+    pub fn set_profiler(&mut self, profiler: Arc<Profiler>) {
+        self.profiler = Some(profiler);
+    }
+
+    /// Ends the current profiling stage (a no-op without a profiler).
+    pub fn mark(&self, stage: &str) -> Result<()> {
+        match &self.profiler {
+            Some(p) => p.mark(stage),
+            None => Ok(()),
+        }
     }
 
     /// Step 2 for one template: encodes its views, keeps M visible points per view (in
@@ -404,6 +430,7 @@ impl GoDeform {
             Activation::None,
         )?)?;
         let e_star = &e[batch * k * d..];
+        self.mark("primary view, pose embedding")?;
         // Queries f*^{k*} + e*, keys f^k + e^k, masks (on the host: the features are).
         let (mut queries, mut keys) = (
             Vec::with_capacity(batch * m * d),
@@ -438,9 +465,11 @@ impl GoDeform {
             x = layer.apply(b, &x, None, Some(&query_mask))?;
         }
         let partial = b.add(&x, &q0)?;
+        self.mark("view-adaptive aggregation")?;
         // 6. Geometry; 7. propagation from the primary view's visible points.
         let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
         let g = self.geometry.forward(b, &clouds)?;
+        self.mark("geometric encoder")?;
         let n = c.template.num_points;
         let out_dim = c.geometry.out_dim;
         let g_vis = b
@@ -453,6 +482,7 @@ impl GoDeform {
             Some(&query_mask),
             c.propagation.tau as f32,
         )?;
+        self.mark("propagation")?;
         // 8. Alignment with the target's patch tokens.
         let (target_proj, cross, layers) = &self.alignment;
         let mut x = cross.apply(
@@ -464,6 +494,7 @@ impl GoDeform {
         for layer in layers {
             x = layer.apply(b, &x, None, None)?;
         }
+        self.mark("semantic alignment")?;
         Ok(x)
     }
 
@@ -497,7 +528,10 @@ impl GoDeform {
             .reshape(&[batch, n, cfg.width])?;
         let xt = b.upload(x, &[batch, n, 3])?;
         let features = b.concat(&[&xt, c, &temb])?;
-        self.backbone.forward(b, x, batch, &features)
+        self.mark("time embedding")?;
+        let v = self.backbone.forward(b, x, batch, &features)?;
+        self.mark("backbone")?;
+        Ok(v)
     }
 
     /// The deformed templates `B x N` (host): `steps` Euler steps of the flow from

@@ -11,6 +11,8 @@ use crate::error::{Error, Result};
 pub struct Weights {
     file: String,
     prefix: String,
+    /// For [`Weights::synthetic`]: the generator of the values of absent keys.
+    synthetic: Option<godeform_core::rng::Rng>,
     /// The file's `__metadata__` strings.
     pub metadata: BTreeMap<String, String>,
     /// FNV-1a (64 bit) of the file's bytes, in hex: names these exact weights (caches
@@ -97,12 +99,27 @@ impl Weights {
         }
         Ok(Weights {
             file,
+            synthetic: None,
             prefix: String::new(),
             metadata,
             digest,
             tensors,
             used: BTreeSet::new(),
         })
+    }
+
+    /// Random weights for benchmarks and tests: every key asked for exists with the
+    /// shape asked for, normal values of standard deviation 0.02 (norm gains 1), seeded.
+    pub fn synthetic(seed: u64) -> Weights {
+        Weights {
+            file: format!("<synthetic weights, seed {seed}>"),
+            synthetic: Some(godeform_core::rng::Rng::new(seed)),
+            prefix: String::new(),
+            metadata: BTreeMap::new(),
+            digest: format!("synthetic-{seed}"),
+            tensors: BTreeMap::new(),
+            used: BTreeSet::new(),
+        }
     }
 
     /// The file the weights came from.
@@ -124,6 +141,22 @@ impl Weights {
     /// The values of `key` (after the prefix), which must have exactly `shape`.
     pub fn take(&mut self, key: &str, shape: &[usize]) -> Result<Vec<f32>> {
         let key = &format!("{}{key}", self.prefix);
+        if let Some(rng) = self.synthetic.as_mut()
+            && !self.tensors.contains_key(key)
+        {
+            let n: usize = shape.iter().product();
+            let gain = key.ends_with(".weight") && shape.len() == 1 && key.contains("norm");
+            let values = (0..n)
+                .map(|_| {
+                    if gain {
+                        1.0
+                    } else {
+                        0.02 * rng.normal() as f32
+                    }
+                })
+                .collect();
+            self.tensors.insert(key.clone(), (shape.to_vec(), values));
+        }
         let (found, values) = self.tensors.get(key).ok_or_else(|| Error::Weights {
             file: self.file.clone(),
             reason: format!("missing tensor {key} (expected shape {shape:?})"),

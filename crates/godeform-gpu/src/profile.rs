@@ -1,0 +1,227 @@
+//! Profiling: a [`Backend`] that counts the floating-point work it is asked for while
+//! another backend does it, and a stage log that times the network's stages (the
+//! backend is synchronised at every mark, so times are the stages' own).
+//!
+//! FLOPs counted: matmul `2 batch m n k`, attention `2 B heads nq nk (dq + dv)`
+//! (propagation is attention), sparse convolution `2 pairs Cin Cout` over the occupied
+//! neighbour pairs, k-NN `8 B N Q` (3 differences, 3 products, 2 sums per pair). Row
+//! kernels (norms, activations, gathers) are memory-bound and not counted.
+
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use crate::error::Result;
+use crate::ops::{Activation, Attention, Backend, Matmul, Segment};
+use crate::sparse::NeighborTable;
+use crate::tensor::Tensor;
+
+/// A backend that forwards every operation to `inner` and counts its FLOPs.
+pub struct Counting {
+    inner: Arc<dyn Backend>,
+    flops: AtomicU64,
+}
+
+impl Counting {
+    /// Wraps `inner`.
+    pub fn new(inner: Arc<dyn Backend>) -> Counting {
+        Counting {
+            inner,
+            flops: AtomicU64::new(0),
+        }
+    }
+
+    /// FLOPs counted so far.
+    pub fn flops(&self) -> u64 {
+        self.flops.load(Ordering::Relaxed)
+    }
+
+    fn add(&self, n: usize) {
+        self.flops.fetch_add(n as u64, Ordering::Relaxed);
+    }
+}
+
+impl Backend for Counting {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor> {
+        self.inner.upload(data, shape)
+    }
+    fn is_software(&self) -> bool {
+        self.inner.is_software()
+    }
+    fn synchronize(&self) -> Result<()> {
+        self.inner.synchronize()
+    }
+    fn download(&self, t: &Tensor) -> Result<Vec<f32>> {
+        self.inner.download(t)
+    }
+    fn matmul(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        bias: Option<&Tensor>,
+        spec: Matmul,
+    ) -> Result<Tensor> {
+        let d = spec.dims(a, b, bias)?;
+        self.add(2 * d.batch * d.m * d.n * d.k);
+        self.inner.matmul(a, b, bias, spec)
+    }
+    fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
+        self.inner.layer_norm(x, gamma, beta, eps)
+    }
+    fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
+        self.inner.activation(x, activation)
+    }
+    fn add(&self, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+        self.inner.add(a, b)
+    }
+    fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor> {
+        self.inner.scale(x, s)
+    }
+    fn softmax(&self, x: &Tensor) -> Result<Tensor> {
+        self.inner.softmax(x)
+    }
+    fn concat(&self, parts: &[&Tensor]) -> Result<Tensor> {
+        self.inner.concat(parts)
+    }
+    fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
+        self.inner.gather_rows(x, indices)
+    }
+    fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
+        self.inner.l2_normalize(x)
+    }
+    fn attention(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        mask: Option<&Tensor>,
+        spec: Attention,
+    ) -> Result<Tensor> {
+        let d = spec.dims(q, k, v, mask)?;
+        self.add(2 * d.batch * spec.heads * d.nq * d.nk * (d.dq + d.dv));
+        self.inner.attention(q, k, v, mask, spec)
+    }
+    fn rope(
+        &self,
+        x: &Tensor,
+        cos: &Tensor,
+        sin: &Tensor,
+        heads: usize,
+        first: usize,
+    ) -> Result<Tensor> {
+        self.inner.rope(x, cos, sin, heads, first)
+    }
+    fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
+        self.inner.bilinear(grid, points)
+    }
+    fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor> {
+        self.inner.patchify(images, patch)
+    }
+    fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
+        let (n, q) = (points.len() / 3, queries.len() / 3);
+        let batch = points.shape().first().copied().unwrap_or(1).max(1);
+        self.add(8 * n * q / batch);
+        self.inner.knn(points, queries, k)
+    }
+    fn farthest_point_sampling(
+        &self,
+        points: &Tensor,
+        count: usize,
+        start: usize,
+    ) -> Result<Vec<u32>> {
+        self.inner.farthest_point_sampling(points, count, start)
+    }
+    fn sparse_conv(
+        &self,
+        x: &Tensor,
+        nb: &NeighborTable,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let pairs = nb.table.iter().filter(|&&j| j >= 0).count();
+        let (cin, cout) = (
+            weight.shape().get(1).copied().unwrap_or(0),
+            weight.shape().get(2).copied().unwrap_or(0),
+        );
+        self.add(2 * pairs * cin * cout);
+        self.inner.sparse_conv(x, nb, weight, bias)
+    }
+    fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
+        self.inner.segment_reduce(x, offsets, op)
+    }
+}
+
+/// One timed stage.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageTime {
+    /// The stage's name.
+    pub stage: String,
+    /// Wall time, seconds (backend synchronised at both ends).
+    pub seconds: f64,
+    /// FLOPs counted in it.
+    pub flops: u64,
+}
+
+/// Times consecutive stages: [`Profiler::mark`] closes the stage that began at the
+/// previous mark (or at [`Profiler::start`]).
+pub struct Profiler {
+    counter: Arc<Counting>,
+    state: Mutex<(Instant, u64, Vec<StageTime>)>,
+}
+
+impl Profiler {
+    /// A profiler over the counting backend the network runs on.
+    pub fn new(counter: Arc<Counting>) -> Profiler {
+        let flops = counter.flops();
+        Profiler {
+            counter,
+            state: Mutex::new((Instant::now(), flops, Vec::new())),
+        }
+    }
+
+    /// Starts a new stage now, discarding what ran since the last mark.
+    pub fn start(&self) -> Result<()> {
+        self.counter.synchronize()?;
+        if let Ok(mut s) = self.state.lock() {
+            s.0 = Instant::now();
+            s.1 = self.counter.flops();
+        }
+        Ok(())
+    }
+
+    /// Ends the current stage under `stage` (stages of the same name add up).
+    pub fn mark(&self, stage: &str) -> Result<()> {
+        self.counter.synchronize()?;
+        let (now, flops) = (Instant::now(), self.counter.flops());
+        if let Ok(mut s) = self.state.lock() {
+            let seconds = now.duration_since(s.0).as_secs_f64();
+            let spent = flops - s.1;
+            match s.2.iter_mut().find(|t| t.stage == stage) {
+                Some(t) => {
+                    t.seconds += seconds;
+                    t.flops += spent;
+                }
+                None => s.2.push(StageTime {
+                    stage: stage.to_owned(),
+                    seconds,
+                    flops: spent,
+                }),
+            }
+            s.0 = now;
+            s.1 = flops;
+        }
+        Ok(())
+    }
+
+    /// The stages so far, and clears them.
+    pub fn take(&self) -> Vec<StageTime> {
+        self.state
+            .lock()
+            .map(|mut s| std::mem::take(&mut s.2))
+            .unwrap_or_default()
+    }
+}
