@@ -140,3 +140,13 @@ def test_a_hugging_face_encoder_replaces_the_networks_own(tmp_path):
     assert np.array_equal(a, b)
     wrong = run("deform", *common, "--backbone", "dinov2", "--backbone-weights", tmp_path / "hf", "--out", tmp_path / "w.ply")
     assert wrong.returncode == 2 and "the network was built for dinov3" in wrong.stderr
+
+
+def test_trained_weights_are_not_called_untrained(tmp_path):
+    config = small_encoder(tiny())
+    save(randomised(config, 0), tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=7)
+    godeform.write_ply(str(tmp_path / "t.ply"), np.random.default_rng(3).normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    # The config is found next to the weights under the trainer's name, model.json.
+    out = run("template", "prepare", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu")
+    assert out.returncode == 0, out.stderr
+    assert "untrained" not in out.stderr

@@ -36,7 +36,8 @@ pub struct ModelArgs {
     /// model in assets/model/.
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// Network config (JSON). Default: next to the weights, `config.json`.
+    /// Network config (JSON). Default: next to the weights, `config.json` (or
+    /// `model.json`, as `godeform.train` writes it).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Backend: auto, cpu or gpu (also GODEFORM_DEVICE).
@@ -81,10 +82,12 @@ impl ModelArgs {
                 .map(|d| d.join("model.safetensors"))
                 .context("no --weights given and no default model in assets/model/ (train one: docs/TRAINING.md)")?,
         };
-        let config = self
-            .config
-            .clone()
-            .unwrap_or_else(|| weights.with_file_name("config.json"));
+        // Next to the weights: config.json, or model.json as `godeform.train` names it.
+        let config = self.config.clone().unwrap_or_else(|| {
+            let json = weights.with_file_name("config.json");
+            let trained = weights.with_file_name("model.json");
+            if !json.exists() && trained.exists() { trained } else { json }
+        });
         let choice = match &self.device {
             Some(d) => d.parse::<DeviceChoice>()?,
             None => DeviceChoice::from_env()?,

@@ -26,10 +26,13 @@ class WeightsError(ValueError):
     """A weights file that does not fit the module: the message names the file and key."""
 
 
-def save(model: GODeform, weights: str | Path, config: str | Path) -> None:
-    """Writes ``model``'s weights to ``weights`` (safetensors) and its config to ``config``."""
+def save(model: GODeform, weights: str | Path, config: str | Path, trained_steps: int = 0) -> None:
+    """Writes ``model``'s weights to ``weights`` (safetensors) and its config to ``config``.
+    ``trained_steps`` (the optimiser steps behind the weights) goes into the metadata as
+    ``godeform.trained_steps``; the Rust side warns when it is 0 (untrained weights)."""
     state = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(weights), metadata={"format": "pt", "config": model.config.name})
+    metadata = {"format": "pt", "config": model.config.name, "godeform.trained_steps": str(int(trained_steps))}
+    save_file(state, str(weights), metadata=metadata)
     Path(config).write_text(model.config.to_json())
 
 

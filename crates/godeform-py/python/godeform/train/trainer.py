@@ -144,7 +144,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> tuple[Path, Pa
     model.load_state_dict(state["model"])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    save(model, out / "model.safetensors", out / "model.json")
+    save(model, out / "model.safetensors", out / "model.json", trained_steps=state["step"])
     return out / "model.safetensors", out / "model.json"
 
 
@@ -355,7 +355,7 @@ def train(
     finished = step >= o.steps
     if d.main:
         if finished:
-            save(model, run / "model.safetensors", run / "model.json")
+            save(model, run / "model.safetensors", run / "model.json", trained_steps=step)
             _say(d, f"done: {run / 'model.safetensors'} and {run / 'model.json'}")
         else:
             why = "interrupted" if stopped else "stopped"
