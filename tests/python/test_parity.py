@@ -162,3 +162,8 @@ def test_shipped_preset_configs_are_the_presets():
     for preset in (paper, tiny):
         text = (here / f"{preset.__name__}.json").read_text()
         assert GODeformConfig.from_json(text) == preset(), f"assets/configs/{preset.__name__}.json is stale: run assets/configs/make.py"
+
+
+@pytest.mark.skipif(os.environ.get("GODEFORM_SLOW") != "1", reason="full-size paper network: minutes on 2 cores; GODEFORM_SLOW=1 runs it")
+def test_full_paper_config_matches_pytorch_on_the_cpu(tmp_path):
+    check(paper(), tmp_path, "cpu", 1e-4, batch=1)
