@@ -185,7 +185,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                 .iter()
                 .map(|(seen, s)| {
                     format!(
-                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU %",
+                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc %",
                         if *seen { "seen" } else { "unseen" },
                         s
                     )
@@ -203,10 +203,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                             "-".into()
                         } else {
                             format!(
-                                "{:.2} / {:.2} / {:.1} ({} pairs)",
+                                "{:.2} / {:.2} / {:.1} / {} ({} pairs)",
                                 c.cd * 1e3,
                                 c.emd * 1e2,
                                 c.siou * 100.0,
+                                c.part_accuracy
+                                    .map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0)),
                                 c.pairs
                             )
                         }

@@ -86,7 +86,11 @@ impl ModelArgs {
         let config = self.config.clone().unwrap_or_else(|| {
             let json = weights.with_file_name("config.json");
             let trained = weights.with_file_name("model.json");
-            if !json.exists() && trained.exists() { trained } else { json }
+            if !json.exists() && trained.exists() {
+                trained
+            } else {
+                json
+            }
         });
         let choice = match &self.device {
             Some(d) => d.parse::<DeviceChoice>()?,

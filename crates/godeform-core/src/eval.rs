@@ -77,6 +77,10 @@ pub struct PairResult {
     pub emd: f64,
     /// Silhouette IoU from the target's camera.
     pub siou: f64,
+    /// Part-label accuracy of the correspondence ([`part_accuracy`]), when both shapes
+    /// carry part labels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part_accuracy: Option<f64>,
 }
 
 /// What to evaluate.
@@ -113,11 +117,78 @@ fn points(path: &Path) -> Result<Vec<Vec3>> {
     Ok(read_ply(path)?.vertices.positions)
 }
 
-/// The points of every template, read once per evaluation (an unreadable file is an
-/// error for the pairs that need it, not for the whole run).
-type Templates = HashMap<String, std::result::Result<Vec<Vec3>, String>>;
+/// A shape's sampled points and, when it has them, each point's part name (from the
+/// `part` property of `points.ply` and `parts.json`).
+struct Labelled {
+    points: Vec<Vec3>,
+    parts: Option<Vec<String>>,
+}
+
+/// `dir/points.ply` with its part names.
+fn labelled(dir: &Path) -> Result<Labelled> {
+    let cloud = read_ply(dir.join("points.ply"))?.vertices;
+    let names: Option<Vec<String>> = std::fs::read_to_string(dir.join("parts.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let parts = match (cloud.property("part"), names) {
+        (Some(labels), Some(names)) => (0..cloud.len())
+            .map(|i| {
+                labels
+                    .get_f64(i)
+                    .and_then(|l| names.get(l as usize).cloned())
+                    .ok_or_else(|| {
+                        Error::invalid(
+                            dir.join("points.ply").display().to_string(),
+                            format!("point {i} has no part in parts.json"),
+                        )
+                    })
+            })
+            .collect::<Result<Vec<_>>>()
+            .map(Some)?,
+        _ => None,
+    };
+    Ok(Labelled {
+        points: cloud.positions,
+        parts,
+    })
+}
+
+/// The share of `truth` points whose part equals the part carried by their nearest
+/// `predicted` point (exact nearest neighbour, ties to the lower index): how well the
+/// correspondence of a deformation transfers template labels onto the target. A
+/// prediction is in correspondence with the template, so `predicted_parts[i]` is the
+/// template's label of point i.
+pub fn part_accuracy(
+    predicted: &[Vec3],
+    predicted_parts: &[String],
+    truth: &[Vec3],
+    truth_parts: &[String],
+) -> Result<f64> {
+    if predicted.len() != predicted_parts.len() || truth.len() != truth_parts.len() {
+        return Err(Error::invalid(
+            "part labels",
+            "one label per point is needed on both shapes",
+        ));
+    }
+    let nearest = crate::neighbors::knn(predicted, truth, 1)?;
+    let hits = nearest
+        .indices
+        .iter()
+        .zip(truth_parts)
+        .filter(|&(&i, t)| predicted_parts[i as usize] == *t)
+        .count();
+    Ok(hits as f64 / truth.len() as f64)
+}
+
+/// Every template, read once per evaluation (an unreadable file is an error for the
+/// pairs that need it, not for the whole run).
+type Templates = HashMap<String, std::result::Result<Labelled, String>>;
 
 fn template_points<'a>(templates: &'a Templates, id: &str) -> Result<&'a [Vec3]> {
+    template_of(templates, id).map(|t| t.points.as_slice())
+}
+
+fn template_of<'a>(templates: &'a Templates, id: &str) -> Result<&'a Labelled> {
     match templates.get(id) {
         Some(Ok(p)) => Ok(p),
         Some(Err(e)) => Err(Error::invalid(format!("template {id}"), e.clone())),
@@ -182,9 +253,11 @@ fn score(
     radius: f32,
 ) -> Result<PairResult> {
     let dir = shape_dir(root, target);
-    let gt = points(&dir.join("points.ply"))?;
-    let template = template_for(templates, manifest, target, selection, &gt)?;
+    let truth = labelled(&dir)?;
+    let gt = &truth.points;
+    let template = template_for(templates, manifest, target, selection, gt)?;
     let camera = read_camera(dir.join("views/00/camera.json"))?;
+    let template_parts = &template_of(templates, &template)?.parts;
     let predicted = match method {
         Method::Identity => template_points(templates, &template)?.to_vec(),
         Method::Fit(options) => {
@@ -195,6 +268,12 @@ fn score(
         }
         Method::Predictions(d) => points(&d.join(format!("{}__{template}.ply", target.id)))?,
     };
+    let part_accuracy = match (template_parts, &truth.parts) {
+        (Some(t), Some(g)) if t.len() == predicted.len() => {
+            Some(part_accuracy(&predicted, t, gt, g)?)
+        }
+        _ => None,
+    };
     Ok(PairResult {
         method: method.name(),
         selection,
@@ -202,9 +281,10 @@ fn score(
         template,
         category: target.category.clone(),
         seen: target.seen,
-        cd: chamfer(&predicted, &gt, ChamferOptions::default())?.distance,
-        emd: emd(&predicted, &gt, EmdOptions::default())?.distance,
-        siou: silhouette_iou(&predicted, &gt, &camera, radius)?,
+        part_accuracy,
+        cd: chamfer(&predicted, gt, ChamferOptions::default())?.distance,
+        emd: emd(&predicted, gt, EmdOptions::default())?.distance,
+        siou: silhouette_iou(&predicted, gt, &camera, radius)?,
     })
 }
 
@@ -280,7 +360,7 @@ pub fn evaluate(
         .filter(|e| e.role == Role::Template)
         .collect();
     let loaded = crate::parallel::map_indices(template_ids.len(), |i| {
-        points(&shape_dir(root, template_ids[i]).join("points.ply")).map_err(|e| e.to_string())
+        labelled(&shape_dir(root, template_ids[i])).map_err(|e| e.to_string())
     });
     let templates: Templates = template_ids
         .iter()
@@ -375,6 +455,8 @@ pub struct Cell {
     pub emd: f64,
     /// Mean S-IoU.
     pub siou: f64,
+    /// Mean part-label accuracy over the pairs that have one (`None` when none has).
+    pub part_accuracy: Option<f64>,
     /// Pairs averaged.
     pub pairs: usize,
 }
@@ -390,10 +472,13 @@ pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selecti
         return Cell::default();
     }
     let mean = |f: fn(&PairResult) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / n as f64;
+    let labelled: Vec<f64> = rows.iter().filter_map(|r| r.part_accuracy).collect();
     Cell {
         cd: mean(|r| r.cd),
         emd: mean(|r| r.emd),
         siou: mean(|r| r.siou),
+        part_accuracy: (!labelled.is_empty())
+            .then(|| labelled.iter().sum::<f64>() / labelled.len() as f64),
         pairs: n,
     }
 }

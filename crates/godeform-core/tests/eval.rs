@@ -70,6 +70,14 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
             r.cd
         );
     }
+    // Generated shapes carry part labels: every pair has a part accuracy, and the
+    // undeformed template of the same category already transfers most labels.
+    assert!(
+        all.iter()
+            .all(|r| r.part_accuracy.is_some_and(|a| (0.0..=1.0).contains(&a)))
+    );
+    let oracle = cell(&all, "identity", false, Selection::Oracle);
+    assert!(oracle.part_accuracy.unwrap() > 0.5, "{oracle:?}");
     let seen = cell(&all, "identity", true, Selection::Random);
     assert_eq!(
         seen.pairs,
@@ -175,4 +183,42 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
     assert_eq!((id.pairs, fit.pairs), (12, 12));
     assert!(fit.cd < id.cd, "fit {fit:?} identity {id:?}");
     std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// Part-label accuracy against a brute-force nearest-neighbour count on random clouds
+/// with random labels (ties to the lower index, like the k-NN).
+#[test]
+fn part_accuracy_matches_brute_force() {
+    use godeform_core::eval::part_accuracy;
+    use godeform_core::rng::Rng;
+    let names = ["seat", "leg", "back"].map(String::from);
+    for seed in 0..5 {
+        let mut rng = Rng::new(seed);
+        let predicted = crate::common::random_cloud(&mut rng, 300, 0.5, 0.0);
+        let truth = crate::common::random_cloud(&mut rng, 200, 0.5, 0.0);
+        let label = |rng: &mut Rng| names[rng.below(3) as usize].clone();
+        let pp: Vec<String> = predicted.iter().map(|_| label(&mut rng)).collect();
+        let tp: Vec<String> = truth.iter().map(|_| label(&mut rng)).collect();
+        let hits = truth
+            .iter()
+            .zip(&tp)
+            .filter(|(t, l)| {
+                let best = (0..predicted.len())
+                    .min_by(|&a, &b| {
+                        let (da, db) = (
+                            predicted[a].distance_squared(**t),
+                            predicted[b].distance_squared(**t),
+                        );
+                        da.total_cmp(&db).then(a.cmp(&b))
+                    })
+                    .unwrap();
+                pp[best] == **l
+            })
+            .count();
+        let want = hits as f64 / truth.len() as f64;
+        assert_eq!(part_accuracy(&predicted, &pp, &truth, &tp).unwrap(), want);
+        // A shape against itself with its own labels: every label lands.
+        assert_eq!(part_accuracy(&truth, &tp, &truth, &tp).unwrap(), 1.0);
+    }
+    assert!(part_accuracy(&[], &[], &[], &[]).is_err());
 }
