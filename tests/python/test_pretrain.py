@@ -304,7 +304,7 @@ def test_a_short_run_lowers_the_loss(data, tmp_path, one_thread):
     before = fixed_loss(build(c)[0], c, views)
     result = train(c, root, tmp_path / "run", quiet=True)
     assert result == {"step": 40, "done": True, "loss": result["loss"]}
-    trained = Pretrainer_from(tmp_path / "run")
+    trained = trained_model(tmp_path / "run")
     after = fixed_loss(trained, c, views)
     assert after < 0.6 * before, (before, after)
     log = (tmp_path / "run" / "log.txt").read_text()
@@ -314,7 +314,7 @@ def test_a_short_run_lowers_the_loss(data, tmp_path, one_thread):
     assert (tmp_path / "run" / "export" / "encoder.safetensors").exists()
 
 
-def Pretrainer_from(run):
+def trained_model(run):
     from godeform.pretrain.trainer import model_from_checkpoint
 
     return model_from_checkpoint(load_checkpoint(run))[0]
