@@ -274,3 +274,125 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
     assert!(topics.values().all(|&n| n == 1));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `godeform transfer`: part labels of a template through a fit's correspondence onto
+/// the deformed points, and onto the target's own points by nearest neighbours.
+#[test]
+fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-transfer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        data.to_str().unwrap(),
+        "--shapes-per-category",
+        "4",
+        "--templates",
+        "1",
+        "--resolution",
+        "64",
+        "--views",
+        "1",
+        "--points",
+        "256",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shapes = data.join("shapes/mug");
+    let (template, target) = (shapes.join("mug_0000"), shapes.join("mug_0005"));
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let fitted = dir.join("fit.ply");
+    let out = godeform(&[
+        "fit",
+        "--template",
+        &s(&template.join("points.ply")),
+        "--depth",
+        &s(&target.join("views/00/depth.png")),
+        "--camera",
+        &s(&target.join("views/00/camera.json")),
+        "--out",
+        &s(&fitted),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let keypoints = dir.join("kp.json");
+    std::fs::write(&keypoints, r#"{"rim": [0.0, 0.5, 0.0]}"#).unwrap();
+    let (onto, labels, png) = (
+        dir.join("onto.ply"),
+        dir.join("part.npy"),
+        dir.join("t.png"),
+    );
+    let out = godeform(&[
+        "transfer",
+        "--template",
+        &s(&template),
+        "--deformed",
+        &s(&fitted),
+        "--onto",
+        &s(&target.join("points.ply")),
+        "--keypoints",
+        &s(&keypoints),
+        "--out",
+        &s(&onto),
+        "--npy",
+        &s(&labels),
+        "--render",
+        &s(&png),
+        "--format",
+        "json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["attributes"], serde_json::json!(["part"]));
+    let tp = godeform_core::io::ply::read_ply(template.join("points.ply"))
+        .unwrap()
+        .vertices;
+    let fit_points = godeform_core::io::ply::read_ply(&fitted)
+        .unwrap()
+        .vertices
+        .positions;
+    let target_points = godeform_core::io::read_mesh(target.join("points.ply"))
+        .unwrap()
+        .vertices
+        .positions;
+    let got = godeform_core::io::ply::read_ply(&onto).unwrap().vertices;
+    assert_eq!(got.positions, target_points);
+    // Each target point carries the template label of its nearest fitted point (brute force).
+    let template_parts = tp.property("part").unwrap();
+    let transferred = got.property("part").unwrap();
+    for (j, q) in target_points.iter().enumerate() {
+        let nearest = (0..fit_points.len())
+            .min_by(|&a, &b| {
+                fit_points[a]
+                    .distance_squared(*q)
+                    .total_cmp(&fit_points[b].distance_squared(*q))
+                    .then(a.cmp(&b))
+            })
+            .unwrap();
+        assert_eq!(transferred.get_f64(j), template_parts.get_f64(nearest));
+    }
+    let npy = godeform_core::io::npy::read_npy(&labels).unwrap();
+    assert_eq!(npy.shape, [target_points.len()]);
+    let kp = &report["keypoints"][0];
+    let i = kp["template_point"].as_u64().unwrap() as usize;
+    let p = fit_points[i];
+    assert_eq!(kp["position"], serde_json::json!([p.x, p.y, p.z]));
+    assert!(godeform_core::io::image::read_rgb(&png).is_ok());
+    let bad = godeform(&["transfer", "--template", &s(&template), "--out", &s(&onto)]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("give --deformed d.ply or --image x.png")
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

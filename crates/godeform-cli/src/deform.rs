@@ -116,7 +116,8 @@ struct Done {
     primary_view: usize,
 }
 
-fn deform_batch(
+/// Deforms `template` onto each image: the deformed clouds and the primary views.
+pub fn deform_images(
     model: &GoDeform,
     template: &PreparedTemplate,
     images: &[(PathBuf, Image<[u8; 3]>)],
@@ -178,7 +179,7 @@ pub fn run(args: &Args) -> Result<()> {
             .iter()
             .map(|p| Ok((p.clone(), read_rgb(p)?)))
             .collect::<Result<_>>()?;
-        let (clouds, primaries) = deform_batch(&model, &template, &loaded, args.steps)?;
+        let (clouds, primaries) = deform_images(&model, &template, &loaded, args.steps)?;
         for (((path, image), deformed), primary) in loaded.iter().zip(&clouds).zip(primaries) {
             let out = output(&out_base, many, path, "ply")?;
             write_deformation_ply(&out, &template.points, deformed)?;

@@ -12,6 +12,7 @@ mod outputs;
 mod recording;
 mod shapes;
 mod template;
+mod transfer;
 
 use std::process::ExitCode;
 
@@ -43,6 +44,8 @@ enum Command {
     Deform(deform::Args),
     /// Templates for the network (`godeform template prepare t.ply`).
     Template(template::Args),
+    /// Template attributes and keypoints moved onto a deformed shape (and onto a target).
+    Transfer(transfer::Args),
 }
 
 /// How results are printed.
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Deform(args) => deform::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Template(args) => template::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Transfer(args) => transfer::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Metrics(args) => metrics::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Bench(args) => bench::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Shapes(args) => shapes::run(&args).map(|()| ExitCode::SUCCESS),

@@ -60,6 +60,7 @@ pub mod rng;
 pub mod sampling;
 pub mod shapes;
 pub mod simd;
+pub mod transfer;
 
 #[cfg(feature = "arap")]
 pub mod arap;

@@ -14,3 +14,4 @@ mod render;
 mod sampling;
 mod shapes;
 mod simd;
+mod transfer;
