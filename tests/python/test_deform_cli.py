@@ -150,3 +150,107 @@ def test_trained_weights_are_not_called_untrained(tmp_path):
     out = run("template", "prepare", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu")
     assert out.returncode == 0, out.stderr
     assert "untrained" not in out.stderr
+
+
+def cdr_image(sec, width, height, pixels, encoding="rgb8"):
+    """A ROS 2 sensor_msgs/msg/Image in little-endian CDR."""
+    import struct
+
+    def string(s):
+        b = s.encode() + b"\0"
+        return struct.pack("<I", len(b)) + b
+
+    body = struct.pack("<iI", sec, 0) + string("camera")
+    body += b"\0" * (-len(body) % 4) + struct.pack("<II", height, width) + string(encoding)
+    body += b"\0"  # is_bigendian
+    body += b"\0" * (-len(body) % 4) + struct.pack("<I", width * 3) + struct.pack("<I", len(pixels)) + pixels
+    return b"\x00\x01\x00\x00" + body
+
+
+def test_deform_on_a_robot_recording(tmp_path):
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    config = small_encoder(tiny())
+    save(randomised(config, 4), tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=1)
+    rng = np.random.default_rng(4)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    frames = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(4)]
+    with open(tmp_path / "log.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("sensor_msgs/msg/Image", "ros2msg", b"# sensor_msgs/msg/Image")
+        cam = w.register_channel("/camera/image_raw", "cdr", schema)
+        other = w.register_channel("/other", "json", 0)
+        for i, im in enumerate(frames):
+            data = cdr_image(i, 64, 48, im.tobytes())
+            if i == 2:
+                data = data[:100]  # a damaged frame: reported and skipped
+            w.add_message(cam, log_time=(i + 1) * 10**9, data=data, publish_time=(i + 1) * 10**9)
+            w.add_message(other, log_time=(i + 1) * 10**9, data=b"{}", publish_time=(i + 1) * 10**9)
+        w.finish()
+    out = run("deform", "--template", tmp_path / "t.ply", "--mcap-in", tmp_path / "log.mcap", "--topic", "/camera/image_raw",
+              "--out-mcap", tmp_path / "out.mcap", "--weights", tmp_path / "model.safetensors", "--device", "cpu", "--format", "json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert (report["frames"], report["deformed"]) == (4, 3)
+    assert [s["log_time"] for s in report["skipped"]] == [3 * 10**9] and "ends early" in report["skipped"][0]["reason"]
+    with open(tmp_path / "out.mcap", "rb") as f:
+        messages = [(c.topic, m.log_time, s.name if s else "", m.data) for s, c, m in make_reader(f).iter_messages()]
+    images = [t for topic, t, _, _ in messages if topic == "/camera/image_raw"]
+    clouds = [(t, d) for topic, t, name, d in messages if topic == "/godeform/deformed" and name == "foxglove.PointCloud"]
+    assert images == [10**9, 2 * 10**9, 3 * 10**9, 4 * 10**9]
+    assert [t for t, _ in clouds] == [10**9, 2 * 10**9, 4 * 10**9]
+    # The cloud at the first frame equals `godeform deform` on that frame as a PNG.
+    png(tmp_path / "f0.png", frames[0])
+    single = run("deform", "--template", tmp_path / "t.ply", "--image", tmp_path / "f0.png", "--weights", tmp_path / "model.safetensors",
+                 "--device", "cpu", "--out", tmp_path / "f0.ply")
+    assert single.returncode == 0, single.stderr
+    import base64
+    cloud = np.frombuffer(base64.b64decode(json.loads(clouds[0][1])["data"]), dtype=np.uint8).reshape(-1, 16)
+    xyz = cloud[:, :12].copy().view(np.float32)
+    assert np.array_equal(xyz, godeform.read_mesh(str(tmp_path / "f0.ply"))["vertices"])
+    wrong = run("deform", "--template", tmp_path / "t.ply", "--mcap-in", tmp_path / "log.mcap", "--topic", "/other",
+                "--out-mcap", tmp_path / "o.mcap", "--weights", tmp_path / "model.safetensors", "--device", "cpu")
+    assert wrong.returncode == 2 and "not camera images" in wrong.stderr
+
+
+def test_compressed_and_foxglove_frames_decode_like_the_png(tmp_path):
+    import base64
+    import io
+    import struct
+
+    from mcap.writer import Writer
+    from PIL import Image
+
+    config = small_encoder(tiny())
+    save(randomised(config, 5), tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=1)
+    rng = np.random.default_rng(5)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    im = rng.integers(0, 256, (40, 56, 3), dtype=np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(im).save(buf, format="PNG")
+    header = struct.pack("<iI", 0, 0) + struct.pack("<I", 4) + b"cam\0"
+    compressed = b"\x00\x01\x00\x00" + header + struct.pack("<I", 4) + b"png\0" + struct.pack("<I", len(buf.getvalue())) + buf.getvalue()
+    raw = json.dumps({"width": 56, "height": 40, "encoding": "bgr8", "step": 168,
+                      "data": base64.b64encode(im[:, :, ::-1].tobytes()).decode()}).encode()
+    with open(tmp_path / "log.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        a = w.register_channel("/compressed", "cdr", w.register_schema("sensor_msgs/msg/CompressedImage", "ros2msg", b""))
+        b = w.register_channel("/raw", "json", w.register_schema("foxglove.RawImage", "jsonschema", b"{}"))
+        w.add_message(a, log_time=1, data=compressed, publish_time=1)
+        w.add_message(b, log_time=1, data=raw, publish_time=1)
+        w.finish()
+    png(tmp_path / "x.png", im)
+    common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
+    assert run("deform", *common, "--image", tmp_path / "x.png", "--out", tmp_path / "x.ply").returncode == 0
+    want = godeform.read_mesh(str(tmp_path / "x.ply"))["vertices"]
+    from mcap.reader import make_reader
+    for topic in ("/compressed", "/raw"):
+        out = run("deform", *common, "--mcap-in", tmp_path / "log.mcap", "--topic", topic, "--out-mcap", tmp_path / "o.mcap")
+        assert out.returncode == 0, out.stderr
+        with open(tmp_path / "o.mcap", "rb") as f:
+            (data,) = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == "/godeform/deformed"]
+        cloud = np.frombuffer(base64.b64decode(json.loads(data)["data"]), dtype=np.uint8).reshape(-1, 16)
+        assert np.array_equal(cloud[:, :12].copy().view(np.float32), want), topic

@@ -15,7 +15,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
+use crate::frames;
 use crate::outputs::{Deformation, write_deformation_ply, write_mcap, write_panel};
+use crate::recording::Recording;
 use crate::template::{ModelArgs, cameras, load_prepared, trained_steps};
 
 /// Arguments of `godeform deform`.
@@ -28,6 +30,20 @@ pub struct Args {
     /// Target images (RGB PNG). Repeatable.
     #[arg(long = "image")]
     images: Vec<PathBuf>,
+    /// Or a robot recording (MCAP): deform on the camera frames of --topic.
+    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from"])]
+    mcap_in: Option<PathBuf>,
+    /// The image topic of --mcap-in (sensor_msgs/msg/Image or CompressedImage in CDR,
+    /// foxglove.RawImage or CompressedImage in JSON).
+    #[arg(long)]
+    topic: Option<String>,
+    /// Deform on every k-th frame of the topic.
+    #[arg(long, default_value_t = 1)]
+    every: usize,
+    /// The output recording: the input image channel and, at each processed frame's
+    /// time, the deformed template as a Foxglove point cloud (`/godeform/deformed`).
+    #[arg(long)]
+    out_mcap: Option<PathBuf>,
     /// A text file listing target images, one path per line (relative to the file).
     #[arg(long)]
     images_from: Option<PathBuf>,
@@ -148,8 +164,93 @@ pub fn deform_images(
     Ok((model.deform(&refs, &c, steps)?, primaries))
 }
 
+/// `--mcap-in`: deforms on the frames of `topic`, writing the image channel and the
+/// deformed clouds time-aligned; undecodable frames are reported and skipped.
+fn run_recording(
+    args: &Args,
+    model: &GoDeform,
+    template: &PreparedTemplate,
+    input: &Path,
+    topic: &str,
+    out: &Path,
+) -> Result<()> {
+    if args.every == 0 {
+        bail!("--every must be at least 1");
+    }
+    let bytes =
+        std::fs::read(input).with_context(|| format!("{}: cannot read", input.display()))?;
+    let stream = mcap::MessageStream::new(&bytes)
+        .with_context(|| format!("{}: not an MCAP file", input.display()))?;
+    let mut rec = Recording::create(out)?;
+    let colors = crate::outputs::correspondence_colors(&template.points)?;
+    let (mut frames, mut done, mut skipped, mut seen_topic) = (0usize, 0usize, Vec::new(), false);
+    let began = Instant::now();
+    for message in stream {
+        let message = message.with_context(|| format!("{}: a damaged record", input.display()))?;
+        if message.channel.topic != topic {
+            continue;
+        }
+        seen_topic = true;
+        rec.copy(&message)?;
+        frames += 1;
+        if (frames - 1) % args.every != 0 {
+            continue;
+        }
+        let schema = message
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.clone())
+            .unwrap_or_default();
+        if !frames::supported(&schema, &message.channel.message_encoding) {
+            bail!(
+                "{topic}: messages of schema {schema:?} in {:?} are not camera images godeform reads",
+                message.channel.message_encoding
+            );
+        }
+        let image = match frames::decode(&schema, &message.data) {
+            Ok(im) => im,
+            Err(e) => {
+                eprintln!(
+                    "godeform: skipped the frame at {} ns: {e:#}",
+                    message.log_time
+                );
+                skipped.push(json!({"log_time": message.log_time, "reason": format!("{e:#}")}));
+                continue;
+            }
+        };
+        let (clouds, _) = deform_images(model, template, &[(input.to_owned(), image)], args.steps)?;
+        if let Some(cloud) = clouds.first() {
+            rec.points("/godeform/deformed", message.log_time, cloud, &colors)?;
+            done += 1;
+        }
+    }
+    rec.finish()?;
+    if !seen_topic {
+        bail!("{}: no messages on {topic}", input.display());
+    }
+    let seconds = began.elapsed().as_secs_f64();
+    match args.format {
+        Format::Json => println!(
+            "{}",
+            json!({"out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds})
+        ),
+        Format::Text => println!(
+            "{frames} frames on {topic}: {done} deformed, {} skipped, in {seconds:.2} s; wrote {}",
+            skipped.len(),
+            out.display()
+        ),
+    }
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
+    if let (Some(input), Some(topic), Some(out)) = (&args.mcap_in, &args.topic, &args.out_mcap) {
+        let (model, _) = args.model.load(args.profile)?;
+        let template = load_prepared(&model, &args.template)?;
+        return run_recording(args, &model, &template, input, topic, out);
+    }
     let images = image_list(args)?;
     if args.batch == 0 {
         bail!("--batch must be at least 1");

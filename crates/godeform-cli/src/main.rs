@@ -7,6 +7,7 @@ mod dataset;
 mod deform;
 mod eval;
 mod fit;
+mod frames;
 mod metrics;
 mod outputs;
 mod recording;

@@ -117,20 +117,68 @@ impl Recording {
                 (id, 0)
             }
         };
+        self.emit(
+            topic,
+            (channel_id, sequence),
+            (ns, ns),
+            &serde_json::to_vec(&message)?,
+        )
+    }
+
+    /// Writes `data` on channel `(id, sequence)` of `topic` at `(log, publish)` times.
+    fn emit(
+        &mut self,
+        topic: &str,
+        (channel_id, sequence): (u16, u32),
+        (log_time, publish_time): (u64, u64),
+        data: &[u8],
+    ) -> Result<()> {
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence,
+            log_time,
+            publish_time,
+        };
         self.writer
-            .write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id,
-                    sequence,
-                    log_time: ns,
-                    publish_time: ns,
-                },
-                &serde_json::to_vec(&message)?,
-            )
-            .with_context(context)?;
+            .write_to_known_channel(&header, data)
+            .with_context(|| format!("{}: cannot write {topic}", self.path.display()))?;
         self.channels
             .insert(topic.to_owned(), (channel_id, sequence + 1));
         Ok(())
+    }
+
+    /// A message of another recording, on a channel like its own (same topic, schema
+    /// and encodings), at its log and publish times.
+    pub fn copy(&mut self, message: &mcap::Message<'_>) -> Result<()> {
+        let topic = message.channel.topic.clone();
+        let context = || format!("{}: cannot copy {topic}", self.path.display());
+        let channel_id = match self.channels.get(&topic) {
+            Some(&(id, _)) => id,
+            None => {
+                let schema_id = match &message.channel.schema {
+                    Some(s) => self
+                        .writer
+                        .add_schema(&s.name, &s.encoding, &s.data)
+                        .with_context(context)?,
+                    None => 0,
+                };
+                self.writer
+                    .add_channel(
+                        schema_id,
+                        &topic,
+                        &message.channel.message_encoding,
+                        &message.channel.metadata,
+                    )
+                    .with_context(context)?
+            }
+        };
+        // The input's own sequence numbers are kept.
+        self.emit(
+            &topic,
+            (channel_id, message.sequence),
+            (message.log_time, message.publish_time),
+            &message.data,
+        )
     }
 
     /// An RGB image on `topic`, in the camera frame, at `ns` nanoseconds.

@@ -31,14 +31,18 @@ fn write_png(
 
 /// Reads a PNG as `(width, height, colour type, bit depth, bytes)`.
 fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
-    let file = std::fs::File::open(path).map_err(|e| Error::from(e).in_file(path))?;
-    let fail = |e: png::DecodingError| Error::format("PNG", e.to_string()).in_file(path);
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
+    decode_png(&bytes).map_err(|e| e.in_file(path))
+}
+
+fn decode_png(bytes: &[u8]) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
+    let fail = |e: png::DecodingError| Error::format("PNG", e.to_string());
+    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
         .read_info()
         .map_err(fail)?;
     let size = reader
         .output_buffer_size()
-        .ok_or_else(|| Error::format("PNG", "the image is too large").in_file(path))?;
+        .ok_or_else(|| Error::format("PNG", "the image is too large"))?;
     let mut buf = vec![0; size];
     let info = reader.next_frame(&mut buf).map_err(fail)?;
     buf.truncate(info.buffer_size());
@@ -113,20 +117,28 @@ pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
 /// Reads an 8-bit RGB (or RGBA, alpha dropped, or grey) PNG.
 pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
     let path = path.as_ref();
-    let (width, height, color, depth, buf) = read_png(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
+    decode_rgb(&bytes).map_err(|e| e.in_file(path))
+}
+
+/// Decodes PNG bytes as [`read_rgb`] reads a file.
+pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
+    let (width, height, color, depth, buf) = decode_png(bytes)?;
     if depth != png::BitDepth::Eight {
-        return Err(
-            Error::format("PNG", format!("expected 8-bit colour, got {depth:?}")).in_file(path),
-        );
+        return Err(Error::format(
+            "PNG",
+            format!("expected 8-bit colour, got {depth:?}"),
+        ));
     }
     let pixels = match color {
         png::ColorType::Rgb => buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         png::ColorType::Rgba => buf.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
         png::ColorType::Grayscale => buf.iter().map(|&g| [g; 3]).collect(),
         other => {
-            return Err(
-                Error::format("PNG", format!("unsupported colour type {other:?}")).in_file(path),
-            );
+            return Err(Error::format(
+                "PNG",
+                format!("unsupported colour type {other:?}"),
+            ));
         }
     };
     Ok(Image {
