@@ -72,19 +72,73 @@ struct Patches {
     count: usize,
 }
 
-/// One resolution of the point set: rows with grid cells and clouds, their voxels.
+/// The distinct (cloud, cell) voxels of some rows, in ascending key order.
+struct Voxels {
+    /// Each row's voxel.
+    inverse: Vec<u32>,
+    /// Rows sorted by voxel (stable) and the voxel offsets into that order, for
+    /// segment reductions over each voxel's rows.
+    by_voxel: Vec<u32>,
+    offsets: Vec<u32>,
+    /// Voxel cells and clouds (those of each voxel's first row).
+    grid: Vec<[i64; 3]>,
+    batch: Vec<u32>,
+}
+
+/// The voxels of rows `grid` (cells) and `batch` (clouds), cells in `[0, 2^depth)`.
+fn voxelize(grid: &[[i64; 3]], batch: &[u32], depth: u32) -> Result<Voxels> {
+    let limit = 1i64 << depth;
+    if let Some(g) = grid.iter().find(|g| g.iter().any(|&v| v < 0 || v >= limit)) {
+        return Err(Error::shape(
+            "backbone",
+            format!(
+                "grid cell {g:?} outside [0, 2^{depth}): the points span more than {limit} grid cells; raise backbone.grid_size"
+            ),
+        ));
+    }
+    let keys: Vec<i64> = grid
+        .iter()
+        .zip(batch)
+        .map(|(g, &b)| key(*g, b, depth))
+        .collect();
+    let mut distinct = keys.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    let position: HashMap<i64, u32> = distinct
+        .iter()
+        .enumerate()
+        .map(|(i, &k)| (k, i as u32))
+        .collect();
+    let inverse: Vec<u32> = keys.iter().map(|k| position[k]).collect();
+    let mut by_voxel: Vec<u32> = (0..grid.len() as u32).collect();
+    by_voxel.sort_by_key(|&r| inverse[r as usize]);
+    let mut offsets = vec![0u32; distinct.len() + 1];
+    for &v in &inverse {
+        offsets[v as usize + 1] += 1;
+    }
+    for i in 0..distinct.len() {
+        offsets[i + 1] += offsets[i];
+    }
+    let first_rows: Vec<u32> = offsets[..distinct.len()]
+        .iter()
+        .map(|&o| by_voxel[o as usize])
+        .collect();
+    Ok(Voxels {
+        grid: first_rows.iter().map(|&r| grid[r as usize]).collect(),
+        batch: first_rows.iter().map(|&r| batch[r as usize]).collect(),
+        inverse,
+        by_voxel,
+        offsets,
+    })
+}
+
+/// One resolution of the point set: rows with grid cells and clouds, their voxels and
+/// the voxels' neighbour table.
 struct Level {
     grid: Vec<[i64; 3]>,
     batch: Vec<u32>,
     clouds: usize,
-    /// Each row's voxel, voxels in ascending key order.
-    inverse: Vec<u32>,
-    /// Rows sorted by voxel (stable) and the voxel offsets into that order.
-    by_voxel: Vec<u32>,
-    voxel_offsets: Vec<u32>,
-    /// Voxel cells and clouds, in voxel order.
-    voxel_grid: Vec<[i64; 3]>,
-    voxel_batch: Vec<u32>,
+    voxels: Voxels,
     table: NeighborTable,
 }
 
@@ -99,69 +153,21 @@ impl Level {
         clouds: usize,
         c: &BackboneConfig,
     ) -> Result<Level> {
-        let depth = c.serialization_depth;
-        let limit = 1i64 << depth;
-        if let Some(g) = grid.iter().find(|g| g.iter().any(|&v| v < 0 || v >= limit)) {
-            return Err(Error::shape(
-                "backbone",
-                format!(
-                    "grid cell {g:?} outside [0, 2^{depth}): the points span more than {} grid cells; raise backbone.grid_size",
-                    limit
-                ),
-            ));
-        }
-        let keys: Vec<i64> = grid
-            .iter()
-            .zip(&batch)
-            .map(|(g, &b)| key(*g, b, depth))
-            .collect();
-        let mut distinct = keys.clone();
-        distinct.sort_unstable();
-        distinct.dedup();
-        let position: HashMap<i64, u32> = distinct
-            .iter()
-            .enumerate()
-            .map(|(i, &k)| (k, i as u32))
-            .collect();
-        let inverse: Vec<u32> = keys.iter().map(|k| position[k]).collect();
-        let mut by_voxel: Vec<u32> = (0..grid.len() as u32).collect();
-        by_voxel.sort_by_key(|&r| inverse[r as usize]);
-        let mut voxel_offsets = vec![0u32; distinct.len() + 1];
-        for &v in &inverse {
-            voxel_offsets[v as usize + 1] += 1;
-        }
-        for i in 0..distinct.len() {
-            voxel_offsets[i + 1] += voxel_offsets[i];
-        }
-        // A voxel's cell and cloud are those of its first row.
-        let first_rows: Vec<u32> = voxel_offsets[..distinct.len()]
-            .iter()
-            .map(|&o| by_voxel[o as usize])
-            .collect();
-        let voxel_grid: Vec<[i64; 3]> = first_rows.iter().map(|&r| grid[r as usize]).collect();
-        let voxel_batch: Vec<u32> = first_rows.iter().map(|&r| batch[r as usize]).collect();
+        let voxels = voxelize(&grid, &batch, c.serialization_depth)?;
         // Clouds are kept apart in the neighbour table by a gap of 2^depth + 2 along z.
-        let coords: Vec<[i32; 3]> = voxel_grid
+        let gap = (1i64 << c.serialization_depth) + 2;
+        let coords: Vec<[i32; 3]> = voxels
+            .grid
             .iter()
-            .zip(&voxel_batch)
-            .map(|(g, &b)| {
-                [
-                    g[0] as i32,
-                    g[1] as i32,
-                    (g[2] + i64::from(b) * (limit + 2)) as i32,
-                ]
-            })
+            .zip(&voxels.batch)
+            .map(|(g, &b)| [g[0] as i32, g[1] as i32, (g[2] + i64::from(b) * gap) as i32])
             .collect();
         let table = neighbor_table(&coords, c.cpe_kernel)?;
         Ok(Level {
             grid,
             batch,
             clouds,
-            inverse,
-            by_voxel,
-            voxel_offsets,
-            voxel_grid,
-            voxel_batch,
+            voxels,
             table,
         })
     }
@@ -171,21 +177,16 @@ impl Level {
     }
 
     /// The next coarser level (its rows are this level's `grid / stride` cells) and the
-    /// row of it each of this level's rows falls in.
-    fn pooled(&self, c: &BackboneConfig) -> Result<(Level, Vec<u32>)> {
+    /// parent cells of this level's rows (for pooling and unpooling).
+    fn pooled(&self, c: &BackboneConfig) -> Result<(Level, Voxels)> {
         let coarse: Vec<[i64; 3]> = self
             .grid
             .iter()
             .map(|g| g.map(|v| v.div_euclid(c.pool_stride)))
             .collect();
-        let cells = Level::new(coarse, self.batch.clone(), self.clouds, c)?;
-        let level = Level::new(
-            cells.voxel_grid.clone(),
-            cells.voxel_batch.clone(),
-            self.clouds,
-            c,
-        )?;
-        Ok((level, cells.inverse))
+        let parents = voxelize(&coarse, &self.batch, c.serialization_depth)?;
+        let level = Level::new(parents.grid.clone(), parents.batch.clone(), self.clouds, c)?;
+        Ok((level, parents))
     }
 
     fn patches(&self, b: &dyn Backend, order: &str, size: usize, depth: u32) -> Result<Patches> {
@@ -262,8 +263,9 @@ impl SerializedBlock {
         patches: &Patches,
     ) -> Result<Tensor> {
         let dim = *x.shape().last().unwrap_or(&0);
-        let sorted = b.gather_rows(x, &level.by_voxel)?;
-        let per_voxel = b.segment_reduce(&sorted, &level.voxel_offsets, Segment::Mean)?;
+        let v = &level.voxels;
+        let sorted = b.gather_rows(x, &v.by_voxel)?;
+        let per_voxel = b.segment_reduce(&sorted, &v.offsets, Segment::Mean)?;
         let conv = b.sparse_conv(
             &per_voxel,
             &level.table,
@@ -274,7 +276,7 @@ impl SerializedBlock {
             b,
             &self
                 .proj
-                .apply(b, &b.gather_rows(&conv, &level.inverse)?, Activation::None)?,
+                .apply(b, &b.gather_rows(&conv, &v.inverse)?, Activation::None)?,
         )?;
         let x = b.add(x, &cpe)?;
         let size = patches.index.len() / patches.count;
@@ -430,11 +432,11 @@ impl Backbone {
         }
         let batch: Vec<u32> = (0..clouds * n).map(|r| (r / n.max(1)) as u32).collect();
         let mut levels = vec![Level::new(grid, batch, clouds, c)?];
-        let mut inverses = Vec::new();
+        let mut parents = Vec::new();
         for _ in 1..self.enc.len() {
-            let (level, inverse) = levels[levels.len() - 1].pooled(c)?;
+            let (level, up) = levels[levels.len() - 1].pooled(c)?;
             levels.push(level);
-            inverses.push(inverse);
+            parents.push(up);
         }
         let mut h = self.stem.apply(
             b,
@@ -444,19 +446,11 @@ impl Backbone {
         for (s, stage) in self.enc.iter().enumerate() {
             if let Some((proj, norm)) = &stage.pool {
                 // Max of proj(x) over each parent cell: rows grouped by parent first.
-                let inverse = &inverses[s - 1];
-                let mut order: Vec<u32> = (0..inverse.len() as u32).collect();
-                order.sort_by_key(|&r| inverse[r as usize]);
-                let mut offsets = vec![0u32; levels[s].len() + 1];
-                for &p in inverse {
-                    offsets[p as usize + 1] += 1;
-                }
-                for i in 0..levels[s].len() {
-                    offsets[i + 1] += offsets[i];
-                }
-                let projected = b.gather_rows(&proj.apply(b, &h, Activation::None)?, &order)?;
+                let up = &parents[s - 1];
+                let projected =
+                    b.gather_rows(&proj.apply(b, &h, Activation::None)?, &up.by_voxel)?;
                 let pooled =
-                    norm.apply(b, &b.segment_reduce(&projected, &offsets, Segment::Max)?)?;
+                    norm.apply(b, &b.segment_reduce(&projected, &up.offsets, Segment::Max)?)?;
                 h = b.activation(&pooled, Activation::Gelu)?;
             }
             h = self.run_stage(b, stage, h, &levels[s])?;
@@ -465,7 +459,7 @@ impl Backbone {
         for s in (0..self.dec.len()).rev() {
             let stage = &self.dec[s];
             if let Some((parent, skip)) = &stage.unpool {
-                let up = b.gather_rows(&parent.apply(b, &h)?, &inverses[s])?;
+                let up = b.gather_rows(&parent.apply(b, &h)?, &parents[s].inverse)?;
                 h = b.add(&skip.apply(b, &skips[s])?, &up)?;
             }
             h = self.run_stage(b, stage, h, &levels[s])?;
