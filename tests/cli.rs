@@ -15,6 +15,35 @@ fn godeform(args: &[&str]) -> Output {
         .expect("the godeform binary runs")
 }
 
+/// A fresh folder `<tmp>/<name>-<pid>` holding a small generated dataset in `data/`
+/// (4 shapes per seen category, 64 px, one view, 256 points): `(folder, dataset)`.
+fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        data.to_str().unwrap(),
+        "--shapes-per-category",
+        "4",
+        "--templates",
+        "1",
+        "--resolution",
+        "64",
+        "--views",
+        "1",
+        "--points",
+        "256",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (dir, data)
+}
+
 const TEMPLATE: &str = "assets/geometry/template.ply";
 const TARGET: &str = "assets/geometry/target.ply";
 
@@ -150,29 +179,7 @@ fn shapes_sheet_writes_a_grid_of_renders() {
 /// template, a panel of four tiles and an MCAP recording that reads back.
 #[test]
 fn fit_writes_points_panel_and_a_recording_that_reads_back() {
-    let dir = std::env::temp_dir().join(format!("godeform-cli-fit-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let data = dir.join("data");
-    let out = godeform(&[
-        "dataset",
-        "generate",
-        data.to_str().unwrap(),
-        "--shapes-per-category",
-        "4",
-        "--templates",
-        "1",
-        "--resolution",
-        "64",
-        "--views",
-        "1",
-        "--points",
-        "256",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (dir, data) = small_dataset("godeform-cli-fit");
     let shapes = data.join("shapes/chair");
     let (template, target) = (shapes.join("chair_0000"), shapes.join("chair_0001"));
     let path = |d: &Path, f: &str| d.join(f).to_str().unwrap().to_owned();
@@ -279,29 +286,7 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
 /// the deformed points, and onto the target's own points by nearest neighbours.
 #[test]
 fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
-    let dir = std::env::temp_dir().join(format!("godeform-cli-transfer-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let data = dir.join("data");
-    let out = godeform(&[
-        "dataset",
-        "generate",
-        data.to_str().unwrap(),
-        "--shapes-per-category",
-        "4",
-        "--templates",
-        "1",
-        "--resolution",
-        "64",
-        "--views",
-        "1",
-        "--points",
-        "256",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (dir, data) = small_dataset("godeform-cli-transfer");
     let shapes = data.join("shapes/mug");
     let (template, target) = (shapes.join("mug_0000"), shapes.join("mug_0005"));
     let s = |p: &Path| p.to_str().unwrap().to_owned();
