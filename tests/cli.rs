@@ -381,3 +381,132 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
+    use godeform_core::cloud::{PointCloud, Scalars};
+    use godeform_core::io::ply::{Encoding, write_ply_cloud};
+    let dir = std::env::temp_dir().join(format!("godeform-cli-grasp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    // A sphere of points, and its deformation stretched 1.5x along x.
+    let mut rng = godeform_core::rng::Rng::new(9);
+    let sphere: Vec<godeform_core::Vec3> = (0..1500)
+        .map(|_| {
+            godeform_core::Vec3::new(
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            )
+            .normalize()
+                * 0.5
+        })
+        .collect();
+    let (template, deformed) = (dir.join("sphere.ply"), dir.join("deformed.ply"));
+    write_ply_cloud(
+        &template,
+        &PointCloud::from_positions(sphere.clone()),
+        Encoding::Ascii,
+    )
+    .unwrap();
+    let mut stretched = PointCloud::from_positions(
+        sphere
+            .iter()
+            .map(|p| *p * godeform_core::Vec3::new(1.5, 1.0, 1.0))
+            .collect(),
+    );
+    stretched
+        .set_property("template_index", Scalars::U32((0..1500).collect()))
+        .unwrap();
+    write_ply_cloud(&deformed, &stretched, Encoding::BinaryLittleEndian).unwrap();
+    // Three fingers at 120 degrees on the equator, pushing in.
+    let grasp = dir.join("grasp.json");
+    let contacts: Vec<String> = (0..3)
+        .map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / 3.0;
+            format!(
+                r#"{{"position": [{}, 0, {}], "normal": [{}, 0, {}]}}"#,
+                0.5 * a.cos(),
+                0.5 * a.sin(),
+                -a.cos(),
+                -a.sin()
+            )
+        })
+        .collect();
+    std::fs::write(
+        &grasp,
+        format!(
+            r#"{{"friction": 0.5, "contacts": [{}]}}"#,
+            contacts.join(", ")
+        ),
+    )
+    .unwrap();
+    let (out, png, scene) = (
+        dir.join("moved.json"),
+        dir.join("g.png"),
+        dir.join("g.mcap"),
+    );
+    let run = godeform(&[
+        "grasp",
+        "--grasp",
+        &s(&grasp),
+        "--template",
+        &s(&template),
+        "--deformed",
+        &s(&deformed),
+        "--out",
+        &s(&out),
+        "--render",
+        &s(&png),
+        "--mcap",
+        &s(&scene),
+        "--format",
+        "json",
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(report["before"]["force_closure"], true);
+    assert_eq!(report["after"]["force_closure"], true);
+    assert!(report["before"]["epsilon"].as_f64().unwrap() > 0.0);
+    let moved = godeform_core::io::grasp_json::read_grasp(&out).unwrap();
+    for (i, c) in moved.contacts.iter().enumerate() {
+        let a = std::f32::consts::TAU * i as f32 / 3.0;
+        let expected = godeform_core::Vec3::new(0.75 * a.cos(), 0.0, 0.5 * a.sin());
+        assert!(c.position.distance(expected) < 0.08, "{c:?} vs {expected}");
+        assert!(c.normal.dot(-expected.normalize()) > 0.9, "{c:?}");
+    }
+    assert!(godeform_core::io::image::read_rgb(&png).is_ok());
+    let bytes = std::fs::read(&scene).unwrap();
+    let mut arrows = 0;
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        if message.channel.topic == "/deformed/grasp" {
+            let v: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+            arrows += v["entities"][0]["arrows"].as_array().unwrap().len();
+        }
+    }
+    assert_eq!(arrows, 3);
+    // A broken grasp file is named.
+    std::fs::write(&grasp, r#"{"friction": 0.5, "contacts": []}"#).unwrap();
+    let bad = godeform(&[
+        "grasp",
+        "--grasp",
+        &s(&grasp),
+        "--template",
+        &s(&template),
+        "--deformed",
+        &s(&deformed),
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("grasp.json") && err.contains("no contacts"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use godeform_core::camera::Camera;
 use godeform_core::io::image::read_rgb;
 use godeform_core::render::Image;
+use godeform_gpu::Tensor;
 use godeform_gpu::model::preprocess::preprocess;
 use godeform_gpu::model::{GoDeform, PreparedTemplate};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -132,13 +133,11 @@ struct Done {
     primary_view: usize,
 }
 
-/// Deforms `template` onto each image: the deformed clouds and the primary views.
-pub fn deform_images(
+/// The encoder's patch tokens `[B, T, D]` and global tokens (host, `B x D`) of images.
+pub fn encode_images(
     model: &GoDeform,
-    template: &PreparedTemplate,
     images: &[(PathBuf, Image<[u8; 3]>)],
-    steps: usize,
-) -> Result<(Vec<Vec<godeform_core::Vec3>>, Vec<usize>)> {
+) -> Result<(Tensor, Vec<f32>)> {
     let s = model.config.encoder.image_size;
     let mut pixels = Vec::with_capacity(images.len() * 3 * s * s);
     for (path, im) in images {
@@ -154,8 +153,19 @@ pub fn deform_images(
         .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
     let global = b.download(&encoded.global)?;
     model.mark("encode targets")?;
+    Ok((encoded.patches, global))
+}
+
+/// Deforms `template` onto each image: the deformed clouds and the primary views.
+pub fn deform_images(
+    model: &GoDeform,
+    template: &PreparedTemplate,
+    images: &[(PathBuf, Image<[u8; 3]>)],
+    steps: usize,
+) -> Result<(Vec<Vec<godeform_core::Vec3>>, Vec<usize>)> {
+    let (patches, global) = encode_images(model, images)?;
     let refs = vec![template; images.len()];
-    let c = model.condition(&refs, &encoded.patches, &global)?;
+    let c = model.condition(&refs, &patches, &global)?;
     let d = model.config.encoder.hidden_size;
     let primaries = global
         .chunks_exact(d)

@@ -5,12 +5,16 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::dataset::Manifest;
-use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate, merge_results};
+use godeform_core::eval::{
+    EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, test_targets,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
+use crate::eval_model::{Network, Retrieval};
 use crate::fit::FitArgs;
+use crate::template::ModelArgs;
 
 /// Arguments of `godeform eval`.
 #[derive(clap::Args)]
@@ -18,13 +22,21 @@ pub struct Args {
     /// A dataset made by `godeform dataset generate` or `import`.
     dataset: PathBuf,
     /// Methods to score: `identity` (the template itself), `fit` (the classical
-    /// baseline, see `godeform fit`) or `predictions:DIR` (one PLY per pair,
-    /// DIR/<target>__<template>.ply). Repeatable.
+    /// baseline, see `godeform fit`), `model` (the network of --weights, default the
+    /// embedded one; its predictions are kept in DATASET/eval/predictions/<digest>/) or
+    /// `predictions:DIR` (one PLY per pair, DIR/<target>__<template>.ply). Repeatable.
     #[arg(long = "method", default_value = "identity")]
     methods: Vec<String>,
-    /// Template selections: random, oracle (comma-separated).
+    /// Template selections: random, retrieved (by the network's encoder), oracle
+    /// (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "random,oracle")]
     selection: Vec<String>,
+    /// What `retrieved` compares the target image's global token with.
+    #[arg(long, value_enum, default_value_t = Retrieval::Canonical)]
+    retrieval: Retrieval,
+    /// Euler steps of `--method model` (the paper: 1).
+    #[arg(long, default_value_t = 1)]
+    steps: usize,
     /// Only these categories (comma-separated).
     #[arg(long, value_delimiter = ',')]
     category: Vec<String>,
@@ -51,6 +63,9 @@ pub struct Args {
     /// Settings of `--method fit`.
     #[command(flatten)]
     fit: FitArgs,
+    /// The network of `--method model` and `--selection retrieved`.
+    #[command(flatten)]
+    model: ModelArgs,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -65,12 +80,20 @@ enum Split {
     Unseen,
 }
 
-fn parse_method(s: &str, fit: &FitArgs) -> Result<Method> {
+/// A method; `model` is scored from the PLY files `model_dir` receives.
+fn parse_method(s: &str, fit: &FitArgs, model_dir: &std::path::Path) -> Result<Method> {
     match s.split_once(':') {
         None if s == "identity" => Ok(Method::Identity),
         None if s == "fit" => Ok(Method::Fit(fit.options())),
-        Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions(dir.into())),
-        _ => bail!("--method {s:?}: expected identity, fit or predictions:DIR"),
+        None if s == "model" => Ok(Method::Predictions {
+            name: "model".into(),
+            dir: model_dir.to_path_buf(),
+        }),
+        Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions {
+            name: s.to_owned(),
+            dir: dir.into(),
+        }),
+        _ => bail!("--method {s:?}: expected identity, fit, model or predictions:DIR"),
     }
 }
 
@@ -78,7 +101,8 @@ fn parse_selection(s: &str) -> Result<Selection> {
     match s {
         "random" => Ok(Selection::Random),
         "oracle" => Ok(Selection::Oracle),
-        _ => bail!("--selection {s:?}: expected random or oracle"),
+        "retrieved" => Ok(Selection::Retrieved),
+        _ => bail!("--selection {s:?}: expected random, retrieved or oracle"),
     }
 }
 
@@ -104,28 +128,57 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         None => None,
     };
-    let options = EvalOptions {
+    let eval_dir = args.dataset.join("eval");
+    let selections: Vec<Selection> = args
+        .selection
+        .iter()
+        .map(|s| parse_selection(s))
+        .collect::<Result<_>>()?;
+    let uses_model = args.methods.iter().any(|m| m == "model");
+    let mut network = if uses_model || selections.contains(&Selection::Retrieved) {
+        if args.steps == 0 {
+            bail!("--steps must be at least 1");
+        }
+        Some(Network::new(args.model.load(false)?.0, &args.dataset))
+    } else {
+        None
+    };
+    let model_dir = eval_dir
+        .join("predictions")
+        .join(network.as_ref().map_or("", |n| n.digest()));
+    let mut options = EvalOptions {
         shard,
         methods: args
             .methods
             .iter()
-            .map(|m| parse_method(m, &args.fit))
+            .map(|m| parse_method(m, &args.fit, &model_dir))
             .collect::<Result<_>>()?,
-        selections: args
-            .selection
-            .iter()
-            .map(|s| parse_selection(s))
-            .collect::<Result<_>>()?,
+        selections,
         categories: args.category.clone(),
         seen: args.split.map(|s| s == Split::Seen),
         limit: args.limit,
         splat_radius: args.splat_radius,
+        retrieved: Default::default(),
     };
-    let eval_dir = args.dataset.join("eval");
     let results = args.results.clone().unwrap_or_else(|| match shard {
         Some((i, n)) => eval_dir.join(format!("results.shard{i}of{n}.jsonl")),
         None => eval_dir.join("results.jsonl"),
     });
+    if let Some(net) = network.as_mut().filter(|_| !args.merge) {
+        let targets = test_targets(&manifest, &options);
+        if options.selections.contains(&Selection::Retrieved) {
+            options.retrieved = net.retrieve(
+                &manifest,
+                &targets,
+                args.retrieval,
+                &eval_dir.join(format!("retrieved-{:?}.json", args.retrieval).to_lowercase()),
+            )?;
+        }
+        if uses_model {
+            let pairs = planned_pairs(&args.dataset, &manifest, &options);
+            net.predict(&manifest, &pairs, args.steps, &model_dir)?;
+        }
+    }
     let (all, skipped) = if args.merge {
         let mut files: Vec<PathBuf> = std::fs::read_dir(&eval_dir)
             .with_context(|| format!("{}: no results to merge", eval_dir.display()))?

@@ -6,8 +6,10 @@ mod bench;
 mod dataset;
 mod deform;
 mod eval;
+mod eval_model;
 mod fit;
 mod frames;
+mod grasp;
 mod metrics;
 mod outputs;
 mod recording;
@@ -47,6 +49,8 @@ enum Command {
     Template(template::Args),
     /// Template attributes and keypoints moved onto a deformed shape (and onto a target).
     Transfer(transfer::Args),
+    /// A grasp moved onto a deformed shape, with its force closure and epsilon quality.
+    Grasp(grasp::Args),
 }
 
 /// How results are printed.
@@ -67,6 +71,7 @@ fn main() -> ExitCode {
         Command::Deform(args) => deform::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Template(args) => template::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Transfer(args) => transfer::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Grasp(args) => grasp::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Metrics(args) => metrics::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Bench(args) => bench::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Shapes(args) => shapes::run(&args).map(|()| ExitCode::SUCCESS),

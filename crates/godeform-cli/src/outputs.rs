@@ -121,19 +121,25 @@ fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
     Ok(tiles)
 }
 
+/// Tiles of the same height side by side, left to right.
+pub fn side_by_side(tiles: &[Image<[u8; 3]>]) -> Image<[u8; 3]> {
+    let h = tiles.iter().map(|t| t.height).max().unwrap_or(0);
+    let mut panel = Image::filled(tiles.iter().map(|t| t.width).sum(), h, BACKGROUND);
+    let mut left = 0usize;
+    for tile in tiles {
+        let w = tile.width as usize;
+        for y in 0..tile.height as usize {
+            let start = y * panel.width as usize + left;
+            panel.pixels[start..start + w].copy_from_slice(&tile.pixels[y * w..(y + 1) * w]);
+        }
+        left += w;
+    }
+    panel
+}
+
 /// Writes the PNG panel (see [`tiles`]); points coloured by [`correspondence_colors`].
 pub fn write_panel(path: &Path, d: &Deformation<'_>) -> Result<()> {
-    let tiles = tiles(d)?;
-    let (w, h) = (d.camera.intrinsics.width, d.camera.intrinsics.height);
-    let mut panel = Image::filled(w * tiles.len() as u32, h, BACKGROUND);
-    for (t, tile) in tiles.iter().enumerate() {
-        for y in 0..h as usize {
-            let row = &tile.pixels[y * w as usize..(y + 1) * w as usize];
-            let start = y * panel.width as usize + t * w as usize;
-            panel.pixels[start..start + w as usize].copy_from_slice(row);
-        }
-    }
-    godeform_core::io::image::write_rgb(path, &panel)?;
+    godeform_core::io::image::write_rgb(path, &side_by_side(&tiles(d)?))?;
     Ok(())
 }
 

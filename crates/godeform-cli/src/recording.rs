@@ -60,6 +60,19 @@ fn schema(name: &str) -> Value {
             "timestamp": time, "parent_frame_id": {"type": "string"},
             "child_frame_id": {"type": "string"}, "translation": vector, "rotation": quaternion,
         }),
+        "foxglove.SceneUpdate" => json!({
+            "deletions": {"type": "array", "items": {"type": "object"}},
+            "entities": {"type": "array", "items": {"type": "object", "properties": {
+                "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"},
+                "lifetime": time, "frame_locked": {"type": "boolean"},
+                "arrows": {"type": "array", "items": {"type": "object", "properties": {
+                    "pose": {"type": "object", "properties": {"position": vector, "orientation": quaternion}},
+                    "shaft_length": {"type": "number"}, "shaft_diameter": {"type": "number"},
+                    "head_length": {"type": "number"}, "head_diameter": {"type": "number"},
+                    "color": {"type": "object", "properties": {"r": {"type": "number"}, "g": {"type": "number"}, "b": {"type": "number"}, "a": {"type": "number"}}},
+                }}},
+            }}},
+        }),
         _ => json!({
             "timestamp": time, "frame_id": {"type": "string"},
             "pose": {"type": "object", "properties": {"position": vector, "orientation": quaternion}},
@@ -269,6 +282,49 @@ impl Recording {
                 "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                          "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
                 "point_stride": 16, "fields": fields, "data": base64(&data),
+            }),
+        )
+    }
+
+    /// Arrows on `topic` (a `foxglove.SceneUpdate` with one entity) in the object
+    /// frame: each `(tip, direction)` drawn `length` long, ending at the tip.
+    pub fn arrows(
+        &mut self,
+        topic: &str,
+        ns: u64,
+        arrows: &[(Vec3, Vec3)],
+        length: f32,
+        color: [u8; 3],
+    ) -> Result<()> {
+        let [r, g, b] = color.map(|c| c as f32 / 255.0);
+        let primitives: Vec<Value> = arrows
+            .iter()
+            .map(|&(tip, dir)| {
+                let dir = dir.normalize_or(Vec3::X);
+                let start = tip - length * dir;
+                // Foxglove arrows point along their pose's +x axis.
+                let q = glam::Quat::from_rotation_arc(Vec3::X, dir);
+                json!({
+                    "pose": {"position": {"x": start.x, "y": start.y, "z": start.z},
+                             "orientation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w}},
+                    "shaft_length": 0.75 * length, "shaft_diameter": 0.08 * length,
+                    "head_length": 0.25 * length, "head_diameter": 0.2 * length,
+                    "color": {"r": r, "g": g, "b": b, "a": 1.0},
+                })
+            })
+            .collect();
+        self.write(
+            topic,
+            "foxglove.SceneUpdate",
+            ns,
+            json!({
+                "deletions": [],
+                "entities": [{
+                    "timestamp": time(ns), "frame_id": OBJECT_FRAME, "id": topic,
+                    "lifetime": time(0), "frame_locked": true, "metadata": [],
+                    "arrows": primitives, "cubes": [], "spheres": [], "cylinders": [],
+                    "lines": [], "triangles": [], "texts": [], "models": [],
+                }],
             }),
         )
     }

@@ -11,18 +11,19 @@ use godeform_core::cloud::{PointCloud, Scalars};
 use godeform_core::io::npy::{NpyArray, NpyData, read_npy, write_npy};
 use godeform_core::io::ply::{Encoding, read_ply, write_ply_cloud};
 use godeform_core::io::read_mesh;
-use godeform_core::render::{Image, part_color, splat_colors};
+use godeform_core::render::{part_color, splat_colors};
 use godeform_core::transfer::{by_correspondence, by_nearest, keypoints};
 use serde_json::json;
 
 use crate::Format;
 use crate::template::ModelArgs;
 
-/// Arguments of `godeform transfer`.
+/// Where a deformed template comes from: a deformation's PLY, or the network run on a
+/// target image (shared by `godeform transfer` and `godeform grasp`).
 #[derive(clap::Args)]
-pub struct Args {
-    /// The template whose points carry the attributes (a point cloud, a dataset shape
-    /// folder, or a mesh sampled at --points).
+pub struct Source {
+    /// The template whose points carry what is transferred (a point cloud, a dataset
+    /// shape folder, or a mesh sampled at --points).
     #[arg(long)]
     template: PathBuf,
     /// Points sampled from a mesh template.
@@ -36,6 +37,85 @@ pub struct Args {
     image: Option<PathBuf>,
     #[command(flatten)]
     model: ModelArgs,
+}
+
+/// A template and its deformation.
+pub struct Deformed {
+    /// The template's points and their properties.
+    pub template: PointCloud,
+    /// The deformed points; point i is template point `index[i]`.
+    pub points: Vec<Vec3>,
+    /// The template point of each deformed point.
+    pub index: Vec<u32>,
+}
+
+impl Deformed {
+    /// The deformed position of each template point (the template's own where the
+    /// deformation leaves a point out).
+    pub fn in_template_order(&self) -> Vec<Vec3> {
+        let mut out = self.template.positions.clone();
+        for (p, &i) in self.points.iter().zip(&self.index) {
+            out[i as usize] = *p;
+        }
+        out
+    }
+}
+
+impl Source {
+    /// Reads the template and its deformation (running the network for --image).
+    pub fn load(&self) -> Result<Deformed> {
+        let template = template_cloud(&self.template, self.points)?;
+        let (points, index): (Vec<Vec3>, Vec<u32>) = match (&self.deformed, &self.image) {
+            (Some(path), _) => {
+                let cloud = read_ply(path)?.vertices;
+                let index = match cloud.property("template_index") {
+                    Some(Scalars::U32(v)) => v.clone(),
+                    Some(_) => bail!("{}: template_index must be uint", path.display()),
+                    None => (0..cloud.len() as u32).collect(),
+                };
+                if let Some(&bad) = index.iter().find(|&&i| i as usize >= template.len()) {
+                    bail!(
+                        "{}: template_index {bad} for a {}-point template",
+                        path.display(),
+                        template.len()
+                    );
+                }
+                (cloud.positions, index)
+            }
+            (None, Some(image)) => {
+                let (model, _) = self.model.load(false)?;
+                let prepared = crate::template::load_prepared(&model, &self.template)?;
+                if prepared.points != template.positions {
+                    bail!(
+                        "{}: the network samples this template differently; pass a point cloud of {} points",
+                        self.template.display(),
+                        model.config.template.num_points
+                    );
+                }
+                let im = godeform_core::io::image::read_rgb(image)?;
+                let out =
+                    crate::deform::deform_images(&model, &prepared, &[(image.clone(), im)], 1)?;
+                let n = template.len() as u32;
+                (
+                    out.0.into_iter().next().unwrap_or_default(),
+                    (0..n).collect(),
+                )
+            }
+            (None, None) => bail!("give --deformed d.ply or --image x.png"),
+        };
+        Ok(Deformed {
+            template,
+            points,
+            index,
+        })
+    }
+}
+
+/// Arguments of `godeform transfer`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    source: Source,
     /// The attributes: a .npy with one value per template point (floats: a scalar map;
     /// integers: labels), or a PLY of the template whose extra vertex properties are
     /// transferred. Default: the template's own extra properties.
@@ -156,42 +236,13 @@ fn range(values: &Scalars) -> (f64, f64) {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let template = template_cloud(&args.template, args.points)?;
-    let attrs = attributes(args, &template)?;
-    let (deformed, index): (Vec<Vec3>, Vec<u32>) = match (&args.deformed, &args.image) {
-        (Some(path), _) => {
-            let cloud = read_ply(path)?.vertices;
-            let index = match cloud.property("template_index") {
-                Some(Scalars::U32(v)) => v.clone(),
-                Some(_) => bail!("{}: template_index must be uint", path.display()),
-                None => (0..cloud.len() as u32).collect(),
-            };
-            (cloud.positions, index)
-        }
-        (None, Some(image)) => {
-            let (model, _) = args.model.load(false)?;
-            let prepared = crate::template::load_prepared(&model, &args.template)?;
-            if prepared.points != template.positions {
-                bail!(
-                    "{}: the network samples this template differently; pass a point cloud of {} points",
-                    args.template.display(),
-                    model.config.template.num_points
-                );
-            }
-            let im = godeform_core::io::image::read_rgb(image)?;
-            let out = crate::deform::deform_images(&model, &prepared, &[(image.clone(), im)], 1)?;
-            let n = template.len() as u32;
-            (
-                out.0.into_iter().next().unwrap_or_default(),
-                (0..n).collect(),
-            )
-        }
-        (None, None) => bail!("give --deformed d.ply or --image x.png"),
-    };
+    let source = args.source.load()?;
+    let attrs = attributes(args, &source.template)?;
+    let (template, deformed, index) = (&source.template, &source.points, &source.index);
     let mut result = PointCloud::from_positions(deformed.clone());
     let mut moved = Vec::new();
     for (name, values) in &attrs {
-        let v = by_correspondence(values, &index).with_context(|| format!("attribute {name:?}"))?;
+        let v = by_correspondence(values, index).with_context(|| format!("attribute {name:?}"))?;
         result.set_property(name, v.clone())?;
         moved.push((name.clone(), v));
     }
@@ -202,7 +253,7 @@ pub fn run(args: &Args) -> Result<()> {
             let mut cloud = PointCloud::from_positions(target.clone());
             let mut values = Vec::new();
             for (name, v) in &moved {
-                let t = by_nearest(v, &deformed, &target)?;
+                let t = by_nearest(v, deformed, &target)?;
                 cloud.set_property(name, t.clone())?;
                 values.push(t);
             }
@@ -240,14 +291,7 @@ pub fn run(args: &Args) -> Result<()> {
                 [255; 3],
             )?,
         ];
-        let mut panel = Image::filled(640, 320, [255u8; 3]);
-        for (t, tile) in tiles.iter().enumerate() {
-            for y in 0..320usize {
-                panel.pixels[y * 640 + t * 320..y * 640 + t * 320 + 320]
-                    .copy_from_slice(&tile.pixels[y * 320..(y + 1) * 320]);
-            }
-        }
-        godeform_core::io::image::write_rgb(path, &panel)?;
+        godeform_core::io::image::write_rgb(path, &crate::outputs::side_by_side(&tiles))?;
     }
     let kps = match &args.keypoints {
         Some(path) => {
@@ -261,12 +305,7 @@ pub fn run(args: &Args) -> Result<()> {
                 .into_iter()
                 .map(|(k, v)| (k, Vec3::from_array(v)))
                 .collect();
-            // Deformed positions in template order, for the keypoints' template points.
-            let mut in_order = template.positions.clone();
-            for (p, &i) in deformed.iter().zip(&index) {
-                in_order[i as usize] = *p;
-            }
-            keypoints(&named, &template.positions, &in_order)?
+            keypoints(&named, &template.positions, &source.in_template_order())?
         }
         None => Vec::new(),
     };

@@ -1,8 +1,8 @@
 //! Evaluation of deformations on a dataset (feature `io`): CD, exact EMD and S-IoU of
 //! each method's prediction for every test target under the template selections
-//! `random` (the manifest's seeded pairs) and `oracle` (the template with the lowest
-//! ground-truth CD: an upper bound for retrieval), summarised in the layout of the
-//! paper's Table 1. Results are appended to a JSON-lines file as they come, so an
+//! `random` (the manifest's seeded pairs), `retrieved` (chosen by an image encoder, given
+//! by the caller) and `oracle` (the template with the lowest ground-truth CD: an upper
+//! bound for retrieval), summarised in the layout of the paper's Table 1. Results are appended to a JSON-lines file as they come, so an
 //! interrupted run resumes where it stopped.
 
 use std::collections::{HashMap, HashSet};
@@ -30,6 +30,9 @@ pub enum Selection {
     Random,
     /// The template of lowest ground-truth Chamfer distance to the target.
     Oracle,
+    /// The template picked from the target image ([`EvalOptions::retrieved`]; in
+    /// godeform, by the encoder's global-token cosine similarity).
+    Retrieved,
 }
 
 /// A method whose predictions are scored.
@@ -40,9 +43,14 @@ pub enum Method {
     /// The classical baseline: the template fitted to the partial cloud of the target
     /// view's ground-truth depth ([`crate::fit`]).
     Fit(FitOptions),
-    /// Predictions of another method: `DIR/<target>__<template>.ply`, N points each, in
-    /// correspondence with the template's points.
-    Predictions(PathBuf),
+    /// Predictions of another method, `dir/<target>__<template>.ply`, N points each, in
+    /// correspondence with the template's points, scored under `name`.
+    Predictions {
+        /// The method's name in tables and result files.
+        name: String,
+        /// The folder of the PLY files.
+        dir: PathBuf,
+    },
 }
 
 impl Method {
@@ -51,7 +59,7 @@ impl Method {
         match self {
             Method::Identity => "identity".into(),
             Method::Fit(_) => "fit".into(),
-            Method::Predictions(dir) => format!("predictions:{}", dir.display()),
+            Method::Predictions { name, .. } => name.clone(),
         }
     }
 }
@@ -102,6 +110,25 @@ pub struct EvalOptions {
     /// cluster scheduler can share an evaluation; their result files merge with
     /// [`merge_results`].
     pub shard: Option<(usize, usize)>,
+    /// The template of each target id under [`Selection::Retrieved`] (a target missing
+    /// here is skipped with that reason).
+    pub retrieved: HashMap<String, String>,
+}
+
+impl Default for EvalOptions {
+    /// Identity under the random selection on every test target, S-IoU splats of 0.015.
+    fn default() -> Self {
+        EvalOptions {
+            methods: vec![Method::Identity],
+            selections: vec![Selection::Random],
+            categories: Vec::new(),
+            seen: None,
+            limit: None,
+            splat_radius: 0.015,
+            shard: None,
+            retrieved: HashMap::new(),
+        }
+    }
 }
 
 /// A pair that could not be scored, and why.
@@ -205,9 +232,13 @@ fn template_for(
     manifest: &Manifest,
     target: &Entry,
     selection: Selection,
+    retrieved: &HashMap<String, String>,
     gt: &[Vec3],
 ) -> Result<String> {
     match selection {
+        Selection::Retrieved => retrieved.get(&target.id).cloned().ok_or_else(|| {
+            Error::invalid(format!("target {}", target.id), "has no retrieved template")
+        }),
         Selection::Random => manifest
             .random_pairs
             .iter()
@@ -250,12 +281,19 @@ fn score(
     target: &Entry,
     method: &Method,
     selection: Selection,
-    radius: f32,
+    options: &EvalOptions,
 ) -> Result<PairResult> {
     let dir = shape_dir(root, target);
     let truth = labelled(&dir)?;
     let gt = &truth.points;
-    let template = template_for(templates, manifest, target, selection, gt)?;
+    let template = template_for(
+        templates,
+        manifest,
+        target,
+        selection,
+        &options.retrieved,
+        gt,
+    )?;
     let camera = read_camera(dir.join("views/00/camera.json"))?;
     let template_parts = &template_of(templates, &template)?.parts;
     let predicted = match method {
@@ -266,7 +304,9 @@ fn score(
                 depth_points(&read_depth(&path)?, &camera).map_err(|e| e.in_file(&path))?;
             fit(template_points(templates, &template)?, &partial, *options)?.points
         }
-        Method::Predictions(d) => points(&d.join(format!("{}__{template}.ply", target.id)))?,
+        Method::Predictions { dir, .. } => {
+            points(&dir.join(format!("{}__{template}.ply", target.id)))?
+        }
     };
     let part_accuracy = match (template_parts, &truth.parts) {
         (Some(t), Some(g)) if t.len() == predicted.len() => {
@@ -284,7 +324,7 @@ fn score(
         part_accuracy,
         cd: chamfer(&predicted, gt, ChamferOptions::default())?.distance,
         emd: emd(&predicted, gt, EmdOptions::default())?.distance,
-        siou: silhouette_iou(&predicted, gt, &camera, radius)?,
+        siou: silhouette_iou(&predicted, gt, &camera, options.splat_radius)?,
     })
 }
 
@@ -315,24 +355,7 @@ pub fn evaluate(
         .iter()
         .map(|r| (r.method.clone(), r.selection, r.target.clone()))
         .collect();
-    let mut per_category = std::collections::HashMap::new();
-    let targets: Vec<&Entry> = manifest
-        .shapes
-        .iter()
-        .filter(|e| {
-            e.role == Role::Test
-                && options.seen.is_none_or(|seen| e.seen == seen)
-                && (options.categories.is_empty() || options.categories.contains(&e.category))
-        })
-        .filter(|e| {
-            let n = per_category.entry(e.category.clone()).or_insert(0usize);
-            *n += 1;
-            options.limit.is_none_or(|l| *n <= l)
-        })
-        .enumerate()
-        .filter(|(i, _)| options.shard.is_none_or(|(k, n)| i % n == k))
-        .map(|(_, e)| e)
-        .collect();
+    let targets = test_targets(manifest, options);
     let mut jobs: Vec<(&Method, Selection, &Entry)> = Vec::new();
     for m in &options.methods {
         for &s in &options.selections {
@@ -354,29 +377,11 @@ pub fn evaluate(
     let file = std::sync::Mutex::new(file);
     let total = done.len() + jobs.len();
     let counter = std::sync::atomic::AtomicUsize::new(done.len());
-    let template_ids: Vec<&Entry> = manifest
-        .shapes
-        .iter()
-        .filter(|e| e.role == Role::Template)
-        .collect();
-    let loaded = crate::parallel::map_indices(template_ids.len(), |i| {
-        labelled(&shape_dir(root, template_ids[i])).map_err(|e| e.to_string())
-    });
-    let templates: Templates = template_ids
-        .iter()
-        .map(|e| e.id.clone())
-        .zip(loaded)
-        .collect();
+    let templates = load_templates(root, manifest);
     let outcomes = crate::parallel::map_indices(jobs.len(), |i| {
         let (method, selection, target) = jobs[i];
         let outcome = score(
-            root,
-            &templates,
-            manifest,
-            target,
-            method,
-            selection,
-            options.splat_radius,
+            root, &templates, manifest, target, method, selection, options,
         )
         .and_then(|r| record(&file, results, &r).map(|()| r));
         progress(
@@ -396,6 +401,78 @@ pub fn evaluate(
         }
     }
     Ok((done, skipped))
+}
+
+/// The test targets `options` selects (categories, split, limit per category, shard),
+/// in manifest order.
+pub fn test_targets<'a>(manifest: &'a Manifest, options: &EvalOptions) -> Vec<&'a Entry> {
+    let mut per_category = HashMap::new();
+    manifest
+        .shapes
+        .iter()
+        .filter(|e| {
+            e.role == Role::Test
+                && options.seen.is_none_or(|seen| e.seen == seen)
+                && (options.categories.is_empty() || options.categories.contains(&e.category))
+        })
+        .filter(|e| {
+            let n = per_category.entry(e.category.clone()).or_insert(0usize);
+            *n += 1;
+            options.limit.is_none_or(|l| *n <= l)
+        })
+        .enumerate()
+        .filter(|(i, _)| options.shard.is_none_or(|(k, n)| i % n == k))
+        .map(|(_, e)| e)
+        .collect()
+}
+
+fn load_templates(root: &Path, manifest: &Manifest) -> Templates {
+    let template_ids: Vec<&Entry> = manifest
+        .shapes
+        .iter()
+        .filter(|e| e.role == Role::Template)
+        .collect();
+    let loaded = crate::parallel::map_indices(template_ids.len(), |i| {
+        labelled(&shape_dir(root, template_ids[i])).map_err(|e| e.to_string())
+    });
+    template_ids
+        .iter()
+        .map(|e| e.id.clone())
+        .zip(loaded)
+        .collect()
+}
+
+/// The template of each (target, selection) that `options` asks for (targets of
+/// [`test_targets`]), for a caller that computes predictions before scoring them;
+/// a pair whose template cannot be chosen is left out (scoring reports it).
+pub fn planned_pairs(
+    root: &Path,
+    manifest: &Manifest,
+    options: &EvalOptions,
+) -> Vec<(String, Selection, String)> {
+    let templates = load_templates(root, manifest);
+    let targets = test_targets(manifest, options);
+    let per_target = crate::parallel::map_indices(targets.len(), |i| {
+        let target = targets[i];
+        let gt = if options.selections.contains(&Selection::Oracle) {
+            labelled(&shape_dir(root, target)).map(|l| l.points).ok()
+        } else {
+            None
+        };
+        options
+            .selections
+            .iter()
+            .filter_map(|&s| {
+                let gt = match s {
+                    Selection::Oracle => gt.as_deref()?,
+                    _ => &[],
+                };
+                let t = template_for(&templates, manifest, target, s, &options.retrieved, gt);
+                Some((target.id.clone(), s, t.ok()?))
+            })
+            .collect::<Vec<_>>()
+    });
+    per_target.into_iter().flatten().collect()
 }
 
 /// Appends one result to the results file (a whole line per write, so a crash never

@@ -66,6 +66,8 @@ pub mod transfer;
 pub mod arap;
 #[cfg(feature = "arap")]
 pub mod fit;
+#[cfg(feature = "grasp")]
+pub mod grasp;
 #[cfg(feature = "io")]
 pub mod io;
 #[cfg(feature = "parry")]

@@ -1,5 +1,5 @@
 use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
-use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate};
+use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate, planned_pairs};
 use godeform_core::fit::FitOptions;
 
 #[test]
@@ -28,13 +28,16 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
         .unwrap();
     }
     let options = EvalOptions {
-        methods: vec![Method::Identity, Method::Predictions(perfect.clone())],
+        methods: vec![
+            Method::Identity,
+            Method::Predictions {
+                name: "perfect".into(),
+                dir: perfect.clone(),
+            },
+        ],
         selections: vec![Selection::Random, Selection::Oracle],
-        categories: vec![],
-        limit: None,
         splat_radius: 0.02,
-        shard: None,
-        seen: None,
+        ..EvalOptions::default()
     };
     let results = root.join("eval/results.jsonl");
     let (all, skipped) = evaluate(&root, &m, &options, &results, |_, _| {}).unwrap();
@@ -48,7 +51,7 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
             .all(|s| s.what.contains("perfect") && s.what.contains("Oracle")),
         "{skipped:?}"
     );
-    for r in all.iter().filter(|r| r.method.starts_with("predictions")) {
+    for r in all.iter().filter(|r| r.method == "perfect") {
         assert!(r.cd == 0.0 && r.emd == 0.0 && r.siou == 1.0, "{r:?}");
     }
     // The oracle's template is never worse in CD than the random one.
@@ -221,4 +224,62 @@ fn part_accuracy_matches_brute_force() {
         assert_eq!(part_accuracy(&truth, &tp, &truth, &tp).unwrap(), 1.0);
     }
     assert!(part_accuracy(&[], &[], &[], &[]).is_err());
+}
+
+#[test]
+fn retrieved_templates_come_from_the_caller_and_planned_pairs_match_scoring() {
+    let root = std::env::temp_dir().join(format!("godeform-eval-ret-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let config = DatasetConfig {
+        shapes_per_category: 12,
+        templates: 2,
+        resolution: 24,
+        points: 64,
+        dense_points: 32,
+        views: 2,
+        ..DatasetConfig::default()
+    };
+    let m = generate_dataset(&root, &config, |_, _, _| {}).unwrap();
+    // "Retrieve" the last template of each category for every target but the first.
+    let targets: Vec<_> = m.shapes.iter().filter(|e| e.role == Role::Test).collect();
+    let retrieved: std::collections::HashMap<String, String> = targets[1..]
+        .iter()
+        .map(|t| {
+            let last = m
+                .shapes
+                .iter()
+                .rfind(|e| e.category == t.category && e.role == Role::Template)
+                .unwrap();
+            (t.id.clone(), last.id.clone())
+        })
+        .collect();
+    let options = EvalOptions {
+        selections: vec![Selection::Retrieved, Selection::Random, Selection::Oracle],
+        retrieved: retrieved.clone(),
+        ..EvalOptions::default()
+    };
+    let plan = planned_pairs(&root, &m, &options);
+    assert_eq!(
+        plan.len(),
+        3 * targets.len() - 1,
+        "the first has no retrieved template"
+    );
+    let (all, skipped) = evaluate(&root, &m, &options, &root.join("r.jsonl"), |_, _| {}).unwrap();
+    assert_eq!(skipped.len(), 1);
+    assert!(skipped[0].what.contains(&targets[0].id) && skipped[0].reason.contains("retrieved"));
+    for (target, selection, template) in &plan {
+        let r = all
+            .iter()
+            .find(|r| &r.target == target && r.selection == *selection)
+            .unwrap();
+        assert_eq!(&r.template, template, "{target} {selection:?}");
+        if *selection == Selection::Retrieved {
+            assert_eq!(template, &retrieved[target]);
+        }
+        if *selection == Selection::Random {
+            let p = m.random_pairs.iter().find(|p| &p.target == target).unwrap();
+            assert_eq!(template, &p.template);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -8,6 +8,7 @@ mod emd;
 mod energies;
 mod eval;
 mod fit;
+mod grasp;
 mod io;
 mod neighbors;
 mod render;

@@ -117,11 +117,7 @@ fn dataset_rows(args: &DataArgs) -> Result<Vec<Value>> {
     let options = EvalOptions {
         methods: vec![Method::Identity],
         selections: vec![Selection::Random, Selection::Oracle],
-        categories: Vec::new(),
-        seen: None,
-        limit: None,
-        splat_radius: 0.015,
-        shard: None,
+        ..EvalOptions::default()
     };
     let start = Instant::now();
     let (results, skipped) = evaluate(

@@ -1,6 +1,8 @@
 //! File formats (feature `io`): PLY, OBJ, NPY, PNG images and camera JSON.
 
 pub mod camera_json;
+#[cfg(feature = "grasp")]
+pub mod grasp_json;
 pub mod image;
 pub mod npy;
 pub mod obj;

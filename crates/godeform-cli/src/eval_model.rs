@@ -1,0 +1,210 @@
+//! The network in `godeform eval`: template retrieval by the encoder's global tokens
+//! (`--selection retrieved`) and the network's predictions (`--method model`), written
+//! as PLY files that the core's evaluation scores like any other method's.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
+use godeform_core::eval::Selection;
+use godeform_core::io::image::read_rgb;
+use godeform_gpu::model::{GoDeform, PreparedTemplate};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::deform::encode_images;
+use crate::outputs::write_deformation_ply;
+use crate::template::{prepare, read_template};
+
+/// Which template views a target's global token is compared with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Retrieval {
+    /// The template's canonical view (view 0: azimuth 0, elevation 15 degrees), as in
+    /// the paper.
+    Canonical,
+    /// The most similar of the template's K views.
+    Views,
+}
+
+/// The network and the templates it has prepared (each once per run).
+pub struct Network {
+    model: GoDeform,
+    root: PathBuf,
+    prepared: HashMap<String, PreparedTemplate>,
+}
+
+/// `retrieved.json`: the retrieval of one set of weights.
+#[derive(Serialize, Deserialize)]
+struct RetrievedFile {
+    weights: String,
+    retrieval: Retrieval,
+    templates: HashMap<String, String>,
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template(&format!("{what} {{bar:40}} {{pos}}/{{len}}, {{eta}} left"))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Cosine similarity of two vectors of the same length.
+fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let na = a.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let nb = b.iter().map(|x| x * x).sum::<f32>().sqrt();
+    dot / (na * nb).max(1e-12)
+}
+
+impl Network {
+    /// The network for the dataset at `root`.
+    pub fn new(model: GoDeform, root: &Path) -> Self {
+        Network {
+            model,
+            root: root.to_path_buf(),
+            prepared: HashMap::new(),
+        }
+    }
+
+    /// The digest of the network's weights.
+    pub fn digest(&self) -> &str {
+        &self.model.digest
+    }
+
+    fn template(&mut self, manifest: &Manifest, id: &str) -> Result<&PreparedTemplate> {
+        if !self.prepared.contains_key(id) {
+            let entry = manifest
+                .shapes
+                .iter()
+                .find(|e| e.id == id && e.role == Role::Template)
+                .with_context(|| format!("template {id}: not in the manifest"))?;
+            let dir = shape_dir(&self.root, entry);
+            let t = read_template(&dir, self.model.config.template.num_points)?;
+            let p = prepare(&self.model, &t).with_context(|| dir.display().to_string())?;
+            self.prepared.insert(id.to_owned(), p);
+        }
+        Ok(&self.prepared[id])
+    }
+
+    fn encode(&self, target: &Entry) -> Result<(godeform_gpu::Tensor, Vec<f32>)> {
+        let path = shape_dir(&self.root, target).join("views/00/rgb.png");
+        let image = read_rgb(&path)?;
+        encode_images(&self.model, &[(path, image)])
+    }
+
+    /// The template of each target whose global token is most cosine-similar to the
+    /// target image's (ties to the first in manifest order), kept in `cache`
+    /// (`retrieved.json`) for these weights and `retrieval`.
+    pub fn retrieve(
+        &mut self,
+        manifest: &Manifest,
+        targets: &[&Entry],
+        retrieval: Retrieval,
+        cache: &Path,
+    ) -> Result<HashMap<String, String>> {
+        let mut known: HashMap<String, String> = std::fs::read_to_string(cache)
+            .ok()
+            .and_then(|t| serde_json::from_str::<RetrievedFile>(&t).ok())
+            .filter(|f| f.weights == self.model.digest && f.retrieval == retrieval)
+            .map(|f| f.templates)
+            .unwrap_or_default();
+        let todo: Vec<&&Entry> = targets
+            .iter()
+            .filter(|t| !known.contains_key(&t.id))
+            .collect();
+        let progress = bar(todo.len(), "retrieval");
+        let d = self.model.config.encoder.hidden_size;
+        for target in todo {
+            let (_, global) = self.encode(target)?;
+            let mut best: Option<(f32, String)> = None;
+            for e in manifest
+                .shapes
+                .iter()
+                .filter(|e| e.category == target.category && e.role == Role::Template)
+            {
+                let tokens = &self.template(manifest, &e.id)?.global_tokens;
+                let sim = match retrieval {
+                    Retrieval::Canonical => cosine(&tokens[..d], &global),
+                    Retrieval::Views => tokens
+                        .chunks_exact(d)
+                        .map(|g| cosine(g, &global))
+                        .fold(f32::NEG_INFINITY, f32::max),
+                };
+                if best.as_ref().is_none_or(|(b, _)| sim > *b) {
+                    best = Some((sim, e.id.clone()));
+                }
+            }
+            if let Some((_, id)) = best {
+                known.insert(target.id.clone(), id);
+            }
+            progress.inc(1);
+        }
+        progress.finish_and_clear();
+        let file = RetrievedFile {
+            weights: self.model.digest.clone(),
+            retrieval,
+            templates: known.clone(),
+        };
+        write_atomically(cache, serde_json::to_string_pretty(&file)?.as_bytes())?;
+        Ok(known)
+    }
+
+    /// Writes the network's deformation of each planned (target, template) into
+    /// `dir/<target>__<template>.ply` (files already there are kept: a rerun resumes).
+    pub fn predict(
+        &mut self,
+        manifest: &Manifest,
+        pairs: &[(String, Selection, String)],
+        steps: usize,
+        dir: &Path,
+    ) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+        let mut per_target: Vec<(&str, Vec<&str>)> = Vec::new();
+        for (target, _, template) in pairs {
+            if dir.join(format!("{target}__{template}.ply")).exists() {
+                continue;
+            }
+            match per_target.iter_mut().find(|(t, _)| t == target) {
+                Some((_, list)) if !list.contains(&template.as_str()) => list.push(template),
+                Some(_) => {}
+                None => per_target.push((target, vec![template])),
+            }
+        }
+        let progress = bar(per_target.len(), "model");
+        for (target, templates) in per_target {
+            let entry = manifest
+                .shapes
+                .iter()
+                .find(|e| e.id == target)
+                .with_context(|| format!("target {target}: not in the manifest"))?;
+            let (patches, global) = self.encode(entry)?;
+            for id in templates {
+                self.template(manifest, id)?;
+                let t = &self.prepared[id];
+                let c = self.model.condition(&[t], &patches, &global)?;
+                let deformed = self.model.deform(&[t], &c, steps)?;
+                let out = dir.join(format!("{target}__{id}.ply"));
+                let partial = dir.join(format!(".{target}__{id}.ply.partial"));
+                write_deformation_ply(&partial, &t.points, &deformed[0])?;
+                std::fs::rename(&partial, &out).with_context(|| out.display().to_string())?;
+            }
+            progress.inc(1);
+        }
+        progress.finish_and_clear();
+        Ok(())
+    }
+}
+
+/// Writes `bytes` to a temporary name next to `path`, then renames it into place.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).with_context(|| parent.display().to_string())?;
+    }
+    let partial = path.with_extension("partial");
+    std::fs::write(&partial, bytes).with_context(|| partial.display().to_string())?;
+    std::fs::rename(&partial, path).with_context(|| path.display().to_string())
+}

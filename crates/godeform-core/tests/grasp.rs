@@ -1,0 +1,262 @@
+//! Grasp quality on cases with known answers, the conic programs against the closed
+//! forms, the pyramids bracketing the exact cones, and grasp transfer.
+
+use godeform_core::Vec3;
+use godeform_core::grasp::{
+    Cones, Contact, EpsilonOptions, Grasp, WrenchFrame, epsilon_with, force_closure,
+    force_closure_with, quality, support, support_program, transfer,
+};
+use godeform_core::io::grasp_json::{grasp_from_json, grasp_to_json};
+use godeform_core::rng::Rng;
+
+const UNIT: WrenchFrame = WrenchFrame {
+    center: Vec3::ZERO,
+    torque_scale: 1.0,
+};
+
+/// Contacts on the unit sphere at `positions`, pushing towards the centre.
+fn on_sphere(positions: &[Vec3], friction: f64) -> Grasp {
+    Grasp {
+        contacts: positions
+            .iter()
+            .map(|&p| Contact {
+                position: p.normalize(),
+                normal: -p.normalize(),
+            })
+            .collect(),
+        friction,
+        torque_scale: None,
+    }
+}
+
+fn ring(count: usize, friction: f64) -> Grasp {
+    let positions: Vec<Vec3> = (0..count)
+        .map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / count as f32;
+            Vec3::new(a.cos(), 0.0, a.sin())
+        })
+        .collect();
+    on_sphere(&positions, friction)
+}
+
+fn random_grasp(rng: &mut Rng, count: usize) -> Grasp {
+    let v = |rng: &mut Rng| {
+        Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        )
+    };
+    let positions: Vec<Vec3> = (0..count).map(|_| v(rng)).collect();
+    let mut g = on_sphere(&positions, 0.3 + 0.4 * rng.next_f64());
+    // Tilt the normals off the radial direction a little.
+    for c in &mut g.contacts {
+        c.normal = (c.normal + 0.3 * v(rng)).normalize();
+    }
+    g
+}
+
+#[test]
+fn two_antipodal_contacts_are_not_in_force_closure() {
+    let g = on_sphere(&[Vec3::X, -Vec3::X], 0.8);
+    let c = force_closure(&g, &UNIT).unwrap();
+    // No force produces torque about the axis through the contacts.
+    assert_eq!(c.rank, 5);
+    assert!(!c.force_closure);
+    // The forces themselves balance with margin (squeezing), so only the rank fails.
+    assert!(c.margin.unwrap() > 0.1, "{c:?}");
+    assert_eq!(quality(&g, &UNIT).unwrap().epsilon.epsilon, 0.0);
+}
+
+#[test]
+fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant() {
+    let g = ring(3, 0.5);
+    let q = quality(&g, &UNIT).unwrap();
+    assert!(q.closure.force_closure, "{q:?}");
+    assert_eq!(q.closure.rank, 6);
+    assert!(q.epsilon.epsilon > 0.01, "{q:?}");
+    // The minimiser is a nearest boundary point: the radial program agrees there.
+    assert!(
+        (q.epsilon.radial - q.epsilon.epsilon).abs() < 1e-5 * (1.0 + q.epsilon.epsilon),
+        "{q:?}"
+    );
+    // Turning the grasp (and the object) does not change it.
+    let turn = glam::Quat::from_euler(glam::EulerRot::XYZ, 0.3, 1.1, -0.7);
+    let turned = Grasp {
+        contacts: g
+            .contacts
+            .iter()
+            .map(|c| Contact {
+                position: turn * c.position,
+                normal: turn * c.normal,
+            })
+            .collect(),
+        ..g.clone()
+    };
+    let qt = quality(&turned, &UNIT).unwrap();
+    assert!(
+        (qt.epsilon.epsilon - q.epsilon.epsilon).abs() < 1e-6,
+        "{qt:?} vs {q:?}"
+    );
+    // More friction, a better grasp; no friction, no closure with three contacts.
+    let more = quality(&ring(3, 0.9), &UNIT).unwrap();
+    assert!(more.epsilon.epsilon > q.epsilon.epsilon);
+    assert!(!force_closure(&ring(3, 0.0), &UNIT).unwrap().force_closure);
+}
+
+#[test]
+fn normals_all_on_one_side_cannot_close() {
+    // Four contacts on the lower cap, all pushing up-ish: no normal force balances.
+    let positions = [
+        Vec3::new(0.3, -1.0, 0.0),
+        Vec3::new(-0.3, -1.0, 0.0),
+        Vec3::new(0.0, -1.0, 0.3),
+        Vec3::new(0.0, -1.0, -0.3),
+    ];
+    let g = on_sphere(&positions, 0.2);
+    let c = force_closure(&g, &UNIT).unwrap();
+    assert!(!c.force_closure);
+    assert!(c.margin.is_none_or(|m| m <= 0.0), "{c:?}");
+    assert_eq!(quality(&g, &UNIT).unwrap().epsilon.epsilon, 0.0);
+}
+
+#[test]
+fn frictionless_closure_needs_seven_contacts() {
+    // The normals of a frictionless grasp must positively span wrench space: 7 contacts
+    // on a box-like arrangement with offsets that also produce torques.
+    let contacts = [
+        (Vec3::new(1.0, 0.3, 0.0), -Vec3::X),
+        (Vec3::new(-1.0, -0.3, 0.0), Vec3::X),
+        (Vec3::new(0.0, 1.0, 0.3), -Vec3::Y),
+        (Vec3::new(0.0, -1.0, -0.3), Vec3::Y),
+        (Vec3::new(0.3, 0.0, 1.0), -Vec3::Z),
+        (Vec3::new(-0.3, 0.0, -1.0), Vec3::Z),
+        (
+            Vec3::new(0.5, 0.5, 0.5),
+            Vec3::new(-1.0, -1.0, -1.0).normalize(),
+        ),
+    ];
+    let g = Grasp {
+        contacts: contacts
+            .iter()
+            .map(|&(position, normal)| Contact { position, normal })
+            .collect(),
+        friction: 0.0,
+        torque_scale: None,
+    };
+    let c = force_closure(&g, &UNIT).unwrap();
+    assert_eq!(c.rank, 6, "{c:?}");
+    // Whether these 7 close is decided by the LP on the pyramids as well (for mu = 0
+    // every pyramid edge is the normal): both tests must agree.
+    let lp = force_closure_with(&g, &UNIT, Cones::Inscribed(3)).unwrap();
+    assert_eq!(c.force_closure, lp.force_closure, "{c:?} {lp:?}");
+    let six = Grasp {
+        contacts: g.contacts[..6].to_vec(),
+        ..g.clone()
+    };
+    assert!(!force_closure(&six, &UNIT).unwrap().force_closure);
+}
+
+#[test]
+fn the_conic_support_program_equals_the_closed_form() {
+    let mut rng = Rng::new(5);
+    for trial in 0..8 {
+        let g = random_grasp(&mut rng, 2 + trial % 4);
+        let frame = WrenchFrame {
+            center: Vec3::new(0.1, -0.2, 0.05),
+            torque_scale: 0.5 + rng.next_f64(),
+        };
+        for cones in [Cones::Exact, Cones::Inscribed(6), Cones::Circumscribed(5)] {
+            let u: [f64; 6] = std::array::from_fn(|_| rng.normal());
+            let closed = support(&g, &frame, u, cones).unwrap().max(0.0);
+            let program = support_program(&g, &frame, u, cones).unwrap();
+            assert!(
+                (closed - program).abs() < 1e-6 * (1.0 + closed.abs()),
+                "trial {trial} {cones:?}: {closed} vs {program}"
+            );
+        }
+    }
+}
+
+#[test]
+fn pyramids_bracket_the_exact_epsilon_and_converge_to_it() {
+    let mut rng = Rng::new(11);
+    let options = EpsilonOptions::default();
+    let mut checked = 0;
+    for _ in 0..6 {
+        let g = random_grasp(&mut rng, 4);
+        let exact = epsilon_with(&g, &UNIT, Cones::Exact, options)
+            .unwrap()
+            .epsilon;
+        if exact == 0.0 {
+            continue;
+        }
+        checked += 1;
+        let mut last_gap = f64::INFINITY;
+        for k in [4, 8, 16, 32] {
+            let inner = epsilon_with(&g, &UNIT, Cones::Inscribed(k), options)
+                .unwrap()
+                .epsilon;
+            let outer = epsilon_with(&g, &UNIT, Cones::Circumscribed(k), options)
+                .unwrap()
+                .epsilon;
+            assert!(
+                inner <= exact + 1e-6 && exact <= outer + 1e-6,
+                "k {k}: {inner} {exact} {outer}"
+            );
+            let gap = outer - inner;
+            assert!(gap <= last_gap + 1e-9, "k {k}: the bracket grew");
+            last_gap = gap;
+        }
+        assert!(
+            last_gap < 0.02 * exact + 1e-6,
+            "k 32 bracket {last_gap} for {exact}"
+        );
+    }
+    assert!(checked >= 2, "too few random grasps in closure");
+}
+
+#[test]
+fn transfer_moves_contacts_with_the_deformation_and_json_round_trips() {
+    // A sphere of points scaled by 2 along x: contacts move with it, normals are
+    // re-estimated on the stretched surface.
+    let mut rng = Rng::new(3);
+    let template: Vec<Vec3> = (0..2000)
+        .map(|_| {
+            Vec3::new(
+                rng.normal() as f32,
+                rng.normal() as f32,
+                rng.normal() as f32,
+            )
+            .normalize()
+        })
+        .collect();
+    let deformed: Vec<Vec3> = template
+        .iter()
+        .map(|p| Vec3::new(2.0 * p.x, p.y, p.z))
+        .collect();
+    let g = ring(3, 0.5);
+    let moved = transfer(&g, &template, &deformed, &deformed, 16).unwrap();
+    for (a, b) in g.contacts.iter().zip(&moved.contacts) {
+        let expected = Vec3::new(2.0 * a.position.x, a.position.y, a.position.z);
+        assert!(b.position.distance(expected) < 0.1, "{b:?} vs {expected}");
+        // The inward normal of the ellipsoid x^2/4 + y^2 + z^2 = 1.
+        let p = b.position;
+        let n = -Vec3::new(p.x / 4.0, p.y, p.z).normalize();
+        assert!(b.normal.dot(n) > 0.98, "{:?} vs {n}", b.normal);
+    }
+    let back = grasp_from_json(&grasp_to_json(&moved).unwrap()).unwrap();
+    assert_eq!(back.friction, moved.friction);
+    for (a, b) in back.contacts.iter().zip(&moved.contacts) {
+        assert_eq!(a.position, b.position);
+        assert!(a.normal.distance(b.normal) < 1e-6);
+    }
+    for bad in [
+        r#"{"friction": -1, "contacts": [{"position": [0,0,0], "normal": [1,0,0]}]}"#,
+        r#"{"friction": 0.5, "contacts": []}"#,
+        r#"{"friction": 0.5, "contacts": [{"position": [0,0,0], "normal": [0,0,0]}]}"#,
+        r#"{"friction": 0.5}"#,
+    ] {
+        assert!(grasp_from_json(bad).is_err(), "{bad}");
+    }
+}
