@@ -412,3 +412,39 @@ def test_command_line(dataset, tmp_path, capsys):
     assert "optim.lr: must be positive" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "nowhere"), str(tmp_path / "run2")]) == 2
     assert "manifest.json: missing" in capsys.readouterr().err
+
+
+def test_predict_writes_the_networks_deformations_for_eval(dataset, tmp_path, capsys):
+    """`predict` writes one PLY per random pair, equal to the network's forward pass; the
+    single-view switch changes the predictions (same weights); a weight-changing switch
+    is refused."""
+    import godeform
+    from godeform.model import save
+
+    torch.manual_seed(0)
+    model = GODeform(small_model()).eval()
+    for p in model.parameters():  # make the (random) network's output depend on its input
+        p.data.mul_(3.0)
+    save(model, tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=1)
+    out = tmp_path / "pred"
+    assert main(["predict", str(tmp_path), str(dataset), str(out)]) == 0
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    pairs = [(p["target"], p["template"]) for p in manifest["random_pairs"]]
+    assert sorted(f.name for f in out.iterdir()) == sorted(f"{t}__{s}.ply" for t, s in pairs)
+    ds = Dataset(dataset, model.config)
+    target, template = pairs[0]
+    with torch.no_grad():
+        prepared = model.prepare_template(torch.from_numpy(ds.points(template))[None], ds.template_views(template))
+        tokens, g = model.encode(ds.encoder_pixels([ds.view(target, 0)]))
+        expected = model(prepared, tokens, g)[0].numpy()
+    got = godeform.read_mesh(str(out / f"{target}__{template}.ply"))["vertices"]
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    single = tmp_path / "single"
+    assert main(["predict", str(tmp_path), str(dataset), str(single), "--switch", "view_aggregation=false"]) == 0
+    other = godeform.read_mesh(str(single / f"{target}__{template}.ply"))["vertices"]
+    assert np.abs(other - got).max() > 1e-6
+    capsys.readouterr()
+    assert main(["predict", str(tmp_path), str(dataset), str(single), "--switch", "propagation=false"]) == 2
+    assert "only view_aggregation, primary_view_selection" in capsys.readouterr().err
+    assert main(["predict", str(tmp_path), str(dataset), str(single), "--selection", str(tmp_path / "none.json")]) == 2
+    assert "none.json: missing" in capsys.readouterr().err

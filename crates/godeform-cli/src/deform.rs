@@ -17,7 +17,7 @@ use serde_json::json;
 
 use crate::Format;
 use crate::frames;
-use crate::outputs::{Deformation, write_deformation_ply, write_mcap, write_panel};
+use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
 use crate::recording::Recording;
 use crate::template::{ModelArgs, cameras, load_prepared, trained_steps};
 
@@ -95,21 +95,20 @@ fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
     Ok(images)
 }
 
-/// Nearest-neighbour resize for the panel (display only).
-fn resized(image: &Image<[u8; 3]>, w: u32, h: u32) -> Image<[u8; 3]> {
-    let pixels = (0..h * w)
-        .map(|i| {
-            let (x, y) = (i % w, i / w);
-            *image.get(
-                (x * image.width / w).min(image.width - 1),
-                (y * image.height / h).min(image.height - 1),
-            )
-        })
-        .collect();
-    Image {
-        width: w,
-        height: h,
-        pixels,
+/// Pictures are drawn at least this many pixels wide.
+const DISPLAY_SIZE: u32 = 256;
+
+/// `camera` with its image enlarged to [`DISPLAY_SIZE`] when smaller (same view).
+fn display_camera(camera: &Camera) -> Camera {
+    let k = camera.intrinsics;
+    let scale = (DISPLAY_SIZE as f32 / k.width as f32).max(1.0);
+    let (w, h) = (
+        (k.width as f32 * scale).round() as u32,
+        (k.height as f32 * scale).round() as u32,
+    );
+    Camera {
+        intrinsics: k.resized(w, h),
+        ..*camera
     }
 }
 
@@ -294,12 +293,12 @@ pub fn run(args: &Args) -> Result<()> {
         for (((path, image), deformed), primary) in loaded.iter().zip(&clouds).zip(primaries) {
             let out = output(&out_base, many, path, "ply")?;
             write_deformation_ply(&out, &template.points, deformed)?;
-            let camera = &cams[primary];
+            let camera = display_camera(&cams[primary]);
             let shown = resized(image, camera.intrinsics.width, camera.intrinsics.height);
             let d = Deformation {
                 template: &template.points,
                 deformed,
-                camera,
+                camera: &camera,
                 image: Some(&shown),
                 truth: None,
             };

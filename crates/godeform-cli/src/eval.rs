@@ -4,16 +4,21 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::dataset::Manifest;
+use godeform_core::camera::Camera;
+use godeform_core::dataset::{Manifest, shape_dir};
 use godeform_core::eval::{
     EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, test_targets,
 };
+use godeform_core::io::camera_json::read_camera;
+use godeform_core::io::image::{read_rgb, write_rgb};
+use godeform_core::io::ply::read_ply;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
 use crate::eval_model::{Network, Retrieval};
 use crate::fit::FitArgs;
+use crate::outputs::{Deformation, resized, side_by_side, stacked, tiles};
 use crate::template::ModelArgs;
 
 /// Arguments of `godeform eval`.
@@ -66,9 +71,81 @@ pub struct Args {
     /// The network of `--method model` and `--selection retrieved`.
     #[command(flatten)]
     model: ModelArgs,
+    /// Also a PNG grid of the first method that writes predictions (`model` or
+    /// `predictions:DIR`): per category, its first test target under the first
+    /// selection: target image, template, prediction, ground truth.
+    #[arg(long, value_name = "PNG")]
+    grid: Option<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
+}
+
+/// Pixels of each tile of `--grid`.
+const GRID_TILE: u32 = 192;
+
+/// Writes the `--grid` PNG for `method` from its results.
+fn write_grid(
+    path: &std::path::Path,
+    root: &std::path::Path,
+    manifest: &Manifest,
+    results: &[godeform_core::eval::PairResult],
+    method: &Method,
+    selection: Selection,
+) -> Result<()> {
+    let Method::Predictions { name, dir } = method else {
+        bail!("--grid needs a method with stored predictions (model or predictions:DIR)");
+    };
+    let mut rows = Vec::new();
+    let mut done = std::collections::HashSet::new();
+    for r in results
+        .iter()
+        .filter(|r| &r.method == name && r.selection == selection)
+    {
+        if !done.insert(r.category.clone()) {
+            continue;
+        }
+        let shape = |id: &str| {
+            manifest
+                .shapes
+                .iter()
+                .find(|e| e.id == id)
+                .map(|e| shape_dir(root, e))
+                .with_context(|| format!("{id}: not in the manifest"))
+        };
+        let (target, template) = (shape(&r.target)?, shape(&r.template)?);
+        let camera = read_camera(target.join("views/00/camera.json"))?;
+        let camera = Camera {
+            intrinsics: camera.intrinsics.resized(GRID_TILE, GRID_TILE),
+            ..camera
+        };
+        let image = resized(
+            &read_rgb(target.join("views/00/rgb.png"))?,
+            GRID_TILE,
+            GRID_TILE,
+        );
+        let points = |p: std::path::PathBuf| -> Result<Vec<godeform_core::Vec3>> {
+            Ok(read_ply(&p)?.vertices.positions)
+        };
+        let (template_points, truth) = (
+            points(template.join("points.ply"))?,
+            points(target.join("points.ply"))?,
+        );
+        let deformed = points(dir.join(format!("{}__{}.ply", r.target, r.template)))?;
+        let d = Deformation {
+            template: &template_points,
+            deformed: &deformed,
+            camera: &camera,
+            image: Some(&image),
+            truth: Some(&truth),
+        };
+        rows.push(side_by_side(&tiles(&d)?));
+    }
+    if rows.is_empty() {
+        bail!("--grid: no results of {name} under {selection:?}");
+    }
+    write_rgb(path, &stacked(&rows)?)?;
+    Ok(())
 }
 
 /// Which categories to evaluate.
@@ -206,6 +283,21 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         bar.finish_and_clear();
         out
     };
+    if let Some(path) = &args.grid {
+        let method = options
+            .methods
+            .iter()
+            .find(|m| matches!(m, Method::Predictions { .. }))
+            .context("--grid needs --method model or predictions:DIR")?;
+        write_grid(
+            path,
+            &args.dataset,
+            &manifest,
+            &all,
+            method,
+            options.selections[0],
+        )?;
+    }
     let wanted: Vec<String> = options.methods.iter().map(Method::name).collect();
     let all: Vec<_> = all
         .into_iter()

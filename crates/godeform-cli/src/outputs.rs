@@ -78,7 +78,7 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
 
 /// The panel's tiles, left to right: target image (when given), template, result,
 /// ground truth (when known), all from the target camera.
-fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
+pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
     let k = d.camera.intrinsics;
     let colors = correspondence_colors(d.template)?;
     let mut tiles = Vec::new();
@@ -119,6 +119,37 @@ fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
         )?);
     }
     Ok(tiles)
+}
+
+/// `image` resampled to `w x h` (nearest pixel).
+pub fn resized(image: &Image<[u8; 3]>, w: u32, h: u32) -> Image<[u8; 3]> {
+    let pixels = (0..h * w)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            *image.get(
+                (x * image.width / w).min(image.width - 1),
+                (y * image.height / h).min(image.height - 1),
+            )
+        })
+        .collect();
+    Image {
+        width: w,
+        height: h,
+        pixels,
+    }
+}
+
+/// Images of the same width stacked top to bottom.
+pub fn stacked(rows: &[Image<[u8; 3]>]) -> Result<Image<[u8; 3]>> {
+    let w = rows.first().map_or(0, |r| r.width);
+    if rows.iter().any(|r| r.width != w) {
+        bail!("the rows of a grid must have the same width");
+    }
+    Ok(Image {
+        width: w,
+        height: rows.iter().map(|r| r.height).sum(),
+        pixels: rows.iter().flat_map(|r| r.pixels.iter().copied()).collect(),
+    })
 }
 
 /// Tiles of the same height side by side, left to right.

@@ -5,6 +5,8 @@
                                              [--threads N]
     python -m godeform.train config            # the default trainer config as JSON
     python -m godeform.train export CHECKPOINT OUT
+    python -m godeform.train predict MODEL_DIR DATASET OUT [--selection random|RETRIEVED.json]
+                                             [--switch view_aggregation=false] [--steps 1]
 
 Under ``torchrun --nproc_per_node P -m godeform.train run ...`` the run uses DDP. Exit
 codes: 0 done (or stopped as asked), 2 an error (the message names the file or field).
@@ -21,7 +23,9 @@ import torch
 from safetensors import SafetensorError
 
 from .config import TrainConfig
-from .dataset import DatasetError
+from .dataset import Dataset, DatasetError
+from ..model.export import WeightsError
+from .predict import load_network, pairs, predict
 from .trainer import CheckpointError, export_checkpoint, train
 
 
@@ -72,6 +76,14 @@ def main(argv=None) -> int:
     export = sub.add_parser("export", help="write a checkpoint's weights as model.safetensors + model.json")
     export.add_argument("checkpoint")
     export.add_argument("out")
+    pred = sub.add_parser("predict", help="write a network's deformations of a dataset's test targets as PLY files")
+    pred.add_argument("model", help="folder with model.safetensors and model.json (a run folder, or an export)")
+    pred.add_argument("dataset")
+    pred.add_argument("out", help="folder of <target>__<template>.ply (for godeform eval --method predictions:OUT)")
+    pred.add_argument("--selection", default="random", help="random, or the retrieved-templates JSON of godeform eval")
+    pred.add_argument("--switch", action="append", default=[], metavar="NAME=false", help="a test-time ablation switch (view_aggregation, primary_view_selection)")
+    pred.add_argument("--steps", type=int, default=1)
+    pred.add_argument("--threads", type=int, metavar="N")
     args = parser.parse_args(argv)
     try:
         if args.command == "config":
@@ -79,11 +91,25 @@ def main(argv=None) -> int:
         elif args.command == "export":
             weights, config = export_checkpoint(args.checkpoint, args.out)
             print(f"{weights}\n{config}")
+        elif args.command == "predict":
+            if args.threads is not None:
+                torch.set_num_threads(args.threads)
+            switches = {}
+            for item in args.switch:
+                name, sep, value = item.partition("=")
+                if not sep or value not in ("true", "false"):
+                    raise ValueError(f"--switch {item!r}: expected NAME=true or NAME=false")
+                switches[name] = value == "true"
+            folder = Path(args.model)
+            model = load_network(folder / "model.safetensors", folder / "model.json", switches)
+            dataset = Dataset(args.dataset, model.config)
+            written = predict(model, dataset, pairs(dataset, args.selection), args.out, steps=args.steps)
+            print(f"{written} predictions written to {args.out}")
         else:
             if args.threads is not None:
                 torch.set_num_threads(args.threads)
             train(args.dataset, args.run, _config(args), resume=args.resume, stop_after=args.stop_after, device=args.device)
-    except (DatasetError, CheckpointError, SafetensorError, ValueError, FileNotFoundError) as e:
+    except (DatasetError, CheckpointError, SafetensorError, WeightsError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

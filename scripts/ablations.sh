@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Trains the ablations of the paper's Table 2 one after another with the same budget:
+#   scripts/ablations.sh DATA RUNS STEPS ENCODER [--set FIELD=VALUE ...]
+# Each variant goes to RUNS/<name>; a finished one (model.safetensors) is skipped, an
+# interrupted one resumed (with its stored config), so rerunning the script after a stop
+# continues the work. The extra --set options apply to every variant's fresh start;
+# THREADS (default 1) sets torch's threads, PYTHON the interpreter.
+set -euo pipefail
+data=$1 runs=$2 steps=$3 encoder=$4
+shift 4
+python=${PYTHON:-python}
+threads=${THREADS:-1}
+declare -A variants=(
+  [full]=""
+  [single_view]="--set ablation.view_aggregation=false"
+  [no_primary_view]="--set ablation.primary_view_selection=false"
+  [no_pose_embedding]="--set ablation.pose_embedding=false"
+  [no_propagation]="--set ablation.propagation=false"
+  [no_alignment]="--set ablation.relational_alignment=false"
+  [no_flow_matching]="--set flow_matching=false"
+)
+for name in full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching; do
+  run="$runs/$name"
+  if [[ -f "$run/model.safetensors" ]]; then
+    echo "$name: done"
+    continue
+  fi
+  if [[ -f "$run/checkpoint.pt" ]]; then
+    echo "$name: resuming"
+    "$python" -m godeform.train run "$data" "$run" --resume --threads "$threads"
+  else
+    echo "$name: training"
+    # shellcheck disable=SC2086
+    "$python" -m godeform.train run "$data" "$run" ${variants[$name]} \
+      --set encoder_weights="\"$encoder\"" --set optim.steps="$steps" --threads "$threads" "$@"
+  fi
+done
