@@ -4,7 +4,9 @@
 # Each variant goes to RUNS/<name>; a finished one (model.safetensors) is skipped, an
 # interrupted one resumed (with its stored config), so rerunning the script after a stop
 # continues the work. The extra --set options apply to every variant's fresh start;
-# THREADS (default 1) sets torch's threads, PYTHON the interpreter.
+# THREADS (default 1) sets torch's threads, PYTHON the interpreter, VARIANTS (default
+# all, in the order below) which variants this process trains: two processes with
+# disjoint VARIANTS share the work.
 set -euo pipefail
 data=$1 runs=$2 steps=$3 encoder=$4
 shift 4
@@ -19,7 +21,11 @@ declare -A variants=(
   [no_alignment]="--set ablation.relational_alignment=false"
   [no_flow_matching]="--set flow_matching=false"
 )
-for name in full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching; do
+for name in ${VARIANTS:-full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching}; do
+  if [[ -z "${variants[$name]+set}" ]]; then
+    echo "unknown variant $name" >&2
+    exit 2
+  fi
   run="$runs/$name"
   if [[ -f "$run/model.safetensors" ]]; then
     echo "$name: done"
