@@ -112,18 +112,45 @@ fn display_camera(camera: &Camera) -> Camera {
     }
 }
 
-/// Where output `kind` of image `i` goes: the path itself for one image, else
-/// `<path>/<stem>.<ext>`.
-fn output(path: &Path, many: bool, image: &Path, ext: &str) -> Result<PathBuf> {
+/// The output name of each image: its file stem, or, where stems repeat (`a/rgb.png`,
+/// `b/rgb.png`), `<folder>_<stem>`, or, where those repeat too, `<index>_<stem>`.
+fn output_names(images: &[PathBuf]) -> Vec<String> {
+    let part = |p: &Path, parent: bool| {
+        let q = if parent { p.parent().unwrap_or(p) } else { p };
+        let name = if parent { q.file_name() } else { q.file_stem() };
+        name.map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "image".into())
+    };
+    let unique = |names: &[String]| {
+        names.iter().collect::<std::collections::HashSet<_>>().len() == names.len()
+    };
+    let stems: Vec<String> = images.iter().map(|p| part(p, false)).collect();
+    if unique(&stems) {
+        return stems;
+    }
+    let with_folder: Vec<String> = images
+        .iter()
+        .zip(&stems)
+        .map(|(p, s)| format!("{}_{s}", part(p, true)))
+        .collect();
+    if unique(&with_folder) {
+        return with_folder;
+    }
+    stems
+        .iter()
+        .enumerate()
+        .map(|(i, s)| format!("{i:04}_{s}"))
+        .collect()
+}
+
+/// Where output `ext` of the image named `name` goes: the path itself for one image,
+/// else `<path>/<name>.<ext>`.
+fn output(path: &Path, many: bool, name: &str, ext: &str) -> Result<PathBuf> {
     if !many {
         return Ok(path.to_owned());
     }
     std::fs::create_dir_all(path).with_context(|| format!("{}: cannot create", path.display()))?;
-    let stem = image
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "image".into());
-    Ok(path.join(format!("{stem}.{ext}")))
+    Ok(path.join(format!("{name}.{ext}")))
 }
 
 struct Done {
@@ -280,8 +307,9 @@ pub fn run(args: &Args) -> Result<()> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut done = Vec::new();
+    let names = output_names(&images);
     let began = Instant::now();
-    for chunk in images.chunks(args.batch) {
+    for (c, chunk) in images.chunks(args.batch).enumerate() {
         if let Some(p) = &profiler {
             p.start()?;
         }
@@ -290,8 +318,11 @@ pub fn run(args: &Args) -> Result<()> {
             .map(|p| Ok((p.clone(), read_rgb(p)?)))
             .collect::<Result<_>>()?;
         let (clouds, primaries) = deform_images(&model, &template, &loaded, args.steps)?;
-        for (((path, image), deformed), primary) in loaded.iter().zip(&clouds).zip(primaries) {
-            let out = output(&out_base, many, path, "ply")?;
+        let chunk_names = &names[c * args.batch..];
+        for ((((path, image), deformed), primary), name) in
+            loaded.iter().zip(&clouds).zip(primaries).zip(chunk_names)
+        {
+            let out = output(&out_base, many, name, "ply")?;
             write_deformation_ply(&out, &template.points, deformed)?;
             let camera = display_camera(&cams[primary]);
             let shown = resized(image, camera.intrinsics.width, camera.intrinsics.height);
@@ -303,10 +334,10 @@ pub fn run(args: &Args) -> Result<()> {
                 truth: None,
             };
             if let Some(p) = &args.render {
-                write_panel(&output(p, many, path, "png")?, &d)?;
+                write_panel(&output(p, many, name, "png")?, &d)?;
             }
             if let Some(p) = &args.mcap {
-                write_mcap(&output(p, many, path, "mcap")?, &d)?;
+                write_mcap(&output(p, many, name, "mcap")?, &d)?;
             }
             done.push(Done {
                 image: path.clone(),
@@ -370,4 +401,23 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn output_names_stay_apart_when_file_names_repeat() {
+        let p = |s: &str| PathBuf::from(s);
+        assert_eq!(output_names(&[p("a/x.png"), p("a/y.png")]), ["x", "y"]);
+        assert_eq!(
+            output_names(&[p("chair/rgb.png"), p("table/rgb.png")]),
+            ["chair_rgb", "table_rgb"]
+        );
+        assert_eq!(
+            output_names(&[p("a/v/rgb.png"), p("b/v/rgb.png"), p("c.png")]),
+            ["0000_rgb", "0001_rgb", "0002_c"]
+        );
+    }
 }
