@@ -28,7 +28,8 @@ pub struct Args {
     dataset: PathBuf,
     /// Methods to score: `identity` (the template itself), `fit` (the classical
     /// baseline, see `godeform fit`), `model` (the network of --weights, default the
-    /// embedded one; its predictions are kept in DATASET/eval/predictions/<digest>/) or
+    /// embedded one, scored as `model@<digest of the weights>`; its predictions are kept
+    /// in DATASET/eval/predictions/model@<digest>/) or
     /// `predictions:DIR` (one PLY per pair, DIR/<target>__<template>.ply). Repeatable.
     #[arg(long = "method", default_value = "identity")]
     methods: Vec<String>,
@@ -157,14 +158,14 @@ enum Split {
     Unseen,
 }
 
-/// A method; `model` is scored from the PLY files `model_dir` receives.
-fn parse_method(s: &str, fit: &FitArgs, model_dir: &std::path::Path) -> Result<Method> {
+/// A method; `model` is scored from the PLY files `model` (its name and folder) receives.
+fn parse_method(s: &str, fit: &FitArgs, model: &(String, PathBuf)) -> Result<Method> {
     match s.split_once(':') {
         None if s == "identity" => Ok(Method::Identity),
         None if s == "fit" => Ok(Method::Fit(fit.options())),
         None if s == "model" => Ok(Method::Predictions {
-            name: "model".into(),
-            dir: model_dir.to_path_buf(),
+            name: model.0.clone(),
+            dir: model.1.clone(),
         }),
         Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions {
             name: s.to_owned(),
@@ -220,15 +221,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     } else {
         None
     };
-    let model_dir = eval_dir
-        .join("predictions")
-        .join(network.as_ref().map_or("", |n| n.digest()));
+    // The network's results and predictions are named by its weights' digest (and the
+    // flow steps), so those of other weights or steps are never taken for its own.
+    let model_name = match (&network, args.steps) {
+        (None, _) => String::new(),
+        (Some(n), 1) => format!("model@{}", n.digest()),
+        (Some(n), k) => format!("model@{}-{k}steps", n.digest()),
+    };
+    let model = (
+        model_name.clone(),
+        eval_dir.join("predictions").join(&model_name),
+    );
     let mut options = EvalOptions {
         shard,
         methods: args
             .methods
             .iter()
-            .map(|m| parse_method(m, &args.fit, &model_dir))
+            .map(|m| parse_method(m, &args.fit, &model))
             .collect::<Result<_>>()?,
         selections,
         categories: args.category.clone(),
@@ -253,7 +262,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         if uses_model {
             let pairs = planned_pairs(&args.dataset, &manifest, &options);
-            net.predict(&manifest, &pairs, args.steps, &model_dir)?;
+            net.predict(&manifest, &pairs, args.steps, &model.1)?;
         }
     }
     let (all, skipped) = if args.merge {
