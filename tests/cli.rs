@@ -15,6 +15,18 @@ fn godeform(args: &[&str]) -> Output {
         .expect("the godeform binary runs")
 }
 
+/// Runs the binary, which must succeed, and parses its stdout as JSON.
+fn godeform_json(args: &[&str]) -> serde_json::Value {
+    let out = godeform(args);
+    assert!(
+        out.status.success(),
+        "godeform {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
 /// A fresh folder `<tmp>/<name>-<pid>` holding a small generated dataset in `data/`
 /// (4 shapes per seen category, 64 px, one view, 256 points): `(folder, dataset)`.
 fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
@@ -188,7 +200,7 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
         dir.join("panel.png"),
         dir.join("fit.mcap"),
     );
-    let out = godeform(&[
+    let report = godeform_json(&[
         "fit",
         "--template",
         &path(&template, "points.ply"),
@@ -209,12 +221,6 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
         "--format",
         "json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(report["cd"].as_f64().unwrap() < report["cd_before"].as_f64().unwrap());
     assert!(report["energy"].as_f64().unwrap() < report["energy_before"].as_f64().unwrap());
 
@@ -314,7 +320,7 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
         dir.join("part.npy"),
         dir.join("t.png"),
     );
-    let out = godeform(&[
+    let report = godeform_json(&[
         "transfer",
         "--template",
         &s(&template),
@@ -333,12 +339,6 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
         "--format",
         "json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["attributes"], serde_json::json!(["part"]));
     let tp = godeform_core::io::ply::read_ply(template.join("points.ply"))
         .unwrap()
@@ -447,7 +447,7 @@ fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
         dir.join("g.png"),
         dir.join("g.mcap"),
     );
-    let run = godeform(&[
+    let report = godeform_json(&[
         "grasp",
         "--grasp",
         &s(&grasp),
@@ -464,12 +464,6 @@ fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
         "--format",
         "json",
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(report["before"]["force_closure"], true);
     assert_eq!(report["after"]["force_closure"], true);
     assert!(report["before"]["epsilon"].as_f64().unwrap() > 0.0);
@@ -507,6 +501,207 @@ fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
     assert!(
         err.contains("grasp.json") && err.contains("no contacts"),
         "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The embedded default model in assets/model (the tests that need it).
+fn default_model() -> PathBuf {
+    root().join("assets/model/model.safetensors")
+}
+
+#[test]
+fn the_embedded_model_deforms_the_shipped_examples() {
+    assert!(
+        default_model().exists(),
+        "assets/model/model.safetensors is missing"
+    );
+    let dir = std::env::temp_dir().join(format!("godeform-cli-default-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let read = |p: &Path| {
+        godeform_core::io::ply::read_ply(p)
+            .unwrap()
+            .vertices
+            .positions
+    };
+    let cd = |a: &[godeform_core::Vec3], b: &[godeform_core::Vec3]| {
+        godeform_core::chamfer::chamfer(a, b, Default::default())
+            .unwrap()
+            .distance
+    };
+    // Over the seen categories' examples, with each category's first shipped template,
+    // the deformation brings the template closer to the object in the image on average.
+    let (mut before, mut after) = (0.0, 0.0);
+    for category in [
+        "chair", "table", "airplane", "car", "cabinet", "bowl", "bottle",
+    ] {
+        let template = format!("assets/templates/{category}/{category}_0000");
+        let image = format!("assets/examples/{category}/rgb.png");
+        let out = dir.join(format!("{category}.ply"));
+        let report = godeform_json(&[
+            "deform",
+            "--template",
+            &template,
+            "--image",
+            &image,
+            "--out",
+            out.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--format",
+            "json",
+        ]);
+        // Trained weights (untrained ones would carry trained_steps 0 and a warning).
+        assert!(report["trained_steps"].as_u64().unwrap() > 0);
+        let truth = read(&root().join(format!("assets/examples/{category}/points.ply")));
+        before += cd(
+            &read(&root().join(format!("{template}/points.ply"))),
+            &truth,
+        );
+        after += cd(&read(&out), &truth);
+    }
+    assert!(
+        after < 0.8 * before,
+        "mean CD {after} after vs {before} before"
+    );
+    // A grasp on the mug template, moved onto the mug in the image by the network.
+    let mug =
+        godeform_core::io::ply::read_ply(root().join("assets/templates/mug/mug_0000/points.ply"))
+            .unwrap()
+            .vertices;
+    let normals = mug.normals.clone().expect("template points carry normals");
+    let contacts: Vec<String> = [0usize, 300, 700]
+        .iter()
+        .map(|&i| {
+            let (p, n) = (mug.positions[i], -normals[i]);
+            format!(
+                r#"{{"position": [{}, {}, {}], "normal": [{}, {}, {}]}}"#,
+                p.x, p.y, p.z, n.x, n.y, n.z
+            )
+        })
+        .collect();
+    let grasp = dir.join("mug-grasp.json");
+    std::fs::write(
+        &grasp,
+        format!(
+            r#"{{"friction": 0.6, "contacts": [{}]}}"#,
+            contacts.join(", ")
+        ),
+    )
+    .unwrap();
+    let moved = dir.join("moved.json");
+    let report = godeform_json(&[
+        "grasp",
+        "--grasp",
+        grasp.to_str().unwrap(),
+        "--template",
+        "assets/templates/mug/mug_0000",
+        "--image",
+        "assets/examples/mug/rgb.png",
+        "--out",
+        moved.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--format",
+        "json",
+    ]);
+    assert!(report["before"]["rank"].as_u64().is_some() && report["after"]["epsilon"].is_number());
+    let g = godeform_core::io::grasp_json::read_grasp(&moved).unwrap();
+    assert_eq!(g.contacts.len(), 3);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-evalmodel-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let generate = godeform(&[
+        "dataset",
+        "generate",
+        &s(&data),
+        "--shapes-per-category",
+        "12",
+        "--templates",
+        "2",
+        "--resolution",
+        "64",
+        "--views",
+        "1",
+        "--points",
+        "1024",
+    ]);
+    assert!(
+        generate.status.success(),
+        "{}",
+        String::from_utf8_lossy(&generate.stderr)
+    );
+    let (results, grid) = (dir.join("r.jsonl"), dir.join("grid.png"));
+    let args = [
+        "eval",
+        &s(&data),
+        "--method",
+        "identity",
+        "--method",
+        "model",
+        "--selection",
+        "retrieved,random",
+        "--category",
+        "mug,chair",
+        "--limit",
+        "2",
+        "--results",
+        &s(&results),
+        "--device",
+        "cpu",
+        "--grid",
+        &s(&grid),
+        "--format",
+        "json",
+    ];
+    let run = godeform(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rows = godeform_core::eval::read_results(&results).unwrap();
+    // 3 targets (chair's one test target, mug's first two) x 2 methods x 2 selections.
+    assert_eq!(rows.len(), 12, "{rows:?}");
+    let manifest: godeform_core::dataset::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    let retrieved: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(data.join("eval/retrieved-canonical.json")).unwrap(),
+    )
+    .unwrap();
+    for r in &rows {
+        let template = manifest.shapes.iter().find(|e| e.id == r.template).unwrap();
+        assert_eq!(template.category, r.category);
+        if r.selection == godeform_core::eval::Selection::Retrieved {
+            assert_eq!(retrieved["templates"][&r.target], r.template.as_str());
+        }
+    }
+    // Same pairs for both methods; the model's predictions are kept on disk.
+    let pairs = |m: &str| {
+        let mut p: Vec<_> = rows
+            .iter()
+            .filter(|r| r.method.starts_with(m))
+            .map(|r| (r.target.clone(), r.selection, r.template.clone()))
+            .collect();
+        p.sort_by(|a, b| format!("{a:?}").cmp(&format!("{b:?}")));
+        p
+    };
+    assert_eq!(pairs("identity"), pairs("model"));
+    assert!(godeform_core::io::image::read_rgb(&grid).is_ok());
+    // A rerun scores and predicts nothing new.
+    let again = godeform(&args);
+    assert!(again.status.success());
+    assert_eq!(
+        godeform_core::eval::read_results(&results).unwrap().len(),
+        12
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Recomputes every number of docs/RESULTS.md (resumable: finished pairs and predictions
+# are kept under TEST/eval/):
+#   scripts/results.sh TEST ABLATION_RUNS
+# TEST: the held-out dataset (docs/TRAINING.md, "The embedded default model");
+# ABLATION_RUNS: the folder scripts/ablations.sh trained into. The model is the
+# embedded one (assets/model); PYTHON is the interpreter with godeform installed.
+set -euo pipefail
+test=$1 runs=$2
+python=${PYTHON:-python}
+godeform=${GODEFORM:-target/release/godeform}
+eval_dir="$test/eval"
+
+echo "== Table 1: identity, fit, the model (multi-view), with all three selections"
+"$godeform" eval "$test" --method identity --method fit --method model \
+  --selection retrieved,random,oracle --results "$eval_dir/results.jsonl" \
+  --grid docs/results/grid.png
+
+echo "== Table 1: the model with the single-view switch at test time (PyTorch)"
+for selection in random retrieved; do
+  pick=random
+  [[ $selection == retrieved ]] && pick="$eval_dir/retrieved-canonical.json"
+  "$python" -m godeform.train predict assets/model "$test" \
+    "$eval_dir/single-view-$selection" --selection "$pick" --switch view_aggregation=false
+done
+"$godeform" eval "$test" --method "predictions:$eval_dir/single-view-random" \
+  --selection random --results "$eval_dir/single-view.jsonl"
+"$godeform" eval "$test" --method "predictions:$eval_dir/single-view-retrieved" \
+  --selection retrieved --results "$eval_dir/single-view.jsonl"
+
+echo "== Table 2: the ablations, random templates"
+for run in "$runs"/*/; do
+  name=$(basename "$run")
+  [[ -f "$run/model.safetensors" ]] || { echo "$name: not trained yet, skipped"; continue; }
+  "$python" -m godeform.train predict "$run" "$test" "$eval_dir/ablations/$name"
+  "$godeform" eval "$test" --method "predictions:$eval_dir/ablations/$name" \
+    --selection random --results "$eval_dir/ablations.jsonl"
+done
