@@ -36,3 +36,15 @@ for run in "$runs"/*/; do
   "$godeform" eval "$test" --method "predictions:$eval_dir/ablations/$name" \
     --selection random --results "$eval_dir/ablations.jsonl"
 done
+# The budget-matched full network with its aggregation switched off at test time.
+"$python" -m godeform.train predict "$runs/full" "$test" \
+  "$eval_dir/ablations/full_test_single_view" --switch view_aggregation=false
+"$godeform" eval "$test" --method "predictions:$eval_dir/ablations/full_test_single_view" \
+  --selection random --results "$eval_dir/ablations.jsonl"
+
+echo "== paired differences"
+for selection in random retrieved; do
+  "$python" scripts/paired_differences.py identity "$eval_dir/results.jsonl" --selection "$selection"
+  "$python" scripts/paired_differences.py fit "$eval_dir/results.jsonl" --selection "$selection"
+done
+"$python" scripts/paired_differences.py full "$eval_dir/ablations.jsonl"
