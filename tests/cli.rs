@@ -27,6 +27,24 @@ fn godeform_json(args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("JSON on stdout")
 }
 
+/// Writes a grasp file of `(position, inward normal)` contacts with the library's writer.
+fn write_grasp(
+    path: &Path,
+    friction: f64,
+    contacts: impl Iterator<Item = (godeform_core::Vec3, godeform_core::Vec3)>,
+) {
+    use godeform_core::grasp::{Contact, Grasp};
+    let grasp = Grasp {
+        contacts: contacts
+            .map(|(position, normal)| Contact { position, normal })
+            .collect(),
+        friction,
+        torque_scale: None,
+    };
+    let text = godeform_core::io::grasp_json::grasp_to_json(&grasp).unwrap();
+    std::fs::write(path, text).unwrap();
+}
+
 /// A fresh folder `<tmp>/<name>-<pid>` holding a small generated dataset in `data/`
 /// (4 shapes per seen category, 64 px, one view, 256 points): `(folder, dataset)`.
 fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
@@ -422,26 +440,15 @@ fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
     write_ply_cloud(&deformed, &stretched, Encoding::BinaryLittleEndian).unwrap();
     // Three fingers at 120 degrees on the equator, pushing in.
     let grasp = dir.join("grasp.json");
-    let contacts: Vec<String> = (0..3)
-        .map(|i| {
-            let a = std::f32::consts::TAU * i as f32 / 3.0;
-            format!(
-                r#"{{"position": [{}, 0, {}], "normal": [{}, 0, {}]}}"#,
-                0.5 * a.cos(),
-                0.5 * a.sin(),
-                -a.cos(),
-                -a.sin()
-            )
-        })
-        .collect();
-    std::fs::write(
+    write_grasp(
         &grasp,
-        format!(
-            r#"{{"friction": 0.5, "contacts": [{}]}}"#,
-            contacts.join(", ")
-        ),
-    )
-    .unwrap();
+        0.5,
+        (0..3).map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / 3.0;
+            let radial = godeform_core::Vec3::new(a.cos(), 0.0, a.sin());
+            (0.5 * radial, -radial)
+        }),
+    );
     let (out, png, scene) = (
         dir.join("moved.json"),
         dir.join("g.png"),
@@ -571,25 +578,14 @@ fn the_embedded_model_deforms_the_shipped_examples() {
             .unwrap()
             .vertices;
     let normals = mug.normals.clone().expect("template points carry normals");
-    let contacts: Vec<String> = [0usize, 300, 700]
-        .iter()
-        .map(|&i| {
-            let (p, n) = (mug.positions[i], -normals[i]);
-            format!(
-                r#"{{"position": [{}, {}, {}], "normal": [{}, {}, {}]}}"#,
-                p.x, p.y, p.z, n.x, n.y, n.z
-            )
-        })
-        .collect();
     let grasp = dir.join("mug-grasp.json");
-    std::fs::write(
+    write_grasp(
         &grasp,
-        format!(
-            r#"{{"friction": 0.6, "contacts": [{}]}}"#,
-            contacts.join(", ")
-        ),
-    )
-    .unwrap();
+        0.6,
+        [0usize, 300, 700]
+            .iter()
+            .map(|&i| (mug.positions[i], -normals[i])),
+    );
     let moved = dir.join("moved.json");
     let report = godeform_json(&[
         "grasp",

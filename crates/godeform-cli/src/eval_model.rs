@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
 use godeform_core::eval::Selection;
 use godeform_core::io::image::read_rgb;
+use godeform_gpu::model::network::cosine_similarity;
 use godeform_gpu::model::{GoDeform, PreparedTemplate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -50,14 +51,6 @@ fn bar(len: usize, what: &str) -> ProgressBar {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar
-}
-
-/// Cosine similarity of two vectors of the same length.
-fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    let na = a.iter().map(|x| x * x).sum::<f32>().sqrt();
-    let nb = b.iter().map(|x| x * x).sum::<f32>().sqrt();
-    dot / (na * nb).max(1e-12)
 }
 
 impl Network {
@@ -128,10 +121,10 @@ impl Network {
             {
                 let tokens = &self.template(manifest, &e.id)?.global_tokens;
                 let sim = match retrieval {
-                    Retrieval::Canonical => cosine(&tokens[..d], &global),
+                    Retrieval::Canonical => cosine_similarity(&tokens[..d], &global),
                     Retrieval::Views => tokens
                         .chunks_exact(d)
-                        .map(|g| cosine(g, &global))
+                        .map(|g| cosine_similarity(g, &global))
                         .fold(f32::NEG_INFINITY, f32::max),
                 };
                 if best.as_ref().is_none_or(|(b, _)| sim > *b) {

@@ -157,6 +157,64 @@ fn frictionless_closure_needs_seven_contacts() {
     assert!(!force_closure(&six, &UNIT).unwrap().force_closure);
 }
 
+/// Seven frictionless contacts whose wrenches span wrench space are in closure exactly
+/// when the one-dimensional null space of the 6 x 7 wrench matrix has a strictly
+/// positive vector (the forces that balance): a closed-form answer, on random contacts
+/// on the faces of a cube, one per face and a seventh anywhere.
+#[test]
+fn frictionless_closure_matches_the_sign_of_the_wrench_null_vector() {
+    let mut rng = Rng::new(21);
+    let (mut closed, mut open) = (0, 0);
+    for _ in 0..300 {
+        // One contact on each face, the seventh on any (so that closure is common).
+        let contacts: Vec<Contact> = (0..7)
+            .map(|i| {
+                let face = if i < 6 { i } else { rng.below(6) as usize };
+                let (axis, side) = (face / 2, if face % 2 == 0 { 1.0 } else { -1.0 });
+                let mut p = [0f32; 3].map(|_| (2.0 * rng.next_f64() - 1.0) as f32);
+                p[axis] = side;
+                let mut n = [0f32; 3];
+                n[axis] = -side;
+                Contact {
+                    position: Vec3::from_array(p),
+                    normal: Vec3::from_array(n),
+                }
+            })
+            .collect();
+        let w = nalgebra::DMatrix::<f64>::from_fn(6, 7, |r, c| {
+            let (p, n) = (
+                contacts[c].position.as_dvec3(),
+                contacts[c].normal.as_dvec3(),
+            );
+            let t = p.cross(n);
+            [n.x, n.y, n.z, t.x, t.y, t.z][r]
+        });
+        // W^T W is 7 x 7 with one zero eigenvalue when W has rank 6; its eigenvector
+        // spans the null space.
+        let eig = (w.transpose() * &w).symmetric_eigen();
+        let mut order: Vec<usize> = (0..7).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+        if eig.eigenvalues[order[1]] < 1e-8 {
+            continue; // rank below 6: not the case this test is about
+        }
+        let null = eig.eigenvectors.column(order[0]).into_owned();
+        let expected = null.iter().all(|&x| x > 1e-9) || null.iter().all(|&x| x < -1e-9);
+        let g = Grasp {
+            contacts,
+            friction: 0.0,
+            torque_scale: None,
+        };
+        let got = force_closure(&g, &UNIT).unwrap();
+        assert_eq!(got.force_closure, expected, "{got:?}, null vector {null:?}");
+        if expected {
+            closed += 1;
+        } else {
+            open += 1;
+        }
+    }
+    assert!(closed >= 3 && open >= 3, "{closed} closed, {open} open");
+}
+
 #[test]
 fn the_conic_support_program_equals_the_closed_form() {
     let mut rng = Rng::new(5);

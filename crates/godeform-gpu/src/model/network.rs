@@ -73,6 +73,17 @@ fn normalized(x: &[f32]) -> Vec<f32> {
     x.iter().map(|v| v / norm).collect()
 }
 
+/// The cosine similarity of global tokens as the network compares them (both
+/// normalised as `F.normalize` does, then the dot product): primary-view selection and
+/// template retrieval.
+pub fn cosine_similarity(a: &[f32], b: &[f32]) -> f32 {
+    normalized(a)
+        .iter()
+        .zip(&normalized(b))
+        .map(|(x, y)| x * y)
+        .sum()
+}
+
 /// `[P^k]` rows 0..3 flattened: `P^k = (E^{k*})^-1 E^k` with the rigid inverse.
 fn relative_pose(primary: &[[f32; 4]; 4], e: &[[f32; 4]; 4]) -> [f32; 12] {
     let mut inv = [[0f32; 4]; 4];
@@ -380,10 +391,9 @@ impl GoDeform {
     /// target's (`D` values; the first on ties).
     pub fn primary_view(&self, template: &PreparedTemplate, target_global: &[f32]) -> usize {
         let d = self.config.encoder.hidden_size;
-        let target = normalized(target_global);
         let mut best = (f32::NEG_INFINITY, 0);
         for (v, g) in template.global_tokens.chunks_exact(d).enumerate() {
-            let sim: f32 = normalized(g).iter().zip(&target).map(|(a, b)| a * b).sum();
+            let sim = cosine_similarity(g, target_global);
             if sim > best.0 {
                 best = (sim, v);
             }
