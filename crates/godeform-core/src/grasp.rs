@@ -644,8 +644,32 @@ pub fn epsilon_with(
     cones: Cones,
     options: EpsilonOptions,
 ) -> Result<Epsilon> {
+    Ok(quality_with(grasp, frame, cones, options)?.epsilon)
+}
+
+/// Force closure and the Ferrari-Canny epsilon with the given cone model (the closure
+/// program solved once for both).
+pub fn quality_with(
+    grasp: &Grasp,
+    frame: &WrenchFrame,
+    cones: Cones,
+    options: EpsilonOptions,
+) -> Result<Quality> {
     let closure = force_closure_with(grasp, frame, cones)?;
     let p = Prepared::new(grasp, frame)?;
+    Ok(Quality {
+        closure,
+        epsilon: epsilon_of(&p, cones, options, closure.force_closure)?,
+    })
+}
+
+/// The epsilon search of [`epsilon_with`] on a prepared grasp, `closed` its closure.
+fn epsilon_of(
+    p: &Prepared,
+    cones: Cones,
+    options: EpsilonOptions,
+    closed: bool,
+) -> Result<Epsilon> {
     let mut rng = Rng::new(options.seed);
     let mut starts: Vec<[f64; 6]> = (0..12)
         .map(|a| {
@@ -662,7 +686,7 @@ pub fn epsilon_with(
         .map(|u| (p.support(&u, cones), u))
         .collect();
     scored.sort_by(|a, b| a.0.total_cmp(&b.0));
-    if !closure.force_closure {
+    if !closed {
         return Ok(Epsilon {
             epsilon: 0.0,
             direction: scored[0].1,
@@ -671,8 +695,8 @@ pub fn epsilon_with(
     }
     let mut best = (scored[0].1, f64::INFINITY, f64::INFINITY);
     for &(_, u) in scored.iter().take(options.refine.max(1)) {
-        let (u, _) = descend(&p, cones, u, &mut rng);
-        let (u, h, r) = polish(&p, cones, u)?;
+        let (u, _) = descend(p, cones, u, &mut rng);
+        let (u, h, r) = polish(p, cones, u)?;
         if h < best.1 {
             best = (u, h, r);
         }
@@ -686,10 +710,7 @@ pub fn epsilon_with(
 
 /// Force closure and the Ferrari-Canny epsilon with exact friction cones.
 pub fn quality(grasp: &Grasp, frame: &WrenchFrame) -> Result<Quality> {
-    Ok(Quality {
-        closure: force_closure(grasp, frame)?,
-        epsilon: epsilon_with(grasp, frame, Cones::Exact, EpsilonOptions::default())?,
-    })
+    quality_with(grasp, frame, Cones::Exact, EpsilonOptions::default())
 }
 
 /// A grasp moved onto a deformed template: each contact snaps to its nearest template

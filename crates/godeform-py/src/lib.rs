@@ -512,14 +512,10 @@ fn grasp_quality<'py>(
         seed,
         ..d
     };
-    let (c, e) = py
-        .detach(|| -> godeform_core::Result<_> {
-            Ok((
-                godeform_core::grasp::force_closure_with(&grasp, &frame, cones)?,
-                godeform_core::grasp::epsilon_with(&grasp, &frame, cones, options)?,
-            ))
-        })
+    let q = py
+        .detach(|| godeform_core::grasp::quality_with(&grasp, &frame, cones, options))
         .py_err()?;
+    let (c, e) = (q.closure, q.epsilon);
     let out = PyDict::new(py);
     out.set_item("force_closure", c.force_closure)?;
     out.set_item("rank", c.rank)?;
