@@ -17,16 +17,17 @@ echo "== Table 1: identity, fit, the model (multi-view), with all three selectio
   --grid docs/results/grid.png
 
 echo "== Table 1: the model with the single-view switch at test time (PyTorch)"
+# Predictions are kept per weights (the first 16 hex digits of their SHA-256), so that a
+# new embedded model never reuses the old one's.
+weights=$(sha256sum assets/model/model.safetensors | cut -c1-16)
 for selection in random retrieved; do
   pick=random
   [[ $selection == retrieved ]] && pick="$eval_dir/retrieved-canonical.json"
   "$python" -m godeform.train predict assets/model "$test" \
-    "$eval_dir/single-view-$selection" --selection "$pick" --switch view_aggregation=false
+    "$eval_dir/single-view-$weights-$selection" --selection "$pick" --switch view_aggregation=false
+  "$godeform" eval "$test" --method "predictions:$eval_dir/single-view-$weights-$selection" \
+    --selection "$selection" --results "$eval_dir/single-view.jsonl"
 done
-"$godeform" eval "$test" --method "predictions:$eval_dir/single-view-random" \
-  --selection random --results "$eval_dir/single-view.jsonl"
-"$godeform" eval "$test" --method "predictions:$eval_dir/single-view-retrieved" \
-  --selection retrieved --results "$eval_dir/single-view.jsonl"
 
 echo "== Table 2: the ablations, random templates"
 for run in "$runs"/*/; do

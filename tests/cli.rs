@@ -74,6 +74,54 @@ fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
     (dir, data)
 }
 
+#[test]
+fn generate_takes_the_unseen_categories_sizes() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-unseen-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        data.to_str().unwrap(),
+        "--shapes-per-category",
+        "2",
+        "--templates",
+        "1",
+        "--unseen-templates",
+        "3",
+        "--unseen-targets",
+        "2",
+        "--resolution",
+        "16",
+        "--views",
+        "1",
+        "--points",
+        "64",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let manifest: godeform_core::dataset::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    let count = |role: godeform_core::dataset::Role| {
+        manifest
+            .shapes
+            .iter()
+            .filter(|e| e.category == "mug" && e.role == role)
+            .count()
+    };
+    assert_eq!(count(godeform_core::dataset::Role::Template), 3);
+    assert_eq!(count(godeform_core::dataset::Role::Test), 2);
+    assert_eq!(
+        (manifest.config.unseen_templates, manifest.config.unseen_targets),
+        (3, 2)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 const TEMPLATE: &str = "assets/geometry/template.ply";
 const TARGET: &str = "assets/geometry/target.ply";
 

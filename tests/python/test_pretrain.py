@@ -447,3 +447,34 @@ def test_the_check_reports_dense_errors_and_retrieval(data, tmp_path, one_thread
     assert main(["export", str(tmp_path / "run"), str(tmp_path / "out")]) == 0
     assert (tmp_path / "out" / "hf" / "model.safetensors").exists()
     assert main(["evaluate", str(tmp_path / "nothing"), str(heldout)]) == 2
+
+
+def test_a_run_on_all_categories_can_start_from_an_export(data, tmp_path, one_thread):
+    from godeform.pretrain.data import DataError, dataset_categories
+
+    root, _, model = data
+    first = ["run", str(root), str(tmp_path / "a"), "--model", str(model), "--steps", "2", "--batch-size", "4", "--warmup-steps", "1"]
+    assert main(first) == 0
+    export = tmp_path / "a" / "export"
+    assert main(["run", str(root), str(tmp_path / "b"), "--model", str(model), "--steps", "1", "--batch-size", "4", "--warmup-steps", "1",
+                 "--categories", "all", "--init", str(export)]) == 0
+    stored = json.loads((tmp_path / "b" / "config.json").read_text())["pretrain"]
+    categories = dataset_categories(root)
+    assert tuple(stored["categories"]) == categories and len(categories) == 11 and stored["init"] == str(export.resolve())
+    # The unseen categories' templates are in (their targets are all test targets).
+    views = Views(root, 4, categories)
+    assert {"mug", "teapot", "lotion_pump", "camera"} <= {i.category for i in views.info}
+    assert all(i.role == "template" for i in views.info if i.category == "mug")
+    # Built from the export, the encoder is the first run's, the heads the seeded ones.
+    c = PretrainConfig.from_dict(stored)
+    started, _ = build(c)
+    exported = trained_model(tmp_path / "a")
+    for k, v in exported.encoder.state_dict().items():
+        assert torch.equal(started.encoder.state_dict()[k], v), k
+    seeded = build(dataclasses.replace(c, init=""))[0]
+    assert not torch.equal(seeded.encoder.state_dict()["embeddings.patch_embeddings.weight"], started.encoder.state_dict()["embeddings.patch_embeddings.weight"])
+    assert all(torch.equal(a, b) for (k, a), b in zip(seeded.state_dict().items(), started.state_dict().values()) if not k.startswith("encoder."))
+    # A category the dataset lacks is an error naming it.
+    with pytest.raises(DataError, match="categories sofa"):
+        Views(root, 4, ("chair", "sofa"))
+    assert main(["run", str(root), str(tmp_path / "c"), "--model", str(model), "--steps", "1", "--categories", "chair,sofa"]) == 2

@@ -27,6 +27,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from godeform.model import GODeform, load, tiny
+from godeform.model.export import WeightsError
 from godeform.model.config import AblationConfig, GODeformConfig, StreamConfig, TemplateConfig, TimeConfig
 from godeform.train import (
     Batch,
@@ -353,6 +354,30 @@ def test_encoder_weights_are_loaded_and_key_the_cache(dataset, tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(loaded.model.encoder.state_dict().values(), encoder.state_dict().values()))
     assert loaded.cache_stats["computed"] == plain.cache_stats["computed"] > 0  # another encoder: its own features
     assert len(list((tmp_path / "cache").iterdir())) == 2
+
+
+def test_init_weights_start_a_run_from_an_exported_network(dataset, tmp_path):
+    from safetensors.torch import save_file
+
+    config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=1))
+    first = train(dataset, tmp_path / "first", config)
+    torch.manual_seed(6)
+    encoder = GODeform(small_model()).encoder
+    save_file({k: v.contiguous() for k, v in encoder.state_dict().items()}, str(tmp_path / "encoder.safetensors"))
+    tuned = config.replace(init_weights=str(tmp_path / "first" / "model.safetensors"), encoder_weights=str(tmp_path / "encoder.safetensors"))
+    start = train(dataset, tmp_path / "tuned", tuned, stop_after=0).model.state_dict()
+    own = {**{k: v for k, v in first.model.state_dict().items() if not k.startswith("encoder.")},
+           **{"encoder." + k: v for k, v in encoder.state_dict().items()}}
+    assert start.keys() == own.keys()
+    for k, v in own.items():
+        assert torch.equal(start[k], v), k
+    # Weights that do not fit the network are refused, naming the key.
+    partial = dict(first.model.state_dict())
+    dropped = next(k for k in partial if not k.startswith("encoder."))
+    del partial[dropped]
+    save_file({k: v.contiguous() for k, v in partial.items()}, str(tmp_path / "partial.safetensors"))
+    with pytest.raises(WeightsError, match=f"missing key '{dropped}'"):
+        train(dataset, tmp_path / "partial", config.replace(init_weights=str(tmp_path / "partial.safetensors")), stop_after=0)
 
 
 def test_resume_gives_the_straight_run(dataset, tmp_path):

@@ -52,6 +52,12 @@ struct GenerateArgs {
     /// Shapes per seen category.
     #[arg(long, default_value_t = 500)]
     shapes_per_category: usize,
+    /// Templates per unseen category.
+    #[arg(long, default_value_t = DatasetConfig::default().unseen_templates)]
+    unseen_templates: usize,
+    /// Test targets per unseen category.
+    #[arg(long, default_value_t = DatasetConfig::default().unseen_targets)]
+    unseen_targets: usize,
     #[command(flatten)]
     settings: Settings,
 }
@@ -98,7 +104,11 @@ pub fn run(args: &Args) -> Result<()> {
             &a.out,
             generate_dataset(
                 &a.out,
-                &config(&a.settings, a.shapes_per_category),
+                &DatasetConfig {
+                    unseen_templates: a.unseen_templates,
+                    unseen_targets: a.unseen_targets,
+                    ..config(&a.settings, a.shapes_per_category)
+                },
                 progress,
             )?,
         ),

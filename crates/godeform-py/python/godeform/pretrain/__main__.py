@@ -2,6 +2,7 @@
 
     python -m godeform.pretrain run DATASET RUN [--steps N] [--batch-size B] [--lr LR]
                                    [--seed S] [--model tiny|CONFIG.json] [--no-jitter]
+                                   [--categories all|A,B,...] [--init ENCODER]
                                    [--resume] [--stop-after N] [--max-minutes M]
                                    [--threads N] [--checkpoint-minutes M] [--log-every N]
     python -m godeform.pretrain export RUN OUT          # from RUN's latest checkpoint
@@ -17,8 +18,9 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
-from .data import DataError
+from .data import DataError, dataset_categories
 from .trainer import CheckpointError, Jitter, PretrainConfig, load_checkpoint, model_from_checkpoint, train
 
 
@@ -31,6 +33,8 @@ def main(argv=None) -> int:
     defaults = PretrainConfig()
     for name, kind in (("steps", int), ("batch_size", int), ("lr", float), ("seed", int), ("model", str), ("warmup_steps", int)):
         r.add_argument("--" + name.replace("_", "-"), type=kind, default=None, help=f"default {getattr(defaults, name)}")
+    r.add_argument("--categories", default=None, help="comma-separated categories to train on, or 'all' for every category of the dataset (default: the seen ones)")
+    r.add_argument("--init", default=None, metavar="ENCODER", help="start from these encoder weights (encoder.safetensors or an export folder) instead of the seeded initialisation")
     r.add_argument("--no-jitter", action="store_true", help="no colour jitter")
     r.add_argument("--resume", action="store_true", help="continue the run in RUN from its checkpoint, with its stored settings")
     r.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop (checkpointed) after N steps of this call")
@@ -52,6 +56,10 @@ def main(argv=None) -> int:
             changes = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "model", "warmup_steps") if getattr(args, k) is not None}
             if args.no_jitter:
                 changes["jitter"] = Jitter(0.0, 0.0, 0.0, 0.0)
+            if args.categories is not None:
+                changes["categories"] = dataset_categories(args.dataset) if args.categories == "all" else tuple(c for c in args.categories.split(",") if c)
+            if args.init is not None:
+                changes["init"] = str(Path(args.init).resolve())
             if args.resume and changes:
                 raise CheckpointError(f"--resume takes the run's stored settings; do not pass {', '.join('--' + k.replace('_', '-') for k in changes)}")
             config = None if args.resume else dataclasses.replace(defaults, **changes)

@@ -21,7 +21,7 @@ import godeform
 
 from .targets import patch_targets, pixel_targets, view_direction
 
-__all__ = ["DEPTH_SCALE", "SEEN", "DataError", "ViewInfo", "Views"]
+__all__ = ["DEPTH_SCALE", "SEEN", "DataError", "ViewInfo", "Views", "dataset_categories"]
 
 SEEN = ("chair", "table", "airplane", "car", "cabinet", "bowl", "bottle")
 """The seen categories, in the order of the category head's classes."""
@@ -65,6 +65,15 @@ def _json(path: Path) -> dict:
         raise DataError(f"{path}: not valid JSON ({e})") from None
 
 
+def dataset_categories(root: str | Path) -> tuple[str, ...]:
+    """Every category of the dataset at ``root``, in manifest order."""
+    manifest = _json(Path(root) / "manifest.json")
+    try:
+        return tuple(dict.fromkeys(s["category"] for s in manifest["shapes"]))
+    except (KeyError, TypeError) as e:
+        raise DataError(f"{Path(root) / 'manifest.json'}: not a dataset manifest ({e!r})") from None
+
+
 class Views:
     """All views of the shapes of ``roles`` in ``categories`` of the dataset at ``root``, in
     manifest order (then view order), with targets for ``grid x grid`` patches.
@@ -84,8 +93,9 @@ class Views:
             settings = manifest["config"]
         except (KeyError, TypeError) as e:
             raise DataError(f"{self.root / 'manifest.json'}: not a dataset manifest ({e!r})") from None
-        if not shapes:
-            raise DataError(f"{self.root}: no shapes of roles {', '.join(roles)} in categories {', '.join(self.categories)}")
+        missing = [c for c in self.categories if not any(s["category"] == c for s in shapes)]
+        if missing:
+            raise DataError(f"{self.root}: no shapes of roles {', '.join(roles)} in categories {', '.join(missing)}")
         self.settings = settings
         columns: dict[str, list] = {k: [] for k in ("rgb", "xyz", "depth", "normal", "coverage", "normal_weight", "category", "direction", "extent")}
         self.info: list[ViewInfo] = []

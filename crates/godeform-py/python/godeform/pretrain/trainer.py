@@ -32,7 +32,7 @@ import torch
 from ..model.config import GODeformConfig, tiny
 from ..model.preprocessing import preprocess
 from .data import SEEN, Views
-from .export import export_encoder
+from .export import export_encoder, load_encoder
 from .heads import LOSS_TERMS, Batch, LossWeights, Pretrainer, losses, total_loss
 
 __all__ = ["CheckpointError", "Jitter", "PretrainConfig", "batch_indices", "build", "jitter", "learning_rate", "load_checkpoint", "make_batch", "train"]
@@ -88,6 +88,11 @@ class PretrainConfig:
     loss: LossWeights = field(default_factory=LossWeights)
     jitter: Jitter = field(default_factory=Jitter)
     categories: tuple[str, ...] = SEEN
+    """The categories whose views are trained on, in the order of the category head's classes."""
+    init: str = ""
+    """Encoder weights to start from (an ``encoder.safetensors``, an export folder or an HF
+    folder: :func:`godeform.pretrain.load_encoder`) instead of the seeded initialisation;
+    the heads start seeded either way."""
     roles: tuple[str, ...] = ("template", "train")
     """Shapes whose views are used: all K views of templates, the one of targets (test
     targets are left out so the same dataset can hold the deformation's test set)."""
@@ -190,9 +195,12 @@ def shape_index(views: Views) -> np.ndarray:
 
 
 def build(c: PretrainConfig) -> tuple[Pretrainer, torch.optim.Optimizer]:
-    """The seeded network (HF initialisation of the encoder) and its AdamW."""
+    """The seeded network (HF initialisation of the encoder, or the weights of ``c.init``) and
+    its AdamW."""
     torch.manual_seed(c.seed)
     model = Pretrainer(c.model_config().encoder, len(c.categories), c.head_hidden)
+    if c.init:
+        load_encoder(model, c.init)
     no_decay = ("cls_token", "register_tokens", "mask_token")
     decay, rest = [], []
     for name, p in model.named_parameters():

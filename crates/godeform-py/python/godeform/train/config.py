@@ -91,6 +91,10 @@ class TrainConfig:
     encoder_weights: str = ""
     """Safetensors of the frozen image encoder (Hugging Face names, e.g. a DINOv3
     ``model.safetensors``); empty: the seeded random initialisation (for tests only)."""
+    init_weights: str = ""
+    """Safetensors of a whole network of the same config (``model.safetensors`` of an
+    exported model) to start from instead of the seeded initialisation: fine-tuning. Its
+    encoder is then replaced by ``encoder_weights`` when that is set."""
     ablation: AblationConfig = AblationConfig()
     """The model's ablation switches (merged into the model config)."""
     flow_matching: bool = True

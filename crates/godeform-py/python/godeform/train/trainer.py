@@ -231,10 +231,13 @@ def train(
         model.load_state_dict(state["model"])  # the encoder too: the features' key is that of the run's own encoder
         if str(Path(dataset).resolve()) != state["dataset"]:
             _say(d, f"warning: {checkpoint_path} was trained on {state['dataset']}, resuming on {Path(dataset).resolve()}")
-    elif config.encoder_weights:
-        load_weights(model.encoder, config.encoder_weights)
     else:
-        _say(d, "warning: no encoder_weights: the image encoder is a random initialisation (fine for tests, useless for a model)")
+        if config.init_weights:
+            load_weights(model, config.init_weights)
+        if config.encoder_weights:
+            load_weights(model.encoder, config.encoder_weights)
+        elif not config.init_weights:
+            _say(d, "warning: no encoder_weights: the image encoder is a random initialisation (fine for tests, useless for a model)")
     model.to(device)
 
     data = Dataset(dataset, mconfig)
