@@ -116,7 +116,10 @@ fn generate_takes_the_unseen_categories_sizes() {
     assert_eq!(count(godeform_core::dataset::Role::Template), 3);
     assert_eq!(count(godeform_core::dataset::Role::Test), 2);
     assert_eq!(
-        (manifest.config.unseen_templates, manifest.config.unseen_targets),
+        (
+            manifest.config.unseen_templates,
+            manifest.config.unseen_targets
+        ),
         (3, 2)
     );
     std::fs::remove_dir_all(&dir).unwrap();
