@@ -3,7 +3,7 @@
     python scripts/paired_differences.py BASE RESULTS.jsonl [RESULTS.jsonl ...] [--selection random]
 
 For every method in the files and each split (seen, unseen): the mean over shared
-targets of (method - BASE) in CD x 1e3 and EMD x 1e2, with its standard error, and the
+(target, template) pairs of (method - BASE) in CD x 1e3 and EMD x 1e2, with its standard error, and the
 share of targets where the method is better in CD. A method matches BASE by its name
 or by the last component of a `predictions:DIR` name.
 """
@@ -34,18 +34,18 @@ def main(argv=None) -> int:
                 if line.strip():
                     r = json.loads(line)
                     if r["selection"] == args.selection:
-                        by[short(r["method"])][r["target"]] = r
+                        by[short(r["method"])][(r["target"], r["template"])] = r
     if args.base not in by:
         print(f"error: no method {args.base!r} under {args.selection} in {', '.join(args.results)}", file=sys.stderr)
         return 2
     base = by[args.base]
-    print(f"| method - {args.base} | split | targets | dCD x1e3 | dEMD x1e2 | better CD |")
+    print(f"| method - {args.base} | split | pairs | dCD x1e3 | dEMD x1e2 | better CD |")
     print("|---|---|---:|---:|---:|---:|")
     for name, rows in sorted(by.items()):
         if name == args.base:
             continue
         for seen in (True, False):
-            shared = [t for t, r in rows.items() if r["seen"] == seen and t in base]
+            shared = [k for k, r in rows.items() if r["seen"] == seen and k in base]
             if len(shared) < 2:
                 continue
             cells = []

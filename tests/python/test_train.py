@@ -186,6 +186,31 @@ def test_the_full_network_config_is_unchanged_by_the_switches():
 # ---------------------------------------------------------------- data, cache, objective
 
 
+def test_nearest_pairs_take_the_brute_force_nearest_template(dataset):
+    ds = Dataset(dataset, small_model())
+    random_plan, mixed, nearest = (PairPlan(ds, 7, 4, p) for p in (0.0, 0.5, 1.0))
+
+    def chamfer(a, b):
+        d = ((a[:, None].astype(np.float64) - b[None]) ** 2).sum(-1)
+        return 0.5 * (d.min(1).mean() + d.min(0).mean())
+
+    for target in nearest.targets:
+        choices = nearest.templates[nearest.categories[target]]
+        cds = [chamfer(ds.points(target), ds.points(c)) for c in choices]
+        assert nearest.nearest_template[target] == choices[int(np.argmin(cds))]
+    for e in range(3):
+        plain, half, all_near = random_plan.epoch(e), mixed.epoch(e), nearest.epoch(e)
+        assert [p[0] for p in plain] == [p[0] for p in half] == [p[0] for p in all_near]  # the same target order
+        assert all(t == nearest.nearest_template[g] for g, t in all_near)
+        assert all(h in (p, n) for h, p, n in zip(half, plain, all_near))  # each pair is the random or the nearest one
+    # The coin picks the nearest template in about half the pairs (where the two differ).
+    differ = [(h, p) for e in range(40) for h, p, n in zip(mixed.epoch(e), random_plan.epoch(e), nearest.epoch(e)) if p != n]
+    share = np.mean([h != p for h, p in differ])
+    assert len(differ) > 100 and 0.35 < share < 0.65, (len(differ), share)
+    with pytest.raises(ValueError, match="nearest"):
+        PairPlan(ds, 7, 4, 1.5)
+
+
 def test_dataset_errors_name_the_file(dataset, tmp_path):
     with pytest.raises(DatasetError, match=r"manifest.json: the dataset has 2 views per template, the model config's template.num_views is 8"):
         Dataset(dataset, tiny())

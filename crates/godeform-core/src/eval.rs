@@ -331,6 +331,11 @@ fn score(
 /// Scores every (method, selection, test target) not yet in `results` (a JSON-lines
 /// file, appended to as pairs finish), in parallel; returns all results (old and new)
 /// and the pairs that could not be scored. `progress(done, total)` follows the work.
+///
+/// With the `retrieved` selection asked for, a stored `retrieved` result whose template
+/// is not the one `options.retrieved` now gives its target (another network's
+/// retrieval) is stale: it is left out of the returned results and its pair scored
+/// again with the current template.
 pub fn evaluate(
     root: &Path,
     manifest: &Manifest,
@@ -351,6 +356,15 @@ pub fn evaluate(
     } else {
         Vec::new()
     };
+    if options.selections.contains(&Selection::Retrieved) {
+        done.retain(|r| {
+            r.selection != Selection::Retrieved
+                || options
+                    .retrieved
+                    .get(&r.target)
+                    .is_none_or(|t| *t == r.template)
+        });
+    }
     let seen_keys: HashSet<(String, Selection, String)> = done
         .iter()
         .map(|r| (r.method.clone(), r.selection, r.target.clone()))
@@ -509,14 +523,19 @@ pub fn read_results(path: &Path) -> Result<Vec<PairResult>> {
 }
 
 /// The results of several files (for example the shards of one evaluation) as one
-/// list, each (method, selection, target) once.
+/// list, each (method, selection, target) once: by its last row, the newest (a
+/// `retrieved` pair is scored again when the retrieval changes).
 pub fn merge_results(paths: &[PathBuf]) -> Result<Vec<PairResult>> {
-    let mut seen = HashSet::new();
-    let mut out = Vec::new();
+    let mut index = HashMap::new();
+    let mut out: Vec<PairResult> = Vec::new();
     for p in paths {
         for r in read_results(p)? {
-            if seen.insert((r.method.clone(), r.selection, r.target.clone())) {
-                out.push(r);
+            match index.entry((r.method.clone(), r.selection, r.target.clone())) {
+                std::collections::hash_map::Entry::Occupied(e) => out[*e.get()] = r,
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert(out.len());
+                    out.push(r);
+                }
             }
         }
     }

@@ -281,5 +281,29 @@ fn retrieved_templates_come_from_the_caller_and_planned_pairs_match_scoring() {
             assert_eq!(template, &p.template);
         }
     }
+    // Another network retrieves the first template for the second target: its stored
+    // result is stale, so that pair (and only it) is scored again, with the new template.
+    let moved = &targets[1];
+    let first = m
+        .shapes
+        .iter()
+        .find(|e| e.category == moved.category && e.role == Role::Template)
+        .unwrap();
+    assert_ne!(retrieved[&moved.id], first.id);
+    let mut again = options.clone();
+    again.selections = vec![Selection::Retrieved];
+    again.retrieved.insert(moved.id.clone(), first.id.clone());
+    let (rescored, _) = evaluate(&root, &m, &again, &root.join("r.jsonl"), |_, _| {}).unwrap();
+    let rows: Vec<_> = rescored
+        .iter()
+        .filter(|r| r.target == moved.id && r.selection == Selection::Retrieved)
+        .collect();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0].template, first.id);
+    assert_eq!(
+        rescored.len(),
+        all.len(),
+        "one stale result replaced by one new"
+    );
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -100,6 +100,10 @@ class TrainConfig:
     flow_matching: bool = True
     """False: the "no flow matching" ablation, direct regression of x1 - x0 by v(S, 0, c)."""
     loss: LossWeights = LossWeights()
+    nearest_pairs: float = 0.0
+    """Share of the training pairs whose template is the target's nearest of its category
+    (Chamfer distance) instead of a uniformly random one (:class:`PairPlan`); 0: the
+    paper's random pairs only."""
     graph_neighbors: int = 8
     """k of the template's uniform k-NN graph for the Laplacian and ARAP terms."""
     silhouette: SilhouetteConfig = SilhouetteConfig()
@@ -145,6 +149,7 @@ class TrainConfig:
         need(self.model in PRESETS or self.model.endswith(".json"), "model", f"expected one of {sorted(PRESETS)} or a .json path, got {self.model!r}")
         for name in ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"):
             need(getattr(w, name) >= 0, f"loss.{name}", "must be non-negative")
+        need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")
         need(s.views in SILHOUETTE_VIEWS, "silhouette.views", f"expected one of {SILHOUETTE_VIEWS}, got {s.views!r}")
         need(s.reference in SILHOUETTE_REFERENCES, "silhouette.reference", f"expected one of {SILHOUETTE_REFERENCES}, got {s.reference!r}")

@@ -241,7 +241,7 @@ def train(
     model.to(device)
 
     data = Dataset(dataset, mconfig)
-    plan = PairPlan(data, config.seed, o.batch_size)
+    plan = PairPlan(data, config.seed, o.batch_size, config.nearest_pairs)
     cache = FeatureCache(config.cache_dir or default_cache_dir(), model, data)
     _say(d, f"features: {cache.folder}")
     started = time.monotonic()
