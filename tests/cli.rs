@@ -623,6 +623,36 @@ fn the_embedded_model_deforms_the_shipped_examples() {
         after < 0.8 * before,
         "mean CD {after} after vs {before} before"
     );
+    // The same weights in a training run folder, where config.json is the trainer's
+    // config: the model config is taken from model.json, and the result is the same.
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    for name in ["model.safetensors", "model.json"] {
+        std::fs::copy(root().join("assets/model").join(name), run.join(name)).unwrap();
+    }
+    std::fs::write(
+        run.join("config.json"),
+        r#"{"seed": 0, "optim": {"steps": 1}}"#,
+    )
+    .unwrap();
+    let copy = dir.join("copy.ply");
+    let report = godeform_json(&[
+        "deform",
+        "--template",
+        "assets/templates/chair/chair_0000",
+        "--image",
+        "assets/examples/chair/rgb.png",
+        "--weights",
+        run.join("model.safetensors").to_str().unwrap(),
+        "--out",
+        copy.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--format",
+        "json",
+    ]);
+    assert!(report["trained_steps"].as_u64().unwrap() > 0);
+    assert_eq!(read(&copy), read(&dir.join("chair.ply")));
     // A grasp on the mug template, moved onto the mug in the image by the network.
     let mug =
         godeform_core::io::ply::read_ply(root().join("assets/templates/mug/mug_0000/points.ply"))

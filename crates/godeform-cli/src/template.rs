@@ -36,8 +36,8 @@ pub struct ModelArgs {
     /// model in assets/model/.
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// Network config (JSON). Default: next to the weights, `config.json` (or
-    /// `model.json`, as `godeform.train` writes it).
+    /// Network config (JSON). Default: next to the weights, `model.json` (as
+    /// `godeform.train` writes it, also in a training run folder), else `config.json`.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Backend: auto, cpu or gpu (also GODEFORM_DEVICE).
@@ -82,14 +82,14 @@ impl ModelArgs {
                 .map(|d| d.join("model.safetensors"))
                 .context("no --weights given and no default model in assets/model/ (train one: docs/TRAINING.md)")?,
         };
-        // Next to the weights: config.json, or model.json as `godeform.train` names it.
+        // Next to the weights: model.json as `godeform.train` names it (in a training run
+        // folder config.json is the trainer's config), else config.json.
         let config = self.config.clone().unwrap_or_else(|| {
-            let json = weights.with_file_name("config.json");
             let trained = weights.with_file_name("model.json");
-            if !json.exists() && trained.exists() {
+            if trained.exists() {
                 trained
             } else {
-                json
+                weights.with_file_name("config.json")
             }
         });
         let choice = match &self.device {
