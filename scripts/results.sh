@@ -30,22 +30,25 @@ for selection in random retrieved; do
 done
 
 echo "== Table 2: the ablations, random templates"
+# Kept per ablation set (the name of ABLATION_RUNS), so that two sets never mix.
+set_name=$(basename "$runs")
+ablations="$eval_dir/ablations/$set_name" ablation_results="$eval_dir/ablations-$set_name.jsonl"
 for run in "$runs"/*/; do
   name=$(basename "$run")
   [[ -f "$run/model.safetensors" ]] || { echo "$name: not trained yet, skipped"; continue; }
-  "$python" -m godeform.train predict "$run" "$test" "$eval_dir/ablations/$name"
-  "$godeform" eval "$test" --method "predictions:$eval_dir/ablations/$name" \
-    --selection random --results "$eval_dir/ablations.jsonl"
+  "$python" -m godeform.train predict "$run" "$test" "$ablations/$name"
+  "$godeform" eval "$test" --method "predictions:$ablations/$name" \
+    --selection random --results "$ablation_results"
 done
 # The budget-matched full network with its aggregation switched off at test time.
 "$python" -m godeform.train predict "$runs/full" "$test" \
-  "$eval_dir/ablations/full_test_single_view" --switch view_aggregation=false
-"$godeform" eval "$test" --method "predictions:$eval_dir/ablations/full_test_single_view" \
-  --selection random --results "$eval_dir/ablations.jsonl"
+  "$ablations/full_test_single_view" --switch view_aggregation=false
+"$godeform" eval "$test" --method "predictions:$ablations/full_test_single_view" \
+  --selection random --results "$ablation_results"
 
 echo "== paired differences"
-for selection in random retrieved; do
+for selection in random retrieved oracle; do
   "$python" scripts/paired_differences.py identity "$eval_dir/results.jsonl" --selection "$selection"
   "$python" scripts/paired_differences.py fit "$eval_dir/results.jsonl" --selection "$selection"
 done
-"$python" scripts/paired_differences.py full "$eval_dir/ablations.jsonl"
+"$python" scripts/paired_differences.py full "$ablation_results"
