@@ -48,24 +48,28 @@ fn write_grasp(
 /// A fresh folder `<tmp>/<name>-<pid>` holding a small generated dataset in `data/`
 /// (4 shapes per seen category, 64 px, one view, 256 points): `(folder, dataset)`.
 fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
+    generated_dataset(name, &["--shapes-per-category", "4", "--resolution", "64"])
+}
+
+/// A fresh folder `<tmp>/<name>-<pid>` holding a dataset generated into `data/` with one
+/// template per seen category, one view, 256 points and the `extra` options.
+fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("data");
-    let out = godeform(&[
+    let mut args = vec![
         "dataset",
         "generate",
         data.to_str().unwrap(),
-        "--shapes-per-category",
-        "4",
         "--templates",
         "1",
-        "--resolution",
-        "64",
         "--views",
         "1",
         "--points",
         "256",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let out = godeform(&args);
     assert!(
         out.status.success(),
         "{}",
@@ -76,32 +80,18 @@ fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
 
 #[test]
 fn generate_takes_the_unseen_categories_sizes() {
-    let dir = std::env::temp_dir().join(format!("godeform-cli-unseen-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let data = dir.join("data");
-    let out = godeform(&[
-        "dataset",
-        "generate",
-        data.to_str().unwrap(),
-        "--shapes-per-category",
-        "2",
-        "--templates",
-        "1",
-        "--unseen-templates",
-        "3",
-        "--unseen-targets",
-        "2",
-        "--resolution",
-        "16",
-        "--views",
-        "1",
-        "--points",
-        "64",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (dir, data) = generated_dataset(
+        "godeform-cli-unseen",
+        &[
+            "--shapes-per-category",
+            "2",
+            "--unseen-templates",
+            "3",
+            "--unseen-targets",
+            "2",
+            "--resolution",
+            "16",
+        ],
     );
     let manifest: godeform_core::dataset::Manifest =
         serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
