@@ -43,6 +43,9 @@ struct Settings {
     /// Surface points per shape.
     #[arg(long, default_value_t = 1024)]
     points: usize,
+    /// Random per-axis stretch of training targets, exp(U[-a, a]) (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    aspect_jitter: f32,
 }
 
 #[derive(clap::Args)]
@@ -83,6 +86,7 @@ fn config(s: &Settings, shapes_per_category: usize) -> DatasetConfig {
         resolution: s.resolution,
         views: s.views,
         points: s.points,
+        aspect_jitter: s.aspect_jitter,
         ..DatasetConfig::default()
     }
 }

@@ -47,6 +47,12 @@ pub struct DatasetConfig {
     pub fov_degrees: f32,
     /// Distance of the template cameras from the object centre (canonical units).
     pub camera_distance: f32,
+    /// Bound `a` of the random stretch of training targets: each axis is scaled by
+    /// `exp(u)`, `u ~ U[-a, a]`, before the shape is put in the canonical frame, so that
+    /// a network must read proportions from the image rather than from the category.
+    /// 0 (the default) stretches nothing; templates and test targets are never stretched.
+    #[serde(default)]
+    pub aspect_jitter: f32,
 }
 
 impl DatasetConfig {
@@ -56,6 +62,12 @@ impl DatasetConfig {
             return Err(Error::invalid(
                 "dataset settings",
                 "views, points and resolution must be positive",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.aspect_jitter) {
+            return Err(Error::invalid(
+                "aspect_jitter",
+                format!("must be in [0, 1], got {}", self.aspect_jitter),
             ));
         }
         Ok(())
@@ -76,6 +88,7 @@ impl Default for DatasetConfig {
             views: 16,
             fov_degrees: 40.0,
             camera_distance: 2.0,
+            aspect_jitter: 0.0,
         }
     }
 }
@@ -93,7 +106,7 @@ pub enum Role {
 }
 
 /// One shape of the dataset.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Entry {
     /// Folder name under `shapes/<category>/`, e.g. `chair_0007`.
     pub id: String,
@@ -110,6 +123,10 @@ pub struct Entry {
     /// For an imported shape, its mesh file relative to the import root.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// Per-axis (x, y, z) scale applied before the canonical frame (see
+    /// [`DatasetConfig::aspect_jitter`]); none for an unstretched shape.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stretch: Option<[f32; 3]>,
 }
 
 /// A (target, template) pair of the random template setting.
@@ -191,6 +208,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
                 shape_seed,
                 variant,
                 source: None,
+                stretch: stretch_of(config, role, shape_seed),
             });
         }
     }
@@ -214,6 +232,16 @@ fn role_of(i: usize, templates: usize, seen: bool) -> Role {
     } else {
         Role::Train
     }
+}
+
+/// The seeded stretch of a shape: a training target's when `aspect_jitter > 0`, else none.
+fn stretch_of(config: &DatasetConfig, role: Role, shape_seed: u64) -> Option<[f32; 3]> {
+    if role != Role::Train || config.aspect_jitter == 0.0 {
+        return None;
+    }
+    let mut rng = Rng::new(shape_seed ^ 3);
+    let a = f64::from(config.aspect_jitter);
+    Some([(); 3].map(|_| ((2.0 * rng.next_f64() - 1.0) * a).exp() as f32))
 }
 
 /// The mesh file of an imported shape folder: `model.obj`, `model.ply`, or ShapeNetCore
@@ -308,6 +336,7 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
                 shape_seed,
                 variant: "imported".into(),
                 source: Some(source),
+                stretch: stretch_of(config, role, shape_seed),
             });
         }
     }
@@ -337,7 +366,7 @@ pub fn shape_dir(root: &Path, entry: &Entry) -> PathBuf {
 pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()> {
     let config = &manifest.config;
     // The surface with a part label per face: generated, or an imported mesh (one part).
-    let (mesh, face_parts, parts) = match (&entry.source, &manifest.source_root) {
+    let (mut mesh, face_parts, parts) = match (&entry.source, &manifest.source_root) {
         (Some(source), Some(source_root)) => {
             let mut mesh = crate::io::read_mesh(Path::new(source_root).join(source))?;
             crate::frame::normalize(&mut mesh.vertices.positions)?;
@@ -350,6 +379,14 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
             (shape.mesh, shape.face_parts, shape.parts)
         }
     };
+    if let Some(stretch) = entry.stretch {
+        let scale = glam::Vec3::from_array(stretch);
+        for p in &mut mesh.vertices.positions {
+            *p *= scale;
+        }
+        crate::frame::normalize(&mut mesh.vertices.positions)?;
+        mesh.vertices.normals = None;
+    }
     let final_dir = shape_dir(root, entry);
     let tmp = final_dir.with_file_name(format!(".{}.partial", entry.id));
     if tmp.exists() {

@@ -146,6 +146,73 @@ fn generates_the_protocol_deterministically_and_resumes() {
 }
 
 #[test]
+fn aspect_jitter_stretches_training_targets_only() {
+    let (plain, jittered) = (tmp("plain"), tmp("jittered"));
+    let a = 0.3f32;
+    let m0 = generate_dataset(&plain, &config(), |_, _, _| {}).unwrap();
+    let m1 = generate_dataset(
+        &jittered,
+        &DatasetConfig {
+            aspect_jitter: a,
+            ..config()
+        },
+        |_, _, _| {},
+    )
+    .unwrap();
+    let mut factors = Vec::new();
+    for (e0, e1) in m0.shapes.iter().zip(&m1.shapes) {
+        assert_eq!(e0.id, e1.id);
+        assert_eq!(e0.stretch, None);
+        let (d0, d1) = (shape_dir(&plain, e0), shape_dir(&jittered, e1));
+        let Some(stretch) = e1.stretch else {
+            assert_ne!(e1.role, Role::Train, "{}", e1.id);
+            assert_eq!(files(&d0), files(&d1), "{} is not stretched", e1.id);
+            continue;
+        };
+        assert_eq!(e1.role, Role::Train, "{}", e1.id);
+        factors.extend(stretch);
+        // The reference: the plain mesh scaled per axis, then put back in the canonical
+        // frame (bounding-box centre at the origin, diagonal 1) by hand.
+        let v0 = read_ply(d0.join("mesh.ply")).unwrap().vertices.positions;
+        let v1 = read_ply(d1.join("mesh.ply")).unwrap().vertices.positions;
+        let scaled: Vec<[f64; 3]> = v0
+            .iter()
+            .map(|p| [0, 1, 2].map(|k| f64::from(p[k]) * f64::from(stretch[k])))
+            .collect();
+        let lo = [0, 1, 2].map(|k| scaled.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min));
+        let hi = [0, 1, 2].map(|k| scaled.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max));
+        let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
+        assert_eq!(v0.len(), v1.len());
+        for (p, q) in scaled.iter().zip(&v1) {
+            for k in 0..3 {
+                let want = (p[k] - 0.5 * (lo[k] + hi[k])) / diagonal;
+                assert!((want - f64::from(q[k])).abs() < 1e-5, "{}: {want} vs {}", e1.id, q[k]);
+            }
+        }
+    }
+    // Factors lie in [exp(-a), exp(a)] and spread over it.
+    assert!(factors.len() >= 3 * 7 * 9, "{} factors", factors.len());
+    let (lo, hi) = (
+        factors.iter().copied().fold(f32::INFINITY, f32::min),
+        factors.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+    );
+    assert!(lo >= (-a).exp() && hi <= a.exp(), "{lo} {hi}");
+    assert!(lo < (-0.8 * a).exp() && hi > (0.8 * a).exp(), "{lo} {hi}");
+    let bad = generate_dataset(
+        &tmp("bad-jitter"),
+        &DatasetConfig {
+            aspect_jitter: -0.1,
+            ..config()
+        },
+        |_, _, _| {},
+    )
+    .unwrap_err();
+    assert!(bad.to_string().contains("aspect_jitter"), "{bad}");
+    std::fs::remove_dir_all(&plain).unwrap();
+    std::fs::remove_dir_all(&jittered).unwrap();
+}
+
+#[test]
 fn imports_a_folder_of_meshes_made_of_open_parts() {
     let meshes = tmp("meshes");
     let out = tmp("imported");
