@@ -79,7 +79,7 @@ fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
 }
 
 #[test]
-fn generate_takes_the_unseen_categories_sizes() {
+fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
     let (dir, data) = generated_dataset(
         "godeform-cli-unseen",
         &[
@@ -91,6 +91,8 @@ fn generate_takes_the_unseen_categories_sizes() {
             "2",
             "--resolution",
             "16",
+            "--aspect-jitter",
+            "0.2",
         ],
     );
     let manifest: godeform_core::dataset::Manifest =
@@ -112,6 +114,21 @@ fn generate_takes_the_unseen_categories_sizes() {
         ),
         (3, 2)
     );
+    assert_eq!(manifest.config.aspect_jitter, 0.2);
+    for e in &manifest.shapes {
+        let train = e.role == godeform_core::dataset::Role::Train;
+        assert_eq!(e.stretch.is_some(), train, "{}", e.id);
+    }
+    let bad = godeform(&[
+        "dataset",
+        "generate",
+        dir.join("bad").to_str().unwrap(),
+        "--aspect-jitter",
+        "1.5",
+    ]);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("aspect_jitter") && stderr.contains("1.5"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
