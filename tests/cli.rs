@@ -115,6 +115,15 @@ fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
         (3, 2)
     );
     assert_eq!(manifest.config.aspect_jitter, 0.2);
+    assert_eq!(
+        manifest
+            .shapes
+            .iter()
+            .filter(|e| e.role == godeform_core::dataset::Role::Train)
+            .count(),
+        7,
+        "one training target per seen category"
+    );
     for e in &manifest.shapes {
         let train = e.role == godeform_core::dataset::Role::Train;
         assert_eq!(e.stretch.is_some(), train, "{}", e.id);
