@@ -137,7 +137,10 @@ fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
     ]);
     assert!(!bad.status.success());
     let stderr = String::from_utf8_lossy(&bad.stderr);
-    assert!(stderr.contains("aspect_jitter") && stderr.contains("1.5"), "{stderr}");
+    assert!(
+        stderr.contains("aspect_jitter") && stderr.contains("1.5"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -180,13 +180,23 @@ fn aspect_jitter_stretches_training_targets_only() {
             .map(|p| [0, 1, 2].map(|k| f64::from(p[k]) * f64::from(stretch[k])))
             .collect();
         let lo = [0, 1, 2].map(|k| scaled.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min));
-        let hi = [0, 1, 2].map(|k| scaled.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max));
+        let hi = [0, 1, 2].map(|k| {
+            scaled
+                .iter()
+                .map(|p| p[k])
+                .fold(f64::NEG_INFINITY, f64::max)
+        });
         let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
         assert_eq!(v0.len(), v1.len());
         for (p, q) in scaled.iter().zip(&v1) {
             for k in 0..3 {
                 let want = (p[k] - 0.5 * (lo[k] + hi[k])) / diagonal;
-                assert!((want - f64::from(q[k])).abs() < 1e-5, "{}: {want} vs {}", e1.id, q[k]);
+                assert!(
+                    (want - f64::from(q[k])).abs() < 1e-5,
+                    "{}: {want} vs {}",
+                    e1.id,
+                    q[k]
+                );
             }
         }
     }
