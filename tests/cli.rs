@@ -79,7 +79,7 @@ fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
 }
 
 #[test]
-fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
+fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_categories() {
     let (dir, data) = generated_dataset(
         "godeform-cli-unseen",
         &[
@@ -93,6 +93,7 @@ fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
             "16",
             "--aspect-jitter",
             "0.2",
+            "--extra-categories",
         ],
     );
     let manifest: godeform_core::dataset::Manifest =
@@ -115,14 +116,23 @@ fn generate_takes_the_unseen_categories_sizes_and_the_aspect_jitter() {
         (3, 2)
     );
     assert_eq!(manifest.config.aspect_jitter, 0.2);
+    assert!(manifest.config.extra_categories);
+    assert_eq!(
+        manifest
+            .shapes
+            .iter()
+            .filter(|e| e.category == "watercraft" && e.seen)
+            .count(),
+        2
+    );
     assert_eq!(
         manifest
             .shapes
             .iter()
             .filter(|e| e.role == godeform_core::dataset::Role::Train)
             .count(),
-        7,
-        "one training target per seen category"
+        11,
+        "one training target per seen category, the 4 extra ones included"
     );
     for e in &manifest.shapes {
         let train = e.role == godeform_core::dataset::Role::Train;

@@ -61,6 +61,10 @@ struct GenerateArgs {
     /// Test targets per unseen category.
     #[arg(long, default_value_t = DatasetConfig::default().unseen_targets)]
     unseen_targets: usize,
+    /// Add the extra seen categories beyond the paper's split (lamp, display,
+    /// loudspeaker, watercraft) for training on more categories.
+    #[arg(long)]
+    extra_categories: bool,
     #[command(flatten)]
     settings: Settings,
 }
@@ -111,6 +115,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &DatasetConfig {
                     unseen_templates: a.unseen_templates,
                     unseen_targets: a.unseen_targets,
+                    extra_categories: a.extra_categories,
                     ..config(&a.settings, a.shapes_per_category)
                 },
                 progress,

@@ -53,6 +53,11 @@ pub struct DatasetConfig {
     /// 0 (the default) stretches nothing; templates and test targets are never stretched.
     #[serde(default)]
     pub aspect_jitter: f32,
+    /// Whether the seen categories include the extra ones beyond the paper's split
+    /// ([`Category::extra`]: lamp, display, loudspeaker, watercraft), for training on more
+    /// categories; they are generated like the seen ones. Off by default.
+    #[serde(default)]
+    pub extra_categories: bool,
 }
 
 impl DatasetConfig {
@@ -89,6 +94,7 @@ impl Default for DatasetConfig {
             fov_degrees: 40.0,
             camera_distance: 2.0,
             aspect_jitter: 0.0,
+            extra_categories: false,
         }
     }
 }
@@ -172,7 +178,10 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
     let mut shapes = Vec::new();
     let mut random_pairs = Vec::new();
     let mut rng = Rng::new(config.seed ^ 0x005E_ED0F_DA7A);
-    for category in Category::ALL {
+    let categories = Category::ALL
+        .into_iter()
+        .filter(|c| !c.extra() || config.extra_categories);
+    for category in categories {
         let (total, templates) = if category.seen() {
             (config.shapes_per_category, config.templates)
         } else {

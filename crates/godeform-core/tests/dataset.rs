@@ -223,6 +223,58 @@ fn aspect_jitter_stretches_training_targets_only() {
 }
 
 #[test]
+fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
+    use godeform_core::shapes::Category;
+    let (plain, extra) = (tmp("paper"), tmp("extra"));
+    let m0 = generate_dataset(&plain, &config(), |_, _, _| {}).unwrap();
+    let m1 = generate_dataset(
+        &extra,
+        &DatasetConfig {
+            extra_categories: true,
+            ..config()
+        },
+        |_, _, _| {},
+    )
+    .unwrap();
+    let category = |e: &godeform_core::dataset::Entry| e.category.parse::<Category>().unwrap();
+    assert!(m0.shapes.iter().all(|e| !category(e).extra()));
+    // The paper's shapes and their random pairs come first, unchanged, file for file.
+    let n = m0.shapes.len();
+    assert_eq!(m0.shapes, m1.shapes[..n]);
+    assert_eq!(m0.random_pairs, m1.random_pairs[..m0.random_pairs.len()]);
+    for e in &m0.shapes {
+        assert_eq!(files(&shape_dir(&plain, e)), files(&shape_dir(&extra, e)));
+    }
+    // Then the four extra categories, each split like a seen one: 2 templates, 9 train,
+    // 1 test target, every one with its files.
+    let added = &m1.shapes[n..];
+    for c in Category::ALL.into_iter().filter(|c| c.extra()) {
+        let of = |role| {
+            added
+                .iter()
+                .filter(|e| category(e) == c && e.role == role && e.seen)
+                .count()
+        };
+        assert_eq!(
+            [of(Role::Template), of(Role::Train), of(Role::Test)],
+            [2, 9, 1],
+            "{}",
+            c.name()
+        );
+    }
+    assert_eq!(added.len(), 4 * 12);
+    for e in added {
+        assert!(
+            shape_dir(&extra, e).join("points.ply").is_file(),
+            "{}",
+            e.id
+        );
+    }
+    std::fs::remove_dir_all(&plain).unwrap();
+    std::fs::remove_dir_all(&extra).unwrap();
+}
+
+#[test]
 fn imports_a_folder_of_meshes_made_of_open_parts() {
     let meshes = tmp("meshes");
     let out = tmp("imported");

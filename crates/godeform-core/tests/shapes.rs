@@ -56,7 +56,11 @@ fn seeds_give_different_proportions_and_names_parse() {
     for c in Category::ALL {
         assert_eq!(c.name().parse::<Category>().unwrap(), c);
     }
-    assert_eq!(Category::ALL.iter().filter(|c| c.seen()).count(), 7);
+    // The paper's split, 7 seen and 4 unseen, and 4 extra seen categories.
+    let count = |f: fn(&Category) -> bool| Category::ALL.iter().filter(|c| f(c)).count();
+    assert_eq!(count(|c| c.seen() && !c.extra()), 7);
+    assert_eq!(count(|c| !c.seen()), 4);
+    assert_eq!(count(|c| c.extra()), 4);
     assert!(
         "sofa"
             .parse::<Category>()

@@ -51,14 +51,13 @@ fn best(seconds: f64, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(best)
 }
 
-/// One shape of every category, each with a random view at `size` pixels.
+/// One shape of each of the paper's categories, each with a random view at `size` pixels.
 fn scenes(size: u32) -> Result<Vec<(Shape, Camera)>> {
     let k = Intrinsics::from_fov(40.0, size, size)?;
     let mut rng = Rng::new(3);
-    Category::ALL
-        .iter()
+    Category::paper()
         .enumerate()
-        .map(|(i, &c)| Ok((generate(c, i as u64)?, random_view(&mut rng, 2.0, k)?)))
+        .map(|(i, c)| Ok((generate(c, i as u64)?, random_view(&mut rng, 2.0, k)?)))
         .collect()
 }
 
@@ -139,7 +138,7 @@ fn dataset_rows(args: &DataArgs) -> Result<Vec<Value>> {
     let fitting = EvalOptions {
         methods: vec![Method::Fit(FitOptions::default())],
         selections: vec![Selection::Random],
-        limit: Some(args.fit_pairs.div_ceil(Category::ALL.len())),
+        limit: Some(args.fit_pairs.div_ceil(Category::paper().count())),
         ..options
     };
     let start = Instant::now();

@@ -7,7 +7,9 @@ use super::primitives::{ShapeBuilder, arc};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 
-/// The paper's categories: seven seen in training, four unseen.
+/// The paper's categories, seven seen in training and four unseen, then four more
+/// ShapeNet-13 categories that a dataset adds to the seen ones on request
+/// ([`Category::extra`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Category {
     /// Seen.
@@ -32,11 +34,19 @@ pub enum Category {
     LotionPump,
     /// Unseen.
     Camera,
+    /// Seen, extra.
+    Lamp,
+    /// Seen, extra.
+    Display,
+    /// Seen, extra.
+    Loudspeaker,
+    /// Seen, extra.
+    Watercraft,
 }
 
 impl Category {
-    /// Every category, seen first.
-    pub const ALL: [Category; 11] = [
+    /// Every category: the paper's seen, its unseen, then the extra ones.
+    pub const ALL: [Category; 15] = [
         Category::Chair,
         Category::Table,
         Category::Airplane,
@@ -48,7 +58,16 @@ impl Category {
         Category::Teapot,
         Category::LotionPump,
         Category::Camera,
+        Category::Lamp,
+        Category::Display,
+        Category::Loudspeaker,
+        Category::Watercraft,
     ];
+
+    /// The paper's eleven categories, seen then unseen, without the extra ones.
+    pub fn paper() -> impl Iterator<Item = Category> {
+        Category::ALL.into_iter().filter(|c| !c.extra())
+    }
 
     /// The name used in files and on the command line.
     pub fn name(self) -> &'static str {
@@ -64,6 +83,10 @@ impl Category {
             Category::Teapot => "teapot",
             Category::LotionPump => "lotion_pump",
             Category::Camera => "camera",
+            Category::Lamp => "lamp",
+            Category::Display => "display",
+            Category::Loudspeaker => "loudspeaker",
+            Category::Watercraft => "watercraft",
         }
     }
 
@@ -72,6 +95,15 @@ impl Category {
         !matches!(
             self,
             Category::Mug | Category::Teapot | Category::LotionPump | Category::Camera
+        )
+    }
+
+    /// Whether the category is one of the extra seen ones, beyond the paper's split, that
+    /// a dataset holds only when asked (`DatasetConfig::extra_categories`).
+    pub fn extra(self) -> bool {
+        matches!(
+            self,
+            Category::Lamp | Category::Display | Category::Loudspeaker | Category::Watercraft
         )
     }
 
@@ -89,6 +121,10 @@ impl Category {
             Category::Teapot => &["round", "tall", "squat"],
             Category::LotionPump => &["round", "tall_slim", "squat"],
             Category::Camera => &["dslr", "compact", "instant"],
+            Category::Lamp => &["desk", "floor", "table"],
+            Category::Display => &["monitor", "tv", "all_in_one"],
+            Category::Loudspeaker => &["bookshelf", "tower", "cylinder"],
+            Category::Watercraft => &["sailboat", "motorboat", "canoe"],
         }
     }
 }
@@ -149,6 +185,10 @@ pub fn generate(category: Category, seed: u64) -> Result<Shape> {
         Category::Teapot => teapot(&mut b, &mut rng, variant),
         Category::LotionPump => lotion_pump(&mut b, &mut rng, variant),
         Category::Camera => camera(&mut b, &mut rng, variant),
+        Category::Lamp => lamp(&mut b, &mut rng, variant),
+        Category::Display => display(&mut b, &mut rng, variant),
+        Category::Loudspeaker => loudspeaker(&mut b, &mut rng, variant),
+        Category::Watercraft => watercraft(&mut b, &mut rng, variant),
     }
     let (mut mesh, face_parts, parts) = b.finish();
     crate::frame::normalize(&mut mesh.vertices.positions)?;
@@ -880,5 +920,200 @@ fn camera(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
             );
             b.cylinder("button", Vec3::new(w * 0.3, h, 0.0), 0.05, 0.05, 0.04, 12);
         }
+    }
+}
+
+fn lamp(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    let base_r = u(rng, 0.12, 0.2);
+    let base_h = u(rng, 0.03, 0.06);
+    b.cylinder("base", Vec3::ZERO, base_r, base_r * 0.9, base_h, SEG);
+    let shade_h = u(rng, 0.15, 0.3);
+    match variant {
+        "desk" => {
+            // Two arm segments, the shade hanging at the end of the upper one, towards +x.
+            let elbow = Vec3::new(u(rng, -0.1, 0.05), u(rng, 0.35, 0.5), 0.0);
+            let head = elbow + Vec3::new(u(rng, 0.3, 0.45), u(rng, 0.0, 0.15), 0.0);
+            b.rod("arm", Vec3::Y * base_h, elbow, 0.015, 10);
+            b.rod("arm", elbow, head, 0.015, 10);
+            let r = shade_h * u(rng, 0.6, 0.9);
+            b.cylinder("shade", head - Vec3::Y * shade_h, r, r * 0.35, shade_h, SEG);
+        }
+        _ => {
+            let (pole_h, pole_r) = if variant == "floor" {
+                (u(rng, 1.3, 1.8), 0.02)
+            } else {
+                (u(rng, 0.3, 0.5), u(rng, 0.05, 0.1))
+            };
+            if variant == "floor" {
+                b.rod(
+                    "pole",
+                    Vec3::Y * base_h,
+                    Vec3::Y * (base_h + pole_h),
+                    pole_r,
+                    10,
+                );
+            } else {
+                // A turned body: a vase-like profile on the base.
+                let profile = [
+                    (0.0, 0.0),
+                    (pole_r, 0.0),
+                    (pole_r * u(rng, 1.2, 1.8), pole_h * 0.4),
+                    (pole_r * 0.4, pole_h),
+                    (0.0, pole_h),
+                ];
+                b.lathe("pole", Vec3::Y * base_h, &profile, SEG);
+            }
+            let top = base_h + pole_h;
+            let r = shade_h * u(rng, 0.7, 1.1);
+            b.cylinder(
+                "shade",
+                Vec3::new(0.0, top - shade_h * 0.3, 0.0),
+                r,
+                r * u(rng, 0.55, 0.8),
+                shade_h,
+                SEG,
+            );
+        }
+    }
+}
+
+fn display(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // The screen faces +z.
+    let w = u(rng, 0.9, 1.3) * if variant == "tv" { 1.4 } else { 1.0 };
+    let h = w * u(rng, 0.5, 0.65);
+    let d = match variant {
+        "all_in_one" => u(rng, 0.06, 0.1),
+        _ => u(rng, 0.02, 0.05),
+    };
+    let lift = match variant {
+        "tv" => u(rng, 0.05, 0.12),
+        _ => u(rng, 0.15, 0.3),
+    };
+    let chin = if variant == "all_in_one" {
+        h * u(rng, 0.12, 0.2)
+    } else {
+        0.0
+    };
+    b.cuboid(
+        "screen",
+        Vec3::new(0.0, lift + chin + h / 2.0, 0.0),
+        Vec3::new(w, h, d),
+    );
+    if chin > 0.0 {
+        b.cuboid(
+            "chin",
+            Vec3::new(0.0, lift + chin / 2.0, 0.0),
+            Vec3::new(w, chin, d),
+        );
+    }
+    match variant {
+        "tv" => {
+            for s in [-1.0, 1.0] {
+                let x = s * w * u(rng, 0.3, 0.42);
+                b.cuboid(
+                    "stand",
+                    Vec3::new(x, lift / 2.0 + 0.01, 0.0),
+                    Vec3::new(0.04, lift + 0.02, 0.04),
+                );
+                b.cuboid("base", Vec3::new(x, 0.01, 0.0), Vec3::new(0.08, 0.02, 0.25));
+            }
+        }
+        _ => {
+            let foot = Vec3::new(w * u(rng, 0.3, 0.45), 0.02, u(rng, 0.2, 0.3));
+            b.cuboid("base", Vec3::new(0.0, 0.01, -d), foot);
+            b.oriented_box(
+                "stand",
+                Vec3::new(0.0, (lift + chin + h * 0.4) / 2.0, -d * 1.5),
+                Vec3::new(w * 0.08, lift + chin + h * 0.4, 0.03),
+                Mat3::from_rotation_x(-0.15),
+            );
+        }
+    }
+}
+
+fn loudspeaker(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Drivers on the front, +z.
+    let (w, h, d, drivers) = match variant {
+        "tower" => (u(rng, 0.25, 0.35), u(rng, 0.9, 1.2), u(rng, 0.3, 0.4), 3),
+        "cylinder" => (u(rng, 0.3, 0.4), u(rng, 0.5, 0.8), 0.0, 1),
+        _ => (u(rng, 0.25, 0.35), u(rng, 0.4, 0.5), u(rng, 0.25, 0.35), 2),
+    };
+    if variant == "cylinder" {
+        // A round enclosure with one driver firing upwards.
+        let r = w / 2.0;
+        b.cylinder("cabinet", Vec3::ZERO, r, r, h, SEG);
+        b.cylinder("driver", Vec3::Y * h, r * 0.7, r * 0.5, h * 0.06, SEG);
+        return;
+    }
+    let plinth = if variant == "tower" { 0.04 } else { 0.0 };
+    if plinth > 0.0 {
+        b.cuboid(
+            "plinth",
+            Vec3::new(0.0, plinth / 2.0, 0.0),
+            Vec3::new(w * 1.2, plinth, d * 1.2),
+        );
+    }
+    b.cuboid(
+        "cabinet",
+        Vec3::new(0.0, plinth + h / 2.0, 0.0),
+        Vec3::new(w, h, d),
+    );
+    // Drivers from the top down, the tweeter smallest.
+    for i in 0..drivers {
+        let r = w * if i == 0 { 0.15 } else { u(rng, 0.3, 0.4) };
+        let y = plinth + h * (1.0 - (i as f32 + 0.6) / (drivers as f32 + 0.3));
+        let z = d / 2.0;
+        b.rod(
+            "driver",
+            Vec3::new(0.0, y, z - 0.01),
+            Vec3::new(0.0, y, z + 0.02),
+            r,
+            SEG,
+        );
+    }
+}
+
+fn watercraft(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Length along z (bow +z): a flat ellipsoid hull, the deck where its sides are at
+    // 80% of the beam.
+    let (l, w, hull_h) = match variant {
+        "canoe" => (u(rng, 2.5, 3.5), u(rng, 0.5, 0.7), u(rng, 0.3, 0.4)),
+        _ => (u(rng, 2.0, 3.0), u(rng, 0.8, 1.1), u(rng, 0.4, 0.6)),
+    };
+    b.ellipsoid(
+        "hull",
+        Vec3::new(0.0, hull_h / 2.0, 0.0),
+        Vec3::new(w / 2.0, hull_h / 2.0, l / 2.0),
+        12,
+        32,
+    );
+    let deck_y = hull_h * 0.8;
+    b.cuboid(
+        "deck",
+        Vec3::new(0.0, deck_y, 0.0),
+        Vec3::new(w * 0.75, 0.03, l * 0.75),
+    );
+    match variant {
+        "sailboat" => {
+            let mast = l * u(rng, 0.6, 0.9);
+            let foot = Vec3::new(0.0, deck_y, l * 0.1);
+            b.rod("mast", foot, foot + Vec3::Y * mast, 0.03, 10);
+            // A triangular sail aft of the mast, both faces.
+            let v = [
+                foot + Vec3::new(0.0, 0.15, -0.03),
+                foot + Vec3::new(0.0, mast * 0.95, -0.03),
+                foot + Vec3::new(0.0, 0.15, -l * u(rng, 0.3, 0.45)),
+            ];
+            b.add("sail", &v, &[[0, 1, 2], [0, 2, 1]]);
+        }
+        "motorboat" => {
+            let cab = Vec3::new(w * 0.6, u(rng, 0.25, 0.4), l * u(rng, 0.2, 0.35));
+            b.cuboid(
+                "cabin",
+                Vec3::new(0.0, deck_y + cab.y / 2.0, -l * 0.05),
+                cab,
+            );
+        }
+        _ => {}
     }
 }
