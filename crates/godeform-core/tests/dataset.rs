@@ -1,6 +1,6 @@
 use std::path::{Path, PathBuf};
 
-use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
+use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, shape_dir};
 use godeform_core::io::ply::read_ply;
 
 fn config() -> DatasetConfig {
@@ -40,6 +40,20 @@ fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     }
     out.sort();
     out
+}
+
+/// The dataset of `config()` and the one of `changed`, in two fresh folders named after
+/// `name`: for tests of what a setting changes.
+fn plain_and(name: &str, changed: &DatasetConfig) -> [(PathBuf, Manifest); 2] {
+    [
+        (format!("{name}-plain"), config()),
+        (name.to_owned(), changed.clone()),
+    ]
+    .map(|(n, c)| {
+        let dir = tmp(&n);
+        let manifest = generate_dataset(&dir, &c, |_, _, _| {}).unwrap();
+        (dir, manifest)
+    })
 }
 
 #[test]
@@ -147,18 +161,14 @@ fn generates_the_protocol_deterministically_and_resumes() {
 
 #[test]
 fn aspect_jitter_stretches_training_targets_only() {
-    let (plain, jittered) = (tmp("plain"), tmp("jittered"));
     let a = 0.3f32;
-    let m0 = generate_dataset(&plain, &config(), |_, _, _| {}).unwrap();
-    let m1 = generate_dataset(
-        &jittered,
+    let [(plain, m0), (jittered, m1)] = plain_and(
+        "jittered",
         &DatasetConfig {
             aspect_jitter: a,
             ..config()
         },
-        |_, _, _| {},
-    )
-    .unwrap();
+    );
     let mut factors = Vec::new();
     for (e0, e1) in m0.shapes.iter().zip(&m1.shapes) {
         assert_eq!(e0.id, e1.id);
@@ -225,17 +235,13 @@ fn aspect_jitter_stretches_training_targets_only() {
 #[test]
 fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     use godeform_core::shapes::Category;
-    let (plain, extra) = (tmp("paper"), tmp("extra"));
-    let m0 = generate_dataset(&plain, &config(), |_, _, _| {}).unwrap();
-    let m1 = generate_dataset(
-        &extra,
+    let [(plain, m0), (extra, m1)] = plain_and(
+        "extra",
         &DatasetConfig {
             extra_categories: true,
             ..config()
         },
-        |_, _, _| {},
-    )
-    .unwrap();
+    );
     let category = |e: &godeform_core::dataset::Entry| e.category.parse::<Category>().unwrap();
     assert!(m0.shapes.iter().all(|e| !category(e).extra()));
     // The paper's shapes and their random pairs come first, unchanged, file for file.

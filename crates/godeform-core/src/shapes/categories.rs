@@ -928,7 +928,7 @@ fn lamp(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
     let base_h = u(rng, 0.03, 0.06);
     b.cylinder("base", Vec3::ZERO, base_r, base_r * 0.9, base_h, SEG);
     let shade_h = u(rng, 0.15, 0.3);
-    match variant {
+    let top = match variant {
         "desk" => {
             // Two arm segments, the shade hanging at the end of the upper one, towards +x.
             let elbow = Vec3::new(u(rng, -0.1, 0.05), u(rng, 0.35, 0.5), 0.0);
@@ -937,44 +937,43 @@ fn lamp(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
             b.rod("arm", elbow, head, 0.015, 10);
             let r = shade_h * u(rng, 0.6, 0.9);
             b.cylinder("shade", head - Vec3::Y * shade_h, r, r * 0.35, shade_h, SEG);
+            return;
+        }
+        "floor" => {
+            let pole_h = u(rng, 1.3, 1.8);
+            b.rod(
+                "pole",
+                Vec3::Y * base_h,
+                Vec3::Y * (base_h + pole_h),
+                0.02,
+                10,
+            );
+            base_h + pole_h
         }
         _ => {
-            let (pole_h, pole_r) = if variant == "floor" {
-                (u(rng, 1.3, 1.8), 0.02)
-            } else {
-                (u(rng, 0.3, 0.5), u(rng, 0.05, 0.1))
-            };
-            if variant == "floor" {
-                b.rod(
-                    "pole",
-                    Vec3::Y * base_h,
-                    Vec3::Y * (base_h + pole_h),
-                    pole_r,
-                    10,
-                );
-            } else {
-                // A turned body: a vase-like profile on the base.
-                let profile = [
-                    (0.0, 0.0),
-                    (pole_r, 0.0),
-                    (pole_r * u(rng, 1.2, 1.8), pole_h * 0.4),
-                    (pole_r * 0.4, pole_h),
-                    (0.0, pole_h),
-                ];
-                b.lathe("pole", Vec3::Y * base_h, &profile, SEG);
-            }
-            let top = base_h + pole_h;
-            let r = shade_h * u(rng, 0.7, 1.1);
-            b.cylinder(
-                "shade",
-                Vec3::new(0.0, top - shade_h * 0.3, 0.0),
-                r,
-                r * u(rng, 0.55, 0.8),
-                shade_h,
-                SEG,
-            );
+            // A turned body: a vase-like profile on the base.
+            let (pole_h, pole_r) = (u(rng, 0.3, 0.5), u(rng, 0.05, 0.1));
+            let profile = [
+                (0.0, 0.0),
+                (pole_r, 0.0),
+                (pole_r * u(rng, 1.2, 1.8), pole_h * 0.4),
+                (pole_r * 0.4, pole_h),
+                (0.0, pole_h),
+            ];
+            b.lathe("pole", Vec3::Y * base_h, &profile, SEG);
+            base_h + pole_h
         }
-    }
+    };
+    // Floor and table lamps: the shade over the top of the pole.
+    let r = shade_h * u(rng, 0.7, 1.1);
+    b.cylinder(
+        "shade",
+        Vec3::new(0.0, top - shade_h * 0.3, 0.0),
+        r,
+        r * u(rng, 0.55, 0.8),
+        shade_h,
+        SEG,
+    );
 }
 
 fn display(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
