@@ -3,6 +3,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use godeform_core::shapes::Category;
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -94,6 +96,7 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
             "--aspect-jitter",
             "0.2",
             "--extra-categories",
+            "watercraft,lamp",
         ],
     );
     let manifest: godeform_core::dataset::Manifest =
@@ -116,7 +119,11 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
         (3, 2)
     );
     assert_eq!(manifest.config.aspect_jitter, 0.2);
-    assert!(manifest.config.extra_categories);
+    assert_eq!(
+        manifest.config.extra_categories,
+        [Category::Watercraft, Category::Lamp]
+    );
+    assert!(!manifest.shapes.iter().any(|e| e.category == "faucet"));
     assert_eq!(
         manifest
             .shapes
@@ -131,8 +138,8 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
             .iter()
             .filter(|e| e.role == godeform_core::dataset::Role::Train)
             .count(),
-        11,
-        "one training target per seen category, the 4 extra ones included"
+        9,
+        "one training target per seen category, the 2 extra ones included"
     );
     for e in &manifest.shapes {
         let train = e.role == godeform_core::dataset::Role::Train;
@@ -151,6 +158,18 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
         stderr.contains("aspect_jitter") && stderr.contains("1.5"),
         "{stderr}"
     );
+    for (name, says) in [("sofa", "unknown category"), ("mug", "not an extra one")] {
+        let bad = godeform(&[
+            "dataset",
+            "generate",
+            dir.join("bad").to_str().unwrap(),
+            "--extra-categories",
+            name,
+        ]);
+        assert!(!bad.status.success());
+        let stderr = String::from_utf8_lossy(&bad.stderr);
+        assert!(stderr.contains(name) && stderr.contains(says), "{stderr}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -3,8 +3,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, import_dataset};
+use godeform_core::shapes::Category;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Arguments of `godeform dataset`.
@@ -61,10 +62,11 @@ struct GenerateArgs {
     /// Test targets per unseen category.
     #[arg(long, default_value_t = DatasetConfig::default().unseen_targets)]
     unseen_targets: usize,
-    /// Add the extra seen categories beyond the paper's split (lamp, display,
-    /// loudspeaker, watercraft) for training on more categories.
-    #[arg(long)]
-    extra_categories: bool,
+    /// Extra seen categories beyond the paper's split, for training on more categories:
+    /// comma-separated names (lamp, display, loudspeaker, watercraft, bench, rifle,
+    /// telephone, faucet) or `all`.
+    #[arg(long, value_delimiter = ',')]
+    extra_categories: Vec<String>,
     #[command(flatten)]
     settings: Settings,
 }
@@ -95,6 +97,22 @@ fn config(s: &Settings, shapes_per_category: usize) -> DatasetConfig {
     }
 }
 
+/// The categories `--extra-categories` names (`all`: every extra one).
+fn extra_categories(names: &[String]) -> Result<Vec<Category>> {
+    let mut out = Vec::new();
+    for name in names {
+        if name == "all" {
+            out.extend(Category::ALL.into_iter().filter(|c| c.extra()));
+        } else {
+            out.push(
+                name.parse()
+                    .with_context(|| format!("--extra-categories {name:?}"))?,
+            );
+        }
+    }
+    Ok(out)
+}
+
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let bar = ProgressBar::new(0);
@@ -115,7 +133,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &DatasetConfig {
                     unseen_templates: a.unseen_templates,
                     unseen_targets: a.unseen_targets,
-                    extra_categories: a.extra_categories,
+                    extra_categories: extra_categories(&a.extra_categories)?,
                     ..config(&a.settings, a.shapes_per_category)
                 },
                 progress,

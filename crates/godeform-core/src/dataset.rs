@@ -53,11 +53,34 @@ pub struct DatasetConfig {
     /// 0 (the default) stretches nothing; templates and test targets are never stretched.
     #[serde(default)]
     pub aspect_jitter: f32,
-    /// Whether the seen categories include the extra ones beyond the paper's split
-    /// ([`Category::extra`]: lamp, display, loudspeaker, watercraft), for training on more
-    /// categories; they are generated like the seen ones. Off by default.
-    #[serde(default)]
-    pub extra_categories: bool,
+    /// Extra seen categories beyond the paper's split ([`Category::extra`]), for training
+    /// on more categories; they are generated like the seen ones, after the paper's, in
+    /// [`Category::ALL`] order whatever the order given. None by default.
+    #[serde(default, deserialize_with = "extra_categories")]
+    pub extra_categories: Vec<Category>,
+}
+
+/// `extra_categories` as a list of names, or as the flag of manifests written when there
+/// were four extra categories (`true`: lamp, display, loudspeaker, watercraft).
+fn extra_categories<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<Vec<Category>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Given {
+        Flag(bool),
+        Names(Vec<Category>),
+    }
+    Ok(match Given::deserialize(d)? {
+        Given::Flag(false) => Vec::new(),
+        Given::Flag(true) => vec![
+            Category::Lamp,
+            Category::Display,
+            Category::Loudspeaker,
+            Category::Watercraft,
+        ],
+        Given::Names(names) => names,
+    })
 }
 
 impl DatasetConfig {
@@ -67,6 +90,21 @@ impl DatasetConfig {
             return Err(Error::invalid(
                 "dataset settings",
                 "views, points and resolution must be positive",
+            ));
+        }
+        if let Some(c) = self.extra_categories.iter().find(|c| !c.extra()) {
+            return Err(Error::invalid(
+                "extra_categories",
+                format!(
+                    "{} is one of the paper's categories, not an extra one (expected some of {})",
+                    c.name(),
+                    Category::ALL
+                        .into_iter()
+                        .filter(|c| c.extra())
+                        .map(|c| c.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
             ));
         }
         if !(0.0..=1.0).contains(&self.aspect_jitter) {
@@ -94,7 +132,7 @@ impl Default for DatasetConfig {
             fov_degrees: 40.0,
             camera_distance: 2.0,
             aspect_jitter: 0.0,
-            extra_categories: false,
+            extra_categories: Vec::new(),
         }
     }
 }
@@ -180,7 +218,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
     let mut rng = Rng::new(config.seed ^ 0x005E_ED0F_DA7A);
     let categories = Category::ALL
         .into_iter()
-        .filter(|c| !c.extra() || config.extra_categories);
+        .filter(|c| !c.extra() || config.extra_categories.contains(c));
     for category in categories {
         let (total, templates) = if category.seen() {
             (config.shapes_per_category, config.templates)

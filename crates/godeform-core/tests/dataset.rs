@@ -238,7 +238,7 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     let [(plain, m0), (extra, m1)] = plain_and(
         "extra",
         &DatasetConfig {
-            extra_categories: true,
+            extra_categories: extras(),
             ..config()
         },
     );
@@ -251,10 +251,10 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     for e in &m0.shapes {
         assert_eq!(files(&shape_dir(&plain, e)), files(&shape_dir(&extra, e)));
     }
-    // Then the four extra categories, each split like a seen one: 2 templates, 9 train,
+    // Then the eight extra categories, each split like a seen one: 2 templates, 9 train,
     // 1 test target, every one with its files.
     let added = &m1.shapes[n..];
-    for c in Category::ALL.into_iter().filter(|c| c.extra()) {
+    for c in extras() {
         let of = |role| {
             added
                 .iter()
@@ -268,7 +268,7 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
             c.name()
         );
     }
-    assert_eq!(added.len(), 4 * 12);
+    assert_eq!(added.len(), 8 * 12);
     for e in added {
         assert!(
             shape_dir(&extra, e).join("points.ply").is_file(),
@@ -278,6 +278,62 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     }
     std::fs::remove_dir_all(&plain).unwrap();
     std::fs::remove_dir_all(&extra).unwrap();
+}
+
+/// Every extra category, in `Category::ALL` order.
+fn extras() -> Vec<godeform_core::shapes::Category> {
+    godeform_core::shapes::Category::ALL
+        .into_iter()
+        .filter(|c| c.extra())
+        .collect()
+}
+
+#[test]
+fn a_subset_of_the_extra_categories_plans_a_prefix_of_the_full_set_in_any_order() {
+    use godeform_core::dataset::plan;
+    let with = |extra_categories: Vec<_>| {
+        plan(&DatasetConfig {
+            extra_categories,
+            ..config()
+        })
+    };
+    let all = with(extras()).unwrap();
+    // The first four: the same shapes and pairs as the first part of the full set's, so
+    // a dataset made with fewer extras stays reproducible; in any order.
+    let first = extras()[..4].to_vec();
+    let some = with(first.clone()).unwrap();
+    let reversed = with(first.into_iter().rev().collect()).unwrap();
+    assert_eq!(
+        (&reversed.shapes, &reversed.random_pairs),
+        (&some.shapes, &some.random_pairs)
+    );
+    assert!(some.shapes.len() < all.shapes.len());
+    assert_eq!(some.shapes, all.shapes[..some.shapes.len()]);
+    assert_eq!(
+        some.random_pairs,
+        all.random_pairs[..some.random_pairs.len()]
+    );
+    // A category of the paper's split is not an extra one.
+    let bad = with(vec![godeform_core::shapes::Category::Mug]).unwrap_err();
+    assert!(bad.to_string().contains("not an extra one"), "{bad}");
+    // Manifests from when there were four extra categories hold a flag; `true` reads as
+    // those four, and the names round-trip.
+    let text = serde_json::to_string(&some).unwrap();
+    let names = r#""extra_categories":["lamp","display","loudspeaker","watercraft"]"#;
+    assert!(text.contains(names), "{text}");
+    for flag in [names, r#""extra_categories":true"#] {
+        let read: Manifest = serde_json::from_str(&text.replace(names, flag)).unwrap();
+        assert_eq!(read, some);
+    }
+    let plain: Manifest = serde_json::from_str(
+        &serde_json::to_string(&with(Vec::new()).unwrap())
+            .unwrap()
+            .replace(r#""extra_categories":[]"#, r#""extra_categories":false"#),
+    )
+    .unwrap();
+    assert!(plain.config.extra_categories.is_empty());
+    let sofa = serde_json::from_str::<Manifest>(&text.replace("\"lamp\"", "\"sofa\""));
+    assert!(sofa.is_err());
 }
 
 #[test]

@@ -371,7 +371,7 @@ fn rasterised_depth_matches_ray_casts() {
     let mut rng = Rng::new(21);
     for (c, category) in Category::ALL.iter().enumerate() {
         let shape = generate(*category, c as u64).unwrap();
-        let camera = random_view(&mut rng, 2.0, intrinsics(96)).unwrap();
+        let camera = random_view(&mut rng, 2.0, intrinsics(128)).unwrap();
         let raster = render_mesh(
             &shape.mesh,
             FaceColors::Uniform([255, 255, 255]),

@@ -56,11 +56,12 @@ fn seeds_give_different_proportions_and_names_parse() {
     for c in Category::ALL {
         assert_eq!(c.name().parse::<Category>().unwrap(), c);
     }
-    // The paper's split, 7 seen and 4 unseen, and 4 extra seen categories.
+    // The paper's split, 7 seen and 4 unseen, and 8 extra seen categories.
     let count = |f: fn(&Category) -> bool| Category::ALL.iter().filter(|c| f(c)).count();
     assert_eq!(count(|c| c.seen() && !c.extra()), 7);
     assert_eq!(count(|c| !c.seen()), 4);
-    assert_eq!(count(|c| c.extra()), 4);
+    assert_eq!(count(|c| c.extra()), 8);
+    assert!(Category::ALL.iter().all(|c| c.seen() || !c.extra()));
     assert!(
         "sofa"
             .parse::<Category>()

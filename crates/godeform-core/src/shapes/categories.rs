@@ -7,8 +7,8 @@ use super::primitives::{ShapeBuilder, arc};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 
-/// The paper's categories, seven seen in training and four unseen, then four more
-/// ShapeNet-13 categories that a dataset adds to the seen ones on request
+/// The paper's categories, seven seen in training and four unseen, then eight more
+/// (ShapeNet categories) that a dataset adds to the seen ones on request
 /// ([`Category::extra`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Category {
@@ -42,11 +42,19 @@ pub enum Category {
     Loudspeaker,
     /// Seen, extra.
     Watercraft,
+    /// Seen, extra.
+    Bench,
+    /// Seen, extra.
+    Rifle,
+    /// Seen, extra.
+    Telephone,
+    /// Seen, extra.
+    Faucet,
 }
 
 impl Category {
     /// Every category: the paper's seen, its unseen, then the extra ones.
-    pub const ALL: [Category; 15] = [
+    pub const ALL: [Category; 19] = [
         Category::Chair,
         Category::Table,
         Category::Airplane,
@@ -62,6 +70,10 @@ impl Category {
         Category::Display,
         Category::Loudspeaker,
         Category::Watercraft,
+        Category::Bench,
+        Category::Rifle,
+        Category::Telephone,
+        Category::Faucet,
     ];
 
     /// The paper's eleven categories, seen then unseen, without the extra ones.
@@ -87,6 +99,10 @@ impl Category {
             Category::Display => "display",
             Category::Loudspeaker => "loudspeaker",
             Category::Watercraft => "watercraft",
+            Category::Bench => "bench",
+            Category::Rifle => "rifle",
+            Category::Telephone => "telephone",
+            Category::Faucet => "faucet",
         }
     }
 
@@ -101,10 +117,7 @@ impl Category {
     /// Whether the category is one of the extra seen ones, beyond the paper's split, that
     /// a dataset holds only when asked (`DatasetConfig::extra_categories`).
     pub fn extra(self) -> bool {
-        matches!(
-            self,
-            Category::Lamp | Category::Display | Category::Loudspeaker | Category::Watercraft
-        )
+        self >= Category::Lamp
     }
 
     /// The structural variants the generator chooses from.
@@ -125,6 +138,10 @@ impl Category {
             Category::Display => &["monitor", "tv", "all_in_one"],
             Category::Loudspeaker => &["bookshelf", "tower", "cylinder"],
             Category::Watercraft => &["sailboat", "motorboat", "canoe"],
+            Category::Bench => &["park", "backless", "storage"],
+            Category::Rifle => &["bolt_action", "assault", "shotgun"],
+            Category::Telephone => &["desk", "mobile", "flip"],
+            Category::Faucet => &["single_lever", "gooseneck", "two_handle"],
         }
     }
 }
@@ -145,6 +162,20 @@ impl std::str::FromStr for Category {
                     ),
                 )
             })
+    }
+}
+
+/// By name, as in manifests.
+impl serde::Serialize for Category {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Category {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Category, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
     }
 }
 
@@ -189,6 +220,10 @@ pub fn generate(category: Category, seed: u64) -> Result<Shape> {
         Category::Display => display(&mut b, &mut rng, variant),
         Category::Loudspeaker => loudspeaker(&mut b, &mut rng, variant),
         Category::Watercraft => watercraft(&mut b, &mut rng, variant),
+        Category::Bench => bench(&mut b, &mut rng, variant),
+        Category::Rifle => rifle(&mut b, &mut rng, variant),
+        Category::Telephone => telephone(&mut b, &mut rng, variant),
+        Category::Faucet => faucet(&mut b, &mut rng, variant),
     }
     let (mut mesh, face_parts, parts) = b.finish();
     crate::frame::normalize(&mut mesh.vertices.positions)?;
@@ -1114,5 +1149,303 @@ fn watercraft(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
             );
         }
         _ => {}
+    }
+}
+
+fn bench(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Long along x, the sitter facing +z.
+    let (w, d) = (u(rng, 1.2, 2.0), u(rng, 0.35, 0.5));
+    let seat_h = u(rng, 0.4, 0.5);
+    match variant {
+        "park" => {
+            // Slats on two side frames, a slatted back leaning behind.
+            let slats = 4;
+            for i in 0..slats {
+                let z = d * ((i as f32 + 0.5) / slats as f32 - 0.5);
+                b.cuboid(
+                    "seat",
+                    Vec3::new(0.0, seat_h, z),
+                    Vec3::new(w, 0.03, d / slats as f32 * 0.8),
+                );
+            }
+            let back_h = u(rng, 0.3, 0.45);
+            let lean = Mat3::from_rotation_x(-u(rng, 0.1, 0.3));
+            for i in 0..2 {
+                let y = seat_h + back_h * (0.35 + 0.45 * i as f32);
+                b.oriented_box(
+                    "back",
+                    Vec3::new(0.0, y, -d / 2.0 - 0.03),
+                    Vec3::new(w, back_h * 0.3, 0.03),
+                    lean,
+                );
+            }
+            for s in [-1.0, 1.0] {
+                let x = s * (w / 2.0 - 0.08);
+                b.cuboid(
+                    "frame",
+                    Vec3::new(x, seat_h / 2.0, 0.0),
+                    Vec3::new(0.05, seat_h, d),
+                );
+                b.cuboid(
+                    "frame",
+                    Vec3::new(x, seat_h + back_h / 2.0, -d / 2.0 - 0.05),
+                    Vec3::new(0.05, back_h, 0.05),
+                );
+            }
+        }
+        "backless" => {
+            let t = u(rng, 0.04, 0.08);
+            b.cuboid(
+                "seat",
+                Vec3::new(0.0, seat_h - t / 2.0, 0.0),
+                Vec3::new(w, t, d),
+            );
+            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                b.cuboid(
+                    "leg",
+                    Vec3::new(
+                        sx * (w / 2.0 - 0.06),
+                        (seat_h - t) / 2.0,
+                        sz * (d / 2.0 - 0.04),
+                    ),
+                    Vec3::new(0.05, seat_h - t, 0.05),
+                );
+            }
+        }
+        _ => {
+            // A chest to sit on, with a low back.
+            b.cuboid(
+                "seat",
+                Vec3::new(0.0, seat_h / 2.0, 0.0),
+                Vec3::new(w, seat_h, d),
+            );
+            let back_h = u(rng, 0.2, 0.4);
+            b.cuboid(
+                "back",
+                Vec3::new(0.0, seat_h + back_h / 2.0, -d / 2.0 + 0.03),
+                Vec3::new(w, back_h, 0.06),
+            );
+        }
+    }
+}
+
+fn rifle(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Along z, the muzzle at +z, the grip below the receiver.
+    let body_l = u(rng, 0.25, 0.4);
+    let body_h = u(rng, 0.08, 0.12);
+    let barrel_l = u(rng, 0.4, 0.7) * if variant == "assault" { 0.7 } else { 1.0 };
+    b.cuboid(
+        "body",
+        Vec3::new(0.0, 0.0, 0.0),
+        Vec3::new(0.07, body_h, body_l),
+    );
+    let front = body_l / 2.0;
+    let barrel_r = u(rng, 0.01, 0.018);
+    let barrels: &[f32] = if variant == "shotgun" {
+        &[-1.0, 1.0]
+    } else {
+        &[0.0]
+    };
+    for &s in barrels {
+        let a = Vec3::new(s * barrel_r, body_h * 0.2, front);
+        b.rod("barrel", a, a + Vec3::Z * barrel_l, barrel_r, 10);
+    }
+    // The stock behind, dropping towards the shoulder.
+    let stock_l = u(rng, 0.3, 0.45);
+    let drop = u(rng, 0.03, 0.08);
+    b.oriented_box(
+        "stock",
+        Vec3::new(0.0, -drop, -front - stock_l / 2.0),
+        Vec3::new(0.06, body_h * u(rng, 1.2, 1.8), stock_l),
+        Mat3::from_rotation_x(-drop / stock_l),
+    );
+    b.oriented_box(
+        "grip",
+        Vec3::new(0.0, -body_h, -front * 0.6),
+        Vec3::new(0.05, body_h * 1.5, 0.05),
+        Mat3::from_rotation_x(0.3),
+    );
+    match variant {
+        "bolt_action" => {
+            let r = u(rng, 0.02, 0.03);
+            let y = body_h / 2.0 + r + 0.01;
+            b.rod(
+                "scope",
+                Vec3::new(0.0, y, -front * 0.7),
+                Vec3::new(0.0, y, front * u(rng, 0.9, 1.4)),
+                r,
+                10,
+            );
+        }
+        "assault" => {
+            let mag = u(rng, 0.12, 0.2);
+            b.oriented_box(
+                "magazine",
+                Vec3::new(0.0, -body_h / 2.0 - mag / 2.0, front * 0.4),
+                Vec3::new(0.05, mag, 0.07),
+                Mat3::from_rotation_x(-0.25),
+            );
+            b.cuboid(
+                "handguard",
+                Vec3::new(0.0, body_h * 0.1, front + barrel_l * 0.3),
+                Vec3::new(0.065, body_h * 0.8, barrel_l * 0.6),
+            );
+        }
+        _ => {
+            // The pump under the barrels.
+            b.rod(
+                "pump",
+                Vec3::new(0.0, -barrel_r * 1.5, front + barrel_l * 0.2),
+                Vec3::new(0.0, -barrel_r * 1.5, front + barrel_l * 0.5),
+                barrel_r * 1.6,
+                10,
+            );
+        }
+    }
+}
+
+fn telephone(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    match variant {
+        "desk" => {
+            // A wedge-topped base with a keypad, the handset lying across it along x.
+            let (w, d, h) = (u(rng, 0.4, 0.6), u(rng, 0.35, 0.5), u(rng, 0.1, 0.16));
+            b.cuboid("base", Vec3::new(0.0, h / 2.0, 0.0), Vec3::new(w, h, d));
+            b.oriented_box(
+                "keypad",
+                Vec3::new(0.0, h + 0.01, d * 0.2),
+                Vec3::new(w * 0.5, 0.02, d * 0.4),
+                Mat3::from_rotation_x(0.2),
+            );
+            let y = h + u(rng, 0.04, 0.06);
+            let z = -d * 0.2;
+            let half = w * u(rng, 0.45, 0.6);
+            b.rod(
+                "handset",
+                Vec3::new(-half, y, z),
+                Vec3::new(half, y, z),
+                0.025,
+                10,
+            );
+            for s in [-1.0, 1.0] {
+                b.ellipsoid(
+                    "handset",
+                    Vec3::new(s * half, y, z),
+                    Vec3::new(0.06, 0.04, 0.07),
+                    6,
+                    12,
+                );
+            }
+        }
+        "mobile" => {
+            // A slab standing upright, the screen facing +z.
+            let (w, h, t) = (u(rng, 0.3, 0.4), u(rng, 0.6, 0.8), u(rng, 0.03, 0.05));
+            b.cuboid("body", Vec3::new(0.0, h / 2.0, 0.0), Vec3::new(w, h, t));
+            b.cuboid(
+                "screen",
+                Vec3::new(0.0, h / 2.0, t / 2.0 + 0.003),
+                Vec3::new(w * 0.9, h * 0.85, 0.006),
+            );
+            if rng.next_f64() < 0.5 {
+                let r = w * 0.1;
+                b.rod(
+                    "camera",
+                    Vec3::new(w * 0.25, h * 0.88, -t / 2.0),
+                    Vec3::new(w * 0.25, h * 0.88, -t / 2.0 - 0.015),
+                    r,
+                    12,
+                );
+            }
+        }
+        _ => {
+            // Two halves hinged at the bottom of the upper one, opened by an angle.
+            let (w, h, t) = (u(rng, 0.25, 0.35), u(rng, 0.35, 0.45), u(rng, 0.03, 0.05));
+            b.cuboid("keypad", Vec3::new(0.0, h / 2.0, 0.0), Vec3::new(w, h, t));
+            let open = u(rng, 0.2, 0.5);
+            let r = Mat3::from_rotation_x(-open);
+            let hinge = Vec3::new(0.0, h, -t / 2.0);
+            b.oriented_box(
+                "screen",
+                hinge + r * Vec3::new(0.0, h / 2.0, -t / 2.0),
+                Vec3::new(w, h, t),
+                r,
+            );
+            // A stub antenna on the upper half's top edge.
+            let foot = hinge + r * Vec3::new(w * 0.35, h, -t / 2.0);
+            let len = u(rng, 0.1, 0.2);
+            b.rod("antenna", foot, foot + r * Vec3::Y * len, 0.012, 8);
+        }
+    }
+}
+
+fn faucet(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
+    // Standing on a plate, the spout reaching towards +z.
+    let plate = Vec3::new(u(rng, 0.15, 0.25), 0.02, u(rng, 0.1, 0.18));
+    let wide = variant == "two_handle";
+    let plate = if wide {
+        plate * Vec3::new(2.5, 1.0, 1.0)
+    } else {
+        plate
+    };
+    b.cuboid("base", Vec3::new(0.0, plate.y / 2.0, 0.0), plate);
+    let body_r = u(rng, 0.035, 0.055);
+    let body_h = match variant {
+        "gooseneck" => u(rng, 0.2, 0.35),
+        _ => u(rng, 0.12, 0.22),
+    };
+    b.cylinder("body", Vec3::Y * plate.y, body_r, body_r, body_h, SEG);
+    let top = plate.y + body_h;
+    let reach = u(rng, 0.15, 0.3);
+    let spout: Vec<Vec3> = match variant {
+        "gooseneck" => {
+            // A half circle over the top, falling to the outlet.
+            let r = reach / 2.0;
+            arc(
+                Vec3::new(0.0, top, r),
+                Vec3::new(0.0, 0.0, -1.0),
+                Vec3::Y,
+                r,
+                0.0,
+                std::f32::consts::PI,
+                10,
+            )
+            .into_iter()
+            .chain([Vec3::new(0.0, top - u(rng, 0.05, 0.12), reach)])
+            .collect()
+        }
+        _ => {
+            let y = top - body_h * u(rng, 0.15, 0.35);
+            vec![
+                Vec3::new(0.0, y, 0.0),
+                Vec3::new(0.0, y + 0.02, reach * 0.8),
+                Vec3::new(0.0, y - 0.03, reach),
+            ]
+        }
+    };
+    b.tube("spout", &spout, body_r * 0.45, 12);
+    match variant {
+        "two_handle" => {
+            for s in [-1.0, 1.0] {
+                let x = s * plate.x * 0.35;
+                b.cylinder("handle", Vec3::new(x, plate.y, 0.0), 0.03, 0.025, 0.06, 12);
+                b.rod(
+                    "handle",
+                    Vec3::new(x, plate.y + 0.06, 0.0),
+                    Vec3::new(x + s * 0.05, plate.y + 0.07, 0.0),
+                    0.012,
+                    8,
+                );
+            }
+        }
+        _ => {
+            // A lever on top, pointing back.
+            let l = u(rng, 0.08, 0.14);
+            b.rod(
+                "handle",
+                Vec3::new(0.0, top, 0.0),
+                Vec3::new(0.0, top + l * 0.4, -l),
+                0.012,
+                8,
+            );
+        }
     }
 }
