@@ -117,6 +117,7 @@ impl Category {
     /// Whether the category is one of the extra seen ones, beyond the paper's split, that
     /// a dataset holds only when asked (`DatasetConfig::extra_categories`).
     pub fn extra(self) -> bool {
+        // They are declared last, from the lamp on.
         self >= Category::Lamp
     }
 
