@@ -96,7 +96,7 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
             "--aspect-jitter",
             "0.2",
             "--extra-categories",
-            "watercraft,lamp",
+            "watercraft,lamp,watercraft",
         ],
     );
     let manifest: godeform_core::dataset::Manifest =
@@ -119,9 +119,10 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
         (3, 2)
     );
     assert_eq!(manifest.config.aspect_jitter, 0.2);
+    // Given twice and out of order, kept once each in declaration order.
     assert_eq!(
         manifest.config.extra_categories,
-        [Category::Watercraft, Category::Lamp]
+        [Category::Lamp, Category::Watercraft]
     );
     assert!(!manifest.shapes.iter().any(|e| e.category == "faucet"));
     assert_eq!(

@@ -97,12 +97,13 @@ fn config(s: &Settings, shapes_per_category: usize) -> DatasetConfig {
     }
 }
 
-/// The categories `--extra-categories` names (`all`: every extra one).
+/// The categories `--extra-categories` names (`all`: every extra one), each once, in
+/// `Category::ALL` order, so that the manifest does not depend on how they were listed.
 fn extra_categories(names: &[String]) -> Result<Vec<Category>> {
     let mut out = Vec::new();
     for name in names {
         if name == "all" {
-            out.extend(Category::ALL.into_iter().filter(|c| c.extra()));
+            out.extend(Category::extras());
         } else {
             out.push(
                 name.parse()
@@ -110,6 +111,8 @@ fn extra_categories(names: &[String]) -> Result<Vec<Category>> {
             );
         }
     }
+    out.sort();
+    out.dedup();
     Ok(out)
 }
 

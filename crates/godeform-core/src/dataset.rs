@@ -98,9 +98,7 @@ impl DatasetConfig {
                 format!(
                     "{} is one of the paper's categories, not an extra one (expected some of {})",
                     c.name(),
-                    Category::ALL
-                        .into_iter()
-                        .filter(|c| c.extra())
+                    Category::extras()
                         .map(|c| c.name())
                         .collect::<Vec<_>>()
                         .join(", ")

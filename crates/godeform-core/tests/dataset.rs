@@ -282,10 +282,7 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
 
 /// Every extra category, in `Category::ALL` order.
 fn extras() -> Vec<godeform_core::shapes::Category> {
-    godeform_core::shapes::Category::ALL
-        .into_iter()
-        .filter(|c| c.extra())
-        .collect()
+    godeform_core::shapes::Category::extras().collect()
 }
 
 #[test]

@@ -81,6 +81,11 @@ impl Category {
         Category::ALL.into_iter().filter(|c| !c.extra())
     }
 
+    /// The extra seen categories, in [`Category::ALL`] order.
+    pub fn extras() -> impl Iterator<Item = Category> {
+        Category::ALL.into_iter().filter(|c| c.extra())
+    }
+
     /// The name used in files and on the command line.
     pub fn name(self) -> &'static str {
         match self {
