@@ -172,12 +172,14 @@ impl std::str::FromStr for Category {
 }
 
 /// By name, as in manifests.
+#[cfg(feature = "io")]
 impl serde::Serialize for Category {
     fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
         s.serialize_str(self.name())
     }
 }
 
+#[cfg(feature = "io")]
 impl<'de> serde::Deserialize<'de> for Category {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Category, D::Error> {
         let name = String::deserialize(d)?;
