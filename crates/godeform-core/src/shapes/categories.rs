@@ -271,17 +271,7 @@ fn chair(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
                     Vec3::new(t, arm_h + t, d * 1.4),
                 );
             }
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                b.cuboid(
-                    "leg",
-                    Vec3::new(
-                        sx * (w / 2.0 - 0.05),
-                        (seat_h - t) / 2.0,
-                        sz * (d * 0.7 - 0.05),
-                    ),
-                    Vec3::new(0.06, seat_h - t, 0.06),
-                );
-            }
+            b.corner_legs(w / 2.0 - 0.05, d * 0.7 - 0.05, seat_h - t, 0.06);
         }
         "swivel" => {
             b.cuboid("seat", Vec3::new(0.0, seat_h, 0.0), Vec3::new(w, t, d));
@@ -338,13 +328,7 @@ fn chair(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
         _ => {
             b.cuboid("seat", Vec3::new(0.0, seat_h, 0.0), Vec3::new(w, t, d));
             let leg = u(rng, 0.03, 0.06);
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                b.cuboid(
-                    "leg",
-                    Vec3::new(sx * (w / 2.0 - leg), seat_h / 2.0, sz * (d / 2.0 - leg)),
-                    Vec3::new(leg, seat_h, leg),
-                );
-            }
+            b.corner_legs(w / 2.0 - leg, d / 2.0 - leg, seat_h, leg);
             let slats = rng.below(3);
             if slats == 0 {
                 b.cuboid(
@@ -404,30 +388,14 @@ fn table(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
                 Vec3::new(w * 0.92, t * 0.8, d * 0.92),
             );
             let leg = u(rng, 0.04, 0.07);
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                b.cuboid(
-                    "leg",
-                    Vec3::new(sx * (w / 2.0 - leg), (h - t) / 2.0, sz * (d / 2.0 - leg)),
-                    Vec3::new(leg, h - t, leg),
-                );
-            }
+            b.corner_legs(w / 2.0 - leg, d / 2.0 - leg, h - t, leg);
         }
         _ => {
             let (w, d) = (u(rng, 0.8, 2.0), u(rng, 0.5, 1.0));
             b.cuboid("top", Vec3::new(0.0, h - t / 2.0, 0.0), Vec3::new(w, t, d));
             let leg = u(rng, 0.04, 0.09);
             let inset = u(rng, 0.0, 0.1);
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                b.cuboid(
-                    "leg",
-                    Vec3::new(
-                        sx * (w / 2.0 - leg - inset),
-                        (h - t) / 2.0,
-                        sz * (d / 2.0 - leg - inset),
-                    ),
-                    Vec3::new(leg, h - t, leg),
-                );
-            }
+            b.corner_legs(w / 2.0 - leg - inset, d / 2.0 - leg - inset, h - t, leg);
             if rng.below(2) == 0 {
                 b.cuboid(
                     "apron",
@@ -675,13 +643,7 @@ fn cabinet(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
         }
     }
     if legs {
-        for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-            b.cuboid(
-                "leg",
-                Vec3::new(sx * (w / 2.0 - 0.04), y0 / 2.0, sz * (d / 2.0 - 0.04)),
-                Vec3::new(0.04, y0, 0.04),
-            );
-        }
+        b.corner_legs(w / 2.0 - 0.04, d / 2.0 - 0.04, y0, 0.04);
     }
 }
 
@@ -1208,17 +1170,7 @@ fn bench(b: &mut ShapeBuilder, rng: &mut Rng, variant: &str) {
                 Vec3::new(0.0, seat_h - t / 2.0, 0.0),
                 Vec3::new(w, t, d),
             );
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                b.cuboid(
-                    "leg",
-                    Vec3::new(
-                        sx * (w / 2.0 - 0.06),
-                        (seat_h - t) / 2.0,
-                        sz * (d / 2.0 - 0.04),
-                    ),
-                    Vec3::new(0.05, seat_h - t, 0.05),
-                );
-            }
+            b.corner_legs(w / 2.0 - 0.06, d / 2.0 - 0.04, seat_h - t, 0.05);
         }
         _ => {
             // A chest to sit on, with a low back.

@@ -45,6 +45,19 @@ impl ShapeBuilder {
         self.oriented_box(name, c, s, Mat3::IDENTITY)
     }
 
+    /// Four square legs of side `side` standing on the floor (y = 0) to `height`, their
+    /// axes at (±x, ±z).
+    pub fn corner_legs(&mut self, x: f32, z: f32, height: f32, side: f32) -> &mut Self {
+        for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+            self.cuboid(
+                "leg",
+                Vec3::new(sx * x, height / 2.0, sz * z),
+                Vec3::new(side, height, side),
+            );
+        }
+        self
+    }
+
     /// A box with centre `c`, full size `s` along its local axes, rotated by `r`.
     pub fn oriented_box(&mut self, name: &str, c: Vec3, s: Vec3, r: Mat3) -> &mut Self {
         let h = s * 0.5;
