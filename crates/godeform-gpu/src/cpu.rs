@@ -25,6 +25,9 @@ const ROWS_PER_TASK: usize = 8;
 /// Queries per block in attention: the block's scores (`QUERY_BLOCK x nk`) are the
 /// only scores held at a time.
 const QUERY_BLOCK: usize = 64;
+/// Values (rows x kernel offsets x input channels) gathered per product in the sparse
+/// convolution: 4 MiB.
+const SPARSE_CONV_BLOCK: usize = 1 << 20;
 
 /// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`) for strided f32 matrices with gemm: `lhs` is `m x k`
 /// with strides `(lhs_rs, lhs_cs)`, `rhs` is `k x n` with `(rhs_rs, rhs_cs)`, `dst` is
@@ -213,29 +216,17 @@ impl Backend for Cpu {
                 }
                 let key_mask = mask.map(|m| &m[b * d.nk..(b + 1) * d.nk]);
                 for row in scores.chunks_mut(d.nk.max(1)) {
-                    let mut max = f32::NEG_INFINITY;
-                    for (j, s) in row.iter_mut().enumerate() {
-                        if key_mask.is_some_and(|m| m[j] <= 0.5) {
-                            *s = f32::NEG_INFINITY;
-                        } else {
-                            *s *= scale;
-                            max = max.max(*s);
-                        }
+                    match key_mask {
+                        Some(m) => row.iter_mut().zip(m).for_each(|(s, &m)| {
+                            *s = if m > 0.5 {
+                                *s * scale
+                            } else {
+                                f32::NEG_INFINITY
+                            }
+                        }),
+                        None => row.iter_mut().for_each(|s| *s *= scale),
                     }
-                    if max == f32::NEG_INFINITY {
-                        row.fill(0.0);
-                    } else {
-                        // Masked keys hold -inf, whose exp is 0.
-                        for s in row.iter_mut() {
-                            *s = crate::math::exp(*s - max);
-                        }
-                    }
-                    let sum: f32 = row.iter().sum();
-                    if sum > 0.0 {
-                        for s in row.iter_mut() {
-                            *s /= sum;
-                        }
-                    }
+                    crate::math::softmax_in_place(row);
                 }
                 if d.nk > 0 && d.dv > 0 {
                     // SAFETY: scores (rows x nk) and v of head hh (nk x dv, row stride h*dv).
@@ -360,15 +351,8 @@ impl Backend for Cpu {
             .zip(xv.par_chunks(cols.max(1)))
             .with_min_len(ROWS_PER_TASK)
             .for_each(|(o, r)| {
-                let max = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let mut sum = 0.0;
-                for (o, &v) in o.iter_mut().zip(r) {
-                    *o = crate::math::exp(v - max);
-                    sum += *o;
-                }
-                for o in o.iter_mut() {
-                    *o /= sum;
-                }
+                o.copy_from_slice(r);
+                crate::math::softmax_in_place(o);
             });
         Ok(host(x.shape.clone(), out))
     }
@@ -503,30 +487,42 @@ impl Backend for Cpu {
             out.par_chunks_mut(cout.max(1))
                 .for_each(|row| row.copy_from_slice(b));
         }
-        // Per kernel offset: gather the neighbours' features (zeros where absent), then
-        // out += gathered [N, Cin] x weight[k] [Cin, Cout].
-        let mut gathered = vec![0f32; n * cin];
-        for k in 0..nb.k {
-            gathered
-                .par_chunks_mut(cin.max(1))
+        // One product per block of rows: gather each row's neighbours, all offsets side
+        // by side (zeros where absent), into `[rows, k Cin]`, then
+        // out += gathered x weight viewed as `[k Cin, Cout]`. One large product instead of
+        // one per offset keeps gemm efficient at the backbone's small widths.
+        let width = nb.k * cin;
+        let block_rows = (SPARSE_CONV_BLOCK / width.max(1)).max(1);
+        let mut gathered = vec![0f32; block_rows.min(n) * width];
+        for first in (0..n).step_by(block_rows) {
+            let rows = block_rows.min(n - first);
+            let g = &mut gathered[..rows * width];
+            g.par_chunks_mut(width.max(1))
                 .enumerate()
-                .for_each(|(i, g)| match nb.table[i * nb.k + k] {
-                    j if j >= 0 => g.copy_from_slice(&xv[j as usize * cin..(j as usize + 1) * cin]),
-                    _ => g.fill(0.0),
+                .with_min_len(ROWS_PER_TASK)
+                .for_each(|(r, g)| {
+                    let neighbours = &nb.table[(first + r) * nb.k..(first + r + 1) * nb.k];
+                    for (slot, &j) in g.chunks_mut(cin.max(1)).zip(neighbours) {
+                        match usize::try_from(j) {
+                            Ok(j) => slot.copy_from_slice(&xv[j * cin..(j + 1) * cin]),
+                            Err(_) => slot.fill(0.0),
+                        }
+                    }
                 });
-            if n > 0 && cin > 0 && cout > 0 {
-                // SAFETY: gathered is n x cin, weight[k] is cin x cout, out is n x cout.
+            if width > 0 && cout > 0 {
+                // SAFETY: gathered is rows x k Cin, weight is k Cin x Cout (row-major
+                // [k, Cin, Cout]), out's rows first.. are rows x Cout.
                 unsafe {
                     gemm_into(
-                        n,
+                        rows,
                         cout,
-                        cin,
-                        out.as_mut_ptr(),
+                        width,
+                        out.as_mut_ptr().add(first * cout),
                         cout,
-                        gathered.as_ptr(),
-                        cin,
+                        g.as_ptr(),
+                        width,
                         1,
-                        wv.as_ptr().add(k * cin * cout),
+                        wv.as_ptr(),
                         cout,
                         1,
                         true,

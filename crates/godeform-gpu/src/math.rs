@@ -17,14 +17,21 @@ pub fn exp(x: f32) -> f32 {
     // vectorisation.
     const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.3, 88.7);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     // Taylor coefficients 1/k! (the remainder at |r| <= 0.347 is below 2e-8).
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    // 2^n from the bits of `shifted`, whose low mantissa bits hold n + 2^22: integer
+    // operations that vectorise, where the saturating `n as i32` does not.
+    let biased = shifted
+        .to_bits()
+        .wrapping_sub(ROUND.to_bits())
+        .wrapping_add(127);
+    let scale = f32::from_bits(biased << 23);
     p * scale
 }
 
@@ -37,6 +44,45 @@ pub fn erf(x: f32) -> f32 {
         * t;
     let y = 1.0 - poly * exp(-x * x);
     if x >= 0.0 { y } else { -y }
+}
+
+/// Lanes of the row reductions: independent accumulators, so that the compiler
+/// vectorises a maximum or a sum (a single f32 accumulator forces one add at a time).
+const LANES: usize = 8;
+
+/// `f` folded over `row` in [`LANES`] interleaved accumulators, then across them.
+#[inline(always)]
+fn fold_lanes(row: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [init; LANES];
+    let chunks = row.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] = f(acc[l], c[l]);
+        }
+    }
+    acc.into_iter().chain(rest.iter().copied()).fold(init, f)
+}
+
+/// Softmax of `row` in place. Entries of `-inf` (masked keys) get weight 0, and a row
+/// of only `-inf` becomes zeros.
+pub fn softmax_in_place(row: &mut [f32]) {
+    // `f32::max` handles NaN operands and does not vectorise; this comparison does.
+    let max = fold_lanes(row, f32::NEG_INFINITY, |a, b| if b > a { b } else { a });
+    if max == f32::NEG_INFINITY {
+        row.fill(0.0);
+        return;
+    }
+    for v in row.iter_mut() {
+        // exp saturates at -87.3: masked entries come out below 1e-37 of the largest.
+        *v = if *v == f32::NEG_INFINITY {
+            0.0
+        } else {
+            exp(*v - max)
+        };
+    }
+    let inv = 1.0 / fold_lanes(row, 0.0, |a, b| a + b);
+    row.iter_mut().for_each(|v| *v *= inv);
 }
 
 #[cfg(test)]
@@ -57,5 +103,43 @@ mod tests {
         assert_eq!(super::exp(-200.0), super::exp(-87.3));
         assert!(super::exp(-87.3) > 0.0 && super::exp(-87.3) < 1e-37);
         assert!(super::exp(100.0) > 1e38);
+    }
+
+    #[test]
+    fn softmax_in_place_matches_f64_on_random_rows_with_masked_entries() {
+        let mut rng = godeform_core::rng::Rng::new(7);
+        for len in [1usize, 3, 8, 17, 64, 129] {
+            let row: Vec<f32> = (0..len)
+                .map(|_| {
+                    if rng.next_f64() < 0.2 {
+                        f32::NEG_INFINITY
+                    } else {
+                        (rng.next_f64() * 40.0 - 20.0) as f32
+                    }
+                })
+                .collect();
+            let mut got = row.clone();
+            super::softmax_in_place(&mut got);
+            let max = row
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, |m, v| m.max(f64::from(v)));
+            let e: Vec<f64> = row.iter().map(|&v| (f64::from(v) - max).exp()).collect();
+            let sum: f64 = e.iter().sum();
+            for (g, w) in got.iter().zip(&e) {
+                let want = if max == f64::NEG_INFINITY {
+                    0.0
+                } else {
+                    w / sum
+                };
+                assert!(
+                    (f64::from(*g) - want).abs() < 1e-6,
+                    "len {len}: {g} vs {want}"
+                );
+            }
+        }
+        let mut masked = [f32::NEG_INFINITY; 5];
+        super::softmax_in_place(&mut masked);
+        assert_eq!(masked, [0.0; 5]);
     }
 }
