@@ -20,8 +20,14 @@ fn host(shape: Vec<usize>, data: Vec<f32>) -> Tensor {
     }
 }
 
-/// Rows per rayon task for the row-wise kernels.
-const ROWS_PER_TASK: usize = 8;
+/// Values per rayon task in the row-wise and element-wise kernels (32 KiB of f32):
+/// smaller tasks cost more in waking and joining threads than the work they split.
+const TASK_VALUES: usize = 8192;
+
+/// Rows of `cols` values per rayon task.
+fn rows_per_task(cols: usize) -> usize {
+    (TASK_VALUES / cols.max(1)).max(1)
+}
 /// Queries per block in attention: the block's scores (`QUERY_BLOCK x nk`) are the
 /// only scores held at a time.
 const QUERY_BLOCK: usize = 64;
@@ -139,7 +145,7 @@ impl Backend for Cpu {
             }
         }
         out.par_chunks_mut(d.n.max(1))
-            .with_min_len(ROWS_PER_TASK)
+            .with_min_len(rows_per_task(d.n))
             .for_each(|row| {
                 if let Some(b) = bias {
                     row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
@@ -155,7 +161,7 @@ impl Backend for Cpu {
         let mut out = vec![0f32; xv.len()];
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
-            .with_min_len(ROWS_PER_TASK)
+            .with_min_len(rows_per_task(cols))
             .for_each(|(o, r)| {
                 let inv = 1.0 / r.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
                 for (o, &v) in o.iter_mut().zip(r) {
@@ -274,6 +280,7 @@ impl Backend for Cpu {
         let mut out = xv.to_vec();
         out.par_chunks_mut(heads * dh)
             .enumerate()
+            .with_min_len(rows_per_task(heads * dh))
             .for_each(|(row, o)| {
                 let token = row % n;
                 if token < first {
@@ -306,7 +313,7 @@ impl Backend for Cpu {
         let mut out = vec![0f32; xv.len()];
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
-            .with_min_len(ROWS_PER_TASK)
+            .with_min_len(rows_per_task(cols))
             .for_each(|(o, r)| {
                 let mean = r.iter().sum::<f32>() / cols as f32;
                 let var = r.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / cols as f32;
@@ -322,6 +329,7 @@ impl Backend for Cpu {
         let out = x
             .host("activation")?
             .par_iter()
+            .with_min_len(TASK_VALUES)
             .map(|&v| activation.apply(v))
             .collect();
         Ok(host(x.shape.clone(), out))
@@ -333,13 +341,19 @@ impl Backend for Cpu {
             .host("add")?
             .par_iter()
             .zip(b.host("add")?)
+            .with_min_len(TASK_VALUES)
             .map(|(x, y)| x + y)
             .collect();
         Ok(host(a.shape.clone(), out))
     }
 
     fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor> {
-        let out = x.host("scale")?.par_iter().map(|&v| v * s).collect();
+        let out = x
+            .host("scale")?
+            .par_iter()
+            .with_min_len(TASK_VALUES)
+            .map(|&v| v * s)
+            .collect();
         Ok(host(x.shape.clone(), out))
     }
 
@@ -349,7 +363,7 @@ impl Backend for Cpu {
         let mut out = vec![0f32; xv.len()];
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
-            .with_min_len(ROWS_PER_TASK)
+            .with_min_len(rows_per_task(cols))
             .for_each(|(o, r)| {
                 o.copy_from_slice(r);
                 crate::math::softmax_in_place(o);
@@ -392,6 +406,7 @@ impl Backend for Cpu {
         let mut out = vec![0f32; b * n * c];
         out.par_chunks_mut(c.max(1))
             .enumerate()
+            .with_min_len(rows_per_task(c))
             .for_each(|(pt, o)| {
                 let base = (pt / n.max(1)) * h * w;
                 let x = p[pt * 2].clamp(0.0, (w - 1) as f32);
@@ -418,6 +433,7 @@ impl Backend for Cpu {
         let mut out = vec![0f32; b * patches * cols];
         out.par_chunks_mut(cols.max(1))
             .enumerate()
+            .with_min_len(rows_per_task(cols))
             .for_each(|(row, o)| {
                 let (bi, pi) = (row / patches, row % patches);
                 let (py, px) = (pi / pw, pi % pw);
@@ -485,6 +501,7 @@ impl Backend for Cpu {
         if let Some(b) = bias {
             let b = b.host("sparse_conv")?;
             out.par_chunks_mut(cout.max(1))
+                .with_min_len(rows_per_task(cout))
                 .for_each(|row| row.copy_from_slice(b));
         }
         // One product per block of rows: gather each row's neighbours, all offsets side
@@ -499,7 +516,7 @@ impl Backend for Cpu {
             let g = &mut gathered[..rows * width];
             g.par_chunks_mut(width.max(1))
                 .enumerate()
-                .with_min_len(ROWS_PER_TASK)
+                .with_min_len(rows_per_task(width))
                 .for_each(|(r, g)| {
                     let neighbours = &nb.table[(first + r) * nb.k..(first + r + 1) * nb.k];
                     for (slot, &j) in g.chunks_mut(cin.max(1)).zip(neighbours) {
@@ -540,25 +557,28 @@ impl Backend for Cpu {
         let xv = x.host("segment_reduce")?;
         let segments = offsets.len() - 1;
         let mut out = vec![0f32; segments * c];
-        out.par_chunks_mut(c.max(1)).enumerate().for_each(|(s, o)| {
-            let (start, end) = (offsets[s] as usize, offsets[s + 1] as usize);
-            if start == end {
-                return;
-            }
-            o.copy_from_slice(&xv[start * c..(start + 1) * c]);
-            for r in start + 1..end {
-                for (acc, &v) in o.iter_mut().zip(&xv[r * c..(r + 1) * c]) {
-                    *acc = match op {
-                        Segment::Max => acc.max(v),
-                        Segment::Mean => *acc + v,
-                    };
+        out.par_chunks_mut(c.max(1))
+            .enumerate()
+            .with_min_len(rows_per_task(c))
+            .for_each(|(s, o)| {
+                let (start, end) = (offsets[s] as usize, offsets[s + 1] as usize);
+                if start == end {
+                    return;
                 }
-            }
-            if op == Segment::Mean {
-                let count = (end - start) as f32;
-                o.iter_mut().for_each(|v| *v /= count);
-            }
-        });
+                o.copy_from_slice(&xv[start * c..(start + 1) * c]);
+                for r in start + 1..end {
+                    for (acc, &v) in o.iter_mut().zip(&xv[r * c..(r + 1) * c]) {
+                        *acc = match op {
+                            Segment::Max => acc.max(v),
+                            Segment::Mean => *acc + v,
+                        };
+                    }
+                }
+                if op == Segment::Mean {
+                    let count = (end - start) as f32;
+                    o.iter_mut().for_each(|v| *v /= count);
+                }
+            });
         Ok(host(vec![segments, c], out))
     }
 }
