@@ -4,8 +4,8 @@
 //! below 1e-6 (the formula of the WGSL kernels: 1.5e-7 in exact arithmetic, f32
 //! rounding adds the rest).
 
-/// `e^x` for f32, relative error below 3e-7 for |x| < 87; 0 below -87.3 and +inf
-/// above 88.7. Range reduction `x = n ln 2 + r`, |r| <= ln 2 / 2, then a degree-6
+/// `e^x` for f32, relative error below 3e-7 for |x| < 87; `e^-87.3` (about 1.2e-38,
+/// the smallest normal magnitude's neighbourhood) below -87.3 and +inf above 88.7. Range reduction `x = n ln 2 + r`, |r| <= ln 2 / 2, then a degree-6
 /// polynomial for `e^r` and the exponent bits for `2^n`.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
@@ -38,11 +38,15 @@ pub fn exp(x: f32) -> f32 {
 /// `erf(x)` for f32 with absolute error below 1e-6 (Abramowitz and Stegun 7.1.26).
 #[inline(always)]
 pub fn erf(x: f32) -> f32 {
-    let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
+    // Beyond |x| = 4, erf is ±1 in f32 (1 - erf(4) = 1.5e-8). The clamp also keeps
+    // `poly * exp(-x^2)` out of the subnormal range, where each product costs about a
+    // hundred cycles.
+    let a = x.abs().min(4.0);
+    let t = 1.0 / (1.0 + 0.327_591_1 * a);
     let poly = ((((1.061_405_4 * t - 1.453_152_1) * t + 1.421_413_7) * t - 0.284_496_74) * t
         + 0.254_829_6)
         * t;
-    let y = 1.0 - poly * exp(-x * x);
+    let y = 1.0 - poly * exp(-a * a);
     if x >= 0.0 { y } else { -y }
 }
 
