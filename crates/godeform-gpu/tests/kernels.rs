@@ -842,41 +842,46 @@ fn sparse_convolution_matches_a_dense_reference() {
         }
     }
     assert!(neighbor_table(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
+    // 300 input channels make the CPU backend's gathered rows (27 x 300 values) fill its
+    // block in 129 voxels, so the second case spans two blocks.
+    let n = coords.len();
+    assert!(n > 129, "{n} voxels: too few for two blocks");
     for Under { backend, tol } in all() {
-        let (n, cin, cout) = (coords.len(), 7usize, 33usize);
-        let x = random(&mut rng, n * cin);
-        let w = random(&mut rng, 27 * cin * cout);
-        let bias = random(&mut rng, cout);
-        let mut want = vec![0f64; n * cout];
-        for i in 0..n {
-            for o in 0..cout {
-                let mut acc = f64::from(bias[o]);
-                for k in 0..27 {
-                    let j = nb.table[i * 27 + k];
-                    if j >= 0 {
-                        for c in 0..cin {
-                            acc += f64::from(x[j as usize * cin + c])
-                                * f64::from(w[(k * cin + c) * cout + o]);
+        for (cin, cout) in [(7usize, 33usize), (300, 5)] {
+            let x = random(&mut rng, n * cin);
+            let w = random(&mut rng, 27 * cin * cout);
+            let bias = random(&mut rng, cout);
+            let mut want = vec![0f64; n * cout];
+            for i in 0..n {
+                for o in 0..cout {
+                    let mut acc = f64::from(bias[o]);
+                    for k in 0..27 {
+                        let j = nb.table[i * 27 + k];
+                        if j >= 0 {
+                            for c in 0..cin {
+                                acc += f64::from(x[j as usize * cin + c])
+                                    * f64::from(w[(k * cin + c) * cout + o]);
+                            }
                         }
                     }
+                    want[i * cout + o] = acc;
                 }
-                want[i * cout + o] = acc;
             }
+            let out = backend
+                .sparse_conv(
+                    &backend.upload(&x, &[n, cin]).unwrap(),
+                    &nb,
+                    &backend.upload(&w, &[27, cin, cout]).unwrap(),
+                    Some(&backend.upload(&bias, &[cout]).unwrap()),
+                )
+                .unwrap();
+            assert_close(
+                &format!("{}: sparse_conv {cin} -> {cout}", backend.name()),
+                &backend.download(&out).unwrap(),
+                &want,
+                tol * 15.0,
+            );
         }
-        let out = backend
-            .sparse_conv(
-                &backend.upload(&x, &[n, cin]).unwrap(),
-                &nb,
-                &backend.upload(&w, &[27, cin, cout]).unwrap(),
-                Some(&backend.upload(&bias, &[cout]).unwrap()),
-            )
-            .unwrap();
-        assert_close(
-            &format!("{}: sparse_conv", backend.name()),
-            &backend.download(&out).unwrap(),
-            &want,
-            tol * 15.0,
-        );
     }
 }
 
