@@ -2,7 +2,8 @@
 //! attention, GELU), which spend most of their time in them. Both stay well inside the
 //! kernels' tolerances: `exp` with relative error below 3e-7, `erf` with absolute error
 //! below 1e-6 (the formula of the WGSL kernels: 1.5e-7 in exact arithmetic, f32
-//! rounding adds the rest).
+//! rounding adds the rest). The row softmax built on `exp` is here too, shared by the
+//! CPU backend's attention and softmax.
 
 /// `e^x` for f32, relative error below 3e-7 for |x| < 87; `e^-87.3` (about 1.2e-38,
 /// the smallest normal magnitude's neighbourhood) below -87.3 and +inf above 88.7. Range reduction `x = n ln 2 + r`, |r| <= ln 2 / 2, then a degree-6
