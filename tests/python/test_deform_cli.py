@@ -254,3 +254,24 @@ def test_compressed_and_foxglove_frames_decode_like_the_png(tmp_path):
             (data,) = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == "/godeform/deformed"]
         cloud = np.frombuffer(base64.b64decode(json.loads(data)["data"]), dtype=np.uint8).reshape(-1, 16)
         assert np.array_equal(cloud[:, :12].copy().view(np.float32), want), topic
+
+
+def test_a_jpeg_target_deforms_like_the_png_of_its_pixels(tmp_path):
+    from PIL import Image
+
+    config = small_encoder(tiny())
+    save(randomised(config, 6), tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=1)
+    rng = np.random.default_rng(6)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    Image.fromarray(rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)).save(tmp_path / "photo.jpg", quality=85)
+    png(tmp_path / "photo.png", godeform.read_image(tmp_path / "photo.jpg"))
+    common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
+    results = []
+    for name in ("photo.jpg", "photo.png"):
+        out = run("deform", *common, "--image", tmp_path / name, "--out", tmp_path / f"{name}.ply")
+        assert out.returncode == 0, out.stderr
+        results.append(godeform.read_mesh(str(tmp_path / f"{name}.ply"))["vertices"])
+    assert np.array_equal(results[0], results[1])
+    (tmp_path / "fake.jpg").write_text("plain text")
+    out = run("deform", *common, "--image", tmp_path / "fake.jpg", "--out", tmp_path / "f.ply")
+    assert out.returncode != 0 and "fake.jpg" in out.stderr and "neither a PNG nor a JPEG" in out.stderr

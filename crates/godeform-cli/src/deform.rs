@@ -28,7 +28,7 @@ pub struct Args {
     /// folder, a mesh (PLY/OBJ) or a point-only PLY.
     #[arg(long)]
     template: PathBuf,
-    /// Target images (RGB PNG). Repeatable.
+    /// Target images (PNG or JPEG, told by their first bytes). Repeatable.
     #[arg(long = "image")]
     images: Vec<PathBuf>,
     /// Or a robot recording (MCAP): deform on the camera frames of --topic.

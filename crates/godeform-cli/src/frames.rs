@@ -104,21 +104,8 @@ fn raw(width: u32, height: u32, step: u32, encoding: &str, data: &[u8]) -> Resul
 
 /// PNG or JPEG bytes to RGB.
 fn compressed(format: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
-    if data.starts_with(b"\x89PNG") {
-        return Ok(godeform_core::io::image::decode_rgb(data)?);
-    }
-    if data.starts_with(&[0xff, 0xd8]) {
-        let mut decoder = jpeg_decoder::Decoder::new(data);
-        let pixels = decoder.decode().context("JPEG")?;
-        let info = decoder.info().context("JPEG without a header")?;
-        let (w, h) = (u32::from(info.width), u32::from(info.height));
-        return match info.pixel_format {
-            jpeg_decoder::PixelFormat::RGB24 => raw(w, h, 3 * w, "rgb8", &pixels),
-            jpeg_decoder::PixelFormat::L8 => raw(w, h, w, "mono8", &pixels),
-            other => bail!("JPEG pixel format {other:?} is not supported"),
-        };
-    }
-    bail!("compressed format {format:?}: only PNG and JPEG data are supported")
+    godeform_core::io::image::decode_rgb(data)
+        .with_context(|| format!("compressed image of format {format:?}"))
 }
 
 /// Whether godeform can decode messages of `schema` in `encoding`.

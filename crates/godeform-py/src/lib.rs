@@ -581,6 +581,18 @@ fn normalize<'py>(
     ))
 }
 
+/// Reads a colour image, PNG or JPEG (told by its first bytes), as an `(H, W, 3)` uint8
+/// array, exactly as `godeform deform --image` reads it: alpha dropped, grey repeated,
+/// palettes expanded, 16-bit values reduced to their high byte.
+#[pyfunction]
+fn read_image<'py>(py: Python<'py>, path: std::path::PathBuf) -> PyResult<Array<'py, u8>> {
+    let image = py
+        .detach(|| godeform_core::io::image::read_rgb(&path))
+        .py_err()?;
+    let shape = [image.height as usize, image.width as usize, 3];
+    array(py, image.pixels.into_iter().flatten().collect(), &shape)
+}
+
 /// Reads a mesh or point cloud (`.ply`, `.obj`, `.npy`) into a dict with `vertices`,
 /// `faces` (uint32, possibly empty), and where present `normals`, `colors` (uint8) and
 /// one entry per extra PLY vertex property under `properties`.
@@ -712,6 +724,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(grasp_quality, m)?)?;
     m.add_function(wrap_pyfunction!(sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(normalize, m)?)?;
+    m.add_function(wrap_pyfunction!(read_image, m)?)?;
     m.add_function(wrap_pyfunction!(read_mesh, m)?)?;
     m.add_function(wrap_pyfunction!(write_ply, m)?)?;
     m.add_function(wrap_pyfunction!(threads, m)?)?;

@@ -1,5 +1,5 @@
-//! PNG images: RGB (8-bit), masks (8-bit grey, 0 or 255) and depth maps (16-bit grey,
-//! `round(depth * DEPTH_SCALE)`, 0 = no surface), read and written.
+//! Images: RGB (8-bit PNG written; PNG or JPEG read), masks (8-bit grey PNG, 0 or 255)
+//! and depth maps (16-bit grey PNG, `round(depth * DEPTH_SCALE)`, 0 = no surface).
 
 use std::io::BufWriter;
 use std::path::Path;
@@ -29,17 +29,20 @@ fn write_png(
     writer.finish().map_err(fail)
 }
 
-/// Reads a PNG as `(width, height, colour type, bit depth, bytes)`.
+/// Reads a PNG as `(width, height, colour type, bit depth, bytes)`, as stored.
 fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
-    decode_png(&bytes).map_err(|e| e.in_file(path))
+    decode_png(&bytes, png::Transformations::IDENTITY).map_err(|e| e.in_file(path))
 }
 
-fn decode_png(bytes: &[u8]) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
+fn decode_png(
+    bytes: &[u8],
+    transformations: png::Transformations,
+) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
     let fail = |e: png::DecodingError| Error::format("PNG", e.to_string());
-    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
-        .read_info()
-        .map_err(fail)?;
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    decoder.set_transformations(transformations);
+    let mut reader = decoder.read_info().map_err(fail)?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| Error::format("PNG", "the image is too large"))?;
@@ -114,36 +117,68 @@ pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
     )
 }
 
-/// Reads an 8-bit RGB (or RGBA, alpha dropped, or grey) PNG.
+/// Reads a colour image as 8-bit RGB: a PNG (grey, grey + alpha, RGB, RGBA or palette,
+/// 1 to 16 bits per channel; alpha dropped, 16-bit values reduced to their high byte) or
+/// a JPEG (colour or grey, baseline or progressive). The format is told by the file's
+/// first bytes, not its name.
 pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
     decode_rgb(&bytes).map_err(|e| e.in_file(path))
 }
 
-/// Decodes PNG bytes as [`read_rgb`] reads a file.
+/// Decodes PNG or JPEG bytes as [`read_rgb`] reads a file.
 pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
-    let (width, height, color, depth, buf) = decode_png(bytes)?;
-    if depth != png::BitDepth::Eight {
+    if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
+        return decode_jpeg(bytes);
+    }
+    if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
         return Err(Error::format(
-            "PNG",
-            format!("expected 8-bit colour, got {depth:?}"),
+            "image",
+            "neither a PNG nor a JPEG (the first bytes are no signature of either)",
         ));
     }
+    let (width, height, color, _, buf) =
+        decode_png(bytes, png::Transformations::normalize_to_color8())?;
     let pixels = match color {
         png::ColorType::Rgb => buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         png::ColorType::Rgba => buf.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
         png::ColorType::Grayscale => buf.iter().map(|&g| [g; 3]).collect(),
-        other => {
-            return Err(Error::format(
-                "PNG",
-                format!("unsupported colour type {other:?}"),
-            ));
+        png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).map(|c| [c[0]; 3]).collect(),
+        // `normalize_to_color8` expands palettes to RGB(A).
+        png::ColorType::Indexed => {
+            return Err(Error::format("PNG", "a palette image was not expanded"));
         }
     };
     Ok(Image {
         width,
         height,
+        pixels,
+    })
+}
+
+fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
+    let fail = |e: jpeg_decoder::Error| Error::format("JPEG", e.to_string());
+    let mut decoder = jpeg_decoder::Decoder::new(bytes);
+    let data = decoder.decode().map_err(fail)?;
+    let info = decoder
+        .info()
+        .ok_or_else(|| Error::format("JPEG", "no frame header"))?;
+    let pixels = match info.pixel_format {
+        jpeg_decoder::PixelFormat::RGB24 => {
+            data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        }
+        jpeg_decoder::PixelFormat::L8 => data.iter().map(|&g| [g; 3]).collect(),
+        other => {
+            return Err(Error::format(
+                "JPEG",
+                format!("pixel format {other:?} is not supported (colour or 8-bit grey only)"),
+            ));
+        }
+    };
+    Ok(Image {
+        width: u32::from(info.width),
+        height: u32::from(info.height),
         pixels,
     })
 }

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _native
-from ._native import Graph, KdTree, farthest_point_sampling, normalize, read_mesh, sample_surface, threads, write_ply
+from ._native import Graph, KdTree, farthest_point_sampling, normalize, read_image, read_mesh, sample_surface, threads, write_ply
 
 __all__ = [
     "ChamferResult",
@@ -35,6 +35,7 @@ __all__ = [
     "knn",
     "laplacian",
     "normalize",
+    "read_image",
     "read_mesh",
     "sample_surface",
     "threads",
