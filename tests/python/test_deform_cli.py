@@ -275,3 +275,42 @@ def test_a_jpeg_target_deforms_like_the_png_of_its_pixels(tmp_path):
     (tmp_path / "fake.jpg").write_text("plain text")
     out = run("deform", *common, "--image", tmp_path / "fake.jpg", "--out", tmp_path / "f.ply")
     assert out.returncode != 0 and "fake.jpg" in out.stderr and "neither a PNG nor a JPEG" in out.stderr
+
+
+def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
+    config = small_encoder(tiny())
+    save(randomised(config, 7), tmp_path / "model.safetensors", tmp_path / "model.json", trained_steps=1)
+    rng = np.random.default_rng(7)
+    godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
+    # A render-like image: a 32 x 32 object centred on 64 x 64 white, so --mask-fill 0.5
+    # frames it exactly as it is.
+    render = np.full((64, 64, 3), 255, np.uint8)
+    render[16:48, 16:48] = rng.integers(0, 200, (32, 32, 3))
+    png(tmp_path / "render.png", render)
+    # The same object at (40, 12) in a 120 x 90 cluttered photo, with its mask.
+    photo = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    photo[12:44, 40:72] = render[16:48, 16:48]
+    mask = np.zeros((90, 120), np.uint8)
+    mask[12:44, 40:72] = 255
+    png(tmp_path / "photo.png", photo)
+    png(tmp_path / "mask.png", mask)
+    common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
+    out = run("deform", *common, "--image", tmp_path / "render.png", "--out", tmp_path / "render.ply")
+    assert out.returncode == 0, out.stderr
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "mask.png", "--mask-fill", "0.5",
+              "--out", tmp_path / "photo.ply", "--render", tmp_path / "panel.png")
+    assert out.returncode == 0, out.stderr
+    want = godeform.read_mesh(str(tmp_path / "render.ply"))["vertices"]
+    assert np.array_equal(godeform.read_mesh(str(tmp_path / "photo.ply"))["vertices"], want)
+    # Without the mask the clutter reaches the network.
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--out", tmp_path / "raw.ply")
+    assert out.returncode == 0, out.stderr
+    assert not np.array_equal(godeform.read_mesh(str(tmp_path / "raw.ply"))["vertices"], want)
+
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--image", tmp_path / "render.png", "--mask", tmp_path / "mask.png")
+    assert out.returncode != 0 and "1 masks for 2 target images" in out.stderr
+    png(tmp_path / "small.png", mask[:50])
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "small.png", "--out", tmp_path / "x.ply")
+    assert out.returncode != 0 and "small.png" in out.stderr and "120 x 50" in out.stderr
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "mask.png", "--mask-fill", "1.5")
+    assert out.returncode != 0 and "--mask-fill must be in (0, 1]" in out.stderr

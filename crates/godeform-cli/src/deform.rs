@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::camera::Camera;
-use godeform_core::io::image::read_rgb;
+use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_core::render::Image;
 use godeform_gpu::Tensor;
 use godeform_gpu::model::preprocess::preprocess;
@@ -17,6 +17,7 @@ use serde_json::json;
 
 use crate::Format;
 use crate::frames;
+use crate::isolate::isolate;
 use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
 use crate::recording::Recording;
 use crate::template::{ModelArgs, cameras, load_prepared, trained_steps};
@@ -31,8 +32,17 @@ pub struct Args {
     /// Target images (PNG or JPEG, told by their first bytes). Repeatable.
     #[arg(long = "image")]
     images: Vec<PathBuf>,
+    /// Object masks, one per target image in order (PNG or JPEG, covered where grey is
+    /// above 127): the object is put on white and framed as in the training renders
+    /// (centred, its larger side --mask-fill of the image), for photos with a
+    /// background. Without it, images must already look like renders.
+    #[arg(long = "mask")]
+    masks: Vec<PathBuf>,
+    /// With --mask: the share of the image side the object's larger side spans.
+    #[arg(long, default_value_t = crate::isolate::TRAINING_FILL, requires = "masks")]
+    mask_fill: f32,
     /// Or a robot recording (MCAP): deform on the camera frames of --topic.
-    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from"])]
+    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks"])]
     mcap_in: Option<PathBuf>,
     /// The image topic of --mcap-in (sensor_msgs/msg/Image or CompressedImage in CDR,
     /// foxglove.RawImage or CompressedImage in JSON).
@@ -93,6 +103,17 @@ fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
         bail!("no target image: give --image x.png (repeatable) or --images-from list.txt");
     }
     Ok(images)
+}
+
+/// Target image `index` (at `path`), isolated by its mask when masks are given.
+fn target_image(args: &Args, path: &Path, index: usize) -> Result<Image<[u8; 3]>> {
+    let image = read_rgb(path)?;
+    let Some(mask_path) = args.masks.get(index) else {
+        return Ok(image);
+    };
+    let mask = read_mask(mask_path)?;
+    isolate(&image, &mask, args.mask_fill)
+        .with_context(|| format!("{} with the mask {}", path.display(), mask_path.display()))
 }
 
 /// Pictures are drawn at least this many pixels wide.
@@ -291,6 +312,13 @@ pub fn run(args: &Args) -> Result<()> {
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
+    if !args.masks.is_empty() && args.masks.len() != images.len() {
+        bail!(
+            "{} masks for {} target images: give one --mask per image, in the same order",
+            args.masks.len(),
+            images.len()
+        );
+    }
     let (model, profiler) = args.model.load(args.profile)?;
     let start = Instant::now();
     let template = load_prepared(&model, &args.template)?;
@@ -313,12 +341,14 @@ pub fn run(args: &Args) -> Result<()> {
         if let Some(p) = &profiler {
             p.start()?;
         }
+        let first = c * args.batch;
         let loaded: Vec<(PathBuf, Image<[u8; 3]>)> = chunk
             .iter()
-            .map(|p| Ok((p.clone(), read_rgb(p)?)))
+            .enumerate()
+            .map(|(i, p)| Ok((p.clone(), target_image(args, p, first + i)?)))
             .collect::<Result<_>>()?;
         let (clouds, primaries) = deform_images(&model, &template, &loaded, args.steps)?;
-        let chunk_names = &names[c * args.batch..];
+        let chunk_names = &names[first..];
         for ((((path, image), deformed), primary), name) in
             loaded.iter().zip(&clouds).zip(primaries).zip(chunk_names)
         {

@@ -10,6 +10,7 @@ mod eval_model;
 mod fit;
 mod frames;
 mod grasp;
+mod isolate;
 mod metrics;
 mod outputs;
 mod recording;
