@@ -302,6 +302,12 @@ def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
     assert out.returncode == 0, out.stderr
     want = godeform.read_mesh(str(tmp_path / "render.ply"))["vertices"]
     assert np.array_equal(godeform.read_mesh(str(tmp_path / "photo.ply"))["vertices"], want)
+    # A cut-out (RGBA, the object opaque) is its own mask: its alpha, not its colour.
+    png(tmp_path / "cutout.png", np.dstack([photo, mask]))
+    out = run("deform", *common, "--image", tmp_path / "cutout.png", "--mask", tmp_path / "cutout.png", "--mask-fill", "0.5",
+              "--out", tmp_path / "cutout.ply")
+    assert out.returncode == 0, out.stderr
+    assert np.array_equal(godeform.read_mesh(str(tmp_path / "cutout.ply"))["vertices"], want)
     # Without the mask the clutter reaches the network.
     out = run("deform", *common, "--image", tmp_path / "photo.png", "--out", tmp_path / "raw.ply")
     assert out.returncode == 0, out.stderr

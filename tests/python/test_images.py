@@ -94,3 +94,21 @@ def test_unreadable_images_are_named_and_explained(rng, tmp_path):
         godeform.read_image(tmp_path / "print.jpg")
     with pytest.raises((ValueError, OSError), match="missing"):
         godeform.read_image(tmp_path / "missing.png")
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_jpeg_is_turned_upright_by_its_exif_orientation_as_pillow_does(rng, tmp_path, orientation):
+    from PIL import ImageOps
+
+    stored = smooth_image(rng, 48, 80)
+    stored[:6, :10] = [250, 20, 20]  # a corner marker, so every turn and mirror differs
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    path = tmp_path / "phone.jpg"
+    Image.fromarray(stored).save(path, quality=95, exif=exif.tobytes())
+    with Image.open(path) as image:
+        assert image.getexif()[0x0112] == orientation
+        want = np.asarray(ImageOps.exif_transpose(image).convert("RGB")).astype(int)
+    got = godeform.read_image(path).astype(int)
+    assert got.shape == want.shape == ((48, 80, 3) if orientation < 5 else (80, 48, 3))
+    assert np.abs(got - want).mean() < 1.0

@@ -32,10 +32,11 @@ pub struct Args {
     /// Target images (PNG or JPEG, told by their first bytes). Repeatable.
     #[arg(long = "image")]
     images: Vec<PathBuf>,
-    /// Object masks, one per target image in order (PNG or JPEG, covered where grey is
-    /// above 127): the object is put on white and framed as in the training renders
-    /// (centred, its larger side --mask-fill of the image), for photos with a
-    /// background. Without it, images must already look like renders.
+    /// Object masks, one per target image in order (PNG or JPEG; covered where the alpha
+    /// of a cut-out, or else the grey value, is above 127): the object is put on white
+    /// and framed as in the training renders (centred, its larger side --mask-fill of
+    /// the image), for photos with a background. Without it, images must already look
+    /// like renders.
     #[arg(long = "mask")]
     masks: Vec<PathBuf>,
     /// With --mask: the share of the image side the object's larger side spans.

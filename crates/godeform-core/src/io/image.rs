@@ -1,5 +1,6 @@
-//! Images: RGB (8-bit PNG written; PNG or JPEG read), masks (8-bit grey PNG, 0 or 255)
-//! and depth maps (16-bit grey PNG, `round(depth * DEPTH_SCALE)`, 0 = no surface).
+//! Images: RGB (8-bit PNG written; PNG or JPEG read, a JPEG turned upright by its EXIF
+//! orientation), masks (8-bit grey PNG written, 0 or 255; grey or a cut-out's alpha
+//! read) and depth maps (16-bit grey PNG, `round(depth * DEPTH_SCALE)`, 0 = no surface).
 
 use std::io::BufWriter;
 use std::path::Path;
@@ -119,7 +120,8 @@ pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
 
 /// Reads a colour image as 8-bit RGB: a PNG (grey, grey + alpha, RGB, RGBA or palette,
 /// 1 to 16 bits per channel; alpha dropped, 16-bit values reduced to their high byte) or
-/// a JPEG (colour or grey, baseline or progressive). The format is told by the file's
+/// a JPEG (colour or grey, baseline or progressive; turned upright by its EXIF
+/// orientation, as cameras and phones record it). The format is told by the file's
 /// first bytes, not its name.
 pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
     let path = path.as_ref();
@@ -129,8 +131,34 @@ pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
 
 /// Decodes PNG or JPEG bytes as [`read_rgb`] reads a file.
 pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
+    Ok(decode_colour(bytes)?.0)
+}
+
+/// Reads a mask: covered where the alpha channel is above 127 when the PNG has one (a
+/// cut-out), otherwise where the grey value (the red channel of a colour image) is above
+/// 127, as [`write_mask`] writes it. PNG or JPEG, as [`read_rgb`].
+pub fn read_mask(path: impl AsRef<Path>) -> Result<Image<bool>> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
+    let (rgb, alpha) = decode_colour(&bytes).map_err(|e| e.in_file(path))?;
+    let pixels = match alpha {
+        Some(alpha) => alpha.iter().map(|&a| a > 127).collect(),
+        None => rgb.pixels.iter().map(|p| p[0] > 127).collect(),
+    };
+    Ok(Image {
+        width: rgb.width,
+        height: rgb.height,
+        pixels,
+    })
+}
+
+/// An image as 8-bit RGB and, for a PNG with transparency, its alpha.
+type WithAlpha = (Image<[u8; 3]>, Option<Vec<u8>>);
+
+/// PNG or JPEG bytes as 8-bit RGB and, for a PNG with transparency, its alpha.
+fn decode_colour(bytes: &[u8]) -> Result<WithAlpha> {
     if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
-        return decode_jpeg(bytes);
+        return Ok((decode_jpeg(bytes)?, None));
     }
     if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
         return Err(Error::format(
@@ -140,21 +168,31 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
     }
     let (width, height, color, _, buf) =
         decode_png(bytes, png::Transformations::normalize_to_color8())?;
-    let pixels = match color {
-        png::ColorType::Rgb => buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        png::ColorType::Rgba => buf.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
-        png::ColorType::Grayscale => buf.iter().map(|&g| [g; 3]).collect(),
-        png::ColorType::GrayscaleAlpha => buf.chunks_exact(2).map(|c| [c[0]; 3]).collect(),
+    let (pixels, alpha) = match color {
+        png::ColorType::Rgb => (
+            buf.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            None,
+        ),
+        png::ColorType::Rgba => (
+            buf.chunks_exact(4).map(|c| [c[0], c[1], c[2]]).collect(),
+            Some(buf.chunks_exact(4).map(|c| c[3]).collect()),
+        ),
+        png::ColorType::Grayscale => (buf.iter().map(|&g| [g; 3]).collect(), None),
+        png::ColorType::GrayscaleAlpha => (
+            buf.chunks_exact(2).map(|c| [c[0]; 3]).collect(),
+            Some(buf.chunks_exact(2).map(|c| c[1]).collect()),
+        ),
         // `normalize_to_color8` expands palettes to RGB(A).
         png::ColorType::Indexed => {
             return Err(Error::format("PNG", "a palette image was not expanded"));
         }
     };
-    Ok(Image {
+    let image = Image {
         width,
         height,
         pixels,
-    })
+    };
+    Ok((image, alpha))
 }
 
 fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
@@ -176,21 +214,79 @@ fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
             ));
         }
     };
-    Ok(Image {
+    let stored = Image {
         width: u32::from(info.width),
         height: u32::from(info.height),
         pixels,
-    })
+    };
+    let orientation = decoder.exif_data().and_then(exif_orientation).unwrap_or(1);
+    Ok(upright(&stored, orientation))
 }
 
-/// Reads a mask written by [`write_mask`] (any grey value above 127 is covered).
-pub fn read_mask(path: impl AsRef<Path>) -> Result<Image<bool>> {
-    let rgb = read_rgb(path)?;
-    Ok(Image {
-        width: rgb.width,
-        height: rgb.height,
-        pixels: rgb.pixels.iter().map(|p| p[0] > 127).collect(),
-    })
+/// The orientation tag (0x0112, 1 to 8) of EXIF data that starts at its TIFF header;
+/// `None` where the data holds no valid one.
+fn exif_orientation(tiff: &[u8]) -> Option<u16> {
+    let big = match tiff.get(..2)? {
+        b"MM" => true,
+        b"II" => false,
+        _ => return None,
+    };
+    let u16_at = |i: usize| -> Option<u16> {
+        let b: [u8; 2] = tiff.get(i..i + 2)?.try_into().ok()?;
+        Some(if big {
+            u16::from_be_bytes(b)
+        } else {
+            u16::from_le_bytes(b)
+        })
+    };
+    let u32_at = |i: usize| -> Option<u32> {
+        let b: [u8; 4] = tiff.get(i..i + 4)?.try_into().ok()?;
+        Some(if big {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        })
+    };
+    if u16_at(2)? != 42 {
+        return None;
+    }
+    let ifd = usize::try_from(u32_at(4)?).ok()?;
+    let entries = usize::from(u16_at(ifd)?);
+    (0..entries)
+        .map(|k| ifd + 2 + 12 * k)
+        .find(|&e| u16_at(e) == Some(0x0112) && u16_at(e + 2) == Some(3))
+        .and_then(|e| u16_at(e + 8))
+        .filter(|o| (1..=8).contains(o))
+}
+
+/// `image` turned upright for EXIF orientation `o` (1 = as stored, 6 = rotate a quarter
+/// turn clockwise, 8 = anticlockwise, 3 = half a turn; 2, 4, 5, 7 = those with a mirror).
+fn upright(image: &Image<[u8; 3]>, o: u16) -> Image<[u8; 3]> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let swap = o >= 5;
+    let (ow, oh) = if swap { (h, w) } else { (w, h) };
+    let mut pixels = Vec::with_capacity(w * h);
+    for y in 0..oh {
+        for x in 0..ow {
+            // The stored pixel shown at (x, y).
+            let (sx, sy) = match o {
+                2 => (w - 1 - x, y),
+                3 => (w - 1 - x, h - 1 - y),
+                4 => (x, h - 1 - y),
+                5 => (y, x),
+                6 => (y, h - 1 - x),
+                7 => (w - 1 - y, h - 1 - x),
+                8 => (w - 1 - y, x),
+                _ => (x, y),
+            };
+            pixels.push(image.pixels[sy * w + sx]);
+        }
+    }
+    Image {
+        width: ow as u32,
+        height: oh as u32,
+        pixels,
+    }
 }
 
 /// Reads a depth map written by [`write_depth`].
