@@ -320,3 +320,17 @@ def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
     assert out.returncode != 0 and "small.png" in out.stderr and "120 x 50" in out.stderr
     out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "mask.png", "--mask-fill", "1.5")
     assert out.returncode != 0 and "--mask-fill must be in (0, 1]" in out.stderr
+    out = run("deform", *common, "--image", tmp_path / "render.png", "--mask-fill", "0.5")
+    assert out.returncode != 0 and "give --mask or --masks-from" in out.stderr
+    # Lists for batches: the photo and the render, each with its mask (the render's own
+    # object box), read relative to the list files.
+    mask_render = np.zeros((64, 64), np.uint8)
+    mask_render[16:48, 16:48] = 255
+    png(tmp_path / "mask_render.png", mask_render)
+    (tmp_path / "images.txt").write_text("photo.png\n# a comment\nrender.png\n")
+    (tmp_path / "masks.txt").write_text("mask.png\n\nmask_render.png\n")
+    out = run("deform", *common, "--images-from", tmp_path / "images.txt", "--masks-from", tmp_path / "masks.txt",
+              "--mask-fill", "0.5", "--out", tmp_path / "batch")
+    assert out.returncode == 0, out.stderr
+    for name in ("photo", "render"):
+        assert np.array_equal(godeform.read_mesh(str(tmp_path / "batch" / f"{name}.ply"))["vertices"], want), name

@@ -39,11 +39,16 @@ pub struct Args {
     /// like renders.
     #[arg(long = "mask")]
     masks: Vec<PathBuf>,
-    /// With --mask: the share of the image side the object's larger side spans.
-    #[arg(long, default_value_t = crate::isolate::TRAINING_FILL, requires = "masks")]
-    mask_fill: f32,
+    /// A text file listing masks, one path per line (relative to the file), after any
+    /// --mask: one per target image, in the order of --image then --images-from.
+    #[arg(long)]
+    masks_from: Option<PathBuf>,
+    /// With --mask or --masks-from: the share of the image side the object's larger
+    /// side spans [default: 0.53, the training renders' median].
+    #[arg(long)]
+    mask_fill: Option<f32>,
     /// Or a robot recording (MCAP): deform on the camera frames of --topic.
-    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks"])]
+    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks", "masks_from"])]
     mcap_in: Option<PathBuf>,
     /// The image topic of --mcap-in (sensor_msgs/msg/Image or CompressedImage in CDR,
     /// foxglove.RawImage or CompressedImage in JSON).
@@ -87,33 +92,40 @@ pub struct Args {
     format: Format,
 }
 
-fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
-    let mut images = args.images.clone();
-    if let Some(list) = &args.images_from {
+/// `given`, then the paths listed in `list` (one per line, relative to the list; blank
+/// lines and `#` comments skipped).
+fn paths(given: &[PathBuf], list: Option<&Path>) -> Result<Vec<PathBuf>> {
+    let mut out = given.to_vec();
+    if let Some(list) = list {
         let text = std::fs::read_to_string(list)
             .with_context(|| format!("{}: cannot read", list.display()))?;
         let base = list.parent().unwrap_or(Path::new("."));
-        images.extend(
+        out.extend(
             text.lines()
                 .map(str::trim)
                 .filter(|l| !l.is_empty() && !l.starts_with('#'))
                 .map(|l| base.join(l)),
         );
     }
+    Ok(out)
+}
+
+fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
+    let images = paths(&args.images, args.images_from.as_deref())?;
     if images.is_empty() {
         bail!("no target image: give --image x.png (repeatable) or --images-from list.txt");
     }
     Ok(images)
 }
 
-/// Target image `index` (at `path`), isolated by its mask when masks are given.
-fn target_image(args: &Args, path: &Path, index: usize) -> Result<Image<[u8; 3]>> {
+/// The target image at `path`, isolated by its mask when there is one.
+fn target_image(path: &Path, mask: Option<&PathBuf>, fill: f32) -> Result<Image<[u8; 3]>> {
     let image = read_rgb(path)?;
-    let Some(mask_path) = args.masks.get(index) else {
+    let Some(mask_path) = mask else {
         return Ok(image);
     };
     let mask = read_mask(mask_path)?;
-    isolate(&image, &mask, args.mask_fill)
+    isolate(&image, &mask, fill)
         .with_context(|| format!("{} with the mask {}", path.display(), mask_path.display()))
 }
 
@@ -313,10 +325,15 @@ pub fn run(args: &Args) -> Result<()> {
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
-    if !args.masks.is_empty() && args.masks.len() != images.len() {
+    let masks = paths(&args.masks, args.masks_from.as_deref())?;
+    if masks.is_empty() && args.mask_fill.is_some() {
+        bail!("--mask-fill frames masked objects: give --mask or --masks-from too");
+    }
+    let fill = args.mask_fill.unwrap_or(crate::isolate::TRAINING_FILL);
+    if !masks.is_empty() && masks.len() != images.len() {
         bail!(
-            "{} masks for {} target images: give one --mask per image, in the same order",
-            args.masks.len(),
+            "{} masks for {} target images: give one mask per image, in the same order",
+            masks.len(),
             images.len()
         );
     }
@@ -346,7 +363,10 @@ pub fn run(args: &Args) -> Result<()> {
         let loaded: Vec<(PathBuf, Image<[u8; 3]>)> = chunk
             .iter()
             .enumerate()
-            .map(|(i, p)| Ok((p.clone(), target_image(args, p, first + i)?)))
+            .map(|(i, p)| {
+                let image = target_image(p, masks.get(first + i), fill)?;
+                Ok((p.clone(), image))
+            })
             .collect::<Result<_>>()?;
         let (clouds, primaries) = deform_images(&model, &template, &loaded, args.steps)?;
         let chunk_names = &names[first..];
