@@ -37,7 +37,7 @@ pub fn isolate(image: &Image<[u8; 3]>, mask: &Image<bool>, fill: f32) -> Result<
         (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
     }
     if x0 == usize::MAX {
-        bail!("the mask covers no pixel (covered: grey above 127)");
+        bail!("the mask covers no pixel (covered: alpha, or else grey, above 127)");
     }
     let box_side = (x1 - x0).max(y1 - y0) as f32;
     let side = (box_side / fill).ceil();
@@ -104,11 +104,11 @@ mod tests {
     }
 
     #[test]
-    fn the_object_is_centred_on_white_at_the_fill_and_keeps_its_pixels() {
+    fn the_object_is_centred_on_white_at_the_fill_and_keeps_its_pixels() -> Result<()> {
         let image = photo(90, 60);
         // A 20 x 10 box at (50..70, 5..15): centre (60, 10), larger side 20.
         let m = mask(90, 60, 50..70, 5..15);
-        let out = isolate(&image, &m, 0.5).unwrap();
+        let out = isolate(&image, &m, 0.5)?;
         assert_eq!((out.width, out.height), (40, 40));
         // The square spans x 40..80, y -10..30: one output pixel per photo pixel.
         for v in 0..40u32 {
@@ -123,23 +123,25 @@ mod tests {
                 assert_eq!(out.pixels[(v * 40 + u) as usize], want, "({u}, {v})");
             }
         }
+        Ok(())
     }
 
     #[test]
-    fn a_large_photo_is_averaged_down_to_the_maximum_side() {
+    fn a_large_photo_is_averaged_down_to_the_maximum_side() -> Result<()> {
         let (w, h) = (2000, 1500);
         let image = Image {
             width: w,
             height: h,
             pixels: vec![[10, 20, 30]; (w * h) as usize],
         };
-        let out = isolate(&image, &mask(w, h, 0..w, 0..h), 1.0).unwrap();
+        let out = isolate(&image, &mask(w, h, 0..w, 0..h), 1.0)?;
         assert_eq!((out.width, out.height), (MAX_SIDE, MAX_SIDE));
         // The square is 2000 wide over 1500 rows: an eighth above and below is white.
         let row = |v: u32| out.pixels[(v * MAX_SIDE + MAX_SIDE / 2) as usize];
         assert_eq!(row(MAX_SIDE / 2), [10, 20, 30]);
         assert_eq!(row(2), [255; 3]);
         assert_eq!(row(MAX_SIDE - 3), [255; 3]);
+        Ok(())
     }
 
     #[test]

@@ -5,9 +5,10 @@
 //! rounding adds the rest). The row softmax built on `exp` is here too, shared by the
 //! CPU backend's attention and softmax.
 
-/// `e^x` for f32, relative error below 3e-7 for |x| < 87; `e^-87.3` (about 1.2e-38,
-/// the smallest normal magnitude's neighbourhood) below -87.3 and +inf above 88.7. Range reduction `x = n ln 2 + r`, |r| <= ln 2 / 2, then a degree-6
-/// polynomial for `e^r` and the exponent bits for `2^n`.
+/// `e^x` for f32, relative error below 3e-7 for |x| < 87; saturates at `e^-87.3`
+/// (about 1.2e-38, still a normal f32) below -87.3 and at +inf above 88.7. Range
+/// reduction `x = n ln 2 + r`, |r| <= ln 2 / 2, then a degree-6 polynomial for `e^r`
+/// and the exponent bits for `2^n`.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -79,7 +80,7 @@ pub fn softmax_in_place(row: &mut [f32]) {
         return;
     }
     for v in row.iter_mut() {
-        // exp saturates at -87.3: masked entries come out below 1e-37 of the largest.
+        // Masked entries get exactly 0 (`exp` would saturate at about 1.2e-38, not 0).
         *v = if *v == f32::NEG_INFINITY {
             0.0
         } else {

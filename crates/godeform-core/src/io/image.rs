@@ -219,8 +219,10 @@ fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
         height: u32::from(info.height),
         pixels,
     };
-    let orientation = decoder.exif_data().and_then(exif_orientation).unwrap_or(1);
-    Ok(upright(&stored, orientation))
+    Ok(match decoder.exif_data().and_then(exif_orientation) {
+        Some(o) if o != 1 => upright(&stored, o),
+        _ => stored,
+    })
 }
 
 /// The orientation tag (0x0112, 1 to 8) of EXIF data that starts at its TIFF header;
@@ -231,26 +233,21 @@ fn exif_orientation(tiff: &[u8]) -> Option<u16> {
         b"II" => false,
         _ => return None,
     };
-    let u16_at = |i: usize| -> Option<u16> {
-        let b: [u8; 2] = tiff.get(i..i + 2)?.try_into().ok()?;
+    // The `n`-byte unsigned integer at `i`, in the data's byte order.
+    let uint_at = |i: usize, n: usize| -> Option<u32> {
+        let bytes = tiff.get(i..i.checked_add(n)?)?;
+        let fold = |v: u32, &b: &u8| (v << 8) | u32::from(b);
         Some(if big {
-            u16::from_be_bytes(b)
+            bytes.iter().fold(0, fold)
         } else {
-            u16::from_le_bytes(b)
+            bytes.iter().rev().fold(0, fold)
         })
     };
-    let u32_at = |i: usize| -> Option<u32> {
-        let b: [u8; 4] = tiff.get(i..i + 4)?.try_into().ok()?;
-        Some(if big {
-            u32::from_be_bytes(b)
-        } else {
-            u32::from_le_bytes(b)
-        })
-    };
+    let u16_at = |i: usize| uint_at(i, 2).and_then(|v| u16::try_from(v).ok());
     if u16_at(2)? != 42 {
         return None;
     }
-    let ifd = usize::try_from(u32_at(4)?).ok()?;
+    let ifd = usize::try_from(uint_at(4, 4)?).ok()?;
     let entries = usize::from(u16_at(ifd)?);
     (0..entries)
         .map(|k| ifd + 2 + 12 * k)
@@ -259,8 +256,9 @@ fn exif_orientation(tiff: &[u8]) -> Option<u16> {
         .filter(|o| (1..=8).contains(o))
 }
 
-/// `image` turned upright for EXIF orientation `o` (1 = as stored, 6 = rotate a quarter
-/// turn clockwise, 8 = anticlockwise, 3 = half a turn; 2, 4, 5, 7 = those with a mirror).
+/// `image` turned upright for EXIF orientation `o` (6 = rotate a quarter turn clockwise,
+/// 8 = anticlockwise, 3 = half a turn; 2, 4, 5, 7 = those with a mirror; 1 and anything
+/// else = as stored).
 fn upright(image: &Image<[u8; 3]>, o: u16) -> Image<[u8; 3]> {
     let (w, h) = (image.width as usize, image.height as usize);
     let swap = o >= 5;
