@@ -831,3 +831,161 @@ fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Every file under `dir` with its bytes, for checking that nothing changed there.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A dataset is untrusted input: a manifest whose names would lead out of the dataset
+/// is refused whole (exit 2, naming the entry) before anything is read or written, and
+/// a shape folder that is a symlink out of the dataset is reported, not read.
+#[test]
+fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
+    let (dir, data) = small_dataset("godeform-cli-hostile");
+    let manifest_path = data.join("manifest.json");
+    let original: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
+    let shapes = original["shapes"].as_array().unwrap();
+    let (test, test_id) = shapes
+        .iter()
+        .enumerate()
+        .find(|(_, s)| s["role"] == "test")
+        .map(|(i, s)| (i, s["id"].as_str().unwrap().to_owned()))
+        .unwrap();
+    let category = shapes[test]["category"].as_str().unwrap().to_owned();
+    // A copy of the target's folder outside the dataset, where an escaping id would lead.
+    let sentinel = dir.join("sentinel");
+    let source = data.join("shapes").join(&category).join(&test_id);
+    std::fs::create_dir_all(sentinel.join("escaped")).unwrap();
+    for f in ["points.ply", "dense.ply", "mesh.ply"] {
+        std::fs::copy(source.join(f), sentinel.join("escaped").join(f)).unwrap();
+    }
+    let before = snapshot(&sentinel);
+    let long = "x".repeat(200);
+    let cases: Vec<(&str, serde_json::Value, &str)> = vec![
+        ("id", "../../../sentinel/escaped".into(), "path separator"),
+        ("id", "..".into(), "starts with a dot"),
+        ("id", ".hidden".into(), "starts with a dot"),
+        ("id", "-rf".into(), "starts with a dash"),
+        ("id", "bell\u{7}".into(), "control character"),
+        ("id", long.as_str().into(), "bytes long"),
+        ("id", "".into(), "is empty"),
+        ("category", "../../sentinel".into(), "path separator"),
+        ("category", "a\\b".into(), "path separator"),
+    ];
+    for (field, value, why) in cases {
+        let mut m = original.clone();
+        m["shapes"][test][field] = value.clone();
+        std::fs::write(&manifest_path, serde_json::to_string(&m).unwrap()).unwrap();
+        let out = godeform(&[
+            "eval",
+            data.to_str().unwrap(),
+            "--method",
+            "identity",
+            "--selection",
+            "random",
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{field} = {value}: {err}");
+        assert!(
+            err.contains(&format!("shapes[{test}].{field}")) && err.contains(why),
+            "{field} = {value}: {err}"
+        );
+        assert!(
+            !data.join("eval").exists(),
+            "{field} = {value}: eval wrote results"
+        );
+    }
+    // A duplicated id, an unknown version, a pair naming a shape that is not there.
+    let mut m = original.clone();
+    m["shapes"][test]["id"] = shapes[0]["id"].clone();
+    let mut v = original.clone();
+    v["version"] = 7.into();
+    let mut p = original.clone();
+    p["random_pairs"][0]["template"] = "nobody_0000".into();
+    for (m, why) in [
+        (m, "appears twice"),
+        (v, "version"),
+        (p, "random_pairs[0].template"),
+    ] {
+        std::fs::write(&manifest_path, serde_json::to_string(&m).unwrap()).unwrap();
+        let out = godeform(&["eval", data.to_str().unwrap(), "--method", "identity"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(why) && err.contains("manifest.json"), "{err}");
+    }
+    // The target's folder replaced by a symlink to the copy outside: reported, not read.
+    std::fs::write(&manifest_path, serde_json::to_string(&original).unwrap()).unwrap();
+    let moved = dir.join("moved");
+    std::fs::rename(&source, &moved).unwrap();
+    std::os::unix::fs::symlink(sentinel.join("escaped"), &source).unwrap();
+    let out = godeform(&[
+        "eval",
+        data.to_str().unwrap(),
+        "--method",
+        "identity",
+        "--selection",
+        "random",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&test_id) && err.contains("leads outside"),
+        "{err}"
+    );
+    assert_eq!(
+        snapshot(&sentinel),
+        before,
+        "files outside the dataset changed"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `--appearance` reaches the manifest; an unknown one is refused naming it.
+#[test]
+fn dataset_appearance_is_recorded_and_checked() {
+    let (dir, data) = generated_dataset(
+        "godeform-cli-appearance",
+        &[
+            "--shapes-per-category",
+            "3",
+            "--resolution",
+            "32",
+            "--appearance",
+            "plain",
+        ],
+    );
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(m["config"]["appearance"], "plain");
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        dir.join("x").to_str().unwrap(),
+        "--appearance",
+        "chrome",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("chrome") && err.contains("parts, plain or random"),
+        "{err}"
+    );
+    assert!(!dir.join("x").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -52,3 +52,30 @@ def test_batches(rng):
         np.testing.assert_array_equal(assignments[i], one.assignment)
     with pytest.raises(ValueError, match="same shape"):
         godeform.emd_batch(a, b[:, :10].copy())
+
+
+@pytest.mark.parametrize("n", [3, 64, 300])
+@pytest.mark.parametrize("mismatch", [0.0, 0.3, 1.0])
+def test_part_aware_emd_matches_scipy_on_the_penalised_cost(rng, n, mismatch):
+    a, b = random_cloud(rng, n), random_cloud(rng, n, 0.7, 0.2)
+    la = rng.integers(0, 4, n).astype(np.uint32)
+    lb = rng.integers(0, 4, n).astype(np.uint32)
+    cost = cdist(a.astype(np.float64), b.astype(np.float64)) + mismatch * (la[:, None] != lb[None, :])
+    rows, cols = linear_sum_assignment(cost)
+    r = godeform.emd(a, b, labels_a=la, labels_b=lb, mismatch_cost=mismatch)
+    assert sorted(r.assignment.tolist()) == list(range(n))
+    assert r.distance == pytest.approx(cost[rows, cols].mean(), rel=1e-5, abs=1e-9)
+    assert cost[np.arange(n), r.assignment].mean() == pytest.approx(r.distance, rel=1e-6, abs=1e-9)
+
+
+def test_part_aware_emd_refuses_half_the_labels_and_bad_costs(rng):
+    a, b = random_cloud(rng, 5), random_cloud(rng, 5)
+    labels = np.zeros(5, np.uint32)
+    with pytest.raises(ValueError, match="together"):
+        godeform.emd(a, b, labels_a=labels)
+    with pytest.raises(ValueError, match="mismatch cost"):
+        godeform.emd(a, b, labels_a=labels, labels_b=labels, mismatch_cost=-1.0)
+    with pytest.raises(ValueError, match="labels"):
+        godeform.emd(a, b, labels_a=labels[:4], labels_b=labels, mismatch_cost=0.3)
+    with pytest.raises(TypeError, match="dtype"):
+        godeform.emd(a, b, labels_a=labels.astype(np.int64), labels_b=labels, mismatch_cost=0.3)

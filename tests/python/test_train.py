@@ -58,7 +58,7 @@ def small_model() -> GODeformConfig:
     return b.replace(
         name="test",
         encoder=dataclasses.replace(b.encoder, image_size=32, patch_size=8, hidden_size=32, num_layers=1, num_heads=2, intermediate_size=64),
-        template=TemplateConfig(num_points=256, num_views=2, num_visible=64, depth_tolerance=0.02),
+        template=TemplateConfig(num_points=256, num_views=2, num_visible=64, depth_tolerance=0.02, views_appearance="plain"),
         stream=StreamConfig(width=32, heads=2, mlp_ratio=2, aggregation_layers=1, alignment_layers=1),
         geometry=dataclasses.replace(b.geometry, num_groups=16, group_size=16, pointnet_widths=(16, 32, 32), width=32, depth=1, heads=2, mlp_ratio=2, pos_hidden=16, out_dim=16),
         time=TimeConfig(frequency_dim=16, max_period=10000.0, scale=1000.0, width=16),
@@ -230,6 +230,21 @@ def test_dataset_errors_name_the_file(dataset, tmp_path):
         ds.view(id, 0)
     with pytest.raises(DatasetError, match="manifest.json: missing"):
         Dataset(tmp_path / "nowhere", small_model())
+    # The dataset's template views are plain (appearance random); a parts config is refused.
+    parts = small_model().replace(template=dataclasses.replace(small_model().template, views_appearance="parts"))
+    with pytest.raises(DatasetError, match=r"appearance is 'random', so its template views are 'plain'; .*views_appearance is 'parts'"):
+        Dataset(copy, parts)
+    # Hostile names in the manifest are refused, naming the entry.
+    manifest = copy / "manifest.json"
+    text = manifest.read_text()
+    data = json.loads(text)
+    for field, value, why in [("id", "../../escaped", "path separator"), ("category", ".hidden", "starts with a dot"), ("id", "-x", "starts with a dash"), ("id", "a\x07", "control character"), ("id", "x" * 200, "bytes long")]:
+        hostile = json.loads(text)
+        hostile["shapes"][3][field] = value
+        manifest.write_text(json.dumps(hostile))
+        with pytest.raises(DatasetError, match=rf"shapes\[3\]\.{field} .* {why}"):
+            Dataset(copy, small_model())
+    manifest.write_text(json.dumps(data))
 
 
 def test_cache_detects_stale_and_corrupt_entries(dataset, tmp_path):
@@ -498,3 +513,25 @@ def test_predict_writes_the_networks_deformations_for_eval(dataset, tmp_path, ca
     assert "only view_aggregation, primary_view_selection" in capsys.readouterr().err
     assert main(["predict", str(tmp_path), str(dataset), str(single), "--selection", str(tmp_path / "none.json")]) == 2
     assert "none.json: missing" in capsys.readouterr().err
+
+
+def test_part_aware_correspondence_is_the_optimum_of_the_penalised_cost(rng):
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    from godeform.train.objective import correspondence
+
+    n = 120
+    template, target = rng.random((n, 3), dtype=np.float32), rng.random((n, 3), dtype=np.float32)
+    names = np.array(["seat", "leg", "back"], dtype=object)
+    parts = (names[rng.integers(0, 3, n)], names[rng.integers(0, 3, n)])
+    cost = cdist(template.astype(np.float64), target.astype(np.float64))
+    for mismatch in (0.0, 0.3):
+        penalised = cost + mismatch * (parts[0][:, None] != parts[1][None, :])
+        rows, cols = linear_sum_assignment(penalised)
+        phi = correspondence(template, target, parts, mismatch)
+        assert sorted(phi.tolist()) == list(range(n))
+        assert penalised[np.arange(n), phi].mean() == pytest.approx(penalised[rows, cols].mean(), rel=1e-5)
+    # Parts kept: the penalised target matches more points to the same part name.
+    same = lambda phi: np.mean(parts[0] == parts[1][phi])  # noqa: E731
+    assert same(correspondence(template, target, parts, 0.3)) > same(correspondence(template, target)) + 0.2

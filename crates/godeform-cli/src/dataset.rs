@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use godeform_core::appearance::Appearance;
 use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, import_dataset};
 use godeform_core::shapes::Category;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -47,6 +48,16 @@ struct Settings {
     /// Random per-axis stretch of training targets, exp(U[-a, a]) (0: none).
     #[arg(long, default_value_t = 0.0)]
     aspect_jitter: f32,
+    /// How the views look: `random` (a random style per target: materials, textures,
+    /// light, background, camera jitter, degradations; templates plain), `plain` (one
+    /// colour, as an untextured mesh renders) or `parts` (each part in a fixed colour for
+    /// its label, the original renders).
+    #[arg(long, default_value = "random", value_parser = parse_appearance)]
+    appearance: Appearance,
+}
+
+fn parse_appearance(s: &str) -> Result<Appearance, String> {
+    s.parse().map_err(|e: godeform_core::Error| e.to_string())
 }
 
 #[derive(clap::Args)]
@@ -93,6 +104,7 @@ fn config(s: &Settings, shapes_per_category: usize) -> DatasetConfig {
         views: s.views,
         points: s.points,
         aspect_jitter: s.aspect_jitter,
+        appearance: s.appearance,
         ..DatasetConfig::default()
     }
 }

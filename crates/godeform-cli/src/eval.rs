@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::camera::Camera;
-use godeform_core::dataset::{Manifest, shape_dir};
+use godeform_core::dataset::{Manifest, read_manifest, shape_dir};
 use godeform_core::eval::{
     EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, test_targets,
 };
@@ -40,6 +40,14 @@ pub struct Args {
     /// What `retrieved` compares the target image's global token with.
     #[arg(long, value_enum, default_value_t = Retrieval::Canonical)]
     retrieval: Retrieval,
+    /// The network sees each target image isolated by its stored mask (views/00/mask.png),
+    /// on white and framed as `godeform deform --mask` does, for datasets rendered with
+    /// backgrounds (`--appearance random`); scored as `model@<digest>+mask`.
+    #[arg(long)]
+    mask: bool,
+    /// The share of the isolated image that the object's larger side spans (with --mask).
+    #[arg(long, default_value_t = crate::isolate::TRAINING_FILL, requires = "mask")]
+    mask_fill: f32,
     /// Euler steps of `--method model` (the paper: 1).
     #[arg(long, default_value_t = 1)]
     steps: usize,
@@ -82,6 +90,11 @@ pub struct Args {
     format: Format,
 }
 
+/// A share as a percentage with one decimal, `-` when there is none.
+fn percent(share: Option<f64>) -> String {
+    share.map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0))
+}
+
 /// Pixels of each tile of `--grid`.
 const GRID_TILE: u32 = 192;
 
@@ -111,8 +124,8 @@ fn write_grid(
                 .shapes
                 .iter()
                 .find(|e| e.id == id)
-                .map(|e| shape_dir(root, e))
                 .with_context(|| format!("{id}: not in the manifest"))
+                .and_then(|e| Ok(shape_dir(root, e)?))
         };
         let (target, template) = (shape(&r.target)?, shape(&r.template)?);
         let camera = read_camera(target.join("views/00/camera.json"))?;
@@ -186,11 +199,7 @@ fn parse_selection(s: &str) -> Result<Selection> {
 
 /// Runs the command; exit code 1 when some pair could not be scored.
 pub fn run(args: &Args) -> Result<ExitCode> {
-    let path = args.dataset.join("manifest.json");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{}: cannot read the dataset manifest", path.display()))?;
-    let manifest: Manifest = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a godeform manifest", path.display()))?;
+    let manifest = read_manifest(&args.dataset)?;
     let shard = match &args.shard {
         Some(s) => {
             let parsed = s.split_once('/').and_then(|(i, n)| {
@@ -217,7 +226,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         if args.steps == 0 {
             bail!("--steps must be at least 1");
         }
-        Some(Network::new(args.model.load(false)?.0, &args.dataset))
+        Some(Network::new(
+            args.model.load(false)?.0,
+            &args.dataset,
+            args.mask.then_some(args.mask_fill),
+        ))
     } else {
         None
     };
@@ -227,6 +240,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         (None, _) => String::new(),
         (Some(n), 1) => format!("model@{}", n.digest()),
         (Some(n), k) => format!("model@{}-{k}steps", n.digest()),
+    };
+    let model_name = match (args.mask, args.mask_fill) {
+        (false, _) => model_name,
+        (true, f) if f == crate::isolate::TRAINING_FILL => format!("{model_name}+mask"),
+        (true, f) => format!("{model_name}+mask{f}"),
     };
     let model = (
         model_name.clone(),
@@ -257,7 +275,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                 &manifest,
                 &targets,
                 args.retrieval,
-                &eval_dir.join(format!("retrieved-{:?}.json", args.retrieval).to_lowercase()),
+                &eval_dir.join(
+                    format!(
+                        "retrieved-{:?}{}.json",
+                        args.retrieval,
+                        if args.mask { "+mask" } else { "" }
+                    )
+                    .to_lowercase(),
+                ),
             )?;
         }
         if uses_model {
@@ -339,7 +364,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                 .iter()
                 .map(|(seen, s)| {
                     format!(
-                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc %",
+                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc % (ceiling %)",
                         if *seen { "seen" } else { "unseen" },
                         s
                     )
@@ -357,12 +382,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                             "-".into()
                         } else {
                             format!(
-                                "{:.2} / {:.2} / {:.1} / {} ({} pairs)",
+                                "{:.2} / {:.2} / {:.1} / {} ({}) ({} pairs)",
                                 c.cd * 1e3,
                                 c.emd * 1e2,
                                 c.siou * 100.0,
-                                c.part_accuracy
-                                    .map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0)),
+                                percent(c.part_accuracy),
+                                percent(c.part_ceiling),
                                 c.pairs
                             )
                         }

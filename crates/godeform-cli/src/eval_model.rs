@@ -8,13 +8,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
 use godeform_core::eval::Selection;
-use godeform_core::io::image::read_rgb;
+use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_gpu::model::network::cosine_similarity;
 use godeform_gpu::model::{GoDeform, PreparedTemplate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::deform::encode_images;
+use crate::isolate::isolate;
 use crate::outputs::write_deformation_ply;
 use crate::template::{prepare, read_template};
 
@@ -34,6 +35,9 @@ pub struct Network {
     model: GoDeform,
     root: PathBuf,
     prepared: HashMap<String, PreparedTemplate>,
+    /// With `Some(fill)`, each target image is isolated by its stored mask as
+    /// `godeform deform --mask` does, at this fill.
+    mask_fill: Option<f32>,
 }
 
 /// `retrieved.json`: the retrieval of one set of weights.
@@ -54,12 +58,13 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 }
 
 impl Network {
-    /// The network for the dataset at `root`.
-    pub fn new(model: GoDeform, root: &Path) -> Self {
+    /// The network for the dataset at `root`; `mask_fill` as in [`Network::mask_fill`].
+    pub fn new(model: GoDeform, root: &Path, mask_fill: Option<f32>) -> Self {
         Network {
             model,
             root: root.to_path_buf(),
             prepared: HashMap::new(),
+            mask_fill,
         }
     }
 
@@ -75,7 +80,7 @@ impl Network {
                 .iter()
                 .find(|e| e.id == id && e.role == Role::Template)
                 .with_context(|| format!("template {id}: not in the manifest"))?;
-            let dir = shape_dir(&self.root, entry);
+            let dir = shape_dir(&self.root, entry)?;
             let t = read_template(&dir, self.model.config.template.num_points)?;
             let p = prepare(&self.model, &t).with_context(|| dir.display().to_string())?;
             self.prepared.insert(id.to_owned(), p);
@@ -84,8 +89,15 @@ impl Network {
     }
 
     fn encode(&self, target: &Entry) -> Result<(godeform_gpu::Tensor, Vec<f32>)> {
-        let path = shape_dir(&self.root, target).join("views/00/rgb.png");
-        let image = read_rgb(&path)?;
+        let view = shape_dir(&self.root, target)?.join("views/00");
+        let path = view.join("rgb.png");
+        let mut image = read_rgb(&path)?;
+        if let Some(fill) = self.mask_fill {
+            let mask_path = view.join("mask.png");
+            let mask = read_mask(&mask_path)?;
+            image =
+                isolate(&image, &mask, fill).with_context(|| mask_path.display().to_string())?;
+        }
         encode_images(&self.model, &[(path, image)])
     }
 

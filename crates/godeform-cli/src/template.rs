@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
+use godeform_core::appearance::PLAIN_COLOR;
 use godeform_core::camera::{Camera, Intrinsics, template_views};
 use godeform_core::io::npy::{NpyData, read_npy};
 use godeform_core::io::read_mesh;
@@ -27,7 +28,6 @@ const FOV_DEGREES: f32 = 40.0;
 const CAMERA_DISTANCE: f32 = 2.0;
 /// World radius of the splats of a point-only template.
 const SPLAT_RADIUS: f32 = 0.015;
-const GREY: [u8; 3] = [180, 180, 180];
 
 /// Where the network comes from.
 #[derive(clap::Args, Clone, Debug)]
@@ -193,7 +193,7 @@ pub fn read_template(path: &Path, n: usize) -> Result<Template> {
                 .iter()
                 .map(|&i| c[i as usize])
                 .collect::<Vec<[u8; 3]>>(),
-            None => vec![GREY; keep.len()],
+            None => vec![PLAIN_COLOR; keep.len()],
         };
         let points = keep.iter().map(|&i| points[i as usize]).collect();
         return Ok(Template {
@@ -205,7 +205,7 @@ pub fn read_template(path: &Path, n: usize) -> Result<Template> {
     let points = sample_surface(&mesh, n, 0)
         .with_context(|| format!("{}: sampling", path.display()))?
         .positions;
-    let colors = vec![GREY; mesh.faces.len()];
+    let colors = vec![PLAIN_COLOR; mesh.faces.len()];
     Ok(Template {
         points,
         mesh: Some((mesh, colors)),
@@ -242,21 +242,28 @@ pub fn prepare(model: &GoDeform, template: &Template) -> Result<PreparedTemplate
     let cams = cameras(model)?;
     let s = model.config.encoder.image_size;
     let (mut pixels, mut depth) = (Vec::new(), Vec::new());
+    // A network trained on plain template views sees every template in one grey.
+    let plain = model.config.template.views_appearance == "plain";
+    let plain_points = vec![PLAIN_COLOR; template.points.len()];
     for camera in &cams {
         let (rgb, d) = match &template.mesh {
             Some((mesh, colors)) => {
-                let r = render_mesh(
-                    mesh,
-                    FaceColors::PerFace(colors),
-                    camera,
-                    &RenderOptions::default(),
-                )?;
+                let colors = if plain {
+                    FaceColors::Uniform(PLAIN_COLOR)
+                } else {
+                    FaceColors::PerFace(colors)
+                };
+                let r = render_mesh(mesh, colors, camera, &RenderOptions::default())?;
                 (r.rgb, r.depth)
             }
             None => {
                 let rgb = splat_colors(
                     &template.points,
-                    &template.colors,
+                    if plain {
+                        &plain_points
+                    } else {
+                        &template.colors
+                    },
                     camera,
                     SPLAT_RADIUS,
                     RenderOptions::default().background,

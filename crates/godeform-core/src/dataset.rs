@@ -12,12 +12,12 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::appearance::{Appearance, Style, render_fixed};
 use crate::camera::{Intrinsics, random_view, template_views};
 use crate::cloud::{PointCloud, Scalars};
 use crate::error::{Error, Result};
 use crate::io::npy::{NpyArray, NpyData, write_npy};
 use crate::io::ply::{Encoding, write_ply};
-use crate::render::{FaceColors, RenderOptions, part_color, render_mesh};
 use crate::rng::Rng;
 use crate::sampling::sample_surface;
 use crate::shapes::{Category, generate};
@@ -58,6 +58,10 @@ pub struct DatasetConfig {
     /// [`Category::ALL`] order whatever the order given. None by default.
     #[serde(default, deserialize_with = "extra_categories")]
     pub extra_categories: Vec<Category>,
+    /// How the views look ([`Appearance`]); manifests written before it was recorded
+    /// are `parts`.
+    #[serde(default)]
+    pub appearance: Appearance,
 }
 
 /// `extra_categories` as a list of names, or as the flag of manifests written when there
@@ -131,6 +135,7 @@ impl Default for DatasetConfig {
             camera_distance: 2.0,
             aspect_jitter: 0.0,
             extra_categories: Vec::new(),
+            appearance: Appearance::Random,
         }
     }
 }
@@ -258,7 +263,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
         }
     }
     Ok(Manifest {
-        version: 1,
+        version: MANIFEST_VERSION,
         config: config.clone(),
         shapes,
         random_pairs,
@@ -392,7 +397,7 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
         ));
     }
     Ok(Manifest {
-        version: 1,
+        version: MANIFEST_VERSION,
         config: config.clone(),
         shapes,
         random_pairs,
@@ -401,9 +406,69 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
     })
 }
 
-/// The folder of a shape.
-pub fn shape_dir(root: &Path, entry: &Entry) -> PathBuf {
-    root.join("shapes").join(&entry.category).join(&entry.id)
+/// The folder of a shape, `root/shapes/<category>/<id>`: its names are checked and,
+/// when it exists, it must stay inside `root` once symlinks are followed
+/// ([`crate::paths::join_under`]); every path built from a manifest goes through here.
+pub fn shape_dir(root: &Path, entry: &Entry) -> Result<PathBuf> {
+    crate::paths::join_under(root, "shape", &["shapes", &entry.category, &entry.id])
+}
+
+/// The manifest layout version this crate reads and writes.
+pub const MANIFEST_VERSION: u32 = 1;
+
+impl Manifest {
+    /// Checks what a manifest from elsewhere may hold, since a dataset is untrusted
+    /// input: the layout version; every category and id a plain file name
+    /// ([`crate::paths::check_name`]), ids unique; every pair naming shapes of the
+    /// manifest; imported sources relative paths inside the import root. The error names
+    /// the first offending entry.
+    pub fn validate(&self) -> Result<()> {
+        if self.version != MANIFEST_VERSION {
+            return Err(Error::invalid(
+                "manifest version",
+                format!(
+                    "{} (this godeform reads version {MANIFEST_VERSION})",
+                    self.version
+                ),
+            ));
+        }
+        let mut ids = std::collections::HashSet::new();
+        for (i, e) in self.shapes.iter().enumerate() {
+            let what = |field: &str| format!("shapes[{i}].{field}");
+            crate::paths::check_name(&what("category"), &e.category)?;
+            crate::paths::check_name(&what("id"), &e.id)?;
+            if let Some(source) = &e.source {
+                crate::paths::check_relative(&what("source"), source)?;
+            }
+            if !ids.insert(e.id.as_str()) {
+                return Err(Error::invalid(
+                    what("id"),
+                    format!("{:?} appears twice", e.id),
+                ));
+            }
+        }
+        for (i, p) in self.random_pairs.iter().enumerate() {
+            for (field, id) in [("target", &p.target), ("template", &p.template)] {
+                if !ids.contains(id.as_str()) {
+                    return Err(Error::invalid(
+                        format!("random_pairs[{i}].{field}"),
+                        format!("{id:?} is not a shape of the manifest"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads and validates ([`Manifest::validate`]) `root/manifest.json`; errors name the file.
+pub fn read_manifest(root: &Path) -> Result<Manifest> {
+    let path = root.join("manifest.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::from(e).in_file(&path))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| Error::format("manifest", e.to_string()).in_file(&path))?;
+    manifest.validate().map_err(|e| e.in_file(&path))?;
+    Ok(manifest)
 }
 
 /// Writes one shape's files into its folder (through a temporary folder renamed into
@@ -432,7 +497,7 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
         crate::frame::normalize(&mut mesh.vertices.positions)?;
         mesh.vertices.normals = None;
     }
-    let final_dir = shape_dir(root, entry);
+    let final_dir = shape_dir(root, entry)?;
     let tmp = final_dir.with_file_name(format!(".{}.partial", entry.id));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| Error::from(e).in_file(&tmp))?;
@@ -484,24 +549,38 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
         )?;
     }
     let k = Intrinsics::from_fov(config.fov_degrees, config.resolution, config.resolution)?;
-    let cameras = match entry.role {
-        Role::Template => template_views(config.views, config.camera_distance, k)?,
-        _ => vec![random_view(
-            &mut Rng::new(entry.shape_seed ^ 2),
-            config.camera_distance,
-            k,
-        )?],
+    let views: Vec<(crate::camera::Camera, Option<Style>)> = match entry.role {
+        Role::Template => template_views(config.views, config.camera_distance, k)?
+            .into_iter()
+            .map(|c| (c, None))
+            .collect(),
+        _ => {
+            let camera = random_view(
+                &mut Rng::new(entry.shape_seed ^ 2),
+                config.camera_distance,
+                k,
+            )?;
+            match config.appearance {
+                Appearance::Random => {
+                    let style = Style::draw(&mut Rng::new(entry.shape_seed ^ 5), parts.len());
+                    vec![(style.camera.apply(&camera), Some(style))]
+                }
+                _ => vec![(camera, None)],
+            }
+        }
     };
-    let colors: Vec<[u8; 3]> = face_parts.iter().map(|&p| part_color(p)).collect();
-    for (v, camera) in cameras.iter().enumerate() {
+    for (v, (camera, style)) in views.iter().enumerate() {
         let dir = tmp.join("views").join(format!("{v:02}"));
         mkdir(&dir)?;
-        let r = render_mesh(
-            &mesh,
-            FaceColors::PerFace(&colors),
-            camera,
-            &RenderOptions::default(),
-        )?;
+        let r = match style {
+            Some(style) => style.render(&mesh, &face_parts, camera)?,
+            None => render_fixed(
+                &mesh,
+                &face_parts,
+                config.appearance.template_views(),
+                camera,
+            )?,
+        };
         crate::io::image::write_rgb(dir.join("rgb.png"), &r.rgb)?;
         crate::io::image::write_depth(dir.join("depth.png"), &r.depth)?;
         crate::io::image::write_mask(dir.join("mask.png"), &r.mask)?;
@@ -543,12 +622,10 @@ pub fn build(
     progress: impl Fn(usize, usize, &str) + Sync,
 ) -> Result<Manifest> {
     std::fs::create_dir_all(root).map_err(|e| Error::from(e).in_file(root))?;
+    manifest.validate()?;
     let path = root.join("manifest.json");
     if path.exists() {
-        let old: Manifest = serde_json::from_str(
-            &std::fs::read_to_string(&path).map_err(|e| Error::from(e).in_file(&path))?,
-        )
-        .map_err(|e| Error::format("manifest", e.to_string()).in_file(&path))?;
+        let old = read_manifest(root)?;
         if old != manifest {
             return Err(Error::invalid(
                 root.display().to_string(),
@@ -561,16 +638,17 @@ pub fn build(
         std::fs::write(&path, text).map_err(|e| Error::from(e).in_file(&path))?;
     }
     for entry in &manifest.shapes {
-        let dir = shape_dir(root, entry);
+        let dir = shape_dir(root, entry)?;
         if let Some(parent) = dir.parent() {
             std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
         }
     }
-    let todo: Vec<&Entry> = manifest
-        .shapes
-        .iter()
-        .filter(|e| !shape_dir(root, e).exists())
-        .collect();
+    let mut todo: Vec<&Entry> = Vec::new();
+    for e in &manifest.shapes {
+        if !shape_dir(root, e)?.exists() {
+            todo.push(e);
+        }
+    }
     let total = manifest.shapes.len();
     let done = std::sync::atomic::AtomicUsize::new(total - todo.len());
     let results = crate::parallel::map_indices(todo.len(), |i| {

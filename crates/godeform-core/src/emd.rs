@@ -52,6 +52,56 @@ pub struct Emd {
 
 /// The EMD between `a` and `b`, which must be non-empty, finite and of equal size.
 pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
+    check_clouds(a, b, options)?;
+    let cost = CostMatrix::new(a, b, None);
+    Ok(solve(&cost, options, |i, j| f64::from(a[i].distance(b[j]))))
+}
+
+/// Part labels of both clouds and the cost of matching points of different labels.
+#[derive(Clone, Copy, Debug)]
+pub struct LabelPenalty<'l> {
+    /// A label per point of A.
+    pub a: &'l [u32],
+    /// A label per point of B (the same label space as `a`).
+    pub b: &'l [u32],
+    /// Added to `|a_i - b_j|` when `a[i] != b[j]`; canonical units, finite, at least 0.
+    pub mismatch: f32,
+}
+
+/// The optimal bijection under the part-aware cost `|a_i - b_j| + mismatch [label
+/// differs]`: a correspondence that keeps parts on parts where the shapes allow it
+/// (`mismatch = 0` is [`emd`]). `distance`, `lower_bound` and `gap` are of that cost's
+/// mean; the plain transport of the bijection is `mean_i |a_i - b_{assignment[i]}|`.
+pub fn emd_with_labels(
+    a: &[Vec3],
+    b: &[Vec3],
+    labels: LabelPenalty<'_>,
+    options: EmdOptions,
+) -> Result<Emd> {
+    check_clouds(a, b, options)?;
+    for (name, l, p) in [("labels of A", labels.a, a), ("labels of B", labels.b, b)] {
+        if l.len() != p.len() {
+            return Err(Error::invalid(
+                name,
+                format!("{} labels for {} points", l.len(), p.len()),
+            ));
+        }
+    }
+    if !(labels.mismatch >= 0.0 && labels.mismatch.is_finite()) {
+        return Err(Error::invalid(
+            "mismatch cost",
+            format!("must be finite and at least 0, got {}", labels.mismatch),
+        ));
+    }
+    let cost = CostMatrix::new(a, b, Some(labels));
+    let (la, lb, m) = (labels.a, labels.b, f64::from(labels.mismatch));
+    Ok(solve(&cost, options, |i, j| {
+        f64::from(a[i].distance(b[j])) + if la[i] == lb[j] { 0.0 } else { m }
+    }))
+}
+
+/// Refuses empty, non-finite or unequal clouds and a bad approximate gap.
+fn check_clouds(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<()> {
     check_cloud("cloud A", a)?;
     check_cloud("cloud B", b)?;
     if a.len() != b.len() {
@@ -72,8 +122,13 @@ pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
             format!("must be positive and finite, got {max_relative_gap}"),
         ));
     }
-    let cost = CostMatrix::new(a, b);
-    let mut solver = Assignment::new(&cost);
+    Ok(())
+}
+
+/// Solves the assignment of `cost`; `pair_cost(i, j)` is the pair's cost in f64, whose
+/// mean over the bijection is the reported distance.
+fn solve(cost: &CostMatrix, options: EmdOptions, pair_cost: impl Fn(usize, usize) -> f64) -> Emd {
+    let mut solver = Assignment::new(cost);
     let dual = match options.mode {
         EmdMode::Exact => {
             solver.auction(None);
@@ -84,21 +139,21 @@ pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
             solver.dual_bound()
         }
     };
-    let n = a.len() as f64;
+    let n = cost.n as f64;
     let distance = solver
         .row_to_col
         .iter()
         .enumerate()
-        .map(|(i, &j)| f64::from(a[i].distance(b[j as usize])))
+        .map(|(i, &j)| pair_cost(i, j as usize))
         .sum::<f64>()
         / n;
     let lower_bound = dual / n;
-    Ok(Emd {
+    Emd {
         distance,
         assignment: solver.row_to_col,
         lower_bound,
         gap: distance - lower_bound,
-    })
+    }
 }
 
 /// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch.
@@ -121,8 +176,8 @@ const LANES: usize = 8;
 /// Rows are padded to a multiple of this: every kernel's lane count (16 f32 for AVX-512).
 const PAD: usize = 16;
 
-/// Dense `n x n` costs `|a_i - b_j|` in f32, rows padded to a multiple of [`PAD`]
-/// with +infinity.
+/// Dense `n x n` costs `|a_i - b_j|` (plus a label penalty) in f32, rows padded to a
+/// multiple of [`PAD`] with +infinity.
 struct CostMatrix {
     n: usize,
     stride: usize,
@@ -133,7 +188,7 @@ struct CostMatrix {
 }
 
 impl CostMatrix {
-    fn new(a: &[Vec3], b: &[Vec3]) -> CostMatrix {
+    fn new(a: &[Vec3], b: &[Vec3], labels: Option<LabelPenalty<'_>>) -> CostMatrix {
         let n = a.len();
         let stride = n.div_ceil(PAD) * PAD;
         let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) = (
@@ -149,6 +204,14 @@ impl CostMatrix {
                 let (dx, dy, dz) = (p.x - x, p.y - y, p.z - z);
                 *c = (dx * dx + dy * dy + dz * dz).sqrt();
             }
+            if let Some(l) = labels {
+                let la = l.a[i];
+                for (c, &lb) in row.iter_mut().zip(l.b) {
+                    if lb != la {
+                        *c += l.mismatch;
+                    }
+                }
+            }
         });
         let (lo, hi) = a
             .iter()
@@ -160,7 +223,7 @@ impl CostMatrix {
             n,
             stride,
             data,
-            scale: (hi - lo).length().max(f32::MIN_POSITIVE),
+            scale: ((hi - lo).length() + labels.map_or(0.0, |l| l.mismatch)).max(f32::MIN_POSITIVE),
         }
     }
 

@@ -89,7 +89,16 @@ pub struct PairResult {
     /// carry part labels.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub part_accuracy: Option<f64>,
+    /// The part accuracy of the pair's target ceiling ([`part_ceiling`]): what a perfect
+    /// prediction under the part-aware flow target scores, so that a method's
+    /// `part_accuracy` is never read alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part_ceiling: Option<f64>,
 }
+
+/// The part-mismatch cost of the ceiling's correspondence (canonical units): the
+/// trainer's default `part_mismatch`.
+pub const CEILING_MISMATCH: f32 = 0.3;
 
 /// What to evaluate.
 #[derive(Clone, Debug)]
@@ -207,6 +216,41 @@ pub fn part_accuracy(
     Ok(hits as f64 / truth.len() as f64)
 }
 
+/// The part accuracy of a perfect prediction under the part-aware correspondence: each
+/// template point placed exactly at its partner in the exact optimum of
+/// `|p - q| + mismatch [part names differ]` between `template` and `truth` (equally many
+/// points), scored by [`part_accuracy`].
+pub fn part_ceiling(
+    template: &[Vec3],
+    template_parts: &[String],
+    truth: &[Vec3],
+    truth_parts: &[String],
+    mismatch: f32,
+) -> Result<f64> {
+    if template.len() != template_parts.len() || truth.len() != truth_parts.len() {
+        return Err(Error::invalid(
+            "part labels",
+            "one label per point is needed on both shapes",
+        ));
+    }
+    let mut names: Vec<&String> = template_parts.iter().chain(truth_parts).collect();
+    names.sort();
+    names.dedup();
+    let id = |n: &String| names.binary_search(&n).unwrap_or(0) as u32;
+    let (la, lb): (Vec<u32>, Vec<u32>) = (
+        template_parts.iter().map(id).collect(),
+        truth_parts.iter().map(id).collect(),
+    );
+    let labels = crate::emd::LabelPenalty {
+        a: &la,
+        b: &lb,
+        mismatch,
+    };
+    let phi = crate::emd::emd_with_labels(template, truth, labels, EmdOptions::default())?;
+    let placed: Vec<Vec3> = phi.assignment.iter().map(|&j| truth[j as usize]).collect();
+    part_accuracy(&placed, template_parts, truth, truth_parts)
+}
+
 /// Every template, read once per evaluation (an unreadable file is an error for the
 /// pairs that need it, not for the whole run).
 type Templates = HashMap<String, std::result::Result<Labelled, String>>;
@@ -283,7 +327,7 @@ fn score(
     selection: Selection,
     options: &EvalOptions,
 ) -> Result<PairResult> {
-    let dir = shape_dir(root, target);
+    let dir = shape_dir(root, target)?;
     let truth = labelled(&dir)?;
     let gt = &truth.points;
     let template = template_for(
@@ -314,6 +358,13 @@ fn score(
         }
         _ => None,
     };
+    let part_ceiling = match (template_parts, &truth.parts) {
+        (Some(t), Some(g)) if part_accuracy.is_some() && t.len() == gt.len() => {
+            let template = template_points(templates, &template)?;
+            Some(part_ceiling(template, t, gt, g, CEILING_MISMATCH)?)
+        }
+        _ => None,
+    };
     Ok(PairResult {
         method: method.name(),
         selection,
@@ -322,6 +373,7 @@ fn score(
         category: target.category.clone(),
         seen: target.seen,
         part_accuracy,
+        part_ceiling,
         cd: chamfer(&predicted, gt, ChamferOptions::default())?.distance,
         emd: emd(&predicted, gt, EmdOptions::default())?.distance,
         siou: silhouette_iou(&predicted, gt, &camera, options.splat_radius)?,
@@ -447,7 +499,9 @@ fn load_templates(root: &Path, manifest: &Manifest) -> Templates {
         .filter(|e| e.role == Role::Template)
         .collect();
     let loaded = crate::parallel::map_indices(template_ids.len(), |i| {
-        labelled(&shape_dir(root, template_ids[i])).map_err(|e| e.to_string())
+        shape_dir(root, template_ids[i])
+            .and_then(|d| labelled(&d))
+            .map_err(|e| e.to_string())
     });
     template_ids
         .iter()
@@ -469,7 +523,10 @@ pub fn planned_pairs(
     let per_target = crate::parallel::map_indices(targets.len(), |i| {
         let target = targets[i];
         let gt = if options.selections.contains(&Selection::Oracle) {
-            labelled(&shape_dir(root, target)).map(|l| l.points).ok()
+            shape_dir(root, target)
+                .and_then(|d| labelled(&d))
+                .map(|l| l.points)
+                .ok()
         } else {
             None
         };
@@ -553,6 +610,8 @@ pub struct Cell {
     pub siou: f64,
     /// Mean part-label accuracy over the pairs that have one (`None` when none has).
     pub part_accuracy: Option<f64>,
+    /// Mean [`PairResult::part_ceiling`] over the pairs that have one.
+    pub part_ceiling: Option<f64>,
     /// Pairs averaged.
     pub pairs: usize,
 }
@@ -568,13 +627,16 @@ pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selecti
         return Cell::default();
     }
     let mean = |f: fn(&PairResult) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / n as f64;
-    let labelled: Vec<f64> = rows.iter().filter_map(|r| r.part_accuracy).collect();
+    let mean_of = |f: fn(&PairResult) -> Option<f64>| {
+        let values: Vec<f64> = rows.iter().filter_map(|r| f(r)).collect();
+        (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+    };
     Cell {
         cd: mean(|r| r.cd),
         emd: mean(|r| r.emd),
         siou: mean(|r| r.siou),
-        part_accuracy: (!labelled.is_empty())
-            .then(|| labelled.iter().sum::<f64>() / labelled.len() as f64),
+        part_accuracy: mean_of(|r| r.part_accuracy),
+        part_ceiling: mean_of(|r| r.part_ceiling),
         pairs: n,
     }
 }

@@ -40,6 +40,8 @@
 //! With no features the crate depends on glam, bytemuck and thiserror only.
 #![warn(missing_docs)]
 
+#[cfg(feature = "io")]
+pub mod appearance;
 pub mod camera;
 pub mod chamfer;
 pub mod cloud;
@@ -55,6 +57,7 @@ pub mod laplacian;
 pub mod mesh;
 pub mod neighbors;
 mod parallel;
+pub mod paths;
 pub mod render;
 pub mod rng;
 pub mod sampling;

@@ -145,22 +145,39 @@ fn for_each_band<P: Send>(
     }
 }
 
-/// Renders `mesh` (world coordinates) from `camera`.
-pub fn render_mesh(
-    mesh: &TriMesh,
-    colors: FaceColors<'_>,
-    camera: &Camera,
-    options: &RenderOptions,
-) -> Result<Render> {
-    mesh.validate()?;
-    if let FaceColors::PerFace(c) = colors
-        && c.len() != mesh.faces.len()
-    {
-        return Err(Error::invalid(
-            "face colours",
-            format!("{} colours for {} faces", c.len(), mesh.faces.len()),
-        ));
+/// A rasterised mesh: per pixel the nearest face and its depth, and per face its
+/// camera-frame geometry; what [`render_mesh`] and the styled renders of
+/// [`crate::appearance`] shade.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Raster {
+    /// Index of the nearest face, [`Raster::NONE`] where nothing was drawn.
+    pub face: Image<u32>,
+    /// Camera-frame z of the nearest surface, 0 where nothing was drawn.
+    pub depth: Image<f32>,
+    /// Per face, its unit normal in the camera frame (winding order; zero for a
+    /// degenerate face or one not drawn).
+    pub normals: Vec<Vec3>,
+    /// Per face, the centroid of its corners in the camera frame (zero when not drawn).
+    pub centres: Vec<Vec3>,
+}
+
+impl Raster {
+    /// The face index of an empty pixel.
+    pub const NONE: u32 = u32::MAX;
+
+    /// Whether a surface covers each pixel.
+    pub fn mask(&self) -> Image<bool> {
+        Image {
+            width: self.face.width,
+            height: self.face.height,
+            pixels: self.face.pixels.iter().map(|&f| f != Self::NONE).collect(),
+        }
     }
+}
+
+/// Rasterises `mesh` (world coordinates) from `camera` with a depth buffer.
+pub fn rasterize_mesh(mesh: &TriMesh, camera: &Camera) -> Result<Raster> {
+    mesh.validate()?;
     let k = camera.intrinsics;
     let to_camera = camera.camera_from_world();
     let cam: Vec<Vec3> = mesh
@@ -202,7 +219,7 @@ pub fn render_mesh(
     );
     let npix = k.width as usize * k.height as usize;
     let mut depth = vec![f32::INFINITY; npix];
-    let mut face_of = vec![u32::MAX; npix];
+    let mut face_of = vec![Raster::NONE; npix];
     for_each_band(
         &k,
         &mut depth,
@@ -218,50 +235,82 @@ pub fn render_mesh(
             }
         },
     );
+    let (normals, centres) = faces
+        .iter()
+        .map(|f| match f {
+            Some(c) => (
+                (c[1] - c[0]).cross(c[2] - c[0]).normalize_or_zero(),
+                (c[0] + c[1] + c[2]) / 3.0,
+            ),
+            None => (Vec3::ZERO, Vec3::ZERO),
+        })
+        .unzip();
+    let (w, h) = (k.width, k.height);
+    Ok(Raster {
+        face: Image {
+            width: w,
+            height: h,
+            pixels: face_of,
+        },
+        depth: Image {
+            width: w,
+            height: h,
+            pixels: depth
+                .into_iter()
+                .map(|d| if d.is_finite() { d } else { 0.0 })
+                .collect(),
+        },
+        normals,
+        centres,
+    })
+}
+
+/// Renders `mesh` (world coordinates) from `camera`: each face in its colour, lit by
+/// `options.ambient` plus a two-sided Lambertian light at the camera.
+pub fn render_mesh(
+    mesh: &TriMesh,
+    colors: FaceColors<'_>,
+    camera: &Camera,
+    options: &RenderOptions,
+) -> Result<Render> {
+    if let FaceColors::PerFace(c) = colors
+        && c.len() != mesh.faces.len()
+    {
+        return Err(Error::invalid(
+            "face colours",
+            format!("{} colours for {} faces", c.len(), mesh.faces.len()),
+        ));
+    }
+    let raster = rasterize_mesh(mesh, camera)?;
     let light = |f: u32| {
-        let Some(c) = faces[f as usize] else {
-            return 0.0;
-        };
-        let n = (c[1] - c[0]).cross(c[2] - c[0]).normalize_or_zero();
-        let centre = (c[0] + c[1] + c[2]) / 3.0;
+        let (n, centre) = (raster.normals[f as usize], raster.centres[f as usize]);
         options.ambient + (1.0 - options.ambient) * n.dot(centre.normalize_or_zero()).abs()
     };
     let base = |f: u32| match colors {
         FaceColors::Uniform(c) => c,
         FaceColors::PerFace(c) => c[f as usize],
     };
-    let rgb = face_of
+    let rgb = raster
+        .face
+        .pixels
         .iter()
         .map(|&f| {
-            if f == u32::MAX {
+            if f == Raster::NONE {
                 options.background
             } else {
                 base(f).map(|ch| (f32::from(ch) * light(f)).round().clamp(0.0, 255.0) as u8)
             }
         })
         .collect();
-    let mask = face_of.iter().map(|&f| f != u32::MAX).collect();
-    let depth = depth
-        .into_iter()
-        .map(|d| if d.is_finite() { d } else { 0.0 })
-        .collect();
-    let (w, h) = (k.width, k.height);
+    let mask = raster.mask();
     Ok(Render {
         rgb: Image {
-            width: w,
-            height: h,
+            width: raster.face.width,
+            height: raster.face.height,
             pixels: rgb,
         },
-        depth: Image {
-            width: w,
-            height: h,
-            pixels: depth,
-        },
-        mask: Image {
-            width: w,
-            height: h,
-            pixels: mask,
-        },
+        depth: raster.depth,
+        mask,
     })
 }
 

@@ -62,7 +62,7 @@ fn generates_the_protocol_deterministically_and_resumes() {
     let m = generate_dataset(&a, &config(), |_, _, _| {}).unwrap();
     // Seen: 2 templates and 10 targets, 9 train : 1 test; unseen: 5 templates, 20 test.
     for entry in &m.shapes {
-        let dir = shape_dir(&a, entry);
+        let dir = shape_dir(&a, entry).unwrap();
         let views = std::fs::read_dir(dir.join("views")).unwrap().count();
         assert_eq!(
             views,
@@ -118,7 +118,7 @@ fn generates_the_protocol_deterministically_and_resumes() {
     assert_eq!(files(&b), reference);
 
     // An interrupted run: a missing shape and a stale partial folder are redone.
-    let victim = shape_dir(&a, &m.shapes[3]);
+    let victim = shape_dir(&a, &m.shapes[3]).unwrap();
     std::fs::remove_dir_all(&victim).unwrap();
     std::fs::create_dir_all(victim.with_file_name(format!(".{}.partial", m.shapes[3].id))).unwrap();
     let calls = std::sync::atomic::AtomicUsize::new(0);
@@ -173,7 +173,10 @@ fn aspect_jitter_stretches_training_targets_only() {
     for (e0, e1) in m0.shapes.iter().zip(&m1.shapes) {
         assert_eq!(e0.id, e1.id);
         assert_eq!(e0.stretch, None);
-        let (d0, d1) = (shape_dir(&plain, e0), shape_dir(&jittered, e1));
+        let (d0, d1) = (
+            shape_dir(&plain, e0).unwrap(),
+            shape_dir(&jittered, e1).unwrap(),
+        );
         let Some(stretch) = e1.stretch else {
             assert_ne!(e1.role, Role::Train, "{}", e1.id);
             assert_eq!(files(&d0), files(&d1), "{} is not stretched", e1.id);
@@ -249,7 +252,10 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     assert_eq!(m0.shapes, m1.shapes[..n]);
     assert_eq!(m0.random_pairs, m1.random_pairs[..m0.random_pairs.len()]);
     for e in &m0.shapes {
-        assert_eq!(files(&shape_dir(&plain, e)), files(&shape_dir(&extra, e)));
+        assert_eq!(
+            files(&shape_dir(&plain, e).unwrap()),
+            files(&shape_dir(&extra, e).unwrap())
+        );
     }
     // Then the eight extra categories, each split like a seen one: 2 templates, 9 train,
     // 1 test target, every one with its files.
@@ -271,7 +277,7 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
     assert_eq!(added.len(), 8 * 12);
     for e in added {
         assert!(
-            shape_dir(&extra, e).join("points.ply").is_file(),
+            shape_dir(&extra, e).unwrap().join("points.ply").is_file(),
             "{}",
             e.id
         );
@@ -377,7 +383,7 @@ fn imports_a_folder_of_meshes_made_of_open_parts() {
             .all(|e| e.role == Role::Test && !e.seen)
     );
     for e in &m.shapes {
-        let dir = shape_dir(&out, e);
+        let dir = shape_dir(&out, e).unwrap();
         let mesh = read_ply(dir.join("mesh.ply")).unwrap();
         let aabb = godeform_core::frame::Aabb::of(mesh.positions()).unwrap();
         assert!(

@@ -102,6 +102,79 @@ fn exact_matches_an_independent_hungarian_solver() {
     }
 }
 
+/// The part-aware cost `|a_i - b_j| + m [labels differ]` against the Hungarian solver
+/// on random clouds with random labels; at m = 0 it is plain EMD, and a large m keeps
+/// every label on its own label when the counts allow it.
+#[test]
+fn labelled_exact_matches_the_hungarian_solver_on_the_penalised_cost() {
+    use godeform_core::emd::{LabelPenalty, emd_with_labels};
+    let mut rng = Rng::new(17);
+    for &n in &[1usize, 5, 40, 150] {
+        let a = random_cloud(&mut rng, n, 1.0, 0.0);
+        let b = random_cloud(&mut rng, n, 0.6, 0.2);
+        let la: Vec<u32> = (0..n).map(|_| rng.below(3) as u32).collect();
+        let mut lb = la.clone();
+        for i in (1..n).rev() {
+            lb.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        for m in [0.0f32, 0.3, 5.0] {
+            let labels = LabelPenalty {
+                a: &la,
+                b: &lb,
+                mismatch: m,
+            };
+            let e = emd_with_labels(&a, &b, labels, EmdOptions::default()).unwrap();
+            check_permutation(&e, n);
+            let mut cost = cost_matrix(&a, &b);
+            for (i, row) in cost.iter_mut().enumerate() {
+                for (j, c) in row.iter_mut().enumerate() {
+                    *c += if la[i] == lb[j] { 0.0 } else { f64::from(m) };
+                }
+            }
+            let optimum = hungarian(&cost);
+            assert!(
+                (e.distance - optimum).abs() <= 1e-5 * optimum.max(1e-12),
+                "n = {n}, m = {m}: {} vs {optimum}",
+                e.distance
+            );
+            if m == 0.0 {
+                let plain = emd(&a, &b, EmdOptions::default()).unwrap();
+                assert!((plain.distance - e.distance).abs() <= 1e-6 * optimum.max(1e-12));
+            }
+            if m == 5.0 {
+                // Same label counts on both sides: no mismatch is ever worth 5.
+                assert!(
+                    e.assignment
+                        .iter()
+                        .enumerate()
+                        .all(|(i, &j)| la[i] == lb[j as usize])
+                );
+            }
+        }
+    }
+    let (a, b) = (
+        random_cloud(&mut rng, 4, 1.0, 0.0),
+        random_cloud(&mut rng, 4, 1.0, 0.0),
+    );
+    let bad = |la: &[u32], m: f32| {
+        emd_with_labels(
+            &a,
+            &b,
+            LabelPenalty {
+                a: la,
+                b: &[0; 4],
+                mismatch: m,
+            },
+            EmdOptions::default(),
+        )
+        .unwrap_err()
+        .to_string()
+    };
+    assert!(bad(&[0; 3], 0.3).contains("3 labels for 4 points"));
+    assert!(bad(&[0; 4], f32::NAN).contains("mismatch cost"));
+    assert!(bad(&[0; 4], -1.0).contains("mismatch cost"));
+}
+
 #[test]
 fn identical_clouds_have_zero_emd_and_identity_assignment() {
     let a = random_cloud(&mut Rng::new(6), 300, 1.0, 0.0);

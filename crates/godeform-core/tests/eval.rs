@@ -22,7 +22,7 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
     for p in &m.random_pairs {
         let target = m.shapes.iter().find(|e| e.id == p.target).unwrap();
         std::fs::copy(
-            shape_dir(&root, target).join("points.ply"),
+            shape_dir(&root, target).unwrap().join("points.ply"),
             perfect.join(format!("{}__{}.ply", p.target, p.template)),
         )
         .unwrap();

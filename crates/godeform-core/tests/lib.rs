@@ -2,6 +2,7 @@
 
 mod common;
 
+mod appearance;
 mod chamfer;
 mod dataset;
 mod emd;

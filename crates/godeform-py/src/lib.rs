@@ -166,21 +166,45 @@ fn chamfer_batch<'py>(
 }
 
 /// Earth mover's distance (mean unsquared L2 over the optimal bijection) between
-/// equally sized `a` and `b` (N, 3). Exact unless `max_relative_gap` is given.
+/// equally sized `a` and `b` (N, 3). Exact unless `max_relative_gap` is given. With
+/// `labels_a`, `labels_b` (N,) uint32 and `mismatch_cost`, the cost of a pair is
+/// `|a_i - b_j| + mismatch_cost [labels differ]` (the part-aware correspondence).
 /// Returns `(distance, assignment, lower_bound, gap)`.
 #[pyfunction]
-#[pyo3(signature = (a, b, max_relative_gap = None))]
+#[pyo3(signature = (a, b, max_relative_gap = None, labels_a = None, labels_b = None, mismatch_cost = 0.0))]
 fn emd<'py>(
     py: Python<'py>,
     a: &Bound<'py, PyAny>,
     b: &Bound<'py, PyAny>,
     max_relative_gap: Option<f64>,
+    labels_a: Option<&Bound<'py, PyAny>>,
+    labels_b: Option<&Bound<'py, PyAny>>,
+    mismatch_cost: f32,
 ) -> PyResult<(f64, Array<'py, i64>, f64, f64)> {
     let (a, b) = (points(a, "a")?, points(b, "b")?);
     let (pa, pb) = (a.points()?, b.points()?);
-    let r = py
-        .detach(|| godeform_core::emd::emd(pa, pb, emd_options(max_relative_gap)))
-        .py_err()?;
+    let options = emd_options(max_relative_gap);
+    let r = match (labels_a, labels_b) {
+        (None, None) => py.detach(|| godeform_core::emd::emd(pa, pb, options)),
+        (Some(la), Some(lb)) => {
+            let (la, lb) = (
+                borrow::<u32>(la, "labels_a", 1, &[])?,
+                borrow::<u32>(lb, "labels_b", 1, &[])?,
+            );
+            let labels = godeform_core::emd::LabelPenalty {
+                a: la.slice()?,
+                b: lb.slice()?,
+                mismatch: mismatch_cost,
+            };
+            py.detach(|| godeform_core::emd::emd_with_labels(pa, pb, labels, options))
+        }
+        _ => {
+            return Err(PyValueError::new_err(
+                "labels_a and labels_b must be given together",
+            ));
+        }
+    }
+    .py_err()?;
     let n = r.assignment.len();
     Ok((
         r.distance,

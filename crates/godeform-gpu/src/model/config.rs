@@ -53,6 +53,15 @@ pub struct TemplateConfig {
     pub num_views: usize,
     pub num_visible: usize,
     pub depth_tolerance: f64,
+    /// How the K template views are coloured: `parts` (part colours, for a template
+    /// with part labels) or `plain` (one grey; the views of a network trained on
+    /// `random`-appearance data). Configs written before it existed are `parts`.
+    #[serde(default = "parts")]
+    pub views_appearance: String,
+}
+
+fn parts() -> String {
+    "parts".to_owned()
 }
 
 /// The aggregation and alignment streams.
@@ -225,6 +234,11 @@ impl ModelConfig {
             "must be between 1 and template.num_points",
         )?;
         need(t.num_views > 0, "template.num_views", "must be positive")?;
+        need(
+            t.views_appearance == "parts" || t.views_appearance == "plain",
+            "template.views_appearance",
+            "expected parts or plain",
+        )?;
         need(
             s.heads > 0 && s.width.is_multiple_of(s.heads),
             "stream.heads",

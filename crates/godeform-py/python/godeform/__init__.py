@@ -93,13 +93,23 @@ def chamfer_batch(a: np.ndarray, b: np.ndarray, direction: str = "both", method:
     return _native.chamfer_batch(a, b, direction, method)
 
 
-def emd(a: np.ndarray, b: np.ndarray, max_relative_gap: float | None = None) -> EmdResult:
+def emd(
+    a: np.ndarray,
+    b: np.ndarray,
+    max_relative_gap: float | None = None,
+    labels_a: np.ndarray | None = None,
+    labels_b: np.ndarray | None = None,
+    mismatch_cost: float = 0.0,
+) -> EmdResult:
     """Earth mover's distance between equally sized ``a`` and ``b`` (N, 3).
 
     Exact by default (equal to ``scipy.optimize.linear_sum_assignment`` on the same cost);
-    with ``max_relative_gap`` a faster approximation whose ``gap`` is certified.
+    with ``max_relative_gap`` a faster approximation whose ``gap`` is certified. With part
+    labels ``labels_a``, ``labels_b`` ((N,) uint32, one label space) the pair cost is
+    ``|a_i - b_j| + mismatch_cost * (labels differ)``, and ``distance`` is that cost's mean:
+    the part-aware correspondence that keeps parts on parts.
     """
-    return EmdResult(*_native.emd(a, b, max_relative_gap))
+    return EmdResult(*_native.emd(a, b, max_relative_gap, labels_a, labels_b, mismatch_cost))
 
 
 def emd_batch(a: np.ndarray, b: np.ndarray, max_relative_gap: float | None = None):

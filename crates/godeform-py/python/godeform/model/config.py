@@ -168,6 +168,10 @@ class TemplateConfig:
     """M, visible points kept per view (farthest point sampling, padded with a mask)."""
     depth_tolerance: float
     """A point is visible when |its camera z - the rendered depth at its pixel| <= this."""
+    views_appearance: str = "parts"
+    """How the K views are coloured: ``"parts"`` (each part in its label's colour) or
+    ``"plain"`` (one grey, as an uncoloured mesh renders). A network trained on a dataset of
+    ``random`` or ``plain`` appearance needs ``"plain"`` (the trainer checks it)."""
 
 
 @dataclass(frozen=True)
@@ -368,6 +372,7 @@ class GODeformConfig:
             need(p.shortest_edge == 0, "preprocess.shortest_edge", "must be 0 for the dinov3 method")
         need(0 < t.num_visible <= t.num_points, "template.num_visible", "must be between 1 and template.num_points")
         need(t.num_views > 0, "template.num_views", "must be positive")
+        need(t.views_appearance in ("parts", "plain"), "template.views_appearance", f"expected 'parts' or 'plain', got {t.views_appearance!r}")
         need(t.depth_tolerance > 0, "template.depth_tolerance", "must be positive")
         need(s.heads > 0 and s.width % s.heads == 0, "stream.heads", "must divide stream.width")
         need(g.heads > 0 and g.width % g.heads == 0, "geometry.heads", "must divide geometry.width")

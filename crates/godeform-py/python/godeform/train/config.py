@@ -104,6 +104,11 @@ class TrainConfig:
     """Share of the training pairs whose template is the target's nearest of its category
     (Chamfer distance) instead of a uniformly random one (:class:`PairPlan`); 0: the
     paper's random pairs only."""
+    part_mismatch: float = 0.3
+    """The flow target's part-mismatch cost (canonical units): x1 is the exact optimum of
+    ``|p - q| + part_mismatch * (part names differ)`` between template and target points,
+    so that labels and contacts land on the right part; 0 (and any pair where a shape has
+    no part labels, e.g. imported meshes): plain EMD, geometry alone."""
     graph_neighbors: int = 8
     """k of the template's uniform k-NN graph for the Laplacian and ARAP terms."""
     silhouette: SilhouetteConfig = SilhouetteConfig()
@@ -150,6 +155,7 @@ class TrainConfig:
         for name in ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"):
             need(getattr(w, name) >= 0, f"loss.{name}", "must be non-negative")
         need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
+        need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")
         need(s.views in SILHOUETTE_VIEWS, "silhouette.views", f"expected one of {SILHOUETTE_VIEWS}, got {s.views!r}")
         need(s.reference in SILHOUETTE_REFERENCES, "silhouette.reference", f"expected one of {SILHOUETTE_REFERENCES}, got {s.reference!r}")

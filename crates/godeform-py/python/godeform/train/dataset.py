@@ -12,6 +12,7 @@ resize (and, for the ``dinov2`` method, centre crop), so the depth test of
 from __future__ import annotations
 
 import json
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,31 @@ __all__ = ["Dataset", "DatasetError", "Shape", "View", "encoder_view"]
 
 DEPTH_SCALE = 10000.0
 """depth.png holds camera z x 10000 (0 = background)."""
+
+
+MAX_NAME_BYTES = 128
+"""The longest id or category accepted, as in the Rust reader (``godeform_core::paths``)."""
+
+
+def name_problem(name) -> str | None:
+    """Why ``name`` (an id or category from a manifest, untrusted) is not a plain file-name
+    component, or None: the rules of the Rust reader, so that no path built from it leaves
+    the dataset."""
+    if not isinstance(name, str):
+        return f"is a {type(name).__name__}, not a string"
+    if not name:
+        return "is empty"
+    if len(name.encode()) > MAX_NAME_BYTES:
+        return f"is {len(name.encode())} bytes long (at most {MAX_NAME_BYTES})"
+    if "/" in name or "\\" in name:
+        return "contains a path separator"
+    if any(unicodedata.category(c) == "Cc" for c in name):
+        return "contains a control character"
+    if name.startswith("."):
+        return "starts with a dot"
+    if name.startswith("-"):
+        return "starts with a dash"
+    return None
 
 
 class DatasetError(ValueError):
@@ -110,6 +136,11 @@ class Dataset:
             if data.get("version") != 1:
                 raise DatasetError(f"{manifest}: version {data.get('version')!r}, expected 1")
             self.settings = data["config"]
+            for i, s in enumerate(data["shapes"]):
+                for field in ("category", "id"):
+                    why = name_problem(s[field])
+                    if why:
+                        raise DatasetError(f"{manifest}: shapes[{i}].{field} {s[field]!r} {why}; a name must be a plain file name")
             self.shapes = {
                 s["id"]: Shape(s["id"], s["category"], bool(s["seen"]), s["role"], self.root / "shapes" / s["category"] / s["id"]) for s in data["shapes"]
             }
@@ -122,6 +153,13 @@ class Dataset:
             raise DatasetError(f"{manifest}: the dataset has {views} views per template, the model config's template.num_views is {t.num_views}")
         if points is not None and points != t.num_points:
             raise DatasetError(f"{manifest}: the dataset has {points} points per shape, the model config's template.num_points is {t.num_points}")
+        self.appearance = self.settings.get("appearance", "parts")
+        views_appearance = "parts" if self.appearance == "parts" else "plain"
+        if views_appearance != t.views_appearance:
+            raise DatasetError(
+                f"{manifest}: the dataset's appearance is {self.appearance!r}, so its template views are {views_appearance!r}; "
+                f"the model config's template.views_appearance is {t.views_appearance!r} (set it to {views_appearance!r})"
+            )
 
     def ids(self, role: str, seen: bool | None = True) -> list[str]:
         """Ids of ``role`` (``template``, ``train``, ``test``), of seen (True), unseen (False)
@@ -168,6 +206,26 @@ class Dataset:
         if not np.isfinite(points).all():
             raise DatasetError(f"{path}: holds NaN or infinite coordinates")
         return points
+
+    def part_names(self, id: str) -> np.ndarray:
+        """(N,) object array: the part name of each of shape ``id``'s surface points (its
+        ``part`` labels in ``points.ply`` named by ``parts.json``); None when the shape has
+        no part labels (one label, as imported meshes have, counts as none)."""
+        path = self.points_file(id)
+        names_path = self.shapes[id].folder / "parts.json"
+        try:
+            labels = godeform.read_mesh(str(path)).get("properties", {}).get("part")
+            names = json.loads(names_path.read_text()) if names_path.exists() else None
+        except Exception as e:  # the Rust reader's IO and parse errors, JSON errors
+            raise DatasetError(f"{path}: {e}") from None
+        if labels is None or names is None or len(names) < 2:
+            return None
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise DatasetError(f"{names_path}: expected a list of part names")
+        labels = np.asarray(labels)
+        if labels.size and (labels.min() < 0 or labels.max() >= len(names)):
+            raise DatasetError(f"{path}: part labels up to {labels.max()} for the {len(names)} names of {names_path}")
+        return np.asarray(names, dtype=object)[labels]
 
     def view(self, id: str, k: int) -> View:
         """View ``k`` of shape ``id``, checked: square images of the camera's size."""

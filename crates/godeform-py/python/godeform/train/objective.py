@@ -39,12 +39,21 @@ __all__ = ["Batch", "Objective", "TERMS", "correspondence"]
 TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette")
 
 
-def correspondence(template: np.ndarray, target: np.ndarray) -> np.ndarray:
+def correspondence(template: np.ndarray, target: np.ndarray, parts: tuple[np.ndarray, np.ndarray] | None = None, mismatch: float = 0.0) -> np.ndarray:
     """(N,) int64: the exact minimum-EMD bijection from template points to target points
-    (N, 3) (``godeform.emd``), so that ``target[phi]`` is x1 in the template's order."""
+    (N, 3) (``godeform.emd``), so that ``target[phi]`` is x1 in the template's order.
+
+    With ``parts`` (the part names of the template's and the target's points) and
+    ``mismatch`` > 0, the bijection is the exact optimum of the part-aware cost
+    ``|p - q| + mismatch * (names differ)``: the target that keeps parts on parts."""
     if template.shape != target.shape:
         raise ValueError(f"template and target need the same number of points, got {template.shape} and {target.shape}")
-    return godeform.emd(np.ascontiguousarray(template, np.float32), np.ascontiguousarray(target, np.float32)).assignment
+    a, b = np.ascontiguousarray(template, np.float32), np.ascontiguousarray(target, np.float32)
+    if parts is None or mismatch == 0.0:
+        return godeform.emd(a, b).assignment
+    names = {n: i for i, n in enumerate(sorted(set(parts[0]) | set(parts[1])))}
+    labels = [np.fromiter((names[n] for n in p), dtype=np.uint32, count=len(p)) for p in parts]
+    return godeform.emd(a, b, labels_a=labels[0], labels_b=labels[1], mismatch_cost=mismatch).assignment
 
 
 class Batch:

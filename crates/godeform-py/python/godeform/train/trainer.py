@@ -275,6 +275,12 @@ def train(
         _atomic_text(log_path, "".join(line + "\n" for line in _read_log(log_path, step if state is not None else -1)))
     graphs: dict[str, godeform.Graph] = {}
     assignments: dict[tuple[str, str], np.ndarray] = {}
+    names: dict[str, np.ndarray | None] = {}
+
+    def part_names(id: str) -> np.ndarray | None:
+        if id not in names:
+            names[id] = data.part_names(id)
+        return names[id]
 
     def make_batch(pairs, t) -> Batch:
         targets, templates = [p[0] for p in pairs], [p[1] for p in pairs]
@@ -283,7 +289,9 @@ def train(
         x1 = []
         for (tgt, tpl), x0, p in zip(pairs, template.points, target["points"]):
             if (tpl, tgt) not in assignments:
-                phi = correspondence(x0.numpy(), p.numpy())
+                names = (part_names(tpl), part_names(tgt)) if config.part_mismatch > 0 else (None, None)
+                parts = None if names[0] is None or names[1] is None else names
+                phi = correspondence(x0.numpy(), p.numpy(), parts, config.part_mismatch)
                 assignments[(tpl, tgt)] = phi.astype(np.int16 if len(phi) < 2**15 else np.int32)
             x1.append(p[torch.from_numpy(assignments[(tpl, tgt)].astype(np.int64))])
             if tpl not in graphs:

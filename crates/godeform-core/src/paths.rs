@@ -1,0 +1,102 @@
+//! Names and paths taken from data (a manifest, a results file, a folder listing), which
+//! is untrusted input: a name must be one plain file-name component, and a path built
+//! from names must stay inside its root, symlinks included.
+
+use std::path::{Component, Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+/// The longest name accepted, in bytes.
+pub const MAX_NAME_BYTES: usize = 128;
+
+/// Checks that `name` (what the data calls `what`, e.g. `shape id`) is a plain
+/// file-name component: not empty, at most [`MAX_NAME_BYTES`], no path separator, no
+/// control character, not starting with a dot or a dash (so not `.` or `..`, nothing
+/// hidden, nothing a command line reads as an option).
+pub fn check_name(what: &str, name: &str) -> Result<()> {
+    let why = if name.is_empty() {
+        Some("is empty".to_owned())
+    } else if name.len() > MAX_NAME_BYTES {
+        Some(format!(
+            "is {} bytes long (at most {MAX_NAME_BYTES})",
+            name.len()
+        ))
+    } else if name.contains(['/', '\\']) {
+        Some("contains a path separator".to_owned())
+    } else if name.chars().any(char::is_control) {
+        Some("contains a control character".to_owned())
+    } else if name.starts_with('.') {
+        Some("starts with a dot".to_owned())
+    } else if name.starts_with('-') {
+        Some("starts with a dash".to_owned())
+    } else {
+        None
+    };
+    match why {
+        Some(why) => Err(Error::invalid(
+            format!("{what} {name:?}"),
+            format!("{why}; a name must be a plain file name"),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Checks that `relative` (what the data calls `what`) is a relative path of plain
+/// components (no root, no `..`, no `.`), each a valid [`check_name`] name.
+pub fn check_relative(what: &str, relative: &str) -> Result<()> {
+    let path = Path::new(relative);
+    if relative.is_empty() || path.is_absolute() {
+        return Err(Error::invalid(
+            format!("{what} {relative:?}"),
+            "must be a relative path inside the folder",
+        ));
+    }
+    for c in path.components() {
+        match c {
+            Component::Normal(part) => check_name(what, &part.to_string_lossy())?,
+            _ => {
+                return Err(Error::invalid(
+                    format!("{what} {relative:?}"),
+                    "must be a relative path of plain names (no '..', '.' or root)",
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `root` joined with `names` (each checked by [`check_name`]); when the result
+/// exists, it is resolved (symlinks followed) and must still lie inside the resolved
+/// `root`, else the error names the path and where it leads.
+pub fn join_under(root: &Path, what: &str, names: &[&str]) -> Result<PathBuf> {
+    let mut path = root.to_path_buf();
+    for name in names {
+        check_name(what, name)?;
+        path.push(name);
+    }
+    confine(root, &path)?;
+    Ok(path)
+}
+
+/// Checks that `path`, when it exists, resolves to a place inside `root` (also
+/// resolved): a symlink inside a dataset must not lead out of it.
+pub fn confine(root: &Path, path: &Path) -> Result<()> {
+    let Ok(resolved) = path.canonicalize() else {
+        return Ok(());
+    };
+    let base = root
+        .canonicalize()
+        .map_err(|e| Error::from(e).in_file(root))?;
+    if resolved.starts_with(&base) {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            path.display().to_string(),
+            format!(
+                "leads outside {} (to {}): a symlink out of the dataset is refused",
+                base.display(),
+                resolved.display()
+            ),
+        ))
+    }
+}
