@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use godeform_core::appearance::Style;
 use godeform_core::camera::{Camera, Intrinsics, random_view};
 use godeform_core::dataset::{DatasetConfig, generate_dataset};
 use godeform_core::eval::{EvalOptions, Method, Selection, evaluate};
@@ -88,6 +89,22 @@ fn rendering_rows(seconds: f64) -> Result<Vec<Value>> {
             "rate": views / raster, "unit": "views/s",
             "reference": "parry ray casts (depth only, BVH built per view)",
             "reference_rate": views / rays, "ratio": rays / raster,
+        }));
+        // A random appearance: styled shading, background and degradations per view.
+        let styles: Vec<Style> = (0..scenes.len())
+            .map(|i| Style::draw(&mut Rng::new(i as u64), 8))
+            .collect();
+        let styled = best(seconds, || {
+            for ((shape, camera), style) in scenes.iter().zip(&styles) {
+                style.render(&shape.mesh, &shape.face_parts, &style.camera.apply(camera))?;
+            }
+            Ok(())
+        })?;
+        rows.push(json!({
+            "row": format!("render {size} x {size}, random appearance (textures, light, background, degradations)"),
+            "rate": views / styled, "unit": "views/s",
+            "reference": "parry ray casts (depth only, BVH built per view)",
+            "reference_rate": views / rays, "ratio": rays / styled,
         }));
     }
     Ok(rows)
