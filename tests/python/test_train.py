@@ -245,6 +245,13 @@ def test_dataset_errors_name_the_file(dataset, tmp_path):
         with pytest.raises(DatasetError, match=rf"shapes\[3\]\.{field} .* {why}"):
             Dataset(copy, small_model())
     manifest.write_text(json.dumps(data))
+    # A shape folder that is a symlink out of the dataset is refused.
+    folder = ds.shapes[id].folder
+    outside = tmp_path / "outside"
+    folder.rename(outside)
+    folder.symlink_to(outside)
+    with pytest.raises(DatasetError, match="leads outside"):
+        Dataset(copy, small_model())
 
 
 def test_cache_detects_stale_and_corrupt_entries(dataset, tmp_path):

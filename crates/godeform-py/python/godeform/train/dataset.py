@@ -146,6 +146,10 @@ class Dataset:
             }
         except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as e:
             raise DatasetError(f"{manifest}: not a dataset manifest ({e!r})") from None
+        base = self.root.resolve()
+        for shape in self.shapes.values():
+            if shape.folder.exists() and not shape.folder.resolve().is_relative_to(base):
+                raise DatasetError(f"{shape.folder}: leads outside {base} (to {shape.folder.resolve()}): a symlink out of the dataset is refused")
         self.manifest_text = text
         views, points = self.settings.get("views"), self.settings.get("points")
         t = config.template
