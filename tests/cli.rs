@@ -911,8 +911,12 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
         );
     }
     // A duplicated id, an unknown version, a pair naming a shape that is not there.
+    let same_category = shapes
+        .iter()
+        .find(|s| s["category"] == shapes[test]["category"] && s["id"] != shapes[test]["id"])
+        .unwrap();
     let mut m = original.clone();
-    m["shapes"][test]["id"] = shapes[0]["id"].clone();
+    m["shapes"][test]["id"] = same_category["id"].clone();
     let mut v = original.clone();
     v["version"] = 7.into();
     let mut p = original.clone();
@@ -987,5 +991,154 @@ fn dataset_appearance_is_recorded_and_checked() {
         "{err}"
     );
     assert!(!dir.join("x").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A closed stdout ends a run quietly (as Unix tools do); a full one is an error.
+#[test]
+fn a_closed_stdout_ends_quietly_and_a_full_one_is_an_error() {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_godeform"))
+        .args(["metrics", TEMPLATE, TARGET, "--format", "json"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    if Path::new("/dev/full").exists() {
+        let full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_godeform"))
+            .args(["metrics", TEMPLATE, TARGET])
+            .current_dir(root())
+            .stdout(full)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("writing to stdout") && err.contains("No space"),
+            "{err}"
+        );
+    }
+}
+
+/// An interrupted eval (its last row cut short) resumes cleanly: the fragment is dropped
+/// and its pair scored again, and later runs and --merge read the file; a second eval on
+/// the same results file while one holds it is refused, naming the holder.
+#[test]
+fn eval_resumes_after_a_torn_last_row_and_one_writer_holds_the_results() {
+    let (dir, data) = small_dataset("godeform-cli-torn");
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            data.to_str().unwrap(),
+            "--method",
+            "identity",
+            "--selection",
+            "random",
+            "--format",
+            "json",
+        ];
+        args.extend_from_slice(extra);
+        godeform_json(&args)
+    };
+    let first = eval(&[]);
+    let results = data.join("eval/results.jsonl");
+    let text = std::fs::read_to_string(&results).unwrap();
+    let rows = text.lines().count();
+    // Cut the last row in half, as a kill mid-write leaves it.
+    let cut = text.len() - text.lines().last().unwrap().len() / 2 - 1;
+    std::fs::write(&results, &text[..cut]).unwrap();
+    let resumed = eval(&[]);
+    let after = std::fs::read_to_string(&results).unwrap();
+    assert_eq!(after.lines().count(), rows, "{after}");
+    assert!(
+        after
+            .lines()
+            .all(|l| serde_json::from_str::<serde_json::Value>(l).is_ok())
+    );
+    // The same scores (means over the same pairs, summed in another order).
+    let scores = |v: &serde_json::Value| -> Vec<f64> {
+        v["table"][0]["cells"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|c| ["cd", "emd", "siou", "pairs"].map(|k| c["scores"][k].as_f64().unwrap()))
+            .collect()
+    };
+    let close = |a: Vec<f64>, b: Vec<f64>| {
+        a.iter()
+            .zip(&b)
+            .all(|(x, y)| (x - y).abs() <= 1e-12 * x.abs().max(1.0))
+    };
+    assert!(
+        close(scores(&first), scores(&resumed)),
+        "{first} vs {resumed}"
+    );
+    assert!(close(scores(&first), scores(&eval(&["--merge"]))));
+    // A second writer while the lock is held (here by this test, as another eval would).
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(data.join("eval/results.jsonl.lock"))
+        .unwrap();
+    lock.try_lock().unwrap();
+    let out = godeform(&["eval", data.to_str().unwrap(), "--method", "identity"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("another evaluation") && err.contains("results.jsonl"),
+        "{err}"
+    );
+    drop(lock);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Settings and clouds beyond what memory allows are refused up front, with what to do.
+#[test]
+fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-huge-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        dir.join("d").to_str().unwrap(),
+        "--resolution",
+        "100000",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("resolution") && err.contains("100000 x 100000"),
+        "{err}"
+    );
+    assert!(!dir.join("d").exists(), "a folder was left behind");
+    std::fs::create_dir_all(&dir).unwrap();
+    let big = dir.join("big.npy");
+    let array = godeform_core::io::npy::NpyArray {
+        shape: vec![40_000, 3],
+        data: godeform_core::io::npy::NpyData::F32(vec![0.0; 120_000]),
+    };
+    godeform_core::io::npy::write_npy(&big, &array).unwrap();
+    let b = big.to_str().unwrap();
+    let out = godeform(&["metrics", b, b]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("big.npy") && err.contains("--chamfer-only"),
+        "{err}"
+    );
+    let out = godeform(&["metrics", b, b, "--chamfer-only"]);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("CD"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

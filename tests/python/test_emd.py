@@ -79,3 +79,11 @@ def test_part_aware_emd_refuses_half_the_labels_and_bad_costs(rng):
         godeform.emd(a, b, labels_a=labels[:4], labels_b=labels, mismatch_cost=0.3)
     with pytest.raises(TypeError, match="dtype"):
         godeform.emd(a, b, labels_a=labels.astype(np.int64), labels_b=labels, mismatch_cost=0.3)
+
+
+def test_emd_beyond_the_memory_budget_is_refused_not_fatal():
+    big = np.zeros((40000, 3), np.float32)
+    with pytest.raises(ValueError, match="cost matrix"):
+        godeform.emd(big, big)
+    with pytest.raises(ValueError, match="beyond"):
+        godeform.chamfer(np.full((4, 3), 3e19, np.float32), np.zeros((4, 3), np.float32))

@@ -112,3 +112,16 @@ def test_jpeg_is_turned_upright_by_its_exif_orientation_as_pillow_does(rng, tmp_
     got = godeform.read_image(path).astype(int)
     assert got.shape == want.shape == ((48, 80, 3) if orientation < 5 else (80, 48, 3))
     assert np.abs(got - want).mean() < 1.0
+
+
+def test_a_decompression_bomb_is_a_value_error_not_an_abort(tmp_path):
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)) + chunk(b"IDAT", zlib.compress(b"\0" * 10)) + chunk(b"IEND", b""))
+    with pytest.raises(ValueError, match=r"bomb.png.*declares 100000 x 100000 pixels"):
+        godeform.read_image(str(bomb))

@@ -182,6 +182,9 @@ fn summary(out: &std::path::Path, m: &Manifest) {
         count(Role::Test),
         categories.len()
     );
+    for (file, why) in &m.unreadable {
+        eprintln!("skipped {file}: {why}");
+    }
     for s in &m.skipped {
         eprintln!("skipped {s}: no model.obj, model.ply or models/model_normalized.obj");
     }

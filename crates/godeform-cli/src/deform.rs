@@ -301,11 +301,11 @@ fn run_recording(
     }
     let seconds = began.elapsed().as_secs_f64();
     match args.format {
-        Format::Json => println!(
+        Format::Json => outln!(
             "{}",
             json!({"out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds})
         ),
-        Format::Text => println!(
+        Format::Text => outln!(
             "{frames} frames on {topic}: {done} deformed, {} skipped, in {seconds:.2} s; wrote {}",
             skipped.len(),
             out.display()
@@ -424,7 +424,7 @@ pub fn run(args: &Args) -> Result<()> {
                 .iter()
                 .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view}))
                 .collect();
-            println!(
+            outln!(
                 "{}",
                 json!({
                     "results": results, "device": model.backend().name(), "steps": args.steps,
@@ -436,14 +436,14 @@ pub fn run(args: &Args) -> Result<()> {
         }
         Format::Text => {
             for d in &done {
-                println!(
+                outln!(
                     "{} -> {} (primary view {})",
                     d.image.display(),
                     d.out.display(),
                     d.primary_view
                 );
             }
-            println!(
+            outln!(
                 "{} images in {seconds:.2} s ({:.0} ms each) on {}; template ready in {prepared_in:.2} s",
                 images.len(),
                 1e3 * seconds / images.len() as f64,

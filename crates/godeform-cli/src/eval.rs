@@ -354,7 +354,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                 .iter()
                 .map(|s| json!({"pair": s.what, "reason": s.reason}))
                 .collect();
-            println!(
+            outln!(
                 "{}",
                 json!({"table": table, "skipped": skipped, "results": results})
             );
@@ -371,8 +371,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                     .to_lowercase()
                 })
                 .collect();
-            println!("| method | {} |", head.join(" | "));
-            println!("|---|{}", "---|".repeat(columns.len()));
+            outln!("| method | {} |", head.join(" | "));
+            outln!("|---|{}", "---|".repeat(columns.len()));
             for m in &wanted {
                 let cells: Vec<String> = columns
                     .iter()
@@ -393,7 +393,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                         }
                     })
                     .collect();
-                println!("| {m} | {} |", cells.join(" | "));
+                outln!("| {m} | {} |", cells.join(" | "));
             }
             for s in &skipped {
                 eprintln!("skipped {}: {}", s.what, s.reason);

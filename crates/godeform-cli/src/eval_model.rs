@@ -193,9 +193,8 @@ impl Network {
                 let c = self.model.condition(&[t], &patches, &global)?;
                 let deformed = self.model.deform(&[t], &c, steps)?;
                 let out = dir.join(format!("{target}__{id}.ply"));
-                let partial = dir.join(format!(".{target}__{id}.ply.partial"));
-                write_deformation_ply(&partial, &t.points, &deformed[0])?;
-                std::fs::rename(&partial, &out).with_context(|| out.display().to_string())?;
+                // Written atomically (through a partial file), so a file there is complete.
+                write_deformation_ply(&out, &t.points, &deformed[0])?;
             }
             progress.inc(1);
         }
@@ -209,7 +208,5 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).with_context(|| parent.display().to_string())?;
     }
-    let partial = path.with_extension("partial");
-    std::fs::write(&partial, bytes).with_context(|| partial.display().to_string())?;
-    std::fs::rename(&partial, path).with_context(|| path.display().to_string())
+    Ok(godeform_core::io::write_atomically(path, bytes)?)
 }

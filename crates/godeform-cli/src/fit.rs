@@ -133,7 +133,7 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let (cd_before, cd_after) = (cd(&template)?, cd(&result.points)?);
     match args.format {
-        Format::Json => println!(
+        Format::Json => outln!(
             "{}",
             json!({
                 "out": args.out, "render": args.render, "mcap": args.mcap,
@@ -144,7 +144,7 @@ pub fn run(args: &Args) -> Result<()> {
             })
         ),
         Format::Text => {
-            println!(
+            outln!(
                 "fitted {} template points to {} depth points in {} iterations ({seconds:.2} s): energy {:.4e} -> {:.4e}",
                 template.len(),
                 partial.len(),
@@ -153,13 +153,13 @@ pub fn run(args: &Args) -> Result<()> {
                 result.energy
             );
             if let (Some(b), Some(a)) = (cd_before, cd_after) {
-                println!(
+                outln!(
                     "CD to the ground truth x1e3: {:.3} -> {:.3}",
                     b * 1e3,
                     a * 1e3
                 );
             }
-            println!("wrote {}", args.out.display());
+            outln!("wrote {}", args.out.display());
         }
     }
     Ok(())

@@ -154,7 +154,7 @@ pub fn run(args: &Args) -> Result<()> {
         rec.finish()?;
     }
     match args.format {
-        Format::Json => println!(
+        Format::Json => outln!(
             "{}",
             json!({
                 "out": args.out, "grasp": serde_json::from_str::<serde_json::Value>(&grasp_to_json(&moved)?)?,
@@ -163,7 +163,7 @@ pub fn run(args: &Args) -> Result<()> {
         ),
         Format::Text => {
             for (i, (a, b)) in grasp.contacts.iter().zip(&moved.contacts).enumerate() {
-                println!(
+                outln!(
                     "contact {i}: ({:.3}, {:.3}, {:.3}) -> ({:.3}, {:.3}, {:.3}), normal ({:.2}, {:.2}, {:.2})",
                     a.position.x,
                     a.position.y,
@@ -176,9 +176,9 @@ pub fn run(args: &Args) -> Result<()> {
                     b.normal.z
                 );
             }
-            println!("on the template: {}", describe(&before));
-            println!("on the target:   {}", describe(&after));
-            println!("wrote {}", args.out.display());
+            outln!("on the template: {}", describe(&before));
+            outln!("on the target:   {}", describe(&after));
+            outln!("wrote {}", args.out.display());
         }
     }
     Ok(())

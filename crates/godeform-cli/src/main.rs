@@ -1,6 +1,17 @@
 //! The `godeform` command. Exit codes: 0 success, 1 a finished run that failed a check
 //! (`eval` with pairs it could not score), 2 an error (bad input, unreadable file), with
-//! the cause on stderr.
+//! the cause on stderr. A closed stdout (`godeform ... | head`) ends the run quietly
+//! with 0; any other failed write to stdout (a full disk) is an error.
+
+/// `println!` for results: a failed write to stdout returns an error from the enclosing
+/// function instead of panicking (see [`write_stdout`]).
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        if let Err(e) = $crate::write_stdout(format_args!($($arg)*)) {
+            return Err(e.into());
+        }
+    };
+}
 
 mod bench;
 mod dataset;
@@ -64,6 +75,30 @@ pub enum Format {
     Json,
 }
 
+/// Writes one line to stdout. The error of a closed pipe is [`StdoutClosed`], so that
+/// `main` can end quietly as Unix tools do.
+fn write_stdout(line: std::fmt::Arguments<'_>) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{line}").and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Err(StdoutClosed.into()),
+        Err(e) => Err(anyhow::Error::new(e).context("writing to stdout")),
+    }
+}
+
+/// The reader of stdout went away (a closed pipe).
+#[derive(Debug)]
+struct StdoutClosed;
+
+impl std::fmt::Display for StdoutClosed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stdout was closed")
+    }
+}
+
+impl std::error::Error for StdoutClosed {}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -80,6 +115,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(code) => code,
+        Err(err) if err.chain().any(|c| c.is::<StdoutClosed>()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("godeform: error: {err:#}");
             ExitCode::from(2)

@@ -19,8 +19,11 @@ pub struct Args {
     b: PathBuf,
     /// Compute EMD approximately, certified within this relative gap of the optimum
     /// (exact when omitted).
-    #[arg(long, value_name = "GAP")]
+    #[arg(long, value_name = "GAP", conflicts_with = "chamfer_only")]
     emd_max_gap: Option<f64>,
+    /// Chamfer distance alone, no EMD (for clouds too large for an exact assignment).
+    #[arg(long)]
+    chamfer_only: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -36,14 +39,16 @@ fn read_points(path: &Path) -> Result<Vec<Vec3>> {
 pub fn run(args: &Args) -> Result<()> {
     let a = read_points(&args.a)?;
     let b = read_points(&args.b)?;
-    let cd = chamfer(&a, &b, ChamferOptions::default()).context("Chamfer distance")?;
+    let names = || format!("{} (A) and {} (B)", args.a.display(), args.b.display());
+    let cd = chamfer(&a, &b, ChamferOptions::default())
+        .with_context(|| format!("Chamfer distance of {}", names()))?;
     let mode = args
         .emd_max_gap
         .map_or(EmdMode::Exact, |g| EmdMode::Approximate {
             max_relative_gap: g,
         });
-    let emd = if a.len() == b.len() {
-        Some(emd(&a, &b, EmdOptions { mode }).context("EMD")?)
+    let emd = if a.len() == b.len() && !args.chamfer_only {
+        Some(emd(&a, &b, EmdOptions { mode }).with_context(|| format!("EMD of {}", names()))?)
     } else {
         None
     };
@@ -56,28 +61,29 @@ pub fn run(args: &Args) -> Result<()> {
                 "chamfer": {"distance": cd.distance, "a_to_b": cd.a_to_b, "b_to_a": cd.b_to_a},
                 "emd": emd_json,
             });
-            println!("{out}");
+            outln!("{out}");
         }
         Format::Text => {
-            println!("A: {} ({} points)", args.a.display(), a.len());
-            println!("B: {} ({} points)", args.b.display(), b.len());
-            println!(
+            outln!("A: {} ({} points)", args.a.display(), a.len());
+            outln!("B: {} ({} points)", args.b.display(), b.len());
+            outln!(
                 "CD  x 1e3: {:.4}  (A->B {:.4}, B->A {:.4}; squared L2, mean both ways)",
                 cd.distance * 1e3,
                 cd.a_to_b * 1e3,
                 cd.b_to_a * 1e3
             );
             match &emd {
-                Some(e) if args.emd_max_gap.is_none() => println!(
+                Some(e) if args.emd_max_gap.is_none() => outln!(
                     "EMD x 1e2: {:.4}  (exact optimal bijection, mean L2)",
                     e.distance * 1e2
                 ),
-                Some(e) => println!(
+                Some(e) => outln!(
                     "EMD x 1e2: {:.4}  (approximate, within {:.2e} of the optimum)",
                     e.distance * 1e2,
                     e.gap
                 ),
-                None => println!(
+                None if args.chamfer_only => {}
+                None => outln!(
                     "EMD: not defined for {} vs {} points (it needs equally many)",
                     a.len(),
                     b.len()

@@ -86,10 +86,13 @@ fn schema(name: &str) -> Value {
 }
 
 impl Recording {
-    /// Creates (or replaces) the MCAP file at `path`.
+    /// Starts the MCAP file at `path`: written into its partial file
+    /// (`godeform_core::io::partial_path`) and renamed into place by [`Recording::finish`],
+    /// so a failed run leaves no truncated recording.
     pub fn create(path: &Path) -> Result<Recording> {
-        let file =
-            File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+        let partial = godeform_core::io::partial_path(path);
+        let file = File::create(&partial)
+            .with_context(|| format!("{}: cannot create", partial.display()))?;
         let writer = mcap::Writer::new(BufWriter::new(file))
             .with_context(|| format!("{}: cannot start the MCAP file", path.display()))?;
         Ok(Recording {
@@ -334,6 +337,13 @@ impl Recording {
         self.writer
             .finish()
             .with_context(|| format!("{}: cannot finish the MCAP file", self.path.display()))?;
+        let partial = godeform_core::io::partial_path(&self.path);
+        std::fs::rename(&partial, &self.path).with_context(|| {
+            format!(
+                "{}: cannot move the finished recording into place",
+                self.path.display()
+            )
+        })?;
         Ok(())
     }
 }

@@ -378,11 +378,11 @@ pub fn run(args: &Args) -> Result<()> {
         .map(|v| v.iter().filter(|&&x| x).count())
         .collect();
     match a.format {
-        Format::Json => println!(
+        Format::Json => outln!(
             "{}",
             json!({"out": out, "views": visible.len(), "visible_points": visible, "seconds": start.elapsed().as_secs_f64(), "device": model.backend().name()})
         ),
-        Format::Text => println!(
+        Format::Text => outln!(
             "prepared {} ({} views, {:?} visible points) in {:.2} s: {}",
             a.template.display(),
             visible.len(),

@@ -316,19 +316,21 @@ pub fn run(args: &Args) -> Result<()> {
                 .map(|(n, i, p)| json!({"name": n, "template_point": i, "position": p.to_array()}))
                 .collect();
             let names: Vec<&str> = attrs.iter().map(|(n, _)| n.as_str()).collect();
-            println!(
+            outln!(
                 "{}",
                 json!({"out": args.out, "points": output.len(), "attributes": names, "keypoints": kp})
             );
         }
         Format::Text => {
             for (n, i, p) in &kps {
-                println!(
+                outln!(
                     "keypoint {n}: template point {i} -> {:.4} {:.4} {:.4}",
-                    p.x, p.y, p.z
+                    p.x,
+                    p.y,
+                    p.z
                 );
             }
-            println!(
+            outln!(
                 "wrote {} ({} points, attributes {})",
                 args.out.display(),
                 output.len(),

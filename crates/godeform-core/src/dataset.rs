@@ -96,6 +96,17 @@ impl DatasetConfig {
                 "views, points and resolution must be positive",
             ));
         }
+        let pixels = u64::from(self.resolution).pow(2);
+        if pixels > crate::io::image::max_pixels() {
+            return Err(Error::invalid(
+                "resolution",
+                format!(
+                    "{0} x {0} images exceed the image limit of {1} pixels (GODEFORM_MAX_IMAGE_PIXELS), which readers would refuse",
+                    self.resolution,
+                    crate::io::image::max_pixels()
+                ),
+            ));
+        }
         if let Some(c) = self.extra_categories.iter().find(|c| !c.extra()) {
             return Err(Error::invalid(
                 "extra_categories",
@@ -202,6 +213,10 @@ pub struct Manifest {
     /// Imported shape folders without a mesh file, skipped.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub skipped: Vec<String>,
+    /// Imported mesh files that could not be read, skipped: (file relative to the import
+    /// root, the reader's error).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unreadable: Vec<(String, String)>,
 }
 
 /// The shape list and pairs of `config` (no files).
@@ -269,6 +284,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
         random_pairs,
         source_root: None,
         skipped: Vec::new(),
+        unreadable: Vec::new(),
     })
 }
 
@@ -337,6 +353,7 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
             .into_owned()
     };
     let (mut shapes, mut random_pairs, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
+    let mut unreadable = Vec::new();
     let mut rng = Rng::new(config.seed ^ 0x0001_4D90_47ED);
     for (c, cat_dir) in subfolders(meshes)?.iter().enumerate() {
         let category = name(cat_dir);
@@ -349,7 +366,11 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
         let mut found = Vec::new();
         for dir in subfolders(cat_dir)? {
             match find_mesh(&dir) {
-                Some(mesh) => found.push((name(&dir), rel(&mesh))),
+                // A mesh that does not read is skipped with its reason, not fatal.
+                Some(mesh) => match crate::io::read_mesh(&mesh) {
+                    Ok(_) => found.push((name(&dir), rel(&mesh))),
+                    Err(e) => unreadable.push((rel(&mesh), e.to_string())),
+                },
                 None => skipped.push(rel(&dir)),
             }
         }
@@ -403,6 +424,7 @@ pub fn plan_import(meshes: &Path, config: &DatasetConfig, unseen: &[String]) -> 
         random_pairs,
         source_root: Some(meshes.display().to_string()),
         skipped,
+        unreadable,
     })
 }
 
@@ -419,9 +441,10 @@ pub const MANIFEST_VERSION: u32 = 1;
 impl Manifest {
     /// Checks what a manifest from elsewhere may hold, since a dataset is untrusted
     /// input: the layout version; every category and id a plain file name
-    /// ([`crate::paths::check_name`]), ids unique; every pair naming shapes of the
+    /// ([`crate::paths::check_name`]), ids unique within a category; every pair naming shapes of the
     /// manifest; imported sources relative paths inside the import root. The error names
-    /// the first offending entry.
+    /// the first offending entry. (Imported ids may repeat across categories: a folder
+    /// name is unique within its category.)
     pub fn validate(&self) -> Result<()> {
         if self.version != MANIFEST_VERSION {
             return Err(Error::invalid(
@@ -440,16 +463,18 @@ impl Manifest {
             if let Some(source) = &e.source {
                 crate::paths::check_relative(&what("source"), source)?;
             }
-            if !ids.insert(e.id.as_str()) {
+            if !ids.insert((e.category.as_str(), e.id.as_str())) {
                 return Err(Error::invalid(
                     what("id"),
-                    format!("{:?} appears twice", e.id),
+                    format!("{:?} appears twice in category {:?}", e.id, e.category),
                 ));
             }
         }
+        let names: std::collections::HashSet<&str> =
+            self.shapes.iter().map(|e| e.id.as_str()).collect();
         for (i, p) in self.random_pairs.iter().enumerate() {
             for (field, id) in [("target", &p.target), ("template", &p.template)] {
-                if !ids.contains(id.as_str()) {
+                if !names.contains(id.as_str()) {
                     return Err(Error::invalid(
                         format!("random_pairs[{i}].{field}"),
                         format!("{id:?} is not a shape of the manifest"),

@@ -100,10 +100,42 @@ pub fn emd_with_labels(
     }))
 }
 
-/// Refuses empty, non-finite or unequal clouds and a bad approximate gap.
+/// The memory the EMD solvers may take for their dense cost matrix (4 GiB, about 32 000
+/// points), unless the environment variable `GODEFORM_EMD_MAX_BYTES` says otherwise.
+pub const DEFAULT_MAX_COST_BYTES: u64 = 4 << 30;
+
+/// The bytes of the cost matrix of `n`-point clouds.
+pub fn cost_bytes(n: usize) -> u64 {
+    (n as u64).saturating_mul(n.div_ceil(PAD) as u64 * PAD as u64) * 4
+}
+
+fn max_cost_bytes() -> u64 {
+    std::env::var("GODEFORM_EMD_MAX_BYTES")
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .filter(|&v| v > 0)
+        .unwrap_or(DEFAULT_MAX_COST_BYTES)
+}
+
+/// Refuses empty, non-finite or unequal clouds, clouds whose cost matrix would exceed
+/// the memory budget, and a bad approximate gap.
 fn check_clouds(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<()> {
     check_cloud("cloud A", a)?;
     check_cloud("cloud B", b)?;
+    let (need, limit) = (cost_bytes(a.len()), max_cost_bytes());
+    if a.len() == b.len() && need > limit {
+        return Err(Error::invalid(
+            "clouds",
+            format!(
+                "an EMD of {} points needs a {:.1} GB cost matrix, more than the budget of {:.1} GB \
+                 (GODEFORM_EMD_MAX_BYTES); subsample both clouds (farthest point sampling to \
+                 16384 points costs 1.1 GB) or compute Chamfer alone (godeform metrics --chamfer-only)",
+                a.len(),
+                need as f64 / 1e9,
+                limit as f64 / 1e9
+            ),
+        ));
+    }
     if a.len() != b.len() {
         return Err(Error::invalid(
             "clouds",

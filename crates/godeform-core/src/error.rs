@@ -87,16 +87,32 @@ pub(crate) fn check_cloud(what: &str, points: &[glam::Vec3]) -> Result<()> {
     check_finite(what, points)
 }
 
-/// Checks that every coordinate of `points` is finite (an empty slice passes).
+/// The largest coordinate magnitude accepted: squared distances between points within
+/// it stay finite in f32 (3 * (2e18)^2 = 1.2e37 < 3.4e38).
+pub const MAX_COORDINATE: f32 = 1e18;
+
+/// Checks that every coordinate of `points` is finite and within [`MAX_COORDINATE`]
+/// (an empty slice passes).
 pub(crate) fn check_finite(what: &str, points: &[glam::Vec3]) -> Result<()> {
-    match points.iter().position(|p| !p.is_finite()) {
-        Some(i) => Err(Error::invalid(
-            what,
-            format!(
-                "point {i} is not finite ({}, {}, {})",
-                points[i].x, points[i].y, points[i].z
-            ),
-        )),
+    match points
+        .iter()
+        .position(|p| !p.is_finite() || p.abs().max_element() > MAX_COORDINATE)
+    {
+        Some(i) => {
+            let p = points[i];
+            let why = if p.is_finite() {
+                format!(
+                    "beyond +-{MAX_COORDINATE:e}, where squared distances overflow f32 \
+                     (rescale the cloud)"
+                )
+            } else {
+                "not finite".to_owned()
+            };
+            Err(Error::invalid(
+                what,
+                format!("point {i} is {why} ({}, {}, {})", p.x, p.y, p.z),
+            ))
+        }
         None => Ok(()),
     }
 }

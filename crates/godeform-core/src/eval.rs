@@ -403,8 +403,14 @@ pub fn evaluate(
             format!("{k}/{n}: expected I/N with 0 <= I < N"),
         ));
     }
+    if let Some(parent) = results.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
+    }
+    // One writer per results file: a second evaluation of the same file is refused.
+    let _lock = ResultsLock::take(results)?;
     let mut done = if results.exists() {
-        read_results(results)?
+        drop_partial_line(results)?;
+        merge_results(&[results.to_path_buf()])?
     } else {
         Vec::new()
     };
@@ -431,9 +437,6 @@ pub fn evaluate(
                 }
             }
         }
-    }
-    if let Some(parent) = results.parent() {
-        std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
     }
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -555,6 +558,63 @@ fn record(file: &std::sync::Mutex<std::fs::File>, path: &Path, r: &PairResult) -
         .map_err(|_| Error::invalid("results file", "a writer panicked"))?;
     f.write_all(line.as_bytes())
         .map_err(|e| Error::from(e).in_file(path))
+}
+
+/// Cuts a results file back to its last complete line, so that rows appended after an
+/// interrupted write (a kill, a full disk) start on a line of their own.
+fn drop_partial_line(path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
+    if bytes.is_empty() || bytes.ends_with(b"\n") {
+        return Ok(());
+    }
+    let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .map_err(|e| Error::from(e).in_file(path))?;
+    file.set_len(keep as u64)
+        .map_err(|e| Error::from(e).in_file(path))
+}
+
+/// An exclusive lock on a results file, held while an evaluation appends to it: the
+/// file `<results>.lock`, locked by the operating system (released when the process
+/// ends, however it ends) and holding the holder's process id.
+struct ResultsLock {
+    _file: std::fs::File,
+}
+
+impl ResultsLock {
+    fn take(results: &Path) -> Result<ResultsLock> {
+        let mut name = results.as_os_str().to_owned();
+        name.push(".lock");
+        let path = PathBuf::from(name);
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::from(e).in_file(&path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                return Err(Error::invalid(
+                    results.display().to_string(),
+                    format!(
+                        "another evaluation (process {}) is writing these results; wait for it or use another --results file",
+                        holder.trim()
+                    ),
+                ));
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(Error::from(e).in_file(&path));
+            }
+        }
+        file.set_len(0).map_err(|e| Error::from(e).in_file(&path))?;
+        write!(file, "{}", std::process::id()).map_err(|e| Error::from(e).in_file(&path))?;
+        Ok(ResultsLock { _file: file })
+    }
 }
 
 /// Reads a JSON-lines results file; a last line cut short by an interruption is

@@ -200,3 +200,125 @@ proptest! {
         let _ = parse_npy(&npy[..cut.min(npy.len())]);
     }
 }
+
+/// A PNG header, its chunks with their CRCs.
+fn png_declaring(width: u32, height: u32) -> Vec<u8> {
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    let chunk = |kind: &[u8], data: &[u8]| {
+        let mut out = (data.len() as u32).to_be_bytes().to_vec();
+        let mut body = kind.to_vec();
+        body.extend_from_slice(data);
+        out.extend_from_slice(&body);
+        out.extend_from_slice(&crc32(&body).to_be_bytes());
+        out
+    };
+    let mut ihdr = width.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&height.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    png.extend(chunk(b"IHDR", &ihdr));
+    // A stored (uncompressed) zlib block of one filter byte: far too little data.
+    png.extend(chunk(
+        b"IDAT",
+        &[
+            0x78, 0x01, 0x01, 0x01, 0x00, 0xfe, 0xff, 0x00, 0x00, 0x01, 0x00, 0x01,
+        ],
+    ));
+    png.extend(chunk(b"IEND", &[]));
+    png
+}
+
+/// Images declaring more pixels than the limit (decompression bombs) are refused from
+/// their header, before any buffer is allocated, for PNG and JPEG alike.
+#[test]
+fn images_declaring_too_many_pixels_are_refused_before_decoding() {
+    use godeform_core::io::image::decode_rgb;
+    let bomb = png_declaring(100_000, 100_000);
+    assert!(bomb.len() < 100);
+    let e = decode_rgb(&bomb).unwrap_err().to_string();
+    assert!(
+        e.contains("declares 100000 x 100000 pixels") && e.contains("GODEFORM_MAX_IMAGE_PIXELS"),
+        "{e}"
+    );
+    // A real 16 x 16 JPEG whose frame header is edited to say 65500 x 65500.
+    let small = godeform_core::render::Image {
+        width: 16,
+        height: 16,
+        pixels: vec![[90u8, 120, 200]; 256],
+    };
+    let mut out = Vec::new();
+    jpeg_encoder::Encoder::new(&mut out, 90)
+        .encode(&small.pixels.concat(), 16, 16, jpeg_encoder::ColorType::Rgb)
+        .unwrap();
+    assert_eq!(decode_rgb(&out).unwrap().width, 16);
+    let sof = out.windows(2).position(|w| w == [0xff, 0xc0]).unwrap();
+    out[sof + 5..sof + 9].copy_from_slice(&[0xff, 0xdc, 0xff, 0xdc]);
+    let e = decode_rgb(&out).unwrap_err().to_string();
+    assert!(e.contains("declares 65500 x 65500 pixels"), "{e}");
+}
+
+/// An OBJ with a UTF-8 byte-order mark keeps its first vertex, and 2-vertex faces (edges,
+/// as some exporters write them) are skipped and counted instead of refusing the file.
+#[test]
+fn obj_with_a_byte_order_mark_and_edge_faces_reads_like_trimesh() {
+    use godeform_core::io::obj::parse_obj_counted;
+    let text =
+        b"\xef\xbb\xbfv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 2 4\nf 3 3 4\nf 2 3 4\n";
+    let (mesh, skipped) = parse_obj_counted(text).unwrap();
+    assert_eq!(mesh.vertices.positions.len(), 4);
+    assert_eq!(mesh.vertices.positions[0], Vec3::ZERO);
+    assert_eq!(mesh.faces, vec![[0, 1, 2], [1, 2, 3]]);
+    assert_eq!(skipped, 2);
+}
+
+/// Coordinates whose squared distances overflow f32 are refused by name, not summed to
+/// infinity (or looped on).
+#[test]
+fn coordinates_beyond_the_f32_range_of_squared_distances_are_refused() {
+    use godeform_core::chamfer::{ChamferOptions, chamfer};
+    use godeform_core::emd::{EmdOptions, emd};
+    let a = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(3e19, 0.0, 0.0)];
+    let b = vec![Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 0.0)];
+    let e = chamfer(&a, &b, ChamferOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cloud A: point 1 is beyond"), "{e}");
+    let e = emd(&b, &a, EmdOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("cloud B: point 1 is beyond"), "{e}");
+    let fine = vec![Vec3::new(9e17, 0.0, 0.0), Vec3::new(-9e17, 0.0, 0.0)];
+    assert!(
+        chamfer(&fine, &fine, ChamferOptions::default())
+            .unwrap()
+            .distance
+            .is_finite()
+    );
+}
+
+/// An exact EMD whose cost matrix exceeds the memory budget is refused with what to do
+/// instead, before anything is allocated.
+#[test]
+fn emd_beyond_the_memory_budget_is_refused_with_advice() {
+    use godeform_core::emd::{EmdOptions, cost_bytes, emd};
+    assert_eq!(cost_bytes(100_000), 100_000 * 100_000 * 4);
+    let big = vec![Vec3::ZERO; 40_000];
+    let e = emd(&big, &big, EmdOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("6.4 GB cost matrix") && e.contains("--chamfer-only"),
+        "{e}"
+    );
+}

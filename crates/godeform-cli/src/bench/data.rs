@@ -180,10 +180,10 @@ pub fn run(args: &DataArgs) -> Result<()> {
     let mut rows = rendering_rows(args.seconds)?;
     rows.extend(dataset_rows(args)?);
     match args.format {
-        Format::Json => println!("{}", Value::Array(rows)),
+        Format::Json => outln!("{}", Value::Array(rows)),
         Format::Text => {
-            println!("| row | godeform | reference | reference rate | ratio |");
-            println!("|---|---:|---|---:|---:|");
+            outln!("| row | godeform | reference | reference rate | ratio |");
+            outln!("|---|---:|---|---:|---:|");
             for r in &rows {
                 let unit = r["unit"].as_str().unwrap_or("");
                 let rate = |key: &str| {
@@ -191,7 +191,7 @@ pub fn run(args: &DataArgs) -> Result<()> {
                         .as_f64()
                         .map_or(String::new(), |v| format!("{v:.1} {unit}"))
                 };
-                println!(
+                outln!(
                     "| {} | {} | {} | {} | {} |",
                     r["row"].as_str().unwrap_or(""),
                     rate("rate"),

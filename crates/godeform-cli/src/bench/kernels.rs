@@ -213,15 +213,15 @@ pub fn run(args: &KernelArgs) -> Result<()> {
         }
     }
     match args.format {
-        Format::Json => println!("{}", serde_json::Value::Array(results)),
+        Format::Json => outln!("{}", serde_json::Value::Array(results)),
         Format::Text => {
-            println!("| backend | kernel | time | rate | of ceiling |");
-            println!("|---|---|---:|---:|---:|");
+            outln!("| backend | kernel | time | rate | of ceiling |");
+            outln!("|---|---|---:|---:|---:|");
             for r in &results {
                 let fraction = r["of_ceiling"]
                     .as_f64()
                     .map_or("".to_owned(), |f| format!("{:.0}%", f * 100.0));
-                println!(
+                outln!(
                     "| {} | {} | {:.3} ms | {:.1} {} | {} |",
                     r["backend"].as_str().unwrap_or(""),
                     r["kernel"].as_str().unwrap_or(""),
@@ -232,7 +232,7 @@ pub fn run(args: &KernelArgs) -> Result<()> {
                 );
             }
             if software {
-                println!(
+                outln!(
                     "\nThe wgpu rows ran on a software adapter: they are CPU numbers, not GPU numbers."
                 );
             }

@@ -157,10 +157,10 @@ pub fn run(args: &ModelArgs) -> Result<()> {
         }));
     }
     match args.format {
-        Format::Json => println!("{}", Value::Array(rows)),
+        Format::Json => outln!("{}", Value::Array(rows)),
         Format::Text => {
             for r in &rows {
-                println!(
+                outln!(
                     "\n{} on {}: {:.1} ms per image, {:.2} GFLOP, {:.0}% of the GEMM rate ({:.1} GFLOP/s); peak RSS {:.0} MiB",
                     r["config"].as_str().unwrap_or(""),
                     r["device"].as_str().unwrap_or(""),
@@ -170,10 +170,10 @@ pub fn run(args: &ModelArgs) -> Result<()> {
                     r["gemm_gflops"].as_f64().unwrap_or(0.0),
                     r["peak_rss_mib"].as_f64().unwrap_or(f64::NAN),
                 );
-                println!("| stage | ms | GFLOP | GFLOP/s | of GEMM |");
-                println!("|---|---:|---:|---:|---:|");
+                outln!("| stage | ms | GFLOP | GFLOP/s | of GEMM |");
+                outln!("|---|---:|---:|---:|---:|");
                 for s in r["stages"].as_array().into_iter().flatten() {
-                    println!(
+                    outln!(
                         "| {} | {:.2} | {:.3} | {:.1} | {:.0}% |",
                         s["stage"].as_str().unwrap_or(""),
                         s["ms"].as_f64().unwrap_or(0.0),

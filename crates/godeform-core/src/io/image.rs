@@ -2,11 +2,41 @@
 //! orientation), masks (8-bit grey PNG written, 0 or 255; grey or a cut-out's alpha
 //! read) and depth maps (16-bit grey PNG, `round(depth * DEPTH_SCALE)`, 0 = no surface).
 
-use std::io::BufWriter;
 use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::render::Image;
+
+/// The most pixels an image may declare before it is decoded (64 megapixels), unless
+/// the environment variable `GODEFORM_MAX_IMAGE_PIXELS` says otherwise: a file's header
+/// is checked against it before any pixel buffer is allocated, so a tiny file declaring
+/// a huge image (a decompression bomb) is refused instead of exhausting memory.
+pub const DEFAULT_MAX_PIXELS: u64 = 64 * 1024 * 1024;
+
+/// The pixel limit in force: `GODEFORM_MAX_IMAGE_PIXELS` when set to a positive integer,
+/// else [`DEFAULT_MAX_PIXELS`].
+pub fn max_pixels() -> u64 {
+    std::env::var("GODEFORM_MAX_IMAGE_PIXELS")
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .filter(|&v| v > 0)
+        .unwrap_or(DEFAULT_MAX_PIXELS)
+}
+
+/// Refuses a declared `width x height` above [`max_pixels`].
+fn check_size(format: &'static str, width: u64, height: u64) -> Result<()> {
+    let limit = max_pixels();
+    if width.saturating_mul(height) > limit {
+        return Err(Error::format(
+            format,
+            format!(
+                "declares {width} x {height} pixels, more than the limit of {limit} \
+                 (raise it with GODEFORM_MAX_IMAGE_PIXELS if the image is real)"
+            ),
+        ));
+    }
+    Ok(())
+}
 
 /// Depth PNG units per world unit: 1e4, so 16 bits cover depths up to 6.55 (the
 /// canonical frame's objects have a diagonal of 1 and cameras stand about 2.5 away).
@@ -20,14 +50,15 @@ fn write_png(
     depth: png::BitDepth,
     data: &[u8],
 ) -> Result<()> {
-    let file = std::fs::File::create(path).map_err(|e| Error::from(e).in_file(path))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width, height);
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width, height);
     encoder.set_color(color);
     encoder.set_depth(depth);
     let fail = |e: png::EncodingError| Error::format("PNG", e.to_string()).in_file(path);
     let mut writer = encoder.write_header().map_err(fail)?;
     writer.write_image_data(data).map_err(fail)?;
-    writer.finish().map_err(fail)
+    writer.finish().map_err(fail)?;
+    super::write_atomically(path, &bytes)
 }
 
 /// Reads a PNG as `(width, height, colour type, bit depth, bytes)`, as stored.
@@ -44,6 +75,8 @@ fn decode_png(
     let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     decoder.set_transformations(transformations);
     let mut reader = decoder.read_info().map_err(fail)?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    check_size("PNG", u64::from(w), u64::from(h))?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| Error::format("PNG", "the image is too large"))?;
@@ -198,6 +231,12 @@ fn decode_colour(bytes: &[u8]) -> Result<WithAlpha> {
 fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
     let fail = |e: jpeg_decoder::Error| Error::format("JPEG", e.to_string());
     let mut decoder = jpeg_decoder::Decoder::new(bytes);
+    decoder.read_info().map_err(fail)?;
+    if let Some(info) = decoder.info() {
+        check_size("JPEG", u64::from(info.width), u64::from(info.height))?;
+    }
+    let limit = usize::try_from(max_pixels().saturating_mul(3)).unwrap_or(usize::MAX);
+    decoder.set_max_decoding_buffer_size(limit);
     let data = decoder.decode().map_err(fail)?;
     let info = decoder
         .info()

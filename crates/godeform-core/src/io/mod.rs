@@ -14,6 +14,28 @@ use crate::error::{Error, Result};
 use crate::mesh::TriMesh;
 use crate::render::Image;
 
+/// The temporary file an atomic write of `path` goes through: `.<name>.partial` in the
+/// same folder (so the rename cannot cross file systems).
+pub fn partial_path(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.partial"))
+}
+
+/// Writes `bytes` to `path` atomically: into [`partial_path`], then renamed into place,
+/// so that a crash or a full disk leaves the old file (or none), never a truncated one.
+pub fn write_atomically(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
+    let path = path.as_ref();
+    let partial = partial_path(path);
+    if let Err(e) = std::fs::write(&partial, bytes) {
+        let _ = std::fs::remove_file(&partial);
+        return Err(Error::from(e).in_file(path));
+    }
+    std::fs::rename(&partial, path).map_err(|e| Error::from(e).in_file(path))
+}
+
 /// Reads a mesh or point cloud by extension: `.ply`, `.obj`, or `.npy` holding `N x 3`
 /// points (a mesh with no faces).
 pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh> {

@@ -112,7 +112,7 @@ pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray> {
 /// Writes a `.npy` file.
 pub fn write_npy(path: impl AsRef<Path>, array: &NpyArray) -> Result<()> {
     let path = path.as_ref();
-    std::fs::write(path, encode_npy(array)?).map_err(|e| Error::from(e).in_file(path))
+    super::write_atomically(path, &encode_npy(array)?)
 }
 
 /// Writes `N x 3` points as a float32 `.npy` file.

@@ -1,7 +1,9 @@
 //! Wavefront OBJ reading: `v` positions (with optional per-vertex colours), `f` faces in
 //! any of the `i`, `i/t`, `i//n`, `i/t/n` forms with positive or negative (relative)
 //! indices, polygons split into fans of triangles. Texture coordinates, normals,
-//! groups and materials are skipped.
+//! groups and materials are skipped. A UTF-8 byte-order mark is ignored; faces with
+//! fewer than 3 distinct vertices (`f 12 13`, which some exporters write for edges) are
+//! skipped and counted, as trimesh and assimp do.
 
 use std::path::Path;
 
@@ -12,16 +14,32 @@ use crate::mesh::TriMesh;
 
 const FORMAT: &str = "OBJ";
 
-/// Reads an OBJ file into a mesh.
+/// Reads an OBJ file into a mesh; skipped faces (fewer than 3 distinct vertices) are
+/// reported once on stderr with their count.
 pub fn read_obj(path: impl AsRef<Path>) -> Result<TriMesh> {
     let path = path.as_ref();
     let data = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
-    parse_obj(&data).map_err(|e| e.in_file(path))
+    let (mesh, skipped) = parse_obj_counted(&data).map_err(|e| e.in_file(path))?;
+    if skipped > 0 {
+        eprintln!(
+            "warning: {}: skipped {skipped} faces with fewer than 3 distinct vertices",
+            path.display()
+        );
+    }
+    Ok(mesh)
 }
 
 /// Parses OBJ text into a mesh.
 pub fn parse_obj(data: &[u8]) -> Result<TriMesh> {
+    Ok(parse_obj_counted(data)?.0)
+}
+
+/// Parses OBJ text into a mesh and the number of faces skipped for having fewer than 3
+/// distinct vertices.
+pub fn parse_obj_counted(data: &[u8]) -> Result<(TriMesh, usize)> {
+    let data = data.strip_prefix(b"\xef\xbb\xbf").unwrap_or(data);
     let text = String::from_utf8_lossy(data);
+    let mut skipped = 0;
     let mut positions = Vec::new();
     let mut colors: Vec<[u8; 3]> = Vec::new();
     let mut faces = Vec::new();
@@ -64,13 +82,20 @@ pub fn parse_obj(data: &[u8]) -> Result<TriMesh> {
                             "vertex reference {i} is out of range ({n} vertices so far)"
                         )));
                     }
-                    polygon.push(index as u32);
+                    // A vertex repeated in a row adds no corner.
+                    if polygon.last() != Some(&(index as u32)) {
+                        polygon.push(index as u32);
+                    }
                 }
-                if polygon.len() < 3 {
-                    return Err(err(format!(
-                        "a face needs at least 3 vertices, got {}",
-                        polygon.len()
-                    )));
+                if polygon.len() > 1 && polygon.first() == polygon.last() {
+                    polygon.pop();
+                }
+                let mut distinct = polygon.clone();
+                distinct.sort_unstable();
+                distinct.dedup();
+                if distinct.len() < 3 {
+                    skipped += 1;
+                    continue;
                 }
                 for t in 1..polygon.len() - 1 {
                     faces.push([polygon[0], polygon[t], polygon[t + 1]]);
@@ -87,5 +112,5 @@ pub fn parse_obj(data: &[u8]) -> Result<TriMesh> {
         mesh.vertices.colors = Some(colors);
     }
     mesh.validate()?;
-    Ok(mesh)
+    Ok((mesh, skipped))
 }

@@ -536,7 +536,7 @@ fn skip_element(element: &ElementDecl, values: &mut dyn Values) -> Result<()> {
 pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh, encoding: Encoding) -> Result<()> {
     let path = path.as_ref();
     let bytes = encode_ply(mesh, encoding).map_err(|e| e.in_file(path))?;
-    std::fs::write(path, bytes).map_err(|e| Error::from(e).in_file(path))
+    super::write_atomically(path, &bytes)
 }
 
 /// Writes a point cloud as PLY.
