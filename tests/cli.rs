@@ -934,6 +934,19 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
     }
     // The target's folder replaced by a symlink to the copy outside: reported, not read.
     std::fs::write(&manifest_path, serde_json::to_string(&original).unwrap()).unwrap();
+    // A results file is untrusted too: a row naming a path is refused with its line.
+    std::fs::create_dir_all(data.join("eval")).unwrap();
+    let row = serde_json::json!({"method": "identity", "selection": "random", "target": "../../sentinel/escaped",
+        "template": "mug_0000", "category": "mug", "seen": false, "cd": 0.0, "emd": 0.0, "siou": 1.0});
+    std::fs::write(data.join("eval/results.jsonl"), format!("{row}\n")).unwrap();
+    let out = godeform(&["eval", data.to_str().unwrap(), "--merge"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("results.jsonl") && err.contains("line 1") && err.contains("path separator"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(data.join("eval")).unwrap();
     let moved = dir.join("moved");
     std::fs::rename(&source, &moved).unwrap();
     std::os::unix::fs::symlink(sentinel.join("escaped"), &source).unwrap();

@@ -117,6 +117,19 @@ impl Network {
             .filter(|f| f.weights == self.model.digest && f.retrieval == retrieval)
             .map(|f| f.templates)
             .unwrap_or_default();
+        // The cache lives in the dataset, which is untrusted: keep only entries naming a
+        // template of the target's own category (any other is retrieved again).
+        known.retain(|target, template| {
+            let category = |id: &str, role: Option<Role>| {
+                manifest
+                    .shapes
+                    .iter()
+                    .find(|e| e.id == id && role.is_none_or(|r| e.role == r))
+                    .map(|e| e.category.clone())
+            };
+            category(template, Some(Role::Template))
+                .is_some_and(|c| Some(c) == category(target, None))
+        });
         let todo: Vec<&&Entry> = targets
             .iter()
             .filter(|t| !known.contains_key(&t.id))

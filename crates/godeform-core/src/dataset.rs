@@ -617,6 +617,27 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
     std::fs::rename(&tmp, &final_dir).map_err(|e| Error::from(e).in_file(&final_dir))
 }
 
+/// Whether `dir` holds every file [`write_shape`] writes for `entry`.
+fn shape_complete(dir: &Path, entry: &Entry, config: &DatasetConfig) -> bool {
+    let views = if entry.role == Role::Template {
+        config.views
+    } else {
+        1
+    };
+    let mut files: Vec<PathBuf> = ["mesh.ply", "face_parts.npy", "parts.json", "points.ply"]
+        .iter()
+        .map(|f| dir.join(f))
+        .collect();
+    if entry.role != Role::Template {
+        files.push(dir.join("dense.ply"));
+    }
+    for v in 0..views {
+        let view = dir.join("views").join(format!("{v:02}"));
+        files.extend(["rgb.png", "depth.png", "mask.png", "camera.json"].map(|f| view.join(f)));
+    }
+    files.iter().all(|f| f.is_file())
+}
+
 /// Generates (or resumes) the procedural dataset of `config` at `root`; see [`build`].
 pub fn generate_dataset(
     root: &Path,
@@ -668,9 +689,11 @@ pub fn build(
             std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
         }
     }
+    // A shape folder is complete when renamed into place, unless a file was deleted from
+    // it since: such a folder is written again.
     let mut todo: Vec<&Entry> = Vec::new();
     for e in &manifest.shapes {
-        if !shape_dir(root, e)?.exists() {
+        if !shape_complete(&shape_dir(root, e)?, e, &manifest.config) {
             todo.push(e);
         }
     }

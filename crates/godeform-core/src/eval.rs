@@ -629,7 +629,19 @@ pub fn read_results(path: &Path) -> Result<Vec<PairResult>> {
         .filter(|(_, l)| !l.trim().is_empty())
     {
         match serde_json::from_str::<PairResult>(line) {
-            Ok(r) => out.push(r),
+            Ok(r) => {
+                // Names from a results file are untrusted: each must be a plain name.
+                for (what, name) in [
+                    ("target", &r.target),
+                    ("template", &r.template),
+                    ("category", &r.category),
+                ] {
+                    crate::paths::check_name(what, name).map_err(|e| {
+                        Error::format("results", format!("line {}: {e}", i + 1)).in_file(path)
+                    })?;
+                }
+                out.push(r)
+            }
             Err(_) if i + 1 == lines.len() => {}
             Err(e) => {
                 return Err(Error::format("results", format!("line {}: {e}", i + 1)).in_file(path));

@@ -133,6 +133,21 @@ fn generates_the_protocol_deterministically_and_resumes() {
     );
     assert_eq!(files(&a), reference);
 
+    // A file deleted from a finished shape folder: that shape is written again.
+    let hurt = shape_dir(&a, &m.shapes[5]).unwrap();
+    std::fs::remove_file(hurt.join("views/00/mask.png")).unwrap();
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    generate_dataset(&a, &config(), |_, _, _| {
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(
+        calls.into_inner(),
+        1,
+        "only the damaged shape is written again"
+    );
+    assert_eq!(files(&a), reference);
+
     // Other settings in the same folder are refused.
     let err = generate_dataset(
         &a,

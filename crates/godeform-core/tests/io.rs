@@ -322,3 +322,20 @@ fn emd_beyond_the_memory_budget_is_refused_with_advice() {
         "{e}"
     );
 }
+
+/// A PLY with more vertex rows than its header declares reads as declared, and says so.
+#[test]
+fn ply_with_more_data_than_declared_reads_as_declared_and_reports_it() {
+    use godeform_core::io::ply::parse_ply_checked;
+    let head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+    let exact = format!("{head}0 0 0\n1 1 1\n");
+    let (mesh, trailing) = parse_ply_checked(exact.as_bytes()).unwrap();
+    assert_eq!((mesh.vertices.positions.len(), trailing), (2, false));
+    let more = format!("{exact}2 2 2\n");
+    let (mesh, trailing) = parse_ply_checked(more.as_bytes()).unwrap();
+    assert_eq!((mesh.vertices.positions.len(), trailing), (2, true));
+    let mut binary = encode_ply(&mesh, Encoding::BinaryLittleEndian).unwrap();
+    assert!(!parse_ply_checked(&binary).unwrap().1);
+    binary.extend_from_slice(&[0; 12]);
+    assert!(parse_ply_checked(&binary).unwrap().1);
+}

@@ -209,6 +209,8 @@ fn parse_header(data: &[u8]) -> Result<Header> {
 trait Values {
     /// The next value of type `ty`; `what` names it for error messages.
     fn next(&mut self, ty: Ty, what: &dyn Fn() -> String) -> Result<f64>;
+    /// Whether data is left after the values read so far.
+    fn has_more(&mut self) -> bool;
 }
 
 struct AsciiValues<'a> {
@@ -216,6 +218,10 @@ struct AsciiValues<'a> {
 }
 
 impl Values for AsciiValues<'_> {
+    fn has_more(&mut self) -> bool {
+        self.tokens.clone().next().is_some()
+    }
+
     fn next(&mut self, ty: Ty, what: &dyn Fn() -> String) -> Result<f64> {
         let token = self
             .tokens
@@ -241,6 +247,10 @@ struct BinaryValues<'a> {
 }
 
 impl Values for BinaryValues<'_> {
+    fn has_more(&mut self) -> bool {
+        self.pos < self.data.len()
+    }
+
     fn next(&mut self, ty: Ty, what: &dyn Fn() -> String) -> Result<f64> {
         let size = ty.size();
         let bytes = self
@@ -279,11 +289,24 @@ enum VertexSlot {
 pub fn read_ply(path: impl AsRef<Path>) -> Result<TriMesh> {
     let path = path.as_ref();
     let data = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
-    parse_ply(&data).map_err(|e| e.in_file(path))
+    let (mesh, trailing) = parse_ply_checked(&data).map_err(|e| e.in_file(path))?;
+    if trailing {
+        eprintln!(
+            "warning: {}: data after the elements its header declares was ignored",
+            path.display()
+        );
+    }
+    Ok(mesh)
 }
 
 /// Parses PLY bytes into a mesh (with no faces for a point cloud).
 pub fn parse_ply(data: &[u8]) -> Result<TriMesh> {
+    Ok(parse_ply_checked(data)?.0)
+}
+
+/// Parses PLY bytes into a mesh and whether data follows the declared elements (more
+/// rows than the header counts: read as declared, the rest ignored).
+pub fn parse_ply_checked(data: &[u8]) -> Result<(TriMesh, bool)> {
     let header = parse_header(data)?;
     let body = &data[header.body_start..];
     match header.encoding {
@@ -313,7 +336,7 @@ pub fn parse_ply(data: &[u8]) -> Result<TriMesh> {
     }
 }
 
-fn read_body(header: &Header, values: &mut dyn Values, body_len: usize) -> Result<TriMesh> {
+fn read_body(header: &Header, values: &mut dyn Values, body_len: usize) -> Result<(TriMesh, bool)> {
     let mut mesh = TriMesh::default();
     let mut seen_vertex = false;
     for element in &header.elements {
@@ -332,7 +355,7 @@ fn read_body(header: &Header, values: &mut dyn Values, body_len: usize) -> Resul
         return Err(Error::format(FORMAT, "the file has no `vertex` element"));
     }
     mesh.validate()?;
-    Ok(mesh)
+    Ok((mesh, values.has_more()))
 }
 
 fn read_vertices(
