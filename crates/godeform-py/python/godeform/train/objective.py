@@ -116,7 +116,7 @@ class Objective(nn.Module):
             terms["flow_matching"] = ((d - (x1 - x0)) ** 2).sum(-1).mean()
         prediction = x0 + d
         if w.chamfer > 0:
-            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"])
+            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"])[0]
         if w.laplacian > 0:
             terms["laplacian"] = gt.laplacian_loss(prediction, x0, graphs=batch.graphs)
         if w.arap > 0:
