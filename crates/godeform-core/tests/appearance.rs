@@ -11,6 +11,8 @@ use godeform_core::io::npy::{NpyData, read_npy};
 use godeform_core::io::read_mesh;
 use godeform_core::render::{Image, rasterize_mesh};
 
+use crate::common::files;
+
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("godeform-app-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -29,26 +31,6 @@ fn small(appearance: Appearance, seed: u64) -> DatasetConfig {
         appearance,
         ..DatasetConfig::default()
     }
-}
-
-fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((
-                    p.strip_prefix(root).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                ));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 fn generate(root: &Path, config: &DatasetConfig) -> Manifest {

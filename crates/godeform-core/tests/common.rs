@@ -1,5 +1,7 @@
 //! Random inputs shared by the tests.
 
+use std::path::{Path, PathBuf};
+
 use godeform_core::Vec3;
 use godeform_core::rng::Rng;
 
@@ -47,4 +49,25 @@ pub fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
             );
         }
     }
+}
+
+/// Every file under `root` (path relative to it, bytes), sorted: a dataset compared byte for byte.
+pub fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
 }
