@@ -1155,3 +1155,151 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("CD"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn deform_refines_against_depth_and_eval_scores_model_plus_fit() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-modelfit-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let generate = godeform(&[
+        "dataset",
+        "generate",
+        data.to_str().unwrap(),
+        "--shapes-per-category",
+        "4",
+        "--templates",
+        "1",
+        "--resolution",
+        "64",
+        "--views",
+        "1",
+    ]);
+    assert!(
+        generate.status.success(),
+        "{}",
+        String::from_utf8_lossy(&generate.stderr)
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
+    use godeform_core::dataset::Role;
+    let test = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Test)
+        .unwrap();
+    let template = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Template && e.category == test.category)
+        .unwrap();
+    let (template, target) = (
+        godeform_core::dataset::shape_dir(&data, template).unwrap(),
+        godeform_core::dataset::shape_dir(&data, test).unwrap(),
+    );
+    let view = target.join("views/00");
+    let (plain_out, refined_out) = (dir.join("plain.ply"), dir.join("refined.ply"));
+    let base = [
+        "deform",
+        "--template",
+        &s(&template),
+        "--image",
+        &s(&view.join("rgb.png")),
+        "--device",
+        "cpu",
+        "--format",
+        "json",
+    ];
+    let plain = godeform_json(&[&base[..], &["--out", &s(&plain_out)]].concat());
+    assert!(plain["results"][0]["refinement"].is_null());
+    let with_depth = [
+        "--depth",
+        &s(&view.join("depth.png")),
+        "--camera",
+        &s(&view.join("camera.json")),
+    ];
+    let refined =
+        godeform_json(&[&base[..], &with_depth[..], &["--out", &s(&refined_out)]].concat());
+    let r = &refined["results"][0]["refinement"];
+    assert!(r["energy"].as_f64().unwrap() <= r["energy_before"].as_f64().unwrap());
+    let read = |p: &Path| godeform_core::io::ply::read_ply(p).unwrap().vertices;
+    let truth = read(&target.join("points.ply")).positions;
+    let cd = |p: &Path| {
+        godeform_core::chamfer::chamfer(&read(p).positions, &truth, Default::default())
+            .unwrap()
+            .distance
+    };
+    assert!(
+        cd(&refined_out) < cd(&plain_out),
+        "refined CD {} vs {}",
+        cd(&refined_out),
+        cd(&plain_out)
+    );
+    // The refined points keep the template correspondence.
+    assert_eq!(
+        read(&refined_out).property("template_index"),
+        read(&plain_out).property("template_index")
+    );
+    // Counts and sizes that do not fit are named.
+    let rgb = s(&view.join("rgb.png"));
+    let two_images = [&base[..], &["--image", &rgb], &with_depth[..]].concat();
+    let out = godeform(&two_images);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1 depth maps for 2 target images"));
+    let small = dir.join("small.npy");
+    let array = godeform_core::io::npy::NpyArray {
+        shape: vec![4, 4],
+        data: godeform_core::io::npy::NpyData::F32(vec![1.0; 16]),
+    };
+    godeform_core::io::npy::write_npy(&small, &array).unwrap();
+    let out = godeform(
+        &[
+            &base[..],
+            &[
+                "--depth",
+                &s(&small),
+                "--camera",
+                &s(&view.join("camera.json")),
+            ],
+        ]
+        .concat(),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("small.npy") && err.contains("4 x 4"), "{err}");
+    // eval --method model+fit: one row per pair next to the model's own.
+    let results = dir.join("r.jsonl");
+    let run = godeform(&[
+        "eval",
+        &s(&data),
+        "--method",
+        "model",
+        "--method",
+        "model+fit",
+        "--method",
+        "fit",
+        "--selection",
+        "random",
+        "--limit",
+        "1",
+        "--category",
+        &test.category,
+        "--results",
+        &s(&results),
+        "--device",
+        "cpu",
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rows = godeform_core::eval::read_results(&results).unwrap();
+    let methods: Vec<&str> = rows.iter().map(|r| r.method.as_str()).collect();
+    assert_eq!(rows.len(), 3, "{methods:?}");
+    assert!(
+        methods
+            .iter()
+            .any(|m| m.starts_with("model@") && m.ends_with("+fit"))
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -319,7 +319,7 @@ def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
     out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "small.png", "--out", tmp_path / "x.ply")
     assert out.returncode != 0 and "small.png" in out.stderr and "120 x 50" in out.stderr
     out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "mask.png", "--mask-fill", "1.5")
-    assert out.returncode != 0 and "--mask-fill must be in (0, 1]" in out.stderr
+    assert out.returncode != 0 and "mask fill must be in (0, 1]" in out.stderr
     out = run("deform", *common, "--image", tmp_path / "render.png", "--mask-fill", "0.5")
     assert out.returncode != 0 and "give --mask or --masks-from" in out.stderr
     # Lists for batches: the photo and the render, each with its mask (the render's own

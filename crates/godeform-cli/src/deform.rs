@@ -7,20 +7,22 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::camera::Camera;
+use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_mask, read_rgb};
+use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
-use godeform_gpu::Tensor;
-use godeform_gpu::model::preprocess::preprocess;
-use godeform_gpu::model::{GoDeform, PreparedTemplate};
+use godeform_model::isolate::{TRAINING_FILL, isolate};
+use godeform_model::refine::refine_with_depth;
+use godeform_model::{GoDeform, PreparedTemplate};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
+use crate::fit::FitArgs;
 use crate::frames;
-use crate::isolate::isolate;
 use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
 use crate::recording::Recording;
-use crate::template::{ModelArgs, cameras, load_prepared, trained_steps};
+use crate::template::ModelArgs;
 
 /// Arguments of `godeform deform`.
 #[derive(clap::Args)]
@@ -47,8 +49,21 @@ pub struct Args {
     /// side spans [default: 0.53, the training renders' median].
     #[arg(long)]
     mask_fill: Option<f32>,
+    /// Depth maps, one per target image in order (16-bit PNG in 1/10000 units as
+    /// `godeform dataset` writes, or .npy camera z; 0 where nothing was seen): each
+    /// deformation is refined against the depth's partial cloud (`model+fit`: the `fit`
+    /// objective minimised from the prediction and from the template, the lower energy
+    /// kept). Needs --camera.
+    #[arg(long = "depth", requires = "cameras")]
+    depths: Vec<PathBuf>,
+    /// The camera of the depth maps (JSON as `godeform dataset` writes: intrinsics and
+    /// world_from_camera in the template's frame): one for all, or one per image.
+    #[arg(long = "camera", requires = "depths")]
+    cameras: Vec<PathBuf>,
+    #[command(flatten)]
+    refine: FitArgs,
     /// Or a robot recording (MCAP): deform on the camera frames of --topic.
-    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks", "masks_from"])]
+    #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks", "masks_from", "depths"])]
     mcap_in: Option<PathBuf>,
     /// The image topic of --mcap-in (sensor_msgs/msg/Image or CompressedImage in CDR,
     /// foxglove.RawImage or CompressedImage in JSON).
@@ -191,47 +206,47 @@ struct Done {
     image: PathBuf,
     out: PathBuf,
     primary_view: usize,
+    refinement: Option<serde_json::Value>,
 }
 
-/// The encoder's patch tokens `[B, T, D]` and global tokens (host, `B x D`) of images.
-pub fn encode_images(
-    model: &GoDeform,
-    images: &[(PathBuf, Image<[u8; 3]>)],
-) -> Result<(Tensor, Vec<f32>)> {
-    let s = model.config.encoder.image_size;
-    let mut pixels = Vec::with_capacity(images.len() * 3 * s * s);
-    for (path, im) in images {
-        let bytes: Vec<u8> = im.pixels.iter().flatten().copied().collect();
-        pixels.extend(
-            preprocess(&bytes, im.width as usize, im.height as usize, &model.config)
-                .with_context(|| path.display().to_string())?,
+/// The depth map and camera of each image (`--depth`, `--camera`), checked for count.
+fn depth_inputs(args: &Args, images: usize) -> Result<Vec<(Image<f32>, Camera)>> {
+    if args.depths.is_empty() {
+        return Ok(Vec::new());
+    }
+    if args.depths.len() != images {
+        bail!(
+            "{} depth maps for {images} target images: give one --depth per image, in the same order",
+            args.depths.len()
         );
     }
-    let b = model.backend();
-    let encoded = model
-        .encoder
-        .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
-    let global = b.download(&encoded.global)?;
-    model.mark("encode targets")?;
-    Ok((encoded.patches, global))
-}
-
-/// Deforms `template` onto each image: the deformed clouds and the primary views.
-pub fn deform_images(
-    model: &GoDeform,
-    template: &PreparedTemplate,
-    images: &[(PathBuf, Image<[u8; 3]>)],
-    steps: usize,
-) -> Result<(Vec<Vec<godeform_core::Vec3>>, Vec<usize>)> {
-    let (patches, global) = encode_images(model, images)?;
-    let refs = vec![template; images.len()];
-    let c = model.condition(&refs, &patches, &global)?;
-    let d = model.config.encoder.hidden_size;
-    let primaries = global
-        .chunks_exact(d)
-        .map(|g| model.primary_view(template, g))
-        .collect();
-    Ok((model.deform(&refs, &c, steps)?, primaries))
+    if args.cameras.len() != 1 && args.cameras.len() != images {
+        bail!(
+            "{} cameras for {images} depth maps: give one --camera for all or one per image",
+            args.cameras.len()
+        );
+    }
+    args.depths
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let c = &args.cameras[i.min(args.cameras.len() - 1)];
+            let (depth, camera) = (read_depth_map(d)?, read_camera(c)?);
+            let k = camera.intrinsics;
+            if (depth.width, depth.height) != (k.width, k.height) {
+                bail!(
+                    "{}: {} x {} pixels, but the camera {} is {} x {}",
+                    d.display(),
+                    depth.width,
+                    depth.height,
+                    c.display(),
+                    k.width,
+                    k.height
+                );
+            }
+            Ok((depth, camera))
+        })
+        .collect()
 }
 
 /// `--mcap-in`: deforms on the frames of `topic`, writing the image channel and the
@@ -289,9 +304,9 @@ fn run_recording(
                 continue;
             }
         };
-        let (clouds, _) = deform_images(model, template, &[(input.to_owned(), image)], args.steps)?;
-        if let Some(cloud) = clouds.first() {
-            rec.points("/godeform/deformed", message.log_time, cloud, &colors)?;
+        let out = model.deform_images(template, &[image], args.steps)?;
+        if let Some(d) = out.first() {
+            rec.points("/godeform/deformed", message.log_time, &d.points, &colors)?;
             done += 1;
         }
     }
@@ -318,7 +333,7 @@ fn run_recording(
 pub fn run(args: &Args) -> Result<()> {
     if let (Some(input), Some(topic), Some(out)) = (&args.mcap_in, &args.topic, &args.out_mcap) {
         let (model, _) = args.model.load(args.profile)?;
-        let template = load_prepared(&model, &args.template)?;
+        let template = model.load_prepared(&args.template)?;
         return run_recording(args, &model, &template, input, topic, out);
     }
     let images = image_list(args)?;
@@ -329,7 +344,7 @@ pub fn run(args: &Args) -> Result<()> {
     if masks.is_empty() && args.mask_fill.is_some() {
         bail!("--mask-fill frames masked objects: give --mask or --masks-from too");
     }
-    let fill = args.mask_fill.unwrap_or(crate::isolate::TRAINING_FILL);
+    let fill = args.mask_fill.unwrap_or(TRAINING_FILL);
     if !masks.is_empty() && masks.len() != images.len() {
         bail!(
             "{} masks for {} target images: give one mask per image, in the same order",
@@ -337,16 +352,17 @@ pub fn run(args: &Args) -> Result<()> {
             images.len()
         );
     }
+    let depths = depth_inputs(args, images.len())?;
     let (model, profiler) = args.model.load(args.profile)?;
     let start = Instant::now();
-    let template = load_prepared(&model, &args.template)?;
+    let template = model.load_prepared(&args.template)?;
     let prepared_in = start.elapsed().as_secs_f64();
     let many = images.len() > 1;
     let out_base = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
-    let cams: Vec<Camera> = cameras(&model)?;
+    let cams: Vec<Camera> = model.template_cameras()?;
     let bar = ProgressBar::new(images.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left")
@@ -360,19 +376,41 @@ pub fn run(args: &Args) -> Result<()> {
             p.start()?;
         }
         let first = c * args.batch;
-        let loaded: Vec<(PathBuf, Image<[u8; 3]>)> = chunk
+        let loaded: Vec<Image<[u8; 3]>> = chunk
             .iter()
             .enumerate()
-            .map(|(i, p)| {
-                let image = target_image(p, masks.get(first + i), fill)?;
-                Ok((p.clone(), image))
-            })
+            .map(|(i, p)| target_image(p, masks.get(first + i), fill))
             .collect::<Result<_>>()?;
-        let (clouds, primaries) = deform_images(&model, &template, &loaded, args.steps)?;
+        let results = model.deform_images(&template, &loaded, args.steps)?;
         let chunk_names = &names[first..];
-        for ((((path, image), deformed), primary), name) in
-            loaded.iter().zip(&clouds).zip(primaries).zip(chunk_names)
+        for (i, (((path, image), result), name)) in chunk
+            .iter()
+            .zip(&loaded)
+            .zip(&results)
+            .zip(chunk_names)
+            .enumerate()
         {
+            let (mut deformed, primary) = (&result.points, result.primary_view);
+            let mut refinement = None;
+            let refined;
+            if let Some((depth, camera)) = depths.get(first + i) {
+                let r = refine_with_depth(
+                    &template.points,
+                    deformed,
+                    depth,
+                    camera,
+                    args.refine.options(),
+                )
+                .with_context(|| {
+                    format!("refining against {}", args.depths[first + i].display())
+                })?;
+                refinement = Some(json!({
+                    "energy_before": r.initial_energy, "energy": r.energy,
+                    "one_sided_chamfer": r.chamfer, "iterations": r.iterations,
+                }));
+                refined = r.points;
+                deformed = &refined;
+            }
             let out = output(&out_base, many, name, "ply")?;
             write_deformation_ply(&out, &template.points, deformed)?;
             let camera = display_camera(&cams[primary]);
@@ -394,6 +432,7 @@ pub fn run(args: &Args) -> Result<()> {
                 image: path.clone(),
                 out,
                 primary_view: primary,
+                refinement,
             });
             bar.inc(1);
         }
@@ -422,13 +461,13 @@ pub fn run(args: &Args) -> Result<()> {
         Format::Json => {
             let results: Vec<_> = done
                 .iter()
-                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view}))
+                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view, "refinement": d.refinement}))
                 .collect();
             outln!(
                 "{}",
                 json!({
                     "results": results, "device": model.backend().name(), "steps": args.steps,
-                    "trained_steps": trained_steps(&model), "template_seconds": prepared_in,
+                    "trained_steps": model.trained_steps(), "template_seconds": prepared_in,
                     "seconds_per_image": seconds / images.len() as f64,
                     "profile": stage_json,
                 })
@@ -436,8 +475,16 @@ pub fn run(args: &Args) -> Result<()> {
         }
         Format::Text => {
             for d in &done {
+                let refined = match &d.refinement {
+                    Some(r) => format!(
+                        ", refined against depth: energy {:.4e} -> {:.4e}",
+                        r["energy_before"].as_f64().unwrap_or(f64::NAN),
+                        r["energy"].as_f64().unwrap_or(f64::NAN)
+                    ),
+                    None => String::new(),
+                };
                 outln!(
-                    "{} -> {} (primary view {})",
+                    "{} -> {} (primary view {}{refined})",
                     d.image.display(),
                     d.out.display(),
                     d.primary_view

@@ -29,8 +29,11 @@ pub struct Args {
     /// Methods to score: `identity` (the template itself), `fit` (the classical
     /// baseline, see `godeform fit`), `model` (the network of --weights, default the
     /// embedded one, scored as `model@<digest of the weights>`; its predictions are kept
-    /// in DATASET/eval/predictions/model@<digest>/) or
-    /// `predictions:DIR` (one PLY per pair, DIR/<target>__<template>.ply). Repeatable.
+    /// in DATASET/eval/predictions/model@<digest>/), `model+fit` (the network's
+    /// prediction refined against the target view's depth with fit's objective, from
+    /// the prediction and from the template, the lower energy kept;
+    /// `model@<digest>+fit`) or `predictions:DIR` (one PLY per pair,
+    /// DIR/<target>__<template>.ply). Repeatable.
     #[arg(long = "method", default_value = "identity")]
     methods: Vec<String>,
     /// Template selections: random, retrieved (by the network's encoder), oracle
@@ -46,7 +49,7 @@ pub struct Args {
     #[arg(long)]
     mask: bool,
     /// The share of the isolated image that the object's larger side spans (with --mask).
-    #[arg(long, default_value_t = crate::isolate::TRAINING_FILL, requires = "mask")]
+    #[arg(long, default_value_t = godeform_model::isolate::TRAINING_FILL, requires = "mask")]
     mask_fill: f32,
     /// Euler steps of `--method model` (the paper: 1).
     #[arg(long, default_value_t = 1)]
@@ -180,11 +183,16 @@ fn parse_method(s: &str, fit: &FitArgs, model: &(String, PathBuf)) -> Result<Met
             name: model.0.clone(),
             dir: model.1.clone(),
         }),
+        None if s == "model+fit" => Ok(Method::FitFrom {
+            name: format!("{}+fit", model.0),
+            dir: model.1.clone(),
+            options: fit.options(),
+        }),
         Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions {
             name: s.to_owned(),
             dir: dir.into(),
         }),
-        _ => bail!("--method {s:?}: expected identity, fit, model or predictions:DIR"),
+        _ => bail!("--method {s:?}: expected identity, fit, model, model+fit or predictions:DIR"),
     }
 }
 
@@ -221,7 +229,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .iter()
         .map(|s| parse_selection(s))
         .collect::<Result<_>>()?;
-    let uses_model = args.methods.iter().any(|m| m == "model");
+    let uses_model = args
+        .methods
+        .iter()
+        .any(|m| m == "model" || m == "model+fit");
     let mut network = if uses_model || selections.contains(&Selection::Retrieved) {
         if args.steps == 0 {
             bail!("--steps must be at least 1");
@@ -243,7 +254,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     };
     let model_name = match (args.mask, args.mask_fill) {
         (false, _) => model_name,
-        (true, f) if f == crate::isolate::TRAINING_FILL => format!("{model_name}+mask"),
+        (true, f) if f == godeform_model::isolate::TRAINING_FILL => format!("{model_name}+mask"),
         (true, f) => format!("{model_name}+mask{f}"),
     };
     let model = (

@@ -9,15 +9,13 @@ use anyhow::{Context, Result};
 use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
 use godeform_core::eval::Selection;
 use godeform_core::io::image::{read_mask, read_rgb};
-use godeform_gpu::model::network::cosine_similarity;
-use godeform_gpu::model::{GoDeform, PreparedTemplate};
+use godeform_model::isolate::isolate;
+use godeform_model::network::cosine_similarity;
+use godeform_model::{GoDeform, PreparedTemplate, Template};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::deform::encode_images;
-use crate::isolate::isolate;
 use crate::outputs::write_deformation_ply;
-use crate::template::{prepare, read_template};
 
 /// Which template views a target's global token is compared with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -81,8 +79,11 @@ impl Network {
                 .find(|e| e.id == id && e.role == Role::Template)
                 .with_context(|| format!("template {id}: not in the manifest"))?;
             let dir = shape_dir(&self.root, entry)?;
-            let t = read_template(&dir, self.model.config.template.num_points)?;
-            let p = prepare(&self.model, &t).with_context(|| dir.display().to_string())?;
+            let t = Template::read(&dir, self.model.config.template.num_points)?;
+            let p = self
+                .model
+                .prepare(&t)
+                .with_context(|| dir.display().to_string())?;
             self.prepared.insert(id.to_owned(), p);
         }
         Ok(&self.prepared[id])
@@ -98,7 +99,9 @@ impl Network {
             image =
                 isolate(&image, &mask, fill).with_context(|| mask_path.display().to_string())?;
         }
-        encode_images(&self.model, &[(path, image)])
+        self.model
+            .encode_images(&[image])
+            .with_context(|| path.display().to_string())
     }
 
     /// The template of each target whose global token is most cosine-similar to the

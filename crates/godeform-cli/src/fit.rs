@@ -17,7 +17,8 @@ use serde_json::json;
 use crate::Format;
 use crate::outputs::{Deformation, write_deformation_ply, write_mcap, write_panel};
 
-/// The optimiser's settings, shared by `godeform fit` and `godeform eval --method fit`.
+/// The optimiser's settings, shared by `godeform fit`, `godeform eval --method fit` and
+/// `model+fit`, and `godeform deform --depth`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct FitArgs {
     /// Weight of the ARAP energy.

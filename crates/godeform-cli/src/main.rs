@@ -21,7 +21,6 @@ mod eval_model;
 mod fit;
 mod frames;
 mod grasp;
-mod isolate;
 mod metrics;
 mod outputs;
 mod recording;

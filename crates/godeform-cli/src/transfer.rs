@@ -84,7 +84,7 @@ impl Source {
             }
             (None, Some(image)) => {
                 let (model, _) = self.model.load(false)?;
-                let prepared = crate::template::load_prepared(&model, &self.template)?;
+                let prepared = model.load_prepared(&self.template)?;
                 if prepared.points != template.positions {
                     bail!(
                         "{}: the network samples this template differently; pass a point cloud of {} points",
@@ -93,13 +93,10 @@ impl Source {
                     );
                 }
                 let im = godeform_core::io::image::read_rgb(image)?;
-                let out =
-                    crate::deform::deform_images(&model, &prepared, &[(image.clone(), im)], 1)?;
+                let out = model.deform_images(&prepared, &[im], 1)?;
                 let n = template.len() as u32;
-                (
-                    out.0.into_iter().next().unwrap_or_default(),
-                    (0..n).collect(),
-                )
+                let points = out.into_iter().next().map(|d| d.points);
+                (points.unwrap_or_default(), (0..n).collect())
             }
             (None, None) => bail!("give --deformed d.ply or --image x.png"),
         };

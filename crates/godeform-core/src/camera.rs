@@ -220,6 +220,22 @@ pub fn orbit_camera(
     Camera::look_at(eye, Vec3::ZERO, Vec3::Y, intrinsics)
 }
 
+/// The template rig's vertical field of view (degrees): the dataset's default, the
+/// rig the network's template views are rendered on.
+pub const TEMPLATE_FOV_DEGREES: f32 = 40.0;
+/// The template rig's camera distance from the origin (world units).
+pub const TEMPLATE_DISTANCE: f32 = 2.0;
+
+/// The template rig: [`template_views`] at [`TEMPLATE_DISTANCE`] with
+/// [`TEMPLATE_FOV_DEGREES`] on square `size` x `size` images.
+pub fn template_rig(k: usize, size: u32) -> Result<Vec<Camera>> {
+    template_views(
+        k,
+        TEMPLATE_DISTANCE,
+        Intrinsics::from_fov(TEMPLATE_FOV_DEGREES, size, size)?,
+    )
+}
+
 /// The fixed layout of `k` template views on the upper hemisphere: two rings of
 /// `k / 2` cameras (elevations 15 and 45 degrees, the upper ring turned by half a step;
 /// one ring at 30 degrees when `k` is odd or below 4), at distance `radius`.

@@ -16,7 +16,7 @@ use crate::chamfer::{ChamferOptions, chamfer};
 use crate::dataset::{Entry, Manifest, Role, shape_dir};
 use crate::emd::{EmdOptions, emd};
 use crate::error::{Error, Result};
-use crate::fit::{FitOptions, fit};
+use crate::fit::{FitOptions, fit, refine};
 use crate::io::camera_json::read_camera;
 use crate::io::image::read_depth;
 use crate::io::ply::read_ply;
@@ -51,6 +51,18 @@ pub enum Method {
         /// The folder of the PLY files.
         dir: PathBuf,
     },
+    /// Predictions as in [`Method::Predictions`], each refined against the partial cloud
+    /// of the target view's ground-truth depth (the inputs `Fit` gets) by
+    /// [`crate::fit::refine`]: the fit objective from the template and from the
+    /// prediction, the lower energy kept (`model+fit`).
+    FitFrom {
+        /// The method's name in tables and result files.
+        name: String,
+        /// The folder of the predictions' PLY files.
+        dir: PathBuf,
+        /// The refinement's settings.
+        options: FitOptions,
+    },
 }
 
 impl Method {
@@ -59,7 +71,7 @@ impl Method {
         match self {
             Method::Identity => "identity".into(),
             Method::Fit(_) => "fit".into(),
-            Method::Predictions { name, .. } => name.clone(),
+            Method::Predictions { name, .. } | Method::FitFrom { name, .. } => name.clone(),
         }
     }
 }
@@ -340,16 +352,31 @@ fn score(
     )?;
     let camera = read_camera(dir.join("views/00/camera.json"))?;
     let template_parts = &template_of(templates, &template)?.parts;
+    let partial = || {
+        let path = dir.join("views/00/depth.png");
+        depth_points(&read_depth(&path)?, &camera).map_err(|e| e.in_file(&path))
+    };
+    let prediction = |dir: &Path| points(&dir.join(format!("{}__{template}.ply", target.id)));
     let predicted = match method {
         Method::Identity => template_points(templates, &template)?.to_vec(),
         Method::Fit(options) => {
-            let path = dir.join("views/00/depth.png");
-            let partial =
-                depth_points(&read_depth(&path)?, &camera).map_err(|e| e.in_file(&path))?;
-            fit(template_points(templates, &template)?, &partial, *options)?.points
+            fit(
+                template_points(templates, &template)?,
+                &partial()?,
+                *options,
+            )?
+            .points
         }
-        Method::Predictions { dir, .. } => {
-            points(&dir.join(format!("{}__{template}.ply", target.id)))?
+        Method::Predictions { dir, .. } => prediction(dir)?,
+        Method::FitFrom { dir, options, .. } => {
+            let start = prediction(dir)?;
+            refine(
+                template_points(templates, &template)?,
+                &start,
+                &partial()?,
+                *options,
+            )?
+            .points
         }
     };
     let part_accuracy = match (template_parts, &truth.parts) {

@@ -60,7 +60,7 @@ impl Default for FitOptions {
 pub struct Fit {
     /// The deformed template, in correspondence with the template's points.
     pub points: Vec<Vec3>,
-    /// The objective at the template (before fitting).
+    /// The objective at the starting points (before fitting).
     pub initial_energy: f64,
     /// The objective at `points`.
     pub energy: f64,
@@ -133,6 +133,16 @@ impl<'a> FitObjective<'a> {
 
     /// The objective and its gradient at `deformed`.
     pub fn evaluate(&self, deformed: &[Vec3]) -> Result<Evaluation> {
+        if deformed.len() != self.template.len() {
+            return Err(Error::invalid(
+                "deformed points",
+                format!(
+                    "{} points for a {}-point template",
+                    deformed.len(),
+                    self.template.len()
+                ),
+            ));
+        }
         let nearest = knn(deformed, &self.partial, 1)?;
         let mut gradient = vec![0.0; 3 * deformed.len()];
         let scale = 1.0 / self.partial.len() as f64;
@@ -187,11 +197,43 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// template itself; see the module documentation.
 pub fn fit(template: &[Vec3], partial: &[Vec3], options: FitOptions) -> Result<Fit> {
     let objective = FitObjective::new(template, partial, options)?;
-    let mut x: Vec<f64> = template
+    minimise(&objective, template, options)
+}
+
+/// Refines a prediction `start` (N points in correspondence with `template`, e.g. the
+/// network's) against `partial` (`model+fit`): the [`fit`] objective, its rest shape the
+/// template, minimised from the template and from `start`; the lower energy wins, so the
+/// result is never worse than `fit`'s by the objective, and a good prediction leads the
+/// optimiser past the local minima the template start falls into. `initial_energy` is
+/// the objective at `start`.
+pub fn refine(
+    template: &[Vec3],
+    start: &[Vec3],
+    partial: &[Vec3],
+    options: FitOptions,
+) -> Result<Fit> {
+    check_cloud("starting points", start)?;
+    let objective = FitObjective::new(template, partial, options)?;
+    let from_template = minimise(&objective, template, options)?;
+    let from_start = minimise(&objective, start, options)?;
+    Ok(if from_start.energy <= from_template.energy {
+        from_start
+    } else {
+        // The energy before refining is the prediction's, whichever start won.
+        Fit {
+            initial_energy: from_start.initial_energy,
+            ..from_template
+        }
+    })
+}
+
+/// [`fit`]'s L-BFGS on `objective` from `start`.
+fn minimise(objective: &FitObjective<'_>, start: &[Vec3], options: FitOptions) -> Result<Fit> {
+    let mut x: Vec<f64> = start
         .iter()
         .flat_map(|p| [p.x as f64, p.y as f64, p.z as f64])
         .collect();
-    let mut current = objective.evaluate(template)?;
+    let mut current = objective.evaluate(start)?;
     let initial_energy = current.value;
     // L-BFGS memory: (s = step, y = gradient change, 1 / y.s).
     let mut memory: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> = Default::default();

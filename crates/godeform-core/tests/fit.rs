@@ -1,7 +1,7 @@
 use godeform_core::Vec3;
 use godeform_core::camera::{Intrinsics, orbit_camera};
 use godeform_core::chamfer::{ChamferOptions, chamfer};
-use godeform_core::fit::{FitObjective, FitOptions, fit};
+use godeform_core::fit::{FitObjective, FitOptions, fit, refine};
 use godeform_core::render::{FaceColors, RenderOptions, depth_points, render_mesh};
 use godeform_core::rng::Rng;
 use godeform_core::sampling::sample_surface;
@@ -41,6 +41,66 @@ fn objective_gradient_matches_finite_differences() {
             .collect();
         check_gradient(|x| objective.evaluate(x).unwrap().value, &deformed, &grad);
     }
+}
+
+#[test]
+fn refining_a_good_start_beats_the_template_start_and_never_loses_to_it() {
+    // The target is the template turned a quarter turn about y, seen from one side:
+    // fitting from the template falls into a local minimum; a start near the answer
+    // (a prediction) does not. Refining takes whichever start ends lower.
+    let mut rng = Rng::new(9);
+    let template: Vec<Vec3> = random_cloud(&mut rng, 300, 0.4, 0.0)
+        .into_iter()
+        .map(|p| p * Vec3::new(1.0, 0.6, 0.3))
+        .collect();
+    let turn = glam::Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+    let target: Vec<Vec3> = template.iter().map(|&p| turn * p).collect();
+    let partial: Vec<Vec3> = target.iter().copied().filter(|p| p.z > -0.02).collect();
+    let options = FitOptions::default();
+    let plain = fit(&template, &partial, options).unwrap();
+    let good_start: Vec<Vec3> = target.iter().map(|&p| p + Vec3::splat(0.01)).collect();
+    let refined = refine(&template, &good_start, &partial, options).unwrap();
+    assert!(
+        refined.energy < 0.8 * plain.energy,
+        "refined {} vs fit {}",
+        refined.energy,
+        plain.energy
+    );
+    let cd = |x: &[Vec3]| {
+        chamfer(x, &target, ChamferOptions::default())
+            .unwrap()
+            .distance
+    };
+    let (a, b) = (cd(&refined.points), cd(&plain.points));
+    assert!(a < 0.8 * b, "refined CD {a} vs fit {b}");
+    // A useless start (far away) loses to the template start, which is then returned.
+    let bad_start: Vec<Vec3> = template
+        .iter()
+        .map(|&p| p + Vec3::new(5.0, 0.0, 0.0))
+        .collect();
+    // Its energy before refining is still the start's.
+    let fallback = refine(&template, &bad_start, &partial, options).unwrap();
+    assert_eq!(
+        (&fallback.points, fallback.energy, fallback.iterations),
+        (&plain.points, plain.energy, plain.iterations)
+    );
+    assert!(
+        fallback.initial_energy > 10.0 * plain.initial_energy,
+        "{} vs {}",
+        fallback.initial_energy,
+        plain.initial_energy
+    );
+    assert_eq!(
+        refine(&template, &good_start, &partial, options).unwrap(),
+        refined
+    );
+    // A start of another size is refused, naming it.
+    let err = refine(&template, &good_start[1..], &partial, options).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("299 points for a 300-point template"),
+        "{err}"
+    );
 }
 
 #[test]

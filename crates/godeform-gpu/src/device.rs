@@ -58,3 +58,29 @@ impl DeviceChoice {
         }
     }
 }
+
+/// Every backend this machine has: the CPU, and the wgpu backend when an adapter exists
+/// (software adapters such as lavapipe included), for running one piece of work on each
+/// (benchmarks, tests). Without an adapter the list holds the CPU only and the reason
+/// comes beside it.
+pub fn every_backend() -> (Vec<Arc<dyn Backend>>, Option<Error>) {
+    let cpu: Arc<dyn Backend> = Arc::new(Cpu);
+    match Wgpu::new(true) {
+        Ok(gpu) => (vec![cpu, Arc::new(gpu)], None),
+        Err(e) => (vec![cpu], Some(e)),
+    }
+}
+
+/// The backends the test suites run on: [`every_backend`], a missing adapter noted on
+/// stderr and skipped, except under `GODEFORM_REQUIRE_GPU=1` (CI sets it), where it is
+/// the error returned, so the kernels cannot silently go untested.
+pub fn backends_under_test() -> Result<Vec<Arc<dyn Backend>>> {
+    let (backends, missing) = every_backend();
+    if let Some(e) = missing {
+        if std::env::var("GODEFORM_REQUIRE_GPU").is_ok_and(|v| v == "1") {
+            return Err(e);
+        }
+        eprintln!("skipping the wgpu backend: {e}");
+    }
+    Ok(backends)
+}

@@ -28,15 +28,6 @@ pub enum Error {
         /// Where it should be.
         expected: &'static str,
     },
-    /// A weights or config file that cannot be used: missing key, wrong shape or dtype,
-    /// unreadable file, a config that does not fit the weights.
-    #[error("{file}: {reason}")]
-    Weights {
-        /// The file (or directory) concerned.
-        file: String,
-        /// What is wrong, naming the key or field.
-        reason: String,
-    },
     /// Bad geometry handed to godeform-core (k-NN, FPS): empty or non-finite clouds.
     #[error("{0}")]
     Geometry(#[from] godeform_core::Error),

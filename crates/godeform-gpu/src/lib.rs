@@ -22,14 +22,13 @@ pub mod device;
 pub mod error;
 mod gpu;
 pub mod math;
-pub mod model;
 pub mod ops;
 pub mod profile;
 pub mod sparse;
 pub mod tensor;
 
 pub use cpu::Cpu;
-pub use device::DeviceChoice;
+pub use device::{DeviceChoice, backends_under_test, every_backend};
 pub use error::{Error, Result};
 pub use gpu::{Wgpu, shader_sources};
 pub use ops::{Activation, Attention, Backend, Matmul, Segment};

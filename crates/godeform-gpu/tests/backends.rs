@@ -1,35 +1,30 @@
 //! The backends the kernel tests run on.
 
-use godeform_gpu::{Backend, Cpu, Wgpu};
+use std::sync::Arc;
+
+use godeform_gpu::{Backend, backends_under_test};
 
 /// A backend with the tolerances its results are held to.
 pub struct Under {
-    pub backend: Box<dyn Backend>,
+    pub backend: Arc<dyn Backend>,
     /// Relative tolerance (of the reference's magnitude) for reductions and products.
     pub tol: f64,
 }
 
-/// The CPU backend, and the wgpu backend when an adapter exists (software adapters such
-/// as lavapipe included). With none, prints that the GPU part is skipped, or fails when
-/// `GODEFORM_REQUIRE_GPU=1` (CI sets it).
+/// The backends under test (`godeform_gpu::backends_under_test`) with their tolerances.
 pub fn all() -> Vec<Under> {
-    let mut out = vec![Under {
-        backend: Box::new(Cpu),
-        tol: 1e-5,
-    }];
-    match Wgpu::new(true) {
-        Ok(gpu) => out.push(Under {
-            backend: Box::new(gpu),
-            tol: 1e-4,
-        }),
-        Err(e) => {
-            if std::env::var("GODEFORM_REQUIRE_GPU").is_ok_and(|v| v == "1") {
-                panic!("GODEFORM_REQUIRE_GPU=1 but no adapter: {e}");
-            }
-            eprintln!("skipping the wgpu backend: {e}");
-        }
-    }
-    out
+    let backends = backends_under_test().expect("GODEFORM_REQUIRE_GPU=1 but no adapter");
+    backends
+        .into_iter()
+        .map(|backend| {
+            let tol = if backend.name().starts_with("CPU") {
+                1e-5
+            } else {
+                1e-4
+            };
+            Under { backend, tol }
+        })
+        .collect()
 }
 
 #[test]

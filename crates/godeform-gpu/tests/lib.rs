@@ -2,6 +2,5 @@
 //! available backend matches a float64 reference on random inputs of awkward sizes.
 
 mod backends;
-mod encoder;
 mod kernels;
 mod shaders;

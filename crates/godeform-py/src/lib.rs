@@ -617,6 +617,18 @@ fn read_image<'py>(py: Python<'py>, path: std::path::PathBuf) -> PyResult<Array<
     array(py, image.pixels.into_iter().flatten().collect(), &shape)
 }
 
+/// Reads an object mask, PNG or JPEG, as an `(H, W)` bool array, exactly as `godeform
+/// deform --mask` reads it: covered where the alpha of a cut-out, or else the grey
+/// value, is above 127.
+#[pyfunction]
+fn read_mask<'py>(py: Python<'py>, path: std::path::PathBuf) -> PyResult<Array<'py, bool>> {
+    let mask = py
+        .detach(|| godeform_core::io::image::read_mask(&path))
+        .py_err()?;
+    let shape = [mask.height as usize, mask.width as usize];
+    array(py, mask.pixels, &shape)
+}
+
 /// Reads a mesh or point cloud (`.ply`, `.obj`, `.npy`) into a dict with `vertices`,
 /// `faces` (uint32, possibly empty), and where present `normals`, `colors` (uint8) and
 /// one entry per extra PLY vertex property under `properties`.
@@ -749,6 +761,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(normalize, m)?)?;
     m.add_function(wrap_pyfunction!(read_image, m)?)?;
+    m.add_function(wrap_pyfunction!(read_mask, m)?)?;
+    m.add("TRAINING_FILL", godeform_model::isolate::TRAINING_FILL)?;
     m.add_function(wrap_pyfunction!(read_mesh, m)?)?;
     m.add_function(wrap_pyfunction!(write_ply, m)?)?;
     m.add_function(wrap_pyfunction!(threads, m)?)?;

@@ -1,28 +1,23 @@
-//! The Rust inference of the network (`godeform_gpu::model`) on numpy arrays: for the
-//! parity tests against the PyTorch reference and for fast evaluation from Python.
+//! The Rust inference of the network (`godeform_model`) on numpy arrays: the whole
+//! pipeline (`godeform.Model`: prepare a template, deform it onto images), and its
+//! steps one by one for the parity tests against the PyTorch reference.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use godeform_core::Vec3;
-use godeform_gpu::model::{GoDeform, PreparedTemplate as Prepared, TemplateViews};
+use godeform_core::render::Image;
 use godeform_gpu::{Backend, DeviceChoice};
+use godeform_model::isolate::{TRAINING_FILL, isolate};
+use godeform_model::{GoDeform, PreparedTemplate as Prepared, Template, TemplateViews};
 use numpy::{IntoPyArray, PyArrayMethods};
-use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
 
 use crate::arrays::borrow;
+use crate::error::IntoPy;
 
 type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
-
-fn gpu_err(e: godeform_gpu::Error) -> PyErr {
-    match e {
-        godeform_gpu::Error::Gpu(_) | godeform_gpu::Error::NoAdapter(_) => {
-            PyOSError::new_err(e.to_string())
-        }
-        _ => PyValueError::new_err(e.to_string()),
-    }
-}
 
 fn array<'py, T: numpy::Element>(
     py: Python<'py>,
@@ -111,6 +106,14 @@ impl PreparedTemplate {
         })
     }
 
+    /// (N, 3) float32 template points (the deformed clouds are these, moved).
+    #[getter]
+    fn points<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, f32>> {
+        let n = self.inner.points.len();
+        let flat = godeform_core::cloud::flat_from_points(&self.inner.points).to_vec();
+        array(py, flat, &[n, 3])
+    }
+
     /// (K, D) global tokens of the views.
     #[getter]
     fn global_tokens<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, f32>> {
@@ -156,16 +159,44 @@ impl PreparedTemplate {
     }
 }
 
-/// The network loaded from `weights` (safetensors) and `config` (JSON) on `device`
-/// (`"cpu"`, `"gpu"` or `"auto"`).
+/// The network loaded from `weights` (safetensors; default: the embedded model) and
+/// `config` (JSON; default: `model.json`, else `config.json`, beside the weights) on
+/// `device` (`"auto"`, `"cpu"` or `"gpu"`).
 #[pyclass(module = "godeform._native")]
 pub struct Model {
     model: GoDeform,
 }
 
+/// An image of `width` x `height` `pixels` (row-major); an empty one is refused, naming
+/// the argument `name`.
+fn image_of<T>(width: usize, height: usize, pixels: Vec<T>, name: &str) -> PyResult<Image<T>> {
+    let (Ok(w), Ok(h)) = (u32::try_from(width), u32::try_from(height)) else {
+        return Err(PyValueError::new_err(format!("{name}: too large")));
+    };
+    if w == 0 || h == 0 {
+        return Err(PyValueError::new_err(format!("{name}: an empty image")));
+    }
+    Ok(Image {
+        width: w,
+        height: h,
+        pixels,
+    })
+}
+
 impl Model {
     fn backend(&self) -> &dyn Backend {
         self.model.backend()
+    }
+
+    /// `inner` with the sizes of this network.
+    fn wrap(&self, inner: Prepared) -> PreparedTemplate {
+        let c = &self.model.config;
+        PreparedTemplate {
+            inner,
+            views: c.template.num_views,
+            visible: c.template.num_visible,
+            dim: c.encoder.hidden_size,
+        }
     }
 
     fn tokens(
@@ -182,9 +213,7 @@ impl Model {
             ));
         }
         Ok((
-            self.backend()
-                .upload(t.slice()?, t.shape())
-                .map_err(gpu_err)?,
+            self.backend().upload(t.slice()?, t.shape()).py_err()?,
             g.slice()?.to_vec(),
         ))
     }
@@ -193,15 +222,139 @@ impl Model {
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (weights, config, device = "cpu"))]
-    fn new(weights: PathBuf, config: PathBuf, device: &str) -> PyResult<Self> {
+    #[pyo3(signature = (weights = None, config = None, device = "auto"))]
+    fn new(weights: Option<PathBuf>, config: Option<PathBuf>, device: &str) -> PyResult<Self> {
         let backend: Arc<dyn Backend> = device
             .parse::<DeviceChoice>()
             .and_then(DeviceChoice::open)
-            .map_err(gpu_err)?;
+            .py_err()?;
+        let weights = match weights {
+            Some(w) => w,
+            None => godeform_model::default_model_dir()
+                .map(|d| d.join("model.safetensors"))
+                .ok_or_else(|| {
+                    PyFileNotFoundError::new_err(
+                        "no weights given and no embedded model in assets/model/ (train one: docs/TRAINING.md)",
+                    )
+                })?,
+        };
         Ok(Model {
-            model: GoDeform::load(&weights, &config, backend).map_err(gpu_err)?,
+            model: GoDeform::open(&weights, config.as_deref(), backend).py_err()?,
         })
+    }
+
+    /// FNV-1a digest of the weights file (names these exact weights).
+    #[getter]
+    fn digest(&self) -> String {
+        self.model.digest.clone()
+    }
+
+    /// Optimiser steps recorded in the weights (0: untrained).
+    #[getter]
+    fn trained_steps(&self) -> u64 {
+        self.model.trained_steps()
+    }
+
+    /// The number N of template points the network deforms.
+    #[getter]
+    fn num_points(&self) -> usize {
+        self.model.config.template.num_points
+    }
+
+    /// A prepared template from a file: a dataset shape folder, a mesh (PLY/OBJ, its
+    /// surface sampled at N points), a point-only PLY, or a `.safetensors` cache written
+    /// by `godeform template prepare` for these weights.
+    fn prepare(&self, py: Python<'_>, template: PathBuf) -> PyResult<PreparedTemplate> {
+        let inner = py.detach(|| self.model.load_prepared(&template)).py_err()?;
+        Ok(self.wrap(inner))
+    }
+
+    /// A prepared template from points (M, 3) float32, M >= N (N kept by farthest point
+    /// sampling), drawn in `colors` (M, 3) uint8 or grey.
+    #[pyo3(signature = (points, colors = None))]
+    fn prepare_points(
+        &self,
+        py: Python<'_>,
+        points: &Bound<'_, PyAny>,
+        colors: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PreparedTemplate> {
+        let p = crate::arrays::points(points, "points")?.points()?.to_vec();
+        let colors = match colors {
+            Some(c) => {
+                let c = borrow::<u8>(c, "colors", 2, &[Some(3)])?;
+                Some(
+                    c.slice()?
+                        .chunks_exact(3)
+                        .map(|c| [c[0], c[1], c[2]])
+                        .collect(),
+                )
+            }
+            None => None,
+        };
+        let n = self.model.config.template.num_points;
+        let inner = py
+            .detach(|| {
+                let template = Template::from_points(p, colors, n)?;
+                self.model.prepare(&template)
+            })
+            .py_err()?;
+        Ok(self.wrap(inner))
+    }
+
+    /// Deforms `template` onto the object in each image ((H, W, 3) uint8 arrays), each
+    /// isolated by its mask ((H, W) bool) when `masks` are given, framed at `mask_fill`:
+    /// (points (B, N, 3) float32, primary views (B,)). Point i of each cloud is template
+    /// point i moved.
+    #[pyo3(signature = (template, images, masks = None, mask_fill = TRAINING_FILL, steps = 1))]
+    fn deform_images<'py>(
+        &self,
+        py: Python<'py>,
+        template: PyRef<'py, PreparedTemplate>,
+        images: Vec<Bound<'py, PyAny>>,
+        masks: Option<Vec<Bound<'py, PyAny>>>,
+        mask_fill: f32,
+        steps: usize,
+    ) -> PyResult<(Array<'py, f32>, Vec<usize>)> {
+        if let Some(m) = &masks
+            && m.len() != images.len()
+        {
+            return Err(PyValueError::new_err(format!(
+                "{} masks for {} images: give one mask per image",
+                m.len(),
+                images.len()
+            )));
+        }
+        let mut loaded = Vec::with_capacity(images.len());
+        for (i, image) in images.iter().enumerate() {
+            let name = format!("images[{i}]");
+            let im = borrow::<u8>(image, &name, 3, &[Some(3)])?;
+            let (h, w) = (im.shape()[0], im.shape()[1]);
+            let pixels = im.slice()?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]);
+            let rgb = image_of(w, h, pixels.collect(), &name)?;
+            let rgb = match &masks {
+                Some(m) => {
+                    let name = format!("masks[{i}]");
+                    let mask = borrow::<bool>(&m[i], &name, 2, &[None])?;
+                    let (mh, mw) = (mask.shape()[0], mask.shape()[1]);
+                    let mask = image_of(mw, mh, mask.slice()?.to_vec(), &name)?;
+                    isolate(&rgb, &mask, mask_fill)
+                        .map_err(|e| PyValueError::new_err(format!("images[{i}]: {e}")))?
+                }
+                None => rgb,
+            };
+            loaded.push(rgb);
+        }
+        let prepared = &template.inner;
+        let n = prepared.points.len();
+        let out = py
+            .detach(|| self.model.deform_images(prepared, &loaded, steps))
+            .py_err()?;
+        let primaries = out.iter().map(|d| d.primary_view).collect();
+        let flat: Vec<f32> = out
+            .iter()
+            .flat_map(|d| godeform_core::cloud::flat_from_points(&d.points).to_vec())
+            .collect();
+        Ok((array(py, flat, &[out.len(), n, 3])?, primaries))
     }
 
     /// The backend's name.
@@ -220,9 +373,8 @@ impl Model {
         let im = borrow::<u8>(image, "image", 3, &[Some(3)])?;
         let (h, w) = (im.shape()[0], im.shape()[1]);
         let s = self.model.config.encoder.image_size;
-        let out =
-            godeform_gpu::model::preprocess::preprocess(im.slice()?, w, h, &self.model.config)
-                .map_err(gpu_err)?;
+        let out = godeform_model::preprocess::preprocess(im.slice()?, w, h, &self.model.config)
+            .py_err()?;
         array(py, out, &[3, s, s])
     }
 
@@ -239,14 +391,14 @@ impl Model {
             .detach(|| {
                 let x = b.upload(values, &shape)?;
                 let o = self.model.encoder.forward(&x)?;
-                Ok::<_, godeform_gpu::Error>((
+                Ok::<_, godeform_model::Error>((
                     b.download(&o.patches)?,
                     o.patches.shape().to_vec(),
                     b.download(&o.global)?,
                     o.global.shape().to_vec(),
                 ))
             })
-            .map_err(gpu_err)?;
+            .py_err()?;
         Ok((array(py, out.0, &out.1)?, array(py, out.2, &out.3)?))
     }
 
@@ -273,7 +425,7 @@ impl Model {
         let d = borrow::<f32>(depth, "depth", 3, &[None, None])?;
         let b = self.backend();
         let views = TemplateViews {
-            pixels: b.upload(px.slice()?, px.shape()).map_err(gpu_err)?,
+            pixels: b.upload(px.slice()?, px.shape()).py_err()?,
             intrinsics: k
                 .slice()?
                 .chunks_exact(4)
@@ -289,14 +441,8 @@ impl Model {
         let pts: Vec<Vec3> = p.points()?.to_vec();
         let inner = py
             .detach(|| self.model.prepare_template(&pts, &views))
-            .map_err(gpu_err)?;
-        let c = &self.model.config;
-        Ok(PreparedTemplate {
-            inner,
-            views: c.template.num_views,
-            visible: c.template.num_visible,
-            dim: c.encoder.hidden_size,
-        })
+            .py_err()?;
+        Ok(self.wrap(inner))
     }
 
     /// Steps 3 to 8: the condition (B, N, width) for B templates and the targets'
@@ -314,9 +460,9 @@ impl Model {
         let (values, shape) = py
             .detach(|| {
                 let c = self.model.condition(&refs, &tokens, &global)?;
-                Ok::<_, godeform_gpu::Error>((b.download(&c)?, c.shape().to_vec()))
+                Ok::<_, godeform_model::Error>((b.download(&c)?, c.shape().to_vec()))
             })
-            .map_err(gpu_err)?;
+            .py_err()?;
         array(py, values, &shape)
     }
 
@@ -337,7 +483,7 @@ impl Model {
                 let c = self.model.condition(&refs, &tokens, &global)?;
                 self.model.deform(&refs, &c, steps)
             })
-            .map_err(gpu_err)?;
+            .py_err()?;
         let n = clouds.first().map_or(0, Vec::len);
         let flat: Vec<f32> = clouds
             .iter()
@@ -363,9 +509,9 @@ impl Model {
             .detach(|| {
                 let ct = b.upload(cv, &cshape)?;
                 let v = self.model.velocity(xv, tv, &ct)?;
-                Ok::<_, godeform_gpu::Error>((b.download(&v)?, v.shape().to_vec()))
+                Ok::<_, godeform_model::Error>((b.download(&v)?, v.shape().to_vec()))
             })
-            .map_err(gpu_err)?;
+            .py_err()?;
         array(py, values, &shape)
     }
 }

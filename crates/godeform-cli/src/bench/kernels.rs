@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use godeform_core::rng::Rng;
-use godeform_gpu::{Attention, Backend, Cpu, DeviceChoice, Matmul, Tensor, Wgpu};
+use godeform_gpu::{Attention, Backend, DeviceChoice, Matmul, Tensor, every_backend};
 use serde_json::json;
 
 use crate::Format;
@@ -176,11 +176,11 @@ pub fn run(args: &KernelArgs) -> Result<()> {
     match chosen {
         Some(choice) => backends.push(choice.open()?),
         None => {
-            backends.push(Arc::new(Cpu));
-            match Wgpu::new(true) {
-                Ok(gpu) => backends.push(Arc::new(gpu)),
-                Err(e) => eprintln!("godeform: {e}; benchmarking the CPU only"),
+            let (every, missing) = every_backend();
+            if let Some(e) = missing {
+                eprintln!("godeform: {e}; benchmarking the CPU only");
             }
+            backends = every;
         }
     }
     let software = backends.iter().any(|b| b.is_software());

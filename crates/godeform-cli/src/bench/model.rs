@@ -11,9 +11,9 @@ use anyhow::{Context, Result};
 use godeform_core::rng::Rng;
 use godeform_core::sampling::sample_surface;
 use godeform_core::shapes::{Category, generate};
-use godeform_gpu::model::{GoDeform, ModelConfig, PreparedTemplate};
 use godeform_gpu::profile::{Counting, Profiler, StageTime};
 use godeform_gpu::{Backend, DeviceChoice, Matmul};
+use godeform_model::{GoDeform, ModelConfig, PreparedTemplate};
 use serde_json::{Value, json};
 
 use crate::Format;
@@ -56,7 +56,7 @@ fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
     let points = sample_surface(&generate(Category::Chair, 0)?.mesh, n, 0)?.positions;
     let mut rng = Rng::new(1);
     let mut random = |len: usize| (0..len).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
-    let cams = crate::template::cameras(model)?;
+    let cams = model.template_cameras()?;
     Ok(PreparedTemplate {
         points,
         world_from_camera: cams.iter().map(|c| c.world_from_camera.to_rows()).collect(),

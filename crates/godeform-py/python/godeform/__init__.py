@@ -2,7 +2,8 @@
 
 This package exposes the Rust geometry core on numpy arrays (``godeform.chamfer``,
 ``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, IO) and,
-in ``godeform.torch``, autograd-ready losses for PyTorch.
+in ``godeform.torch``, autograd-ready losses for PyTorch, and the network itself:
+``godeform.Model`` prepares a template and deforms it onto images (``godeform.pipeline``).
 
 Conventions: point arrays are C-contiguous ``float32`` of shape ``(N, 3)`` (or
 ``(B, N, 3)`` for batches); anything else raises ``TypeError``/``ValueError`` naming
@@ -17,10 +18,23 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _native
-from ._native import Graph, KdTree, farthest_point_sampling, normalize, read_image, read_mesh, sample_surface, threads, write_ply
+from ._native import (
+    Graph,
+    KdTree,
+    farthest_point_sampling,
+    normalize,
+    read_image,
+    read_mask,
+    read_mesh,
+    sample_surface,
+    threads,
+    write_ply,
+)
+from .pipeline import Deformation, Model
 
 __all__ = [
     "ChamferResult",
+    "Deformation",
     "EmdResult",
     "Graph",
     "KdTree",
@@ -34,8 +48,10 @@ __all__ = [
     "FitResult",
     "knn",
     "laplacian",
+    "Model",
     "normalize",
     "read_image",
+    "read_mask",
     "read_mesh",
     "sample_surface",
     "threads",

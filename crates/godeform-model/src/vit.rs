@@ -11,9 +11,9 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::model::weights::Weights;
-use crate::ops::{Activation, Attention, Backend, Matmul};
-use crate::tensor::Tensor;
+use crate::weights::Weights;
+use godeform_gpu::ops::{Activation, Attention, Backend, Matmul};
+use godeform_gpu::tensor::Tensor;
 
 /// Which Hugging Face architecture a checkpoint holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -165,7 +165,7 @@ struct Linear {
 
 impl Linear {
     fn apply(&self, b: &dyn Backend, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        b.matmul(
+        Ok(b.matmul(
             x,
             &self.weight,
             self.bias.as_ref(),
@@ -174,7 +174,7 @@ impl Linear {
                 activation,
                 ..Matmul::default()
             },
-        )
+        )?)
     }
 }
 
@@ -233,9 +233,9 @@ impl Vit {
     /// Loads `dir/config.json` and `dir/model.safetensors` onto `backend`.
     pub fn from_pretrained(dir: &Path, backend: std::sync::Arc<dyn Backend>) -> Result<Vit> {
         let config_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&config_path).map_err(|e| Error::Weights {
+        let text = std::fs::read_to_string(&config_path).map_err(|source| Error::Read {
             file: config_path.display().to_string(),
-            reason: format!("cannot read: {e}"),
+            source,
         })?;
         let config = VitConfig::from_hf_json(&text, &config_path.display().to_string())?;
         let mut weights = Weights::read(&dir.join("model.safetensors"))?;
@@ -258,7 +258,7 @@ impl Vit {
         };
         let up = |w: &mut Weights, key: &str, shape: &[usize]| -> Result<Tensor> {
             let values = w.take(key, shape)?;
-            b.upload(&values, shape)
+            Ok(b.upload(&values, shape)?)
         };
         let norm = |w: &mut Weights, prefix: &str| -> Result<Norm> {
             Ok(Norm {
@@ -403,7 +403,7 @@ impl Vit {
         let b = self.backend.as_ref();
         let cfg = &self.config;
         let &[batch, c, hh, ww] = images.shape() else {
-            return Err(Error::shape(
+            return Err(Error::input(
                 "vit",
                 format!("images must be [B, C, H, W], got {:?}", images.shape()),
             ));
@@ -414,7 +414,7 @@ impl Vit {
             || hh == 0
             || ww == 0
         {
-            return Err(Error::shape(
+            return Err(Error::input(
                 "vit",
                 format!(
                     "images {:?}: expected {} channels and sides that are positive multiples of {}",

@@ -12,8 +12,8 @@
 //!
 //! A resize to the size an image already has is skipped.
 
+use crate::config::ModelConfig;
 use crate::error::{Error, Result};
-use crate::model::config::ModelConfig;
 
 const PRECISION_BITS: u32 = 22;
 
@@ -191,7 +191,7 @@ pub fn preprocess(
     config: &ModelConfig,
 ) -> Result<Vec<f32>> {
     if rgb.len() != width * height * 3 || width == 0 || height == 0 {
-        return Err(Error::shape(
+        return Err(Error::input(
             "preprocess",
             format!("{} bytes is not a {width} x {height} RGB image", rgb.len()),
         ));
@@ -201,7 +201,7 @@ pub fn preprocess(
     let mean: Vec<f32> = p.image_mean.iter().map(|&v| v as f32).collect();
     let std: Vec<f32> = p.image_std.iter().map(|&v| v as f32).collect();
     if mean.len() != 3 || std.len() != 3 {
-        return Err(Error::shape(
+        return Err(Error::input(
             "preprocess",
             "image_mean and image_std need 3 values",
         ));
@@ -228,7 +228,7 @@ pub fn preprocess(
                 (long, edge)
             };
             if h2 < s || w2 < s {
-                return Err(Error::shape(
+                return Err(Error::input(
                     "preprocess",
                     format!("shortest_edge {edge} is smaller than the encoder's {s}"),
                 ));
@@ -248,7 +248,7 @@ pub fn preprocess(
             f
         }
         other => {
-            return Err(Error::shape(
+            return Err(Error::input(
                 "preprocess",
                 format!("unknown method {other:?}"),
             ));

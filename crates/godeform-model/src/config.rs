@@ -5,7 +5,7 @@
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::model::vit::{Family, VitConfig};
+use crate::vit::{Family, VitConfig};
 
 /// The image encoder.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -258,12 +258,12 @@ impl ModelConfig {
             0 < g.num_groups
                 && g.num_groups <= t.num_points
                 && 0 < g.group_size
-                && g.group_size <= t.num_points.min(crate::ops::MAX_K),
+                && g.group_size <= t.num_points.min(godeform_gpu::ops::MAX_K),
             "geometry.group_size",
             "groups must fit in the template (k-NN allows at most 32)",
         )?;
         need(
-            0 < g.interp_k && g.interp_k <= g.num_groups.min(crate::ops::MAX_K),
+            0 < g.interp_k && g.interp_k <= g.num_groups.min(godeform_gpu::ops::MAX_K),
             "geometry.interp_k",
             "must be between 1 and geometry.num_groups",
         )?;

@@ -7,16 +7,16 @@ use std::sync::Arc;
 
 use godeform_core::Vec3;
 
+use crate::backbone::Backbone;
+use crate::config::ModelConfig;
 use crate::error::{Error, Result};
-use crate::model::backbone::Backbone;
-use crate::model::config::ModelConfig;
-use crate::model::geometry::GeometryEncoder;
-use crate::model::layers::{Block, Linear, Loader};
-use crate::model::vit::Vit;
-use crate::model::weights::Weights;
-use crate::ops::{Activation, Backend};
-use crate::profile::Profiler;
-use crate::tensor::Tensor;
+use crate::geometry::GeometryEncoder;
+use crate::layers::{Block, Linear, Loader};
+use crate::vit::Vit;
+use crate::weights::Weights;
+use godeform_gpu::ops::{Activation, Backend};
+use godeform_gpu::profile::Profiler;
+use godeform_gpu::tensor::Tensor;
 
 /// The K rendered views of one template, at the encoder's input size S.
 pub struct TemplateViews {
@@ -103,6 +103,32 @@ fn relative_pose(primary: &[[f32; 4]; 4], e: &[[f32; 4]; 4]) -> [f32; 12] {
     out
 }
 
+/// `safetensors` bytes with their JSON header's keys in sorted order, so that the same
+/// tensors and metadata give the same file (the writer takes its metadata as a
+/// `HashMap`, whose order changes from run to run). Same keys, same length: the header
+/// is rewritten in place, its padding kept.
+fn sorted_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let bad = |why: &str| Error::input("template cache", why.to_owned());
+    let head: [u8; 8] = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .ok_or_else(|| bad("no header"))?;
+    let n = usize::try_from(u64::from_le_bytes(head)).map_err(|_| bad("header too long"))?;
+    let header = bytes
+        .get(8..8 + n)
+        .ok_or_else(|| bad("header past the end"))?;
+    let text = std::str::from_utf8(header).map_err(|_| bad("header not UTF-8"))?;
+    let value: serde_json::Value =
+        serde_json::from_str(text.trim_end()).map_err(|e| bad(&e.to_string()))?;
+    let mut sorted = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
+    if sorted.len() > n {
+        return Err(bad("sorted header longer than the original"));
+    }
+    sorted.resize(n, b' ');
+    bytes[8..8 + n].copy_from_slice(&sorted);
+    Ok(bytes)
+}
+
 impl GoDeform {
     /// Loads `weights` (safetensors) and `config` (JSON).
     pub fn load(weights: &Path, config: &Path, backend: Arc<dyn Backend>) -> Result<GoDeform> {
@@ -121,9 +147,9 @@ impl GoDeform {
     ) -> Result<GoDeform> {
         let mut w = Weights::read(weights)?;
         let file = config.display().to_string();
-        let text = std::fs::read_to_string(config).map_err(|e| Error::Weights {
+        let text = std::fs::read_to_string(config).map_err(|source| Error::Read {
             file: file.clone(),
-            reason: format!("cannot read: {e}"),
+            source,
         })?;
         let config = ModelConfig::from_json(&text, &file)?;
         let external = match encoder {
@@ -275,7 +301,7 @@ impl GoDeform {
     /// Ends the current profiling stage (a no-op without a profiler).
     pub fn mark(&self, stage: &str) -> Result<()> {
         match &self.profiler {
-            Some(p) => p.mark(stage),
+            Some(p) => Ok(p.mark(stage)?),
             None => Ok(()),
         }
     }
@@ -298,7 +324,7 @@ impl GoDeform {
         );
         let patch = c.encoder.patch_size;
         let bad = |what: &str, why: String| {
-            Err(Error::shape("prepare_template", format!("{what}: {why}")))
+            Err(Error::input("prepare_template", format!("{what}: {why}")))
         };
         if points.len() != c.template.num_points {
             return bad(
@@ -357,7 +383,7 @@ impl GoDeform {
             if candidates.len() > m {
                 let cloud: Vec<Vec3> = candidates.iter().map(|&i| points[i as usize]).collect();
                 let chosen = godeform_core::sampling::farthest_point_sampling(&cloud, m, 0)
-                    .map_err(|e| Error::shape("prepare_template", e.to_string()))?;
+                    .map_err(|e| Error::input("prepare_template", e.to_string()))?;
                 candidates = chosen.iter().map(|&j| candidates[j as usize]).collect();
             }
             for slot in 0..m {
@@ -418,7 +444,7 @@ impl GoDeform {
         );
         let batch = templates.len();
         if target_global.len() != batch * d || target_tokens.shape().first() != Some(&batch) {
-            return Err(Error::shape(
+            return Err(Error::input(
                 "condition",
                 format!("{batch} templates need {batch} targets"),
             ));
@@ -553,7 +579,7 @@ impl GoDeform {
         steps: usize,
     ) -> Result<Vec<Vec<Vec3>>> {
         if steps == 0 {
-            return Err(Error::shape("deform", "steps must be at least 1"));
+            return Err(Error::input("deform", "steps must be at least 1"));
         }
         let mut x: Vec<f32> = templates
             .iter()
@@ -636,7 +662,7 @@ impl PreparedTemplate {
                 Ok((
                     *name,
                     TensorView::new(safetensors::Dtype::F32, shape.clone(), b)
-                        .map_err(|e| Error::shape("template cache", e.to_string()))?,
+                        .map_err(|e| Error::input("template cache", e.to_string()))?,
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
@@ -645,8 +671,9 @@ impl PreparedTemplate {
             ("config".to_owned(), config.to_owned()),
             ("format".to_owned(), "godeform-template-1".to_owned()),
         ];
-        safetensors::serialize(views, Some(metadata.into_iter().collect()))
-            .map_err(|e| Error::shape("template cache", e.to_string()))
+        let bytes = safetensors::serialize(views, Some(metadata.into_iter().collect()))
+            .map_err(|e| Error::input("template cache", e.to_string()))?;
+        sorted_header(bytes)
     }
 
     /// Reads a template written by [`PreparedTemplate::to_safetensors`] for a network

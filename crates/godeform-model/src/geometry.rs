@@ -5,11 +5,11 @@
 
 use godeform_core::Vec3;
 
+use crate::config::GeometryConfig;
 use crate::error::Result;
-use crate::model::config::GeometryConfig;
-use crate::model::layers::{Block, Linear, Loader, Mlp, Norm};
-use crate::ops::{Activation, Backend, Matmul, Segment};
-use crate::tensor::Tensor;
+use crate::layers::{Block, Linear, Loader, Mlp, Norm};
+use godeform_gpu::ops::{Activation, Backend, Matmul, Segment};
+use godeform_gpu::tensor::Tensor;
 
 /// The mini-PointNet of a group: `fc2(relu(fc1 p))`, `[group max, h]`, `fc4(relu(fc3 .))`,
 /// group max.
@@ -31,8 +31,8 @@ pub struct GeometryEncoder {
 fn flat_gather(b: &dyn Backend, x: &Tensor, indices: &[u32], shape: &[usize]) -> Result<Tensor> {
     let cols = *x.shape().last().unwrap_or(&0);
     let rows = x.len() / cols.max(1);
-    b.gather_rows(&x.reshape(&[rows, cols])?, indices)?
-        .reshape(shape)
+    Ok(b.gather_rows(&x.reshape(&[rows, cols])?, indices)?
+        .reshape(shape)?)
 }
 
 impl GeometryEncoder {

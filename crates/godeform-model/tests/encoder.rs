@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use godeform_core::io::npy::{NpyData, read_npy};
-use godeform_gpu::model::{Vit, VitConfig, Weights};
+use godeform_model::{Vit, VitConfig, Weights};
 
-use crate::backends::all;
+use godeform_gpu::backends_under_test;
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -43,8 +43,7 @@ fn check(name: &str) {
     let (shape, images) = array(&dir.join("images.npy"));
     let (hs, hidden) = array(&dir.join("last_hidden_state.npy"));
     let (_, pooled) = array(&dir.join("pooler_output.npy"));
-    for under in all() {
-        let backend: Arc<dyn godeform_gpu::Backend> = Arc::from(under.backend);
+    for backend in backends_under_test().expect("GODEFORM_REQUIRE_GPU=1 but no adapter") {
         let vit = Vit::from_pretrained(&dir, backend.clone()).unwrap();
         let out = vit
             .forward(&backend.upload(&images, &shape).unwrap())

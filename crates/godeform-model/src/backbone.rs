@@ -5,12 +5,12 @@
 
 use std::collections::HashMap;
 
+use crate::config::BackboneConfig;
 use crate::error::{Error, Result};
-use crate::model::config::BackboneConfig;
-use crate::model::layers::{Block, Linear, Loader, Mlp, Norm, Projection};
-use crate::ops::{Activation, Backend, Segment};
-use crate::sparse::{NeighborTable, neighbor_table};
-use crate::tensor::Tensor;
+use crate::layers::{Block, Linear, Loader, Mlp, Norm, Projection};
+use godeform_gpu::ops::{Activation, Backend, Segment};
+use godeform_gpu::sparse::{NeighborTable, neighbor_table};
+use godeform_gpu::tensor::Tensor;
 
 /// `sum_i (x_i << 3i + 2) | (y_i << 3i + 1) | (z_i << 3i)` over bits `i < depth`.
 fn interleave(x: i64, y: i64, z: i64, depth: u32) -> i64 {
@@ -89,7 +89,7 @@ struct Voxels {
 fn voxelize(grid: &[[i64; 3]], batch: &[u32], depth: u32) -> Result<Voxels> {
     let limit = 1i64 << depth;
     if let Some(g) = grid.iter().find(|g| g.iter().any(|&v| v < 0 || v >= limit)) {
-        return Err(Error::shape(
+        return Err(Error::input(
             "backbone",
             format!(
                 "grid cell {g:?} outside [0, 2^{depth}): the points span more than {limit} grid cells; raise backbone.grid_size"
@@ -284,7 +284,7 @@ impl SerializedBlock {
             .gather_rows(&x, &patches.index)?
             .reshape(&[patches.count, size, dim])?;
         let out = self.layer.apply(b, &grouped, None, Some(&patches.mask))?;
-        b.gather_rows(&out.reshape(&[patches.count * size, dim])?, &patches.back)
+        Ok(b.gather_rows(&out.reshape(&[patches.count * size, dim])?, &patches.back)?)
     }
 }
 
@@ -464,6 +464,6 @@ impl Backbone {
             }
             h = self.run_stage(b, stage, h, &levels[s])?;
         }
-        self.head.apply(b, &h)?.reshape(&[clouds, n, 3])
+        Ok(self.head.apply(b, &h)?.reshape(&[clouds, n, 3])?)
     }
 }

@@ -1,8 +1,8 @@
-//! `godeform deform --mask`: a photo's object put on white and framed the way the
+//! Masked photos (`godeform deform --mask`): a photo's object put on white and framed the way the
 //! training renders frame it (object centred, its larger side about half the image), so
 //! that a cluttered, off-centre photo reaches the network like a render.
 
-use anyhow::{Result, bail};
+use crate::error::{Error, Result};
 use godeform_core::render::Image;
 
 /// The share of the image side that the object's mask box spans in the training
@@ -19,16 +19,19 @@ const MAX_SIDE: u32 = 512;
 /// and reduced to at most [`MAX_SIDE`] pixels by averaging up to 4 x 4 samples a pixel.
 pub fn isolate(image: &Image<[u8; 3]>, mask: &Image<bool>, fill: f32) -> Result<Image<[u8; 3]>> {
     if !(fill > 0.0 && fill <= 1.0) {
-        bail!("--mask-fill must be in (0, 1], got {fill}");
+        return Err(Error::input(
+            "masked image",
+            format!("the mask fill must be in (0, 1], got {fill}"),
+        ));
     }
     if (image.width, image.height) != (mask.width, mask.height) {
-        bail!(
-            "the mask is {} x {} pixels, the image {} x {}",
-            mask.width,
-            mask.height,
-            image.width,
-            image.height
-        );
+        return Err(Error::input(
+            "masked image",
+            format!(
+                "the mask is {} x {} pixels, the image {} x {}",
+                mask.width, mask.height, image.width, image.height
+            ),
+        ));
     }
     let w = image.width as usize;
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
@@ -37,7 +40,10 @@ pub fn isolate(image: &Image<[u8; 3]>, mask: &Image<bool>, fill: f32) -> Result<
         (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
     }
     if x0 == usize::MAX {
-        bail!("the mask covers no pixel (covered: alpha, or else grey, above 127)");
+        return Err(Error::input(
+            "masked image",
+            "the mask covers no pixel (covered: alpha, or else grey, above 127)",
+        ));
     }
     let box_side = (x1 - x0).max(y1 - y0) as f32;
     let side = (box_side / fill).ceil();
@@ -151,7 +157,10 @@ mod tests {
         assert!(msg(isolate(&image, &mask(30, 21, 0..5, 0..5), 0.5)).contains("30 x 21"));
         assert!(msg(isolate(&image, &mask(30, 20, 0..0, 0..0), 0.5)).contains("no pixel"));
         for fill in [0.0, -1.0, 1.5, f32::NAN] {
-            assert!(msg(isolate(&image, &mask(30, 20, 0..5, 0..5), fill)).contains("--mask-fill"));
+            assert!(
+                msg(isolate(&image, &mask(30, 20, 0..5, 0..5), fill))
+                    .contains("mask fill must be in")
+            );
         }
     }
 }

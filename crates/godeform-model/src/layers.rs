@@ -3,9 +3,9 @@
 //! pre-norm transformer block with optional cross-attention and key mask.
 
 use crate::error::Result;
-use crate::model::weights::Weights;
-use crate::ops::{Activation, Attention, Backend, Matmul};
-use crate::tensor::Tensor;
+use crate::weights::Weights;
+use godeform_gpu::ops::{Activation, Attention, Backend, Matmul};
+use godeform_gpu::tensor::Tensor;
 
 /// Uploads weights by key onto a backend.
 pub struct Loader<'a> {
@@ -19,7 +19,7 @@ impl Loader<'_> {
     /// The tensor `key` of exactly `shape`, uploaded.
     pub fn tensor(&mut self, key: &str, shape: &[usize]) -> Result<Tensor> {
         let values = self.weights.take(key, shape)?;
-        self.backend.upload(&values, shape)
+        Ok(self.backend.upload(&values, shape)?)
     }
 
     /// `prefix.weight` `[out, in]` and `prefix.bias` `[out]`.
@@ -85,7 +85,7 @@ pub struct Linear {
 impl Linear {
     /// Applies the layer, then `activation` (fused).
     pub fn apply(&self, b: &dyn Backend, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        b.matmul(
+        Ok(b.matmul(
             x,
             &self.weight,
             self.bias.as_ref(),
@@ -94,7 +94,7 @@ impl Linear {
                 activation,
                 ..Matmul::default()
             },
-        )
+        )?)
     }
 }
 
@@ -108,7 +108,7 @@ pub struct Norm {
 impl Norm {
     /// Applies the norm.
     pub fn apply(&self, b: &dyn Backend, x: &Tensor) -> Result<Tensor> {
-        b.layer_norm(x, &self.gamma, &self.beta, self.eps)
+        Ok(b.layer_norm(x, &self.gamma, &self.beta, self.eps)?)
     }
 }
 
@@ -154,7 +154,7 @@ impl Projection {
         let h = self
             .norm
             .apply(b, &self.proj.apply(b, x, Activation::None)?)?;
-        b.activation(&h, Activation::Gelu)
+        Ok(b.activation(&h, Activation::Gelu)?)
     }
 }
 
@@ -202,6 +202,6 @@ impl Block {
         )?;
         let x = b.add(x, &self.o.apply(b, &a, Activation::None)?)?;
         let m = self.mlp.apply(b, &self.norm2.apply(b, &x)?)?;
-        b.add(&x, &m)
+        Ok(b.add(&x, &m)?)
     }
 }

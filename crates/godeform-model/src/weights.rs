@@ -43,9 +43,9 @@ impl Weights {
     /// Reads `path` (safetensors; F32, F16, BF16 and F64 tensors are converted to f32).
     pub fn read(path: &Path) -> Result<Weights> {
         let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| Error::Weights {
+        let bytes = std::fs::read(path).map_err(|source| Error::Read {
             file: file.clone(),
-            reason: format!("cannot read: {e}"),
+            source,
         })?;
         Weights::parse(&bytes, file)
     }

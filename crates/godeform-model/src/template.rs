@@ -1,0 +1,249 @@
+//! Templates for the network: reading one (a dataset shape folder, a mesh, or a
+//! point-only PLY), rendering its K views on the template rig, preparing it (the
+//! template side of a deformation, done once), and reading a prepared template back
+//! from the cache file `godeform template prepare` writes.
+
+use std::path::Path;
+
+use godeform_core::TriMesh;
+use godeform_core::Vec3;
+use godeform_core::appearance::PLAIN_COLOR;
+use godeform_core::camera::{Camera, template_rig};
+use godeform_core::io::npy::{NpyData, read_npy};
+use godeform_core::io::read_mesh;
+use godeform_core::render::{
+    FaceColors, RenderOptions, part_color, render_mesh, splat_colors, splat_points,
+};
+use godeform_core::sampling::{farthest_point_sampling, sample_surface};
+
+use crate::error::{Error, Result};
+use crate::network::{GoDeform, PreparedTemplate, TemplateViews};
+use crate::preprocess::preprocess;
+use crate::weights::Weights;
+
+/// World radius of the splats that draw a point-only template's views.
+pub const SPLAT_RADIUS: f32 = 0.015;
+
+/// A template's points and what its views are rendered from.
+#[derive(Clone, Debug)]
+pub struct Template {
+    /// The N points the network deforms (world units, the dataset's frame).
+    pub points: Vec<Vec3>,
+    /// The surface and a colour per face, when there is one.
+    mesh: Option<(TriMesh, Vec<[u8; 3]>)>,
+    /// A colour per point, for point-only templates.
+    colors: Vec<[u8; 3]>,
+}
+
+fn template_error(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Template {
+        file: path.display().to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// An input error of a template read from `path` restated as naming the file.
+fn naming(path: &Path) -> impl Fn(Error) -> Error + '_ {
+    move |e| match e {
+        Error::Input { reason, .. } => template_error(path, reason),
+        other => other,
+    }
+}
+
+impl Template {
+    /// Reads a template with `n` points: a dataset shape folder (`mesh.ply`,
+    /// `points.ply`, part colours from `face_parts.npy`), a mesh file (its surface
+    /// sampled at `n` points, grey), or a point-only PLY (`n` points kept by farthest
+    /// point sampling, its colours or grey).
+    pub fn read(path: &Path, n: usize) -> Result<Template> {
+        if path.is_dir() {
+            let mesh = read_mesh(path.join("mesh.ply"))?;
+            let points = read_mesh(path.join("points.ply"))?.vertices.positions;
+            let parts = read_npy(path.join("face_parts.npy"))?;
+            let NpyData::U32(parts) = parts.data else {
+                return Err(template_error(
+                    path,
+                    "face_parts.npy must hold uint32 labels",
+                ));
+            };
+            if parts.len() != mesh.faces.len() {
+                return Err(template_error(
+                    path,
+                    format!("{} part labels for {} faces", parts.len(), mesh.faces.len()),
+                ));
+            }
+            let colors = parts.iter().map(|&p| part_color(p)).collect();
+            return Ok(Template {
+                points: fit_count(points, n, path)?,
+                mesh: Some((mesh, colors)),
+                colors: Vec::new(),
+            });
+        }
+        let mesh = read_mesh(path)?;
+        if mesh.faces.is_empty() {
+            let colors = mesh.vertices.colors.clone();
+            return Template::from_points(mesh.vertices.positions, colors, n).map_err(naming(path));
+        }
+        Template::from_mesh(mesh, n).map_err(|e| match e {
+            Error::Core(e) => template_error(path, format!("sampling: {e}")),
+            other => other,
+        })
+    }
+
+    /// A mesh template: its surface sampled at `n` points (seed 0), its views grey.
+    pub fn from_mesh(mesh: TriMesh, n: usize) -> Result<Template> {
+        let points = sample_surface(&mesh, n, 0)?.positions;
+        let colors = vec![PLAIN_COLOR; mesh.faces.len()];
+        Ok(Template {
+            points,
+            mesh: Some((mesh, colors)),
+            colors: Vec::new(),
+        })
+    }
+
+    /// A point-only template: `n` of `points` kept by farthest point sampling (from
+    /// point 0; all of them when there are `n`), drawn as splats in `colors` (one per
+    /// point) or grey. Fewer than `n` points is an error.
+    pub fn from_points(
+        points: Vec<Vec3>,
+        colors: Option<Vec<[u8; 3]>>,
+        n: usize,
+    ) -> Result<Template> {
+        if let Some(c) = &colors
+            && c.len() != points.len()
+        {
+            return Err(Error::input(
+                "template",
+                format!("{} colours for {} points", c.len(), points.len()),
+            ));
+        }
+        if points.len() < n {
+            return Err(Error::input(
+                "template",
+                format!("{} template points, the network needs {n}", points.len()),
+            ));
+        }
+        let keep = if points.len() > n {
+            farthest_point_sampling(&points, n, 0)?
+        } else {
+            (0..points.len() as u32).collect()
+        };
+        let colors = match colors {
+            Some(c) => keep.iter().map(|&i| c[i as usize]).collect(),
+            None => vec![PLAIN_COLOR; keep.len()],
+        };
+        Ok(Template {
+            points: keep.iter().map(|&i| points[i as usize]).collect(),
+            mesh: None,
+            colors,
+        })
+    }
+}
+
+/// `points` brought to `n` by farthest point sampling; fewer is an error naming `path`.
+fn fit_count(points: Vec<Vec3>, n: usize, path: &Path) -> Result<Vec<Vec3>> {
+    match points.len() {
+        m if m == n => Ok(points),
+        m if m > n => Ok(farthest_point_sampling(&points, n, 0)?
+            .iter()
+            .map(|&i| points[i as usize])
+            .collect()),
+        m => Err(template_error(
+            path,
+            format!("{m} template points, the network needs {n}"),
+        )),
+    }
+}
+
+impl GoDeform {
+    /// The K template cameras at the encoder's image size (the dataset's template rig).
+    pub fn template_cameras(&self) -> Result<Vec<Camera>> {
+        let s = self.config.encoder.image_size as u32;
+        Ok(template_rig(self.config.template.num_views, s)?)
+    }
+
+    /// Renders the template's K views as the network was trained to see them (part
+    /// colours, or one grey when `template.views_appearance` is `plain`) with their
+    /// depth maps, preprocessed for the encoder.
+    pub fn template_views(&self, template: &Template) -> Result<TemplateViews> {
+        let cams = self.template_cameras()?;
+        let s = self.config.encoder.image_size;
+        let (mut pixels, mut depth) = (Vec::new(), Vec::new());
+        let plain = self.config.template.views_appearance == "plain";
+        let plain_points = vec![PLAIN_COLOR; template.points.len()];
+        for camera in &cams {
+            let (rgb, d) = match &template.mesh {
+                Some((mesh, colors)) => {
+                    let colors = if plain {
+                        FaceColors::Uniform(PLAIN_COLOR)
+                    } else {
+                        FaceColors::PerFace(colors)
+                    };
+                    let r = render_mesh(mesh, colors, camera, &RenderOptions::default())?;
+                    (r.rgb, r.depth)
+                }
+                None => {
+                    let colors = if plain {
+                        &plain_points
+                    } else {
+                        &template.colors
+                    };
+                    let background = RenderOptions::default().background;
+                    let rgb =
+                        splat_colors(&template.points, colors, camera, SPLAT_RADIUS, background)?;
+                    (rgb, splat_points(&template.points, camera, SPLAT_RADIUS)?.1)
+                }
+            };
+            let bytes: Vec<u8> = rgb.pixels.iter().flatten().copied().collect();
+            pixels.extend(preprocess(&bytes, s, s, &self.config)?);
+            depth.extend(d.pixels);
+        }
+        Ok(TemplateViews {
+            pixels: self.backend().upload(&pixels, &[cams.len(), 3, s, s])?,
+            intrinsics: cams
+                .iter()
+                .map(|c| {
+                    let k = c.intrinsics;
+                    [k.fx, k.fy, k.cx, k.cy]
+                })
+                .collect(),
+            world_from_camera: cams.iter().map(|c| c.world_from_camera.to_rows()).collect(),
+            depth,
+        })
+    }
+
+    /// Renders the template's views and prepares it (step 2 of the network): what every
+    /// deformation of this template shares.
+    pub fn prepare(&self, template: &Template) -> Result<PreparedTemplate> {
+        let views = self.template_views(template)?;
+        self.prepare_template(&template.points, &views)
+    }
+
+    /// A prepared template from `path`: a cache file written by `godeform template
+    /// prepare` (`.safetensors`, for these weights), or any template source of
+    /// [`Template::read`], prepared now.
+    pub fn load_prepared(&self, path: &Path) -> Result<PreparedTemplate> {
+        let c = &self.config;
+        if path.extension().is_some_and(|e| e == "safetensors") {
+            let mut w = Weights::read(path)?;
+            let (t, digest) = PreparedTemplate::from_weights_file(
+                &mut w,
+                c.template.num_views,
+                c.template.num_visible,
+                c.encoder.hidden_size,
+            )?;
+            if digest != self.digest {
+                return Err(template_error(
+                    path,
+                    format!(
+                        "prepared with other weights ({digest}, these are {}); prepare it again",
+                        self.digest
+                    ),
+                ));
+            }
+            return Ok(t);
+        }
+        let template = Template::read(path, c.template.num_points)?;
+        self.prepare(&template)
+    }
+}
