@@ -1150,6 +1150,7 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
         err.contains("big.npy") && err.contains("--chamfer-only"),
         "{err}"
     );
+    assert!(err.contains("--emd-max-gap"), "{err}");
     let out = godeform(&["metrics", b, b, "--chamfer-only"]);
     assert_eq!(out.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&out.stdout).contains("CD"));

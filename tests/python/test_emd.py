@@ -83,7 +83,44 @@ def test_part_aware_emd_refuses_half_the_labels_and_bad_costs(rng):
 
 def test_emd_beyond_the_memory_budget_is_refused_not_fatal():
     big = np.zeros((40000, 3), np.float32)
-    with pytest.raises(ValueError, match="cost matrix"):
+    with pytest.raises(ValueError, match="max_relative_gap"):
         godeform.emd(big, big)
     with pytest.raises(ValueError, match="beyond"):
         godeform.chamfer(np.full((4, 3), 3e19, np.float32), np.zeros((4, 3), np.float32))
+
+
+
+def test_ctrl_c_interrupts_a_long_emd_and_later_calls_still_run():
+    """SIGINT half a second into an exact EMD of 12 000 points (about 8 s of work on 2
+    cores) raises KeyboardInterrupt well before it would end (the cost matrix, filled
+    first, is not interruptible), and the next call runs normally."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import time, numpy as np, godeform\n"
+        "rng = np.random.default_rng(0)\n"
+        "a = rng.random((12000, 3), dtype=np.float32)\n"
+        "b = rng.random((12000, 3), dtype=np.float32) + 0.5\n"
+        "print('ready', flush=True)\n"
+        "t = time.monotonic()\n"
+        "try:\n"
+        "    godeform.emd(a, b)\n"
+        "    print('finished', time.monotonic() - t, flush=True)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', time.monotonic() - t, flush=True)\n"
+        "print('after', godeform.emd(a[:50], a[:50]).distance, flush=True)\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    time.sleep(0.5)
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=120)
+    assert child.returncode == 0, err
+    lines = out.split("\n")
+    word, seconds = lines[0].split()
+    assert word == "interrupted", out
+    assert float(seconds) < 4.0, out
+    assert lines[1] == "after 0.0", out

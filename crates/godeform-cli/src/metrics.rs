@@ -48,7 +48,17 @@ pub fn run(args: &Args) -> Result<()> {
             max_relative_gap: g,
         });
     let emd = if a.len() == b.len() && !args.chamfer_only {
-        Some(emd(&a, &b, EmdOptions { mode }).with_context(|| format!("EMD of {}", names()))?)
+        Some(
+            emd(
+                &a,
+                &b,
+                EmdOptions {
+                    mode,
+                    ..EmdOptions::default()
+                },
+            )
+            .with_context(|| format!("EMD of {}", names()))?,
+        )
     } else {
         None
     };

@@ -7,7 +7,10 @@
 //! row that is not tight, which makes the result optimal. [`EmdMode::Approximate`]
 //! stops the auction once its duality gap is small enough and reports that gap.
 //!
-//! Costs are held in f32 (the precision of the input points); duals and sums in f64.
+//! Costs are f32 (the precision of the input points); duals and sums f64. The costs
+//! are held as a dense matrix while it fits the memory budget (`max_cost_bytes`);
+//! beyond it the approximate mode computes each row when it reads it (the same values,
+//! so the same result, in O(N) memory), and the exact mode is refused.
 
 use glam::Vec3;
 
@@ -34,6 +37,10 @@ pub enum EmdMode {
 pub struct EmdOptions {
     /// Exact or approximate.
     pub mode: EmdMode,
+    /// Bytes the dense cost matrix may take; `None`: `GODEFORM_EMD_MAX_BYTES`, else
+    /// [`DEFAULT_MAX_COST_BYTES`]. Beyond it the approximate mode computes costs on the
+    /// fly and the exact mode is refused.
+    pub max_cost_bytes: Option<u64>,
 }
 
 /// The earth mover's distance and the bijection behind it.
@@ -52,9 +59,9 @@ pub struct Emd {
 
 /// The EMD between `a` and `b`, which must be non-empty, finite and of equal size.
 pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
-    check_clouds(a, b, options)?;
-    let cost = CostMatrix::new(a, b, None);
-    Ok(solve(&cost, options, |i, j| f64::from(a[i].distance(b[j]))))
+    let dense = check_clouds(a, b, options)?;
+    let cost = CostMatrix::new(a, b, None, dense);
+    solve(&cost, options, |i, j| f64::from(a[i].distance(b[j])))
 }
 
 /// Part labels of both clouds and the cost of matching points of different labels.
@@ -78,7 +85,7 @@ pub fn emd_with_labels(
     labels: LabelPenalty<'_>,
     options: EmdOptions,
 ) -> Result<Emd> {
-    check_clouds(a, b, options)?;
+    let dense = check_clouds(a, b, options)?;
     for (name, l, p) in [("labels of A", labels.a, a), ("labels of B", labels.b, b)] {
         if l.len() != p.len() {
             return Err(Error::invalid(
@@ -93,15 +100,16 @@ pub fn emd_with_labels(
             format!("must be finite and at least 0, got {}", labels.mismatch),
         ));
     }
-    let cost = CostMatrix::new(a, b, Some(labels));
+    let cost = CostMatrix::new(a, b, Some(labels), dense);
     let (la, lb, m) = (labels.a, labels.b, f64::from(labels.mismatch));
-    Ok(solve(&cost, options, |i, j| {
+    solve(&cost, options, |i, j| {
         f64::from(a[i].distance(b[j])) + if la[i] == lb[j] { 0.0 } else { m }
-    }))
+    })
 }
 
 /// The memory the EMD solvers may take for their dense cost matrix (4 GiB, about 32 000
-/// points), unless the environment variable `GODEFORM_EMD_MAX_BYTES` says otherwise.
+/// points), unless [`EmdOptions::max_cost_bytes`] or the environment variable
+/// `GODEFORM_EMD_MAX_BYTES` says otherwise.
 pub const DEFAULT_MAX_COST_BYTES: u64 = 4 << 30;
 
 /// The bytes of the cost matrix of `n`-point clouds.
@@ -109,26 +117,32 @@ pub fn cost_bytes(n: usize) -> u64 {
     (n as u64).saturating_mul(n.div_ceil(PAD) as u64 * PAD as u64) * 4
 }
 
-fn max_cost_bytes() -> u64 {
-    std::env::var("GODEFORM_EMD_MAX_BYTES")
-        .ok()
-        .and_then(|v| v.trim().parse::<u64>().ok())
-        .filter(|&v| v > 0)
-        .unwrap_or(DEFAULT_MAX_COST_BYTES)
+fn max_cost_bytes(options: EmdOptions) -> u64 {
+    options.max_cost_bytes.unwrap_or_else(|| {
+        std::env::var("GODEFORM_EMD_MAX_BYTES")
+            .ok()
+            .and_then(|v| v.trim().parse::<u64>().ok())
+            .filter(|&v| v > 0)
+            .unwrap_or(DEFAULT_MAX_COST_BYTES)
+    })
 }
 
-/// Refuses empty, non-finite or unequal clouds, clouds whose cost matrix would exceed
-/// the memory budget, and a bad approximate gap.
-fn check_clouds(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<()> {
+/// Refuses empty, non-finite or unequal clouds, an exact EMD whose cost matrix would
+/// exceed the memory budget, and a bad approximate gap. Returns whether the dense
+/// matrix fits the budget.
+fn check_clouds(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<bool> {
     check_cloud("cloud A", a)?;
     check_cloud("cloud B", b)?;
-    let (need, limit) = (cost_bytes(a.len()), max_cost_bytes());
-    if a.len() == b.len() && need > limit {
+    let (need, limit) = (cost_bytes(a.len()), max_cost_bytes(options));
+    let dense = need <= limit;
+    if a.len() == b.len() && !dense && options.mode == EmdMode::Exact {
         return Err(Error::invalid(
             "clouds",
             format!(
-                "an EMD of {} points needs a {:.1} GB cost matrix, more than the budget of {:.1} GB \
-                 (GODEFORM_EMD_MAX_BYTES); subsample both clouds (farthest point sampling to \
+                "an exact EMD of {} points needs a {:.1} GB cost matrix, more than the budget of \
+                 {:.1} GB (GODEFORM_EMD_MAX_BYTES); use the approximate EMD, which computes \
+                 costs on the fly (godeform metrics --emd-max-gap 1e-3, godeform.emd(..., \
+                 max_relative_gap=1e-3)), subsample both clouds (farthest point sampling to \
                  16384 points costs 1.1 GB) or compute Chamfer alone (godeform metrics --chamfer-only)",
                 a.len(),
                 need as f64 / 1e9,
@@ -154,20 +168,25 @@ fn check_clouds(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<()> {
             format!("must be positive and finite, got {max_relative_gap}"),
         ));
     }
-    Ok(())
+    Ok(dense)
 }
 
 /// Solves the assignment of `cost`; `pair_cost(i, j)` is the pair's cost in f64, whose
-/// mean over the bijection is the reported distance.
-fn solve(cost: &CostMatrix, options: EmdOptions, pair_cost: impl Fn(usize, usize) -> f64) -> Emd {
+/// mean over the bijection is the reported distance. Stops with [`Error::Cancelled`]
+/// when asked to (`crate::cancel`).
+fn solve(
+    cost: &CostMatrix<'_>,
+    options: EmdOptions,
+    pair_cost: impl Fn(usize, usize) -> f64,
+) -> Result<Emd> {
     let mut solver = Assignment::new(cost);
     let dual = match options.mode {
         EmdMode::Exact => {
-            solver.auction(None);
-            solver.repair()
+            solver.auction(None)?;
+            solver.repair()?
         }
         EmdMode::Approximate { max_relative_gap } => {
-            solver.auction(Some(max_relative_gap));
+            solver.auction(Some(max_relative_gap))?;
             solver.dual_bound()
         }
     };
@@ -180,12 +199,12 @@ fn solve(cost: &CostMatrix, options: EmdOptions, pair_cost: impl Fn(usize, usize
         .sum::<f64>()
         / n;
     let lower_bound = dual / n;
-    Emd {
+    Ok(Emd {
         distance,
         assignment: solver.row_to_col,
         lower_bound,
         gap: distance - lower_bound,
-    }
+    })
 }
 
 /// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch.
@@ -203,72 +222,131 @@ const EPS_FLOOR: f32 = 1e-6;
 const FIRST_EPS: f32 = 0.05;
 /// Each auction phase divides epsilon by this.
 const EPSILON_FACTOR: f32 = 4.0;
+/// The smallest cost scale: a cloud of coincident points would otherwise give a
+/// subnormal epsilon, and subnormal prices make every bid a hundred times slower.
+const MIN_SCALE: f32 = 1e-20;
+/// Bids (and repaired rows) between checks for a cancellation request.
+const CANCEL_CHECK_EVERY: u32 = 256;
 /// Auction lanes of the portable and AVX2 code (one AVX register of f32).
 const LANES: usize = 8;
 /// Rows are padded to a multiple of this: every kernel's lane count (16 f32 for AVX-512).
 const PAD: usize = 16;
 
-/// Dense `n x n` costs `|a_i - b_j|` (plus a label penalty) in f32, rows padded to a
-/// multiple of [`PAD`] with +infinity.
-struct CostMatrix {
+/// The `n x n` costs `|a_i - b_j|` (plus a label penalty) in f32, rows padded to a
+/// multiple of [`PAD`] with +infinity: held densely, or computed row by row on demand
+/// (the same values) when the dense matrix exceeds the memory budget.
+struct CostMatrix<'p> {
     n: usize,
     stride: usize,
-    data: Vec<f32>,
+    a: &'p [Vec3],
+    /// B as structure of arrays.
+    b: [Vec<f32>; 3],
+    labels: Option<LabelPenalty<'p>>,
+    /// The dense rows, or empty when rows are computed on demand.
+    dense: Vec<f32>,
     /// An upper bound on every cost (the diagonal of the joint bounding box), which sets
     /// the scale of the auction's epsilon.
     scale: f32,
 }
 
-impl CostMatrix {
-    fn new(a: &[Vec3], b: &[Vec3], labels: Option<LabelPenalty<'_>>) -> CostMatrix {
+impl<'p> CostMatrix<'p> {
+    fn new(
+        a: &'p [Vec3],
+        b: &[Vec3],
+        labels: Option<LabelPenalty<'p>>,
+        dense: bool,
+    ) -> CostMatrix<'p> {
         let n = a.len();
-        let stride = n.div_ceil(PAD) * PAD;
-        let (bx, by, bz): (Vec<f32>, Vec<f32>, Vec<f32>) = (
-            b.iter().map(|p| p.x).collect(),
-            b.iter().map(|p| p.y).collect(),
-            b.iter().map(|p| p.z).collect(),
-        );
-        let mut data = vec![f32::INFINITY; n * stride];
-        crate::parallel::fill_rows(&mut data, stride, |i, row| {
-            let p = a[i];
-            for (((c, &x), &y), &z) in row.iter_mut().zip(&bx).zip(&by).zip(&bz) {
-                // The formula of `neighbors::sq_dist`, on structure-of-arrays data.
-                let (dx, dy, dz) = (p.x - x, p.y - y, p.z - z);
-                *c = (dx * dx + dy * dy + dz * dz).sqrt();
-            }
-            if let Some(l) = labels {
-                let la = l.a[i];
-                for (c, &lb) in row.iter_mut().zip(l.b) {
-                    if lb != la {
-                        *c += l.mismatch;
-                    }
-                }
-            }
-        });
         let (lo, hi) = a
             .iter()
             .chain(b)
             .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| {
                 (lo.min(p), hi.max(p))
             });
-        CostMatrix {
+        let mut cost = CostMatrix {
             n,
-            stride,
-            data,
-            scale: ((hi - lo).length() + labels.map_or(0.0, |l| l.mismatch)).max(f32::MIN_POSITIVE),
+            stride: n.div_ceil(PAD) * PAD,
+            a,
+            b: [
+                b.iter().map(|p| p.x).collect(),
+                b.iter().map(|p| p.y).collect(),
+                b.iter().map(|p| p.z).collect(),
+            ],
+            labels,
+            dense: Vec::new(),
+            scale: ((hi - lo).length() + labels.map_or(0.0, |l| l.mismatch)).max(MIN_SCALE),
+        };
+        if dense {
+            let mut data = vec![f32::INFINITY; n * cost.stride];
+            crate::parallel::fill_rows(&mut data, cost.stride, |i, row| cost.fill_row(i, row));
+            cost.dense = data;
+        }
+        cost
+    }
+
+    /// Writes the costs of row `i` into the first `n` entries of `row`.
+    fn fill_row(&self, i: usize, row: &mut [f32]) {
+        let p = self.a[i];
+        let [bx, by, bz] = &self.b;
+        for (((c, &x), &y), &z) in row.iter_mut().zip(bx).zip(by).zip(bz) {
+            *c = distance(p, x, y, z);
+        }
+        if let Some(l) = self.labels {
+            let la = l.a[i];
+            for (c, &lb) in row.iter_mut().zip(l.b) {
+                if lb != la {
+                    *c += l.mismatch;
+                }
+            }
         }
     }
 
-    fn row(&self, i: usize) -> &[f32] {
-        &self.data[i * self.stride..(i + 1) * self.stride]
+    /// A buffer for [`CostMatrix::row`]: empty when the matrix is dense.
+    fn scratch(&self) -> Vec<f32> {
+        if self.dense.is_empty() {
+            vec![f32::INFINITY; self.stride]
+        } else {
+            Vec::new()
+        }
     }
+
+    /// Row `i` (padded length), from the dense matrix or computed into `scratch` (from
+    /// [`CostMatrix::scratch`]).
+    fn row<'s>(&'s self, i: usize, scratch: &'s mut [f32]) -> &'s [f32] {
+        if self.dense.is_empty() {
+            self.fill_row(i, scratch);
+            scratch
+        } else {
+            &self.dense[i * self.stride..(i + 1) * self.stride]
+        }
+    }
+
+    /// The cost of the pair `(i, j)`.
+    fn at(&self, i: usize, j: usize) -> f32 {
+        if !self.dense.is_empty() {
+            return self.dense[i * self.stride + j];
+        }
+        let d = distance(self.a[i], self.b[0][j], self.b[1][j], self.b[2][j]);
+        match self.labels {
+            Some(l) if l.a[i] != l.b[j] => d + l.mismatch,
+            _ => d,
+        }
+    }
+}
+
+/// `|p - (x, y, z)|` in f32: the formula of `neighbors::sq_dist`, on structure-of-arrays
+/// data, so that the dense and on-demand rows hold the same values.
+#[inline]
+fn distance(p: Vec3, x: f32, y: f32, z: f32) -> f32 {
+    let (dx, dy, dz) = (p.x - x, p.y - y, p.z - z);
+    (dx * dx + dy * dy + dz * dz).sqrt()
 }
 
 /// The assignment state shared by the auction and the repair. The dual variables are
 /// the column prices `price[j]` (the negated column duals): row `i`'s dual is then
 /// `min_j (c_ij + price_j)` and reduced costs `c_ij + price_j - u_i` are non-negative.
 struct Assignment<'c> {
-    cost: &'c CostMatrix,
+    cost: &'c CostMatrix<'c>,
     price: Vec<f32>,
     row_to_col: Vec<u32>,
     col_to_row: Vec<u32>,
@@ -277,7 +355,7 @@ struct Assignment<'c> {
 const NONE: u32 = u32::MAX;
 
 impl<'c> Assignment<'c> {
-    fn new(cost: &'c CostMatrix) -> Self {
+    fn new(cost: &'c CostMatrix<'c>) -> Self {
         let n = cost.n;
         Assignment {
             cost,
@@ -291,9 +369,10 @@ impl<'c> Assignment<'c> {
     /// objective, a lower bound on every assignment's total cost.
     fn dual_bound(&self) -> f64 {
         let n = self.cost.n;
+        let mut scratch = self.cost.scratch();
         let rows: f64 = (0..n)
             .map(|i| {
-                self.cost.row(i)[..n]
+                self.cost.row(i, &mut scratch)[..n]
                     .iter()
                     .zip(&self.price)
                     .map(|(&c, &p)| f64::from(c) + f64::from(p))
@@ -307,14 +386,14 @@ impl<'c> Assignment<'c> {
         self.row_to_col
             .iter()
             .enumerate()
-            .map(|(i, &j)| f64::from(self.cost.row(i)[j as usize]))
+            .map(|(i, &j)| f64::from(self.cost.at(i, j as usize)))
             .sum()
     }
 
     /// Epsilon-scaling forward auction. With a target, until the assignment's relative
     /// duality gap is at most `target_gap` (or epsilon reaches its floor); without one,
     /// down to the exact solver's hand-over epsilon, with no gap checks.
-    fn auction(&mut self, target_gap: Option<f64>) {
+    fn auction(&mut self, target_gap: Option<f64>) -> Result<()> {
         let scale = self.cost.scale;
         let last = scale
             * if target_gap.is_some() {
@@ -324,14 +403,14 @@ impl<'c> Assignment<'c> {
             };
         let mut eps = scale * FIRST_EPS;
         loop {
-            self.auction_phase(eps);
+            self.auction_phase(eps)?;
             if eps <= last || self.cost.n == 1 {
-                return;
+                return Ok(());
             }
             if let Some(target) = target_gap {
                 let primal = self.primal();
                 if primal - self.dual_bound() <= target * primal {
-                    return;
+                    return Ok(());
                 }
             }
             eps = (eps / EPSILON_FACTOR).max(last);
@@ -341,13 +420,20 @@ impl<'c> Assignment<'c> {
     /// One Gauss-Seidel auction phase at `eps`: every row starts unassigned and bids for
     /// its best column, raising that column's price by the bid increment plus `eps`.
     /// Ends with a complete assignment in which each row is within `eps` of its best.
-    fn auction_phase(&mut self, eps: f32) {
+    fn auction_phase(&mut self, eps: f32) -> Result<()> {
         let n = self.cost.n;
         self.row_to_col.fill(NONE);
         self.col_to_row.fill(NONE);
         let mut unassigned: Vec<u32> = (0..n as u32).rev().collect();
+        let mut scratch = self.cost.scratch();
+        let mut bids = 0u32;
         while let Some(i) = unassigned.pop() {
-            let (j, best, second) = best_two(self.cost.row(i as usize), &self.price);
+            bids = bids.wrapping_add(1);
+            if bids.is_multiple_of(CANCEL_CHECK_EVERY) {
+                crate::cancel::check()?;
+            }
+            let row = self.cost.row(i as usize, &mut scratch);
+            let (j, best, second) = best_two(row, &self.price);
             // With one column (or all others infinitely expensive) bid just eps.
             let increment = if second.is_finite() {
                 second - best
@@ -363,15 +449,18 @@ impl<'c> Assignment<'c> {
             self.col_to_row[j] = i;
             self.row_to_col[i as usize] = j as u32;
         }
+        Ok(())
     }
 
     /// Makes the assignment optimal: rows whose column is not their exact best under the
     /// current prices are freed, then reassigned one by one along shortest augmenting
     /// paths (Jonker-Volgenant with Dijkstra over reduced costs), which keeps the duals
     /// feasible and every assigned edge tight, the optimality conditions. Returns the
-    /// dual objective `sum u + sum v`, which then equals the total cost.
-    fn repair(&mut self) -> f64 {
+    /// dual objective `sum u + sum v`, which then equals the total cost. Needs the dense
+    /// matrix (the exact mode is refused without it).
+    fn repair(&mut self) -> Result<f64> {
         let n = self.cost.n;
+        let mut scratch = self.cost.scratch();
         let mut v: Vec<f64> = self
             .price
             .iter()
@@ -380,7 +469,7 @@ impl<'c> Assignment<'c> {
             .collect();
         let mut u = vec![0.0f64; n];
         for i in 0..n {
-            let row = &self.cost.row(i)[..n];
+            let row = &self.cost.row(i, &mut scratch)[..n];
             let best = row
                 .iter()
                 .zip(&v)
@@ -395,6 +484,9 @@ impl<'c> Assignment<'c> {
         }
         let mut path = Paths::new(self.cost, &self.col_to_row);
         for i in 0..n {
+            if i.is_multiple_of(CANCEL_CHECK_EVERY as usize) {
+                crate::cancel::check()?;
+            }
             if self.row_to_col[i] == NONE {
                 path.augment(
                     self.cost,
@@ -406,7 +498,7 @@ impl<'c> Assignment<'c> {
                 );
             }
         }
-        u.iter().sum::<f64>() + v[..n].iter().sum::<f64>()
+        Ok(u.iter().sum::<f64>() + v[..n].iter().sum::<f64>())
     }
 }
 
@@ -778,7 +870,7 @@ struct Paths {
 }
 
 impl Paths {
-    fn new(cost: &CostMatrix, col_to_row: &[u32]) -> Paths {
+    fn new(cost: &CostMatrix<'_>, col_to_row: &[u32]) -> Paths {
         let mut free = vec![0.0; cost.stride];
         for (f, &r) in free.iter_mut().zip(col_to_row) {
             *f = if r == NONE { 1.0 } else { 0.0 };
@@ -797,7 +889,7 @@ impl Paths {
     /// (`u` rows, `v` columns padded with zeros; reduced cost `c_ij - u_i - v_j >= 0`).
     fn augment(
         &mut self,
-        cost: &CostMatrix,
+        cost: &CostMatrix<'_>,
         start: usize,
         u: &mut [f64],
         v: &mut [f64],
@@ -805,6 +897,7 @@ impl Paths {
         col_to_row: &mut [u32],
     ) {
         let n = cost.n;
+        let mut scratch = cost.scratch();
         self.shortest.fill(f64::INFINITY);
         self.penalty[..n].fill(0.0);
         self.scanned_rows.clear();
@@ -817,7 +910,7 @@ impl Paths {
                 None => -u[i],
             };
             let (j, _) = relax(
-                cost.row(i),
+                cost.row(i, &mut scratch),
                 v,
                 &self.penalty,
                 &self.free,

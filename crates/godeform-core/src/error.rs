@@ -34,6 +34,9 @@ pub enum Error {
         /// What went wrong.
         cause: Box<Error>,
     },
+    /// The computation stopped because [`crate::cancel::request`] asked it to.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 impl From<std::io::Error> for Error {

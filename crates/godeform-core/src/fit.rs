@@ -227,7 +227,8 @@ pub fn refine(
     })
 }
 
-/// [`fit`]'s L-BFGS on `objective` from `start`.
+/// [`fit`]'s L-BFGS on `objective` from `start`, checking for a cancellation request
+/// (`crate::cancel`) every iteration.
 fn minimise(objective: &FitObjective<'_>, start: &[Vec3], options: FitOptions) -> Result<Fit> {
     let mut x: Vec<f64> = start
         .iter()
@@ -239,6 +240,7 @@ fn minimise(objective: &FitObjective<'_>, start: &[Vec3], options: FitOptions) -
     let mut memory: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> = Default::default();
     let mut iterations = 0;
     while iterations < options.iterations {
+        crate::cancel::check()?;
         iterations += 1;
         let g = &current.gradient;
         // Two-loop recursion: d = -H g.

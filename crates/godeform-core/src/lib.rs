@@ -43,6 +43,7 @@
 #[cfg(feature = "io")]
 pub mod appearance;
 pub mod camera;
+pub mod cancel;
 pub mod chamfer;
 pub mod cloud;
 #[cfg(feature = "io")]

@@ -197,6 +197,7 @@ fn approximate_mode_reports_a_true_gap() {
                 mode: EmdMode::Approximate {
                     max_relative_gap: gap,
                 },
+                ..EmdOptions::default()
             },
         )
         .unwrap();
@@ -220,11 +221,53 @@ fn approximate_mode_reports_a_true_gap() {
             EmdOptions {
                 mode: EmdMode::Approximate {
                     max_relative_gap: 0.0
-                }
+                },
+                ..EmdOptions::default()
             }
         )
         .is_err()
     );
+}
+
+/// Beyond the memory budget the approximate mode computes each cost row when it reads
+/// it: the same costs, so the same bijection and bounds as with the dense matrix; the
+/// exact mode is refused with what to use instead.
+#[test]
+fn approximate_mode_beyond_the_memory_budget_matches_the_dense_solver() {
+    use godeform_core::emd::{LabelPenalty, emd_with_labels};
+    let mut rng = Rng::new(17);
+    for n in [1, 37, 300] {
+        let a = random_cloud(&mut rng, n, 1.0, 0.0);
+        let b = random_cloud(&mut rng, n, 1.0, 0.3);
+        let la: Vec<u32> = (0..n).map(|_| rng.below(3) as u32).collect();
+        let lb: Vec<u32> = (0..n).map(|_| rng.below(3) as u32).collect();
+        let labels = LabelPenalty {
+            a: &la,
+            b: &lb,
+            mismatch: 0.25,
+        };
+        let options = |budget| EmdOptions {
+            mode: EmdMode::Approximate {
+                max_relative_gap: 1e-3,
+            },
+            max_cost_bytes: budget,
+        };
+        let (dense, lazy) = (options(None), options(Some(1)));
+        assert_eq!(emd(&a, &b, lazy).unwrap(), emd(&a, &b, dense).unwrap());
+        assert_eq!(
+            emd_with_labels(&a, &b, labels, lazy).unwrap(),
+            emd_with_labels(&a, &b, labels, dense).unwrap()
+        );
+        let exact = EmdOptions {
+            max_cost_bytes: Some(1),
+            ..EmdOptions::default()
+        };
+        let err = emd(&a, &b, exact).unwrap_err().to_string();
+        assert!(
+            err.contains("exact EMD") && err.contains("--emd-max-gap"),
+            "{err}"
+        );
+    }
 }
 
 #[test]

@@ -4,6 +4,7 @@
 
 mod arrays;
 mod error;
+mod interrupt;
 mod model;
 
 use godeform_core::arap::arap_energy;
@@ -22,6 +23,7 @@ use pyo3::types::PyDict;
 
 use crate::arrays::{batch, borrow, points};
 use crate::error::IntoPy;
+use crate::interrupt::interruptible;
 
 type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
 
@@ -72,6 +74,7 @@ fn emd_options(max_relative_gap: Option<f64>) -> EmdOptions {
         mode: max_relative_gap.map_or(EmdMode::Exact, |g| EmdMode::Approximate {
             max_relative_gap: g,
         }),
+        ..EmdOptions::default()
     }
 }
 
@@ -185,7 +188,7 @@ fn emd<'py>(
     let (pa, pb) = (a.points()?, b.points()?);
     let options = emd_options(max_relative_gap);
     let r = match (labels_a, labels_b) {
-        (None, None) => py.detach(|| godeform_core::emd::emd(pa, pb, options)),
+        (None, None) => interruptible(py, || godeform_core::emd::emd(pa, pb, options))?,
         (Some(la), Some(lb)) => {
             let (la, lb) = (
                 borrow::<u32>(la, "labels_a", 1, &[])?,
@@ -196,7 +199,9 @@ fn emd<'py>(
                 b: lb.slice()?,
                 mismatch: mismatch_cost,
             };
-            py.detach(|| godeform_core::emd::emd_with_labels(pa, pb, labels, options))
+            interruptible(py, || {
+                godeform_core::emd::emd_with_labels(pa, pb, labels, options)
+            })?
         }
         _ => {
             return Err(PyValueError::new_err(
@@ -232,15 +237,14 @@ fn emd_batch<'py>(
         )));
     }
     let (pa, pb) = (a.points()?, b.points()?);
-    let results = py
-        .detach(|| {
-            godeform_core::emd::emd_batch(
-                Batch::new(pa, sa[1])?,
-                Batch::new(pb, sb[1])?,
-                emd_options(max_relative_gap),
-            )
-        })
-        .py_err()?;
+    let results = interruptible(py, || {
+        godeform_core::emd::emd_batch(
+            Batch::new(pa, sa[1])?,
+            Batch::new(pb, sb[1])?,
+            emd_options(max_relative_gap),
+        )
+    })?
+    .py_err()?;
     let distances = results.iter().map(|r| r.distance).collect();
     let gaps = results.iter().map(|r| r.gap).collect();
     let assignment: Vec<i64> = results
@@ -461,9 +465,7 @@ fn fit<'py>(
     };
     let (t, p) = (points(template, "template")?, points(partial, "partial")?);
     let (ts, ps) = (t.points()?, p.points()?);
-    let f = py
-        .detach(|| godeform_core::fit::fit(ts, ps, options))
-        .py_err()?;
+    let f = interruptible(py, || godeform_core::fit::fit(ts, ps, options))?.py_err()?;
     Ok((
         points_array(py, &f.points, &[ts.len()])?,
         f.energy,
