@@ -100,7 +100,10 @@ def test_ctrl_c_interrupts_a_long_emd_and_later_calls_still_run():
     import time
 
     code = (
-        "import time, numpy as np, godeform\n"
+        "import signal, time, numpy as np, godeform\n"
+        # A shell that starts jobs in the background (as CI runners may) leaves SIGINT
+        # ignored, and Python then installs no KeyboardInterrupt handler: restore it.
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "rng = np.random.default_rng(0)\n"
         "a = rng.random((12000, 3), dtype=np.float32)\n"
         "b = rng.random((12000, 3), dtype=np.float32) + 0.5\n"
