@@ -12,8 +12,21 @@ use pyo3::prelude::*;
 /// How often a waiting call checks for signals.
 const POLL: Duration = Duration::from_millis(20);
 
-/// Runs `work` so that Ctrl-C interrupts it; see the module documentation.
-pub fn interruptible<T: Send>(py: Python<'_>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
+/// Work on fewer points than this runs inline on the calling thread (still without the
+/// GIL): it ends within a few milliseconds, and a thread per call would cost more than
+/// the smallest of these calls take.
+const INLINE_POINTS: usize = 512;
+
+/// Runs `work` on `points` points so that Ctrl-C interrupts it; see the module
+/// documentation.
+pub fn interruptible<T: Send>(
+    py: Python<'_>,
+    points: usize,
+    work: impl FnOnce() -> T + Send,
+) -> PyResult<T> {
+    if points < INLINE_POINTS {
+        return Ok(py.detach(work));
+    }
     std::thread::scope(|scope| {
         let (sender, mut receiver) = sync_channel(1);
         scope.spawn(move || {

@@ -188,7 +188,7 @@ fn emd<'py>(
     let (pa, pb) = (a.points()?, b.points()?);
     let options = emd_options(max_relative_gap);
     let r = match (labels_a, labels_b) {
-        (None, None) => interruptible(py, || godeform_core::emd::emd(pa, pb, options))?,
+        (None, None) => interruptible(py, pa.len(), || godeform_core::emd::emd(pa, pb, options))?,
         (Some(la), Some(lb)) => {
             let (la, lb) = (
                 borrow::<u32>(la, "labels_a", 1, &[])?,
@@ -199,7 +199,7 @@ fn emd<'py>(
                 b: lb.slice()?,
                 mismatch: mismatch_cost,
             };
-            interruptible(py, || {
+            interruptible(py, pa.len(), || {
                 godeform_core::emd::emd_with_labels(pa, pb, labels, options)
             })?
         }
@@ -237,7 +237,7 @@ fn emd_batch<'py>(
         )));
     }
     let (pa, pb) = (a.points()?, b.points()?);
-    let results = interruptible(py, || {
+    let results = interruptible(py, pa.len(), || {
         godeform_core::emd::emd_batch(
             Batch::new(pa, sa[1])?,
             Batch::new(pb, sb[1])?,
@@ -465,7 +465,10 @@ fn fit<'py>(
     };
     let (t, p) = (points(template, "template")?, points(partial, "partial")?);
     let (ts, ps) = (t.points()?, p.points()?);
-    let f = interruptible(py, || godeform_core::fit::fit(ts, ps, options))?.py_err()?;
+    let f = interruptible(py, ts.len().max(ps.len()), || {
+        godeform_core::fit::fit(ts, ps, options)
+    })?
+    .py_err()?;
     Ok((
         points_array(py, &f.points, &[ts.len()])?,
         f.energy,
