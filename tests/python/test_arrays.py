@@ -43,8 +43,13 @@ def test_file_errors_map_to_python_exceptions(tmp_path):
     bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n")
     with pytest.raises(ValueError, match=r"bad.ply: PLY: the file ends before vertex 1"):
         godeform.read_mesh(bad)
+    # A file that is there but of another format; one that is not there is missing,
+    # whatever its extension.
+    (tmp_path / "mesh.stl").write_bytes(b"solid x\nendsolid x\n")
     with pytest.raises(ValueError, match=r"unknown extension"):
         godeform.read_mesh(tmp_path / "mesh.stl")
+    with pytest.raises(FileNotFoundError, match="gone.stl"):
+        godeform.read_mesh(tmp_path / "gone.stl")
 
 
 def test_outputs_are_fresh_numpy_arrays(rng):

@@ -213,6 +213,29 @@ def test_deform_on_a_robot_recording(tmp_path):
     wrong = run("deform", "--template", tmp_path / "t.ply", "--mcap-in", tmp_path / "log.mcap", "--topic", "/other",
                 "--out-mcap", tmp_path / "o.mcap", "--weights", tmp_path / "model.safetensors", "--device", "cpu")
     assert wrong.returncode == 2 and "not camera images" in wrong.stderr
+    # A recording cut short (unchunked, so its records stand alone): the frames before
+    # the cut are used and the damage is reported; cut inside its only chunk, nothing
+    # is left and that is an error naming the damage.
+    with open(tmp_path / "plain.mcap", "wb") as f:
+        w = Writer(f, use_chunking=False)
+        w.start()
+        cam = w.register_channel("/camera/image_raw", "cdr", w.register_schema("sensor_msgs/msg/Image", "ros2msg", b""))
+        for i, im in enumerate(frames):
+            w.add_message(cam, log_time=(i + 1) * 10**9, data=cdr_image(i, 64, 48, im.tobytes()), publish_time=(i + 1) * 10**9)
+        w.finish()
+    whole = (tmp_path / "plain.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(whole[: len(whole) * 3 // 5])
+    cut = run("deform", "--template", tmp_path / "t.ply", "--mcap-in", tmp_path / "cut.mcap", "--topic", "/camera/image_raw",
+              "--out-mcap", tmp_path / "cut-out.mcap", "--weights", tmp_path / "model.safetensors", "--device", "cpu", "--format", "json")
+    assert cut.returncode == 0, cut.stderr
+    report = json.loads(cut.stdout)
+    assert 1 <= report["frames"] < 4 and report["deformed"] == report["frames"]
+    assert report["damage"]["byte"] <= len(whole) * 3 // 5 and "damaged at byte" in cut.stderr
+    (tmp_path / "cut-chunk.mcap").write_bytes((tmp_path / "log.mcap").read_bytes()[:200])
+    gone = run("deform", "--template", tmp_path / "t.ply", "--mcap-in", tmp_path / "cut-chunk.mcap", "--topic", "/camera/image_raw",
+               "--out-mcap", tmp_path / "gone.mcap", "--weights", tmp_path / "model.safetensors", "--device", "cpu")
+    assert gone.returncode == 2 and "before its damage at byte" in gone.stderr and "cut-chunk.mcap" in gone.stderr, gone.stderr
+    assert not (tmp_path / "gone.mcap").exists()
 
 
 def test_compressed_and_foxglove_frames_decode_like_the_png(tmp_path):

@@ -19,7 +19,6 @@ use serde_json::json;
 
 use crate::Format;
 use crate::fit::FitArgs;
-use crate::frames;
 use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
 use crate::recording::Recording;
 use crate::template::ModelArgs;
@@ -264,19 +263,25 @@ fn run_recording(
     }
     let bytes =
         std::fs::read(input).with_context(|| format!("{}: cannot read", input.display()))?;
-    let stream = mcap::MessageStream::new(&bytes)
-        .with_context(|| format!("{}: not an MCAP file", input.display()))?;
+    let read = godeform_core::io::mcap::read_messages(&bytes, |t| t == topic)
+        .with_context(|| input.display().to_string())?;
+    if read.messages.is_empty() {
+        let damage = read
+            .damage
+            .as_ref()
+            .map(|(at, reason)| format!(" before its damage at byte {at}: {reason}"));
+        bail!(
+            "{}: no messages on {topic}{}",
+            input.display(),
+            damage.unwrap_or_default()
+        );
+    }
     let mut rec = Recording::create(out)?;
     let colors = crate::outputs::correspondence_colors(&template.points)?;
-    let (mut frames, mut done, mut skipped, mut seen_topic) = (0usize, 0usize, Vec::new(), false);
+    let (mut frames, mut done, mut skipped) = (0usize, 0usize, Vec::new());
     let began = Instant::now();
-    for message in stream {
-        let message = message.with_context(|| format!("{}: a damaged record", input.display()))?;
-        if message.channel.topic != topic {
-            continue;
-        }
-        seen_topic = true;
-        rec.copy(&message)?;
+    for message in &read.messages {
+        rec.copy(message)?;
         frames += 1;
         if (frames - 1) % args.every != 0 {
             continue;
@@ -285,15 +290,14 @@ fn run_recording(
             .channel
             .schema
             .as_ref()
-            .map(|s| s.name.clone())
-            .unwrap_or_default();
-        if !frames::supported(&schema, &message.channel.message_encoding) {
+            .map_or("", |s| s.name.as_str());
+        if !godeform_core::io::frames::supported(schema, &message.channel.message_encoding) {
             bail!(
                 "{topic}: messages of schema {schema:?} in {:?} are not camera images godeform reads",
                 message.channel.message_encoding
             );
         }
-        let image = match frames::decode(&schema, &message.data) {
+        let image = match godeform_core::io::frames::decode(schema, &message.data) {
             Ok(im) => im,
             Err(e) => {
                 eprintln!(
@@ -311,14 +315,20 @@ fn run_recording(
         }
     }
     rec.finish()?;
-    if !seen_topic {
-        bail!("{}: no messages on {topic}", input.display());
+    if let Some((at, reason)) = &read.damage {
+        eprintln!(
+            "godeform: {}: damaged at byte {at} ({reason}); the {frames} frames before it were used, the rest of the file is lost",
+            input.display()
+        );
     }
     let seconds = began.elapsed().as_secs_f64();
     match args.format {
         Format::Json => outln!(
             "{}",
-            json!({"out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds})
+            json!({
+                "out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds,
+                "damage": read.damage.as_ref().map(|(at, reason)| json!({"byte": at, "reason": reason})),
+            })
         ),
         Format::Text => outln!(
             "{frames} frames on {topic}: {done} deformed, {} skipped, in {seconds:.2} s; wrote {}",

@@ -19,7 +19,6 @@ mod deform;
 mod eval;
 mod eval_model;
 mod fit;
-mod frames;
 mod grasp;
 mod metrics;
 mod outputs;
@@ -51,6 +50,9 @@ enum Command {
     /// Datasets (`godeform dataset generate OUT`).
     Dataset(dataset::Args),
     /// CD, EMD and S-IoU of methods over a dataset, in the paper's Table 1 layout.
+    ///
+    /// Exit status: 0 when every pair was scored, 1 when some could not be (each named
+    /// on stderr, the rest scored), 2 on an error.
     Eval(eval::Args),
     /// The classical baseline: a template fitted to a depth map's partial cloud.
     Fit(fit::Args),

@@ -165,7 +165,7 @@ impl Recording {
 
     /// A message of another recording, on a channel like its own (same topic, schema
     /// and encodings), at its log and publish times.
-    pub fn copy(&mut self, message: &mcap::Message<'_>) -> Result<()> {
+    pub fn copy(&mut self, message: &godeform_core::io::mcap::Message) -> Result<()> {
         let topic = message.channel.topic.clone();
         let context = || format!("{}: cannot copy {topic}", self.path.display());
         let channel_id = match self.channels.get(&topic) {

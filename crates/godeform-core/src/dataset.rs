@@ -490,9 +490,13 @@ impl Manifest {
 pub fn read_manifest(root: &Path) -> Result<Manifest> {
     let path = root.join("manifest.json");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::from(e).in_file(&path))?;
-    let manifest: Manifest = serde_json::from_str(&text)
-        .map_err(|e| Error::format("manifest", e.to_string()).in_file(&path))?;
-    manifest.validate().map_err(|e| e.in_file(&path))?;
+    parse_manifest(&text).map_err(|e| e.in_file(&path))
+}
+
+/// Parses and validates a manifest's JSON text, as [`read_manifest`] reads the file.
+pub fn parse_manifest(text: &str) -> Result<Manifest> {
+    let manifest: Manifest = crate::io::parse_json("manifest", text)?;
+    manifest.validate()?;
     Ok(manifest)
 }
 

@@ -284,6 +284,78 @@ fn obj_with_a_byte_order_mark_and_edge_faces_reads_like_trimesh() {
     assert_eq!(skipped, 2);
 }
 
+#[test]
+fn obj_lines_ending_in_a_backslash_continue_on_the_next() {
+    use godeform_core::io::obj::parse_obj;
+    let joined = parse_obj(b"v 0 0 0\nv 1 0 \\\n 0\nv 0 1 0\r\nf 1 \\ \r\n2 3\n").unwrap();
+    let plain = parse_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    assert_eq!(joined.vertices.positions, plain.vertices.positions);
+    assert_eq!(joined.faces, plain.faces);
+    // An error in a continued line names the line it starts on.
+    let e = parse_obj(b"v 0 0 0\nv 1 \\\nx 0\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 2") && e.contains("`x`"), "{e}");
+}
+
+#[test]
+fn json_errors_name_the_field() {
+    use godeform_core::io::camera_json::camera_from_json;
+    use godeform_core::io::grasp_json::grasp_from_json;
+    let e = grasp_from_json(
+        r#"{"friction": 0.5, "contacts": [{"position": [0, 0, 0], "normal": [1, 0, "up"]}]}"#,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.starts_with("grasp JSON: contacts[0].normal[2]: invalid type"),
+        "{e}"
+    );
+    let e = camera_from_json(r#"{"fx": 1, "fy": true}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("camera JSON: fy: invalid type: boolean"),
+        "{e}"
+    );
+    // Trailing text after the object is an error too.
+    let good = godeform_core::io::grasp_json::grasp_to_json(
+        &grasp_from_json(
+            r#"{"friction": 0.5, "contacts": [{"position": [0, 0, 0], "normal": [1, 0, 0]}]}"#,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert!(grasp_from_json(&(good + "]")).is_err());
+}
+
+#[test]
+fn a_grasp_normal_too_long_for_f32_squares_is_normalised_not_zeroed() {
+    // Found by the fuzzer: in f32 the squared length overflowed, and the normal read as 0.
+    let g = godeform_core::io::grasp_json::grasp_from_json(
+        r#"{"friction": 0.5, "contacts": [{"position": [0, 0, 0], "normal": [3e38, -3e38, 0]}]}"#,
+    )
+    .unwrap();
+    let n = g.contacts[0].normal;
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    assert!((n - Vec3::new(h, -h, 0.0)).length() < 1e-6, "{n}");
+}
+
+#[test]
+fn a_missing_mesh_is_reported_as_missing_whatever_its_extension() {
+    let e = godeform_core::io::read_mesh("/nonexistent/template")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("/nonexistent/template") && e.contains("No such file"),
+        "{e}"
+    );
+    let e = godeform_core::io::read_mesh(std::env::temp_dir())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown extension"), "{e}");
+}
+
 /// Coordinates whose squared distances overflow f32 are refused by name, not summed to
 /// infinity (or looped on).
 #[test]

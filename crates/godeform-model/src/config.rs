@@ -185,10 +185,11 @@ pub const ORDERS: [&str; 4] = ["z", "z-trans", "hilbert", "hilbert-trans"];
 impl ModelConfig {
     /// Parses and validates the JSON of `file`.
     pub fn from_json(text: &str, file: &str) -> Result<ModelConfig> {
-        let config: ModelConfig = serde_json::from_str(text).map_err(|e| Error::Weights {
-            file: file.to_owned(),
-            reason: format!("not a GODeform config: {e}"),
-        })?;
+        let config: ModelConfig =
+            godeform_core::io::parse_json("GODeform config", text).map_err(|e| Error::Weights {
+                file: file.to_owned(),
+                reason: e.to_string(),
+            })?;
         config.validate().map_err(|(field, why)| Error::Weights {
             file: file.to_owned(),
             reason: format!("{field}: {why}"),

@@ -11,12 +11,13 @@ pub enum Error {
     #[error(transparent)]
     Core(#[from] godeform_core::Error),
     /// A weights, config or cache file that cannot be read at all.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read: {error}")]
     Read {
         /// The file.
         file: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (in the message, so not also a `source`: a chain printed whole would
+        /// say it twice).
+        error: std::io::Error,
     },
     /// A weights or config file that cannot be used: missing key, wrong shape or dtype,
     /// a config that does not fit the weights.

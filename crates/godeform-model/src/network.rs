@@ -147,9 +147,9 @@ impl GoDeform {
     ) -> Result<GoDeform> {
         let mut w = Weights::read(weights)?;
         let file = config.display().to_string();
-        let text = std::fs::read_to_string(config).map_err(|source| Error::Read {
+        let text = std::fs::read_to_string(config).map_err(|error| Error::Read {
             file: file.clone(),
-            source,
+            error,
         })?;
         let config = ModelConfig::from_json(&text, &file)?;
         let external = match encoder {

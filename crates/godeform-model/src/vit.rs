@@ -233,9 +233,9 @@ impl Vit {
     /// Loads `dir/config.json` and `dir/model.safetensors` onto `backend`.
     pub fn from_pretrained(dir: &Path, backend: std::sync::Arc<dyn Backend>) -> Result<Vit> {
         let config_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&config_path).map_err(|source| Error::Read {
+        let text = std::fs::read_to_string(&config_path).map_err(|error| Error::Read {
             file: config_path.display().to_string(),
-            source,
+            error,
         })?;
         let config = VitConfig::from_hf_json(&text, &config_path.display().to_string())?;
         let mut weights = Weights::read(&dir.join("model.safetensors"))?;

@@ -43,9 +43,9 @@ impl Weights {
     /// Reads `path` (safetensors; F32, F16, BF16 and F64 tensors are converted to f32).
     pub fn read(path: &Path) -> Result<Weights> {
         let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| Error::Read {
+        let bytes = std::fs::read(path).map_err(|error| Error::Read {
             file: file.clone(),
-            source,
+            error,
         })?;
         Weights::parse(&bytes, file)
     }

@@ -41,7 +41,7 @@ pub fn model_to_py(err: godeform_model::Error) -> PyErr {
     match err {
         M::Core(e) => to_py(e),
         M::Compute(e) => gpu_to_py(e),
-        M::Read { ref source, .. } => io_to_py(source, err.to_string()),
+        M::Read { ref error, .. } => io_to_py(error, err.to_string()),
         _ => PyValueError::new_err(err.to_string()),
     }
 }

@@ -37,8 +37,7 @@ pub fn camera_to_json(camera: &Camera) -> Result<String> {
 /// Parses a camera from JSON; a missing field, a non-rigid pose or non-positive focal
 /// lengths are errors naming the problem.
 pub fn camera_from_json(text: &str) -> Result<Camera> {
-    let j: CameraJson =
-        serde_json::from_str(text).map_err(|e| Error::format("camera JSON", e.to_string()))?;
+    let j: CameraJson = super::parse_json("camera JSON", text)?;
     if !(j.fx > 0.0 && j.fy > 0.0) || j.width == 0 || j.height == 0 {
         return Err(Error::format(
             "camera JSON",

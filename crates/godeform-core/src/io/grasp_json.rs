@@ -28,8 +28,7 @@ struct GraspJson {
 /// Parses a grasp; a missing field, no contacts, a zero or non-finite normal, or a
 /// negative friction coefficient is an error naming it.
 pub fn grasp_from_json(text: &str) -> Result<Grasp> {
-    let j: GraspJson =
-        serde_json::from_str(text).map_err(|e| Error::format("grasp JSON", e.to_string()))?;
+    let j: GraspJson = super::parse_json("grasp JSON", text)?;
     if !(j.friction.is_finite() && j.friction >= 0.0) {
         return Err(Error::format(
             "grasp JSON",
@@ -47,8 +46,11 @@ pub fn grasp_from_json(text: &str) -> Result<Grasp> {
         .iter()
         .enumerate()
         .map(|(i, c)| {
-            let (p, n) = (Vec3::from(c.position), Vec3::from(c.normal));
-            if !p.is_finite() || !n.is_finite() || n.length() < 1e-6 {
+            // The normal's length in f64: in f32 a component above about 1.8e19
+            // overflows the squared length, and normalising would give a zero normal.
+            let (p, n) = (Vec3::from(c.position), Vec3::from(c.normal).as_dvec3());
+            let length = n.length();
+            if !p.is_finite() || !n.is_finite() || !(length >= 1e-6) {
                 return Err(Error::format(
                     "grasp JSON",
                     format!("contact {i}: needs a finite position and a non-zero normal"),
@@ -56,7 +58,7 @@ pub fn grasp_from_json(text: &str) -> Result<Grasp> {
             }
             Ok(Contact {
                 position: p,
-                normal: n.normalize(),
+                normal: (n / length).as_vec3(),
             })
         })
         .collect::<Result<_>>()?;

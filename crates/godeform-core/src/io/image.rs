@@ -24,7 +24,7 @@ pub fn max_pixels() -> u64 {
 }
 
 /// Refuses a declared `width x height` above [`max_pixels`].
-fn check_size(format: &'static str, width: u64, height: u64) -> Result<()> {
+pub(crate) fn check_size(format: &'static str, width: u64, height: u64) -> Result<()> {
     let limit = max_pixels();
     if width.saturating_mul(height) > limit {
         return Err(Error::format(
@@ -61,12 +61,7 @@ fn write_png(
     super::write_atomically(path, &bytes)
 }
 
-/// Reads a PNG as `(width, height, colour type, bit depth, bytes)`, as stored.
-fn read_png(path: &Path) -> Result<(u32, u32, png::ColorType, png::BitDepth, Vec<u8>)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
-    decode_png(&bytes, png::Transformations::IDENTITY).map_err(|e| e.in_file(path))
-}
-
+/// PNG bytes as `(width, height, colour type, bit depth, bytes)`, as stored.
 fn decode_png(
     bytes: &[u8],
     transformations: png::Transformations,
@@ -173,7 +168,12 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
 pub fn read_mask(path: impl AsRef<Path>) -> Result<Image<bool>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
-    let (rgb, alpha) = decode_colour(&bytes).map_err(|e| e.in_file(path))?;
+    decode_mask(&bytes).map_err(|e| e.in_file(path))
+}
+
+/// Decodes PNG or JPEG bytes as [`read_mask`] reads a file.
+pub fn decode_mask(bytes: &[u8]) -> Result<Image<bool>> {
+    let (rgb, alpha) = decode_colour(bytes)?;
     let pixels = match alpha {
         Some(alpha) => alpha.iter().map(|&a| a > 127).collect(),
         None => rgb.pixels.iter().map(|p| p[0] > 127).collect(),
@@ -229,7 +229,15 @@ fn decode_colour(bytes: &[u8]) -> Result<WithAlpha> {
 }
 
 fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
-    let fail = |e: jpeg_decoder::Error| Error::format("JPEG", e.to_string());
+    let fail = |e: jpeg_decoder::Error| match e {
+        jpeg_decoder::Error::Io(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            Error::format(
+                "JPEG",
+                "the file ends before its image data does (truncated?)",
+            )
+        }
+        e => Error::format("JPEG", e.to_string()),
+    };
     let mut decoder = jpeg_decoder::Decoder::new(bytes);
     decoder.read_info().map_err(fail)?;
     if let Some(info) = decoder.info() {
@@ -329,13 +337,18 @@ fn upright(image: &Image<[u8; 3]>, o: u16) -> Image<[u8; 3]> {
 /// Reads a depth map written by [`write_depth`].
 pub fn read_depth(path: impl AsRef<Path>) -> Result<Image<f32>> {
     let path = path.as_ref();
-    let (width, height, color, depth, buf) = read_png(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
+    decode_depth(&bytes).map_err(|e| e.in_file(path))
+}
+
+/// Decodes PNG bytes as [`read_depth`] reads a file.
+pub fn decode_depth(bytes: &[u8]) -> Result<Image<f32>> {
+    let (width, height, color, depth, buf) = decode_png(bytes, png::Transformations::IDENTITY)?;
     if color != png::ColorType::Grayscale || depth != png::BitDepth::Sixteen {
         return Err(Error::format(
             "PNG",
             format!("a depth map must be 16-bit grey, got {color:?} {depth:?}"),
-        )
-        .in_file(path));
+        ));
     }
     let pixels = buf
         .chunks_exact(2)

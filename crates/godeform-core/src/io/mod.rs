@@ -1,9 +1,13 @@
-//! File formats (feature `io`): PLY, OBJ, NPY, PNG images and camera JSON.
+//! File formats (feature `io`): PLY, OBJ, NPY, PNG and JPEG images, camera JSON and
+//! camera frames of robot recordings.
 
 pub mod camera_json;
+pub mod frames;
 #[cfg(feature = "grasp")]
 pub mod grasp_json;
 pub mod image;
+#[cfg(feature = "mcap")]
+pub mod mcap;
 pub mod npy;
 pub mod obj;
 pub mod ply;
@@ -36,6 +40,22 @@ pub fn write_atomically(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&partial, path).map_err(|e| Error::from(e).in_file(path))
 }
 
+/// Parses the JSON `text` of `format` (e.g. `"camera JSON"`); an error names the field
+/// where it happened (`contacts[1].normal: invalid type: ...`), with line and column.
+pub fn parse_json<T: serde::de::DeserializeOwned>(format: &'static str, text: &str) -> Result<T> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    let value = serde_path_to_error::deserialize(&mut *de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        match path.as_str() {
+            "." | "" => Error::format(format, inner.to_string()),
+            _ => Error::format(format, format!("{path}: {inner}")),
+        }
+    })?;
+    de.end().map_err(|e| Error::format(format, e.to_string()))?;
+    Ok(value)
+}
+
 /// Reads a mesh or point cloud by extension: `.ply`, `.obj`, or `.npy` holding `N x 3`
 /// points (a mesh with no faces).
 pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh> {
@@ -49,6 +69,8 @@ pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh> {
                 .map_err(|e| e.in_file(path))?;
             Ok(TriMesh::new(points, Vec::new()))
         }
+        // A path that is not there is reported as such (the OS's error), whatever its name.
+        _ if let Err(e) = std::fs::metadata(path) => Err(Error::from(e).in_file(path)),
         other => Err(Error::invalid(
             path.display().to_string(),
             format!("unknown extension `{other}` (expected .ply, .obj or .npy)"),

@@ -44,8 +44,29 @@ pub fn parse_obj_counted(data: &[u8]) -> Result<(TriMesh, usize)> {
     let mut colors: Vec<[u8; 3]> = Vec::new();
     let mut faces = Vec::new();
     let mut polygon = Vec::new();
-    for (line_no, line) in text.lines().enumerate() {
+    let mut lines = text.lines().enumerate();
+    let mut joined = String::new();
+    while let Some((line_no, first)) = lines.next() {
         let err = |reason: String| Error::format(FORMAT, format!("line {}: {reason}", line_no + 1));
+        // A line ending in `\` continues on the next (errors name the first).
+        let mut line = first;
+        if first.trim_end().ends_with('\\') {
+            joined.clear();
+            let mut part = first;
+            while let Some(head) = part.trim_end().strip_suffix('\\') {
+                joined.push_str(head);
+                joined.push(' ');
+                match lines.next() {
+                    Some((_, next)) => part = next,
+                    None => {
+                        part = "";
+                        break;
+                    }
+                }
+            }
+            joined.push_str(part);
+            line = &joined;
+        }
         let line = line.split('#').next().unwrap_or("").trim();
         let mut words = line.split_ascii_whitespace();
         match words.next() {

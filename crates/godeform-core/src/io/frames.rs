@@ -1,10 +1,17 @@
 //! Camera frames from robot recordings (MCAP): ROS 2 `sensor_msgs/msg/Image` and
 //! `sensor_msgs/msg/CompressedImage` (CDR), and Foxglove `RawImage` / `CompressedImage`
 //! (JSON), decoded to RGB. A frame that cannot be decoded is an error for that frame.
+//! Raw frames are held to the same pixel limit as image files
+//! ([`super::image::max_pixels`]).
 
-use anyhow::{Context, Result, bail};
 use base64::Engine;
-use godeform_core::render::Image;
+
+use crate::error::{Error, Result};
+use crate::render::Image;
+
+fn cdr_error(reason: impl Into<String>) -> Error {
+    Error::format("CDR", reason)
+}
 
 /// A little-endian CDR reader (ROS 2's encoding: a 4-byte encapsulation header, then
 /// fields aligned to their size relative to the end of that header).
@@ -20,8 +27,8 @@ impl<'a> Cdr<'a> {
                 data: &data[4..],
                 pos: 0,
             }),
-            Some([0, 0, _, _]) => bail!("big-endian CDR is not supported"),
-            _ => bail!("not a CDR message (bad encapsulation header)"),
+            Some([0, 0, _, _]) => Err(cdr_error("big-endian CDR is not supported")),
+            _ => Err(cdr_error("not a CDR message (bad encapsulation header)")),
         }
     }
 
@@ -31,7 +38,7 @@ impl<'a> Cdr<'a> {
             .pos
             .checked_add(n)
             .filter(|&e| e <= self.data.len())
-            .context("message ends early")?;
+            .ok_or_else(|| cdr_error("the message ends early"))?;
         let out = &self.data[self.pos..end];
         self.pos = end;
         Ok(out)
@@ -68,21 +75,28 @@ impl<'a> Cdr<'a> {
 
 /// Raw pixels of `encoding` (`rgb8`, `bgr8`, `rgba8`, `bgra8`, `mono8`) to RGB.
 fn raw(width: u32, height: u32, step: u32, encoding: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
-    let channels = match encoding {
+    let fail = |reason: String| Error::format("raw image", reason);
+    let channels: u64 = match encoding {
         "rgb8" | "bgr8" => 3,
         "rgba8" | "bgra8" => 4,
         "mono8" | "8UC1" => 1,
         other => {
-            bail!("image encoding {other:?} is not supported (rgb8, bgr8, rgba8, bgra8, mono8)")
+            return Err(fail(format!(
+                "image encoding {other:?} is not supported (rgb8, bgr8, rgba8, bgra8, mono8)"
+            )));
         }
     };
-    let (w, h, step) = (width as usize, height as usize, step as usize);
-    if w == 0 || h == 0 || step < w * channels || data.len() < step * (h - 1) + w * channels {
-        bail!(
+    super::image::check_size("raw image", u64::from(width), u64::from(height))?;
+    // In u64 with the sizes below 2^32, so none of these products overflows.
+    let (w, h, step) = (u64::from(width), u64::from(height), u64::from(step));
+    let needed = (step * h.saturating_sub(1)).checked_add(w * channels);
+    if w == 0 || h == 0 || step < w * channels || needed.is_none_or(|n| (data.len() as u64) < n) {
+        return Err(fail(format!(
             "{} bytes do not hold a {w} x {h} {encoding} image with row step {step}",
             data.len()
-        );
+        )));
     }
+    let (w, h, step, channels) = (w as usize, h as usize, step as usize, channels as usize);
     let bgr = encoding.starts_with("bgr");
     let mut pixels = Vec::with_capacity(w * h);
     for y in 0..h {
@@ -104,8 +118,12 @@ fn raw(width: u32, height: u32, step: u32, encoding: &str, data: &[u8]) -> Resul
 
 /// PNG or JPEG bytes to RGB.
 fn compressed(format: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
-    godeform_core::io::image::decode_rgb(data)
-        .with_context(|| format!("compressed image of format {format:?}"))
+    super::image::decode_rgb(data).map_err(|e| {
+        Error::invalid(
+            format!("compressed image of format {format:?}"),
+            e.to_string(),
+        )
+    })
 }
 
 /// Whether godeform can decode messages of `schema` in `encoding`.
@@ -128,7 +146,7 @@ pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
             let (height, width) = (c.u32()?, c.u32()?);
             let encoding = c.string()?;
             if c.u8()? != 0 {
-                bail!("big-endian pixel data is not supported");
+                return Err(cdr_error("big-endian pixel data is not supported"));
             }
             let step = c.u32()?;
             raw(width, height, step, &encoding, c.bytes()?)
@@ -139,17 +157,22 @@ pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
             let format = c.string()?;
             compressed(&format, c.bytes()?)
         }
-        _ => {
-            let json: serde_json::Value = serde_json::from_slice(data).context("not JSON")?;
+        "foxglove.RawImage" | "foxglove.CompressedImage" => {
+            let fail = |reason: String| Error::format("Foxglove image JSON", reason);
+            let json: serde_json::Value =
+                serde_json::from_slice(data).map_err(|e| fail(format!("not JSON: {e}")))?;
+            let text = json["data"]
+                .as_str()
+                .ok_or_else(|| fail("no base64 `data` field".into()))?;
             let bytes = base64::engine::general_purpose::STANDARD
-                .decode(json["data"].as_str().context("no base64 `data` field")?)
-                .context("`data` is not base64")?;
+                .decode(text)
+                .map_err(|e| fail(format!("`data` is not base64: {e}")))?;
             if schema == "foxglove.RawImage" {
                 let field = |k: &str| {
                     json[k]
                         .as_u64()
-                        .map(|v| v as u32)
-                        .with_context(|| format!("no `{k}` field"))
+                        .and_then(|v| u32::try_from(v).ok())
+                        .ok_or_else(|| fail(format!("no `{k}` field (an integer below 2^32)")))
                 };
                 raw(
                     field("width")?,
@@ -162,5 +185,9 @@ pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
                 compressed(json["format"].as_str().unwrap_or(""), &bytes)
             }
         }
+        other => Err(Error::invalid(
+            format!("schema {other:?}"),
+            "not a camera image schema godeform reads",
+        )),
     }
 }

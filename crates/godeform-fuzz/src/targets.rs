@@ -1,0 +1,711 @@
+//! The fuzz targets: one per file format godeform reads. A target's run parses the
+//! bytes with the library's own reader and, when they are accepted, checks what a
+//! caller relies on (sizes agree, indices in range, a written copy reads back the same);
+//! a broken promise panics, which the supervisor records like any other panic.
+
+use std::io::Cursor;
+
+use godeform_core::io::{camera_json, frames, grasp_json, image, npy, obj, ply};
+use godeform_core::render::Image;
+
+/// One file format under test.
+pub struct Target {
+    /// Its name on the command line.
+    pub name: &'static str,
+    /// What it reads, for `--list`.
+    pub about: &'static str,
+    /// Words of the format that a mutation may insert.
+    pub tokens: &'static [&'static str],
+    /// Valid files to start from (built by the library's writers, or by hand for
+    /// variants the writers do not make).
+    pub seeds: fn() -> anyhow::Result<Vec<Vec<u8>>>,
+    /// Reads one input; panics only when an accepted input breaks a promise.
+    pub run: fn(&[u8]),
+}
+
+/// Every target, in the order a full run takes them.
+pub fn all() -> Vec<Target> {
+    vec![
+        Target {
+            name: "ply",
+            about: "PLY meshes and clouds (ASCII, binary in both byte orders): core::io::ply",
+            tokens: &[
+                "element vertex ",
+                "element face ",
+                "property float x\n",
+                "property list uchar int vertex_indices\n",
+                "property list uint uint vertex_indices\n",
+                "property double nx\n",
+                "property uchar red\n",
+                "format binary_big_endian 1.0\n",
+                "format ascii 1.0\n",
+                "end_header\n",
+                "comment x\n",
+                "\n",
+                " ",
+            ],
+            seeds: seeds::ply,
+            run: run::ply,
+        },
+        Target {
+            name: "obj",
+            about: "Wavefront OBJ meshes: core::io::obj",
+            tokens: &[
+                "v ", "vn ", "vt ", "f ", "/", "//", "-", "\n", " ", "\u{feff}", "o x\n", "\\\n",
+            ],
+            seeds: seeds::obj,
+            run: run::obj,
+        },
+        Target {
+            name: "npy",
+            about: "NPY arrays (u1, i4, i8, u4, f4, f8): core::io::npy",
+            tokens: &[
+                "'descr': '<f8'",
+                "'fortran_order': True",
+                "'shape': (",
+                ")",
+                ",",
+                "(",
+                "'>f4'",
+                "'|u1'",
+                "}",
+            ],
+            seeds: seeds::npy,
+            run: run::npy,
+        },
+        Target {
+            name: "png",
+            about: "PNG images as RGB, mask and depth: core::io::image",
+            tokens: &["IHDR", "IDAT", "IEND", "PLTE", "tRNS", "acTL", "fcTL"],
+            seeds: seeds::png,
+            run: run::image,
+        },
+        Target {
+            name: "jpeg",
+            about: "JPEG images (baseline, progressive, grey, EXIF orientation) as RGB and mask: core::io::image",
+            tokens: &[
+                "\u{ff}\u{c0}",
+                "\u{ff}\u{c2}",
+                "\u{ff}\u{da}",
+                "\u{ff}\u{dd}",
+                "\u{ff}\u{e1}Exif",
+                "\u{ff}\u{d9}",
+            ],
+            seeds: seeds::jpeg,
+            run: run::image,
+        },
+        Target {
+            name: "safetensors",
+            about: "network weights (F32, F64, F16, BF16): model::weights",
+            tokens: &[
+                "\"dtype\":\"F16\"",
+                "\"shape\":[",
+                "\"data_offsets\":[",
+                "\"__metadata__\":{",
+                "]",
+                ",",
+                "9",
+            ],
+            seeds: seeds::safetensors,
+            run: run::safetensors,
+        },
+        Target {
+            name: "config",
+            about: "network configs (JSON): model::config",
+            tokens: &[
+                "{", "}", "[", "]", ",", ":", "null", "true", "\"", "-1", "1e400",
+            ],
+            seeds: seeds::config,
+            run: run::config,
+        },
+        Target {
+            name: "mcap",
+            about: "robot recordings (MCAP) and their camera frames (ROS 2 CDR, Foxglove JSON): core::io::mcap and frames",
+            tokens: &[
+                "\u{89}MCAP0\r\n",
+                "sensor_msgs/msg/Image",
+                "rgb8",
+                "mono8",
+                "\"width\":",
+                "\"data\":\"",
+            ],
+            seeds: seeds::mcap,
+            run: run::mcap,
+        },
+        Target {
+            name: "manifest",
+            about: "dataset manifests (JSON): core::dataset::parse_manifest",
+            tokens: &[
+                "{",
+                "}",
+                "[",
+                "]",
+                ",",
+                "\"../\"",
+                "\"/\"",
+                "null",
+                "\"version\":",
+                "-1",
+            ],
+            seeds: seeds::manifest,
+            run: run::manifest,
+        },
+        Target {
+            name: "camera",
+            about: "camera JSON (intrinsics and pose): core::io::camera_json",
+            tokens: &[
+                "{", "}", "[", "]", ",", "null", "0", "-1", "1e39", "\"fx\":",
+            ],
+            seeds: seeds::camera,
+            run: run::camera,
+        },
+        Target {
+            name: "grasp",
+            about: "grasp JSON (contacts, friction): core::io::grasp_json",
+            tokens: &[
+                "{",
+                "}",
+                "[",
+                "]",
+                ",",
+                "null",
+                "0",
+                "-1",
+                "1e39",
+                "\"normal\":",
+            ],
+            seeds: seeds::grasp,
+            run: run::grasp,
+        },
+    ]
+}
+
+/// A target for testing the supervisor, not a reader: by its input's length it panics,
+/// aborts, allocates beyond any memory limit, or hangs, and otherwise returns.
+pub fn canary() -> Target {
+    Target {
+        name: "canary",
+        about: "the supervisor's own test: panics, aborts, exhausts memory and hangs on purpose",
+        tokens: &["x"],
+        seeds: || Ok(vec![vec![0; 100], vec![1; 37], b"canary".to_vec()]),
+        run: |data| match data.len() {
+            n if n % 13 == 3 => panic!("canary: a panic"),
+            n if n % 29 == 5 => std::process::abort(),
+            n if n % 31 == 7 => {
+                let v = vec![1u8; 1 << 40];
+                std::hint::black_box(v);
+            }
+            n if n % 37 == 11 => loop {
+                std::thread::sleep(std::time::Duration::from_secs(1));
+            },
+            _ => {}
+        },
+    }
+}
+
+/// The target called `name` (the readers' targets, and [`canary`]).
+pub fn find(name: &str) -> anyhow::Result<Target> {
+    all()
+        .into_iter()
+        .chain([canary()])
+        .find(|t| t.name == name)
+        .ok_or_else(|| {
+            let names: Vec<_> = all().iter().map(|t| t.name).collect();
+            anyhow::anyhow!("no fuzz target {name:?} (targets: {})", names.join(", "))
+        })
+}
+
+/// The runs: each reads its input, and checks what an accepted input promises.
+mod run {
+    use super::*;
+
+    fn check_image<T>(what: &str, im: &Image<T>) {
+        let pixels = u64::from(im.width) * u64::from(im.height);
+        assert_eq!(im.pixels.len() as u64, pixels, "{what}: pixel count");
+        assert!(
+            pixels <= image::max_pixels(),
+            "{what}: above the pixel limit"
+        );
+    }
+
+    pub fn image(data: &[u8]) {
+        if let Ok(rgb) = image::decode_rgb(data) {
+            check_image("RGB", &rgb);
+        }
+        if let Ok(mask) = image::decode_mask(data) {
+            check_image("mask", &mask);
+        }
+        if let Ok(depth) = image::decode_depth(data) {
+            check_image("depth", &depth);
+            assert!(depth.pixels.iter().all(|d| d.is_finite() && *d >= 0.0));
+        }
+    }
+
+    /// A mesh read back from its own binary PLY has its sizes.
+    fn check_mesh(mesh: &godeform_core::mesh::TriMesh) {
+        mesh.validate().expect("an accepted mesh validates");
+        if let Ok(bytes) = ply::encode_ply(mesh, ply::Encoding::BinaryLittleEndian) {
+            let again = ply::parse_ply(&bytes).expect("a written mesh reads back");
+            assert_eq!(again.vertices.len(), mesh.vertices.len());
+            assert_eq!(again.faces, mesh.faces);
+        }
+    }
+
+    pub fn ply(data: &[u8]) {
+        if let Ok((mesh, _)) = ply::parse_ply_checked(data) {
+            check_mesh(&mesh);
+        }
+    }
+
+    pub fn obj(data: &[u8]) {
+        if let Ok((mesh, _)) = obj::parse_obj_counted(data) {
+            check_mesh(&mesh);
+        }
+    }
+
+    pub fn npy(data: &[u8]) {
+        if let Ok(array) = npy::parse_npy(data) {
+            let bytes = npy::encode_npy(&array).expect("an accepted array writes");
+            let again = npy::parse_npy(&bytes).expect("a written array reads back");
+            assert_eq!(again.shape, array.shape);
+            let _ = array.to_points();
+        }
+    }
+
+    pub fn safetensors(data: &[u8]) {
+        let Ok(mut weights) = godeform_model::weights::Weights::parse(data, "fuzz".into()) else {
+            return;
+        };
+        let keys: Vec<String> = weights.unused().into_iter().map(str::to_owned).collect();
+        for key in keys {
+            let shape = weights.shape(&key).expect("a listed tensor has a shape");
+            let values = weights
+                .take(&key, &shape)
+                .expect("a tensor taken at its own shape");
+            let len = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+            assert_eq!(
+                Some(values.len()),
+                len,
+                "tensor {key}: values for its shape"
+            );
+        }
+    }
+
+    pub fn config(data: &[u8]) {
+        if let Ok(text) = std::str::from_utf8(data) {
+            let _ = godeform_model::config::ModelConfig::from_json(text, "fuzz");
+        }
+    }
+
+    pub fn mcap(data: &[u8]) {
+        let Ok(read) = godeform_core::io::mcap::read_messages(data, |_| true) else {
+            return;
+        };
+        for message in &read.messages {
+            let schema = message
+                .channel
+                .schema
+                .as_ref()
+                .map_or("", |s| s.name.as_str());
+            if frames::supported(schema, &message.channel.message_encoding)
+                && let Ok(im) = frames::decode(schema, &message.data)
+            {
+                check_image("frame", &im);
+            }
+        }
+    }
+
+    pub fn manifest(data: &[u8]) {
+        if let Ok(text) = std::str::from_utf8(data) {
+            let _ = godeform_core::dataset::parse_manifest(text);
+        }
+    }
+
+    pub fn camera(data: &[u8]) {
+        let Ok(text) = std::str::from_utf8(data) else {
+            return;
+        };
+        if let Ok(camera) = camera_json::camera_from_json(text) {
+            let again = camera_json::camera_to_json(&camera)
+                .and_then(|t| camera_json::camera_from_json(&t))
+                .expect("an accepted camera writes and reads back");
+            assert_eq!(again.intrinsics.width, camera.intrinsics.width);
+        }
+    }
+
+    pub fn grasp(data: &[u8]) {
+        let Ok(text) = std::str::from_utf8(data) else {
+            return;
+        };
+        if let Ok(grasp) = grasp_json::grasp_from_json(text) {
+            let again = grasp_json::grasp_to_json(&grasp)
+                .and_then(|t| grasp_json::grasp_from_json(&t))
+                .expect("an accepted grasp writes and reads back");
+            assert_eq!(again.contacts.len(), grasp.contacts.len());
+        }
+    }
+}
+
+/// The seeds: small valid files of every variant a reader handles.
+mod seeds {
+    use std::collections::BTreeMap;
+
+    use anyhow::Result;
+    use base64::Engine;
+    use godeform_core::Vec3;
+    use godeform_core::mesh::TriMesh;
+
+    use super::*;
+
+    /// A unit cube: 8 vertices, 12 triangles.
+    fn cube() -> TriMesh {
+        let positions = (0..8)
+            .map(|i| Vec3::new((i & 1) as f32, ((i >> 1) & 1) as f32, ((i >> 2) & 1) as f32))
+            .collect();
+        let faces = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        TriMesh::new(positions, faces)
+    }
+
+    pub fn ply() -> Result<Vec<Vec<u8>>> {
+        let mut out = Vec::new();
+        let mut coloured = cube();
+        coloured.vertices.normals = Some(
+            coloured
+                .vertices
+                .positions
+                .iter()
+                .map(|p| (*p - 0.5).normalize())
+                .collect(),
+        );
+        coloured.vertices.colors = Some((0..8).map(|i| [i as u8 * 30, 255 - i as u8, 7]).collect());
+        let cloud = TriMesh::new(coloured.vertices.positions.clone(), Vec::new());
+        for mesh in [&cube(), &coloured, &cloud] {
+            for encoding in [
+                ply::Encoding::Ascii,
+                ply::Encoding::BinaryLittleEndian,
+                ply::Encoding::BinaryBigEndian,
+            ] {
+                out.push(ply::encode_ply(mesh, encoding)?);
+            }
+        }
+        // Types the writer does not use: doubles, a quad, uint lists, an extra element.
+        out.push(
+            b"ply\nformat ascii 1.0\ncomment by hand\nelement vertex 4\nproperty double x\n\
+              property double y\nproperty double z\nproperty int label\nelement face 1\n\
+              property list uint uint vertex_indices\nelement edge 1\nproperty int a\n\
+              end_header\n0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n4 0 1 2 3\n7\n"
+                .to_vec(),
+        );
+        Ok(out)
+    }
+
+    pub fn obj() -> Result<Vec<Vec<u8>>> {
+        Ok(vec![
+            b"# cube corner\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 5\n".to_vec(),
+            b"o quad\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n\
+              vn 0 0 1\ng top\nusemtl m\ns off\nf 1/1/1 2/2/1 3/3/1 4/4/1\nf -4//1 -3//1 -2//1\n\
+              l 1 2\nf 1 2\n"
+                .to_vec(),
+            b"\xef\xbb\xbfv 0 0 0 1.0\r\nv 1 0 0\r\nv 0 \\\n 1 0\r\nf 1/1 2/2 3/3\r\n".to_vec(),
+        ])
+    }
+
+    pub fn npy() -> Result<Vec<Vec<u8>>> {
+        use npy::{NpyArray, NpyData};
+        let arrays = [
+            NpyArray::new(
+                vec![4, 3],
+                NpyData::F32((0..12).map(|i| i as f32 * 0.5).collect()),
+            )?,
+            NpyArray::new(
+                vec![2, 3],
+                NpyData::F64(vec![1.0, -2.0, 3.5, 0.0, 1e-3, 7.0]),
+            )?,
+            NpyArray::new(vec![5], NpyData::I64(vec![0, 1, -2, 3, 4]))?,
+            NpyArray::new(vec![2, 2, 2], NpyData::U8(vec![0, 1, 2, 3, 4, 5, 6, 7]))?,
+            NpyArray::new(vec![3], NpyData::I32(vec![-1, 0, 1]))?,
+            NpyArray::new(vec![0, 3], NpyData::U32(Vec::new()))?,
+        ];
+        arrays.iter().map(|a| Ok(npy::encode_npy(a)?)).collect()
+    }
+
+    /// PNGs from the library's writers (RGB, mask, depth), written to a scratch folder.
+    pub fn png() -> Result<Vec<Vec<u8>>> {
+        let dir = scratch("png")?;
+        let rgb = Image {
+            width: 5,
+            height: 3,
+            pixels: (0..15)
+                .map(|i| [i as u8 * 17, 200, 255 - i as u8])
+                .collect(),
+        };
+        let mask = Image {
+            width: 4,
+            height: 4,
+            pixels: (0..16).map(|i| i % 3 == 0).collect(),
+        };
+        let depth = Image {
+            width: 3,
+            height: 2,
+            pixels: vec![0.0, 0.5, 1.25, 2.0, 6.0, 0.1],
+        };
+        image::write_rgb(dir.join("rgb.png"), &rgb)?;
+        image::write_mask(dir.join("mask.png"), &mask)?;
+        image::write_depth(dir.join("depth.png"), &depth)?;
+        let mut out = Vec::new();
+        for name in ["rgb.png", "mask.png", "depth.png"] {
+            out.push(std::fs::read(dir.join(name))?);
+        }
+        std::fs::remove_dir_all(&dir)?;
+        Ok(out)
+    }
+
+    /// A folder of its own for writers that take paths.
+    fn scratch(what: &str) -> Result<std::path::PathBuf> {
+        let dir = std::env::temp_dir().join(format!("godeform-fuzz-{what}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        Ok(dir)
+    }
+
+    /// An EXIF APP1 payload (little-endian TIFF) holding only an orientation.
+    fn exif_orientation(orientation: u16) -> Vec<u8> {
+        let mut v = b"Exif\0\0II*\0".to_vec();
+        v.extend_from_slice(&8u32.to_le_bytes());
+        v.extend_from_slice(&1u16.to_le_bytes());
+        v.extend_from_slice(&0x0112u16.to_le_bytes());
+        v.extend_from_slice(&3u16.to_le_bytes());
+        v.extend_from_slice(&1u32.to_le_bytes());
+        v.extend_from_slice(&u32::from(orientation).to_le_bytes());
+        v.extend_from_slice(&0u32.to_le_bytes());
+        v
+    }
+
+    pub fn jpeg() -> Result<Vec<Vec<u8>>> {
+        use jpeg_encoder::{ColorType, Encoder};
+        let (w, h) = (9u16, 7u16);
+        let rgb: Vec<u8> = (0..usize::from(w * h) * 3)
+            .map(|i| (i * 37 % 251) as u8)
+            .collect();
+        let grey: Vec<u8> = rgb.iter().step_by(3).copied().collect();
+        let mut out = Vec::new();
+        for (progressive, exif, colour) in [
+            (false, None, true),
+            (true, None, true),
+            (false, Some(6), true),
+            (false, None, false),
+        ] {
+            let mut bytes = Vec::new();
+            let mut encoder = Encoder::new(&mut bytes, 80);
+            encoder.set_progressive(progressive);
+            if let Some(o) = exif {
+                encoder.add_app_segment(1, exif_orientation(o))?;
+            }
+            if colour {
+                encoder.encode(&rgb, w, h, ColorType::Rgb)?;
+            } else {
+                encoder.encode(&grey, w, h, ColorType::Luma)?;
+            }
+            out.push(bytes);
+        }
+        Ok(out)
+    }
+
+    pub fn safetensors() -> Result<Vec<Vec<u8>>> {
+        use safetensors::tensor::{Dtype, TensorView};
+        let f32s: Vec<u8> = (0..6)
+            .flat_map(|i| (i as f32 * 0.25).to_le_bytes())
+            .collect();
+        let f64s: Vec<u8> = (0..4)
+            .flat_map(|i| (f64::from(i) - 1.5).to_le_bytes())
+            .collect();
+        let halves: Vec<u8> = [0x3c00u16, 0xc000, 0x7bff, 0x0001]
+            .iter()
+            .flat_map(|h| h.to_le_bytes())
+            .collect();
+        let tensors = vec![
+            (
+                "blocks.0.weight",
+                TensorView::new(Dtype::F32, vec![2, 3], &f32s)?,
+            ),
+            (
+                "blocks.0.bias",
+                TensorView::new(Dtype::F64, vec![4], &f64s)?,
+            ),
+            (
+                "norm.gain",
+                TensorView::new(Dtype::F16, vec![2, 2], &halves)?,
+            ),
+            ("norm.bias", TensorView::new(Dtype::BF16, vec![4], &halves)?),
+        ];
+        let metadata: Option<std::collections::HashMap<String, String>> = Some(
+            [("format".to_owned(), "pt".to_owned())]
+                .into_iter()
+                .collect(),
+        );
+        Ok(vec![
+            safetensors::serialize(tensors.clone(), metadata)?,
+            safetensors::serialize(tensors.into_iter().take(1), None)?,
+        ])
+    }
+
+    pub fn config() -> Result<Vec<Vec<u8>>> {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/configs");
+        ["tiny.json", "paper.json"]
+            .iter()
+            .map(|f| Ok(std::fs::read(root.join(f))?))
+            .collect()
+    }
+
+    /// A recording with one channel of each camera-image schema godeform reads.
+    pub fn mcap() -> Result<Vec<Vec<u8>>> {
+        let (w, h) = (4u32, 3u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| i as u8 * 7).collect();
+        let png = png()?.remove(0);
+        /// A CDR `u32`, aligned to 4 bytes after the encapsulation header.
+        fn put_u32(v: &mut Vec<u8>, x: u32) {
+            while !(v.len() - 4).is_multiple_of(4) {
+                v.push(0);
+            }
+            v.extend_from_slice(&x.to_le_bytes());
+        }
+        /// A CDR message's encapsulation and `std_msgs/Header` (stamp, frame "cam").
+        fn header() -> Vec<u8> {
+            let mut v = vec![0, 1, 0, 0];
+            put_u32(&mut v, 12);
+            put_u32(&mut v, 34);
+            put_u32(&mut v, 4);
+            v.extend_from_slice(b"cam\0");
+            v
+        }
+        let mut cdr_image = header();
+        put_u32(&mut cdr_image, h);
+        put_u32(&mut cdr_image, w);
+        put_u32(&mut cdr_image, 5);
+        cdr_image.extend_from_slice(b"rgb8\0");
+        cdr_image.push(0);
+        put_u32(&mut cdr_image, w * 3);
+        put_u32(&mut cdr_image, rgb.len() as u32);
+        cdr_image.extend_from_slice(&rgb);
+        let mut cdr_compressed = header();
+        put_u32(&mut cdr_compressed, 4);
+        cdr_compressed.extend_from_slice(b"png\0");
+        put_u32(&mut cdr_compressed, png.len() as u32);
+        cdr_compressed.extend_from_slice(&png);
+        let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
+        let raw_json = serde_json::json!({"width": w, "height": h, "step": w * 3, "encoding": "rgb8", "data": b64(&rgb)});
+        let compressed_json = serde_json::json!({"format": "png", "data": b64(&png)});
+        let messages: [(&str, &str, &str, Vec<u8>); 4] = [
+            ("/ros/raw", "sensor_msgs/msg/Image", "cdr", cdr_image),
+            (
+                "/ros/compressed",
+                "sensor_msgs/msg/CompressedImage",
+                "cdr",
+                cdr_compressed,
+            ),
+            (
+                "/fox/raw",
+                "foxglove.RawImage",
+                "json",
+                serde_json::to_vec(&raw_json)?,
+            ),
+            (
+                "/fox/compressed",
+                "foxglove.CompressedImage",
+                "json",
+                serde_json::to_vec(&compressed_json)?,
+            ),
+        ];
+        let mut out = Vec::new();
+        for compression in [
+            None,
+            Some(mcap::Compression::Zstd),
+            Some(mcap::Compression::Lz4),
+        ] {
+            let mut writer = mcap::WriteOptions::new()
+                .compression(compression)
+                .create(Cursor::new(Vec::new()))?;
+            for (n, (topic, schema, encoding, data)) in messages.iter().enumerate() {
+                let schema_id = writer.add_schema(
+                    schema,
+                    if *encoding == "cdr" {
+                        "ros2msg"
+                    } else {
+                        "jsonschema"
+                    },
+                    b"",
+                )?;
+                let channel = writer.add_channel(schema_id, topic, encoding, &BTreeMap::new())?;
+                let header = mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: n as u32,
+                    log_time: 1000 * n as u64,
+                    publish_time: 1000 * n as u64,
+                };
+                writer.write_to_known_channel(&header, data)?;
+            }
+            writer.finish()?;
+            out.push(writer.into_inner().into_inner());
+        }
+        Ok(out)
+    }
+
+    pub fn manifest() -> Result<Vec<Vec<u8>>> {
+        use godeform_core::dataset::{DatasetConfig, plan};
+        let config = DatasetConfig {
+            shapes_per_category: 3,
+            templates: 1,
+            ..DatasetConfig::default()
+        };
+        let manifest = plan(&config)?;
+        Ok(vec![serde_json::to_vec_pretty(&manifest)?])
+    }
+
+    pub fn camera() -> Result<Vec<Vec<u8>>> {
+        let rig = godeform_core::camera::template_rig(2, 64)?;
+        let mut out: Vec<Vec<u8>> = rig
+            .iter()
+            .map(|c| Ok(camera_json::camera_to_json(c)?.into_bytes()))
+            .collect::<Result<_>>()?;
+        let example = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../assets/examples/mug/camera.json");
+        out.push(std::fs::read(example)?);
+        Ok(out)
+    }
+
+    pub fn grasp() -> Result<Vec<Vec<u8>>> {
+        use godeform_core::grasp::{Contact, Grasp};
+        let contact = |x: f32| Contact {
+            position: Vec3::new(x, 0.0, 0.0),
+            normal: Vec3::new(-x.signum(), 0.0, 0.0),
+        };
+        let grasps = [
+            Grasp {
+                contacts: vec![contact(0.5), contact(-0.5)],
+                friction: 0.5,
+                torque_scale: None,
+            },
+            Grasp {
+                contacts: vec![contact(0.5), contact(-0.5), contact(0.25)],
+                friction: 0.0,
+                torque_scale: Some(0.3),
+            },
+        ];
+        grasps
+            .iter()
+            .map(|g| Ok(grasp_json::grasp_to_json(g)?.into_bytes()))
+            .collect()
+    }
+}
