@@ -261,27 +261,18 @@ fn run_recording(
     if args.every == 0 {
         bail!("--every must be at least 1");
     }
-    let bytes =
-        std::fs::read(input).with_context(|| format!("{}: cannot read", input.display()))?;
-    let read = godeform_core::io::mcap::read_messages(&bytes, |t| t == topic)
-        .with_context(|| input.display().to_string())?;
-    if read.messages.is_empty() {
-        let damage = read
-            .damage
-            .as_ref()
-            .map(|(at, reason)| format!(" before its damage at byte {at}: {reason}"));
-        bail!(
-            "{}: no messages on {topic}{}",
-            input.display(),
-            damage.unwrap_or_default()
-        );
-    }
-    let mut rec = Recording::create(out)?;
+    let mut messages = godeform_core::io::mcap::open(input, |t| t == topic)?;
     let colors = crate::outputs::correspondence_colors(&template.points)?;
     let (mut frames, mut done, mut skipped) = (0usize, 0usize, Vec::new());
+    // Created at the first frame, so that a recording with none leaves no output.
+    let mut rec: Option<Recording> = None;
     let began = Instant::now();
-    for message in &read.messages {
-        rec.copy(message)?;
+    for message in &mut messages {
+        let rec = match &mut rec {
+            Some(r) => r,
+            None => rec.insert(Recording::create(out)?),
+        };
+        rec.copy(&message)?;
         frames += 1;
         if (frames - 1) % args.every != 0 {
             continue;
@@ -314,8 +305,18 @@ fn run_recording(
             done += 1;
         }
     }
+    let damage = messages.damage().cloned();
+    let Some(rec) = rec else {
+        let damage =
+            damage.map(|(at, reason)| format!(" before its damage at byte {at}: {reason}"));
+        bail!(
+            "{}: no messages on {topic}{}",
+            input.display(),
+            damage.unwrap_or_default()
+        );
+    };
     rec.finish()?;
-    if let Some((at, reason)) = &read.damage {
+    if let Some((at, reason)) = &damage {
         eprintln!(
             "godeform: {}: damaged at byte {at} ({reason}); the {frames} frames before it were used, the rest of the file is lost",
             input.display()
@@ -327,7 +328,7 @@ fn run_recording(
             "{}",
             json!({
                 "out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds,
-                "damage": read.damage.as_ref().map(|(at, reason)| json!({"byte": at, "reason": reason})),
+                "damage": damage.as_ref().map(|(at, reason)| json!({"byte": at, "reason": reason})),
             })
         ),
         Format::Text => outln!(

@@ -6,8 +6,23 @@
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
-use godeform_core::io::mcap::{MAGIC, MAX_CHUNK_BYTES, read_messages};
+use godeform_core::io::mcap::{MAGIC, MAX_RECORD_BYTES, Message, read_bytes};
 use godeform_core::rng::Rng;
+
+/// Every message of a recording, and where it is damaged.
+struct Read {
+    messages: Vec<Message>,
+    damage: Option<(u64, String)>,
+}
+
+fn read_messages(bytes: &[u8], keep: impl Fn(&str) -> bool) -> godeform_core::Result<Read> {
+    let mut stream = read_bytes(bytes, keep)?;
+    let messages = stream.by_ref().collect();
+    Ok(Read {
+        messages,
+        damage: stream.damage().cloned(),
+    })
+}
 
 /// A recording of `n` random messages on up to 4 channels, as the `mcap` crate writes it.
 fn recording(
@@ -150,7 +165,7 @@ fn hostile_lengths_are_refused_without_allocating_them() {
     let mut chunk = Vec::new();
     chunk.extend_from_slice(&0u64.to_le_bytes());
     chunk.extend_from_slice(&0u64.to_le_bytes());
-    chunk.extend_from_slice(&(MAX_CHUNK_BYTES + 1).to_le_bytes());
+    chunk.extend_from_slice(&(MAX_RECORD_BYTES + 1).to_le_bytes());
     chunk.extend_from_slice(&0u32.to_le_bytes());
     chunk.extend_from_slice(&4u32.to_le_bytes());
     chunk.extend_from_slice(b"zstd");
@@ -170,5 +185,68 @@ fn hostile_lengths_are_refused_without_allocating_them() {
     assert!(
         reason.contains("declares 18446744073709551615 bytes"),
         "{reason}"
+    );
+}
+
+/// The resident memory of this process, and its peak, KiB (`VmRSS`, `VmHWM`).
+fn memory_kib() -> (u64, u64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let field = |name: &str| -> u64 {
+        let line = status.lines().find(|l| l.starts_with(name)).unwrap();
+        line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+#[test]
+fn a_recording_of_hundreds_of_megabytes_is_read_in_the_memory_of_one_chunk() {
+    let path = std::env::temp_dir().join(format!("godeform-big-{}.mcap", std::process::id()));
+    let frame = vec![7u8; 1 << 20];
+    let (messages, topics) = (300usize, ["/camera", "/other"]);
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .chunk_size(Some(4 << 20))
+            .create(file)
+            .unwrap();
+        let channels: Vec<u16> = topics
+            .iter()
+            .map(|t| writer.add_channel(0, t, "cdr", &BTreeMap::new()).unwrap())
+            .collect();
+        for i in 0..messages {
+            let header = mcap::records::MessageHeader {
+                channel_id: channels[i % 2],
+                sequence: i as u32,
+                log_time: i as u64,
+                publish_time: i as u64,
+            };
+            writer.write_to_known_channel(&header, &frame).unwrap();
+        }
+        writer.finish().unwrap();
+    }
+    assert!(std::fs::metadata(&path).unwrap().len() > 300 << 20);
+    // Reset the peak to the current resident size (Linux: 5 > clear_refs), then read.
+    std::fs::write("/proc/self/clear_refs", "5").unwrap();
+    let (before, _) = memory_kib();
+    let mut stream = godeform_core::io::mcap::open(&path, |t| t == "/camera").unwrap();
+    let mut count = 0;
+    for (i, m) in stream.by_ref().enumerate() {
+        assert_eq!((m.log_time, m.data.len()), (2 * i as u64, 1 << 20));
+        count += 1;
+    }
+    let (_, peak) = memory_kib();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!((count, stream.damage()), (messages / 2, None));
+    // One 4 MiB chunk and its messages at a time, not the 300 MiB file.
+    assert!(
+        peak - before < 64 << 10,
+        "reading took {} MiB more",
+        (peak - before) >> 10
     );
 }

@@ -298,10 +298,10 @@ mod run {
     }
 
     pub fn mcap(data: &[u8]) {
-        let Ok(read) = godeform_core::io::mcap::read_messages(data, |_| true) else {
+        let Ok(messages) = godeform_core::io::mcap::read_bytes(data, |_| true) else {
             return;
         };
-        for message in &read.messages {
+        for message in messages {
             let schema = message
                 .channel
                 .schema

@@ -36,10 +36,11 @@ fn every_seed_is_accepted_by_its_reader() {
                 }
                 "config" => godeform_model::config::ModelConfig::from_json(text, "seed").is_ok(),
                 "mcap" => {
-                    let read = godeform_core::io::mcap::read_messages(seed, |_| true).unwrap();
-                    assert_eq!(read.damage, None);
-                    read.messages.len() == 4
-                        && read.messages.iter().all(|m| {
+                    let mut read = godeform_core::io::mcap::read_bytes(seed, |_| true).unwrap();
+                    let messages: Vec<_> = read.by_ref().collect();
+                    assert_eq!(read.damage(), None);
+                    messages.len() == 4
+                        && messages.iter().all(|m| {
                             let schema = &m.channel.schema.as_ref().unwrap().name;
                             godeform_core::io::frames::decode(schema, &m.data).is_ok()
                         })
