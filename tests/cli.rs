@@ -1304,3 +1304,27 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_run_without_a_display_session_prints_only_godeforms_own_lines() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-quiet-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Preparing a template probes for a GPU adapter (lavapipe here and in CI).
+    let out = Command::new(env!("CARGO_BIN_EXE_godeform"))
+        .args([
+            "template",
+            "prepare",
+            "assets/templates/chair/chair_0000/points.ply",
+            "--out",
+        ])
+        .arg(dir.join("t.bin"))
+        .current_dir(root())
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.lines().all(|l| l.starts_with("godeform")), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -101,6 +101,16 @@ impl std::fmt::Display for StdoutClosed {
 impl std::error::Error for StdoutClosed {}
 
 fn main() -> ExitCode {
+    // Mesa's Vulkan device-select layer looks for a display while wgpu lists adapters,
+    // and on a machine without one prints "error: XDG_RUNTIME_DIR is invalid or not set
+    // in the environment." twice on every run. Without a display session there is no
+    // display to choose by, so the layer is left out, unless the user set it up.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("NODEVICE_SELECT").is_none()
+    {
+        // SAFETY: the first statement of main, before any other thread exists.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
