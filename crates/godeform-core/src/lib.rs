@@ -16,7 +16,7 @@
 //! ```
 //! use godeform_core::chamfer::{chamfer, ChamferOptions};
 //! use godeform_core::emd::{emd, EmdOptions};
-//! use glam::Vec3;
+//! use godeform_core::Vec3;
 //!
 //! let a = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)];
 //! let b = vec![Vec3::new(1.0, 0.0, 0.5), Vec3::new(0.0, 0.0, 0.5)];
@@ -30,12 +30,19 @@
 //! ```
 //!
 //! ## Features
-//! - `io` (default): PLY, OBJ and NPY reading and writing ([`io`]). No dependencies.
+//! - `io` (default): PLY, OBJ and NPY reading and writing, PNG and JPEG images, camera
+//!   JSON, camera frames of recordings ([`io`]), the dataset protocol ([`dataset`]) and
+//!   the dataset's appearances ([`appearance`]) (png, jpeg-decoder, jpeg-encoder, serde,
+//!   serde_json, serde_path_to_error, base64).
 //! - `kdtree` (default): [`neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
 //! - `parallel` (default): rayon for batch queries, Chamfer, EMD cost matrices, ARAP.
 //! - `arap` (default): [`arap`] (nalgebra for the 3x3 SVD) and the [`fit`] baseline;
 //!   with `io` also [`eval`].
 //! - `parry` (default): [`visibility`], exact ray casts against meshes (parry3d).
+//! - `grasp` (default): [`grasp`], force closure and the epsilon quality with exact
+//!   friction cones (clarabel, nalgebra), and the grasp JSON format.
+//! - `mcap`: `io::mcap`, streamed reading of MCAP recordings (zstd and lz4 for their
+//!   chunks).
 //!
 //! With no features the crate depends on glam, bytemuck and thiserror only.
 #![warn(missing_docs)]
