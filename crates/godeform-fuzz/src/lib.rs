@@ -19,15 +19,17 @@ pub mod targets;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
 /// Runs `target` on `data` in this process: `None`, or the message of the panic it
-/// raised.
+/// raised or of the promise an accepted input broke.
 pub fn run_caught(target: &targets::Target, data: &[u8]) -> Option<String> {
-    catch_unwind(AssertUnwindSafe(|| (target.run)(data)))
-        .err()
-        .map(|payload| {
+    match catch_unwind(AssertUnwindSafe(|| (target.run)(data))) {
+        Ok(Ok(())) => None,
+        Ok(Err(broken)) => Some(broken),
+        Err(payload) => Some(
             payload
                 .downcast_ref::<String>()
                 .cloned()
                 .or_else(|| payload.downcast_ref::<&str>().map(|s| (*s).to_owned()))
-                .unwrap_or_else(|| "a panic without a message".to_owned())
-        })
+                .unwrap_or_else(|| "a panic without a message".to_owned()),
+        ),
+    }
 }

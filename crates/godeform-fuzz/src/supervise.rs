@@ -41,8 +41,8 @@ pub struct Settings {
 pub struct Finding {
     /// The input's index in the run.
     pub index: u64,
-    /// `"panic"`, `"crash"` (the worker died: an abort, a failed allocation, a signal)
-    /// or `"hang"`.
+    /// `"panic"` (a panic, or a promise an accepted input broke), `"crash"` (the worker
+    /// died: an abort, a failed allocation, a signal) or `"hang"`.
     pub kind: &'static str,
     /// The panic message, or the worker's exit status and the end of its stderr.
     pub detail: String,
@@ -208,6 +208,16 @@ pub fn run(exe: &Path, target: &Target, settings: &Settings) -> Result<Report> {
         peak_rss_kib: 0,
         findings: Vec::new(),
     };
+    // Input `i` rebuilt from its index and saved as a finding of `kind`.
+    let culprit = |i: u64, kind: &'static str, detail: String| {
+        save(
+            &dir,
+            i,
+            kind,
+            detail,
+            &mutate::input(&seeds, target.tokens, settings.seed, i),
+        )
+    };
     let mut next = 0u64;
     let mut last_progress = began;
     'workers: while next < settings.max_inputs && Instant::now() < deadline {
@@ -245,8 +255,7 @@ pub fn run(exe: &Path, target: &Target, settings: &Settings) -> Result<Report> {
                         }
                         (Some("panic"), Some(i)) => {
                             let detail = parts.next().unwrap_or("").to_owned();
-                            let data = mutate::input(&seeds, target.tokens, settings.seed, i);
-                            report.findings.push(save(&dir, i, "panic", detail, &data)?);
+                            report.findings.push(culprit(i, "panic", detail)?);
                         }
                         (Some("rss"), Some(kib)) => {
                             report.peak_rss_kib = report.peak_rss_kib.max(kib)
@@ -259,10 +268,7 @@ pub fn run(exe: &Path, target: &Target, settings: &Settings) -> Result<Report> {
                     if waited >= hang {
                         let detail = format!("no answer in {:.1} s", settings.hang_seconds);
                         worker.end();
-                        let data = mutate::input(&seeds, target.tokens, settings.seed, next);
-                        report
-                            .findings
-                            .push(save(&dir, next, "hang", detail, &data)?);
+                        report.findings.push(culprit(next, "hang", detail)?);
                         report.inputs += 1;
                         next += 1;
                         continue 'workers;
@@ -273,10 +279,7 @@ pub fn run(exe: &Path, target: &Target, settings: &Settings) -> Result<Report> {
                     if next >= settings.max_inputs {
                         break 'workers;
                     }
-                    let data = mutate::input(&seeds, target.tokens, settings.seed, next);
-                    report
-                        .findings
-                        .push(save(&dir, next, "crash", ended, &data)?);
+                    report.findings.push(culprit(next, "crash", ended)?);
                     report.inputs += 1;
                     next += 1;
                     continue 'workers;

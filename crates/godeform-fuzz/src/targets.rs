@@ -1,12 +1,15 @@
 //! The fuzz targets: one per file format godeform reads. A target's run parses the
 //! bytes with the library's own reader and, when they are accepted, checks what a
 //! caller relies on (sizes agree, indices in range, a written copy reads back the same);
-//! a broken promise panics, which the supervisor records like any other panic.
+//! a broken promise is an `Err`, which the supervisor records like a panic.
 
 use std::io::Cursor;
 
 use godeform_core::io::{camera_json, frames, grasp_json, image, npy, obj, ply};
 use godeform_core::render::Image;
+
+/// A target's verdict on one input: `Err` says which promise an accepted input broke.
+pub type Broken = Result<(), String>;
 
 /// One file format under test.
 pub struct Target {
@@ -19,8 +22,8 @@ pub struct Target {
     /// Valid files to start from (built by the library's writers, or by hand for
     /// variants the writers do not make).
     pub seeds: fn() -> anyhow::Result<Vec<Vec<u8>>>,
-    /// Reads one input; panics only when an accepted input breaks a promise.
-    pub run: fn(&[u8]),
+    /// Reads one input: `Err` (what broke) when an accepted input breaks a promise.
+    pub run: fn(&[u8]) -> Broken,
 }
 
 /// Every target, in the order a full run takes them.
@@ -189,16 +192,19 @@ pub fn canary() -> Target {
         tokens: &["x"],
         seeds: || Ok(vec![vec![0; 100], vec![1; 37], b"canary".to_vec()]),
         run: |data| match data.len() {
+            // A reader that panics is what the supervisor exists to catch: this one does
+            // on purpose, in a target no run takes unless named.
             n if n % 13 == 3 => panic!("canary: a panic"),
             n if n % 29 == 5 => std::process::abort(),
             n if n % 31 == 7 => {
                 let v = vec![1u8; 1 << 40];
                 std::hint::black_box(v);
+                Ok(())
             }
             n if n % 37 == 11 => loop {
                 std::thread::sleep(std::time::Duration::from_secs(1));
             },
-            _ => {}
+            _ => Ok(()),
         },
     }
 }
@@ -219,87 +225,120 @@ pub fn find(name: &str) -> anyhow::Result<Target> {
 mod run {
     use super::*;
 
-    fn check_image<T>(what: &str, im: &Image<T>) {
-        let pixels = u64::from(im.width) * u64::from(im.height);
-        assert_eq!(im.pixels.len() as u64, pixels, "{what}: pixel count");
-        assert!(
-            pixels <= image::max_pixels(),
-            "{what}: above the pixel limit"
-        );
+    /// `Err(what)` unless `ok`.
+    fn promise(ok: bool, what: impl FnOnce() -> String) -> Broken {
+        if ok { Ok(()) } else { Err(what()) }
     }
 
-    pub fn image(data: &[u8]) {
+    fn check_image<T>(what: &str, im: &Image<T>) -> Broken {
+        let pixels = u64::from(im.width) * u64::from(im.height);
+        promise(im.pixels.len() as u64 == pixels, || {
+            format!("{what}: pixel count")
+        })?;
+        promise(pixels <= image::max_pixels(), || {
+            format!("{what}: above the pixel limit")
+        })
+    }
+
+    pub fn image(data: &[u8]) -> Broken {
         if let Ok(rgb) = image::decode_rgb(data) {
-            check_image("RGB", &rgb);
+            check_image("RGB", &rgb)?;
         }
         if let Ok(mask) = image::decode_mask(data) {
-            check_image("mask", &mask);
+            check_image("mask", &mask)?;
         }
         if let Ok(depth) = image::decode_depth(data) {
-            check_image("depth", &depth);
-            assert!(depth.pixels.iter().all(|d| d.is_finite() && *d >= 0.0));
+            check_image("depth", &depth)?;
+            promise(
+                depth.pixels.iter().all(|d| d.is_finite() && *d >= 0.0),
+                || "depth: a negative or non-finite value".into(),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Something written from an accepted value reads back as `same` says.
+    fn reads_back<T, E: std::fmt::Display>(
+        what: &str,
+        again: Result<T, E>,
+        same: impl FnOnce(&T) -> bool,
+    ) -> Broken {
+        match again {
+            Ok(v) => promise(same(&v), || {
+                format!("{what}: written and read back, it differs")
+            }),
+            Err(e) => Err(format!("{what}: written, it does not read back: {e}")),
         }
     }
 
-    /// A mesh read back from its own binary PLY has its sizes.
-    fn check_mesh(mesh: &godeform_core::mesh::TriMesh) {
-        mesh.validate().expect("an accepted mesh validates");
-        if let Ok(bytes) = ply::encode_ply(mesh, ply::Encoding::BinaryLittleEndian) {
-            let again = ply::parse_ply(&bytes).expect("a written mesh reads back");
-            assert_eq!(again.vertices.len(), mesh.vertices.len());
-            assert_eq!(again.faces, mesh.faces);
+    /// An accepted mesh validates, and its own binary PLY reads back with its sizes.
+    fn check_mesh(mesh: &godeform_core::mesh::TriMesh) -> Broken {
+        mesh.validate()
+            .map_err(|e| format!("an accepted mesh does not validate: {e}"))?;
+        match ply::encode_ply(mesh, ply::Encoding::BinaryLittleEndian) {
+            Ok(bytes) => reads_back("mesh", ply::parse_ply(&bytes), |again| {
+                again.vertices.len() == mesh.vertices.len() && again.faces == mesh.faces
+            }),
+            Err(_) => Ok(()),
         }
     }
 
-    pub fn ply(data: &[u8]) {
-        if let Ok((mesh, _)) = ply::parse_ply_checked(data) {
-            check_mesh(&mesh);
+    pub fn ply(data: &[u8]) -> Broken {
+        match ply::parse_ply_checked(data) {
+            Ok((mesh, _)) => check_mesh(&mesh),
+            Err(_) => Ok(()),
         }
     }
 
-    pub fn obj(data: &[u8]) {
-        if let Ok((mesh, _)) = obj::parse_obj_counted(data) {
-            check_mesh(&mesh);
+    pub fn obj(data: &[u8]) -> Broken {
+        match obj::parse_obj_counted(data) {
+            Ok((mesh, _)) => check_mesh(&mesh),
+            Err(_) => Ok(()),
         }
     }
 
-    pub fn npy(data: &[u8]) {
-        if let Ok(array) = npy::parse_npy(data) {
-            let bytes = npy::encode_npy(&array).expect("an accepted array writes");
-            let again = npy::parse_npy(&bytes).expect("a written array reads back");
-            assert_eq!(again.shape, array.shape);
-            let _ = array.to_points();
-        }
+    pub fn npy(data: &[u8]) -> Broken {
+        let Ok(array) = npy::parse_npy(data) else {
+            return Ok(());
+        };
+        let _ = array.to_points();
+        let bytes = npy::encode_npy(&array)
+            .map_err(|e| format!("an accepted array does not write: {e}"))?;
+        reads_back("array", npy::parse_npy(&bytes), |again| {
+            again.shape == array.shape
+        })
     }
 
-    pub fn safetensors(data: &[u8]) {
+    pub fn safetensors(data: &[u8]) -> Broken {
         let Ok(mut weights) = godeform_model::weights::Weights::parse(data, "fuzz".into()) else {
-            return;
+            return Ok(());
         };
         let keys: Vec<String> = weights.unused().into_iter().map(str::to_owned).collect();
         for key in keys {
-            let shape = weights.shape(&key).expect("a listed tensor has a shape");
+            let shape = weights
+                .shape(&key)
+                .ok_or_else(|| format!("tensor {key}: listed without a shape"))?;
             let values = weights
                 .take(&key, &shape)
-                .expect("a tensor taken at its own shape");
+                .map_err(|e| format!("tensor {key}: not taken at its own shape: {e}"))?;
             let len = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
-            assert_eq!(
-                Some(values.len()),
-                len,
-                "tensor {key}: values for its shape"
-            );
+            promise(Some(values.len()) == len, || {
+                format!("tensor {key}: values for its shape")
+            })?;
         }
+        Ok(())
     }
 
-    pub fn config(data: &[u8]) {
+    pub fn config(data: &[u8]) -> Broken {
         if let Ok(text) = std::str::from_utf8(data) {
             let _ = godeform_model::config::ModelConfig::from_json(text, "fuzz");
         }
+        Ok(())
     }
 
-    pub fn mcap(data: &[u8]) {
+    pub fn mcap(data: &[u8]) -> Broken {
         let Ok(messages) = godeform_core::io::mcap::read_bytes(data, |_| true) else {
-            return;
+            return Ok(());
         };
         for message in messages {
             let schema = message
@@ -310,39 +349,42 @@ mod run {
             if frames::supported(schema, &message.channel.message_encoding)
                 && let Ok(im) = frames::decode(schema, &message.data)
             {
-                check_image("frame", &im);
+                check_image("frame", &im)?;
             }
         }
+        Ok(())
     }
 
-    pub fn manifest(data: &[u8]) {
+    pub fn manifest(data: &[u8]) -> Broken {
         if let Ok(text) = std::str::from_utf8(data) {
             let _ = godeform_core::dataset::parse_manifest(text);
         }
+        Ok(())
     }
 
-    pub fn camera(data: &[u8]) {
-        let Ok(text) = std::str::from_utf8(data) else {
-            return;
+    pub fn camera(data: &[u8]) -> Broken {
+        let Some(camera) = std::str::from_utf8(data)
+            .ok()
+            .and_then(|t| camera_json::camera_from_json(t).ok())
+        else {
+            return Ok(());
         };
-        if let Ok(camera) = camera_json::camera_from_json(text) {
-            let again = camera_json::camera_to_json(&camera)
-                .and_then(|t| camera_json::camera_from_json(&t))
-                .expect("an accepted camera writes and reads back");
-            assert_eq!(again.intrinsics.width, camera.intrinsics.width);
-        }
+        let again =
+            camera_json::camera_to_json(&camera).and_then(|t| camera_json::camera_from_json(&t));
+        reads_back("camera", again, |c| {
+            c.intrinsics.width == camera.intrinsics.width
+        })
     }
 
-    pub fn grasp(data: &[u8]) {
-        let Ok(text) = std::str::from_utf8(data) else {
-            return;
+    pub fn grasp(data: &[u8]) -> Broken {
+        let Some(grasp) = std::str::from_utf8(data)
+            .ok()
+            .and_then(|t| grasp_json::grasp_from_json(t).ok())
+        else {
+            return Ok(());
         };
-        if let Ok(grasp) = grasp_json::grasp_from_json(text) {
-            let again = grasp_json::grasp_to_json(&grasp)
-                .and_then(|t| grasp_json::grasp_from_json(&t))
-                .expect("an accepted grasp writes and reads back");
-            assert_eq!(again.contacts.len(), grasp.contacts.len());
-        }
+        let again = grasp_json::grasp_to_json(&grasp).and_then(|t| grasp_json::grasp_from_json(&t));
+        reads_back("grasp", again, |g| g.contacts.len() == grasp.contacts.len())
     }
 }
 
