@@ -1158,7 +1158,7 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
 }
 
 #[test]
-fn deform_refines_against_depth_and_eval_scores_model_plus_fit() {
+fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
     let dir = std::env::temp_dir().join(format!("godeform-cli-modelfit-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("data");
@@ -1277,6 +1277,8 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit() {
         "--method",
         "model+fit",
         "--method",
+        "model+refine",
+        "--method",
         "fit",
         "--selection",
         "random",
@@ -1296,12 +1298,24 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit() {
     );
     let rows = godeform_core::eval::read_results(&results).unwrap();
     let methods: Vec<&str> = rows.iter().map(|r| r.method.as_str()).collect();
-    assert_eq!(rows.len(), 3, "{methods:?}");
+    assert_eq!(rows.len(), 4, "{methods:?}");
     assert!(
         methods
             .iter()
             .any(|m| m.starts_with("model@") && m.ends_with("+fit"))
     );
+    // model+refine's row carries its pose error against the view's camera, and its
+    // view ranking lies beside the prediction.
+    let refined = rows
+        .iter()
+        .find(|r| r.method.ends_with("+refine"))
+        .expect("a model+refine row");
+    let pose = refined.pose.expect("a pose error");
+    assert!((0.0..=180.0).contains(&pose.rotation_degrees), "{pose:?}");
+    assert!(pose.iou > 0.0 && pose.iou <= 1.0, "{pose:?}");
+    assert!(rows.iter().filter(|r| r.pose.is_some()).count() == 1);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("median pose errors"), "{stdout}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -7,7 +7,8 @@ use anyhow::{Context, Result, bail};
 use godeform_core::camera::Camera;
 use godeform_core::dataset::{Manifest, read_manifest, shape_dir};
 use godeform_core::eval::{
-    EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, test_targets,
+    EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, pose_by_category,
+    test_targets,
 };
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_rgb, write_rgb};
@@ -17,7 +18,7 @@ use serde_json::json;
 
 use crate::Format;
 use crate::eval_model::{Network, Retrieval};
-use crate::fit::FitArgs;
+use crate::fit::{FitArgs, SilhouetteArgs};
 use crate::outputs::{Deformation, resized, side_by_side, stacked, tiles};
 use crate::template::ModelArgs;
 
@@ -32,7 +33,10 @@ pub struct Args {
     /// in DATASET/eval/predictions/model@<digest>/), `model+fit` (the network's
     /// prediction refined against the target view's depth with fit's objective, from
     /// the prediction and from the template, the lower energy kept;
-    /// `model@<digest>+fit`) or `predictions:DIR` (one PLY per pair,
+    /// `model@<digest>+fit`), `model+refine` (the network's prediction, its pose in the
+    /// target view's camera estimated from the view's mask and the camera's intrinsics
+    /// alone, then refined against the silhouette; `model@<digest>+refine`, with the
+    /// pose errors against the view's camera) or `predictions:DIR` (one PLY per pair,
     /// DIR/<target>__<template>.ply). Repeatable.
     #[arg(long = "method", default_value = "identity")]
     methods: Vec<String>,
@@ -77,9 +81,12 @@ pub struct Args {
     /// World radius of the S-IoU splats (canonical units).
     #[arg(long, default_value_t = 0.015)]
     splat_radius: f32,
-    /// Settings of `--method fit`.
+    /// Settings of `--method fit` (and the shape prior of `model+refine`).
     #[command(flatten)]
     fit: FitArgs,
+    /// Settings of `--method model+refine`.
+    #[command(flatten)]
+    silhouette: SilhouetteArgs,
     /// The network of `--method model` and `--selection retrieved`.
     #[command(flatten)]
     model: ModelArgs,
@@ -175,7 +182,12 @@ enum Split {
 }
 
 /// A method; `model` is scored from the PLY files `model` (its name and folder) receives.
-fn parse_method(s: &str, fit: &FitArgs, model: &(String, PathBuf)) -> Result<Method> {
+fn parse_method(
+    s: &str,
+    fit: &FitArgs,
+    silhouette: &SilhouetteArgs,
+    model: &(String, PathBuf),
+) -> Result<Method> {
     match s.split_once(':') {
         None if s == "identity" => Ok(Method::Identity),
         None if s == "fit" => Ok(Method::Fit(fit.options())),
@@ -188,11 +200,18 @@ fn parse_method(s: &str, fit: &FitArgs, model: &(String, PathBuf)) -> Result<Met
             dir: model.1.clone(),
             options: fit.options(),
         }),
+        None if s == "model+refine" => Ok(Method::RefineFrom {
+            name: format!("{}+refine", model.0),
+            dir: model.1.clone(),
+            options: silhouette.options(fit),
+        }),
         Some(("predictions", dir)) if !dir.is_empty() => Ok(Method::Predictions {
             name: s.to_owned(),
             dir: dir.into(),
         }),
-        _ => bail!("--method {s:?}: expected identity, fit, model, model+fit or predictions:DIR"),
+        _ => bail!(
+            "--method {s:?}: expected identity, fit, model, model+fit, model+refine or predictions:DIR"
+        ),
     }
 }
 
@@ -232,7 +251,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let uses_model = args
         .methods
         .iter()
-        .any(|m| m == "model" || m == "model+fit");
+        .any(|m| m == "model" || m == "model+fit" || m == "model+refine");
     let mut network = if uses_model || selections.contains(&Selection::Retrieved) {
         if args.steps == 0 {
             bail!("--steps must be at least 1");
@@ -266,7 +285,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         methods: args
             .methods
             .iter()
-            .map(|m| parse_method(m, &args.fit, &model))
+            .map(|m| parse_method(m, &args.fit, &args.silhouette, &model))
             .collect::<Result<_>>()?,
         selections,
         categories: args.category.clone(),
@@ -405,6 +424,42 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                     })
                     .collect();
                 outln!("| {m} | {} |", cells.join(" | "));
+            }
+            for m in &wanted {
+                let poses = pose_by_category(&all, m);
+                if poses.is_empty() {
+                    continue;
+                }
+                let columns: Vec<String> = columns
+                    .iter()
+                    .map(|&(seen, s)| match cell(&all, m, seen, s).pose {
+                        Some(p) => format!(
+                            "{} {:?} {:.1} deg / {:.1} % / {:.1} %",
+                            if seen { "seen" } else { "unseen" },
+                            s,
+                            p.rotation_degrees,
+                            p.translation * 100.0,
+                            p.symmetric_distance * 100.0
+                        )
+                        .to_lowercase(),
+                        None => "-".into(),
+                    })
+                    .collect();
+                outln!(
+                    "\n{m}: median pose errors (rotation / translation / ADD-S, both over the object's size): {}",
+                    columns.join(", ")
+                );
+                outln!("| category | rotation (deg) | translation (%) | ADD-S (%) | pairs |");
+                outln!("|---|---|---|---|---|");
+                for (category, p) in poses {
+                    outln!(
+                        "| {category} | {:.1} | {:.1} | {:.1} | {} |",
+                        p.rotation_degrees,
+                        p.translation * 100.0,
+                        p.symmetric_distance * 100.0,
+                        p.pairs
+                    );
+                }
             }
             for s in &skipped {
                 eprintln!("skipped {}: {}", s.what, s.reason);

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
-use godeform_core::eval::Selection;
+use godeform_core::eval::{Selection, write_view_ranking};
 use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_model::isolate::isolate;
 use godeform_model::network::cosine_similarity;
@@ -175,7 +175,8 @@ impl Network {
     }
 
     /// Writes the network's deformation of each planned (target, template) into
-    /// `dir/<target>__<template>.ply` (files already there are kept: a rerun resumes).
+    /// `dir/<target>__<template>.ply` and its view ranking beside it (`.views.json`, as
+    /// `model+refine` reads it); pairs with both files there are kept: a rerun resumes.
     pub fn predict(
         &mut self,
         manifest: &Manifest,
@@ -186,7 +187,10 @@ impl Network {
         std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
         let mut per_target: Vec<(&str, Vec<&str>)> = Vec::new();
         for (target, _, template) in pairs {
-            if dir.join(format!("{target}__{template}.ply")).exists() {
+            let stem = format!("{target}__{template}");
+            if dir.join(format!("{stem}.ply")).exists()
+                && dir.join(format!("{stem}.views.json")).exists()
+            {
                 continue;
             }
             match per_target.iter_mut().find(|(t, _)| t == target) {
@@ -208,9 +212,17 @@ impl Network {
                 let t = &self.prepared[id];
                 let c = self.model.condition(&[t], &patches, &global)?;
                 let deformed = self.model.deform(&[t], &c, steps)?;
-                let out = dir.join(format!("{target}__{id}.ply"));
-                // Written atomically (through a partial file), so a file there is complete.
-                write_deformation_ply(&out, &t.points, &deformed[0])?;
+                // Both written atomically (through a partial file), so a file there is
+                // complete.
+                write_view_ranking(
+                    &dir.join(format!("{target}__{id}.views.json")),
+                    &self.model.view_ranking(t, &global),
+                )?;
+                write_deformation_ply(
+                    &dir.join(format!("{target}__{id}.ply")),
+                    &t.points,
+                    &deformed[0],
+                )?;
             }
             progress.inc(1);
         }

@@ -12,6 +12,7 @@ use godeform_core::io::image::read_rgb;
 use godeform_core::io::{read_depth_map, read_mesh};
 use godeform_core::render::depth_points;
 use godeform_core::sampling::sample_surface;
+use godeform_core::silhouette::SilhouetteOptions;
 use serde_json::json;
 
 use crate::Format;
@@ -44,6 +45,39 @@ impl FitArgs {
             neighbors: self.fit_neighbors,
             iterations: self.fit_iterations,
             ..FitOptions::default()
+        }
+    }
+}
+
+/// The settings of the refinement against a mask with the pose (`model+refine`), shared
+/// by `godeform eval --method model+refine` and `godeform deform --refine-mask`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SilhouetteArgs {
+    /// Weight of the silhouette energy against the ARAP and Laplacian energies (the
+    /// --arap-weight and --laplacian-weight of fit, here toward the prediction).
+    #[arg(long, default_value_t = SilhouetteOptions::default().silhouette_weight)]
+    silhouette_weight: f64,
+    /// Starting rotations tried by the pose fit: the first of the template views, most
+    /// similar to the image first.
+    #[arg(long, default_value_t = SilhouetteOptions::default().candidates)]
+    pose_candidates: usize,
+    /// L-BFGS iterations of the shape refinement against the silhouette (0: the pose
+    /// only).
+    #[arg(long, default_value_t = SilhouetteOptions::default().shape_iterations)]
+    shape_iterations: usize,
+}
+
+impl SilhouetteArgs {
+    /// The core's options, with the shape prior of `fit`.
+    pub fn options(&self, fit: &FitArgs) -> SilhouetteOptions {
+        SilhouetteOptions {
+            silhouette_weight: self.silhouette_weight,
+            candidates: self.pose_candidates,
+            shape_iterations: self.shape_iterations,
+            arap_weight: fit.arap_weight,
+            laplacian_weight: fit.laplacian_weight,
+            neighbors: fit.fit_neighbors,
+            ..SilhouetteOptions::default()
         }
     }
 }

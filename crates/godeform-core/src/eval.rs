@@ -19,8 +19,10 @@ use crate::error::{Error, Result};
 use crate::fit::{FitOptions, fit, refine};
 use crate::io::camera_json::read_camera;
 use crate::io::image::read_depth;
+use crate::io::image::read_mask;
 use crate::io::ply::read_ply;
 use crate::render::{depth_points, silhouette_iou};
+use crate::silhouette::{MaskTarget, SilhouetteOptions, rotation_error_degrees};
 
 /// How the template of a target is chosen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -63,6 +65,19 @@ pub enum Method {
         /// The refinement's settings.
         options: FitOptions,
     },
+    /// Predictions as in [`Method::Predictions`], each refined against the target view's
+    /// mask with its pose estimated ([`crate::silhouette::refine`], `model+refine`): no
+    /// depth, and of the camera only its intrinsics (its pose is what the pose errors are
+    /// measured against). The starting rotations are the template rig's views in the
+    /// order of `dir/<target>__<template>.views.json` ([`write_view_ranking`]).
+    RefineFrom {
+        /// The method's name in tables and result files.
+        name: String,
+        /// The folder of the predictions' PLY and view-ranking files.
+        dir: PathBuf,
+        /// The refinement's settings.
+        options: SilhouetteOptions,
+    },
 }
 
 impl Method {
@@ -71,7 +86,9 @@ impl Method {
         match self {
             Method::Identity => "identity".into(),
             Method::Fit(_) => "fit".into(),
-            Method::Predictions { name, .. } | Method::FitFrom { name, .. } => name.clone(),
+            Method::Predictions { name, .. }
+            | Method::FitFrom { name, .. }
+            | Method::RefineFrom { name, .. } => name.clone(),
         }
     }
 }
@@ -106,6 +123,65 @@ pub struct PairResult {
     /// `part_accuracy` is never read alone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub part_ceiling: Option<f64>,
+    /// The error of an estimated pose ([`Method::RefineFrom`]) against the target view's
+    /// camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<PoseError>,
+}
+
+/// An estimated `camera_from_object` against the true one.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    /// The angle of the rotation between them, degrees.
+    pub rotation_degrees: f64,
+    /// The distance between the translations over the true shape's bounding-box
+    /// diagonal.
+    pub translation: f64,
+    /// The true shape under the estimated pose against itself under the true pose: the
+    /// mean distance from each point to the nearest (ADD-S, blind to the shape's
+    /// symmetries, which leave a silhouette's rotation ambiguous), over the diagonal.
+    #[serde(default)]
+    pub symmetric_distance: f64,
+    /// The silhouette IoU the estimate reached against the mask.
+    pub iou: f64,
+}
+
+/// The template views of a prediction, most similar to the target image first (the
+/// network's view retrieval), as `model+refine` starts its pose from them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ViewRanking {
+    view_ranking: Vec<usize>,
+}
+
+/// Writes `dir/<target>__<template>.views.json` beside the prediction's PLY.
+pub fn write_view_ranking(path: &Path, ranking: &[usize]) -> Result<()> {
+    let text = serde_json::to_string(&ViewRanking {
+        view_ranking: ranking.to_vec(),
+    })
+    .map_err(|e| Error::invalid("view ranking", e.to_string()))?;
+    crate::io::write_atomically(path, text.as_bytes())
+}
+
+/// Reads a view ranking: each of the K template views once.
+pub fn read_view_ranking(path: &Path) -> Result<Vec<usize>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::from(e).in_file(path))?;
+    let r: ViewRanking =
+        crate::io::parse_json("view ranking", &text).map_err(|e| e.in_file(path))?;
+    let mut seen = vec![false; r.view_ranking.len()];
+    for &v in &r.view_ranking {
+        if v >= seen.len() || std::mem::replace(&mut seen[v], true) {
+            return Err(Error::format(
+                "view ranking",
+                format!("must hold each of the {} views once, found {v}", seen.len()),
+            )
+            .in_file(path));
+        }
+    }
+    if seen.is_empty() {
+        return Err(Error::format("view ranking", "is empty").in_file(path));
+    }
+    Ok(r.view_ranking)
 }
 
 /// The part-mismatch cost of the ceiling's correspondence (canonical units): the
@@ -350,15 +426,53 @@ fn score(
         &options.retrieved,
         gt,
     )?;
-    let camera = read_camera(dir.join("views/00/camera.json"))?;
+    let dir_of_view = dir.join("views/00");
+    let camera = read_camera(dir_of_view.join("camera.json"))?;
     let template_parts = &template_of(templates, &template)?.parts;
     let partial = || {
-        let path = dir.join("views/00/depth.png");
+        let path = dir_of_view.join("depth.png");
         depth_points(&read_depth(&path)?, &camera).map_err(|e| e.in_file(&path))
     };
     let prediction = |dir: &Path| points(&dir.join(format!("{}__{template}.ply", target.id)));
+    let mut pose = None;
     let predicted = match method {
         Method::Identity => template_points(templates, &template)?.to_vec(),
+        Method::RefineFrom { dir, options, .. } => {
+            let start = prediction(dir)?;
+            let ranking =
+                read_view_ranking(&dir.join(format!("{}__{template}.views.json", target.id)))?;
+            let rig = crate::camera::template_rig(ranking.len(), camera.intrinsics.width)?;
+            let rotations: Vec<_> = ranking
+                .iter()
+                .map(|&v| rig[v].camera_from_world().rotation)
+                .collect();
+            let mask_path = dir_of_view.join("mask.png");
+            let mask = read_mask(&mask_path)?;
+            let mask = MaskTarget::new(&mask, options).map_err(|e| e.in_file(&mask_path))?;
+            let refined =
+                crate::silhouette::refine(&start, &mask, &camera.intrinsics, &rotations, options)?;
+            let truth_pose = camera.camera_from_world();
+            let estimate = refined.pose.camera_from_object;
+            let diagonal = f64::from(crate::frame::Aabb::of(gt)?.diagonal());
+            let placed = |p: &crate::camera::Pose| -> Vec<Vec3> {
+                gt.iter().map(|&q| p.rotation * q + p.translation).collect()
+            };
+            let nearest = crate::neighbors::knn(&placed(&truth_pose), &placed(&estimate), 1)?;
+            let add_s = nearest
+                .sq_dists
+                .iter()
+                .map(|&d| f64::from(d).sqrt())
+                .sum::<f64>()
+                / gt.len() as f64;
+            pose = Some(PoseError {
+                symmetric_distance: add_s / diagonal,
+                rotation_degrees: rotation_error_degrees(&estimate.rotation, &truth_pose.rotation),
+                translation: f64::from(estimate.translation.distance(truth_pose.translation))
+                    / diagonal,
+                iou: refined.pose.iou,
+            });
+            refined.points
+        }
         Method::Fit(options) => {
             fit(
                 template_points(templates, &template)?,
@@ -401,6 +515,7 @@ fn score(
         seen: target.seen,
         part_accuracy,
         part_ceiling,
+        pose,
         cd: chamfer(&predicted, gt, ChamferOptions::default())?.distance,
         emd: emd(&predicted, gt, EmdOptions::default())?.distance,
         siou: silhouette_iou(&predicted, gt, &camera, options.splat_radius)?,
@@ -711,8 +826,69 @@ pub struct Cell {
     pub part_accuracy: Option<f64>,
     /// Mean [`PairResult::part_ceiling`] over the pairs that have one.
     pub part_ceiling: Option<f64>,
+    /// The median pose errors of the pairs with a [`PoseError`].
+    pub pose: Option<PoseMedians>,
     /// Pairs averaged.
     pub pairs: usize,
+}
+
+/// The median of `values` (the mean of the middle two for an even count); `None` when
+/// empty.
+pub fn median(mut values: Vec<f64>) -> Option<f64> {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    (n > 0).then(|| {
+        if n % 2 == 1 {
+            values[n / 2]
+        } else {
+            0.5 * (values[n / 2 - 1] + values[n / 2])
+        }
+    })
+}
+
+/// The medians of pose errors.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PoseMedians {
+    /// Of [`PoseError::rotation_degrees`].
+    pub rotation_degrees: f64,
+    /// Of [`PoseError::translation`].
+    pub translation: f64,
+    /// Of [`PoseError::symmetric_distance`].
+    pub symmetric_distance: f64,
+    /// Poses.
+    pub pairs: usize,
+}
+
+/// The medians of the poses of `rows` (`None` when none has one).
+fn pose_medians<'a>(rows: impl Iterator<Item = &'a PairResult>) -> Option<PoseMedians> {
+    let poses: Vec<PoseError> = rows.filter_map(|r| r.pose).collect();
+    let of = |f: fn(&PoseError) -> f64| median(poses.iter().map(f).collect());
+    Some(PoseMedians {
+        rotation_degrees: of(|p| p.rotation_degrees)?,
+        translation: of(|p| p.translation)?,
+        symmetric_distance: of(|p| p.symmetric_distance)?,
+        pairs: poses.len(),
+    })
+}
+
+/// The median pose errors of `method` per category (its rows with a pose), by name.
+pub fn pose_by_category(results: &[PairResult], method: &str) -> Vec<(String, PoseMedians)> {
+    let mut categories: Vec<&str> = results
+        .iter()
+        .filter(|r| r.method == method && r.pose.is_some())
+        .map(|r| r.category.as_str())
+        .collect();
+    categories.sort_unstable();
+    categories.dedup();
+    categories
+        .into_iter()
+        .filter_map(|c| {
+            let rows = results
+                .iter()
+                .filter(|r| r.method == method && r.category == c);
+            Some((c.to_owned(), pose_medians(rows)?))
+        })
+        .collect()
 }
 
 /// The mean scores of `method` over the pairs of (`seen`, `selection`).
@@ -736,6 +912,7 @@ pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selecti
         siou: mean(|r| r.siou),
         part_accuracy: mean_of(|r| r.part_accuracy),
         part_ceiling: mean_of(|r| r.part_ceiling),
+        pose: pose_medians(rows.iter().copied()),
         pairs: n,
     }
 }

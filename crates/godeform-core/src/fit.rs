@@ -6,7 +6,7 @@
 //!
 //! (one-sided squared Chamfer from the partial cloud `P` to the deformed template, then
 //! the [`crate::arap`] and [`crate::laplacian`] energies on the template's k-NN graph)
-//! with L-BFGS and an Armijo backtracking line search. The nearest-neighbour term is
+//! with L-BFGS and an Armijo backtracking line search ([`crate::lbfgs`]). The nearest-neighbour term is
 //! piecewise smooth; its gradient is taken with the assignment held fixed, which is the
 //! gradient wherever the assignment does not change.
 
@@ -16,6 +16,7 @@ use crate::arap::arap_energy;
 use crate::error::{Error, Result, check_cloud};
 use crate::graph::Graph;
 use crate::laplacian::laplacian_energy;
+use crate::lbfgs::{self, LbfgsOptions};
 use crate::neighbors::knn;
 use crate::sampling::farthest_point_sampling;
 
@@ -37,6 +38,18 @@ pub struct FitOptions {
     pub tolerance: f64,
     /// Number of (step, gradient change) pairs L-BFGS keeps.
     pub history: usize,
+}
+
+impl FitOptions {
+    /// The optimiser's settings.
+    pub(crate) fn lbfgs(&self) -> LbfgsOptions {
+        LbfgsOptions {
+            iterations: self.iterations,
+            tolerance: self.tolerance,
+            history: self.history,
+            first_move: 0.01,
+        }
+    }
 }
 
 impl Default for FitOptions {
@@ -72,17 +85,83 @@ pub struct Fit {
 
 /// The objective of [`fit`]: the template graph, the partial cloud and the weights.
 pub struct FitObjective<'a> {
-    template: &'a [Vec3],
     partial: Vec<Vec3>,
-    graph: Graph,
-    options: FitOptions,
+    prior: ShapePrior<'a>,
 }
 
-/// An objective value, its one-sided Chamfer term and the gradient (flat `3N`, f64).
+/// The shape prior of the fitting methods: `w_arap ARAP(R, X') + w_lap Lap(R, X')` of
+/// the deformed points `X'` against a rest shape `R`, on the rest shape's k-NN graph.
+pub(crate) struct ShapePrior<'a> {
+    rest: &'a [Vec3],
+    graph: Graph,
+    arap_weight: f64,
+    laplacian_weight: f64,
+}
+
+impl<'a> ShapePrior<'a> {
+    /// The prior of these weights around `rest`, on its `neighbors`-NN graph.
+    pub(crate) fn new(
+        rest: &'a [Vec3],
+        arap_weight: f64,
+        laplacian_weight: f64,
+        neighbors: usize,
+    ) -> Result<Self> {
+        for (name, w) in [
+            ("ARAP weight", arap_weight),
+            ("Laplacian weight", laplacian_weight),
+        ] {
+            if !(w >= 0.0 && w.is_finite()) {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be finite and >= 0, got {w}"),
+                ));
+            }
+        }
+        Ok(ShapePrior {
+            rest,
+            graph: Graph::knn(rest, neighbors)?,
+            arap_weight,
+            laplacian_weight,
+        })
+    }
+
+    /// The number of points of the rest shape.
+    pub(crate) fn len(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Adds the prior at `deformed` (as many points as the rest shape) to `value` and its
+    /// gradient to `gradient` (flat `3N`).
+    pub(crate) fn add_to(
+        &self,
+        deformed: &[Vec3],
+        value: &mut f64,
+        gradient: &mut [f64],
+    ) -> Result<()> {
+        if self.arap_weight > 0.0 {
+            let e = arap_energy(&self.graph, self.rest, deformed)?.energy;
+            *value += self.arap_weight * e.value;
+            for (i, g) in e.gradient.iter().enumerate() {
+                add(gradient, i, self.arap_weight * g.as_dvec3());
+            }
+        }
+        if self.laplacian_weight > 0.0 {
+            let e = laplacian_energy(&self.graph, Some(self.rest), deformed)?;
+            *value += self.laplacian_weight * e.value;
+            for (i, g) in e.gradient.iter().enumerate() {
+                add(gradient, i, self.laplacian_weight * g.as_dvec3());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An objective value, its data term and the gradient (flat `3N`, f64).
 pub struct Evaluation {
     /// The weighted sum.
     pub value: f64,
-    /// The Chamfer term alone.
+    /// The data term alone (unweighted): the one-sided Chamfer of [`FitObjective`], the
+    /// silhouette energy of [`crate::silhouette::ShapeObjective`].
     pub chamfer: f64,
     /// dE/dX', `x, y, z` per point.
     pub gradient: Vec<f64>,
@@ -93,17 +172,12 @@ impl<'a> FitObjective<'a> {
     pub fn new(template: &'a [Vec3], partial: &[Vec3], options: FitOptions) -> Result<Self> {
         check_cloud("template points", template)?;
         check_cloud("partial target cloud", partial)?;
-        for (name, w) in [
-            ("ARAP weight", options.arap_weight),
-            ("Laplacian weight", options.laplacian_weight),
-        ] {
-            if !(w >= 0.0 && w.is_finite()) {
-                return Err(Error::invalid(
-                    name,
-                    format!("must be finite and >= 0, got {w}"),
-                ));
-            }
-        }
+        let prior = ShapePrior::new(
+            template,
+            options.arap_weight,
+            options.laplacian_weight,
+            options.neighbors,
+        )?;
         if options.max_partial_points == 0 || options.history == 0 {
             return Err(Error::invalid(
                 "fit options",
@@ -118,12 +192,7 @@ impl<'a> FitObjective<'a> {
         } else {
             partial.to_vec()
         };
-        Ok(FitObjective {
-            template,
-            partial,
-            graph: Graph::knn(template, options.neighbors)?,
-            options,
-        })
+        Ok(FitObjective { partial, prior })
     }
 
     /// The partial cloud the Chamfer term uses (after reduction).
@@ -133,13 +202,13 @@ impl<'a> FitObjective<'a> {
 
     /// The objective and its gradient at `deformed`.
     pub fn evaluate(&self, deformed: &[Vec3]) -> Result<Evaluation> {
-        if deformed.len() != self.template.len() {
+        if deformed.len() != self.prior.len() {
             return Err(Error::invalid(
                 "deformed points",
                 format!(
                     "{} points for a {}-point template",
                     deformed.len(),
-                    self.template.len()
+                    self.prior.len()
                 ),
             ));
         }
@@ -154,21 +223,7 @@ impl<'a> FitObjective<'a> {
         }
         chamfer *= scale;
         let mut value = chamfer;
-        let o = &self.options;
-        if o.arap_weight > 0.0 {
-            let e = arap_energy(&self.graph, self.template, deformed)?.energy;
-            value += o.arap_weight * e.value;
-            for (i, g) in e.gradient.iter().enumerate() {
-                add(&mut gradient, i, o.arap_weight * g.as_dvec3());
-            }
-        }
-        if o.laplacian_weight > 0.0 {
-            let e = laplacian_energy(&self.graph, Some(self.template), deformed)?;
-            value += o.laplacian_weight * e.value;
-            for (i, g) in e.gradient.iter().enumerate() {
-                add(&mut gradient, i, o.laplacian_weight * g.as_dvec3());
-            }
-        }
+        self.prior.add_to(deformed, &mut value, &mut gradient)?;
         Ok(Evaluation {
             value,
             chamfer,
@@ -177,20 +232,25 @@ impl<'a> FitObjective<'a> {
     }
 }
 
-fn add(gradient: &mut [f64], i: usize, g: DVec3) {
+pub(crate) fn add(gradient: &mut [f64], i: usize, g: DVec3) {
     gradient[3 * i] += g.x;
     gradient[3 * i + 1] += g.y;
     gradient[3 * i + 2] += g.z;
 }
 
-fn to_points(x: &[f64]) -> Vec<Vec3> {
-    x.chunks_exact(3)
-        .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
+/// Points as a flat `x, y, z` vector.
+pub(crate) fn to_flat(points: &[Vec3]) -> Vec<f64> {
+    points
+        .iter()
+        .flat_map(|p| [p.x as f64, p.y as f64, p.z as f64])
         .collect()
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// A flat `x, y, z` vector as points.
+pub(crate) fn to_points(x: &[f64]) -> Vec<Vec3> {
+    x.chunks_exact(3)
+        .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
+        .collect()
 }
 
 /// Deforms `template` onto `partial` (both in the same frame), starting from the
@@ -227,98 +287,24 @@ pub fn refine(
     })
 }
 
-/// [`fit`]'s L-BFGS on `objective` from `start`, checking for a cancellation request
-/// (`crate::cancel`) every iteration.
+/// [`fit`]'s L-BFGS on `objective` from `start` ([`crate::lbfgs`]; the first move is 1%
+/// of the canonical frame's diagonal).
 fn minimise(objective: &FitObjective<'_>, start: &[Vec3], options: FitOptions) -> Result<Fit> {
-    let mut x: Vec<f64> = start
-        .iter()
-        .flat_map(|p| [p.x as f64, p.y as f64, p.z as f64])
-        .collect();
-    let mut current = objective.evaluate(start)?;
-    let initial_energy = current.value;
-    // L-BFGS memory: (s = step, y = gradient change, 1 / y.s).
-    let mut memory: std::collections::VecDeque<(Vec<f64>, Vec<f64>, f64)> = Default::default();
-    let mut iterations = 0;
-    while iterations < options.iterations {
-        crate::cancel::check()?;
-        iterations += 1;
-        let g = &current.gradient;
-        // Two-loop recursion: d = -H g.
-        let mut q = g.clone();
-        let mut alphas = Vec::with_capacity(memory.len());
-        for (s, y, rho) in memory.iter().rev() {
-            let a = rho * dot(s, &q);
-            q.iter_mut().zip(y).for_each(|(qi, yi)| *qi -= a * yi);
-            alphas.push(a);
-        }
-        let gamma = memory.back().map_or(1.0, |(s, y, _)| {
-            dot(s, y) / dot(y, y).max(f64::MIN_POSITIVE)
-        });
-        q.iter_mut().for_each(|v| *v *= gamma);
-        for ((s, y, rho), a) in memory.iter().zip(alphas.iter().rev()) {
-            let b = rho * dot(y, &q);
-            q.iter_mut().zip(s).for_each(|(qi, si)| *qi += (a - b) * si);
-        }
-        let mut direction: Vec<f64> = q.into_iter().map(|v| -v).collect();
-        let mut slope = dot(g, &direction);
-        if !(slope < 0.0) || memory.is_empty() {
-            // No curvature information yet, or not a descent direction: steepest
-            // descent, scaled so the largest first move is 1% of the frame's diagonal.
-            let largest = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            if largest == 0.0 {
-                break;
-            }
-            memory.clear();
-            direction = g.iter().map(|v| -v * 0.01 / largest).collect();
-            slope = dot(g, &direction);
-        }
-        // Armijo backtracking from the full step.
-        let mut step = 1.0;
-        let mut accepted = None;
-        for _ in 0..40 {
-            let trial: Vec<f64> = x
-                .iter()
-                .zip(&direction)
-                .map(|(a, d)| a + step * d)
-                .collect();
-            let e = objective.evaluate(&to_points(&trial))?;
-            if e.value <= current.value + 1e-4 * step * slope {
-                accepted = Some((trial, e));
-                break;
-            }
-            step *= 0.5;
-        }
-        let Some((trial, next)) = accepted else {
-            break;
-        };
-        let s: Vec<f64> = trial.iter().zip(&x).map(|(a, b)| a - b).collect();
-        let y: Vec<f64> = next
-            .gradient
-            .iter()
-            .zip(&current.gradient)
-            .map(|(a, b)| a - b)
-            .collect();
-        let sy = dot(&s, &y);
-        // Keep the pair only under positive curvature (the Chamfer term's assignment
-        // switches can break it).
-        if sy > 1e-12 * dot(&s, &s).sqrt() * dot(&y, &y).sqrt() {
-            if memory.len() == options.history {
-                memory.pop_front();
-            }
-            memory.push_back((s, y, 1.0 / sy));
-        }
-        let decrease = current.value - next.value;
-        x = trial;
-        current = next;
-        if decrease <= options.tolerance * current.value.abs().max(f64::MIN_POSITIVE) {
-            break;
-        }
-    }
+    let found = lbfgs::minimise(
+        |x| {
+            let e = objective.evaluate(&to_points(x))?;
+            Ok((e.value, e.gradient))
+        },
+        to_flat(start),
+        options.lbfgs(),
+    )?;
+    let points = to_points(&found.x);
+    let chamfer = objective.evaluate(&points)?.chamfer;
     Ok(Fit {
-        points: to_points(&x),
-        initial_energy,
-        energy: current.value,
-        chamfer: current.chamfer,
-        iterations,
+        points,
+        initial_energy: found.initial_value,
+        energy: found.value,
+        chamfer,
+        iterations: found.iterations,
     })
 }

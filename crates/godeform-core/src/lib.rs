@@ -62,6 +62,7 @@ pub mod eval;
 pub mod frame;
 pub mod graph;
 pub mod laplacian;
+pub mod lbfgs;
 pub mod mesh;
 pub mod neighbors;
 mod parallel;
@@ -70,6 +71,7 @@ pub mod render;
 pub mod rng;
 pub mod sampling;
 pub mod shapes;
+pub mod silhouette;
 pub mod simd;
 pub mod transfer;
 

@@ -28,7 +28,11 @@ pub fn grid_cloud(rng: &mut Rng, n: usize, cells: u64) -> Vec<Vec3> {
 /// Asserts that `grad` is the gradient of `f` at `x` by central differences (step
 /// 1e-3), within 2e-3 of the largest gradient component.
 pub fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {
-    let h = 1e-3f32;
+    check_gradient_with_step(f, x, grad, 1e-3);
+}
+
+/// [`check_gradient`] with central differences of step `h`.
+pub fn check_gradient_with_step(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3], h: f32) {
     let scale = grad
         .iter()
         .map(|g| g.abs().max_element())

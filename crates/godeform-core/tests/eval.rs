@@ -307,3 +307,35 @@ fn retrieved_templates_come_from_the_caller_and_planned_pairs_match_scoring() {
     );
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn view_rankings_round_trip_and_bad_ones_are_named() {
+    use godeform_core::eval::{read_view_ranking, write_view_ranking};
+    let dir = std::env::temp_dir().join(format!("godeform-ranking-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("t__s.views.json");
+    write_view_ranking(&path, &[2, 0, 3, 1]).unwrap();
+    assert_eq!(read_view_ranking(&path).unwrap(), [2, 0, 3, 1]);
+    for (text, words) in [
+        (
+            r#"{"view_ranking": [0, 0, 1]}"#,
+            "each of the 3 views once, found 0",
+        ),
+        (
+            r#"{"view_ranking": [0, 5]}"#,
+            "each of the 2 views once, found 5",
+        ),
+        (r#"{"view_ranking": []}"#, "is empty"),
+        (r#"{"view_ranking": [0], "x": 1}"#, "unknown field"),
+        (r#"{"view_ranking": [-1]}"#, "view_ranking"),
+        ("not json", "view ranking"),
+    ] {
+        std::fs::write(&path, text).unwrap();
+        let err = read_view_ranking(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(words) && err.contains("t__s.views.json"),
+            "{text}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

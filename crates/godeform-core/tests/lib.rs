@@ -15,5 +15,6 @@ mod neighbors;
 mod render;
 mod sampling;
 mod shapes;
+mod silhouette;
 mod simd;
 mod transfer;

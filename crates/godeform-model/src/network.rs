@@ -416,15 +416,22 @@ impl GoDeform {
     /// Step 3: the view of `template` whose global token is most cosine-similar to the
     /// target's (`D` values; the first on ties).
     pub fn primary_view(&self, template: &PreparedTemplate, target_global: &[f32]) -> usize {
+        self.view_ranking(template, target_global)[0]
+    }
+
+    /// The views of `template` by decreasing cosine similarity of their global tokens to
+    /// the target's (`D` values; ties in view order): the view retrieval that
+    /// `model+refine` starts its pose from.
+    pub fn view_ranking(&self, template: &PreparedTemplate, target_global: &[f32]) -> Vec<usize> {
         let d = self.config.encoder.hidden_size;
-        let mut best = (f32::NEG_INFINITY, 0);
-        for (v, g) in template.global_tokens.chunks_exact(d).enumerate() {
-            let sim = cosine_similarity(g, target_global);
-            if sim > best.0 {
-                best = (sim, v);
-            }
-        }
-        best.1
+        let similarity: Vec<f32> = template
+            .global_tokens
+            .chunks_exact(d)
+            .map(|g| cosine_similarity(g, target_global))
+            .collect();
+        let mut order: Vec<usize> = (0..similarity.len()).collect();
+        order.sort_by(|&a, &b| similarity[b].total_cmp(&similarity[a]));
+        order
     }
 
     /// Steps 3 to 8: the condition c `[B, N, width]` for prepared templates and their

@@ -34,6 +34,9 @@ pub struct Deformation {
     pub points: Vec<Vec3>,
     /// The template view whose global token is most similar to the image's.
     pub primary_view: usize,
+    /// Every template view, most similar to the image's first
+    /// ([`GoDeform::view_ranking`]).
+    pub view_ranking: Vec<usize>,
 }
 
 /// The embedded model's folder: `assets/model` under the current directory, or the one
@@ -118,9 +121,13 @@ impl GoDeform {
         Ok(clouds
             .into_iter()
             .zip(global.chunks_exact(d))
-            .map(|(points, g)| Deformation {
-                points,
-                primary_view: self.primary_view(template, g),
+            .map(|(points, g)| {
+                let view_ranking = self.view_ranking(template, g);
+                Deformation {
+                    points,
+                    primary_view: view_ranking[0],
+                    view_ranking,
+                }
             })
             .collect())
     }
