@@ -53,9 +53,24 @@ fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
     generated_dataset(name, &["--shapes-per-category", "4", "--resolution", "64"])
 }
 
+/// A small dataset the embedded network takes (its 1024 points per shape): four shapes
+/// per seen category at 64 pixels, as [`generated_dataset`] places it.
+fn network_dataset(name: &str) -> (PathBuf, PathBuf) {
+    generated_dataset_with_points(
+        name,
+        "1024",
+        &["--shapes-per-category", "4", "--resolution", "64"],
+    )
+}
+
 /// A fresh folder `<tmp>/<name>-<pid>` holding a dataset generated into `data/` with one
 /// template per seen category, one view, 256 points and the `extra` options.
 fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
+    generated_dataset_with_points(name, "256", extra)
+}
+
+/// [`generated_dataset`] with `points` points per shape.
+fn generated_dataset_with_points(name: &str, points: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("data");
@@ -68,7 +83,7 @@ fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
         "--views",
         "1",
         "--points",
-        "256",
+        points,
     ];
     args.extend_from_slice(extra);
     let out = godeform(&args);
@@ -1159,27 +1174,7 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
 
 #[test]
 fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
-    let dir = std::env::temp_dir().join(format!("godeform-cli-modelfit-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let data = dir.join("data");
-    let generate = godeform(&[
-        "dataset",
-        "generate",
-        data.to_str().unwrap(),
-        "--shapes-per-category",
-        "4",
-        "--templates",
-        "1",
-        "--resolution",
-        "64",
-        "--views",
-        "1",
-    ]);
-    assert!(
-        generate.status.success(),
-        "{}",
-        String::from_utf8_lossy(&generate.stderr)
-    );
+    let (dir, data) = network_dataset("godeform-cli-modelfit");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
     let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
     use godeform_core::dataset::Role;
@@ -1340,5 +1335,130 @@ fn a_run_without_a_display_session_prints_only_godeforms_own_lines() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.lines().all(|l| l.starts_with("godeform")), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
+    let (dir, data) = network_dataset("godeform-cli-pose");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
+    use godeform_core::dataset::{Role, shape_dir};
+    let test = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Test)
+        .unwrap();
+    let template = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Template && e.category == test.category)
+        .unwrap();
+    let view = shape_dir(&data, test).unwrap().join("views/00");
+    let (pose_json, out, panel) = (
+        dir.join("pose.json"),
+        dir.join("out.ply"),
+        dir.join("panel.png"),
+    );
+    let base = [
+        "deform".to_owned(),
+        "--template".into(),
+        s(&shape_dir(&data, template).unwrap()),
+        "--image".into(),
+        s(&view.join("rgb.png")),
+        "--device".into(),
+        "cpu".into(),
+    ];
+    let base: Vec<&str> = base.iter().map(String::as_str).collect();
+    let mask = s(&view.join("mask.png"));
+    let camera = s(&view.join("camera.json"));
+    let (pose_s, out_s, panel_s) = (s(&pose_json), s(&out), s(&panel));
+    let with_pose = [
+        &base[..],
+        &[
+            "--mask",
+            &mask,
+            "--camera",
+            &camera,
+            "--pose-out",
+            &pose_s,
+            "--out",
+            &out_s,
+            "--render",
+            &panel_s,
+        ],
+    ]
+    .concat();
+    let run = godeform(&with_pose);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let pose: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&pose_json).unwrap()).unwrap();
+    let rows: Vec<[f32; 4]> = serde_json::from_value(pose["camera_from_object"].clone()).unwrap();
+    let m = godeform_core::camera::Pose::from_rows(&[rows[0], rows[1], rows[2], rows[3]])
+        .expect("camera_from_object is rigid");
+    let iou = pose["silhouette_iou"].as_f64().unwrap();
+    assert!(iou > 0.3 && iou <= 1.0, "{pose}");
+    assert!(
+        pose["energy"]["shape_objective"].as_f64()
+            <= pose["energy"]["shape_objective_before"].as_f64()
+    );
+    // The camera-frame shape is the canonical one under the pose, point for point.
+    let canonical = godeform_core::io::ply::read_ply(&out)
+        .unwrap()
+        .vertices
+        .positions;
+    let in_camera = godeform_core::io::ply::read_ply(dir.join("pose.camera.ply"))
+        .unwrap()
+        .vertices
+        .positions;
+    assert_eq!(canonical.len(), in_camera.len());
+    for (a, b) in canonical.iter().zip(&in_camera) {
+        assert!((m.apply(*a) - *b).length() < 1e-4, "{a} -> {b}");
+    }
+    // In front of the camera, at about the dataset's camera distance.
+    let depth = in_camera.iter().map(|p| p.z).sum::<f32>() / in_camera.len() as f32;
+    assert!((1.0..3.0).contains(&depth), "mean depth {depth}");
+    // The panel gains the overlay tile: image, template, result, overlay.
+    let picture = godeform_core::io::image::read_rgb(&panel).unwrap();
+    assert_eq!(
+        picture.width,
+        4 * picture.height,
+        "{}x{}",
+        picture.width,
+        picture.height
+    );
+    // Without a mask, or with a camera of another size, the run is refused, naming why.
+    let no_mask = godeform(&[&base[..], &["--pose-out", &s(&pose_json)]].concat());
+    assert_eq!(no_mask.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&no_mask.stderr).contains("--mask"));
+    let small = dir.join("small.json");
+    let k = godeform_core::camera::Intrinsics::from_fov(40.0, 32, 32).unwrap();
+    let cam = godeform_core::camera::orbit_camera(0.0, 20.0, 2.0, k).unwrap();
+    godeform_core::io::camera_json::write_camera(&small, &cam).unwrap();
+    let wrong = godeform(
+        &[
+            &base[..],
+            &[
+                "--mask",
+                &mask,
+                "--camera",
+                &s(&small),
+                "--pose-out",
+                &s(&pose_json),
+            ],
+        ]
+        .concat(),
+    );
+    assert_eq!(wrong.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(err.contains("small.json") && err.contains("32x32"), "{err}");
+    // A camera with neither --depth nor --pose-out is a mistake, named.
+    let stray = godeform(&[&base[..], &["--camera", &camera]].concat());
+    assert_eq!(stray.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&stray.stderr).contains("--camera is the camera of"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

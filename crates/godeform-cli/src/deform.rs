@@ -6,11 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::camera::Camera;
+use godeform_core::camera::{Camera, Intrinsics};
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
+use godeform_core::silhouette::{self, MaskTarget, Refinement};
 use godeform_model::isolate::{TRAINING_FILL, isolate};
 use godeform_model::refine::refine_with_depth;
 use godeform_model::{GoDeform, PreparedTemplate};
@@ -18,7 +19,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
-use crate::fit::FitArgs;
+use crate::fit::{FitArgs, SilhouetteArgs};
 use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
 use crate::recording::Recording;
 use crate::template::ModelArgs;
@@ -56,11 +57,27 @@ pub struct Args {
     #[arg(long = "depth", requires = "cameras")]
     depths: Vec<PathBuf>,
     /// The camera of the depth maps (JSON as `godeform dataset` writes: intrinsics and
-    /// world_from_camera in the template's frame): one for all, or one per image.
-    #[arg(long = "camera", requires = "depths")]
+    /// world_from_camera in the template's frame), or with --pose-out the camera of the
+    /// images (its intrinsics only): one for all, or one per image.
+    #[arg(long = "camera")]
     cameras: Vec<PathBuf>,
     #[command(flatten)]
     refine: FitArgs,
+    /// Estimate each object's pose in its image's camera from its mask (`model+refine`:
+    /// render-and-compare of the prediction's silhouette, started from the template views
+    /// most similar to the image, then the shape refined against the silhouette) and
+    /// write it here as JSON (camera_from_object, the IoU reached, the energies), with
+    /// the shape in the camera frame beside it (`.camera.ply`); with several images, a
+    /// folder. Needs --mask; the PLY, --render and --mcap outputs show the refined shape,
+    /// the picture and recording at its pose over the image.
+    #[arg(long, requires = "masks", conflicts_with = "depths")]
+    pose_out: Option<PathBuf>,
+    /// With --pose-out and no --camera: the images' vertical field of view (degrees), a
+    /// pinhole with square pixels and a centred principal point.
+    #[arg(long, default_value_t = godeform_core::camera::TEMPLATE_FOV_DEGREES)]
+    fov_degrees: f32,
+    #[command(flatten)]
+    silhouette: SilhouetteArgs,
     /// Or a robot recording (MCAP): deform on the camera frames of --topic.
     #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks", "masks_from", "depths"])]
     mcap_in: Option<PathBuf>,
@@ -206,11 +223,16 @@ struct Done {
     out: PathBuf,
     primary_view: usize,
     refinement: Option<serde_json::Value>,
+    /// `--pose-out`: the file and what it holds.
+    pose: Option<serde_json::Value>,
 }
 
 /// The depth map and camera of each image (`--depth`, `--camera`), checked for count.
 fn depth_inputs(args: &Args, images: usize) -> Result<Vec<(Image<f32>, Camera)>> {
     if args.depths.is_empty() {
+        if !args.cameras.is_empty() && args.pose_out.is_none() {
+            bail!("--camera is the camera of --depth or of --pose-out: give one of them too");
+        }
         return Ok(Vec::new());
     }
     if args.depths.len() != images {
@@ -246,6 +268,115 @@ fn depth_inputs(args: &Args, images: usize) -> Result<Vec<(Image<f32>, Camera)>>
             Ok((depth, camera))
         })
         .collect()
+}
+
+/// The intrinsics of image `i` for `--pose-out`: its `--camera`'s, else the default
+/// field of view at the mask's size.
+fn pose_intrinsics(args: &Args, i: usize, mask: &Image<bool>) -> Result<Intrinsics> {
+    if args.cameras.is_empty() {
+        return Ok(Intrinsics::from_fov(
+            args.fov_degrees,
+            mask.width,
+            mask.height,
+        )?);
+    }
+    if args.cameras.len() != 1 && args.cameras.len() <= i {
+        bail!(
+            "{} cameras for more images: give one --camera for all or one per image",
+            args.cameras.len()
+        );
+    }
+    let path = &args.cameras[i.min(args.cameras.len() - 1)];
+    let k = read_camera(path)?.intrinsics;
+    if (k.width, k.height) != (mask.width, mask.height) {
+        bail!(
+            "{}: the camera's image is {}x{}, but the mask is {}x{}",
+            path.display(),
+            k.width,
+            k.height,
+            mask.width,
+            mask.height
+        );
+    }
+    Ok(k)
+}
+
+/// An object's pose and refined shape from its mask (`--pose-out`).
+struct Posed {
+    refinement: Refinement,
+    /// The image's camera placed so that the object frame is its world:
+    /// `world_from_camera` is the inverse of the estimated camera_from_object.
+    camera: Camera,
+    /// The template view the winning pose started from.
+    view: usize,
+}
+
+/// `model+refine` of `prediction` against the mask at `mask_path`.
+fn pose_from_mask(
+    args: &Args,
+    i: usize,
+    mask_path: &Path,
+    prediction: &[godeform_core::Vec3],
+    ranking: &[usize],
+    rig: &[Camera],
+) -> Result<Posed> {
+    let mask = read_mask(mask_path)?;
+    let intrinsics = pose_intrinsics(args, i, &mask)?;
+    let options = args.silhouette.options(&args.refine);
+    let target =
+        MaskTarget::new(&mask, &options).with_context(|| mask_path.display().to_string())?;
+    let rotations: Vec<_> = ranking
+        .iter()
+        .map(|&v| rig[v].camera_from_world().rotation)
+        .collect();
+    let refinement = silhouette::refine(prediction, &target, &intrinsics, &rotations, &options)
+        .with_context(|| format!("estimating the pose from {}", mask_path.display()))?;
+    let camera = Camera {
+        intrinsics,
+        world_from_camera: refinement.pose.camera_from_object.inverse(),
+    };
+    let view = ranking[refinement.pose.candidate];
+    Ok(Posed {
+        refinement,
+        camera,
+        view,
+    })
+}
+
+/// Writes the pose JSON at `path` and the shape in the camera frame beside it.
+fn write_pose(
+    path: &Path,
+    template: &[godeform_core::Vec3],
+    p: &Posed,
+) -> Result<serde_json::Value> {
+    let r = &p.refinement;
+    let pose = r.pose.camera_from_object;
+    let in_camera = |points: &[godeform_core::Vec3]| -> Vec<godeform_core::Vec3> {
+        points.iter().map(|&q| pose.apply(q)).collect()
+    };
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("{}: cannot create", parent.display()))?;
+    }
+    let ply = path.with_extension("camera.ply");
+    write_deformation_ply(&ply, &in_camera(template), &in_camera(&r.points))?;
+    let k = p.camera.intrinsics;
+    let value = json!({
+        "camera_from_object": pose.to_rows(),
+        "scale": 1.0,
+        "silhouette_iou": r.pose.iou,
+        "energy": {
+            "silhouette": r.pose.energy,
+            "shape_objective_before": r.initial_energy,
+            "shape_objective": r.energy,
+        },
+        "start_view": p.view,
+        "iterations": {"pose": r.pose.iterations, "shape": r.iterations},
+        "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width, "height": k.height},
+        "camera_frame_points": ply,
+    });
+    godeform_core::io::write_atomically(path, serde_json::to_string_pretty(&value)?.as_bytes())?;
+    Ok(value)
 }
 
 /// `--mcap-in`: deforms on the frames of `topic`, writing the image channel and the
@@ -422,16 +553,50 @@ pub fn run(args: &Args) -> Result<()> {
                 refined = r.points;
                 deformed = &refined;
             }
+            let (mut posed, mut pose) = (None, None);
+            if let Some(pose_out) = &args.pose_out {
+                let p = pose_from_mask(
+                    args,
+                    first + i,
+                    &masks[first + i],
+                    deformed,
+                    &result.view_ranking,
+                    &cams,
+                )?;
+                let at = output(pose_out, many, name, "json")?;
+                let written = write_pose(&at, &template.points, &p)?;
+                pose = Some(json!({"file": at, "pose": written}));
+                posed = Some(p);
+            }
+            let refined_points;
+            if let Some(p) = &posed {
+                refined_points = p.refinement.points.clone();
+                deformed = &refined_points;
+            }
             let out = output(&out_base, many, name, "ply")?;
             write_deformation_ply(&out, &template.points, deformed)?;
-            let camera = display_camera(&cams[primary]);
-            let shown = resized(image, camera.intrinsics.width, camera.intrinsics.height);
+            // Drawn from the estimated pose over the input image, else from the primary
+            // template view next to the image.
+            let (camera, shown) = match &posed {
+                Some(p) => {
+                    let camera = display_camera(&p.camera);
+                    let original = read_rgb(path)?;
+                    let k = camera.intrinsics;
+                    (camera, resized(&original, k.width, k.height))
+                }
+                None => {
+                    let camera = display_camera(&cams[primary]);
+                    let k = camera.intrinsics;
+                    (camera, resized(image, k.width, k.height))
+                }
+            };
             let d = Deformation {
                 template: &template.points,
                 deformed,
                 camera: &camera,
                 image: Some(&shown),
                 truth: None,
+                overlay: posed.is_some(),
             };
             if let Some(p) = &args.render {
                 write_panel(&output(p, many, name, "png")?, &d)?;
@@ -444,6 +609,7 @@ pub fn run(args: &Args) -> Result<()> {
                 out,
                 primary_view: primary,
                 refinement,
+                pose,
             });
             bar.inc(1);
         }
@@ -472,7 +638,7 @@ pub fn run(args: &Args) -> Result<()> {
         Format::Json => {
             let results: Vec<_> = done
                 .iter()
-                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view, "refinement": d.refinement}))
+                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
                 .collect();
             outln!(
                 "{}",
@@ -494,8 +660,16 @@ pub fn run(args: &Args) -> Result<()> {
                     ),
                     None => String::new(),
                 };
+                let posed = match &d.pose {
+                    Some(p) => format!(
+                        ", pose in {} (silhouette IoU {:.2})",
+                        p["file"].as_str().unwrap_or("?"),
+                        p["pose"]["silhouette_iou"].as_f64().unwrap_or(f64::NAN)
+                    ),
+                    None => String::new(),
+                };
                 outln!(
-                    "{} -> {} (primary view {}{refined})",
+                    "{} -> {} (primary view {}{refined}{posed})",
                     d.image.display(),
                     d.out.display(),
                     d.primary_view

@@ -162,6 +162,7 @@ fn write_grid(
             camera: &camera,
             image: Some(&image),
             truth: Some(&truth),
+            overlay: false,
         };
         rows.push(side_by_side(&tiles(&d)?));
     }

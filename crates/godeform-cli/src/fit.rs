@@ -153,6 +153,7 @@ pub fn run(args: &Args) -> Result<()> {
         camera: &camera,
         image: image.as_ref(),
         truth: truth.as_deref(),
+        overlay: false,
     };
     if let Some(path) = &args.render {
         write_panel(path, &deformation)?;

@@ -10,7 +10,7 @@ use godeform_core::camera::Camera;
 use godeform_core::cloud::{PointCloud, Scalars};
 use godeform_core::frame::Aabb;
 use godeform_core::io::ply::{Encoding, write_ply};
-use godeform_core::render::{Image, splat_colors};
+use godeform_core::render::{Image, splat_colors, splat_points};
 
 use crate::recording::Recording;
 
@@ -33,7 +33,13 @@ pub struct Deformation<'a> {
     pub image: Option<&'a Image<[u8; 3]>>,
     /// Ground-truth target points, when known.
     pub truth: Option<&'a [Vec3]>,
+    /// Whether `camera` is the image's own camera at the object's estimated pose: the
+    /// panel then also draws the result over the image.
+    pub overlay: bool,
 }
+
+/// How much of the overlaid result shows over the image.
+const OVERLAY_OPACITY: f32 = 0.6;
 
 /// A colour per template point from its position in the template's bounding box, the
 /// same on the template and on its deformation, so correspondences show as colours.
@@ -76,8 +82,9 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
     Ok(())
 }
 
-/// The panel's tiles, left to right: target image (when given), template, result,
-/// ground truth (when known), all from the target camera.
+/// The panel's tiles, left to right: target image (when given), template, result, the
+/// result over the image (with `overlay`), ground truth (when known), all from the
+/// target camera.
 pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
     let k = d.camera.intrinsics;
     let colors = correspondence_colors(d.template)?;
@@ -108,6 +115,25 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
         SPLAT_RADIUS,
         BACKGROUND,
     )?);
+    if let (true, Some(image)) = (d.overlay, d.image) {
+        let drawn = splat_colors(d.deformed, &colors, d.camera, SPLAT_RADIUS, BACKGROUND)?;
+        let (covered, _) = splat_points(d.deformed, d.camera, SPLAT_RADIUS)?;
+        let mut over = image.clone();
+        for ((o, &c), &p) in over
+            .pixels
+            .iter_mut()
+            .zip(&covered.pixels)
+            .zip(&drawn.pixels)
+        {
+            if c {
+                for (a, b) in o.iter_mut().zip(p) {
+                    *a = (OVERLAY_OPACITY * b as f32 + (1.0 - OVERLAY_OPACITY) * *a as f32).round()
+                        as u8;
+                }
+            }
+        }
+        tiles.push(over);
+    }
     if let Some(truth) = d.truth {
         let grey = vec![TRUTH_COLOR; truth.len()];
         tiles.push(splat_colors(
