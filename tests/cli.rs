@@ -1422,6 +1422,77 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     // In front of the camera, at about the dataset's camera distance.
     let depth = in_camera.iter().map(|p| p.z).sum::<f32>() / in_camera.len() as f32;
     assert!((1.0..3.0).contains(&depth), "mean depth {depth}");
+    // A grasp on the template comes out in the camera frame too: the canonical one
+    // under the pose.
+    let template_ply = s(&shape_dir(&data, template).unwrap().join("points.ply"));
+    let grasp = dir.join("grasp.json");
+    let t0 = godeform_core::io::ply::read_ply(&template_ply)
+        .unwrap()
+        .vertices
+        .positions;
+    write_grasp(
+        &grasp,
+        0.5,
+        [0usize, 300, 700]
+            .into_iter()
+            .map(|i| (t0[i], -t0[i].normalize())),
+    );
+    let moved = dir.join("moved.json");
+    let run = godeform(&[
+        "grasp",
+        "--grasp",
+        &s(&grasp),
+        "--template",
+        &template_ply,
+        "--deformed",
+        &out_s,
+        "--pose",
+        &pose_s,
+        "--out",
+        &s(&moved),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let read_grasp = |p: &Path| godeform_core::io::grasp_json::read_grasp(p).unwrap();
+    let (canonical_grasp, camera_grasp) = (
+        read_grasp(&moved),
+        read_grasp(&dir.join("moved.camera.json")),
+    );
+    for (a, b) in canonical_grasp.contacts.iter().zip(&camera_grasp.contacts) {
+        assert!((m.apply(a.position) - b.position).length() < 1e-4);
+        assert!((m.rotation * a.normal - b.normal).length() < 1e-4);
+    }
+    // A pose that is not rigid is refused before anything is written.
+    let bad_pose = dir.join("bad_pose.json");
+    std::fs::write(
+        &bad_pose,
+        r#"{"camera_from_object": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#,
+    )
+    .unwrap();
+    let refused = dir.join("refused.json");
+    let bad = godeform(&[
+        "grasp",
+        "--grasp",
+        &s(&grasp),
+        "--template",
+        &template_ply,
+        "--deformed",
+        &out_s,
+        "--pose",
+        &s(&bad_pose),
+        "--out",
+        &s(&refused),
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("bad_pose.json") && err.contains("rigid"),
+        "{err}"
+    );
+    assert!(!refused.exists());
     // The panel gains the overlay tile: image, template, result, overlay.
     let picture = godeform_core::io::image::read_rgb(&panel).unwrap();
     assert_eq!(

@@ -343,6 +343,23 @@ fn pose_from_mask(
     })
 }
 
+/// The part of a pose JSON (`deform --pose-out`) that its readers use.
+#[derive(serde::Deserialize)]
+struct PoseFile {
+    camera_from_object: [[f32; 4]; 4],
+}
+
+/// The camera_from_object of a pose JSON written by `--pose-out` (untrusted: it must
+/// be a rigid transform).
+pub fn read_pose(path: &Path) -> Result<godeform_core::camera::Pose> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let file: PoseFile =
+        godeform_core::io::parse_json("pose", &text).with_context(|| path.display().to_string())?;
+    godeform_core::camera::Pose::from_rows(&file.camera_from_object)
+        .with_context(|| format!("{}: camera_from_object", path.display()))
+}
+
 /// Writes the pose JSON at `path` and the shape in the camera frame beside it.
 fn write_pose(
     path: &Path,

@@ -38,6 +38,14 @@ pub struct Args {
     /// The transferred grasp (grasp JSON, for a planner).
     #[arg(long, default_value = "grasp.json")]
     out: PathBuf,
+    /// The object's pose in a camera (the JSON of `godeform deform --pose-out`): the
+    /// transferred grasp is also written in that camera's frame, to --out-camera.
+    #[arg(long)]
+    pose: Option<PathBuf>,
+    /// Where the grasp in the camera frame goes (with --pose) [default: the --out name
+    /// with `.camera.json`].
+    #[arg(long, requires = "pose")]
+    out_camera: Option<PathBuf>,
     /// Also a PNG: the grasp on the template and on the deformed shape.
     #[arg(long)]
     render: Option<PathBuf>,
@@ -131,8 +139,22 @@ pub fn run(args: &Args) -> Result<()> {
         .context("quality on the template")?;
     let after = quality(&moved, &WrenchFrame::for_grasp(&moved, &surface)?)
         .context("quality on the target")?;
-    std::fs::write(&args.out, grasp_to_json(&moved)?)
-        .with_context(|| format!("{}: cannot write", args.out.display()))?;
+    // The pose is read before anything is written, so a bad one leaves no output.
+    let in_camera = match &args.pose {
+        Some(path) => {
+            let pose = crate::deform::read_pose(path)?;
+            let out = args
+                .out_camera
+                .clone()
+                .unwrap_or_else(|| args.out.with_extension("camera.json"));
+            Some((out, moved.moved_by(&pose)))
+        }
+        None => None,
+    };
+    godeform_core::io::write_atomically(&args.out, grasp_to_json(&moved)?.as_bytes())?;
+    if let Some((out, grasp)) = &in_camera {
+        godeform_core::io::write_atomically(out, grasp_to_json(grasp)?.as_bytes())?;
+    }
     let colors = correspondence_colors(template)?;
     if let Some(path) = &args.render {
         let camera = orbit_camera(30.0, 25.0, 2.0, Intrinsics::from_fov(40.0, 320, 320)?)?;
@@ -158,6 +180,7 @@ pub fn run(args: &Args) -> Result<()> {
             "{}",
             json!({
                 "out": args.out, "grasp": serde_json::from_str::<serde_json::Value>(&grasp_to_json(&moved)?)?,
+                "out_camera": in_camera.as_ref().map(|(p, _)| p),
                 "before": quality_json(&before), "after": quality_json(&after),
             })
         ),
@@ -179,6 +202,9 @@ pub fn run(args: &Args) -> Result<()> {
             outln!("on the template: {}", describe(&before));
             outln!("on the target:   {}", describe(&after));
             outln!("wrote {}", args.out.display());
+            if let Some((p, _)) = &in_camera {
+                outln!("wrote {} (the grasp in the camera frame)", p.display());
+            }
         }
     }
     Ok(())

@@ -40,6 +40,24 @@ pub struct Grasp {
     pub torque_scale: Option<f64>,
 }
 
+impl Grasp {
+    /// The grasp moved by the rigid transform `pose` (`p -> rotation p + translation`):
+    /// positions moved, normals turned, e.g. into a camera frame by camera_from_object.
+    pub fn moved_by(&self, pose: &crate::camera::Pose) -> Grasp {
+        Grasp {
+            contacts: self
+                .contacts
+                .iter()
+                .map(|c| Contact {
+                    position: pose.apply(c.position),
+                    normal: pose.rotation * c.normal,
+                })
+                .collect(),
+            ..self.clone()
+        }
+    }
+}
+
 /// The frame in which wrenches are measured.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WrenchFrame {

@@ -93,6 +93,26 @@ fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant()
             .collect(),
         ..g.clone()
     };
+    let pose = godeform_core::camera::Pose {
+        rotation: glam::Mat3::from_quat(turn),
+        translation: glam::Vec3::ZERO,
+    };
+    assert_eq!(g.moved_by(&pose), turned);
+    // Moved as well (the wrench frame's centre moved with it), the same grasp.
+    let shift = glam::Vec3::new(0.3, -1.0, 2.0);
+    let moved = g.moved_by(&godeform_core::camera::Pose {
+        translation: shift,
+        ..pose
+    });
+    let frame = WrenchFrame {
+        center: UNIT.center + shift,
+        ..UNIT
+    };
+    let qm = quality(&moved, &frame).unwrap();
+    assert!(
+        (qm.epsilon.epsilon - q.epsilon.epsilon).abs() < 1e-6,
+        "{qm:?} vs {q:?}"
+    );
     let qt = quality(&turned, &UNIT).unwrap();
     assert!(
         (qt.epsilon.epsilon - q.epsilon.epsilon).abs() < 1e-6,
