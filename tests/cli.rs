@@ -1533,3 +1533,116 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     assert!(String::from_utf8_lossy(&stray.stderr).contains("--camera is the camera of"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn quiet_runs_print_only_results_and_settings_errors_name_their_flags() {
+    let dir = std::env::temp_dir().join(format!("godeform-cli-q-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let out = godeform(&[
+        "dataset",
+        "generate",
+        &s(&data),
+        "--shapes-per-category",
+        "6",
+        "--templates",
+        "1",
+        "--resolution",
+        "32",
+        "--views",
+        "1",
+        "--format",
+        "json",
+        "-q",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
+    use godeform_core::dataset::Role;
+    for (key, role) in [
+        ("templates", Role::Template),
+        ("train", Role::Train),
+        ("test", Role::Test),
+    ] {
+        let n = manifest.shapes.iter().filter(|e| e.role == role).count();
+        assert_eq!(summary[key].as_u64(), Some(n as u64), "{key}: {summary}");
+    }
+    // Preparing a template quietly: nothing on stderr, whatever adapter there is.
+    let prepared = godeform(&[
+        "template",
+        "prepare",
+        "assets/templates/chair/chair_0000/points.ply",
+        "--out",
+        &s(&dir.join("t.bin")),
+        "--quiet",
+    ]);
+    assert!(prepared.status.success());
+    assert!(
+        prepared.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&prepared.stderr)
+    );
+    // fit takes a dataset shape folder as its template, as the other commands do.
+    let shape = |role: Role| {
+        let e = manifest
+            .shapes
+            .iter()
+            .find(|e| e.role == role && e.category == "mug")
+            .unwrap();
+        godeform_core::dataset::shape_dir(&data, e).unwrap()
+    };
+    let (template, target) = (shape(Role::Template), shape(Role::Test));
+    let fitted = godeform(&[
+        "fit",
+        "--template",
+        &s(&template),
+        "--depth",
+        &s(&target.join("views/00/depth.png")),
+        "--camera",
+        &s(&target.join("views/00/camera.json")),
+        "--out",
+        &s(&dir.join("f.ply")),
+        "-q",
+    ]);
+    assert!(
+        fitted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fitted.stderr)
+    );
+    let n = godeform_core::io::ply::read_ply(dir.join("f.ply"))
+        .unwrap()
+        .vertices
+        .len();
+    let points = godeform_core::io::ply::read_ply(template.join("points.ply"))
+        .unwrap()
+        .vertices
+        .len();
+    assert_eq!(n, points);
+    // Bad settings are named by their flags.
+    let bad = godeform(&[
+        "dataset",
+        "generate",
+        &s(&dir.join("x")),
+        "--templates",
+        "0",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("--templates 0") && err.contains("--shapes-per-category"),
+        "{err}"
+    );
+    let bad = godeform(&["dataset", "generate", &s(&dir.join("x")), "--views", "0"]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--views"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

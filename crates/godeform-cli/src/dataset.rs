@@ -3,11 +3,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use godeform_core::appearance::Appearance;
 use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, import_dataset};
 use godeform_core::shapes::Category;
-use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use crate::Format;
 
 /// Arguments of `godeform dataset`.
 #[derive(clap::Args)]
@@ -37,13 +39,13 @@ struct Settings {
     #[arg(long, default_value_t = 50)]
     templates: usize,
     /// Image side in pixels.
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..))]
     resolution: u32,
     /// Views per template.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = at_least_one)]
     views: usize,
     /// Surface points per shape.
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = 1024, value_parser = at_least_one)]
     points: usize,
     /// Random per-axis stretch of training targets, exp(U[-a, a]) (0: none).
     #[arg(long, default_value_t = 0.0)]
@@ -54,6 +56,18 @@ struct Settings {
     /// its label, the original renders).
     #[arg(long, default_value = "random", value_parser = parse_appearance)]
     appearance: Appearance,
+    /// Output format of the summary: text on stderr, or one JSON object on stdout.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    format: Format,
+}
+
+/// A count of at least 1.
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        Ok(_) => Err("must be at least 1".into()),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 fn parse_appearance(s: &str) -> Result<Appearance, String> {
@@ -130,17 +144,22 @@ fn extra_categories(names: &[String]) -> Result<Vec<Category>> {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} shapes, {eta} left  {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} shapes, {eta} left  {msg}");
     let progress = |done: usize, total: usize, id: &str| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
         bar.set_message(id.to_owned());
     };
-    let (out, manifest) = match &args.what {
+    if let What::Generate(a) = &args.what {
+        let t = a.settings.templates;
+        if t == 0 || t >= a.shapes_per_category {
+            bail!(
+                "--templates {t}: must be between 1 and --shapes-per-category - 1 = {}",
+                a.shapes_per_category.saturating_sub(1)
+            );
+        }
+    }
+    let (out, manifest, format) = match &args.what {
         What::Generate(a) => (
             &a.out,
             generate_dataset(
@@ -153,6 +172,7 @@ pub fn run(args: &Args) -> Result<()> {
                 },
                 progress,
             )?,
+            a.settings.format,
         ),
         What::Import(a) => (
             &a.out,
@@ -163,29 +183,57 @@ pub fn run(args: &Args) -> Result<()> {
                 &a.unseen,
                 progress,
             )?,
+            a.settings.format,
         ),
     };
     bar.finish_and_clear();
-    summary(out, &manifest);
-    Ok(())
+    summary(out, &manifest, format)
 }
 
-fn summary(out: &std::path::Path, m: &Manifest) {
+/// What a skipped mesh folder lacks.
+const NO_MESH: &str = "no model.obj, model.ply or models/model_normalized.obj";
+
+fn summary(out: &std::path::Path, m: &Manifest, format: Format) -> Result<()> {
     let count = |r: Role| m.shapes.iter().filter(|e| e.role == r).count();
     let mut categories: Vec<&str> = m.shapes.iter().map(|e| e.category.as_str()).collect();
+    categories.sort_unstable();
     categories.dedup();
-    eprintln!(
-        "{}: {} templates, {} train and {} test targets in {} categories",
-        out.display(),
-        count(Role::Template),
-        count(Role::Train),
-        count(Role::Test),
-        categories.len()
-    );
-    for (file, why) in &m.unreadable {
-        eprintln!("skipped {file}: {why}");
+    match format {
+        Format::Json => {
+            let skipped: Vec<_> = m
+                .unreadable
+                .iter()
+                .map(|(file, why)| json!({"file": file, "reason": why}))
+                .chain(
+                    m.skipped
+                        .iter()
+                        .map(|s| json!({"file": s, "reason": NO_MESH})),
+                )
+                .collect();
+            outln!(
+                "{}",
+                json!({
+                    "out": out, "templates": count(Role::Template), "train": count(Role::Train),
+                    "test": count(Role::Test), "categories": categories, "skipped": skipped,
+                })
+            );
+        }
+        Format::Text => {
+            note!(
+                "{}: {} templates, {} train and {} test targets in {} categories",
+                out.display(),
+                count(Role::Template),
+                count(Role::Train),
+                count(Role::Test),
+                categories.len()
+            );
+            for (file, why) in &m.unreadable {
+                eprintln!("skipped {file}: {why}");
+            }
+            for s in &m.skipped {
+                eprintln!("skipped {s}: {NO_MESH}");
+            }
+        }
     }
-    for s in &m.skipped {
-        eprintln!("skipped {s}: no model.obj, model.ply or models/model_normalized.obj");
-    }
+    Ok(())
 }

@@ -15,7 +15,6 @@ use godeform_core::silhouette::{self, MaskTarget, Refinement};
 use godeform_model::isolate::{TRAINING_FILL, isolate};
 use godeform_model::refine::refine_with_depth;
 use godeform_model::{GoDeform, PreparedTemplate};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
@@ -522,10 +521,9 @@ pub fn run(args: &Args) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
     let cams: Vec<Camera> = model.template_cameras()?;
-    let bar = ProgressBar::new(images.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} images, {eta} left")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = crate::progress_bar(
+        images.len() as u64,
+        "{bar:40} {pos}/{len} images, {eta} left",
     );
     let mut done = Vec::new();
     let names = output_names(&images);

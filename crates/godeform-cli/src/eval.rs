@@ -13,7 +13,6 @@ use godeform_core::eval::{
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_rgb, write_rgb};
 use godeform_core::io::ply::read_ply;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::Format;
@@ -330,11 +329,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         files.sort();
         (merge_results(&files)?, Vec::new())
     } else {
-        let bar = ProgressBar::new(0);
-        bar.set_style(
-            ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {eta} left")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
+        let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} pairs, {eta} left");
         let out = evaluate(
             &args.dataset,
             &manifest,

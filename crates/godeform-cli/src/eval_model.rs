@@ -12,7 +12,7 @@ use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_model::isolate::isolate;
 use godeform_model::network::cosine_similarity;
 use godeform_model::{GoDeform, PreparedTemplate, Template};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::outputs::write_deformation_ply;
@@ -47,12 +47,10 @@ struct RetrievedFile {
 }
 
 fn bar(len: usize, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len as u64);
-    bar.set_style(
-        ProgressStyle::with_template(&format!("{what} {{bar:40}} {{pos}}/{{len}}, {{eta}} left"))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar
+    crate::progress_bar(
+        len as u64,
+        &format!("{what} {{bar:40}} {{pos}}/{{len}}, {{eta}} left"),
+    )
 }
 
 impl Network {

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
 use godeform_core::chamfer::{ChamferOptions, chamfer};
 use godeform_core::fit::{FitOptions, fit};
@@ -85,7 +85,8 @@ impl SilhouetteArgs {
 /// Arguments of `godeform fit`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The template: a point cloud (.ply, .npy), or a mesh whose surface is sampled.
+    /// The template: a dataset shape folder (its points.ply), a point cloud (.ply, .npy),
+    /// or a mesh whose surface is sampled.
     #[arg(long)]
     template: PathBuf,
     /// Points sampled from a mesh template.
@@ -120,8 +121,19 @@ pub struct Args {
     format: Format,
 }
 
-/// The points of a template file: its vertices, or `count` surface samples of a mesh.
+/// The points of a template: a dataset shape folder's `points.ply`, a point file's
+/// vertices, or `count` surface samples of a mesh.
 pub fn template_points(path: &Path, count: usize) -> Result<Vec<Vec3>> {
+    if path.is_dir() {
+        let points = path.join("points.ply");
+        if !points.is_file() {
+            bail!(
+                "{}: a folder template is a dataset shape folder, with points.ply; this one has none",
+                path.display()
+            );
+        }
+        return Ok(read_mesh(&points)?.vertices.positions);
+    }
     let mesh = read_mesh(path)?;
     if mesh.faces.is_empty() {
         Ok(mesh.vertices.positions)

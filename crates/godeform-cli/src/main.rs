@@ -3,6 +3,16 @@
 //! the cause on stderr. A closed stdout (`godeform ... | head`) ends the run quietly
 //! with 0; any other failed write to stdout (a full disk) is an error.
 
+/// `eprintln!` for notes (what the run did, not what went wrong), silent under
+/// `--quiet`.
+macro_rules! note {
+    ($($arg:tt)*) => {
+        if !$crate::quiet() {
+            eprintln!($($arg)*);
+        }
+    };
+}
+
 /// `println!` for results: a failed write to stdout returns an error from the enclosing
 /// function instead of panicking (see [`write_stdout`]).
 macro_rules! outln {
@@ -35,8 +45,45 @@ use clap::{Parser, Subcommand, ValueEnum};
 #[derive(Parser)]
 #[command(name = "godeform", version, about)]
 struct Cli {
+    /// Print no progress bars and no notes on stderr (warnings, errors and the results
+    /// still print).
+    #[arg(short, long, global = true)]
+    quiet: bool,
     #[command(subcommand)]
     command: Command,
+}
+
+/// Set once from `--quiet` before any command runs.
+static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Whether `--quiet` was given.
+pub fn quiet() -> bool {
+    QUIET.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Opens the backend of `choice`, noting a fallback to the CPU (unless `--quiet`).
+pub fn open_backend(
+    choice: godeform_gpu::DeviceChoice,
+) -> anyhow::Result<std::sync::Arc<dyn godeform_gpu::Backend>> {
+    let (backend, fallback) = choice.open_with_fallback()?;
+    if let Some(e) = fallback {
+        note!("godeform: {e}; running on the CPU");
+    }
+    Ok(backend)
+}
+
+/// A progress bar of `len` steps drawn with `template` (indicatif's syntax) on stderr;
+/// hidden under `--quiet` (and, by indicatif, when stderr is not a terminal).
+pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
+    if quiet() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
 }
 
 #[derive(Subcommand)]
@@ -112,6 +159,7 @@ fn main() -> ExitCode {
         unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
     let cli = Cli::parse();
+    QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
         Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),

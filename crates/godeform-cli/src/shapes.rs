@@ -77,7 +77,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     godeform_core::io::image::write_rgb(&a.out, &sheet)?;
-    eprintln!(
+    note!(
         "wrote {} ({} categories x {} shapes)",
         a.out.display(),
         rows,

@@ -57,19 +57,15 @@ impl ModelArgs {
         };
         // Next to the weights: model.json as `godeform.train` names it (in a training run
         // folder config.json is the trainer's config), else config.json.
-        let config = self.config.clone().unwrap_or_else(|| {
-            let trained = weights.with_file_name("model.json");
-            if trained.exists() {
-                trained
-            } else {
-                weights.with_file_name("config.json")
-            }
-        });
+        let config = self
+            .config
+            .clone()
+            .unwrap_or_else(|| godeform_model::config_beside(&weights));
         let choice = match &self.device {
             Some(d) => d.parse::<DeviceChoice>()?,
             None => DeviceChoice::from_env()?,
         };
-        let mut backend = choice.open()?;
+        let mut backend = crate::open_backend(choice)?;
         let counter = profile.then(|| Arc::new(Counting::new(backend.clone())));
         if let Some(c) = &counter {
             backend = c.clone();

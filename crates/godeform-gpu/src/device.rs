@@ -45,15 +45,22 @@ impl DeviceChoice {
     /// Opens the chosen backend. `Auto` falls back to the CPU when no hardware GPU is
     /// found, printing one line that says so; `Gpu` without an adapter is an error.
     pub fn open(self) -> Result<Arc<dyn Backend>> {
+        let (backend, fallback) = self.open_with_fallback()?;
+        if let Some(e) = fallback {
+            eprintln!("godeform: {e}; running on the CPU");
+        }
+        Ok(backend)
+    }
+
+    /// [`DeviceChoice::open`] printing nothing: the reason `Auto` fell back to the CPU
+    /// comes beside the backend, for the caller to report.
+    pub fn open_with_fallback(self) -> Result<(Arc<dyn Backend>, Option<Error>)> {
         match self {
-            DeviceChoice::Cpu => Ok(Arc::new(Cpu)),
-            DeviceChoice::Gpu => Ok(Arc::new(Wgpu::new(true)?)),
+            DeviceChoice::Cpu => Ok((Arc::new(Cpu), None)),
+            DeviceChoice::Gpu => Ok((Arc::new(Wgpu::new(true)?), None)),
             DeviceChoice::Auto => match Wgpu::new(false) {
-                Ok(gpu) => Ok(Arc::new(gpu)),
-                Err(e) => {
-                    eprintln!("godeform: {e}; running on the CPU");
-                    Ok(Arc::new(Cpu))
-                }
+                Ok(gpu) => Ok((Arc::new(gpu), None)),
+                Err(e) => Ok((Arc::new(Cpu), Some(e))),
             },
         }
     }

@@ -112,7 +112,7 @@ pub fn run(args: &ModelArgs) -> Result<()> {
         None if std::env::var_os("GODEFORM_DEVICE").is_some() => DeviceChoice::from_env()?,
         None => DeviceChoice::Cpu,
     };
-    let backend = choice.open()?;
+    let backend = crate::open_backend(choice)?;
     let gemm = gemm_rate(backend.as_ref())?;
     let mut rows = Vec::new();
     for path in &args.configs {
