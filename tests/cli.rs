@@ -1502,10 +1502,45 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         picture.width,
         picture.height
     );
-    // Without a mask, or with a camera of another size, the run is refused, naming why.
-    let no_mask = godeform(&[&base[..], &["--pose-out", &s(&pose_json)]].concat());
-    assert_eq!(no_mask.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&no_mask.stderr).contains("--mask"));
+    // Without a mask, a render's object is told from its one-colour background (the
+    // shipped example); this dataset's renders (random appearance: textured
+    // backgrounds) are refused, asking for a mask.
+    let no_mask = godeform(&[
+        "deform",
+        "--template",
+        "assets/templates/chair/chair_0000",
+        "--image",
+        "assets/examples/chair/rgb.png",
+        "--device",
+        "cpu",
+        "--pose-out",
+        &s(&dir.join("bg.json")),
+        "--out",
+        &s(&dir.join("bg.ply")),
+    ]);
+    assert!(
+        no_mask.status.success(),
+        "{}",
+        String::from_utf8_lossy(&no_mask.stderr)
+    );
+    let refused = godeform(
+        &[
+            &base[..],
+            &[
+                "--pose-out",
+                &s(&dir.join("n.json")),
+                "--out",
+                &s(&dir.join("n.ply")),
+            ],
+        ]
+        .concat(),
+    );
+    assert_eq!(refused.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("rgb.png") && err.contains("give its mask"),
+        "{err}"
+    );
     let small = dir.join("small.json");
     let k = godeform_core::camera::Intrinsics::from_fov(40.0, 32, 32).unwrap();
     let cam = godeform_core::camera::orbit_camera(0.0, 20.0, 2.0, k).unwrap();

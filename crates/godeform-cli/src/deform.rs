@@ -12,7 +12,7 @@ use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
 use godeform_core::silhouette::{self, MaskTarget, Refinement};
-use godeform_model::isolate::{TRAINING_FILL, isolate};
+use godeform_model::isolate::{TRAINING_FILL, background_mask, isolate};
 use godeform_model::refine::refine_with_depth;
 use godeform_model::{GoDeform, PreparedTemplate};
 use serde_json::json;
@@ -67,9 +67,10 @@ pub struct Args {
     /// most similar to the image, then the shape refined against the silhouette) and
     /// write it here as JSON (camera_from_object, the IoU reached, the energies), with
     /// the shape in the camera frame beside it (`.camera.ply`); with several images, a
-    /// folder. Needs --mask; the PLY, --render and --mcap outputs show the refined shape,
-    /// the picture and recording at its pose over the image.
-    #[arg(long, requires = "masks", conflicts_with = "depths")]
+    /// folder. The mask is --mask's, else the pixels unlike the image's border colour (a
+    /// render on one background). The PLY, --render and --mcap outputs show the refined
+    /// shape, the picture and recording at its pose over the image.
+    #[arg(long, conflicts_with = "depths")]
     pose_out: Option<PathBuf>,
     /// With --pose-out and no --camera: the images' vertical field of view (degrees), a
     /// pinhole with square pixels and a centred principal point.
@@ -310,16 +311,25 @@ struct Posed {
     view: usize,
 }
 
-/// `model+refine` of `prediction` against the mask at `mask_path`.
+/// `model+refine` of `prediction` against the mask at `mask_path`, or without one the
+/// object's pixels in the image at `image_path` ([`background_mask`]).
 fn pose_from_mask(
     args: &Args,
     i: usize,
-    mask_path: &Path,
+    image_path: &Path,
+    mask_path: Option<&PathBuf>,
     prediction: &[godeform_core::Vec3],
     ranking: &[usize],
     rig: &[Camera],
 ) -> Result<Posed> {
-    let mask = read_mask(mask_path)?;
+    let (mask, mask_path) = match mask_path {
+        Some(p) => (read_mask(p)?, p.as_path()),
+        None => (
+            background_mask(&read_rgb(image_path)?)
+                .with_context(|| image_path.display().to_string())?,
+            image_path,
+        ),
+    };
     let intrinsics = pose_intrinsics(args, i, &mask)?;
     let options = args.silhouette.options(&args.refine);
     let target =
@@ -573,7 +583,8 @@ pub fn run(args: &Args) -> Result<()> {
                 let p = pose_from_mask(
                     args,
                     first + i,
-                    &masks[first + i],
+                    path,
+                    masks.get(first + i),
                     deformed,
                     &result.view_ranking,
                     &cams,

@@ -1,6 +1,7 @@
 //! Masked photos (`godeform deform --mask`): a photo's object put on white and framed the way the
 //! training renders frame it (object centred, its larger side about half the image), so
-//! that a cluttered, off-centre photo reaches the network like a render.
+//! that a cluttered, off-centre photo reaches the network like a render; and the mask of
+//! an object on a one-colour background (a render), for when no mask is given.
 
 use crate::error::{Error, Result};
 use godeform_core::render::Image;
@@ -10,6 +11,63 @@ use godeform_core::render::Image;
 /// 10% to 90% between 0.41 and 0.66; the box centre is within 2% of the image centre
 /// (standard deviation).
 pub const TRAINING_FILL: f32 = 0.53;
+
+/// A pixel is background when no channel differs from the background colour by more
+/// than this (out of 255): renders' anti-aliased edges and JPEG noise stay below it.
+const BACKGROUND_TOLERANCE: u8 = 24;
+
+/// At least this share of the border pixels must have the background colour.
+const UNIFORM_BORDER: f64 = 0.9;
+
+/// The object's mask in an image of an object on one background colour (a render): the
+/// colour most of the border has (the median of each channel over the border pixels),
+/// and every pixel that differs from it by more than [`BACKGROUND_TOLERANCE`] in some
+/// channel. An image whose border is not one colour (under [`UNIFORM_BORDER`] of it),
+/// or with nothing but background, is an error that asks for a mask.
+pub fn background_mask(image: &Image<[u8; 3]>) -> Result<Image<bool>> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    if w == 0 || h == 0 || image.pixels.len() != w * h {
+        return Err(Error::input("image", "has no pixels to find an object in"));
+    }
+    let border: Vec<[u8; 3]> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .filter(|&(x, y)| x == 0 || y == 0 || x + 1 == w || y + 1 == h)
+        .map(|(x, y)| image.pixels[y * w + x])
+        .collect();
+    let mut background = [0u8; 3];
+    for (c, b) in background.iter_mut().enumerate() {
+        let mut channel: Vec<u8> = border.iter().map(|p| p[c]).collect();
+        channel.sort_unstable();
+        *b = channel[channel.len() / 2];
+    }
+    let is_background = |p: &[u8; 3]| {
+        p.iter()
+            .zip(&background)
+            .all(|(a, b)| a.abs_diff(*b) <= BACKGROUND_TOLERANCE)
+    };
+    let uniform = border.iter().filter(|p| is_background(p)).count();
+    if (uniform as f64) < UNIFORM_BORDER * border.len() as f64 {
+        return Err(Error::input(
+            "image",
+            format!(
+                "its border is not one colour ({:.0}% of it is the median colour {background:?}), so the object cannot be told from the background: give its mask",
+                100.0 * uniform as f64 / border.len() as f64
+            ),
+        ));
+    }
+    let pixels: Vec<bool> = image.pixels.iter().map(|p| !is_background(p)).collect();
+    if !pixels.contains(&true) {
+        return Err(Error::input(
+            "image",
+            format!("holds nothing but its background colour {background:?}"),
+        ));
+    }
+    Ok(Image {
+        width: image.width,
+        height: image.height,
+        pixels,
+    })
+}
 
 /// The isolated image is at most this many pixels wide (the network reads 128 to 512).
 const MAX_SIDE: u32 = 512;

@@ -2,3 +2,4 @@
 //! every backend under test (`godeform_gpu::backends_under_test`).
 
 mod encoder;
+mod isolate;
