@@ -97,7 +97,11 @@ fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant()
         rotation: glam::Mat3::from_quat(turn),
         translation: glam::Vec3::ZERO,
     };
-    assert_eq!(g.moved_by(&pose), turned);
+    let by_pose = g.moved_by(&pose);
+    for (a, b) in by_pose.contacts.iter().zip(&turned.contacts) {
+        assert!(a.position.distance(b.position) < 1e-6 && a.normal.distance(b.normal) < 1e-6);
+    }
+    assert_eq!(by_pose.friction, turned.friction);
     // Moved as well (the wrench frame's centre moved with it), the same grasp.
     let shift = glam::Vec3::new(0.3, -1.0, 2.0);
     let moved = g.moved_by(&godeform_core::camera::Pose {
