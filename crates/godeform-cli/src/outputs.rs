@@ -56,7 +56,8 @@ pub fn correspondence_colors(template: &[Vec3]) -> Result<Vec<[u8; 3]>> {
 }
 
 /// Writes the deformed points with, per point, the displacement from the template
-/// (`dx, dy, dz`, float) and the template index (`template_index`, uint), binary PLY.
+/// (`dx, dy, dz`, float) and the template index (`template_index`, int: the signed
+/// type every PLY reader keeps, Open3D's tensor reader included), binary PLY.
 pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) -> Result<()> {
     let mut cloud = PointCloud::from_positions(deformed.to_vec());
     for (axis, name) in ["dx", "dy", "dz"].iter().enumerate() {
@@ -67,10 +68,7 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
             .collect();
         cloud.set_property(name, Scalars::F32(values))?;
     }
-    cloud.set_property(
-        "template_index",
-        Scalars::U32((0..deformed.len() as u32).collect()),
-    )?;
+    cloud.set_property("template_index", template_index(deformed.len())?)?;
     write_ply(
         path,
         &TriMesh {
@@ -80,6 +78,12 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
         Encoding::BinaryLittleEndian,
     )?;
     Ok(())
+}
+
+/// The `template_index` property of `n` points in template order, as int.
+pub fn template_index(n: usize) -> Result<Scalars> {
+    let n = i32::try_from(n).context("more points than a PLY int property can index")?;
+    Ok(Scalars::I32((0..n).collect()))
 }
 
 /// The panel's tiles, left to right: target image (when given), template, result, the

@@ -70,7 +70,14 @@ impl Source {
                 let cloud = read_ply(path)?.vertices;
                 let index = match cloud.property("template_index") {
                     Some(Scalars::U32(v)) => v.clone(),
-                    Some(_) => bail!("{}: template_index must be uint", path.display()),
+                    Some(Scalars::I32(v)) => match v.iter().find(|&&i| i < 0) {
+                        Some(bad) => bail!("{}: template_index {bad} is negative", path.display()),
+                        None => v.iter().map(|&i| i as u32).collect(),
+                    },
+                    Some(_) => bail!(
+                        "{}: template_index must be an integer property",
+                        path.display()
+                    ),
                     None => (0..cloud.len() as u32).collect(),
                 };
                 if let Some(&bad) = index.iter().find(|&&i| i as usize >= template.len()) {
@@ -243,7 +250,12 @@ pub fn run(args: &Args) -> Result<()> {
         result.set_property(name, v.clone())?;
         moved.push((name.clone(), v));
     }
-    result.set_property("template_index", Scalars::U32(index.clone()))?;
+    // As int, the signed type every PLY reader keeps (indices fit: the template is read
+    // into memory).
+    result.set_property(
+        "template_index",
+        Scalars::I32(index.iter().map(|&i| i as i32).collect()),
+    )?;
     let (output, values): (PointCloud, Vec<Scalars>) = match &args.onto {
         Some(path) => {
             let target = read_mesh(path)?.vertices.positions;

@@ -551,9 +551,16 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
             normals: normals.then_some(s.normals),
             ..Default::default()
         };
+        // As int, the signed type every PLY reader keeps (Open3D's tensor reader drops
+        // uint properties); part labels are small.
         cloud.set_property(
             "part",
-            Scalars::U32(s.faces.iter().map(|&f| face_parts[f as usize]).collect()),
+            Scalars::I32(
+                s.faces
+                    .iter()
+                    .map(|&f| face_parts[f as usize] as i32)
+                    .collect(),
+            ),
         )?;
         Ok(cloud)
     };

@@ -1,0 +1,51 @@
+"""The files godeform writes read back in the Python tools people open them with:
+plyfile and trimesh keep the integer properties (``template_index``, ``part``) as
+signed ints, the type Open3D's tensor reader keeps too (it drops ``uint``)."""
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import plyfile
+import pytest
+import trimesh
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARY = ROOT / "target" / "release" / "godeform"
+
+
+def godeform(*args):
+    if not BINARY.exists():
+        pytest.skip(f"{BINARY} is not built (bash scripts/setup.sh builds it)")
+    out = subprocess.run([str(BINARY), *map(str, args)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+
+
+def vertex_dtypes(path):
+    """The vertex property types as plyfile and as trimesh read them."""
+    by_plyfile = plyfile.PlyData.read(str(path))["vertex"].data.dtype
+    by_trimesh = trimesh.load(str(path)).metadata["_ply_raw"]["vertex"]["data"].dtype
+    return by_plyfile, by_trimesh
+
+
+def test_deformations_and_datasets_carry_int_properties(tmp_path):
+    out = tmp_path / "deformed.ply"
+    godeform(
+        "deform", "--template", "assets/templates/chair/chair_0000",
+        "--image", "assets/examples/chair/rgb.png", "--out", out, "-q",
+    )
+    for dtype in vertex_dtypes(out):
+        assert dtype["template_index"] == np.dtype("<i4"), dtype
+        assert dtype["dx"] == np.dtype("<f4"), dtype
+    index = plyfile.PlyData.read(str(out))["vertex"]["template_index"]
+    np.testing.assert_array_equal(index, np.arange(len(index)))
+    data = tmp_path / "data"
+    godeform(
+        "dataset", "generate", data, "--shapes-per-category", "4", "--templates", "1",
+        "--resolution", "32", "--views", "1", "--points", "128", "-q",
+    )
+    points = next(data.glob("shapes/chair/*/points.ply"))
+    for dtype in vertex_dtypes(points):
+        assert dtype["part"] == np.dtype("<i4"), dtype
+    parts = plyfile.PlyData.read(str(points))["vertex"]["part"]
+    assert parts.min() >= 0 and len(np.unique(parts)) > 1
