@@ -53,6 +53,28 @@ fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
     generated_dataset(name, &["--shapes-per-category", "4", "--resolution", "64"])
 }
 
+/// The dataset's first test target and the first template of its category: (template
+/// folder, target folder, category).
+fn first_test_pair(data: &Path) -> (PathBuf, PathBuf, String) {
+    use godeform_core::dataset::{Role, read_manifest, shape_dir};
+    let manifest = read_manifest(data).unwrap();
+    let test = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Test)
+        .unwrap();
+    let template = manifest
+        .shapes
+        .iter()
+        .find(|e| e.role == Role::Template && e.category == test.category)
+        .unwrap();
+    (
+        shape_dir(data, template).unwrap(),
+        shape_dir(data, test).unwrap(),
+        test.category.clone(),
+    )
+}
+
 /// A small dataset the embedded network takes (its 1024 points per shape): four shapes
 /// per seen category at 64 pixels, as [`generated_dataset`] places it.
 fn network_dataset(name: &str) -> (PathBuf, PathBuf) {
@@ -1176,22 +1198,7 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
 fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
     let (dir, data) = network_dataset("godeform-cli-modelfit");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
-    use godeform_core::dataset::Role;
-    let test = manifest
-        .shapes
-        .iter()
-        .find(|e| e.role == Role::Test)
-        .unwrap();
-    let template = manifest
-        .shapes
-        .iter()
-        .find(|e| e.role == Role::Template && e.category == test.category)
-        .unwrap();
-    let (template, target) = (
-        godeform_core::dataset::shape_dir(&data, template).unwrap(),
-        godeform_core::dataset::shape_dir(&data, test).unwrap(),
-    );
+    let (template, target, category) = first_test_pair(&data);
     let view = target.join("views/00");
     let (plain_out, refined_out) = (dir.join("plain.ply"), dir.join("refined.ply"));
     let base = [
@@ -1280,7 +1287,7 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
         "--limit",
         "1",
         "--category",
-        &test.category,
+        &category,
         "--results",
         &s(&results),
         "--device",
@@ -1342,19 +1349,8 @@ fn a_run_without_a_display_session_prints_only_godeforms_own_lines() {
 fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let (dir, data) = network_dataset("godeform-cli-pose");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
-    use godeform_core::dataset::{Role, shape_dir};
-    let test = manifest
-        .shapes
-        .iter()
-        .find(|e| e.role == Role::Test)
-        .unwrap();
-    let template = manifest
-        .shapes
-        .iter()
-        .find(|e| e.role == Role::Template && e.category == test.category)
-        .unwrap();
-    let view = shape_dir(&data, test).unwrap().join("views/00");
+    let (template, target, _) = first_test_pair(&data);
+    let view = target.join("views/00");
     let (pose_json, out, panel) = (
         dir.join("pose.json"),
         dir.join("out.ply"),
@@ -1363,7 +1359,7 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let base = [
         "deform".to_owned(),
         "--template".into(),
-        s(&shape_dir(&data, template).unwrap()),
+        s(&template),
         "--image".into(),
         s(&view.join("rgb.png")),
         "--device".into(),
@@ -1424,7 +1420,7 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     assert!((1.0..3.0).contains(&depth), "mean depth {depth}");
     // A grasp on the template comes out in the camera frame too: the canonical one
     // under the pose.
-    let template_ply = s(&shape_dir(&data, template).unwrap().join("points.ply"));
+    let template_ply = s(&template.join("points.ply"));
     let grasp = dir.join("grasp.json");
     let t0 = godeform_core::io::ply::read_ply(&template_ply)
         .unwrap()

@@ -309,6 +309,8 @@ struct Posed {
     camera: Camera,
     /// The template view the winning pose started from.
     view: usize,
+    /// The image as given.
+    image: Image<[u8; 3]>,
 }
 
 /// `model+refine` of `prediction` against the mask at `mask_path`, or without one the
@@ -322,11 +324,13 @@ fn pose_from_mask(
     ranking: &[usize],
     rig: &[Camera],
 ) -> Result<Posed> {
+    // The image as given (the network may have seen it isolated), read once: for the
+    // mask when there is none, and for the pictures drawn at the pose.
+    let image = read_rgb(image_path)?;
     let (mask, mask_path) = match mask_path {
         Some(p) => (read_mask(p)?, p.as_path()),
         None => (
-            background_mask(&read_rgb(image_path)?)
-                .with_context(|| image_path.display().to_string())?,
+            background_mask(&image).with_context(|| image_path.display().to_string())?,
             image_path,
         ),
     };
@@ -349,6 +353,7 @@ fn pose_from_mask(
         refinement,
         camera,
         view,
+        image,
     })
 }
 
@@ -606,9 +611,8 @@ pub fn run(args: &Args) -> Result<()> {
             let (camera, shown) = match &posed {
                 Some(p) => {
                     let camera = display_camera(&p.camera);
-                    let original = read_rgb(path)?;
                     let k = camera.intrinsics;
-                    (camera, resized(&original, k.width, k.height))
+                    (camera, resized(&p.image, k.width, k.height))
                 }
                 None => {
                     let camera = display_camera(&cams[primary]);

@@ -125,9 +125,19 @@ impl<'a> ShapePrior<'a> {
         })
     }
 
-    /// The number of points of the rest shape.
-    pub(crate) fn len(&self) -> usize {
-        self.rest.len()
+    /// An error unless `deformed` has as many points as the rest shape (the `what`).
+    pub(crate) fn check_len(&self, deformed: &[Vec3], what: &str) -> Result<()> {
+        if deformed.len() == self.rest.len() {
+            return Ok(());
+        }
+        Err(Error::invalid(
+            "deformed points",
+            format!(
+                "{} points for a {}-point {what}",
+                deformed.len(),
+                self.rest.len()
+            ),
+        ))
     }
 
     /// Adds the prior at `deformed` (as many points as the rest shape) to `value` and its
@@ -202,16 +212,7 @@ impl<'a> FitObjective<'a> {
 
     /// The objective and its gradient at `deformed`.
     pub fn evaluate(&self, deformed: &[Vec3]) -> Result<Evaluation> {
-        if deformed.len() != self.prior.len() {
-            return Err(Error::invalid(
-                "deformed points",
-                format!(
-                    "{} points for a {}-point template",
-                    deformed.len(),
-                    self.prior.len()
-                ),
-            ));
-        }
+        self.prior.check_len(deformed, "template")?;
         let nearest = knn(deformed, &self.partial, 1)?;
         let mut gradient = vec![0.0; 3 * deformed.len()];
         let scale = 1.0 / self.partial.len() as f64;

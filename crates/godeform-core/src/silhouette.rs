@@ -703,16 +703,7 @@ impl<'a> ShapeObjective<'a> {
     /// (world units squared, unweighted) and the gradient (flat `3N`); the value is
     /// infinite, with a zero gradient, when a point is behind the camera.
     pub fn evaluate(&self, deformed: &[Vec3]) -> Result<crate::fit::Evaluation> {
-        if deformed.len() != self.prior.len() {
-            return Err(Error::invalid(
-                "deformed points",
-                format!(
-                    "{} points for a {}-point shape",
-                    deformed.len(),
-                    self.prior.len()
-                ),
-            ));
-        }
+        self.prior.check_len(deformed, "shape")?;
         let mut gradient = vec![0.0; 3 * deformed.len()];
         let Some((camera, u)) = project(deformed, &self.pose, &self.intrinsics) else {
             return Ok(crate::fit::Evaluation {

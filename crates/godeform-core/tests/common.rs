@@ -25,6 +25,13 @@ pub fn grid_cloud(rng: &mut Rng, n: usize, cells: u64) -> Vec<Vec3> {
         .collect()
 }
 
+/// A flat `x, y, z` f64 gradient as points.
+pub fn gradient_points(flat: &[f64]) -> Vec<Vec3> {
+    flat.chunks_exact(3)
+        .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
+        .collect()
+}
+
 /// Asserts that `grad` is the gradient of `f` at `x` by central differences (step
 /// 1e-3), within 2e-3 of the largest gradient component.
 pub fn check_gradient(f: impl Fn(&[Vec3]) -> f64, x: &[Vec3], grad: &[Vec3]) {

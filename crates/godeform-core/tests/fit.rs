@@ -8,7 +8,7 @@ use godeform_core::sampling::sample_surface;
 use godeform_core::shapes::{Category, generate};
 use proptest::prelude::*;
 
-use crate::common::{check_gradient, random_cloud};
+use crate::common::{check_gradient, gradient_points, random_cloud};
 
 #[test]
 fn objective_gradient_matches_finite_differences() {
@@ -34,11 +34,7 @@ fn objective_gradient_matches_finite_differences() {
             .map(|&p| p + 0.01 * Vec3::new(p.y, p.z, p.x).sin())
             .collect();
         let e = objective.evaluate(&deformed).unwrap();
-        let grad: Vec<Vec3> = e
-            .gradient
-            .chunks_exact(3)
-            .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
-            .collect();
+        let grad = gradient_points(&e.gradient);
         check_gradient(|x| objective.evaluate(x).unwrap().value, &deformed, &grad);
     }
 }

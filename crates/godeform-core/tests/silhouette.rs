@@ -10,7 +10,7 @@ use godeform_core::silhouette::{
     silhouette_energy,
 };
 
-use crate::common::check_gradient_with_step;
+use crate::common::{check_gradient_with_step, gradient_points};
 
 fn intrinsics() -> Intrinsics {
     Intrinsics::from_fov(40.0, 128, 128).unwrap()
@@ -232,11 +232,7 @@ fn shape_objective_gradient_matches_finite_differences() {
         .map(|&p| p + 0.02 * Vec3::new(p.y, p.z, p.x).sin())
         .collect();
     let e = objective.evaluate(&deformed).unwrap();
-    let grad: Vec<Vec3> = e
-        .gradient
-        .chunks_exact(3)
-        .map(|c| Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
-        .collect();
+    let grad = gradient_points(&e.gradient);
     // A small step: the nearest-point assignments switch over moves of a pixel.
     check_gradient_with_step(
         |x| objective.evaluate(x).unwrap().value,
