@@ -355,6 +355,13 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
         dir.join("panel.png"),
         dir.join("fit.mcap"),
     );
+    let now = || {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64
+    };
+    let started = now();
     let report = godeform_json(&[
         "fit",
         "--template",
@@ -394,9 +401,27 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
         assert!((dx.get_f64(i).unwrap() - f64::from(expected)).abs() < 1e-6);
     }
 
-    // The panel: image, template, result, ground truth side by side.
+    let ended = now();
+    // The panel: image, template, result, ground truth side by side, each under its
+    // label (dark text on a white strip), over the colours' legend.
     let panel = godeform_core::io::image::read_rgb(&png).unwrap();
-    assert_eq!((panel.width, panel.height), (4 * 64, 64));
+    assert_eq!(panel.width, 4 * 64);
+    let image = godeform_core::io::image::read_rgb(target.join("views/00/rgb.png")).unwrap();
+    // At 64 pixels a tile's label is at scale 1: 8-pixel glyphs with 4-pixel margins.
+    let strip = 16;
+    assert!(panel.height > strip + 64 + 16, "{}", panel.height);
+    for y in 0..64 {
+        for x in 0..64 {
+            assert_eq!(panel.get(x, strip + y), image.get(x, y));
+        }
+    }
+    for tile in 0..4 {
+        let ink = (0..strip)
+            .flat_map(|y| (tile * 64..tile * 64 + 64).map(move |x| (x, y)))
+            .filter(|&(x, y)| panel.get(x, y).iter().all(|&c| c < 80))
+            .count();
+        assert!(ink > 10, "tile {tile}'s label has {ink} dark pixels");
+    }
 
     // The recording: Foxglove messages on the expected topics, the deformed cloud's
     // bytes equal to the PLY's points.
@@ -408,6 +433,11 @@ fn fit_writes_points_panel_and_a_recording_that_reads_back() {
         assert_eq!(message.channel.message_encoding, "json");
         assert_eq!(schema.encoding, "jsonschema");
         let json: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+        // Logged at the wall clock of the run, the message's own stamp the same time.
+        assert!((started..=ended).contains(&message.log_time));
+        if let Some(stamp) = json.get("timestamp") {
+            assert_eq!(stamp["sec"], message.log_time / 1_000_000_000);
+        }
         if message.channel.topic == "/deformed" {
             assert_eq!(schema.name, "foxglove.PointCloud");
             use base64::Engine;
@@ -1369,6 +1399,8 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let mask = s(&view.join("mask.png"));
     let camera = s(&view.join("camera.json"));
     let (pose_s, out_s, panel_s) = (s(&pose_json), s(&out), s(&panel));
+    let turntable = dir.join("turn.png");
+    let turntable_s = s(&turntable);
     let with_pose = [
         &base[..],
         &[
@@ -1382,6 +1414,8 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
             &out_s,
             "--render",
             &panel_s,
+            "--turntable",
+            &turntable_s,
         ],
     ]
     .concat();
@@ -1391,6 +1425,33 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
+    // The turntable: an animated PNG of 36 frames, looping, whose first frame (what a
+    // viewer without APNG shows) holds the coloured points.
+    let apng = std::fs::read(&turntable).unwrap();
+    let be = |i: usize| u32::from_be_bytes(apng[i..i + 4].try_into().unwrap());
+    // The chunks, walked by their lengths: (type, data offset).
+    let mut chunks = Vec::new();
+    let mut at = 8;
+    while at < apng.len() {
+        chunks.push((&apng[at + 4..at + 8], at + 8));
+        at += 12 + be(at) as usize;
+    }
+    let actl: Vec<usize> = chunks
+        .iter()
+        .filter(|c| c.0 == b"acTL")
+        .map(|c| c.1)
+        .collect();
+    assert_eq!(actl.len(), 1);
+    assert_eq!((be(actl[0]), be(actl[0] + 4)), (36, 0));
+    assert_eq!(chunks.iter().filter(|c| c.0 == b"fcTL").count(), 36);
+    let first = godeform_core::io::image::read_rgb(&turntable).unwrap();
+    assert_eq!((first.width, first.height), (320, 320));
+    let coloured = first
+        .pixels
+        .iter()
+        .filter(|p| p.iter().max().unwrap() - p.iter().min().unwrap() > 40)
+        .count();
+    assert!(coloured > 1000, "{coloured} coloured pixels");
     let pose: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&pose_json).unwrap()).unwrap();
     let rows: Vec<[f32; 4]> = serde_json::from_value(pose["camera_from_object"].clone()).unwrap();
@@ -1489,11 +1550,12 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         "{err}"
     );
     assert!(!refused.exists());
-    // The panel gains the overlay tile: image, template, result, overlay.
+    // The panel gains the overlay tile: image, template, result, overlay (square tiles
+    // of the display size), under their labels and over the legend.
     let picture = godeform_core::io::image::read_rgb(&panel).unwrap();
-    assert_eq!(
-        picture.width,
-        4 * picture.height,
+    let tile = 256;
+    assert!(
+        picture.width == 4 * tile && (tile + 16..tile + 80).contains(&picture.height),
         "{}x{}",
         picture.width,
         picture.height

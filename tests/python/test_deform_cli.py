@@ -140,6 +140,34 @@ def test_a_hugging_face_encoder_replaces_the_networks_own(tmp_path):
     assert np.array_equal(a, b)
     wrong = run("deform", *common, "--backbone", "dinov2", "--backbone-weights", tmp_path / "hf", "--out", tmp_path / "w.ply")
     assert wrong.returncode == 2 and "the network was built for dinov3" in wrong.stderr
+    # The same encoder saved by transformers in shards (model.safetensors.index.json).
+    hf.save_pretrained(tmp_path / "sharded", max_shard_size="40KB")
+    shards = sorted(p.name for p in (tmp_path / "sharded").glob("model-*.safetensors"))
+    assert len(shards) > 1 and not (tmp_path / "sharded" / "model.safetensors").exists()
+    sharded = run("deform", *common, "--backbone-weights", tmp_path / "sharded", "--out", tmp_path / "sharded.ply")
+    assert sharded.returncode == 0, sharded.stderr
+    assert np.array_equal(a, godeform.read_mesh(str(tmp_path / "sharded.ply"))["vertices"])
+    # An index that puts a key in the wrong shard, and one naming a file outside the folder.
+    index_path = tmp_path / "sharded" / "model.safetensors.index.json"
+    index = json.loads(index_path.read_text())
+    key, shard = next(iter(index["weight_map"].items()))
+    for bad, says in ((next(s for s in shards if s != shard), f"{key} is not in"), ("../x.safetensors", "weight_map")):
+        index_path.write_text(json.dumps({**index, "weight_map": {**index["weight_map"], key: bad}}))
+        out = run("deform", *common, "--backbone-weights", tmp_path / "sharded", "--out", tmp_path / "w.ply")
+        assert out.returncode == 2 and says in out.stderr and "model.safetensors.index.json" in out.stderr, out.stderr
+    # A folder with only the pickle is refused with the conversion to run.
+    hf.save_pretrained(tmp_path / "pickle", safe_serialization=False)
+    assert (tmp_path / "pickle" / "pytorch_model.bin").exists()
+    out = run("deform", *common, "--backbone-weights", tmp_path / "pickle", "--out", tmp_path / "w.ply")
+    assert out.returncode == 2 and "pytorch_model.bin" in out.stderr and "safe_serialization=True" in out.stderr, out.stderr
+    # An encoder of another size: the message says to train a network on it.
+    other = DINOv3ViTModel(DINOv3ViTConfig(
+        hidden_size=2 * e.hidden_size, num_hidden_layers=e.num_layers, num_attention_heads=e.num_heads,
+        intermediate_size=e.intermediate_size, patch_size=e.patch_size, image_size=e.image_size,
+        num_register_tokens=e.num_register_tokens, layer_norm_eps=e.layer_norm_eps, rope_theta=e.rope_theta))
+    other.save_pretrained(tmp_path / "other")
+    out = run("deform", *common, "--backbone-weights", tmp_path / "other", "--out", tmp_path / "w.ply")
+    assert out.returncode == 2 and "is not the network's" in out.stderr and "docs/TRAINING.md" in out.stderr, out.stderr
 
 
 def test_trained_weights_are_not_called_untrained(tmp_path):

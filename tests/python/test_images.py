@@ -1,6 +1,8 @@
 """`godeform.read_image` (the reader behind `godeform deform --image`) against Pillow's
-decoding of the same files: every PNG colour type and depth exactly, JPEG within the
-differences of two conforming decoders, and clear errors for what it cannot read."""
+decoding of the same files: every PNG colour type and depth exactly, lossless WebP, TIFF
+and BMP exactly, JPEG (colour, grey, CMYK) within the differences of two conforming
+decoders, EXIF orientation as Pillow applies it, and clear errors for what it cannot
+read."""
 
 import numpy as np
 import pytest
@@ -82,18 +84,50 @@ def test_grey_jpeg_reads_as_grey_rgb(rng, tmp_path):
 
 def test_unreadable_images_are_named_and_explained(rng, tmp_path):
     (tmp_path / "notes.png").write_text("not an image")
-    with pytest.raises(ValueError, match=r"notes\.png.*neither a PNG nor a JPEG"):
+    with pytest.raises(ValueError, match=r"notes\.png.*not a PNG, JPEG, WebP, TIFF or BMP"):
         godeform.read_image(tmp_path / "notes.png")
     good = tmp_path / "good.jpg"
     Image.fromarray(smooth_image(rng, 32, 32)).save(good)
     (tmp_path / "cut.jpg").write_bytes(good.read_bytes()[:200])
     with pytest.raises(ValueError, match=r"cut\.jpg.*JPEG"):
         godeform.read_image(tmp_path / "cut.jpg")
-    Image.fromarray(smooth_image(rng, 32, 32)).convert("CMYK").save(tmp_path / "print.jpg")
-    with pytest.raises(ValueError, match=r"print\.jpg.*CMYK32 is not supported"):
-        godeform.read_image(tmp_path / "print.jpg")
+    (tmp_path / "cut.webp").write_bytes(b"RIFF\x10\x00\x00\x00WEBPVP8L\x00")
+    with pytest.raises(ValueError, match=r"cut\.webp.*WebP"):
+        godeform.read_image(tmp_path / "cut.webp")
     with pytest.raises((ValueError, OSError), match="missing"):
         godeform.read_image(tmp_path / "missing.png")
+
+
+# (Pillow writes BMP without alpha.)
+@pytest.mark.parametrize("fmt, alpha", [("webp", False), ("webp", True), ("tiff", False), ("tiff", True), ("bmp", False)])
+def test_lossless_webp_tiff_and_bmp_read_as_pillow_decodes_them(rng, tmp_path, fmt, alpha):
+    rgb = rng.integers(0, 256, (29, 41, 3), dtype=np.uint8)
+    image = Image.fromarray(np.dstack([rgb, rng.integers(0, 256, (29, 41), dtype=np.uint8)]) if alpha else rgb)
+    path = tmp_path / f"x.{fmt}"
+    image.save(path, **({"lossless": True, "exact": True} if fmt == "webp" else {}))
+    with Image.open(path) as stored:
+        want = np.asarray(stored.convert("RGB"))
+        assert stored.mode == ("RGBA" if alpha else "RGB"), stored.mode
+    np.testing.assert_array_equal(godeform.read_image(path), want)
+    np.testing.assert_array_equal(want, rgb)
+    if alpha:
+        # A cut-out's alpha is its mask, in these formats as in PNG.
+        path_png = tmp_path / "x.png"
+        image.save(path_png)
+        np.testing.assert_array_equal(godeform.read_mask(path), godeform.read_mask(path_png))
+
+
+def test_cmyk_jpeg_reads_as_pillow_converts_it(rng, tmp_path):
+    image = smooth_image(rng, 48, 64)
+    path = tmp_path / "print.jpg"
+    Image.fromarray(image).convert("CMYK").save(path, quality=95)
+    with Image.open(path) as stored:
+        assert stored.mode == "CMYK"
+        want = np.asarray(stored.convert("RGB")).astype(int)
+    got = godeform.read_image(path).astype(int)
+    assert got.shape == want.shape == (48, 64, 3)
+    diff = np.abs(got - want)
+    assert diff.mean() < 1.5 and np.quantile(diff, 0.999) <= 6, (diff.mean(), np.quantile(diff, 0.999))
 
 
 @pytest.mark.parametrize("orientation", range(1, 9))
@@ -112,6 +146,13 @@ def test_jpeg_is_turned_upright_by_its_exif_orientation_as_pillow_does(rng, tmp_
     got = godeform.read_image(path).astype(int)
     assert got.shape == want.shape == ((48, 80, 3) if orientation < 5 else (80, 48, 3))
     assert np.abs(got - want).mean() < 1.0
+    # The same orientation on a lossless WebP, exactly.
+    webp = tmp_path / "phone.webp"
+    Image.fromarray(stored).save(webp, lossless=True, exif=exif.tobytes())
+    with Image.open(webp) as image:
+        assert image.getexif()[0x0112] == orientation
+        want = np.asarray(ImageOps.exif_transpose(image).convert("RGB"))
+    np.testing.assert_array_equal(godeform.read_image(webp), want)
 
 
 def test_a_decompression_bomb_is_a_value_error_not_an_abort(tmp_path):

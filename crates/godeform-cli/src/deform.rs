@@ -19,7 +19,9 @@ use serde_json::json;
 
 use crate::Format;
 use crate::fit::{FitArgs, SilhouetteArgs};
-use crate::outputs::{Deformation, resized, write_deformation_ply, write_mcap, write_panel};
+use crate::outputs::{
+    Deformation, resized, write_deformation_ply, write_mcap, write_panel, write_turntable,
+};
 use crate::recording::Recording;
 use crate::template::ModelArgs;
 
@@ -107,10 +109,16 @@ pub struct Args {
     /// `deformed/`).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Also write a PNG panel (image, template, result) from the primary template view;
-    /// with several images, a folder.
+    /// Also write a PNG panel (image, template, result; with --pose-out the result over
+    /// the image, all from the image's estimated viewpoint, else from the closest
+    /// template view), labelled, with the correspondence colours' legend; with several
+    /// images, a folder.
     #[arg(long)]
     render: Option<PathBuf>,
+    /// Also write an animated PNG (APNG) of the result turning about its up axis; with
+    /// several images, a folder.
+    #[arg(long, value_name = "PNG")]
+    turntable: Option<PathBuf>,
     /// Also write an MCAP recording (Foxglove); with several images, a folder.
     #[arg(long)]
     mcap: Option<PathBuf>,
@@ -630,6 +638,9 @@ pub fn run(args: &Args) -> Result<()> {
             };
             if let Some(p) = &args.render {
                 write_panel(&output(p, many, name, "png")?, &d)?;
+            }
+            if let Some(p) = &args.turntable {
+                write_turntable(&output(p, many, name, "png")?, &template.points, deformed)?;
             }
             if let Some(p) = &args.mcap {
                 write_mcap(&output(p, many, name, "mcap")?, &d)?;

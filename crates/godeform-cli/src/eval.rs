@@ -4,21 +4,17 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::camera::Camera;
-use godeform_core::dataset::{Manifest, read_manifest, shape_dir};
+use godeform_core::dataset::read_manifest;
 use godeform_core::eval::{
-    EvalOptions, Method, Selection, cell, evaluate, merge_results, planned_pairs, pose_by_category,
-    test_targets,
+    EvalOptions, Method, Selection, cell, evaluate, planned_pairs, pose_by_category, test_targets,
 };
-use godeform_core::io::camera_json::read_camera;
-use godeform_core::io::image::{read_rgb, write_rgb};
-use godeform_core::io::ply::read_ply;
+use godeform_core::io::image::write_rgb;
 use serde_json::json;
 
 use crate::Format;
 use crate::eval_model::{Network, Retrieval};
 use crate::fit::{FitArgs, SilhouetteArgs};
-use crate::outputs::{Deformation, resized, side_by_side, stacked, tiles};
+use crate::report;
 use crate::template::ModelArgs;
 
 /// Arguments of `godeform eval`.
@@ -94,6 +90,10 @@ pub struct Args {
     /// selection: target image, template, prediction, ground truth.
     #[arg(long, value_name = "PNG")]
     grid: Option<PathBuf>,
+    /// Also one self-contained HTML report (see `godeform report`) of the results,
+    /// showing the first method that writes predictions under the first selection.
+    #[arg(long, value_name = "HTML")]
+    report: Option<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -104,72 +104,16 @@ fn percent(share: Option<f64>) -> String {
     share.map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0))
 }
 
-/// Pixels of each tile of `--grid`.
-const GRID_TILE: u32 = 192;
-
-/// Writes the `--grid` PNG for `method` from its results.
-fn write_grid(
-    path: &std::path::Path,
-    root: &std::path::Path,
-    manifest: &Manifest,
-    results: &[godeform_core::eval::PairResult],
-    method: &Method,
-    selection: Selection,
-) -> Result<()> {
-    let Method::Predictions { name, dir } = method else {
-        bail!("--grid needs a method with stored predictions (model or predictions:DIR)");
-    };
-    let mut rows = Vec::new();
-    let mut done = std::collections::HashSet::new();
-    for r in results
+/// The `--grid` PNG or `--report` HTML needs a method with stored predictions: the
+/// first `model` or `predictions:DIR` method, its name and folder.
+fn shown_method<'a>(methods: &'a [Method], flag: &str) -> Result<(&'a str, &'a std::path::Path)> {
+    methods
         .iter()
-        .filter(|r| &r.method == name && r.selection == selection)
-    {
-        if !done.insert(r.category.clone()) {
-            continue;
-        }
-        let shape = |id: &str| {
-            manifest
-                .shapes
-                .iter()
-                .find(|e| e.id == id)
-                .with_context(|| format!("{id}: not in the manifest"))
-                .and_then(|e| Ok(shape_dir(root, e)?))
-        };
-        let (target, template) = (shape(&r.target)?, shape(&r.template)?);
-        let camera = read_camera(target.join("views/00/camera.json"))?;
-        let camera = Camera {
-            intrinsics: camera.intrinsics.resized(GRID_TILE, GRID_TILE),
-            ..camera
-        };
-        let image = resized(
-            &read_rgb(target.join("views/00/rgb.png"))?,
-            GRID_TILE,
-            GRID_TILE,
-        );
-        let points = |p: std::path::PathBuf| -> Result<Vec<godeform_core::Vec3>> {
-            Ok(read_ply(&p)?.vertices.positions)
-        };
-        let (template_points, truth) = (
-            points(template.join("points.ply"))?,
-            points(target.join("points.ply"))?,
-        );
-        let deformed = points(dir.join(format!("{}__{}.ply", r.target, r.template)))?;
-        let d = Deformation {
-            template: &template_points,
-            deformed: &deformed,
-            camera: &camera,
-            image: Some(&image),
-            truth: Some(&truth),
-            overlay: false,
-        };
-        rows.push(side_by_side(&tiles(&d)?));
-    }
-    if rows.is_empty() {
-        bail!("--grid: no results of {name} under {selection:?}");
-    }
-    write_rgb(path, &stacked(&rows)?)?;
-    Ok(())
+        .find_map(|m| match m {
+            Method::Predictions { name, dir } => Some((name.as_str(), dir.as_path())),
+            _ => None,
+        })
+        .with_context(|| format!("{flag} needs --method model or predictions:DIR"))
 }
 
 /// Which categories to evaluate.
@@ -215,7 +159,7 @@ fn parse_method(
     }
 }
 
-fn parse_selection(s: &str) -> Result<Selection> {
+pub fn parse_selection(s: &str) -> Result<Selection> {
     match s {
         "random" => Ok(Selection::Random),
         "oracle" => Ok(Selection::Oracle),
@@ -321,13 +265,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     }
     let (all, skipped) = if args.merge {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&eval_dir)
-            .with_context(|| format!("{}: no results to merge", eval_dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
-            .collect();
-        files.sort();
-        (merge_results(&files)?, Vec::new())
+        (crate::report::results_in(&eval_dir)?, Vec::new())
     } else {
         let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} pairs, {eta} left");
         let out = evaluate(
@@ -344,25 +282,32 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         out
     };
     if let Some(path) = &args.grid {
-        let method = options
-            .methods
-            .iter()
-            .find(|m| matches!(m, Method::Predictions { .. }))
-            .context("--grid needs --method model or predictions:DIR")?;
-        write_grid(
-            path,
-            &args.dataset,
-            &manifest,
-            &all,
-            method,
-            options.selections[0],
-        )?;
+        let (name, dir) = shown_method(&options.methods, "--grid")?;
+        let selection = options.selections[0];
+        let shown = report::shown_targets(&args.dataset, &manifest, &all, name, dir, selection)?;
+        if shown.is_empty() {
+            bail!("--grid: no results of {name} under {selection:?}");
+        }
+        write_rgb(path, &report::grid(&shown)?)?;
     }
     let wanted: Vec<String> = options.methods.iter().map(Method::name).collect();
     let all: Vec<_> = all
         .into_iter()
         .filter(|r| wanted.contains(&r.method) && options.selections.contains(&r.selection))
         .collect();
+    if let Some(path) = &args.report {
+        let shown = shown_method(&options.methods, "--report").ok();
+        report::write(
+            path,
+            &args.dataset,
+            &manifest,
+            &all,
+            &wanted[0],
+            shown,
+            options.selections[0],
+        )?;
+        note!("report: {}", path.display());
+    }
     let columns: Vec<(bool, Selection)> = [true, false]
         .iter()
         .flat_map(|&seen| options.selections.iter().map(move |&s| (seen, s)))

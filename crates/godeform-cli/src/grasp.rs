@@ -15,8 +15,8 @@ use godeform_core::render::{Image, splat_colors};
 use serde_json::json;
 
 use crate::Format;
-use crate::outputs::{correspondence_colors, side_by_side};
-use crate::recording::Recording;
+use crate::outputs::{correspondence_colors, labelled_panel};
+use crate::recording::{Recording, wall_clock_ns};
 use crate::transfer::Source;
 
 /// Arguments of `godeform grasp`.
@@ -159,20 +159,33 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(path) = &args.render {
         let camera = orbit_camera(30.0, 25.0, 2.0, Intrinsics::from_fov(40.0, 320, 320)?)?;
         let tiles = [
-            tile(template, &colors, &grasp, &camera)?,
-            tile(&deformed, &colors, &moved, &camera)?,
+            ("template", tile(template, &colors, &grasp, &camera)?),
+            ("result", tile(&deformed, &colors, &moved, &camera)?),
         ];
-        godeform_core::io::image::write_rgb(path, &side_by_side(&tiles))?;
+        godeform_core::io::image::write_rgb(path, &labelled_panel(&tiles)?)?;
     }
     if let Some(path) = &args.mcap {
         let mut rec = Recording::create(path)?;
-        rec.points("/template", 0, template, &colors)?;
-        rec.points("/deformed", 0, &deformed, &colors)?;
+        let now = wall_clock_ns();
+        rec.points("/template", now, template, &colors)?;
+        rec.points("/deformed", now, &deformed, &colors)?;
         let arrows = |g: &Grasp| -> Vec<(Vec3, Vec3)> {
             g.contacts.iter().map(|c| (c.position, c.normal)).collect()
         };
-        rec.arrows("/template/grasp", 0, &arrows(&grasp), ARROW, CONTACT_COLOR)?;
-        rec.arrows("/deformed/grasp", 0, &arrows(&moved), ARROW, CONTACT_COLOR)?;
+        rec.arrows(
+            "/template/grasp",
+            now,
+            &arrows(&grasp),
+            ARROW,
+            CONTACT_COLOR,
+        )?;
+        rec.arrows(
+            "/deformed/grasp",
+            now,
+            &arrows(&moved),
+            ARROW,
+            CONTACT_COLOR,
+        )?;
         rec.finish()?;
     }
     match args.format {

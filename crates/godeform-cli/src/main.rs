@@ -24,6 +24,7 @@ macro_rules! outln {
 }
 
 mod bench;
+mod caption;
 mod dataset;
 mod deform;
 mod eval;
@@ -33,6 +34,7 @@ mod grasp;
 mod metrics;
 mod outputs;
 mod recording;
+mod report;
 mod shapes;
 mod template;
 mod transfer;
@@ -101,6 +103,9 @@ enum Command {
     /// Exit status: 0 when every pair was scored, 1 when some could not be (each named
     /// on stderr, the rest scored), 2 on an error.
     Eval(eval::Args),
+    /// One self-contained HTML report of a dataset's evaluation results: Table 1,
+    /// paired differences, per-category bars, the grid and interactive 3D views.
+    Report(report::Args),
     /// The classical baseline: a template fitted to a depth map's partial cloud.
     Fit(fit::Args),
     /// The network's deformation of a template onto the object in each image.
@@ -162,6 +167,7 @@ fn main() -> ExitCode {
     QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
+        Command::Report(args) => report::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Deform(args) => deform::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Template(args) => template::run(&args).map(|()| ExitCode::SUCCESS),

@@ -6,13 +6,14 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use godeform_core::TriMesh;
 use godeform_core::Vec3;
-use godeform_core::camera::Camera;
+use godeform_core::camera::{Camera, Intrinsics, TEMPLATE_FOV_DEGREES, orbit_camera};
 use godeform_core::cloud::{PointCloud, Scalars};
 use godeform_core::frame::Aabb;
 use godeform_core::io::ply::{Encoding, write_ply};
 use godeform_core::render::{Image, splat_colors, splat_points};
 
-use crate::recording::Recording;
+use crate::caption::{correspondence_legend, labelled};
+use crate::recording::{Recording, wall_clock_ns};
 
 /// World radius of the disks points are drawn with (canonical units).
 const SPLAT_RADIUS: f32 = 0.012;
@@ -50,9 +51,14 @@ pub fn correspondence_colors(template: &[Vec3]) -> Result<Vec<[u8; 3]>> {
         .iter()
         .map(|&p| {
             let t = (p - b.min) / size;
-            [t.x, t.y, t.z].map(|v| (40.0 + 200.0 * v.clamp(0.0, 1.0)) as u8)
+            [t.x, t.y, t.z].map(channel)
         })
         .collect())
+}
+
+/// A correspondence colour channel at `t` in [0, 1] of the box's extent: 40 to 240.
+fn channel(t: f32) -> u8 {
+    (40.0 + 200.0 * t.clamp(0.0, 1.0)) as u8
 }
 
 /// Writes the deformed points with, per point, the displacement from the template
@@ -86,10 +92,13 @@ pub fn template_index(n: usize) -> Result<Scalars> {
     Ok(Scalars::I32((0..n).collect()))
 }
 
-/// The panel's tiles, left to right: target image (when given), template, result, the
-/// result over the image (with `overlay`), ground truth (when known), all from the
-/// target camera.
-pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
+/// A picture's tile and its label.
+pub type Tile = (&'static str, Image<[u8; 3]>);
+
+/// The panel's tiles with their labels, left to right: target image (when given),
+/// template, result, the result over the image (with `overlay`), ground truth (when
+/// known), all from the target camera.
+pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Tile>> {
     let k = d.camera.intrinsics;
     let colors = correspondence_colors(d.template)?;
     let mut tiles = Vec::new();
@@ -103,24 +112,13 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
                 k.height
             );
         }
-        tiles.push(image.clone());
+        tiles.push(("image", image.clone()));
     }
-    tiles.push(splat_colors(
-        d.template,
-        &colors,
-        d.camera,
-        SPLAT_RADIUS,
-        BACKGROUND,
-    )?);
-    tiles.push(splat_colors(
-        d.deformed,
-        &colors,
-        d.camera,
-        SPLAT_RADIUS,
-        BACKGROUND,
-    )?);
+    let draw = |points: &[Vec3]| splat_colors(points, &colors, d.camera, SPLAT_RADIUS, BACKGROUND);
+    tiles.push(("template", draw(d.template)?));
+    tiles.push(("result", draw(d.deformed)?));
     if let (true, Some(image)) = (d.overlay, d.image) {
-        let drawn = splat_colors(d.deformed, &colors, d.camera, SPLAT_RADIUS, BACKGROUND)?;
+        let drawn = draw(d.deformed)?;
         let (covered, _) = splat_points(d.deformed, d.camera, SPLAT_RADIUS)?;
         let mut over = image.clone();
         for ((o, &c), &p) in over
@@ -136,19 +134,31 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Image<[u8; 3]>>> {
                 }
             }
         }
-        tiles.push(over);
+        tiles.push(("result over image", over));
     }
     if let Some(truth) = d.truth {
         let grey = vec![TRUTH_COLOR; truth.len()];
-        tiles.push(splat_colors(
-            truth,
-            &grey,
-            d.camera,
-            SPLAT_RADIUS,
-            BACKGROUND,
-        )?);
+        tiles.push((
+            "ground truth",
+            splat_colors(truth, &grey, d.camera, SPLAT_RADIUS, BACKGROUND)?,
+        ));
     }
     Ok(tiles)
+}
+
+/// The colour [`correspondence_colors`] gives channel `axis` at `t` of the box's extent
+/// along that axis (the other channels at their middle), for the legend.
+fn axis_ramp(axis: usize, t: f32) -> [u8; 3] {
+    let mut c = [channel(0.5); 3];
+    c[axis] = channel(t);
+    c
+}
+
+/// The tiles side by side, each under its label, over the colours' legend.
+pub fn labelled_panel(tiles: &[(&str, Image<[u8; 3]>)]) -> Result<Image<[u8; 3]>> {
+    let row = side_by_side(&labelled(tiles));
+    let legend = correspondence_legend(row.width, axis_ramp);
+    stacked(&[row, legend])
 }
 
 /// `image` resampled to `w x h` (nearest pixel).
@@ -200,15 +210,51 @@ pub fn side_by_side(tiles: &[Image<[u8; 3]>]) -> Image<[u8; 3]> {
 
 /// Writes the PNG panel (see [`tiles`]); points coloured by [`correspondence_colors`].
 pub fn write_panel(path: &Path, d: &Deformation<'_>) -> Result<()> {
-    godeform_core::io::image::write_rgb(path, &side_by_side(&tiles(d)?))?;
+    godeform_core::io::image::write_rgb(path, &labelled_panel(&tiles(d)?)?)?;
     Ok(())
 }
 
-/// Writes the MCAP recording: `/target/image` (when given), `/target/calibration` and
-/// `/tf`, then `/template`, `/deformed` and `/ground_truth` (when known) point clouds.
+/// Frames of [`write_turntable`].
+const TURNTABLE_FRAMES: usize = 36;
+/// Side of each turntable frame (pixels).
+const TURNTABLE_SIZE: u32 = 320;
+/// The turntable camera's elevation above the object (degrees).
+const TURNTABLE_ELEVATION: f32 = 20.0;
+/// How long each turntable frame shows (ms): a turn in 3.6 s.
+const TURNTABLE_DELAY_MS: u16 = 100;
+
+/// Writes an animated PNG (APNG) of `deformed` turning once about its up (y) axis,
+/// points coloured by their template correspondence, the camera at the template rig's
+/// field of view and at a distance that frames the shape's bounding sphere.
+pub fn write_turntable(path: &Path, template: &[Vec3], deformed: &[Vec3]) -> Result<()> {
+    let colors = correspondence_colors(template)?;
+    let b = Aabb::of(deformed).context("deformed points")?;
+    let centre = 0.5 * (b.min + b.max);
+    let centred: Vec<Vec3> = deformed.iter().map(|&p| p - centre).collect();
+    let k = Intrinsics::from_fov(TEMPLATE_FOV_DEGREES, TURNTABLE_SIZE, TURNTABLE_SIZE)?;
+    // The bounding sphere fills the view's height with a little margin.
+    let radius = 0.5 * (b.max - b.min).length().max(1e-6);
+    let distance = 1.1 * radius / (0.5 * TEMPLATE_FOV_DEGREES.to_radians()).sin();
+    // Disks as large against the shape as the panels' against a canonical shape (whose
+    // bounding sphere has radius 0.5).
+    let splat = SPLAT_RADIUS * radius / 0.5;
+    let frames = (0..TURNTABLE_FRAMES)
+        .map(|i| {
+            let azimuth = i as f32 * 360.0 / TURNTABLE_FRAMES as f32;
+            let camera = orbit_camera(azimuth, TURNTABLE_ELEVATION, distance, k)?;
+            Ok(splat_colors(&centred, &colors, &camera, splat, BACKGROUND)?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    godeform_core::io::image::write_rgb_animation(path, &frames, TURNTABLE_DELAY_MS)?;
+    Ok(())
+}
+
+/// Writes the MCAP recording, logged now (the wall clock): `/target/image` (when
+/// given), `/target/calibration` and `/tf`, then `/template`, `/deformed` and
+/// `/ground_truth` (when known) point clouds.
 pub fn write_mcap(path: &Path, d: &Deformation<'_>) -> Result<()> {
     let mut rec = Recording::create(path)?;
-    write_frame(&mut rec, 0, d)?;
+    write_frame(&mut rec, wall_clock_ns(), d)?;
     rec.finish()
 }
 

@@ -29,6 +29,14 @@ pub struct Recording {
     channels: HashMap<String, (u16, u32)>,
 }
 
+/// Now, in nanoseconds since the Unix epoch: the log time of a recording of one
+/// image (a recording of a recording keeps its frames' times).
+pub fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 fn time(ns: u64) -> Value {
     json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
 }

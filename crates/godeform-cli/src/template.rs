@@ -30,8 +30,9 @@ pub struct ModelArgs {
     /// network's).
     #[arg(long, value_enum, requires = "backbone_weights")]
     backbone: Option<Backbone>,
-    /// A Hugging Face checkpoint folder (config.json + model.safetensors) of the image
-    /// encoder, used instead of the network's own encoder weights.
+    /// A Hugging Face checkpoint folder (config.json + model.safetensors, or a sharded
+    /// model.safetensors.index.json) of the image encoder, used instead of the network's
+    /// own encoder weights; the network must have been trained on it.
     #[arg(long, value_name = "DIR")]
     backbone_weights: Option<PathBuf>,
 }

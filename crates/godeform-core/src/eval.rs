@@ -891,6 +891,76 @@ pub fn pose_by_category(results: &[PairResult], method: &str) -> Vec<(String, Po
         .collect()
 }
 
+/// A mean and its standard error.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MeanSe {
+    /// The sample mean.
+    pub mean: f64,
+    /// The standard error of the mean: the sample standard deviation (n - 1) over sqrt(n).
+    pub se: f64,
+}
+
+impl MeanSe {
+    /// Of `values` (at least two).
+    fn of(values: &[f64]) -> MeanSe {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        MeanSe {
+            mean,
+            se: (var / n).sqrt(),
+        }
+    }
+}
+
+/// A method's scores minus a base method's on the same (target, template) pairs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Paired {
+    /// Pairs both methods scored.
+    pub pairs: usize,
+    /// CD of the method minus the base's (canonical units).
+    pub cd: MeanSe,
+    /// EMD of the method minus the base's.
+    pub emd: MeanSe,
+    /// The share of pairs where the method's CD is lower.
+    pub better_cd: f64,
+}
+
+/// `method` against `base` over the (target, template) pairs both scored under
+/// (`seen`, `selection`); `None` below two shared pairs (no standard error).
+pub fn paired(
+    results: &[PairResult],
+    method: &str,
+    base: &str,
+    seen: bool,
+    selection: Selection,
+) -> Option<Paired> {
+    let of = |m: &str| -> HashMap<(&str, &str), &PairResult> {
+        results
+            .iter()
+            .filter(|r| r.method == m && r.seen == seen && r.selection == selection)
+            .map(|r| ((r.target.as_str(), r.template.as_str()), r))
+            .collect()
+    };
+    let (rows, base) = (of(method), of(base));
+    let shared: Vec<(&PairResult, &PairResult)> = rows
+        .iter()
+        .filter_map(|(k, r)| Some((*r, *base.get(k)?)))
+        .collect();
+    if shared.len() < 2 {
+        return None;
+    }
+    let diff = |f: fn(&PairResult) -> f64| -> Vec<f64> {
+        shared.iter().map(|(a, b)| f(a) - f(b)).collect()
+    };
+    Some(Paired {
+        pairs: shared.len(),
+        cd: MeanSe::of(&diff(|r| r.cd)),
+        emd: MeanSe::of(&diff(|r| r.emd)),
+        better_cd: shared.iter().filter(|(a, b)| a.cd < b.cd).count() as f64 / shared.len() as f64,
+    })
+}
+
 /// The mean scores of `method` over the pairs of (`seen`, `selection`).
 pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selection) -> Cell {
     let rows: Vec<&PairResult> = results

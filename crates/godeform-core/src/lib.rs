@@ -29,10 +29,40 @@
 //! # Ok::<(), godeform_core::Error>(())
 //! ```
 //!
+//! Reading a mesh (PLY, OBJ; [`io::read_mesh`] picks the reader by extension), sampling
+//! its surface and finding nearest neighbours:
+//!
+//! ```
+//! # #[cfg(feature = "io")] {
+//! use godeform_core::io::read_mesh;
+//! use godeform_core::neighbors::knn;
+//! use godeform_core::sampling::{farthest_point_sampling, sample_surface};
+//!
+//! // A unit square of two triangles, as a file would hold it.
+//! let path = std::env::temp_dir().join(format!("godeform-doc-{}.obj", std::process::id()));
+//! std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n").unwrap();
+//! let mesh = read_mesh(&path)?;
+//! std::fs::remove_file(&path).unwrap();
+//! assert_eq!((mesh.vertices.positions.len(), mesh.faces.len()), (4, 2));
+//!
+//! // 2000 points uniform by area (seeded), then 64 of them spread by farthest-point sampling.
+//! let samples = sample_surface(&mesh, 2000, 7)?;
+//! assert!(samples.positions.iter().all(|p| p.z == 0.0 && p.x >= 0.0 && p.x <= 1.0));
+//! let spread = farthest_point_sampling(&samples.positions, 64, 0)?;
+//! assert_eq!(spread.len(), 64);
+//!
+//! // The 3 nearest samples of each corner, nearest first (squared distances).
+//! let found = knn(&samples.positions, &mesh.vertices.positions, 3)?;
+//! assert_eq!(found.indices.len(), 4 * 3);
+//! assert!(found.sq_dists.chunks(3).all(|d| d[0] <= d[1] && d[1] <= d[2] && d[2] < 0.01));
+//! # }
+//! # Ok::<(), godeform_core::Error>(())
+//! ```
+//!
 //! ## Features
-//! - `io` (default): PLY, OBJ and NPY reading and writing, PNG and JPEG images, camera
+//! - `io` (default): PLY, OBJ and NPY reading and writing, PNG, JPEG, WebP, TIFF and BMP images, camera
 //!   JSON, camera frames of recordings ([`io`]), the dataset protocol ([`dataset`]) and
-//!   the dataset's appearances ([`appearance`]) (png, jpeg-decoder, jpeg-encoder, serde,
+//!   the dataset's appearances ([`appearance`]) (png, image, jpeg-encoder, serde,
 //!   serde_json, serde_path_to_error, base64).
 //! - `kdtree` (default): [`neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
 //! - `parallel` (default): rayon for batch queries, Chamfer, EMD cost matrices, ARAP.

@@ -339,3 +339,72 @@ fn view_rankings_round_trip_and_bad_ones_are_named() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `paired` against a two-pass computation on random results: the mean and standard
+/// error of the per-pair differences over exactly the (target, template) pairs both
+/// methods scored in the column, written out with the textbook sum-of-squares formula.
+#[test]
+fn paired_differences_match_a_direct_computation_on_random_results() {
+    use godeform_core::eval::{PairResult, paired};
+    let mut rng = godeform_core::rng::Rng::new(11);
+    for trial in 0..20 {
+        let mut results = Vec::new();
+        for i in 0..60 {
+            for method in ["base", "m"] {
+                // Some pairs only one method scored, some in the other split or selection.
+                if rng.next_f64() < 0.15 {
+                    continue;
+                }
+                results.push(PairResult {
+                    method: method.into(),
+                    selection: if i % 7 == 0 {
+                        Selection::Oracle
+                    } else {
+                        Selection::Random
+                    },
+                    target: format!("t{}", i / 2),
+                    template: format!("s{}", i % 2),
+                    category: "c".into(),
+                    seen: i % 5 != 0,
+                    cd: rng.next_f64() * 1e-2,
+                    emd: rng.next_f64() * 1e-1,
+                    siou: rng.next_f64(),
+                    part_accuracy: None,
+                    part_ceiling: None,
+                    pose: None,
+                });
+            }
+        }
+        let key = |r: &PairResult| (r.target.clone(), r.template.clone());
+        let column = |r: &&PairResult| r.seen && r.selection == Selection::Random;
+        let base: Vec<&PairResult> = results
+            .iter()
+            .filter(column)
+            .filter(|r| r.method == "base")
+            .collect();
+        let mut cd = Vec::new();
+        let mut emd = Vec::new();
+        let mut better = 0;
+        for r in results.iter().filter(column).filter(|r| r.method == "m") {
+            if let Some(b) = base.iter().find(|b| key(b) == key(r)) {
+                cd.push(r.cd - b.cd);
+                emd.push(r.emd - b.emd);
+                better += usize::from(r.cd < b.cd);
+            }
+        }
+        let stats = |d: &[f64]| {
+            let n = d.len() as f64;
+            let (sum, squares) = (d.iter().sum::<f64>(), d.iter().map(|x| x * x).sum::<f64>());
+            let var = (squares - sum * sum / n) / (n - 1.0);
+            (sum / n, (var / n).sqrt())
+        };
+        let p = paired(&results, "m", "base", true, Selection::Random).unwrap();
+        assert_eq!(p.pairs, cd.len(), "trial {trial}");
+        let ((cd_mean, cd_se), (emd_mean, emd_se)) = (stats(&cd), stats(&emd));
+        assert!((p.cd.mean - cd_mean).abs() < 1e-12 && (p.cd.se - cd_se).abs() < 1e-9);
+        assert!((p.emd.mean - emd_mean).abs() < 1e-12 && (p.emd.se - emd_se).abs() < 1e-9);
+        assert_eq!(p.better_cd, better as f64 / cd.len() as f64);
+    }
+    // Fewer than two shared pairs give no standard error, so no result.
+    assert!(paired(&[], "m", "base", true, Selection::Random).is_none());
+}

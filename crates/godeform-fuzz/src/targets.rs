@@ -84,6 +84,15 @@ pub fn all() -> Vec<Target> {
             run: run::image,
         },
         Target {
+            name: "webp-tiff-bmp",
+            about: "WebP (lossless), TIFF and BMP images, with and without alpha, as RGB and mask: core::io::image",
+            tokens: &[
+                "RIFF", "WEBP", "VP8L", "VP8X", "EXIF", "II*\u{0}", "MM\u{0}*", "BM",
+            ],
+            seeds: seeds::webp_tiff_bmp,
+            run: run::image,
+        },
+        Target {
             name: "jpeg",
             about: "JPEG images (baseline, progressive, grey, EXIF orientation) as RGB and mask: core::io::image",
             tokens: &[
@@ -561,6 +570,34 @@ mod seeds {
                 encoder.encode(&grey, w, h, ColorType::Luma)?;
             }
             out.push(bytes);
+        }
+        Ok(out)
+    }
+
+    /// Small images in every format the `image` crate reads for godeform other than
+    /// JPEG, RGB and RGBA.
+    pub fn webp_tiff_bmp() -> Result<Vec<Vec<u8>>> {
+        use ::image::{ExtendedColorType, ImageEncoder, codecs};
+        let (w, h) = (9u32, 7u32);
+        let rgba: Vec<u8> = (0..(w * h * 4) as usize)
+            .map(|i| (i * 37 % 251) as u8)
+            .collect();
+        let rgb: Vec<u8> = rgba
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        let mut out = Vec::new();
+        for (data, colour) in [
+            (&rgb, ExtendedColorType::Rgb8),
+            (&rgba, ExtendedColorType::Rgba8),
+        ] {
+            let mut webp = Vec::new();
+            codecs::webp::WebPEncoder::new_lossless(&mut webp).write_image(data, w, h, colour)?;
+            let mut tiff = std::io::Cursor::new(Vec::new());
+            codecs::tiff::TiffEncoder::new(&mut tiff).write_image(data, w, h, colour)?;
+            let mut bmp = Vec::new();
+            codecs::bmp::BmpEncoder::new(&mut bmp).write_image(data, w, h, colour)?;
+            out.extend([webp, tiff.into_inner(), bmp]);
         }
         Ok(out)
     }

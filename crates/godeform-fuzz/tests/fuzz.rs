@@ -30,7 +30,7 @@ fn every_seed_is_accepted_by_its_reader() {
                 "ply" => ply::parse_ply(seed).is_ok(),
                 "obj" => obj::parse_obj(seed).is_ok(),
                 "npy" => npy::parse_npy(seed).is_ok(),
-                "png" | "jpeg" => image::decode_rgb(seed).is_ok(),
+                "png" | "jpeg" | "webp-tiff-bmp" => image::decode_rgb(seed).is_ok(),
                 "safetensors" => {
                     godeform_model::weights::Weights::parse(seed, "seed".into()).is_ok()
                 }

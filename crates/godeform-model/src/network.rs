@@ -167,7 +167,7 @@ impl GoDeform {
                     return Err(Error::Weights {
                         file: dir.display().to_string(),
                         reason: format!(
-                            "this encoder ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers) is not the network's ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers)",
+                            "this encoder ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers) is not the network's ({:?}, {} wide, {} layers, {} heads, patch {}, {} registers): the network reads the features of the encoder it was trained on, so train one on this encoder first (docs/TRAINING.md, \"Training on a Hugging Face encoder\": `python -m godeform.train run DATA RUN --set encoder_weights=...`) and pass its weights with --weights",
                             got.family,
                             got.hidden,
                             got.layers,

@@ -230,7 +230,8 @@ fn check_bias(w: &mut Weights, key: &str, present: bool, n: usize) -> Result<Opt
 }
 
 impl Vit {
-    /// Loads `dir/config.json` and `dir/model.safetensors` onto `backend`.
+    /// Loads `dir/config.json` and the weights of `dir` ([`Weights::read_pretrained`]:
+    /// `model.safetensors` or sharded) onto `backend`.
     pub fn from_pretrained(dir: &Path, backend: std::sync::Arc<dyn Backend>) -> Result<Vit> {
         let config_path = dir.join("config.json");
         let text = std::fs::read_to_string(&config_path).map_err(|error| Error::Read {
@@ -238,7 +239,7 @@ impl Vit {
             error,
         })?;
         let config = VitConfig::from_hf_json(&text, &config_path.display().to_string())?;
-        let mut weights = Weights::read(&dir.join("model.safetensors"))?;
+        let mut weights = Weights::read_pretrained(dir)?;
         Vit::load(config, &mut weights, backend)
     }
 

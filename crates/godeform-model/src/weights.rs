@@ -22,6 +22,17 @@ pub struct Weights {
     used: BTreeSet<String>,
 }
 
+/// FNV-1a (64 bit) of `bytes`, in hex.
+fn fnv1a(bytes: &[u8]) -> String {
+    format!(
+        "{:016x}",
+        bytes
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b))
+                .wrapping_mul(0x0100_0000_01b3))
+    )
+}
+
 /// IEEE half precision to f32 (exact).
 fn f16_to_f32(bits: u16) -> f32 {
     let negative = bits >> 15 == 1;
@@ -50,6 +61,91 @@ impl Weights {
         Weights::parse(&bytes, file)
     }
 
+    /// The weights of a Hugging Face checkpoint folder: `model.safetensors`, or the
+    /// shards a `model.safetensors.index.json` names (its `weight_map`, key to file),
+    /// merged; every key must be in the shard the index gives it, and the shards must be
+    /// plain file names in `dir`. A folder with only `pytorch_model.bin` (a pickle, which
+    /// is not read) is an error that says how to convert it.
+    pub fn read_pretrained(dir: &Path) -> Result<Weights> {
+        let single = dir.join("model.safetensors");
+        if single.exists() {
+            return Weights::read(&single);
+        }
+        let index_path = dir.join("model.safetensors.index.json");
+        if !index_path.exists() {
+            let reason = if dir.join("pytorch_model.bin").exists() {
+                "holds only pytorch_model.bin, a pickle, which godeform does not read; \
+                 convert it once with `python -c \"from transformers import AutoModel; \
+                 AutoModel.from_pretrained('DIR').save_pretrained('DIR', safe_serialization=True)\"`"
+            } else {
+                "has neither model.safetensors nor model.safetensors.index.json"
+            };
+            return Err(Error::Weights {
+                file: dir.display().to_string(),
+                reason: reason.into(),
+            });
+        }
+        let index_file = index_path.display().to_string();
+        let text = std::fs::read_to_string(&index_path).map_err(|error| Error::Read {
+            file: index_file.clone(),
+            error,
+        })?;
+        let bad = |reason: String| Error::Weights {
+            file: index_file.clone(),
+            reason,
+        };
+        let index: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+        let map = index
+            .get("weight_map")
+            .and_then(|m| m.as_object())
+            .ok_or_else(|| bad("no \"weight_map\" object".into()))?;
+        let mut shards: BTreeMap<&str, BTreeSet<&str>> = BTreeMap::new();
+        for (key, shard) in map {
+            let shard = shard
+                .as_str()
+                .ok_or_else(|| bad(format!("weight_map[{key:?}] is not a file name")))?;
+            godeform_core::paths::check_name("shard", shard)
+                .map_err(|e| bad(format!("weight_map[{key:?}]: {e}")))?;
+            shards.entry(shard).or_default().insert(key.as_str());
+        }
+        if shards.is_empty() {
+            return Err(bad("the weight_map is empty".into()));
+        }
+        let mut merged: Option<Weights> = None;
+        let mut digests = String::new();
+        for (shard, keys) in &shards {
+            let w = Weights::read(&dir.join(shard))?;
+            let held: BTreeSet<&str> = w.tensors.keys().map(String::as_str).collect();
+            if let Some(key) = keys.difference(&held).next() {
+                return Err(bad(format!(
+                    "{key} is not in {shard}, where the index puts it"
+                )));
+            }
+            if let Some(key) = held.difference(keys).next() {
+                return Err(bad(format!(
+                    "{shard} holds {key}, which the index does not put there"
+                )));
+            }
+            digests.push_str(&w.digest);
+            match merged.as_mut() {
+                None => {
+                    merged = Some(Weights {
+                        file: dir.display().to_string(),
+                        ..w
+                    })
+                }
+                Some(m) => {
+                    m.metadata.extend(w.metadata);
+                    m.tensors.extend(w.tensors);
+                }
+            }
+        }
+        let mut merged = merged.ok_or_else(|| bad("the weight_map is empty".into()))?;
+        merged.digest = fnv1a(digests.as_bytes());
+        Ok(merged)
+    }
+
     /// Parses safetensors `bytes`; `file` names them in errors.
     pub fn parse(bytes: &[u8], file: String) -> Result<Weights> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| Error::Weights {
@@ -61,13 +157,7 @@ impl Weights {
             .and_then(|(_, m)| m.metadata().clone())
             .map(|m| m.into_iter().collect())
             .unwrap_or_default();
-        let digest = format!(
-            "{:016x}",
-            bytes
-                .iter()
-                .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b))
-                    .wrapping_mul(0x0100_0000_01b3))
-        );
+        let digest = fnv1a(bytes);
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             let data = view.data();

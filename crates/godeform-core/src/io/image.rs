@@ -1,5 +1,5 @@
-//! Images: RGB (8-bit PNG written; PNG or JPEG read, a JPEG turned upright by its EXIF
-//! orientation), masks (8-bit grey PNG written, 0 or 255; grey or a cut-out's alpha
+//! Images: RGB (8-bit PNG written; PNG, JPEG, WebP, TIFF or BMP read, turned upright by
+//! its EXIF orientation), masks (8-bit grey PNG written, 0 or 255; grey or a cut-out's alpha
 //! read) and depth maps (16-bit grey PNG, `round(depth * DEPTH_SCALE)`, 0 = no surface).
 
 use std::path::Path;
@@ -50,15 +50,65 @@ fn write_png(
     depth: png::BitDepth,
     data: &[u8],
 ) -> Result<()> {
+    write_png_frames(path, width, height, color, depth, &[data], None)
+}
+
+/// `frames` (each `width x height` pixels of `color` at `depth`) encoded as one PNG, or
+/// as an animated PNG (APNG, looping) showing each frame for `delay_ms` when that is
+/// given.
+fn encode_png(
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    frames: &[&[u8]],
+    delay_ms: Option<u16>,
+) -> Result<Vec<u8>> {
+    let fail = |e: png::EncodingError| Error::format("PNG", e.to_string());
     let mut bytes = Vec::new();
     let mut encoder = png::Encoder::new(&mut bytes, width, height);
     encoder.set_color(color);
     encoder.set_depth(depth);
-    let fail = |e: png::EncodingError| Error::format("PNG", e.to_string()).in_file(path);
+    if let Some(ms) = delay_ms {
+        let count = u32::try_from(frames.len())
+            .map_err(|_| Error::invalid("animation", "too many frames"))?;
+        encoder.set_animated(count, 0).map_err(fail)?;
+        encoder.set_frame_delay(ms, 1000).map_err(fail)?;
+    }
     let mut writer = encoder.write_header().map_err(fail)?;
-    writer.write_image_data(data).map_err(fail)?;
+    for data in frames {
+        writer.write_image_data(data).map_err(fail)?;
+    }
     writer.finish().map_err(fail)?;
+    Ok(bytes)
+}
+
+/// [`encode_png`] written to `path` (atomically).
+fn write_png_frames(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    frames: &[&[u8]],
+    delay_ms: Option<u16>,
+) -> Result<()> {
+    let bytes =
+        encode_png(width, height, color, depth, frames, delay_ms).map_err(|e| e.in_file(path))?;
     super::write_atomically(path, &bytes)
+}
+
+/// An RGB image as PNG bytes (for embedding, e.g. in an HTML report).
+pub fn encode_rgb(image: &Image<[u8; 3]>) -> Result<Vec<u8>> {
+    let data: Vec<u8> = image.pixels.iter().flatten().copied().collect();
+    encode_png(
+        image.width,
+        image.height,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &[&data],
+        None,
+    )
 }
 
 /// PNG bytes as `(width, height, colour type, bit depth, bytes)`, as stored.
@@ -89,14 +139,41 @@ fn decode_png(
 
 /// Writes an RGB image.
 pub fn write_rgb(path: impl AsRef<Path>, image: &Image<[u8; 3]>) -> Result<()> {
-    let data: Vec<u8> = image.pixels.iter().flatten().copied().collect();
-    write_png(
-        path.as_ref(),
-        image.width,
-        image.height,
+    let path = path.as_ref();
+    let bytes = encode_rgb(image).map_err(|e| e.in_file(path))?;
+    super::write_atomically(path, &bytes)
+}
+
+/// Writes RGB frames of one size as a looping animated PNG (APNG; viewers without APNG
+/// show the first frame), each shown for `delay_ms` milliseconds.
+pub fn write_rgb_animation(
+    path: impl AsRef<Path>,
+    frames: &[Image<[u8; 3]>],
+    delay_ms: u16,
+) -> Result<()> {
+    let path = path.as_ref();
+    let Some(first) = frames.first() else {
+        return Err(Error::invalid("animation", "no frames").in_file(path));
+    };
+    if frames
+        .iter()
+        .any(|f| (f.width, f.height) != (first.width, first.height))
+    {
+        return Err(Error::invalid("animation", "frames of different sizes").in_file(path));
+    }
+    let data: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|f| f.pixels.iter().flatten().copied().collect())
+        .collect();
+    let data: Vec<&[u8]> = data.iter().map(Vec::as_slice).collect();
+    write_png_frames(
+        path,
+        first.width,
+        first.height,
         png::ColorType::Rgb,
         png::BitDepth::Eight,
         &data,
+        Some(delay_ms),
     )
 }
 
@@ -147,31 +224,31 @@ pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
 }
 
 /// Reads a colour image as 8-bit RGB: a PNG (grey, grey + alpha, RGB, RGBA or palette,
-/// 1 to 16 bits per channel; alpha dropped, 16-bit values reduced to their high byte) or
-/// a JPEG (colour or grey, baseline or progressive; turned upright by its EXIF
-/// orientation, as cameras and phones record it). The format is told by the file's
-/// first bytes, not its name.
+/// 1 to 16 bits per channel; alpha dropped, 16-bit values reduced to their high byte), a
+/// JPEG (colour, grey or CMYK, baseline or progressive), WebP, TIFF or BMP (through the
+/// `image` crate), turned upright by its EXIF orientation, as cameras and phones record
+/// it. The format is told by the file's first bytes, not its name.
 pub fn read_rgb(path: impl AsRef<Path>) -> Result<Image<[u8; 3]>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
     decode_rgb(&bytes).map_err(|e| e.in_file(path))
 }
 
-/// Decodes PNG or JPEG bytes as [`read_rgb`] reads a file.
+/// Decodes image bytes as [`read_rgb`] reads a file.
 pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
     Ok(decode_colour(bytes)?.0)
 }
 
 /// Reads a mask: covered where the alpha channel is above 127 when the PNG has one (a
 /// cut-out), otherwise where the grey value (the red channel of a colour image) is above
-/// 127, as [`write_mask`] writes it. PNG or JPEG, as [`read_rgb`].
+/// 127, as [`write_mask`] writes it. Any format [`read_rgb`] reads.
 pub fn read_mask(path: impl AsRef<Path>) -> Result<Image<bool>> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::from(e).in_file(path))?;
     decode_mask(&bytes).map_err(|e| e.in_file(path))
 }
 
-/// Decodes PNG or JPEG bytes as [`read_mask`] reads a file.
+/// Decodes image bytes as [`read_mask`] reads a file.
 pub fn decode_mask(bytes: &[u8]) -> Result<Image<bool>> {
     let (rgb, alpha) = decode_colour(bytes)?;
     let pixels = match alpha {
@@ -185,19 +262,24 @@ pub fn decode_mask(bytes: &[u8]) -> Result<Image<bool>> {
     })
 }
 
-/// An image as 8-bit RGB and, for a PNG with transparency, its alpha.
+/// An image as 8-bit RGB and, for an image with transparency, its alpha.
 type WithAlpha = (Image<[u8; 3]>, Option<Vec<u8>>);
 
-/// PNG or JPEG bytes as 8-bit RGB and, for a PNG with transparency, its alpha.
+/// Image bytes as 8-bit RGB and, for an image with transparency, its alpha.
 fn decode_colour(bytes: &[u8]) -> Result<WithAlpha> {
-    if bytes.starts_with(&[0xff, 0xd8, 0xff]) {
-        return Ok((decode_jpeg(bytes)?, None));
-    }
     if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
-        return Err(Error::format(
-            "image",
-            "neither a PNG nor a JPEG (the first bytes are no signature of either)",
-        ));
+        return match image::guess_format(bytes) {
+            Ok(
+                f @ (image::ImageFormat::Jpeg
+                | image::ImageFormat::WebP
+                | image::ImageFormat::Tiff
+                | image::ImageFormat::Bmp),
+            ) => decode_other(bytes, f),
+            _ => Err(Error::format(
+                "image",
+                "not a PNG, JPEG, WebP, TIFF or BMP (the first bytes are no signature of any)",
+            )),
+        };
     }
     let (width, height, color, _, buf) =
         decode_png(bytes, png::Transformations::normalize_to_color8())?;
@@ -228,110 +310,56 @@ fn decode_colour(bytes: &[u8]) -> Result<WithAlpha> {
     Ok((image, alpha))
 }
 
-fn decode_jpeg(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
-    let fail = |e: jpeg_decoder::Error| match e {
-        jpeg_decoder::Error::Io(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+/// A JPEG, WebP, TIFF or BMP decoded by the `image` crate (zune-jpeg for JPEG, CMYK
+/// included) as 8-bit RGB and, where the format carries one, alpha; turned upright by
+/// its EXIF orientation (JPEG, WebP, TIFF), as cameras and phones record it. The declared
+/// size is checked against [`max_pixels`] before any pixel buffer is allocated.
+fn decode_other(bytes: &[u8], format: image::ImageFormat) -> Result<WithAlpha> {
+    use image::ImageDecoder;
+    let name = match format {
+        image::ImageFormat::Jpeg => "JPEG",
+        image::ImageFormat::WebP => "WebP",
+        image::ImageFormat::Tiff => "TIFF",
+        _ => "BMP",
+    };
+    let fail = |e: image::ImageError| {
+        let reason = e.to_string();
+        if reason.contains("end of file") || reason.contains("UnexpectedEof") {
             Error::format(
-                "JPEG",
-                "the file ends before its image data does (truncated?)",
+                name,
+                format!("the file ends before its image data does (truncated?): {reason}"),
             )
-        }
-        e => Error::format("JPEG", e.to_string()),
-    };
-    let mut decoder = jpeg_decoder::Decoder::new(bytes);
-    decoder.read_info().map_err(fail)?;
-    if let Some(info) = decoder.info() {
-        check_size("JPEG", u64::from(info.width), u64::from(info.height))?;
-    }
-    let limit = usize::try_from(max_pixels().saturating_mul(3)).unwrap_or(usize::MAX);
-    decoder.set_max_decoding_buffer_size(limit);
-    let data = decoder.decode().map_err(fail)?;
-    let info = decoder
-        .info()
-        .ok_or_else(|| Error::format("JPEG", "no frame header"))?;
-    let pixels = match info.pixel_format {
-        jpeg_decoder::PixelFormat::RGB24 => {
-            data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
-        }
-        jpeg_decoder::PixelFormat::L8 => data.iter().map(|&g| [g; 3]).collect(),
-        other => {
-            return Err(Error::format(
-                "JPEG",
-                format!("pixel format {other:?} is not supported (colour or 8-bit grey only)"),
-            ));
-        }
-    };
-    let stored = Image {
-        width: u32::from(info.width),
-        height: u32::from(info.height),
-        pixels,
-    };
-    Ok(match decoder.exif_data().and_then(exif_orientation) {
-        Some(o) if o != 1 => upright(&stored, o),
-        _ => stored,
-    })
-}
-
-/// The orientation tag (0x0112, 1 to 8) of EXIF data that starts at its TIFF header;
-/// `None` where the data holds no valid one.
-fn exif_orientation(tiff: &[u8]) -> Option<u16> {
-    let big = match tiff.get(..2)? {
-        b"MM" => true,
-        b"II" => false,
-        _ => return None,
-    };
-    // The `n`-byte unsigned integer at `i`, in the data's byte order.
-    let uint_at = |i: usize, n: usize| -> Option<u32> {
-        let bytes = tiff.get(i..i.checked_add(n)?)?;
-        let fold = |v: u32, &b: &u8| (v << 8) | u32::from(b);
-        Some(if big {
-            bytes.iter().fold(0, fold)
         } else {
-            bytes.iter().rev().fold(0, fold)
-        })
-    };
-    let u16_at = |i: usize| uint_at(i, 2).and_then(|v| u16::try_from(v).ok());
-    if u16_at(2)? != 42 {
-        return None;
-    }
-    let ifd = usize::try_from(uint_at(4, 4)?).ok()?;
-    let entries = usize::from(u16_at(ifd)?);
-    (0..entries)
-        .map(|k| ifd + 2 + 12 * k)
-        .find(|&e| u16_at(e) == Some(0x0112) && u16_at(e + 2) == Some(3))
-        .and_then(|e| u16_at(e + 8))
-        .filter(|o| (1..=8).contains(o))
-}
-
-/// `image` turned upright for EXIF orientation `o` (6 = rotate a quarter turn clockwise,
-/// 8 = anticlockwise, 3 = half a turn; 2, 4, 5, 7 = those with a mirror; 1 and anything
-/// else = as stored).
-fn upright(image: &Image<[u8; 3]>, o: u16) -> Image<[u8; 3]> {
-    let (w, h) = (image.width as usize, image.height as usize);
-    let swap = o >= 5;
-    let (ow, oh) = if swap { (h, w) } else { (w, h) };
-    let mut pixels = Vec::with_capacity(w * h);
-    for y in 0..oh {
-        for x in 0..ow {
-            // The stored pixel shown at (x, y).
-            let (sx, sy) = match o {
-                2 => (w - 1 - x, y),
-                3 => (w - 1 - x, h - 1 - y),
-                4 => (x, h - 1 - y),
-                5 => (y, x),
-                6 => (y, h - 1 - x),
-                7 => (w - 1 - y, h - 1 - x),
-                8 => (w - 1 - y, x),
-                _ => (x, y),
-            };
-            pixels.push(image.pixels[sy * w + sx]);
+            Error::format(name, reason)
         }
-    }
-    Image {
-        width: ow as u32,
-        height: oh as u32,
+    };
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(max_pixels().saturating_mul(16));
+    reader.limits(limits);
+    let mut decoder = reader.into_decoder().map_err(fail)?;
+    let (width, height) = decoder.dimensions();
+    check_size(name, u64::from(width), u64::from(height))?;
+    let orientation = decoder.orientation().map_err(fail)?;
+    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(fail)?;
+    decoded.apply_orientation(orientation);
+    let image = |pixels| Image {
+        width: decoded.width(),
+        height: decoded.height(),
         pixels,
-    }
+    };
+    Ok(if decoded.color().has_alpha() {
+        let rgba = decoded.to_rgba8();
+        (
+            image(rgba.pixels().map(|p| [p[0], p[1], p[2]]).collect()),
+            Some(rgba.pixels().map(|p| p[3]).collect()),
+        )
+    } else {
+        (
+            image(decoded.to_rgb8().pixels().map(|p| p.0).collect()),
+            None,
+        )
+    })
 }
 
 /// Reads a depth map written by [`write_depth`].
