@@ -9,9 +9,10 @@ cd "$(dirname "$0")/.."
 venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
 
 # Mesa's software Vulkan (lavapipe) gives wgpu an adapter on machines without a GPU, so
-# the WGSL kernels run in the tests; headless Chromium opens the HTML report in the tests.
+# the WGSL kernels run in the tests; headless Chromium opens the HTML report in the tests;
+# Open3D (a viewer-compatibility test) needs libusb.
 missing=()
-for pkg in mesa-vulkan-drivers libvulkan1 chromium-headless-shell; do
+for pkg in mesa-vulkan-drivers libvulkan1 chromium-headless-shell libusb-1.0-0; do
   dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if [ ${#missing[@]} -gt 0 ]; then
@@ -19,7 +20,7 @@ if [ ${#missing[@]} -gt 0 ]; then
     echo "setup: installing ${missing[*]}"
     apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${missing[@]}" >/dev/null
   else
-    echo "setup: ${missing[*]} not installed (needs root: apt-get install ${missing[*]}); without Vulkan the GPU tests are skipped, without Chromium the report test fails" >&2
+    echo "setup: ${missing[*]} not installed (needs root: apt-get install ${missing[*]}); without Vulkan the GPU tests are skipped, without Chromium or libusb the report and viewer tests fail" >&2
   fi
 fi
 

@@ -1,6 +1,6 @@
 """The files godeform writes read back in the Python tools people open them with:
-plyfile and trimesh keep the integer properties (``template_index``, ``part``) as
-signed ints, the type Open3D's tensor reader keeps too (it drops ``uint``)."""
+plyfile, trimesh and Open3D's tensor reader keep the integer properties
+(``template_index``, ``part``) as signed ints (Open3D drops ``uint``)."""
 
 import subprocess
 from pathlib import Path
@@ -22,10 +22,15 @@ def godeform(*args):
 
 
 def vertex_dtypes(path):
-    """The vertex property types as plyfile and as trimesh read them."""
+    """The vertex property types as plyfile, trimesh and Open3D's tensor reader read them."""
+    import open3d
+
     by_plyfile = plyfile.PlyData.read(str(path))["vertex"].data.dtype
     by_trimesh = trimesh.load(str(path)).metadata["_ply_raw"]["vertex"]["data"].dtype
-    return by_plyfile, by_trimesh
+    cloud = open3d.t.io.read_point_cloud(str(path))
+    by_open3d = np.dtype([(k, cloud.point[k].numpy().dtype) for k in cloud.point if k != "positions"])
+    assert cloud.point["positions"].numpy().shape[1] == 3
+    return by_plyfile, by_trimesh, by_open3d
 
 
 def test_deformations_and_datasets_carry_int_properties(tmp_path):
@@ -39,6 +44,9 @@ def test_deformations_and_datasets_carry_int_properties(tmp_path):
         assert dtype["dx"] == np.dtype("<f4"), dtype
     index = plyfile.PlyData.read(str(out))["vertex"]["template_index"]
     np.testing.assert_array_equal(index, np.arange(len(index)))
+    import open3d
+
+    np.testing.assert_array_equal(open3d.t.io.read_point_cloud(str(out)).point["template_index"].numpy()[:, 0], index)
     data = tmp_path / "data"
     godeform(
         "dataset", "generate", data, "--shapes-per-category", "4", "--templates", "1",
