@@ -335,7 +335,7 @@ fn rows() -> Vec<Row> {
             "empty.png",
             Bytes(Vec::new()),
             "deform --device cpu --template TEMPLATE --image @",
-            &["neither a PNG nor a JPEG"],
+            &["not a PNG, JPEG, WebP, TIFF or BMP"],
         ),
         r(
             "damaged",
@@ -370,7 +370,7 @@ fn rows() -> Vec<Row> {
             "text.png",
             Bytes(b"just some text".to_vec()),
             "deform --device cpu --template TEMPLATE --image @",
-            &["neither a PNG nor a JPEG"],
+            &["not a PNG, JPEG, WebP, TIFF or BMP"],
         ),
         r(
             "wrong dtype",

@@ -325,7 +325,7 @@ def test_a_jpeg_target_deforms_like_the_png_of_its_pixels(tmp_path):
     assert np.array_equal(results[0], results[1])
     (tmp_path / "fake.jpg").write_text("plain text")
     out = run("deform", *common, "--image", tmp_path / "fake.jpg", "--out", tmp_path / "f.ply")
-    assert out.returncode != 0 and "fake.jpg" in out.stderr and "neither a PNG nor a JPEG" in out.stderr
+    assert out.returncode != 0 and "fake.jpg" in out.stderr and "not a PNG, JPEG, WebP, TIFF or BMP" in out.stderr
 
 
 def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):

@@ -1,11 +1,12 @@
 //! Borrowing numpy arrays as godeform-core slices without copying. Inputs must be
 //! C-contiguous arrays of the exact dtype; anything else is refused with a message that
-//! names the argument and says how to fix it (never a silent copy or cast).
+//! names the argument and says how to fix it (never a silent copy or cast). Results go
+//! back as numpy arrays that take over the vector ([`array`]).
 
-use godeform_core::Vec3;
+use godeform_core::{TriMesh, Vec3, cloud};
 use numpy::{
-    Element, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
-    PyUntypedArrayMethods,
+    Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -109,4 +110,44 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
         .name()
         .map(|n| n.to_string())
         .unwrap_or_else(|_| "an unknown type".to_owned())
+}
+
+pub(crate) type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
+
+/// A flat vector as a numpy array of `shape` (moved, not copied).
+pub(crate) fn array<'py, T: numpy::Element>(
+    py: Python<'py>,
+    values: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Array<'py, T>> {
+    values.into_pyarray(py).reshape(shape)
+}
+
+pub(crate) fn points_array<'py>(
+    py: Python<'py>,
+    p: &[Vec3],
+    lead: &[usize],
+) -> PyResult<Array<'py, f32>> {
+    let mut shape = lead.to_vec();
+    shape.push(3);
+    array(py, cloud::flat_from_points(p).to_vec(), &shape)
+}
+
+pub(crate) fn indices(v: &[u32]) -> Vec<i64> {
+    v.iter().map(|&i| i64::from(i)).collect()
+}
+
+/// A mesh from `vertices` (N, 3) float32 and `faces` (F, 3) uint32 arrays.
+pub(crate) fn mesh_from(
+    vertices: &Bound<'_, PyAny>,
+    faces: &Bound<'_, PyAny>,
+) -> PyResult<TriMesh> {
+    let v = points(vertices, "vertices")?;
+    let f = borrow::<u32>(faces, "faces", 2, &[Some(3)])?;
+    let faces = f
+        .slice()?
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    Ok(TriMesh::new(v.points()?.to_vec(), faces))
 }

@@ -10,22 +10,11 @@ use godeform_core::render::Image;
 use godeform_gpu::{Backend, DeviceChoice};
 use godeform_model::isolate::{TRAINING_FILL, isolate};
 use godeform_model::{GoDeform, PreparedTemplate as Prepared, Template, TemplateViews};
-use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
 
-use crate::arrays::borrow;
+use crate::arrays::{Array, array, borrow};
 use crate::error::IntoPy;
-
-type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
-
-fn array<'py, T: numpy::Element>(
-    py: Python<'py>,
-    values: Vec<T>,
-    shape: &[usize],
-) -> PyResult<Array<'py, T>> {
-    values.into_pyarray(py).reshape(shape)
-}
 
 /// A prepared template (the cacheable template side), as arrays.
 #[pyclass(module = "godeform._native")]

@@ -324,7 +324,14 @@ fn decode_other(bytes: &[u8], format: image::ImageFormat) -> Result<WithAlpha> {
     };
     let fail = |e: image::ImageError| {
         let reason = e.to_string();
-        if reason.contains("end of file") || reason.contains("UnexpectedEof") {
+        let lower = reason.to_lowercase();
+        let cut = [
+            "end of file",
+            "unexpectedeof",
+            "not enough bytes",
+            "premature end",
+        ];
+        if cut.iter().any(|c| lower.contains(c)) {
             Error::format(
                 name,
                 format!("the file ends before its image data does (truncated?): {reason}"),
@@ -333,6 +340,12 @@ fn decode_other(bytes: &[u8], format: image::ImageFormat) -> Result<WithAlpha> {
             Error::format(name, reason)
         }
     };
+    if format == image::ImageFormat::Jpeg
+        && let Some((width, height)) = jpeg_declared_size(bytes)
+    {
+        // Before the decoder, which may stop at a later header first.
+        check_size(name, u64::from(width), u64::from(height))?;
+    }
     let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(max_pixels().saturating_mul(16));
@@ -360,6 +373,37 @@ fn decode_other(bytes: &[u8], format: image::ImageFormat) -> Result<WithAlpha> {
             None,
         )
     })
+}
+
+/// The `(width, height)` a JPEG's frame header (SOF0 to SOF15) declares, found by
+/// walking its marker segments from the start; `None` when there is none before the
+/// scan data or the segments do not hold together.
+fn jpeg_declared_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    let mut at = 2;
+    loop {
+        let (&ff, &marker) = (bytes.get(at)?, bytes.get(at + 1)?);
+        if ff != 0xFF {
+            return None;
+        }
+        if marker == 0xFF {
+            at += 1; // fill byte
+            continue;
+        }
+        let length = usize::from(u16::from_be_bytes([
+            *bytes.get(at + 2)?,
+            *bytes.get(at + 3)?,
+        ]));
+        let frame = (0xC0..=0xCF).contains(&marker) && ![0xC4, 0xC8, 0xCC].contains(&marker);
+        if frame {
+            let h = u16::from_be_bytes([*bytes.get(at + 5)?, *bytes.get(at + 6)?]);
+            let w = u16::from_be_bytes([*bytes.get(at + 7)?, *bytes.get(at + 8)?]);
+            return Some((u32::from(w), u32::from(h)));
+        }
+        if marker == 0xDA || marker == 0xD9 {
+            return None; // scan data or the end before any frame header
+        }
+        at += 2 + length;
+    }
 }
 
 /// Reads a depth map written by [`write_depth`].
