@@ -2,6 +2,10 @@ import numpy as np
 import pytest
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: left out of the quick tier (scripts/test.sh --quick)")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

@@ -101,6 +101,7 @@ def test_tiny_config_matches_pytorch_on_the_cpu(tmp_path):
     check(tiny(), tmp_path, "cpu", 1e-4)
 
 
+@pytest.mark.slow
 def test_tiny_config_with_a_small_encoder_matches_pytorch_on_wgpu(tmp_path):
     # Lavapipe runs the kernels on the CPU at under 1 GFLOP/s: the full tiny encoder
     # would take a minute here, and it is the same code path.

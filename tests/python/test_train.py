@@ -451,6 +451,7 @@ def _ddp_worker(rank, world, port, dataset, run, config_json, out):
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_ddp_on_two_processes_keeps_the_ranks_equal(dataset, tmp_path):
     config = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=3, lr=1e-3))
     with socket.socket() as s:

@@ -5,11 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::dataset::read_manifest;
-use godeform_core::eval::{
-    EvalOptions, Method, Selection, cell, evaluate, planned_pairs, pose_by_category, test_targets,
-};
+use godeform_core::eval::{EvalOptions, Method, Selection, evaluate, planned_pairs, test_targets};
 use godeform_core::io::image::write_rgb;
-use serde_json::json;
 
 use crate::Format;
 use crate::eval_model::{Network, Retrieval};
@@ -100,10 +97,6 @@ pub struct Args {
 }
 
 /// A share as a percentage with one decimal, `-` when there is none.
-fn percent(share: Option<f64>) -> String {
-    share.map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0))
-}
-
 /// The `--grid` PNG or `--report` HTML needs a method with stored predictions: the
 /// first `model` or `predictions:DIR` method, its name and folder.
 fn shown_method<'a>(methods: &'a [Method], flag: &str) -> Result<(&'a str, &'a std::path::Path)> {
@@ -159,6 +152,35 @@ fn parse_method(
     }
 }
 
+/// `--shard I/N`.
+fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let parsed = s.split_once('/').and_then(|(i, n)| {
+        Some((
+            i.trim().parse::<usize>().ok()?,
+            n.trim().parse::<usize>().ok()?,
+        ))
+    });
+    match parsed {
+        Some((i, n)) if n > 0 && i < n => Ok((i, n)),
+        _ => bail!("--shard {s:?}: expected I/N with 0 <= I < N"),
+    }
+}
+
+/// The network's method name: by its weights' digest, the flow steps and the masking,
+/// so that results and predictions of other weights or settings are never taken for
+/// its own.
+fn model_name(network: &Network, args: &Args) -> String {
+    let name = match args.steps {
+        1 => format!("model@{}", network.digest()),
+        k => format!("model@{}-{k}steps", network.digest()),
+    };
+    match (args.mask, args.mask_fill) {
+        (false, _) => name,
+        (true, f) if f == godeform_model::isolate::TRAINING_FILL => format!("{name}+mask"),
+        (true, f) => format!("{name}+mask{f}"),
+    }
+}
+
 pub fn parse_selection(s: &str) -> Result<Selection> {
     match s {
         "random" => Ok(Selection::Random),
@@ -171,21 +193,7 @@ pub fn parse_selection(s: &str) -> Result<Selection> {
 /// Runs the command; exit code 1 when some pair could not be scored.
 pub fn run(args: &Args) -> Result<ExitCode> {
     let manifest = read_manifest(&args.dataset)?;
-    let shard = match &args.shard {
-        Some(s) => {
-            let parsed = s.split_once('/').and_then(|(i, n)| {
-                Some((
-                    i.trim().parse::<usize>().ok()?,
-                    n.trim().parse::<usize>().ok()?,
-                ))
-            });
-            match parsed {
-                Some((i, n)) if n > 0 && i < n => Some((i, n)),
-                _ => bail!("--shard {s:?}: expected I/N with 0 <= I < N"),
-            }
-        }
-        None => None,
-    };
+    let shard = args.shard.as_deref().map(parse_shard).transpose()?;
     let eval_dir = args.dataset.join("eval");
     let selections: Vec<Selection> = args
         .selection
@@ -208,18 +216,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     } else {
         None
     };
-    // The network's results and predictions are named by its weights' digest (and the
-    // flow steps), so those of other weights or steps are never taken for its own.
-    let model_name = match (&network, args.steps) {
-        (None, _) => String::new(),
-        (Some(n), 1) => format!("model@{}", n.digest()),
-        (Some(n), k) => format!("model@{}-{k}steps", n.digest()),
-    };
-    let model_name = match (args.mask, args.mask_fill) {
-        (false, _) => model_name,
-        (true, f) if f == godeform_model::isolate::TRAINING_FILL => format!("{model_name}+mask"),
-        (true, f) => format!("{model_name}+mask{f}"),
-    };
+    let model_name = network
+        .as_ref()
+        .map_or(String::new(), |n| model_name(n, args));
     let model = (
         model_name.clone(),
         eval_dir.join("predictions").join(&model_name),
@@ -308,108 +307,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         )?;
         note!("report: {}", path.display());
     }
-    let columns: Vec<(bool, Selection)> = [true, false]
-        .iter()
-        .flat_map(|&seen| options.selections.iter().map(move |&s| (seen, s)))
-        .collect();
-    match args.format {
-        Format::Json => {
-            let table: Vec<_> = wanted
-                .iter()
-                .map(|m| {
-                    let cells: Vec<_> = columns.iter().map(|&(seen, s)| json!({"seen": seen, "selection": s, "scores": cell(&all, m, seen, s)})).collect();
-                    json!({"method": m, "cells": cells})
-                })
-                .collect();
-            let skipped: Vec<_> = skipped
-                .iter()
-                .map(|s| json!({"pair": s.what, "reason": s.reason}))
-                .collect();
-            outln!(
-                "{}",
-                json!({"table": table, "skipped": skipped, "results": results})
-            );
-        }
-        Format::Text => {
-            let head: Vec<String> = columns
-                .iter()
-                .map(|(seen, s)| {
-                    format!(
-                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc % (ceiling %)",
-                        if *seen { "seen" } else { "unseen" },
-                        s
-                    )
-                    .to_lowercase()
-                })
-                .collect();
-            outln!("| method | {} |", head.join(" | "));
-            outln!("|---|{}", "---|".repeat(columns.len()));
-            for m in &wanted {
-                let cells: Vec<String> = columns
-                    .iter()
-                    .map(|&(seen, s)| {
-                        let c = cell(&all, m, seen, s);
-                        if c.pairs == 0 {
-                            "-".into()
-                        } else {
-                            format!(
-                                "{:.2} / {:.2} / {:.1} / {} ({}) ({} pairs)",
-                                c.cd * 1e3,
-                                c.emd * 1e2,
-                                c.siou * 100.0,
-                                percent(c.part_accuracy),
-                                percent(c.part_ceiling),
-                                c.pairs
-                            )
-                        }
-                    })
-                    .collect();
-                outln!("| {m} | {} |", cells.join(" | "));
-            }
-            for m in &wanted {
-                let poses = pose_by_category(&all, m);
-                if poses.is_empty() {
-                    continue;
-                }
-                let columns: Vec<String> = columns
-                    .iter()
-                    .map(|&(seen, s)| match cell(&all, m, seen, s).pose {
-                        Some(p) => format!(
-                            "{} {:?} {:.1} deg / {:.1} % / {:.1} %",
-                            if seen { "seen" } else { "unseen" },
-                            s,
-                            p.rotation_degrees,
-                            p.translation * 100.0,
-                            p.symmetric_distance * 100.0
-                        )
-                        .to_lowercase(),
-                        None => "-".into(),
-                    })
-                    .collect();
-                outln!(
-                    "\n{m}: median pose errors (rotation / translation / ADD-S, both over the object's size): {}",
-                    columns.join(", ")
-                );
-                outln!("| category | rotation (deg) | translation (%) | ADD-S (%) | pairs |");
-                outln!("|---|---|---|---|---|");
-                for (category, p) in poses {
-                    outln!(
-                        "| {category} | {:.1} | {:.1} | {:.1} | {} |",
-                        p.rotation_degrees,
-                        p.translation * 100.0,
-                        p.symmetric_distance * 100.0,
-                        p.pairs
-                    );
-                }
-            }
-            for s in &skipped {
-                eprintln!("skipped {}: {}", s.what, s.reason);
-            }
-            if !skipped.is_empty() {
-                eprintln!("{} pairs could not be scored", skipped.len());
-            }
-        }
-    }
+    report::print_table(
+        args.format,
+        &wanted,
+        &options.selections,
+        &all,
+        &skipped,
+        &results,
+    )?;
     Ok(if skipped.is_empty() {
         ExitCode::SUCCESS
     } else {

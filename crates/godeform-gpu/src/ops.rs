@@ -578,35 +578,4 @@ pub trait Backend: Send + Sync {
     /// Max or mean of `x` `[N, C]` over each segment of rows `offsets[s]..offsets[s+1]`:
     /// `[S, C]`, zeros for an empty segment (serialized pooling).
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor>;
-
-    /// Geometry-guided propagation (the paper's Eq. for F_complete): for every point j of
-    /// `g_all` `[B, N, C]`, `out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i` over the
-    /// visible points i of `g_vis` `[B, M, C]` with features `f_vis` `[B, M, D]`, padded
-    /// points excluded by `mask` `[B, M]`. Fused: the N x M affinities are never stored.
-    fn propagate(
-        &self,
-        g_all: &Tensor,
-        g_vis: &Tensor,
-        f_vis: &Tensor,
-        mask: Option<&Tensor>,
-        tau: f32,
-    ) -> Result<Tensor> {
-        if !(tau > 0.0 && tau.is_finite()) {
-            return Err(Error::shape(
-                "propagate",
-                format!("tau must be positive, got {tau}"),
-            ));
-        }
-        let (q, k) = (self.l2_normalize(g_all)?, self.l2_normalize(g_vis)?);
-        self.attention(
-            &q,
-            &k,
-            f_vis,
-            mask,
-            Attention {
-                heads: 1,
-                scale: Some(1.0 / tau),
-            },
-        )
-    }
 }

@@ -7,7 +7,7 @@
 //! | matmul (k-term sums) | `tol * sqrt(k)` |
 //! | layer norm, softmax | `10 * tol` |
 //! | activations, add, scale | `tol` |
-//! | attention, propagation | `4 * tol` |
+//! | attention | `4 * tol` |
 //! | rope | `tol` |
 //! | concat, gather (copies) | exact |
 
@@ -475,92 +475,6 @@ fn fused_attention_matches_the_reference() {
                 )
                 .is_err()
         );
-    }
-}
-
-#[test]
-fn propagation_matches_its_definition() {
-    let mut rng = Rng::new(5);
-    for Under { backend, tol } in all() {
-        let name = backend.name();
-        for &(b, n, m, c, dim) in &[
-            (1usize, 1usize, 1usize, 3usize, 1usize),
-            (2, 1025, 33, 32, 7),
-            (1, 100, 512, 256, 130),
-        ] {
-            let g_all = random(&mut rng, b * n * c);
-            let g_vis = random(&mut rng, b * m * c);
-            let f = random(&mut rng, b * m * dim);
-            let mask: Vec<f32> = (0..b * m)
-                .map(|i| {
-                    if i % m == 0 || rng.next_f64() > 0.2 {
-                        1.0
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            let tau = 0.1;
-            // out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i, computed directly.
-            let unit = |x: &[f32]| -> Vec<f64> {
-                let norm = x
-                    .iter()
-                    .map(|&v| f64::from(v).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-                    .max(1e-12);
-                x.iter().map(|&v| f64::from(v) / norm).collect()
-            };
-            let mut want = vec![0f64; b * n * dim];
-            for bi in 0..b {
-                let vis: Vec<Vec<f64>> = (0..m)
-                    .map(|i| unit(&g_vis[(bi * m + i) * c..][..c]))
-                    .collect();
-                for j in 0..n {
-                    let gj = unit(&g_all[(bi * n + j) * c..][..c]);
-                    let s: Vec<f64> = vis
-                        .iter()
-                        .map(|gi| gi.iter().zip(&gj).map(|(a, b)| a * b).sum::<f64>() / tau)
-                        .collect();
-                    let max = (0..m)
-                        .filter(|&i| mask[bi * m + i] > 0.5)
-                        .map(|i| s[i])
-                        .fold(f64::NEG_INFINITY, f64::max);
-                    let w: Vec<f64> = (0..m)
-                        .map(|i| {
-                            if mask[bi * m + i] > 0.5 {
-                                (s[i] - max).exp()
-                            } else {
-                                0.0
-                            }
-                        })
-                        .collect();
-                    let z: f64 = w.iter().sum();
-                    for d in 0..dim {
-                        want[(bi * n + j) * dim + d] = (0..m)
-                            .map(|i| w[i] * f64::from(f[(bi * m + i) * dim + d]))
-                            .sum::<f64>()
-                            / z;
-                    }
-                }
-            }
-            let up = |x: &[f32], s: &[usize]| backend.upload(x, s).unwrap();
-            let out = backend
-                .propagate(
-                    &up(&g_all, &[b, n, c]),
-                    &up(&g_vis, &[b, m, c]),
-                    &up(&f, &[b, m, dim]),
-                    Some(&up(&mask, &[b, m])),
-                    tau as f32,
-                )
-                .unwrap();
-            assert_close(
-                &format!("{name}: propagate b{b} n{n} m{m} c{c} d{dim}"),
-                &backend.download(&out).unwrap(),
-                &want,
-                tol * 4.0,
-            );
-        }
     }
 }
 

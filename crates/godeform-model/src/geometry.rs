@@ -1,15 +1,49 @@
 //! The geometric encoder (DESIGN.md step 6, Point-MAE style) as in
 //! `godeform.model.geometry`: FPS centres, k-NN groups, mini-PointNet tokens, a
 //! transformer with the positional embedding re-added before every block, and an
-//! inverse-distance decoder back to every point.
+//! inverse-distance decoder back to every point; and the geometry-guided propagation
+//! of visible features to every point by those features' affinity ([`propagate`]).
 
 use godeform_core::Vec3;
 
 use crate::config::GeometryConfig;
 use crate::error::Result;
 use crate::layers::{Block, Linear, Loader, Mlp, Norm};
-use godeform_gpu::ops::{Activation, Backend, Matmul, Segment};
+use godeform_gpu::ops::{Activation, Attention, Backend, Matmul, Segment};
 use godeform_gpu::tensor::Tensor;
+
+/// Geometry-guided propagation (the paper's Eq. for F_complete): for every point j of
+/// `g_all` `[B, N, C]`, `out_j = sum_i softmax_i(cos(g_j, g_i) / tau) f_i` over the
+/// visible points i of `g_vis` `[B, M, C]` with features `f_vis` `[B, M, D]`, padded
+/// points excluded by `mask` `[B, M]`. One-head attention of the L2-normalised
+/// geometry features at scale `1 / tau`: the backend's fused kernel never stores the
+/// N x M affinities.
+pub fn propagate(
+    b: &dyn Backend,
+    g_all: &Tensor,
+    g_vis: &Tensor,
+    f_vis: &Tensor,
+    mask: Option<&Tensor>,
+    tau: f32,
+) -> godeform_gpu::Result<Tensor> {
+    if !(tau > 0.0 && tau.is_finite()) {
+        return Err(godeform_gpu::Error::Shape {
+            op: "propagate",
+            reason: format!("tau must be positive, got {tau}"),
+        });
+    }
+    let (q, k) = (b.l2_normalize(g_all)?, b.l2_normalize(g_vis)?);
+    b.attention(
+        &q,
+        &k,
+        f_vis,
+        mask,
+        Attention {
+            heads: 1,
+            scale: Some(1.0 / tau),
+        },
+    )
+}
 
 /// The mini-PointNet of a group: `fc2(relu(fc1 p))`, `[group max, h]`, `fc4(relu(fc3 .))`,
 /// group max.

@@ -518,7 +518,8 @@ impl GoDeform {
         let g_vis = b
             .gather_rows(&g.reshape(&[batch * n, out_dim])?, &vis_rows)?
             .reshape(&[batch, m, out_dim])?;
-        let complete = b.propagate(
+        let complete = crate::geometry::propagate(
+            b,
             &g,
             &g_vis,
             &partial,

@@ -1,5 +1,7 @@
-//! Tests of godeform-model: the image encoder against Hugging Face `transformers`, on
-//! every backend under test (`godeform_gpu::backends_under_test`).
+//! Tests of godeform-model: the image encoder against Hugging Face `transformers` and the
+//! geometry-guided propagation against its definition, on every backend under test
+//! (`godeform_gpu::backends_under_test`).
 
 mod encoder;
 mod isolate;
+mod propagation;

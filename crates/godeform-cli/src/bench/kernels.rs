@@ -127,7 +127,9 @@ fn rows(side: usize) -> Vec<Row> {
             work: 2.0 * 1024.0 * 512.0 * (256.0 + 768.0),
             unit: "GFLOP/s",
             shapes: vec![vec![1, 1024, 256], vec![1, 512, 256], vec![1, 512, 768]],
-            run: Box::new(|b, t| b.propagate(&t[0], &t[1], &t[2], None, 0.1)),
+            run: Box::new(|b, t| {
+                godeform_model::geometry::propagate(b, &t[0], &t[1], &t[2], None, 0.1)
+            }),
         },
         Row {
             name: "layer norm: 1024 x 768 (bytes read + written)".into(),
