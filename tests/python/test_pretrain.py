@@ -478,3 +478,26 @@ def test_a_run_on_all_categories_can_start_from_an_export(data, tmp_path, one_th
     with pytest.raises(DataError, match="categories sofa"):
         Views(root, 4, ("chair", "sofa"))
     assert main(["run", str(root), str(tmp_path / "c"), "--model", str(model), "--steps", "1", "--categories", "chair,sofa"]) == 2
+
+
+def test_the_pretraining_reads_datasets_with_the_trainers_rules(data, tmp_path):
+    # One reader (godeform.dataset): a hostile manifest is refused here as in the trainer
+    # and the Rust reader, before any path is built from its names.
+    from godeform.dataset import DatasetError
+    from godeform.pretrain.data import DataError, dataset_categories
+
+    assert DataError is DatasetError
+    root, _, _ = data
+    hostile = tmp_path / "hostile"
+    hostile.mkdir()
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["shapes"][0]["id"] = "../../etc"
+    (hostile / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"shapes\[0\]\.id '\.\./\.\./etc' contains a path separator"):
+        Views(hostile, 4)
+    with pytest.raises(DatasetError, match="plain file name"):
+        dataset_categories(hostile)
+    manifest["version"] = 7
+    (hostile / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="version 7, expected 1"):
+        Views(hostile, 4)

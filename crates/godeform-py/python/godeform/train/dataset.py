@@ -12,63 +12,21 @@ resize (and, for the ``dinov2`` method, centre crop), so the depth test of
 from __future__ import annotations
 
 import json
-import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 import godeform
 
+from ..dataset import DatasetError, ManifestShape, read_camera, read_manifest, read_png, read_points
 from ..model import GODeformConfig, Views, preprocess
 
 __all__ = ["Dataset", "DatasetError", "Shape", "View", "encoder_view"]
 
-DEPTH_SCALE = 10000.0
-"""depth.png holds camera z x 10000 (0 = background)."""
-
-
-MAX_NAME_BYTES = 128
-"""The longest id or category accepted, as in the Rust reader (``godeform_core::paths``)."""
-
-
-def name_problem(name) -> str | None:
-    """Why ``name`` (an id or category from a manifest, untrusted) is not a plain file-name
-    component, or None: the rules of the Rust reader, so that no path built from it leaves
-    the dataset."""
-    if not isinstance(name, str):
-        return f"is a {type(name).__name__}, not a string"
-    if not name:
-        return "is empty"
-    if len(name.encode()) > MAX_NAME_BYTES:
-        return f"is {len(name.encode())} bytes long (at most {MAX_NAME_BYTES})"
-    if "/" in name or "\\" in name:
-        return "contains a path separator"
-    if any(unicodedata.category(c) == "Cc" for c in name):
-        return "contains a control character"
-    if name.startswith("."):
-        return "starts with a dot"
-    if name.startswith("-"):
-        return "starts with a dash"
-    return None
-
-
-class DatasetError(ValueError):
-    """A dataset file that is missing or does not fit the model: the message names it."""
-
-
-@dataclass(frozen=True)
-class Shape:
-    """One manifest entry."""
-
-    id: str
-    category: str
-    seen: bool
-    role: str
-    """``template``, ``train`` or ``test``."""
-    folder: Path
+Shape = ManifestShape
+"""One manifest entry (:class:`godeform.dataset.ManifestShape`)."""
 
 
 @dataclass
@@ -87,77 +45,24 @@ class View:
     """(4, 4) float32."""
 
 
-def _read_image(path: Path, mode: str, dtype) -> np.ndarray:
-    try:
-        with Image.open(path) as image:
-            if mode == "I;16" and image.mode not in ("I;16", "I;16B", "I"):
-                raise DatasetError(f"{path}: expected a 16-bit grey PNG, got mode {image.mode}")
-            if mode != "I;16" and image.mode != mode:
-                raise DatasetError(f"{path}: expected a PNG of mode {mode}, got {image.mode}")
-            array = np.asarray(image)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except OSError as e:
-        raise DatasetError(f"{path}: not a readable image ({e})") from None
-    return np.ascontiguousarray(array.astype(dtype, copy=False))
-
-
-def _read_camera(path: Path) -> tuple[np.ndarray, np.ndarray, int, int]:
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: not valid JSON ({e})") from None
-    try:
-        intrinsics = np.array([data[k] for k in ("fx", "fy", "cx", "cy")], dtype=np.float32)
-        width, height = int(data["width"]), int(data["height"])
-        world_from_camera = np.array(data["world_from_camera"], dtype=np.float32)
-    except (KeyError, TypeError, ValueError) as e:
-        raise DatasetError(f"{path}: needs fx, fy, cx, cy, width, height and world_from_camera ({e!r})") from None
-    if world_from_camera.shape != (4, 4) or not np.isfinite(world_from_camera).all():
-        raise DatasetError(f"{path}: world_from_camera must be a finite 4 x 4 matrix, got shape {world_from_camera.shape}")
-    return intrinsics, world_from_camera, width, height
-
-
 class Dataset:
     """A dataset folder read for the model ``config``: shapes by id, points and views."""
 
     def __init__(self, root: str | Path, config: GODeformConfig):
         self.root = Path(root)
         self.config = config
-        manifest = self.root / "manifest.json"
-        try:
-            text = manifest.read_text()
-        except FileNotFoundError:
-            raise DatasetError(f"{manifest}: missing (not a godeform dataset folder?)") from None
-        try:
-            data = json.loads(text)
-            if data.get("version") != 1:
-                raise DatasetError(f"{manifest}: version {data.get('version')!r}, expected 1")
-            self.settings = data["config"]
-            for i, s in enumerate(data["shapes"]):
-                for field in ("category", "id"):
-                    why = name_problem(s[field])
-                    if why:
-                        raise DatasetError(f"{manifest}: shapes[{i}].{field} {s[field]!r} {why}; a name must be a plain file name")
-            self.shapes = {
-                s["id"]: Shape(s["id"], s["category"], bool(s["seen"]), s["role"], self.root / "shapes" / s["category"] / s["id"]) for s in data["shapes"]
-            }
-        except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as e:
-            raise DatasetError(f"{manifest}: not a dataset manifest ({e!r})") from None
-        base = self.root.resolve()
-        for shape in self.shapes.values():
-            if shape.folder.exists() and not shape.folder.resolve().is_relative_to(base):
-                raise DatasetError(f"{shape.folder}: leads outside {base} (to {shape.folder.resolve()}): a symlink out of the dataset is refused")
-        self.manifest_text = text
+        read = read_manifest(self.root)
+        manifest = read.path
+        self.settings = read.settings
+        self.shapes = {s.id: s for s in read.shapes}
+        self.manifest_text = read.text
         views, points = self.settings.get("views"), self.settings.get("points")
         t = config.template
         if views is not None and views != t.num_views:
             raise DatasetError(f"{manifest}: the dataset has {views} views per template, the model config's template.num_views is {t.num_views}")
         if points is not None and points != t.num_points:
             raise DatasetError(f"{manifest}: the dataset has {points} points per shape, the model config's template.num_points is {t.num_points}")
-        self.appearance = self.settings.get("appearance", "parts")
+        self.appearance = read.appearance
         views_appearance = "parts" if self.appearance == "parts" else "plain"
         if views_appearance != t.views_appearance:
             raise DatasetError(
@@ -197,18 +102,10 @@ class Dataset:
     def points(self, id: str) -> np.ndarray:
         """(N, 3) float32 surface points of shape ``id`` (N = template.num_points)."""
         path = self.points_file(id)
-        if not path.exists():
-            raise DatasetError(f"{path}: missing")
-        try:
-            mesh = godeform.read_mesh(str(path))
-        except Exception as e:  # the Rust reader's IO and parse errors
-            raise DatasetError(f"{path}: {e}") from None
-        points = np.ascontiguousarray(mesh["vertices"], dtype=np.float32)
+        points = read_points(path)
         n = self.config.template.num_points
         if points.shape != (n, 3):
             raise DatasetError(f"{path}: {points.shape[0]} points, the model config's template.num_points is {n}")
-        if not np.isfinite(points).all():
-            raise DatasetError(f"{path}: holds NaN or infinite coordinates")
         return points
 
     def part_names(self, id: str) -> np.ndarray:
@@ -234,16 +131,15 @@ class Dataset:
     def view(self, id: str, k: int) -> View:
         """View ``k`` of shape ``id``, checked: square images of the camera's size."""
         files = self.view_files(id, k)
-        intrinsics, world_from_camera, width, height = _read_camera(files["camera"])
+        camera = read_camera(files["camera"])
+        width, height = camera.width, camera.height
         if width != height:
             raise DatasetError(f"{files['camera']}: {width} x {height} images, the trainer needs square ones")
-        rgb = _read_image(files["rgb"], "RGB", np.uint8)
-        depth = _read_image(files["depth"], "I;16", np.float32) / np.float32(DEPTH_SCALE)
-        mask = _read_image(files["mask"], "L", np.uint8)
+        rgb, depth, mask = (read_png(files[kind], kind) for kind in ("rgb", "depth", "mask"))
         for name, image in (("rgb", rgb), ("depth", depth), ("mask", mask)):
             if image.shape[:2] != (height, width):
                 raise DatasetError(f"{files[name]}: {image.shape[1]} x {image.shape[0]} pixels, {files['camera']} says {width} x {height}")
-        return View(rgb, depth, mask, intrinsics, world_from_camera)
+        return View(rgb, depth, mask, camera.intrinsics.astype(np.float32), camera.world_from_camera.astype(np.float32))
 
     def encoder_pixels(self, views: list[View]) -> torch.Tensor:
         """The encoder inputs (n, 3, S, S) of ``views``' RGB images."""
