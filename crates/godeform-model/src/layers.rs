@@ -83,6 +83,11 @@ pub struct Linear {
 }
 
 impl Linear {
+    /// A layer of `weight` `[out, in]` and optional `bias` `[out]`, already uploaded.
+    pub fn new(weight: Tensor, bias: Option<Tensor>) -> Linear {
+        Linear { weight, bias }
+    }
+
     /// Applies the layer, then `activation` (fused).
     pub fn apply(&self, b: &dyn Backend, x: &Tensor, activation: Activation) -> Result<Tensor> {
         Ok(b.matmul(
@@ -106,6 +111,11 @@ pub struct Norm {
 }
 
 impl Norm {
+    /// A norm of gain `gamma` and shift `beta` (both `[dim]`, uploaded) and `eps`.
+    pub fn new(gamma: Tensor, beta: Tensor, eps: f32) -> Norm {
+        Norm { gamma, beta, eps }
+    }
+
     /// Applies the norm.
     pub fn apply(&self, b: &dyn Backend, x: &Tensor) -> Result<Tensor> {
         Ok(b.layer_norm(x, &self.gamma, &self.beta, self.eps)?)

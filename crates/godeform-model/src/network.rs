@@ -60,11 +60,106 @@ pub struct GoDeform {
     /// The image encoder.
     pub encoder: Vit,
     pose_embed: Linear,
-    aggregation: (Linear, Block, Vec<Block>),
+    aggregation: Aggregation,
     geometry: GeometryEncoder,
-    alignment: (Linear, Block, Vec<Block>),
-    time_embed: (Linear, Linear),
+    alignment: Alignment,
+    time_embed: TimeEmbedding,
     backbone: Backbone,
+}
+
+/// A projection into the stream, a cross-attention block and self-attention blocks:
+/// the shape of both [`Aggregation`] and [`Alignment`].
+struct Stream {
+    proj: Linear,
+    cross: Block,
+    layers: Vec<Block>,
+}
+
+/// View-adaptive aggregation (step 5), as `godeform.model.network.Aggregation`:
+/// `q0 = in_proj(queries)`, the `cross` block to `in_proj(keys)` (padded keys masked),
+/// then the self-attention `layers` over the primary view's tokens; `F_partial =
+/// F_fused + q0`.
+struct Aggregation(Stream);
+
+impl Aggregation {
+    /// `queries` `[B, M, D]`, `keys` `[B, K M, D]`, masks `[B, K M]` and `[B, M]`.
+    fn apply(
+        &self,
+        b: &dyn Backend,
+        queries: &Tensor,
+        keys: &Tensor,
+        key_mask: &Tensor,
+        query_mask: &Tensor,
+    ) -> Result<Tensor> {
+        let Stream {
+            proj,
+            cross,
+            layers,
+        } = &self.0;
+        let q0 = proj.apply(b, queries, Activation::None)?;
+        let kv = proj.apply(b, keys, Activation::None)?;
+        let mut x = cross.apply(b, &q0, Some(&kv), Some(key_mask))?;
+        for layer in layers {
+            x = layer.apply(b, &x, None, Some(query_mask))?;
+        }
+        Ok(b.add(&x, &q0)?)
+    }
+}
+
+/// Semantic alignment (step 8), as `godeform.model.network.Alignment`: the `cross` block
+/// from F_complete to `target_proj` of the target's patch tokens, then the
+/// self-attention `layers`: the condition c.
+struct Alignment(Stream);
+
+impl Alignment {
+    /// `f_complete` `[B, N, width]`, `target_tokens` `[B, T, D]` -> `[B, N, width]`.
+    fn apply(
+        &self,
+        b: &dyn Backend,
+        f_complete: &Tensor,
+        target_tokens: &Tensor,
+    ) -> Result<Tensor> {
+        let Stream {
+            proj,
+            cross,
+            layers,
+        } = &self.0;
+        let target = proj.apply(b, target_tokens, Activation::None)?;
+        let mut x = cross.apply(b, f_complete, Some(&target), None)?;
+        for layer in layers {
+            x = layer.apply(b, &x, None, None)?;
+        }
+        Ok(x)
+    }
+}
+
+/// The flow time's embedding, as `godeform.model.network.TimeEmbedding`:
+/// `fc2(silu(fc1([cos(a), sin(a)])))` with `a_m = (t * scale) f_m`, `f_m =
+/// exp(-ln(max_period) m / half)` for `m < half = frequency_dim / 2` (float32).
+struct TimeEmbedding {
+    fc1: Linear,
+    fc2: Linear,
+    config: crate::config::TimeConfig,
+}
+
+impl TimeEmbedding {
+    /// The embeddings `[B, width]` of times `t` (one per cloud).
+    fn apply(&self, b: &dyn Backend, t: &[f32]) -> Result<Tensor> {
+        let cfg = &self.config;
+        let half = cfg.frequency_dim / 2;
+        let freq: Vec<f32> = (0..half)
+            .map(|m| (-(cfg.max_period.ln() as f32) * m as f32 / half as f32).exp())
+            .collect();
+        let mut emb = Vec::with_capacity(t.len() * cfg.frequency_dim);
+        for &ti in t {
+            let a: Vec<f32> = freq.iter().map(|f| ti * cfg.scale as f32 * f).collect();
+            emb.extend(a.iter().map(|v| v.cos()));
+            emb.extend(a.iter().map(|v| v.sin()));
+        }
+        let emb = b.upload(&emb, &[t.len(), cfg.frequency_dim])?;
+        let h = self.fc1.apply(b, &emb, Activation::Silu)?;
+        self.fc2.apply(b, &h, Activation::None)
+    }
 }
 
 /// `x / max(|x|, 1e-12)` (PyTorch's `F.normalize`).
@@ -237,14 +332,10 @@ impl GoDeform {
             &config.stream,
             config.layer_norm_eps,
         );
-        let stream = |l: &mut Loader<'_>,
-                      p: &str,
-                      proj: &str,
-                      layers: usize|
-         -> Result<(Linear, Block, Vec<Block>)> {
-            Ok((
-                l.linear(&format!("{p}.{proj}"), d, s.width)?,
-                l.block(
+        let stream = |l: &mut Loader<'_>, p: &str, proj: &str, layers: usize| -> Result<Stream> {
+            Ok(Stream {
+                proj: l.linear(&format!("{p}.{proj}"), d, s.width)?,
+                cross: l.block(
                     &format!("{p}.cross"),
                     s.width,
                     s.heads,
@@ -252,7 +343,7 @@ impl GoDeform {
                     eps,
                     Some(s.width),
                 )?,
-                (0..layers)
+                layers: (0..layers)
                     .map(|i| {
                         l.block(
                             &format!("{p}.layers.{i}"),
@@ -264,18 +355,29 @@ impl GoDeform {
                         )
                     })
                     .collect::<Result<_>>()?,
-            ))
+            })
         };
         let t = &config.time;
         let model = GoDeform {
             pose_embed: l.linear("pose_embed", 12, d)?,
-            aggregation: stream(&mut l, "aggregation", "in_proj", s.aggregation_layers)?,
+            aggregation: Aggregation(stream(
+                &mut l,
+                "aggregation",
+                "in_proj",
+                s.aggregation_layers,
+            )?),
             geometry: GeometryEncoder::load(&mut l, &config.geometry, eps)?,
-            alignment: stream(&mut l, "alignment", "target_proj", s.alignment_layers)?,
-            time_embed: (
-                l.linear("time_embed.fc1", t.frequency_dim, t.width)?,
-                l.linear("time_embed.fc2", t.width, t.width)?,
-            ),
+            alignment: Alignment(stream(
+                &mut l,
+                "alignment",
+                "target_proj",
+                s.alignment_layers,
+            )?),
+            time_embed: TimeEmbedding {
+                fc1: l.linear("time_embed.fc1", t.frequency_dim, t.width)?,
+                fc2: l.linear("time_embed.fc2", t.width, t.width)?,
+                config: t.clone(),
+            },
             backbone: Backbone::load(&mut l, &config.backbone, 3 + s.width + t.width, eps)?,
             encoder,
             config,
@@ -498,16 +600,14 @@ impl GoDeform {
                 }
             }
         }
-        let (in_proj, cross, layers) = &self.aggregation;
-        let q0 = in_proj.apply(b, &b.upload(&queries, &[batch, m, d])?, Activation::None)?;
-        let kv = in_proj.apply(b, &b.upload(&keys, &[batch, k * m, d])?, Activation::None)?;
-        let key_mask = b.upload(&key_mask, &[batch, k * m])?;
         let query_mask = b.upload(&query_mask, &[batch, m])?;
-        let mut x = cross.apply(b, &q0, Some(&kv), Some(&key_mask))?;
-        for layer in layers {
-            x = layer.apply(b, &x, None, Some(&query_mask))?;
-        }
-        let partial = b.add(&x, &q0)?;
+        let partial = self.aggregation.apply(
+            b,
+            &b.upload(&queries, &[batch, m, d])?,
+            &b.upload(&keys, &[batch, k * m, d])?,
+            &b.upload(&key_mask, &[batch, k * m])?,
+            &query_mask,
+        )?;
         self.mark("view-adaptive aggregation")?;
         // 6. Geometry; 7. propagation from the primary view's visible points.
         let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
@@ -528,16 +628,7 @@ impl GoDeform {
         )?;
         self.mark("propagation")?;
         // 8. Alignment with the target's patch tokens.
-        let (target_proj, cross, layers) = &self.alignment;
-        let mut x = cross.apply(
-            b,
-            &complete,
-            Some(&target_proj.apply(b, target_tokens, Activation::None)?),
-            None,
-        )?;
-        for layer in layers {
-            x = layer.apply(b, &x, None, None)?;
-        }
+        let x = self.alignment.apply(b, &complete, target_tokens)?;
         self.mark("semantic alignment")?;
         Ok(x)
     }
@@ -549,23 +640,7 @@ impl GoDeform {
         let cfg = &self.config.time;
         let batch = t.len();
         let n = x.len() / 3 / batch.max(1);
-        let half = cfg.frequency_dim / 2;
-        let freq: Vec<f32> = (0..half)
-            .map(|m| (-(cfg.max_period.ln() as f32) * m as f32 / half as f32).exp())
-            .collect();
-        let mut emb = Vec::with_capacity(batch * cfg.frequency_dim);
-        for &ti in t {
-            let a: Vec<f32> = freq.iter().map(|f| ti * cfg.scale as f32 * f).collect();
-            emb.extend(a.iter().map(|v| v.cos()));
-            emb.extend(a.iter().map(|v| v.sin()));
-        }
-        let (fc1, fc2) = &self.time_embed;
-        let h = fc1.apply(
-            b,
-            &b.upload(&emb, &[batch, cfg.frequency_dim])?,
-            Activation::Silu,
-        )?;
-        let temb = fc2.apply(b, &h, Activation::None)?;
+        let temb = self.time_embed.apply(b, t)?;
         let rows: Vec<u32> = (0..batch * n).map(|r| (r / n) as u32).collect();
         let temb = b
             .gather_rows(&temb, &rows)?

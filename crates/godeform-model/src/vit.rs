@@ -11,6 +11,7 @@ use std::path::Path;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
+use crate::layers::{Linear, Norm};
 use crate::weights::Weights;
 use godeform_gpu::ops::{Activation, Attention, Backend, Matmul};
 use godeform_gpu::tensor::Tensor;
@@ -157,32 +158,6 @@ impl VitConfig {
     }
 }
 
-/// A linear layer `x W^T + b` on a backend (PyTorch's `[out, in]` weight).
-struct Linear {
-    weight: Tensor,
-    bias: Option<Tensor>,
-}
-
-impl Linear {
-    fn apply(&self, b: &dyn Backend, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        Ok(b.matmul(
-            x,
-            &self.weight,
-            self.bias.as_ref(),
-            Matmul {
-                trans_b: true,
-                activation,
-                ..Matmul::default()
-            },
-        )?)
-    }
-}
-
-struct Norm {
-    gamma: Tensor,
-    beta: Tensor,
-}
-
 struct Block {
     norm1: Norm,
     q: Linear,
@@ -262,10 +237,11 @@ impl Vit {
             Ok(b.upload(&values, shape)?)
         };
         let norm = |w: &mut Weights, prefix: &str| -> Result<Norm> {
-            Ok(Norm {
-                gamma: up(w, &format!("{prefix}.weight"), &[d])?,
-                beta: up(w, &format!("{prefix}.bias"), &[d])?,
-            })
+            Ok(Norm::new(
+                up(w, &format!("{prefix}.weight"), &[d])?,
+                up(w, &format!("{prefix}.bias"), &[d])?,
+                config.eps,
+            ))
         };
         // A linear layer, optionally with its output scaled per channel (layer scale).
         let linear = |w: &mut Weights,
@@ -285,10 +261,10 @@ impl Vit {
                     bv.iter_mut().zip(s).for_each(|(x, &si)| *x *= si);
                 }
             }
-            Ok(Linear {
-                weight: b.upload(&weight, &[out, inp])?,
-                bias: bias.map(|v| b.upload(&v, &[out])).transpose()?,
-            })
+            Ok(Linear::new(
+                b.upload(&weight, &[out, inp])?,
+                bias.map(|v| b.upload(&v, &[out])).transpose()?,
+            ))
         };
         let [qb, kb, vb, ob, mb] = config.biases;
         let mut blocks = Vec::with_capacity(config.layers);
@@ -466,7 +442,7 @@ impl Vit {
             scale: None,
         };
         for block in &self.blocks {
-            let n1 = b.layer_norm(&x, &block.norm1.gamma, &block.norm1.beta, cfg.eps)?;
+            let n1 = block.norm1.apply(b, &x)?;
             let mut q = block.q.apply(b, &n1, Activation::None)?;
             let mut k = block.k.apply(b, &n1, Activation::None)?;
             let v = block.v.apply(b, &n1, Activation::None)?;
@@ -476,11 +452,11 @@ impl Vit {
             }
             let a = b.attention(&q, &k, &v, None, spec)?;
             x = b.add(&x, &block.o.apply(b, &a, Activation::None)?)?;
-            let n2 = b.layer_norm(&x, &block.norm2.gamma, &block.norm2.beta, cfg.eps)?;
+            let n2 = block.norm2.apply(b, &x)?;
             let hidden = block.up.apply(b, &n2, Activation::Gelu)?;
             x = b.add(&x, &block.down.apply(b, &hidden, Activation::None)?)?;
         }
-        let x = b.layer_norm(&x, &self.norm.gamma, &self.norm.beta, cfg.eps)?;
+        let x = self.norm.apply(b, &x)?;
         let rows = |offset: usize, count: usize| -> Vec<u32> {
             (0..batch)
                 .flat_map(|i| (0..count).map(move |t| (i * tokens + offset + t) as u32))
