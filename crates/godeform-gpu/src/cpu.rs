@@ -99,6 +99,14 @@ impl Backend for Cpu {
         Ok(host(shape.to_vec(), data.to_vec()))
     }
 
+    fn is_software(&self) -> bool {
+        false
+    }
+
+    fn synchronize(&self) -> Result<()> {
+        Ok(())
+    }
+
     fn download(&self, t: &Tensor) -> Result<Vec<f32>> {
         Ok(t.host("download")?.to_vec())
     }

@@ -487,6 +487,9 @@ pub(crate) fn check_rows(indices: &[u32], rows: usize) -> Result<()> {
 
 /// The operations of the network, on one backend. Tensors must live on the backend
 /// that is asked to use them.
+///
+/// Every method is required (none has a default), so that a backend or a wrapper (the
+/// FLOP counter of `profile`) cannot miss one silently.
 pub trait Backend: Send + Sync {
     /// A short description, e.g. `"CPU (2 threads)"` or the adapter's name.
     fn name(&self) -> String;
@@ -494,14 +497,10 @@ pub trait Backend: Send + Sync {
     fn upload(&self, data: &[f32], shape: &[usize]) -> Result<Tensor>;
     /// Whether this backend is a software rendition of a GPU (such as Mesa's lavapipe),
     /// whose speed says nothing about GPUs.
-    fn is_software(&self) -> bool {
-        false
-    }
+    fn is_software(&self) -> bool;
     /// Waits until all submitted work has finished (a no-op on the CPU); benchmarks stop
     /// their clocks after it.
-    fn synchronize(&self) -> Result<()> {
-        Ok(())
-    }
+    fn synchronize(&self) -> Result<()>;
     /// Copies a tensor's values back to the host.
     fn download(&self, t: &Tensor) -> Result<Vec<f32>>;
     /// `act(op(A) op(B) + bias)`, see [`Matmul`].

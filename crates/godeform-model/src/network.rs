@@ -315,12 +315,7 @@ impl GoDeform {
     ) -> Result<GoDeform> {
         let encoder = match encoder {
             Some(e) => e,
-            None => {
-                w.set_prefix("encoder.");
-                let e = Vit::load(config.vit(), w, backend.clone())?;
-                w.set_prefix("");
-                e
-            }
+            None => w.scoped("encoder.", |w| Vit::load(config.vit(), w, backend.clone()))?,
         };
         let b = backend.as_ref();
         let mut l = Loader {

@@ -222,10 +222,19 @@ impl Weights {
         self.tensors.contains_key(&format!("{}{key}", self.prefix))
     }
 
-    /// Prepends `prefix` to the keys of later calls (`"encoder."` for the image encoder
-    /// inside the network's file; `""` for none).
-    pub fn set_prefix(&mut self, prefix: &str) {
-        self.prefix = prefix.to_owned();
+    /// Runs `f` with `prefix` prepended to the keys it asks for (after any prefix already
+    /// in force: scopes nest), and restores the prefix afterwards, whether `f` succeeded
+    /// or not (`"encoder."` for the image encoder inside the network's file).
+    pub fn scoped<T>(
+        &mut self,
+        prefix: &str,
+        f: impl FnOnce(&mut Weights) -> Result<T>,
+    ) -> Result<T> {
+        let outer = self.prefix.len();
+        self.prefix.push_str(prefix);
+        let out = f(self);
+        self.prefix.truncate(outer);
+        out
     }
 
     /// The values of `key` (after the prefix), which must have exactly `shape`.
@@ -275,5 +284,26 @@ impl Weights {
             .filter(|k| !self.used.contains(*k))
             .map(String::as_str)
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scopes_nest_and_end_even_when_their_body_fails() {
+        let mut w = Weights::synthetic(1);
+        w.scoped("a.", |w| w.scoped("b.", |w| w.take("x", &[2])))
+            .unwrap();
+        assert!(w.contains("a.b.x") && !w.contains("b.x") && !w.contains("x"));
+        let failed: Result<()> = w.scoped("c.", |w| {
+            w.take("y", &[1])?;
+            Err(Error::input("test", "fails"))
+        });
+        assert!(failed.is_err() && w.contains("c.y"));
+        // The failed scope's prefix is gone.
+        w.take("z", &[1]).unwrap();
+        assert!(w.contains("z") && !w.contains("c.z"));
     }
 }
