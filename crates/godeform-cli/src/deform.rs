@@ -511,153 +511,16 @@ fn run_recording(
 }
 
 /// Runs the command.
-pub fn run(args: &Args) -> Result<()> {
-    if let (Some(input), Some(topic), Some(out)) = (&args.mcap_in, &args.topic, &args.out_mcap) {
-        let (model, _) = args.model.load(args.profile)?;
-        let template = model.load_prepared(&args.template)?;
-        return run_recording(args, &model, &template, input, topic, out);
-    }
-    let images = image_list(args)?;
-    if args.batch == 0 {
-        bail!("--batch must be at least 1");
-    }
-    let masks = paths(&args.masks, args.masks_from.as_deref())?;
-    if masks.is_empty() && args.mask_fill.is_some() {
-        bail!("--mask-fill frames masked objects: give --mask or --masks-from too");
-    }
-    let fill = args.mask_fill.unwrap_or(TRAINING_FILL);
-    if !masks.is_empty() && masks.len() != images.len() {
-        bail!(
-            "{} masks for {} target images: give one mask per image, in the same order",
-            masks.len(),
-            images.len()
-        );
-    }
-    let depths = depth_inputs(args, images.len())?;
-    let (model, profiler) = args.model.load(args.profile)?;
-    let start = Instant::now();
-    let template = model.load_prepared(&args.template)?;
-    let prepared_in = start.elapsed().as_secs_f64();
-    let many = images.len() > 1;
-    let out_base = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
-    let cams: Vec<Camera> = model.template_cameras()?;
-    let bar = crate::progress_bar(
-        images.len() as u64,
-        "{bar:40} {pos}/{len} images, {eta} left",
-    );
-    let mut done = Vec::new();
-    let names = output_names(&images);
-    let began = Instant::now();
-    for (c, chunk) in images.chunks(args.batch).enumerate() {
-        if let Some(p) = &profiler {
-            p.start()?;
-        }
-        let first = c * args.batch;
-        let loaded: Vec<Image<[u8; 3]>> = chunk
-            .iter()
-            .enumerate()
-            .map(|(i, p)| target_image(p, masks.get(first + i), fill))
-            .collect::<Result<_>>()?;
-        let results = model.deform_images(&template, &loaded, args.steps)?;
-        let chunk_names = &names[first..];
-        for (i, (((path, image), result), name)) in chunk
-            .iter()
-            .zip(&loaded)
-            .zip(&results)
-            .zip(chunk_names)
-            .enumerate()
-        {
-            let (mut deformed, primary) = (&result.points, result.primary_view);
-            let mut refinement = None;
-            let refined;
-            if let Some((depth, camera)) = depths.get(first + i) {
-                let r = refine_with_depth(
-                    &template.points,
-                    deformed,
-                    depth,
-                    camera,
-                    args.refine.options(),
-                )
-                .with_context(|| {
-                    format!("refining against {}", args.depths[first + i].display())
-                })?;
-                refinement = Some(json!({
-                    "energy_before": r.initial_energy, "energy": r.energy,
-                    "one_sided_chamfer": r.chamfer, "iterations": r.iterations,
-                }));
-                refined = r.points;
-                deformed = &refined;
-            }
-            let (mut posed, mut pose) = (None, None);
-            if let Some(pose_out) = &args.pose_out {
-                let p = pose_from_mask(
-                    args,
-                    first + i,
-                    path,
-                    masks.get(first + i),
-                    deformed,
-                    &result.view_ranking,
-                    &cams,
-                )?;
-                let at = output(pose_out, many, name, "json")?;
-                let written = write_pose(&at, &template.points, &p)?;
-                pose = Some(json!({"file": at, "pose": written}));
-                posed = Some(p);
-            }
-            let refined_points;
-            if let Some(p) = &posed {
-                refined_points = p.refinement.points.clone();
-                deformed = &refined_points;
-            }
-            let out = output(&out_base, many, name, "ply")?;
-            write_deformation_ply(&out, &template.points, deformed)?;
-            // Drawn from the estimated pose over the input image, else from the primary
-            // template view next to the image.
-            let (camera, shown) = match &posed {
-                Some(p) => {
-                    let camera = display_camera(&p.camera);
-                    let k = camera.intrinsics;
-                    (camera, resized(&p.image, k.width, k.height))
-                }
-                None => {
-                    let camera = display_camera(&cams[primary]);
-                    let k = camera.intrinsics;
-                    (camera, resized(image, k.width, k.height))
-                }
-            };
-            let d = Deformation {
-                template: &template.points,
-                deformed,
-                camera: &camera,
-                image: Some(&shown),
-                truth: None,
-                overlay: posed.is_some(),
-            };
-            if let Some(p) = &args.render {
-                write_panel(&output(p, many, name, "png")?, &d)?;
-            }
-            if let Some(p) = &args.turntable {
-                write_turntable(&output(p, many, name, "png")?, &template.points, deformed)?;
-            }
-            if let Some(p) = &args.mcap {
-                write_mcap(&output(p, many, name, "mcap")?, &d)?;
-            }
-            done.push(Done {
-                image: path.clone(),
-                out,
-                primary_view: primary,
-                refinement,
-                pose,
-            });
-            bar.inc(1);
-        }
-    }
-    bar.finish_and_clear();
-    let seconds = began.elapsed().as_secs_f64();
-    let stages: Vec<_> = profiler.map(|p| p.take()).unwrap_or_default();
+/// Prints each image's result and the run's totals (text or one JSON object), and with
+/// --profile the time and FLOPs of each stage.
+fn print_summary(
+    args: &Args,
+    model: &GoDeform,
+    done: &[Done],
+    stages: &[godeform_gpu::profile::StageTime],
+    seconds: f64,
+    prepared_in: f64,
+) -> Result<()> {
     let stage_json: Vec<_> = stages
         .iter()
         .map(|t| json!({"stage": t.stage, "seconds": t.seconds, "gflop": t.flops as f64 / 1e9, "gflops": t.flops as f64 / t.seconds / 1e9}))
@@ -665,7 +528,7 @@ pub fn run(args: &Args) -> Result<()> {
     if args.format == Format::Text && !stages.is_empty() {
         eprintln!("| stage | ms | GFLOP | GFLOP/s |");
         eprintln!("|---|---:|---:|---:|");
-        for t in &stages {
+        for t in stages {
             eprintln!(
                 "| {} | {:.2} | {:.3} | {:.1} |",
                 t.stage,
@@ -686,13 +549,13 @@ pub fn run(args: &Args) -> Result<()> {
                 json!({
                     "results": results, "device": model.backend().name(), "steps": args.steps,
                     "trained_steps": model.trained_steps(), "template_seconds": prepared_in,
-                    "seconds_per_image": seconds / images.len() as f64,
+                    "seconds_per_image": seconds / done.len() as f64,
                     "profile": stage_json,
                 })
             );
         }
         Format::Text => {
-            for d in &done {
+            for d in done {
                 let refined = match &d.refinement {
                     Some(r) => format!(
                         ", refined against depth: energy {:.4e} -> {:.4e}",
@@ -718,13 +581,217 @@ pub fn run(args: &Args) -> Result<()> {
             }
             outln!(
                 "{} images in {seconds:.2} s ({:.0} ms each) on {}; template ready in {prepared_in:.2} s",
-                images.len(),
-                1e3 * seconds / images.len() as f64,
+                done.len(),
+                1e3 * seconds / done.len() as f64,
                 model.backend().name()
             );
         }
     }
     Ok(())
+}
+
+/// What `run` checked and decided before the network runs.
+struct Plan {
+    images: Vec<PathBuf>,
+    /// One per image, or none.
+    masks: Vec<PathBuf>,
+    /// `--mask-fill`, or the training renders' fill.
+    fill: f32,
+    /// One per image, or none.
+    depths: Vec<(Image<f32>, Camera)>,
+    /// Whether there are several images (outputs are folders then).
+    many: bool,
+    /// `--out`, or its default.
+    out_base: PathBuf,
+    /// Each image's output name.
+    names: Vec<String>,
+}
+
+impl Plan {
+    /// The images and what goes with them, every count and setting checked.
+    fn new(args: &Args) -> Result<Plan> {
+        let images = image_list(args)?;
+        if args.batch == 0 {
+            bail!("--batch must be at least 1");
+        }
+        let masks = paths(&args.masks, args.masks_from.as_deref())?;
+        if masks.is_empty() && args.mask_fill.is_some() {
+            bail!("--mask-fill frames masked objects: give --mask or --masks-from too");
+        }
+        if !masks.is_empty() && masks.len() != images.len() {
+            bail!(
+                "{} masks for {} target images: give one mask per image, in the same order",
+                masks.len(),
+                images.len()
+            );
+        }
+        let depths = depth_inputs(args, images.len())?;
+        let many = images.len() > 1;
+        let out_base = args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
+        Ok(Plan {
+            names: output_names(&images),
+            fill: args.mask_fill.unwrap_or(TRAINING_FILL),
+            images,
+            masks,
+            depths,
+            many,
+            out_base,
+        })
+    }
+}
+
+/// Image `index` of the plan after the network: refined against its depth (`--depth`),
+/// posed and refined against its mask (`--pose-out`), and written (PLY, and the panel,
+/// turntable and recording asked for).
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    args: &Args,
+    plan: &Plan,
+    template: &PreparedTemplate,
+    cams: &[Camera],
+    index: usize,
+    path: &Path,
+    image: &Image<[u8; 3]>,
+    result: &godeform_model::Deformation,
+) -> Result<Done> {
+    let name = &plan.names[index];
+    let (mut deformed, primary) = (&result.points, result.primary_view);
+    let mut refinement = None;
+    let refined;
+    if let Some((depth, camera)) = plan.depths.get(index) {
+        let r = refine_with_depth(
+            &template.points,
+            deformed,
+            depth,
+            camera,
+            args.refine.options(),
+        )
+        .with_context(|| format!("refining against {}", args.depths[index].display()))?;
+        refinement = Some(json!({
+            "energy_before": r.initial_energy, "energy": r.energy,
+            "one_sided_chamfer": r.chamfer, "iterations": r.iterations,
+        }));
+        refined = r.points;
+        deformed = &refined;
+    }
+    let (mut posed, mut pose) = (None, None);
+    if let Some(pose_out) = &args.pose_out {
+        let p = pose_from_mask(
+            args,
+            index,
+            path,
+            plan.masks.get(index),
+            deformed,
+            &result.view_ranking,
+            cams,
+        )?;
+        let at = output(pose_out, plan.many, name, "json")?;
+        let written = write_pose(&at, &template.points, &p)?;
+        pose = Some(json!({"file": at, "pose": written}));
+        posed = Some(p);
+    }
+    let refined_points;
+    if let Some(p) = &posed {
+        refined_points = p.refinement.points.clone();
+        deformed = &refined_points;
+    }
+    let out = output(&plan.out_base, plan.many, name, "ply")?;
+    write_deformation_ply(&out, &template.points, deformed)?;
+    // Drawn from the estimated pose over the input image, else from the primary
+    // template view next to the image.
+    let (camera, shown) = match &posed {
+        Some(p) => {
+            let camera = display_camera(&p.camera);
+            let k = camera.intrinsics;
+            (camera, resized(&p.image, k.width, k.height))
+        }
+        None => {
+            let camera = display_camera(&cams[primary]);
+            let k = camera.intrinsics;
+            (camera, resized(image, k.width, k.height))
+        }
+    };
+    let d = Deformation {
+        template: &template.points,
+        deformed,
+        camera: &camera,
+        image: Some(&shown),
+        truth: None,
+        overlay: posed.is_some(),
+    };
+    if let Some(p) = &args.render {
+        write_panel(&output(p, plan.many, name, "png")?, &d)?;
+    }
+    if let Some(p) = &args.turntable {
+        write_turntable(
+            &output(p, plan.many, name, "png")?,
+            &template.points,
+            deformed,
+        )?;
+    }
+    if let Some(p) = &args.mcap {
+        write_mcap(&output(p, plan.many, name, "mcap")?, &d)?;
+    }
+    Ok(Done {
+        image: path.to_owned(),
+        out,
+        primary_view: primary,
+        refinement,
+        pose,
+    })
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    if let (Some(input), Some(topic), Some(out)) = (&args.mcap_in, &args.topic, &args.out_mcap) {
+        let (model, _) = args.model.load(args.profile)?;
+        let template = model.load_prepared(&args.template)?;
+        return run_recording(args, &model, &template, input, topic, out);
+    }
+    let plan = Plan::new(args)?;
+    let images = &plan.images;
+    let (model, profiler) = args.model.load(args.profile)?;
+    let start = Instant::now();
+    let template = model.load_prepared(&args.template)?;
+    let prepared_in = start.elapsed().as_secs_f64();
+    let cams: Vec<Camera> = model.template_cameras()?;
+    let bar = crate::progress_bar(
+        images.len() as u64,
+        "{bar:40} {pos}/{len} images, {eta} left",
+    );
+    let mut done = Vec::new();
+    let began = Instant::now();
+    for (c, chunk) in images.chunks(args.batch).enumerate() {
+        if let Some(p) = &profiler {
+            p.start()?;
+        }
+        let first = c * args.batch;
+        let loaded: Vec<Image<[u8; 3]>> = chunk
+            .iter()
+            .enumerate()
+            .map(|(i, p)| target_image(p, plan.masks.get(first + i), plan.fill))
+            .collect::<Result<_>>()?;
+        let results = model.deform_images(&template, &loaded, args.steps)?;
+        for (i, ((path, image), result)) in chunk.iter().zip(&loaded).zip(&results).enumerate() {
+            done.push(finish(
+                args,
+                &plan,
+                &template,
+                &cams,
+                first + i,
+                path,
+                image,
+                result,
+            )?);
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = began.elapsed().as_secs_f64();
+    let stages: Vec<_> = profiler.map(|p| p.take()).unwrap_or_default();
+    print_summary(args, &model, &done, &stages, seconds, prepared_in)
 }
 
 #[cfg(test)]
