@@ -1,4 +1,4 @@
-//! The deformation backbone (DESIGN.md step 9) as in `godeform.model.backbone`: a
+//! The deformation backbone (docs/MODEL.md step 9) as in `godeform.model.backbone`: a
 //! PointTransformerV3-style U-Net with fixed serialization orders. The index work
 //! (grids, voxels, space-filling-curve codes, patches) is done on the host; the
 //! features stay on the backend.

@@ -1,4 +1,4 @@
-//! The geometric encoder (DESIGN.md step 6, Point-MAE style) as in
+//! The geometric encoder (docs/MODEL.md step 6, Point-MAE style) as in
 //! `godeform.model.geometry`: FPS centres, k-NN groups, mini-PointNet tokens, a
 //! transformer with the positional embedding re-added before every block, and an
 //! inverse-distance decoder back to every point; and the geometry-guided propagation

@@ -1,4 +1,4 @@
-//! The GODeform network (DESIGN.md "The model") as in `godeform.model.network`: template
+//! The GODeform network (docs/MODEL.md) as in `godeform.model.network`: template
 //! preparation (step 2), the condition (steps 3 to 8) and the flow's velocity (steps 9
 //! and 10), from the files `godeform.model.save` writes (safetensors + JSON config).
 

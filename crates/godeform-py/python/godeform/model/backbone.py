@@ -1,4 +1,4 @@
-"""The deformation backbone (DESIGN.md step 9): a PointTransformerV3-style U-Net over the
+"""The deformation backbone (docs/MODEL.md step 9): a PointTransformerV3-style U-Net over the
 points at x_t, in plain PyTorch, with fixed serialization orders.
 
 Rows of all B clouds are stacked cloud by cloud. Stage 0 has the B N points with integer

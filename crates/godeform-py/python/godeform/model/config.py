@@ -36,7 +36,7 @@ SERIALIZATION_ORDERS = ("z", "z-trans", "hilbert", "hilbert-trans")
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    """The frozen ViT image encoder (DESIGN.md step 1).
+    """The frozen ViT image encoder (docs/MODEL.md step 1).
 
     ``kind`` picks Hugging Face's parameter names and position scheme: ``"dinov3"``
     (``DINOv3ViTModel``: RoPE on patch tokens, register tokens) or ``"dinov2"``

@@ -1,4 +1,4 @@
-"""The geometric encoder (DESIGN.md step 6, Point-MAE style) and geometry-guided propagation
+"""The geometric encoder (docs/MODEL.md step 6, Point-MAE style) and geometry-guided propagation
 (step 7).
 
 Neighbourhoods come from the Rust core (``godeform.farthest_point_sampling`` from point 0,

@@ -1,4 +1,4 @@
-"""The GODeform network (DESIGN.md "The model"), the reference the Rust inference follows.
+"""The GODeform network (docs/MODEL.md), the reference the Rust inference follows.
 
 Module tree (= weight keys): ``encoder`` (:class:`ViT`, HF names), ``pose_embed``,
 ``aggregation``, ``geometry``, ``alignment``, ``time_embed``, ``backbone``. The ablation

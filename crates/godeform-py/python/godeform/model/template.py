@@ -1,4 +1,4 @@
-"""The template side (DESIGN.md step 2): visible points of each rendered view and their
+"""The template side (docs/MODEL.md step 2): visible points of each rendered view and their
 image features, computed once per template and cached.
 
 Cameras: intrinsics ``(fx, fy, cx, cy)`` in pixels of the encoder's S x S input image

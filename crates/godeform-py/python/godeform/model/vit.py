@@ -1,4 +1,4 @@
-"""The image encoder (DESIGN.md step 1): a ViT with the exact parameter names of Hugging
+"""The image encoder (docs/MODEL.md step 1): a ViT with the exact parameter names of Hugging
 Face ``DINOv3ViTModel`` (``kind="dinov3"``) or ``Dinov2Model`` (``kind="dinov2"``), so that
 ``load_state_dict`` accepts their safetensors files directly (images are prepared for it by
 :mod:`godeform.model.preprocessing`).

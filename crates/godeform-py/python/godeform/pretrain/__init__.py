@@ -1,5 +1,5 @@
 """Pretraining the ``tiny`` image encoder on rendered views with dense geometric targets
-(DESIGN.md, "The tiny image encoder"; commands in docs/TRAINING.md).
+(docs/MODEL.md step 1; commands in docs/TRAINING.md, "Pretraining the tiny encoder").
 
 No foundation weights reach these machines, so the small DINOv3-style ViT of
 ``godeform.model.tiny()`` learns from the procedural dataset's renders what the deformation

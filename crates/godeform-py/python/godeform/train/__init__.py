@@ -1,4 +1,4 @@
-"""Training the GODeform network (DESIGN.md "Training"): ``python -m godeform.train``.
+"""Training the GODeform network (docs/MODEL.md "Training, in short"; docs/TRAINING.md): ``python -m godeform.train``.
 
 - :mod:`.config`: ``TrainConfig`` (JSON): loss weights, ablation switches, Adam and the
   schedule, silhouette, cache and checkpoint settings.

@@ -1,4 +1,4 @@
-"""The training objective (DESIGN.md "Training"), one module so that DDP wraps it whole.
+"""The training objective (docs/MODEL.md "Training, in short"; docs/TRAINING.md), one module so that DDP wraps it whole.
 
 For a batch of pairs (template S = x0, target points P, its image features):
 
