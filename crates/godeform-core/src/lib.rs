@@ -40,9 +40,9 @@
 //!
 //! // A unit square of two triangles, as a file would hold it.
 //! let path = std::env::temp_dir().join(format!("godeform-doc-{}.obj", std::process::id()));
-//! std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n").unwrap();
+//! std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n")?;
 //! let mesh = read_mesh(&path)?;
-//! std::fs::remove_file(&path).unwrap();
+//! std::fs::remove_file(&path)?;
 //! assert_eq!((mesh.vertices.positions.len(), mesh.faces.len()), (4, 2));
 //!
 //! // 2000 points uniform by area (seeded), then 64 of them spread by farthest-point sampling.

@@ -75,6 +75,25 @@ struct Stream {
     layers: Vec<Block>,
 }
 
+impl Stream {
+    /// The `cross` block from `x` to `context` (keys masked by `context_mask`), then the
+    /// self-attention `layers` (keys masked by `self_mask`).
+    fn attend(
+        &self,
+        b: &dyn Backend,
+        x: &Tensor,
+        context: &Tensor,
+        context_mask: Option<&Tensor>,
+        self_mask: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let mut x = self.cross.apply(b, x, Some(context), context_mask)?;
+        for layer in &self.layers {
+            x = layer.apply(b, &x, None, self_mask)?;
+        }
+        Ok(x)
+    }
+}
+
 /// View-adaptive aggregation (step 5), as `godeform.model.network.Aggregation`:
 /// `q0 = in_proj(queries)`, the `cross` block to `in_proj(keys)` (padded keys masked),
 /// then the self-attention `layers` over the primary view's tokens; `F_partial =
@@ -91,17 +110,11 @@ impl Aggregation {
         key_mask: &Tensor,
         query_mask: &Tensor,
     ) -> Result<Tensor> {
-        let Stream {
-            proj,
-            cross,
-            layers,
-        } = &self.0;
-        let q0 = proj.apply(b, queries, Activation::None)?;
-        let kv = proj.apply(b, keys, Activation::None)?;
-        let mut x = cross.apply(b, &q0, Some(&kv), Some(key_mask))?;
-        for layer in layers {
-            x = layer.apply(b, &x, None, Some(query_mask))?;
-        }
+        let q0 = self.0.proj.apply(b, queries, Activation::None)?;
+        let kv = self.0.proj.apply(b, keys, Activation::None)?;
+        let x = self
+            .0
+            .attend(b, &q0, &kv, Some(key_mask), Some(query_mask))?;
         Ok(b.add(&x, &q0)?)
     }
 }
@@ -119,17 +132,8 @@ impl Alignment {
         f_complete: &Tensor,
         target_tokens: &Tensor,
     ) -> Result<Tensor> {
-        let Stream {
-            proj,
-            cross,
-            layers,
-        } = &self.0;
-        let target = proj.apply(b, target_tokens, Activation::None)?;
-        let mut x = cross.apply(b, f_complete, Some(&target), None)?;
-        for layer in layers {
-            x = layer.apply(b, &x, None, None)?;
-        }
-        Ok(x)
+        let target = self.0.proj.apply(b, target_tokens, Activation::None)?;
+        self.0.attend(b, f_complete, &target, None, None)
     }
 }
 

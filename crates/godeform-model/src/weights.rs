@@ -292,10 +292,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn scopes_nest_and_end_even_when_their_body_fails() {
+    fn scopes_nest_and_end_even_when_their_body_fails() -> Result<()> {
         let mut w = Weights::synthetic(1);
-        w.scoped("a.", |w| w.scoped("b.", |w| w.take("x", &[2])))
-            .unwrap();
+        w.scoped("a.", |w| w.scoped("b.", |w| w.take("x", &[2])))?;
         assert!(w.contains("a.b.x") && !w.contains("b.x") && !w.contains("x"));
         let failed: Result<()> = w.scoped("c.", |w| {
             w.take("y", &[1])?;
@@ -303,7 +302,8 @@ mod tests {
         });
         assert!(failed.is_err() && w.contains("c.y"));
         // The failed scope's prefix is gone.
-        w.take("z", &[1]).unwrap();
+        w.take("z", &[1])?;
         assert!(w.contains("z") && !w.contains("c.z"));
+        Ok(())
     }
 }

@@ -42,15 +42,9 @@ pub(crate) fn check_size(format: &'static str, width: u64, height: u64) -> Resul
 /// canonical frame's objects have a diagonal of 1 and cameras stand about 2.5 away).
 pub const DEPTH_SCALE: f32 = 10_000.0;
 
-fn write_png(
-    path: &Path,
-    width: u32,
-    height: u32,
-    color: png::ColorType,
-    depth: png::BitDepth,
-    data: &[u8],
-) -> Result<()> {
-    write_png_frames(path, width, height, color, depth, &[data], None)
+/// Bytes an encoder made, written to `path` atomically; an encoding error names `path`.
+fn write_encoded(path: &Path, encoded: Result<Vec<u8>>) -> Result<()> {
+    super::write_atomically(path, &encoded.map_err(|e| e.in_file(path))?)
 }
 
 /// `frames` (each `width x height` pixels of `color` at `depth`) encoded as one PNG, or
@@ -81,21 +75,6 @@ fn encode_png(
     }
     writer.finish().map_err(fail)?;
     Ok(bytes)
-}
-
-/// [`encode_png`] written to `path` (atomically).
-fn write_png_frames(
-    path: &Path,
-    width: u32,
-    height: u32,
-    color: png::ColorType,
-    depth: png::BitDepth,
-    frames: &[&[u8]],
-    delay_ms: Option<u16>,
-) -> Result<()> {
-    let bytes =
-        encode_png(width, height, color, depth, frames, delay_ms).map_err(|e| e.in_file(path))?;
-    super::write_atomically(path, &bytes)
 }
 
 /// An RGB image as PNG bytes (for embedding, e.g. in an HTML report).
@@ -139,9 +118,7 @@ fn decode_png(
 
 /// Writes an RGB image.
 pub fn write_rgb(path: impl AsRef<Path>, image: &Image<[u8; 3]>) -> Result<()> {
-    let path = path.as_ref();
-    let bytes = encode_rgb(image).map_err(|e| e.in_file(path))?;
-    super::write_atomically(path, &bytes)
+    write_encoded(path.as_ref(), encode_rgb(image))
 }
 
 /// Writes RGB frames of one size as a looping animated PNG (APNG; viewers without APNG
@@ -166,15 +143,15 @@ pub fn write_rgb_animation(
         .map(|f| f.pixels.iter().flatten().copied().collect())
         .collect();
     let data: Vec<&[u8]> = data.iter().map(Vec::as_slice).collect();
-    write_png_frames(
-        path,
+    let encoded = encode_png(
         first.width,
         first.height,
         png::ColorType::Rgb,
         png::BitDepth::Eight,
         &data,
         Some(delay_ms),
-    )
+    );
+    write_encoded(path, encoded)
 }
 
 /// Writes a mask as 8-bit grey (255 = covered).
@@ -184,14 +161,15 @@ pub fn write_mask(path: impl AsRef<Path>, mask: &Image<bool>) -> Result<()> {
         .iter()
         .map(|&m| if m { 255 } else { 0 })
         .collect();
-    write_png(
-        path.as_ref(),
+    let encoded = encode_png(
         mask.width,
         mask.height,
         png::ColorType::Grayscale,
         png::BitDepth::Eight,
-        &data,
-    )
+        &[&data],
+        None,
+    );
+    write_encoded(path.as_ref(), encoded)
 }
 
 /// Writes a depth map as 16-bit grey in units of `1 / DEPTH_SCALE`; depths beyond the
@@ -213,14 +191,15 @@ pub fn write_depth(path: impl AsRef<Path>, depth: &Image<f32>) -> Result<()> {
         }
         data.extend_from_slice(&(q as u16).to_be_bytes());
     }
-    write_png(
-        path,
+    let encoded = encode_png(
         depth.width,
         depth.height,
         png::ColorType::Grayscale,
         png::BitDepth::Sixteen,
-        &data,
-    )
+        &[&data],
+        None,
+    );
+    write_encoded(path, encoded)
 }
 
 /// Reads a colour image as 8-bit RGB: a PNG (grey, grey + alpha, RGB, RGBA or palette,
