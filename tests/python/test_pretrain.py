@@ -26,7 +26,7 @@ from godeform.pretrain import PretrainConfig, Views, export_encoder, load_encode
 from godeform.pretrain.__main__ import main
 from godeform.pretrain.evaluate import evaluate, format_report
 from godeform.pretrain.heads import losses, total_loss
-from godeform.pretrain.targets import EDGE_PIXELS, patch_targets, pixel_targets
+from godeform.pretrain.targets import EDGE_PIXELS, patch_part_shares, patch_targets, pixel_targets
 from godeform.pretrain.trainer import CheckpointError, Jitter, batch_indices, build, jitter, learning_rate, load_checkpoint, make_batch, shape_index
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -501,3 +501,121 @@ def test_the_pretraining_reads_datasets_with_the_trainers_rules(data, tmp_path):
     (hostile / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(DatasetError, match="version 7, expected 1"):
         Views(hostile, 4)
+
+
+# ---------------------------------------------------------------- the part head
+
+
+def test_part_shares_equal_a_per_patch_count():
+    rng = np.random.default_rng(3)
+    for h, grid, count in ((16, 4, 5), (24, 3, 2), (8, 8, 7)):
+        classes = rng.integers(-1, count, size=(h, h))
+        classes[: h // grid, : h // grid] = -1  # one patch without labels
+        shares, weight = patch_part_shares(classes, count, grid)
+        b = h // grid
+        for p in range(grid * grid):
+            block = classes[(p // grid) * b : (p // grid + 1) * b, (p % grid) * b : (p % grid + 1) * b].ravel()
+            labelled = block[block >= 0]
+            want = np.bincount(labelled, minlength=count) / max(len(labelled), 1)
+            np.testing.assert_allclose(shares[p], want, atol=1e-6)
+            assert weight[p] == pytest.approx(len(labelled) / block.size)
+        assert weight[0] == 0 and np.all(shares[0] == 0)
+    with pytest.raises(ValueError, match="does not split"):
+        patch_part_shares(np.zeros((10, 10), dtype=np.int64), 2, 3)
+
+
+def test_views_label_each_pixel_with_its_nearest_points_part(data, tmp_path):
+    import shutil
+
+    import godeform
+    from godeform.pretrain.data import dataset_parts
+
+    root, _, _ = data
+    parts = dataset_parts(root, ("chair", "table"))
+    assert parts == tuple(sorted(parts)) and {"chair/seat", "chair/leg", "table/top"} <= set(parts)
+    assert not any(p.startswith(("car/", "bowl/")) for p in parts)
+    v = Views(root, 4, ("chair", "table"), parts=parts)
+    assert v.part.shape == (len(v), 16, len(parts))
+    # Every object pixel of a labelled shape gets a class: the weight is the coverage.
+    np.testing.assert_allclose(v.part_weight, v.coverage, atol=1e-6)
+    covered = v.part_weight > 0
+    np.testing.assert_allclose(v.part[covered].sum(-1), 1.0, atol=1e-5)
+    assert np.all(v.part[~covered] == 0)
+    # A chair's patches hold only chair classes.
+    chair = np.array([i.category == "chair" for i in v.info])
+    chair_classes = np.array([p.startswith("chair/") for p in parts])
+    assert np.all(v.part[chair][..., ~chair_classes] == 0)
+    # Against a brute-force nearest point on one view.
+    info = v.info[0]
+    folder = root / "shapes" / info.category / info.shape
+    _, pixels, _ = Views._view(folder / "views" / "00", 4)
+    mesh = godeform.read_mesh(str(folder / "points.ply"))
+    names = json.loads((folder / "parts.json").read_text())
+    labels = np.asarray(mesh["properties"]["part"])
+    q = pixels.xyz[pixels.mask]
+    nearest = np.argmin(((q[:, None] - mesh["vertices"][None]) ** 2).sum(-1), axis=1)
+    want = np.full(pixels.mask.shape, -1)
+    want[pixels.mask] = [parts.index(f"{info.category}/{names[labels[i]]}") for i in nearest]
+    np.testing.assert_array_equal(v._pixel_parts(pixels, v._labelled_points(folder, info.category)), want)
+    np.testing.assert_allclose(v.part[0], patch_part_shares(want, len(parts), 4)[0], atol=1e-6)
+    # A shape with one part name (an imported mesh's) has no part weight.
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    for f in (copy / "shapes" / "chair").glob("*/parts.json"):
+        f.write_text('["mesh"]')
+    u = Views(copy, 4, ("chair", "table"), parts=parts)
+    chair = np.array([i.category == "chair" for i in u.info])
+    assert np.all(u.part_weight[chair] == 0) and np.all(u.part_weight[~chair] == v.part_weight[~chair])
+
+
+def test_the_part_loss_is_the_weighted_cross_entropy(data):
+    from godeform.pretrain.heads import part_loss
+
+    root, _, model = data
+    from godeform.pretrain.data import dataset_parts
+
+    parts = dataset_parts(root, ("chair", "table"))
+    c = PretrainConfig(model=str(model), categories=("chair", "table"), parts=parts)
+    views = Views(root, 4, c.categories, parts=parts)
+    net = build(c)[0].eval()
+    batch = make_batch(views, np.arange(len(views)), c.model_config(), shape_index(views))
+    with torch.no_grad():
+        out = net(batch.pixels)
+    logp = torch.log_softmax(out["part_logits"].double(), -1).numpy()
+    ce = -(views.part * logp).sum(-1)
+    want = (ce * views.part_weight).sum() / views.part_weight.sum()
+    assert float(part_loss(out, batch)) == pytest.approx(want, rel=1e-5)
+    # Without a part head the term is 0 and the other terms are unchanged.
+    plain = build(dataclasses.replace(c, parts=()))[0].eval()
+    with torch.no_grad():
+        terms = losses(plain(batch.pixels), batch, c.tau, c.tau_target)
+    assert float(terms["part"]) == 0.0 and "part_logits" not in plain(batch.pixels)
+
+
+def test_a_run_with_parts_learns_them_resumes_and_reports_them(data, tmp_path, one_thread, capsys):
+    root, heldout, model = data
+    args = ["--model", str(model), "--batch-size", "8", "--warmup-steps", "2", "--lr", "2e-3", "--categories", "chair,table", "--parts"]
+    assert main(["run", str(root), str(tmp_path / "a"), "--steps", "30", *args]) == 0
+    stored = PretrainConfig.from_dict(json.loads((tmp_path / "a" / "config.json").read_text())["pretrain"])
+    assert "chair/seat" in stored.parts
+    records = [json.loads(line) for line in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
+    assert records[-1]["part"] < 0.8 * records[0]["part"], (records[0]["part"], records[-1]["part"])
+    # Stopped and resumed, the part head comes back bit for bit.
+    assert main(["run", str(root), str(tmp_path / "b"), "--steps", "30", "--stop-after", "10", *args]) == 0
+    assert main(["run", str(root), str(tmp_path / "b"), "--resume"]) == 0
+    a, b = load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b")
+    assert any(k.startswith("part_head.") for k in a["model"])
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    r = evaluate(tmp_path / "a", heldout)
+    q = r["parts"]
+    assert q["patches"] > 0 and 0 <= q["part_accuracy"] <= 1 and 0 < q["part_accuracy_category_majority"] < 1
+    assert "part accuracy" in format_report(r)
+    # A dataset without part labels cannot take --parts.
+    copy = tmp_path / "unlabelled"
+    import shutil
+
+    shutil.copytree(root, copy)
+    for f in copy.glob("shapes/*/*/parts.json"):
+        f.unlink()
+    assert main(["run", str(copy), str(tmp_path / "c"), "--steps", "1", *args]) == 2
+    assert "no shape of the trained categories has part labels" in capsys.readouterr().err

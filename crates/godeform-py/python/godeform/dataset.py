@@ -30,6 +30,7 @@ __all__ = [
     "read_camera",
     "read_json",
     "read_manifest",
+    "read_part_names",
     "read_png",
     "read_points",
 ]
@@ -203,3 +204,24 @@ def read_points(path: Path) -> np.ndarray:
     if not np.isfinite(points).all():
         raise DatasetError(f"{path}: holds NaN or infinite coordinates")
     return points
+
+
+def read_part_names(points_path: Path, names_path: Path) -> np.ndarray | None:
+    """(N,) object array: the part name of each point of ``points_path`` (its ``part``
+    labels) as named by ``names_path`` (``parts.json``, a list of names); None when there
+    are no part labels (one name, as imported meshes have, counts as none)."""
+    try:
+        labels = godeform.read_mesh(str(points_path)).get("properties", {}).get("part")
+        names = json.loads(Path(names_path).read_text()) if Path(names_path).exists() else None
+    except Exception as e:  # the Rust reader's IO and parse errors, JSON errors
+        raise DatasetError(f"{points_path}: {e}") from None
+    if labels is None or names is None:
+        return None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise DatasetError(f"{names_path}: expected a list of part names")
+    if len(names) < 2:
+        return None
+    labels = np.asarray(labels)
+    if labels.size and (labels.min() < 0 or labels.max() >= len(names)):
+        raise DatasetError(f"{points_path}: part labels up to {labels.max()} for the {len(names)} names of {names_path}")
+    return np.asarray(names, dtype=object)[labels]

@@ -2,7 +2,7 @@
 
     python -m godeform.pretrain run DATASET RUN [--steps N] [--batch-size B] [--lr LR]
                                    [--seed S] [--model tiny|CONFIG.json] [--no-jitter]
-                                   [--categories all|A,B,...] [--init ENCODER]
+                                   [--categories all|A,B,...] [--parts] [--init ENCODER]
                                    [--resume] [--stop-after N] [--max-minutes M]
                                    [--threads N] [--checkpoint-minutes M] [--log-every N]
     python -m godeform.pretrain export RUN OUT          # from RUN's latest checkpoint
@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from .data import DataError, dataset_categories
+from .data import DataError, dataset_categories, dataset_parts
 from .trainer import CheckpointError, Jitter, PretrainConfig, load_checkpoint, model_from_checkpoint, train
 
 
@@ -35,6 +35,7 @@ def main(argv=None) -> int:
         r.add_argument("--" + name.replace("_", "-"), type=kind, default=None, help=f"default {getattr(defaults, name)}")
     r.add_argument("--categories", default=None, help="comma-separated categories to train on, or 'all' for every category of the dataset (default: the seen ones)")
     r.add_argument("--init", default=None, metavar="ENCODER", help="start from these encoder weights (encoder.safetensors or an export folder) instead of the seeded initialisation")
+    r.add_argument("--parts", action="store_true", help="add the part head: its classes are every category/part name of the trained categories in the dataset's parts.json files")
     r.add_argument("--no-jitter", action="store_true", help="no colour jitter")
     r.add_argument("--resume", action="store_true", help="continue the run in RUN from its checkpoint, with its stored settings")
     r.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop (checkpointed) after N steps of this call")
@@ -58,6 +59,10 @@ def main(argv=None) -> int:
                 changes["jitter"] = Jitter(0.0, 0.0, 0.0, 0.0)
             if args.categories is not None:
                 changes["categories"] = dataset_categories(args.dataset) if args.categories == "all" else tuple(c for c in args.categories.split(",") if c)
+            if args.parts:
+                changes["parts"] = dataset_parts(args.dataset, changes.get("categories", defaults.categories))
+                if not changes["parts"]:
+                    raise DataError(f"{args.dataset}: --parts, but no shape of the trained categories has part labels (parts.json)")
             if args.init is not None:
                 changes["init"] = str(Path(args.init).resolve())
             if args.resume and changes:

@@ -8,6 +8,9 @@ On the views of the held-out dataset's seen categories (templates' K views, targ
   set's mean (mean xyz, mean depth, normalised mean normal); the mask IoU;
 - global head: category accuracy (chance: the largest class's share) and the viewing
   direction's mean angle error (baseline: the normalised mean direction);
+- part head (a run with part classes), on the labelled patches at least half covered:
+  how often the most likely class is the patch's largest share, against predicting each
+  category's most frequent class (the category given);
 - global-token retrieval by cosine, as the deformation network uses it, for each target
   view (held-out ``train`` and ``test`` targets) against the template views:
   - ``category``: how often the most similar template view (over all templates) is of the
@@ -33,7 +36,7 @@ from .data import Views
 from .heads import Pretrainer
 from .trainer import PretrainConfig, load_checkpoint, model_from_checkpoint
 
-__all__ = ["evaluate", "format_report", "retrieval"]
+__all__ = ["evaluate", "format_report", "part_accuracy", "retrieval"]
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -90,6 +93,22 @@ def retrieval(global_tokens: np.ndarray, views: Views) -> dict[str, float]:
     }
 
 
+def part_accuracy(logits: np.ndarray, views: Views) -> dict[str, float]:
+    """The part head's numbers (module docstring) of part logits (V, P, parts)."""
+    sel = (views.coverage >= 0.5) & (views.part_weight > 0)
+    truth = np.argmax(views.part, -1)
+    category = np.broadcast_to(views.category[:, None], sel.shape)
+    baseline = np.zeros(sel.shape, dtype=bool)
+    for c in np.unique(category[sel]):
+        in_c = sel & (category == c)
+        baseline |= in_c & (truth == np.bincount(truth[in_c]).argmax())
+    return {
+        "patches": int(sel.sum()),
+        "part_accuracy": float(np.mean(np.argmax(logits, -1)[sel] == truth[sel])) if sel.any() else float("nan"),
+        "part_accuracy_category_majority": float(baseline[sel].mean()) if sel.any() else float("nan"),
+    }
+
+
 def evaluate(run: str | Path, data: str | Path, batch_size: int = 32, untrained: bool = True) -> dict:
     """The quality check (module docstring) of run folder ``run``'s latest checkpoint on the
     held-out dataset ``data``; a dict of numbers (``step``, ``views``, ``dense``,
@@ -98,7 +117,7 @@ def evaluate(run: str | Path, data: str | Path, batch_size: int = 32, untrained:
     model, c = model_from_checkpoint(state)
     mc = c.model_config()
     grid = mc.encoder.image_size // mc.encoder.patch_size
-    views = Views(data, grid, c.categories, ("template", "train", "test"))
+    views = Views(data, grid, c.categories, ("template", "train", "test"), c.parts)
     p = _predict(model, views, c, batch_size)
     sel = views.coverage >= 0.5
     xyz_t, xyz_p = views.xyz[sel], p["xyz"][sel]
@@ -128,9 +147,11 @@ def evaluate(run: str | Path, data: str | Path, batch_size: int = 32, untrained:
         "view_angle_mean_baseline": float(_angle(d_mean[None], views.direction).mean()),
     }
     report = {"run": str(run), "data": str(data), "step": int(state["step"]), "steps": c.steps, "views": len(views), "dense": dense, "global": glob, "retrieval": retrieval(p["global"], views)}
+    if c.parts:
+        report["parts"] = part_accuracy(p["part_logits"], views)
     if untrained:
         torch.manual_seed(c.seed)
-        fresh = Pretrainer(mc.encoder, len(c.categories), c.head_hidden).eval()
+        fresh = Pretrainer(mc.encoder, len(c.categories), c.head_hidden, len(c.parts)).eval()
         report["retrieval_untrained"] = retrieval(_predict(fresh, views, c, batch_size)["global"], views)
     return report
 
@@ -149,8 +170,12 @@ def format_report(r: dict) -> str:
         "  global head                              model    baseline",
         f"    category accuracy                     {g['category_accuracy']:8.3f}  {g['category_majority']:8.3f} (majority)",
         f"    viewing direction error (degrees)     {g['view_angle']:8.2f}  {g['view_angle_mean_baseline']:8.2f} (mean)",
-        "  global-token retrieval (cosine)          model" + ("  untrained" if u else "") + "   chance / random / best",
     ]
+    if "parts" in r:
+        q = r["parts"]
+        lines.append(f"  part head ({q['patches']} labelled patches)          model    baseline")
+        lines.append(f"    part accuracy                         {q['part_accuracy']:8.3f}  {q['part_accuracy_category_majority']:8.3f} (category's majority)")
+    lines.append("  global-token retrieval (cosine)          model" + ("  untrained" if u else "") + "   chance / random / best")
 
     def row(name: str, key: str, fmt: str, ref: str) -> str:
         value = format(t[key], fmt)

@@ -4,6 +4,10 @@ Face names) with two small heads, and its loss.
 - Patch head, on each patch token (after the encoder's final norm): ``Linear(D, hidden),
   GELU, Linear(hidden, 8)`` -> object-frame xyz (3), relative depth (1), camera-frame
   normal (3, normalised in the loss), and the coverage logit (1).
+- Part head (when the run has part classes), on each patch token: ``Linear(D, hidden),
+  GELU, Linear(hidden, parts)`` -> part-class logits, trained toward the patch's part
+  shares. The other targets say where each pixel's surface is, this one which part it
+  belongs to, which the network otherwise reads from part colours where a render has them.
 - Global head, on the global (CLS) token: one ``Linear(D, C + 6)`` -> category logits (C),
   viewing direction (3, normalised) and bounding-box extents (3). Linear, so what it reads
   must be linearly present in the token itself.
@@ -31,7 +35,7 @@ from ..model.vit import ViT
 
 __all__ = ["Batch", "LOSS_TERMS", "LossWeights", "Pretrainer", "losses", "total_loss"]
 
-LOSS_TERMS = ("mask", "xyz", "depth", "normal", "category", "view", "extent", "contrast")
+LOSS_TERMS = ("mask", "xyz", "depth", "normal", "part", "category", "view", "extent", "contrast")
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,9 @@ class LossWeights:
     """Coverage-weighted mean squared error of the relative depth."""
     normal: float = 1.0
     """Normal-weighted mean of 1 - cos(predicted, target normal)."""
+    part: float = 1.0
+    """Part-weighted mean cross-entropy of the part logits against the part shares (0
+    without a part head)."""
     category: float = 0.5
     """Cross-entropy of the category logits."""
     view: float = 0.5
@@ -82,29 +89,38 @@ class Batch:
     """(B, 3)."""
     shape: torch.Tensor
     """(B,) int64 shape index (same value = same shape)."""
+    part: torch.Tensor | None = None
+    """(B, P, parts) part shares, None without part classes."""
+    part_weight: torch.Tensor | None = None
+    """(B, P)."""
 
 
 class Pretrainer(nn.Module):
-    """``encoder`` (the ViT to pretrain) plus ``patch_head`` and ``global_head``."""
+    """``encoder`` (the ViT to pretrain) plus ``patch_head``, ``global_head`` and, with
+    ``parts`` > 0 classes, ``part_head``."""
 
-    def __init__(self, encoder: EncoderConfig, categories: int, hidden: int):
+    def __init__(self, encoder: EncoderConfig, categories: int, hidden: int, parts: int = 0):
         super().__init__()
         self.categories = categories
         self.encoder = ViT(encoder)
         d = encoder.hidden_size
         self.patch_head = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, 8))
         self.global_head = nn.Linear(d, categories + 6)
+        self.part_head = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, parts)) if parts else None
 
     def forward(self, pixels: torch.Tensor) -> dict[str, torch.Tensor]:
         """Predictions for encoder inputs (B, 3, S, S): ``xyz`` (B, P, 3), ``depth`` (B, P),
         ``normal`` (B, P, 3, unnormalised), ``coverage_logit`` (B, P), ``category_logits``
-        (B, C), ``direction`` (B, 3, unnormalised), ``extent`` (B, 3), and the encoder's
-        ``tokens`` (B, P, D) and ``global`` (B, D)."""
+        (B, C), ``direction`` (B, 3, unnormalised), ``extent`` (B, 3), the encoder's
+        ``tokens`` (B, P, D) and ``global`` (B, D), and with a part head ``part_logits``
+        (B, P, parts)."""
         tokens, global_token = self.encoder(pixels)
         p = self.patch_head(tokens)
         g = self.global_head(global_token)
         c = self.categories
+        parts = {} if self.part_head is None else {"part_logits": self.part_head(tokens)}
         return {
+            **parts,
             "xyz": p[..., 0:3],
             "depth": p[..., 3],
             "normal": p[..., 4:7],
@@ -138,6 +154,15 @@ def contrast_loss(global_token: torch.Tensor, batch: Batch, tau: float, tau_targ
     return kl.sum(1).mean()
 
 
+def part_loss(out: dict[str, torch.Tensor], batch: Batch) -> torch.Tensor:
+    """The ``part`` term: the ``part_weight``-weighted mean over patches of the cross-entropy
+    ``-sum_c share_c log softmax(logits)_c``; 0 without a part head or part targets."""
+    if "part_logits" not in out or batch.part is None:
+        return batch.coverage.sum() * 0.0
+    ce = -(batch.part * torch.log_softmax(out["part_logits"], dim=-1)).sum(-1)
+    return _weighted_mean(ce, batch.part_weight)
+
+
 def losses(out: dict[str, torch.Tensor], batch: Batch, tau: float, tau_target: float) -> dict[str, torch.Tensor]:
     """The unweighted loss terms (see :class:`LossWeights`), each a scalar tensor."""
     cov, nw = batch.coverage, batch.normal_weight
@@ -148,6 +173,7 @@ def losses(out: dict[str, torch.Tensor], batch: Batch, tau: float, tau_target: f
         "xyz": _weighted_mean((out["xyz"] - batch.xyz).square().mean(-1), cov),
         "depth": _weighted_mean((out["depth"] - batch.depth).square(), cov),
         "normal": _weighted_mean(1.0 - cos_n, nw),
+        "part": part_loss(out, batch),
         "category": F.cross_entropy(out["category_logits"], batch.category),
         "view": (1.0 - cos_d).mean(),
         "extent": (out["extent"] - batch.extent).square().mean(),

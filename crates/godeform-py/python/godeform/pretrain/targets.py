@@ -28,6 +28,10 @@ gets ``coverage`` (the fraction of its pixels on the object), the mean ``xyz`` a
 ``depth`` over its object pixels, the normalised mean of its pixels' normals, and
 ``normal_weight`` (the fraction of its pixels with a normal). Blocks without object pixels
 have zero targets (and zero weight).
+
+Part shares (:func:`patch_part_shares`), for the part head: from per-pixel part classes
+(-1 where a pixel has none), each patch's share of its labelled pixels per class, and its
+``part_weight``, the fraction of its pixels that are labelled.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EDGE_PIXELS", "PatchTargets", "PixelTargets", "patch_targets", "pixel_targets", "view_direction"]
+__all__ = ["EDGE_PIXELS", "PatchTargets", "PixelTargets", "patch_part_shares", "patch_targets", "pixel_targets", "view_direction"]
 
 EDGE_PIXELS = 4.0
 """Depth steps larger than this many pixel footprints are edges, not surface (normals)."""
@@ -170,6 +174,20 @@ def patch_targets(pixels: PixelTargets, grid: int) -> PatchTargets:
         coverage=(count / pixels_per_patch).astype(np.float32),
         normal_weight=(np.where(nlen > 0, has_n.sum(1), 0.0) / pixels_per_patch).astype(np.float32),
     )
+
+
+def patch_part_shares(classes: np.ndarray, count: int, grid: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-patch part targets (module docstring) of per-pixel part classes (H, W) int (-1:
+    none, else below ``count``): ``(shares (P, count), part_weight (P,))`` float32, each
+    labelled patch's shares summing to 1, an unlabelled patch's all 0."""
+    h, w = classes.shape
+    if h % grid or w % grid:
+        raise ValueError(f"a {w} x {h} image does not split into {grid} x {grid} patches")
+    blocks = _blocks(np.asarray(classes, dtype=np.int64), grid)
+    one_hot = (blocks[..., None] == np.arange(count)).astype(np.float64)
+    labelled = one_hot.sum((1, 2))
+    shares = one_hot.sum(1) / np.maximum(labelled, 1.0)[:, None]
+    return shares.astype(np.float32), (labelled / blocks.shape[1]).astype(np.float32)
 
 
 def view_direction(world_from_camera: np.ndarray) -> np.ndarray:

@@ -89,6 +89,9 @@ class PretrainConfig:
     jitter: Jitter = field(default_factory=Jitter)
     categories: tuple[str, ...] = SEEN
     """The categories whose views are trained on, in the order of the category head's classes."""
+    parts: tuple[str, ...] = ()
+    """The part head's classes, ``"category/name"`` (:func:`godeform.pretrain.data.dataset_parts`);
+    empty: no part head."""
     init: str = ""
     """Encoder weights to start from (an ``encoder.safetensors``, an export folder or an HF
     folder: :func:`godeform.pretrain.load_encoder`) instead of the seeded initialisation;
@@ -185,6 +188,8 @@ def make_batch(views: Views, idx: np.ndarray, model_config: GODeformConfig, shap
         direction=t(views.direction),
         extent=t(views.extent),
         shape=t(shape_ids),
+        part=t(views.part) if views.parts else None,
+        part_weight=t(views.part_weight) if views.parts else None,
     )
 
 
@@ -198,7 +203,7 @@ def build(c: PretrainConfig) -> tuple[Pretrainer, torch.optim.Optimizer]:
     """The seeded network (HF initialisation of the encoder, or the weights of ``c.init``) and
     its AdamW."""
     torch.manual_seed(c.seed)
-    model = Pretrainer(c.model_config().encoder, len(c.categories), c.head_hidden)
+    model = Pretrainer(c.model_config().encoder, len(c.categories), c.head_hidden, len(c.parts))
     if c.init:
         load_encoder(model, c.init)
     no_decay = ("cls_token", "register_tokens", "mask_token")
@@ -234,7 +239,7 @@ def load_checkpoint(run: str | Path) -> dict:
 
 def model_from_checkpoint(state: dict) -> tuple[Pretrainer, PretrainConfig]:
     c = PretrainConfig.from_dict(state["config"])
-    model = Pretrainer(c.model_config().encoder, len(c.categories), c.head_hidden)
+    model = Pretrainer(c.model_config().encoder, len(c.categories), c.head_hidden, len(c.parts))
     model.load_state_dict(state["model"])
     return model.eval(), c
 
@@ -312,7 +317,7 @@ def train(
     run.mkdir(parents=True, exist_ok=True)
     log = _Log(run, quiet)
     try:
-        views = Views(data, grid, c.categories, c.roles)
+        views = Views(data, grid, c.categories, c.roles, c.parts)
         shapes = shape_index(views)
         model, optimizer = build(c)
         step, seconds = 0, 0.0
@@ -328,7 +333,7 @@ def train(
             n_params = sum(p.numel() for p in model.encoder.parameters())
             log.say(
                 f"pretraining a {n_params / 1e6:.2f} M-parameter encoder on {len(views)} views of {len(set(shapes))} shapes "
-                f"({', '.join(c.categories)}) from {Path(data).resolve()}: {c.steps} steps of {c.batch_size}, seed {c.seed}, {threads} threads"
+                f"({', '.join(c.categories)}; {len(c.parts)} part classes) from {Path(data).resolve()}: {c.steps} steps of {c.batch_size}, seed {c.seed}, {threads} threads"
             )
 
         def checkpoint() -> None:

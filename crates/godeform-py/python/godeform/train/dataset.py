@@ -11,16 +11,13 @@ resize (and, for the ``dinov2`` method, centre crop), so the depth test of
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-import godeform
-
-from ..dataset import DatasetError, ManifestShape, read_camera, read_manifest, read_png, read_points
+from ..dataset import DatasetError, ManifestShape, read_camera, read_manifest, read_part_names, read_png, read_points
 from ..model import GODeformConfig, Views, preprocess
 
 __all__ = ["Dataset", "DatasetError", "Shape", "View", "encoder_view"]
@@ -112,21 +109,7 @@ class Dataset:
         """(N,) object array: the part name of each of shape ``id``'s surface points (its
         ``part`` labels in ``points.ply`` named by ``parts.json``); None when the shape has
         no part labels (one label, as imported meshes have, counts as none)."""
-        path = self.points_file(id)
-        names_path = self.shapes[id].folder / "parts.json"
-        try:
-            labels = godeform.read_mesh(str(path)).get("properties", {}).get("part")
-            names = json.loads(names_path.read_text()) if names_path.exists() else None
-        except Exception as e:  # the Rust reader's IO and parse errors, JSON errors
-            raise DatasetError(f"{path}: {e}") from None
-        if labels is None or names is None or len(names) < 2:
-            return None
-        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-            raise DatasetError(f"{names_path}: expected a list of part names")
-        labels = np.asarray(labels)
-        if labels.size and (labels.min() < 0 or labels.max() >= len(names)):
-            raise DatasetError(f"{path}: part labels up to {labels.max()} for the {len(names)} names of {names_path}")
-        return np.asarray(names, dtype=object)[labels]
+        return read_part_names(self.points_file(id), self.shapes[id].folder / "parts.json")
 
     def view(self, id: str, k: int) -> View:
         """View ``k`` of shape ``id``, checked: square images of the camera's size."""
