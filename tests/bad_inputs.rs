@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use godeform_core::Vec3;
-use godeform_core::cloud::{PointCloud, Scalars};
+use godeform_core::geometry::cloud::{PointCloud, Scalars};
 use godeform_core::io::npy::{NpyArray, NpyData, encode_npy};
 use godeform_core::io::ply::{Encoding, write_ply_cloud};
 

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use godeform_core::shapes::Category;
+use godeform_core::data::shapes::Category;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -56,7 +56,7 @@ fn small_dataset(name: &str) -> (PathBuf, PathBuf) {
 /// The dataset's first test target and the first template of its category: (template
 /// folder, target folder, category).
 fn first_test_pair(data: &Path) -> (PathBuf, PathBuf, String) {
-    use godeform_core::dataset::{Role, read_manifest, shape_dir};
+    use godeform_core::data::dataset::{Role, read_manifest, shape_dir};
     let manifest = read_manifest(data).unwrap();
     let test = manifest
         .shapes
@@ -136,18 +136,18 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
             "watercraft,lamp,watercraft",
         ],
     );
-    let manifest: godeform_core::dataset::Manifest =
+    let manifest: godeform_core::data::dataset::Manifest =
         serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
             .unwrap();
-    let count = |role: godeform_core::dataset::Role| {
+    let count = |role: godeform_core::data::dataset::Role| {
         manifest
             .shapes
             .iter()
             .filter(|e| e.category == "mug" && e.role == role)
             .count()
     };
-    assert_eq!(count(godeform_core::dataset::Role::Template), 3);
-    assert_eq!(count(godeform_core::dataset::Role::Test), 2);
+    assert_eq!(count(godeform_core::data::dataset::Role::Template), 3);
+    assert_eq!(count(godeform_core::data::dataset::Role::Test), 2);
     assert_eq!(
         (
             manifest.config.unseen_templates,
@@ -174,13 +174,13 @@ fn generate_takes_the_unseen_categories_sizes_the_aspect_jitter_and_the_extra_ca
         manifest
             .shapes
             .iter()
-            .filter(|e| e.role == godeform_core::dataset::Role::Train)
+            .filter(|e| e.role == godeform_core::data::dataset::Role::Train)
             .count(),
         9,
         "one training target per seen category, the 2 extra ones included"
     );
     for e in &manifest.shapes {
-        let train = e.role == godeform_core::dataset::Role::Train;
+        let train = e.role == godeform_core::data::dataset::Role::Train;
         assert_eq!(e.stretch.is_some(), train, "{}", e.id);
     }
     let bad = godeform(&[
@@ -231,8 +231,8 @@ fn metrics_on_the_shipped_clouds_agree_with_the_library() {
         .unwrap()
         .vertices
         .positions;
-    let cd = godeform_core::chamfer::chamfer(&a, &b, Default::default()).unwrap();
-    let emd = godeform_core::emd::emd(&a, &b, Default::default()).unwrap();
+    let cd = godeform_core::geometry::chamfer::chamfer(&a, &b, Default::default()).unwrap();
+    let emd = godeform_core::geometry::emd::emd(&a, &b, Default::default()).unwrap();
     assert_eq!(json["chamfer"]["distance"].as_f64(), Some(cd.distance));
     assert_eq!(json["emd"]["distance"].as_f64(), Some(emd.distance));
     assert_eq!(json["a"]["points"].as_u64(), Some(1024));
@@ -569,7 +569,7 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
 
 #[test]
 fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
-    use godeform_core::cloud::{PointCloud, Scalars};
+    use godeform_core::geometry::cloud::{PointCloud, Scalars};
     use godeform_core::io::ply::{Encoding, write_ply_cloud};
     let dir = std::env::temp_dir().join(format!("godeform-cli-grasp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -700,7 +700,7 @@ fn the_embedded_model_deforms_the_shipped_examples() {
             .positions
     };
     let cd = |a: &[godeform_core::Vec3], b: &[godeform_core::Vec3]| {
-        godeform_core::chamfer::chamfer(a, b, Default::default())
+        godeform_core::geometry::chamfer::chamfer(a, b, Default::default())
             .unwrap()
             .distance
     };
@@ -860,10 +860,10 @@ fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    let rows = godeform_core::eval::read_results(&results).unwrap();
+    let rows = godeform_core::data::eval::read_results(&results).unwrap();
     // 3 targets (chair's one test target, mug's first two) x 2 methods x 2 selections.
     assert_eq!(rows.len(), 12, "{rows:?}");
-    let manifest: godeform_core::dataset::Manifest =
+    let manifest: godeform_core::data::dataset::Manifest =
         serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
             .unwrap();
     let retrieved: serde_json::Value = serde_json::from_str(
@@ -873,7 +873,7 @@ fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
     for r in &rows {
         let template = manifest.shapes.iter().find(|e| e.id == r.template).unwrap();
         assert_eq!(template.category, r.category);
-        if r.selection == godeform_core::eval::Selection::Retrieved {
+        if r.selection == godeform_core::data::eval::Selection::Retrieved {
             assert_eq!(retrieved["templates"][&r.target], r.template.as_str());
         }
     }
@@ -893,7 +893,9 @@ fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
     let again = godeform(&args);
     assert!(again.status.success());
     assert_eq!(
-        godeform_core::eval::read_results(&results).unwrap().len(),
+        godeform_core::data::eval::read_results(&results)
+            .unwrap()
+            .len(),
         12
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -1257,7 +1259,7 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
     let read = |p: &Path| godeform_core::io::ply::read_ply(p).unwrap().vertices;
     let truth = read(&target.join("points.ply")).positions;
     let cd = |p: &Path| {
-        godeform_core::chamfer::chamfer(&read(p).positions, &truth, Default::default())
+        godeform_core::geometry::chamfer::chamfer(&read(p).positions, &truth, Default::default())
             .unwrap()
             .distance
     };
@@ -1328,7 +1330,7 @@ fn deform_refines_against_depth_and_eval_scores_model_plus_fit_and_refine() {
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    let rows = godeform_core::eval::read_results(&results).unwrap();
+    let rows = godeform_core::data::eval::read_results(&results).unwrap();
     let methods: Vec<&str> = rows.iter().map(|r| r.method.as_str()).collect();
     assert_eq!(rows.len(), 4, "{methods:?}");
     assert!(
@@ -1455,7 +1457,7 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let pose: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&pose_json).unwrap()).unwrap();
     let rows: Vec<[f32; 4]> = serde_json::from_value(pose["camera_from_object"].clone()).unwrap();
-    let m = godeform_core::camera::Pose::from_rows(&[rows[0], rows[1], rows[2], rows[3]])
+    let m = godeform_core::render::camera::Pose::from_rows(&[rows[0], rows[1], rows[2], rows[3]])
         .expect("camera_from_object is rigid");
     let iou = pose["silhouette_iou"].as_f64().unwrap();
     assert!(iou > 0.3 && iou <= 1.0, "{pose}");
@@ -1600,8 +1602,8 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         "{err}"
     );
     let small = dir.join("small.json");
-    let k = godeform_core::camera::Intrinsics::from_fov(40.0, 32, 32).unwrap();
-    let cam = godeform_core::camera::orbit_camera(0.0, 20.0, 2.0, k).unwrap();
+    let k = godeform_core::render::camera::Intrinsics::from_fov(40.0, 32, 32).unwrap();
+    let cam = godeform_core::render::camera::orbit_camera(0.0, 20.0, 2.0, k).unwrap();
     godeform_core::io::camera_json::write_camera(&small, &cam).unwrap();
     let wrong = godeform(
         &[
@@ -1660,8 +1662,8 @@ fn quiet_runs_print_only_results_and_settings_errors_name_their_flags() {
         String::from_utf8_lossy(&out.stderr)
     );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let manifest = godeform_core::dataset::read_manifest(&data).unwrap();
-    use godeform_core::dataset::Role;
+    let manifest = godeform_core::data::dataset::read_manifest(&data).unwrap();
+    use godeform_core::data::dataset::Role;
     for (key, role) in [
         ("templates", Role::Template),
         ("train", Role::Train),
@@ -1692,7 +1694,7 @@ fn quiet_runs_print_only_results_and_settings_errors_name_their_flags() {
             .iter()
             .find(|e| e.role == role && e.category == "mug")
             .unwrap();
-        godeform_core::dataset::shape_dir(&data, e).unwrap()
+        godeform_core::data::dataset::shape_dir(&data, e).unwrap()
     };
     let (template, target) = (shape(Role::Template), shape(Role::Test));
     let fitted = godeform(&[

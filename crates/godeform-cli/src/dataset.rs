@@ -4,9 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::appearance::Appearance;
-use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, import_dataset};
-use godeform_core::shapes::Category;
+use godeform_core::data::appearance::Appearance;
+use godeform_core::data::dataset::{
+    DatasetConfig, Manifest, Role, generate_dataset, import_dataset,
+};
+use godeform_core::data::shapes::Category;
 use serde_json::json;
 
 use crate::Format;

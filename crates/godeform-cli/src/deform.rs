@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::camera::{Camera, Intrinsics};
+use godeform_core::fit::silhouette::{self, MaskTarget, Refinement};
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
-use godeform_core::silhouette::{self, MaskTarget, Refinement};
+use godeform_core::render::camera::{Camera, Intrinsics};
 use godeform_model::isolate::{TRAINING_FILL, background_mask, isolate};
 use godeform_model::refine::refine_with_depth;
 use godeform_model::{GoDeform, PreparedTemplate};
@@ -76,7 +76,7 @@ pub struct Args {
     pose_out: Option<PathBuf>,
     /// With --pose-out and no --camera: the images' vertical field of view (degrees), a
     /// pinhole with square pixels and a centred principal point.
-    #[arg(long, default_value_t = godeform_core::camera::TEMPLATE_FOV_DEGREES)]
+    #[arg(long, default_value_t = godeform_core::render::camera::TEMPLATE_FOV_DEGREES)]
     fov_degrees: f32,
     #[command(flatten)]
     silhouette: SilhouetteArgs,
@@ -373,12 +373,12 @@ struct PoseFile {
 
 /// The camera_from_object of a pose JSON written by `--pose-out` (untrusted: it must
 /// be a rigid transform).
-pub fn read_pose(path: &Path) -> Result<godeform_core::camera::Pose> {
+pub fn read_pose(path: &Path) -> Result<godeform_core::render::camera::Pose> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
     let file: PoseFile =
         godeform_core::io::parse_json("pose", &text).with_context(|| path.display().to_string())?;
-    godeform_core::camera::Pose::from_rows(&file.camera_from_object)
+    godeform_core::render::camera::Pose::from_rows(&file.camera_from_object)
         .with_context(|| format!("{}: camera_from_object", path.display()))
 }
 

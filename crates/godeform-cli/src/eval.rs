@@ -4,8 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use godeform_core::dataset::read_manifest;
-use godeform_core::eval::{EvalOptions, Method, Selection, evaluate, planned_pairs, test_targets};
+use godeform_core::data::dataset::read_manifest;
+use godeform_core::data::eval::{
+    EvalOptions, Method, Selection, evaluate, planned_pairs, test_targets,
+};
 use godeform_core::io::image::write_rgb;
 
 use crate::Format;

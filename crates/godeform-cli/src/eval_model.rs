@@ -6,8 +6,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use godeform_core::dataset::{Entry, Manifest, Role, shape_dir};
-use godeform_core::eval::{Selection, write_view_ranking};
+use godeform_core::data::dataset::{Entry, Manifest, Role, shape_dir};
+use godeform_core::data::eval::{Selection, write_view_ranking};
 use godeform_core::io::image::{read_mask, read_rgb};
 use godeform_model::isolate::isolate;
 use godeform_model::network::cosine_similarity;

@@ -5,14 +5,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
-use godeform_core::chamfer::{ChamferOptions, chamfer};
+use godeform_core::fit::silhouette::SilhouetteOptions;
 use godeform_core::fit::{FitOptions, fit};
+use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
+use godeform_core::geometry::sampling::sample_surface;
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::read_rgb;
 use godeform_core::io::{read_depth_map, read_mesh};
 use godeform_core::render::depth_points;
-use godeform_core::sampling::sample_surface;
-use godeform_core::silhouette::SilhouetteOptions;
 use serde_json::json;
 
 use crate::Format;

@@ -7,10 +7,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use godeform_core::Vec3;
-use godeform_core::camera::{Camera, Intrinsics, orbit_camera};
 use godeform_core::grasp::{Grasp, Quality, WrenchFrame, quality, transfer};
 use godeform_core::io::grasp_json::{grasp_to_json, read_grasp};
 use godeform_core::io::read_mesh;
+use godeform_core::render::camera::{Camera, Intrinsics, orbit_camera};
 use godeform_core::render::{Image, splat_colors};
 use serde_json::json;
 

@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use godeform_core::Vec3;
-use godeform_core::chamfer::{ChamferOptions, chamfer};
-use godeform_core::emd::{EmdMode, EmdOptions, emd};
+use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
+use godeform_core::geometry::emd::{EmdMode, EmdOptions, emd};
 use serde_json::json;
 
 use crate::Format;

@@ -6,10 +6,10 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use godeform_core::TriMesh;
 use godeform_core::Vec3;
-use godeform_core::camera::{Camera, Intrinsics, TEMPLATE_FOV_DEGREES, orbit_camera};
-use godeform_core::cloud::{PointCloud, Scalars};
-use godeform_core::frame::Aabb;
+use godeform_core::geometry::cloud::{PointCloud, Scalars};
+use godeform_core::geometry::frame::Aabb;
 use godeform_core::io::ply::{Encoding, write_ply};
+use godeform_core::render::camera::{Camera, Intrinsics, TEMPLATE_FOV_DEGREES, orbit_camera};
 use godeform_core::render::{Image, splat_colors, splat_points};
 
 use crate::caption::{correspondence_legend, labelled};

@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use base64::Engine;
 use godeform_core::Vec3;
-use godeform_core::camera::Camera;
 use godeform_core::render::Image;
+use godeform_core::render::camera::Camera;
 use serde_json::{Value, json};
 
 /// The frame of the canonical object coordinates.

@@ -14,16 +14,16 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use base64::Engine;
 use godeform_core::Vec3;
-use godeform_core::camera::Camera;
-use godeform_core::dataset::{Manifest, read_manifest, shape_dir};
-use godeform_core::eval::{
+use godeform_core::data::dataset::{Manifest, read_manifest, shape_dir};
+use godeform_core::data::eval::{
     PairResult, Selection, Skipped, cell, merge_results, paired, pose_by_category,
 };
-use godeform_core::frame::Aabb;
+use godeform_core::geometry::frame::Aabb;
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{encode_rgb, read_rgb};
 use godeform_core::io::ply::read_ply;
 use godeform_core::render::Image;
+use godeform_core::render::camera::Camera;
 use serde_json::json;
 
 use crate::Format;

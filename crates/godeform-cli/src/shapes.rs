@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use godeform_core::camera::{Intrinsics, orbit_camera};
+use godeform_core::data::shapes::{Category, generate};
+use godeform_core::render::camera::{Intrinsics, orbit_camera};
 use godeform_core::render::{FaceColors, Image, RenderOptions, part_color, render_mesh};
-use godeform_core::shapes::{Category, generate};
 
 /// Arguments of `godeform shapes`.
 #[derive(clap::Args)]

@@ -6,13 +6,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
-use godeform_core::camera::{Intrinsics, orbit_camera};
-use godeform_core::cloud::{PointCloud, Scalars};
+use godeform_core::geometry::cloud::{PointCloud, Scalars};
+use godeform_core::geometry::transfer::{by_correspondence, by_nearest, keypoints};
 use godeform_core::io::npy::{NpyArray, NpyData, read_npy, write_npy};
 use godeform_core::io::ply::{Encoding, read_ply, write_ply_cloud};
 use godeform_core::io::read_mesh;
+use godeform_core::render::camera::{Intrinsics, orbit_camera};
 use godeform_core::render::{part_color, splat_colors};
-use godeform_core::transfer::{by_correspondence, by_nearest, keypoints};
 use serde_json::json;
 
 use crate::Format;

@@ -43,7 +43,7 @@ pub struct Grasp {
 impl Grasp {
     /// The grasp moved by the rigid transform `pose` (`p -> rotation p + translation`):
     /// positions moved, normals turned, e.g. into a camera frame by camera_from_object.
-    pub fn moved_by(&self, pose: &crate::camera::Pose) -> Grasp {
+    pub fn moved_by(&self, pose: &crate::render::camera::Pose) -> Grasp {
         Grasp {
             contacts: self
                 .contacts
@@ -748,10 +748,10 @@ pub fn transfer(
         .enumerate()
         .map(|(i, c)| (i.to_string(), c.position))
         .collect();
-    let moved = crate::transfer::keypoints(&named, template, deformed)?;
+    let moved = crate::geometry::transfer::keypoints(&named, template, deformed)?;
     let at: Vec<Vec3> = moved.iter().map(|m| m.2).collect();
     let k = neighbors.clamp(3, surface.len().max(3));
-    let near = crate::neighbors::knn(surface, &at, k)?;
+    let near = crate::geometry::neighbors::knn(surface, &at, k)?;
     let contacts = grasp
         .contacts
         .iter()

@@ -1,21 +1,34 @@
 //! # godeform-core
 //!
 //! The geometry under godeform: exact and fast point-cloud metrics, neighbour queries,
-//! deformation energies with gradients, and mesh/point-cloud IO. Conventions:
+//! deformation energies with gradients, and mesh/point-cloud IO. The crate is cut into
+//! floors, each a module folder that uses only the floors above it in this list:
+//!
+//! - [`geometry`]: clouds, meshes, the canonical frame, neighbours, Chamfer, EMD, graphs,
+//!   the Laplacian and ARAP energies, sampling, attribute transfer;
+//! - [`render`]: cameras, the CPU rasteriser, ray-cast visibility;
+//! - [`fit`]: the `fit` baseline, `model+fit`, the silhouette refinement and its L-BFGS;
+//! - [`grasp`]: force closure and grasp quality;
+//! - [`io`]: mesh, array, image, camera, grasp and recording formats;
+//! - [`data`]: the procedural shapes, the dataset protocol and its appearances, evaluation;
+//!
+//! beside the shared [`error`], [`cancel`], [`rng`], [`simd`] and [`paths`].
+//!
+//! Conventions:
 //!
 //! - Points are `f32` [`glam::Vec3`]; a flat `N x 3` row-major `f32` slice converts
-//!   without copying ([`cloud::points_from_flat`]).
+//!   without copying ([`geometry::cloud::points_from_flat`]).
 //! - The canonical object frame is y up, centred at the bounding-box centre, scaled to a
-//!   bounding-box diagonal of 1 ([`frame`]).
+//!   bounding-box diagonal of 1 ([`geometry::frame`]).
 //! - Metrics follow the GODeform paper: Chamfer is squared L2 both ways
-//!   ([`chamfer::chamfer`]); EMD is the mean unsquared L2 cost of the optimal bijection
-//!   ([`emd::emd`]).
+//!   ([`geometry::chamfer::chamfer`]); EMD is the mean unsquared L2 cost of the optimal bijection
+//!   ([`geometry::emd::emd`]).
 //! - Every function that takes user data returns [`Result`]; bad input (NaN, empty
 //!   clouds, mismatched sizes, malformed files) is an [`Error`] naming what is wrong.
 //!
 //! ```
-//! use godeform_core::chamfer::{chamfer, ChamferOptions};
-//! use godeform_core::emd::{emd, EmdOptions};
+//! use godeform_core::geometry::chamfer::{chamfer, ChamferOptions};
+//! use godeform_core::geometry::emd::{emd, EmdOptions};
 //! use godeform_core::Vec3;
 //!
 //! let a = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)];
@@ -35,8 +48,8 @@
 //! ```
 //! # #[cfg(feature = "io")] {
 //! use godeform_core::io::read_mesh;
-//! use godeform_core::neighbors::knn;
-//! use godeform_core::sampling::{farthest_point_sampling, sample_surface};
+//! use godeform_core::geometry::neighbors::knn;
+//! use godeform_core::geometry::sampling::{farthest_point_sampling, sample_surface};
 //!
 //! // A unit square of two triangles, as a file would hold it.
 //! let path = std::env::temp_dir().join(format!("godeform-doc-{}.obj", std::process::id()));
@@ -61,14 +74,14 @@
 //!
 //! ## Features
 //! - `io` (default): PLY, OBJ and NPY reading and writing, PNG, JPEG, WebP, TIFF and BMP images, camera
-//!   JSON, camera frames of recordings ([`io`]), the dataset protocol ([`dataset`]) and
-//!   the dataset's appearances ([`appearance`]) (png, image, jpeg-encoder, serde,
+//!   JSON, camera frames of recordings ([`io`]), the dataset protocol ([`data::dataset`]) and
+//!   the dataset's appearances ([`data::appearance`]) (png, image, jpeg-encoder, serde,
 //!   serde_json, serde_path_to_error, base64).
-//! - `kdtree` (default): [`neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
+//! - `kdtree` (default): [`geometry::neighbors::KdTree`]; Chamfer uses it for large clouds. No dependencies.
 //! - `parallel` (default): rayon for batch queries, Chamfer, EMD cost matrices, ARAP.
-//! - `arap` (default): [`arap`] (nalgebra for the 3x3 SVD) and the [`fit`] baseline;
-//!   with `io` also [`eval`].
-//! - `parry` (default): [`visibility`], exact ray casts against meshes (parry3d).
+//! - `arap` (default): [`geometry::arap`] (nalgebra for the 3x3 SVD) and the [`fit`] baseline;
+//!   with `io` also [`data::eval`].
+//! - `parry` (default): [`render::visibility`], exact ray casts against meshes (parry3d).
 //! - `grasp` (default): [`grasp`], force closure and the epsilon quality with exact
 //!   friction cones (clarabel, nalgebra), and the grasp JSON format.
 //! - `mcap`: `io::mcap`, streamed reading of MCAP recordings (zstd and lz4 for their
@@ -77,48 +90,24 @@
 //! With no features the crate depends on glam, bytemuck and thiserror only.
 #![warn(missing_docs)]
 
-#[cfg(feature = "io")]
-pub mod appearance;
-pub mod camera;
 pub mod cancel;
-pub mod chamfer;
-pub mod cloud;
-#[cfg(feature = "io")]
-pub mod dataset;
-pub mod emd;
+pub mod data;
 pub mod error;
-#[cfg(all(feature = "io", feature = "arap"))]
-pub mod eval;
-pub mod frame;
-pub mod graph;
-pub mod laplacian;
-pub mod lbfgs;
-pub mod mesh;
-pub mod neighbors;
-mod parallel;
-pub mod paths;
-pub mod render;
-pub mod rng;
-pub mod sampling;
-pub mod shapes;
-pub mod silhouette;
-pub mod simd;
-pub mod transfer;
-
-#[cfg(feature = "arap")]
-pub mod arap;
-#[cfg(feature = "arap")]
 pub mod fit;
+pub mod geometry;
 #[cfg(feature = "grasp")]
 pub mod grasp;
 #[cfg(feature = "io")]
 pub mod io;
-#[cfg(feature = "parry")]
-pub mod visibility;
+mod parallel;
+pub mod paths;
+pub mod render;
+pub mod rng;
+pub mod simd;
 
-pub use cloud::{Batch, PointCloud};
 pub use error::{Error, Result};
-pub use mesh::TriMesh;
+pub use geometry::cloud::{Batch, PointCloud};
+pub use geometry::mesh::TriMesh;
 pub use parallel::threads;
 
 /// Re-export of the vector type used throughout.

@@ -1,8 +1,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use godeform_core::appearance::{Appearance, jpeg_round_trip, render_fixed};
-use godeform_core::dataset::{
+use godeform_core::data::appearance::{Appearance, jpeg_round_trip, render_fixed};
+use godeform_core::data::dataset::{
     DatasetConfig, Manifest, Role, generate_dataset, plan, shape_dir, write_shape,
 };
 use godeform_core::io::camera_json::read_camera;

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use godeform_core::Error;
 use godeform_core::Vec3;
 use godeform_core::cancel;
-use godeform_core::emd::{EmdOptions, emd};
 use godeform_core::fit::{FitOptions, fit};
+use godeform_core::geometry::emd::{EmdOptions, emd};
 use godeform_core::rng::Rng;
 
 fn cloud(rng: &mut Rng, n: usize, offset: f32) -> Vec<Vec3> {

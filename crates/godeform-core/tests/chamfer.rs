@@ -1,5 +1,7 @@
-use godeform_core::chamfer::{Chamfer, ChamferOptions, Direction, Method, chamfer, chamfer_batch};
-use godeform_core::neighbors::knn_brute;
+use godeform_core::geometry::chamfer::{
+    Chamfer, ChamferOptions, Direction, Method, chamfer, chamfer_batch,
+};
+use godeform_core::geometry::neighbors::knn_brute;
 use godeform_core::rng::Rng;
 use godeform_core::{Batch, Vec3};
 use proptest::prelude::*;

@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use godeform_core::dataset::{DatasetConfig, Manifest, Role, generate_dataset, shape_dir};
+use godeform_core::data::dataset::{DatasetConfig, Manifest, Role, generate_dataset, shape_dir};
 use godeform_core::io::ply::read_ply;
 
 use crate::common::files;
@@ -234,7 +234,7 @@ fn aspect_jitter_stretches_training_targets_only() {
 
 #[test]
 fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
-    use godeform_core::shapes::Category;
+    use godeform_core::data::shapes::Category;
     let [(plain, m0), (extra, m1)] = plain_and(
         "extra",
         &DatasetConfig {
@@ -242,7 +242,8 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
             ..config()
         },
     );
-    let category = |e: &godeform_core::dataset::Entry| e.category.parse::<Category>().unwrap();
+    let category =
+        |e: &godeform_core::data::dataset::Entry| e.category.parse::<Category>().unwrap();
     assert!(m0.shapes.iter().all(|e| !category(e).extra()));
     // The paper's shapes and their random pairs come first, unchanged, file for file.
     let n = m0.shapes.len();
@@ -284,13 +285,13 @@ fn extra_categories_are_added_as_seen_ones_and_change_nothing_else() {
 }
 
 /// Every extra category, in `Category::ALL` order.
-fn extras() -> Vec<godeform_core::shapes::Category> {
-    godeform_core::shapes::Category::extras().collect()
+fn extras() -> Vec<godeform_core::data::shapes::Category> {
+    godeform_core::data::shapes::Category::extras().collect()
 }
 
 #[test]
 fn a_subset_of_the_extra_categories_plans_a_prefix_of_the_full_set_in_any_order() {
-    use godeform_core::dataset::plan;
+    use godeform_core::data::dataset::plan;
     let with = |extra_categories: Vec<_>| {
         plan(&DatasetConfig {
             extra_categories,
@@ -314,7 +315,7 @@ fn a_subset_of_the_extra_categories_plans_a_prefix_of_the_full_set_in_any_order(
         all.random_pairs[..some.random_pairs.len()]
     );
     // A category of the paper's split is not an extra one.
-    let bad = with(vec![godeform_core::shapes::Category::Mug]).unwrap_err();
+    let bad = with(vec![godeform_core::data::shapes::Category::Mug]).unwrap_err();
     assert!(bad.to_string().contains("not an extra one"), "{bad}");
     // Manifests from when there were four extra categories hold a flag; `true` reads as
     // those four, and the names round-trip.
@@ -358,7 +359,7 @@ fn imports_a_folder_of_meshes_made_of_open_parts() {
         unseen_templates: 1,
         ..config()
     };
-    let m = godeform_core::dataset::import_dataset(
+    let m = godeform_core::data::dataset::import_dataset(
         &meshes,
         &out,
         &cfg,
@@ -382,7 +383,7 @@ fn imports_a_folder_of_meshes_made_of_open_parts() {
     for e in &m.shapes {
         let dir = shape_dir(&out, e).unwrap();
         let mesh = read_ply(dir.join("mesh.ply")).unwrap();
-        let aabb = godeform_core::frame::Aabb::of(mesh.positions()).unwrap();
+        let aabb = godeform_core::geometry::frame::Aabb::of(mesh.positions()).unwrap();
         assert!(
             (aabb.diagonal() - 1.0).abs() < 1e-5,
             "normalised to the canonical frame"
@@ -390,7 +391,7 @@ fn imports_a_folder_of_meshes_made_of_open_parts() {
         assert!(dir.join("views/00/rgb.png").exists() && dir.join("points.ply").exists());
     }
     // Too few meshes for the templates asked for.
-    let err = godeform_core::dataset::import_dataset(
+    let err = godeform_core::data::dataset::import_dataset(
         &meshes,
         &tmp("x"),
         &DatasetConfig {

@@ -1,4 +1,4 @@
-use godeform_core::emd::{Emd, EmdMode, EmdOptions, emd, emd_batch};
+use godeform_core::geometry::emd::{Emd, EmdMode, EmdOptions, emd, emd_batch};
 use godeform_core::rng::Rng;
 use godeform_core::{Batch, Vec3};
 use proptest::prelude::*;
@@ -107,7 +107,7 @@ fn exact_matches_an_independent_hungarian_solver() {
 /// every label on its own label when the counts allow it.
 #[test]
 fn labelled_exact_matches_the_hungarian_solver_on_the_penalised_cost() {
-    use godeform_core::emd::{LabelPenalty, emd_with_labels};
+    use godeform_core::geometry::emd::{LabelPenalty, emd_with_labels};
     let mut rng = Rng::new(17);
     for &n in &[1usize, 5, 40, 150] {
         let a = random_cloud(&mut rng, n, 1.0, 0.0);
@@ -234,7 +234,7 @@ fn approximate_mode_reports_a_true_gap() {
 /// exact mode is refused with what to use instead.
 #[test]
 fn approximate_mode_beyond_the_memory_budget_matches_the_dense_solver() {
-    use godeform_core::emd::{LabelPenalty, emd_with_labels};
+    use godeform_core::geometry::emd::{LabelPenalty, emd_with_labels};
     let mut rng = Rng::new(17);
     for n in [1, 37, 300] {
         let a = random_cloud(&mut rng, n, 1.0, 0.0);

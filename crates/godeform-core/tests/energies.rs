@@ -1,7 +1,7 @@
 use glam::{DMat3, DVec3, Quat};
-use godeform_core::arap::{arap_energy, fit_rotation};
-use godeform_core::graph::{Energy, Graph};
-use godeform_core::laplacian::laplacian_energy;
+use godeform_core::geometry::arap::{arap_energy, fit_rotation};
+use godeform_core::geometry::graph::{Energy, Graph};
+use godeform_core::geometry::laplacian::laplacian_energy;
 use godeform_core::rng::Rng;
 use godeform_core::{TriMesh, Vec3};
 use proptest::prelude::*;

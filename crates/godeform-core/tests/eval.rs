@@ -1,5 +1,5 @@
-use godeform_core::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
-use godeform_core::eval::{EvalOptions, Method, Selection, cell, evaluate, planned_pairs};
+use godeform_core::data::dataset::{DatasetConfig, Role, generate_dataset, shape_dir};
+use godeform_core::data::eval::{EvalOptions, Method, Selection, cell, evaluate, planned_pairs};
 use godeform_core::fit::FitOptions;
 
 #[test]
@@ -133,14 +133,14 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
         )
         .unwrap();
     }
-    let key = |r: &godeform_core::eval::PairResult| {
+    let key = |r: &godeform_core::data::eval::PairResult| {
         (
             r.selection == Selection::Oracle,
             r.target.clone(),
             r.cd.to_bits(),
         )
     };
-    let mut merged: Vec<_> = godeform_core::eval::merge_results(&files)
+    let mut merged: Vec<_> = godeform_core::data::eval::merge_results(&files)
         .unwrap()
         .iter()
         .map(key)
@@ -192,7 +192,7 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
 /// with random labels (ties to the lower index, like the k-NN).
 #[test]
 fn part_accuracy_matches_brute_force() {
-    use godeform_core::eval::part_accuracy;
+    use godeform_core::data::eval::part_accuracy;
     use godeform_core::rng::Rng;
     let names = ["seat", "leg", "back"].map(String::from);
     for seed in 0..5 {
@@ -310,7 +310,7 @@ fn retrieved_templates_come_from_the_caller_and_planned_pairs_match_scoring() {
 
 #[test]
 fn view_rankings_round_trip_and_bad_ones_are_named() {
-    use godeform_core::eval::{read_view_ranking, write_view_ranking};
+    use godeform_core::data::eval::{read_view_ranking, write_view_ranking};
     let dir = std::env::temp_dir().join(format!("godeform-ranking-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("t__s.views.json");
@@ -345,7 +345,7 @@ fn view_rankings_round_trip_and_bad_ones_are_named() {
 /// methods scored in the column, written out with the textbook sum-of-squares formula.
 #[test]
 fn paired_differences_match_a_direct_computation_on_random_results() {
-    use godeform_core::eval::{PairResult, paired};
+    use godeform_core::data::eval::{PairResult, paired};
     let mut rng = godeform_core::rng::Rng::new(11);
     for trial in 0..20 {
         let mut results = Vec::new();

@@ -1,11 +1,11 @@
 use godeform_core::Vec3;
-use godeform_core::camera::{Intrinsics, orbit_camera};
-use godeform_core::chamfer::{ChamferOptions, chamfer};
+use godeform_core::data::shapes::{Category, generate};
 use godeform_core::fit::{FitObjective, FitOptions, fit, refine};
+use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
+use godeform_core::geometry::sampling::sample_surface;
+use godeform_core::render::camera::{Intrinsics, orbit_camera};
 use godeform_core::render::{FaceColors, RenderOptions, depth_points, render_mesh};
 use godeform_core::rng::Rng;
-use godeform_core::sampling::sample_surface;
-use godeform_core::shapes::{Category, generate};
 use proptest::prelude::*;
 
 use crate::common::{check_gradient, gradient_points, random_cloud};

@@ -93,7 +93,7 @@ fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant()
             .collect(),
         ..g.clone()
     };
-    let pose = godeform_core::camera::Pose {
+    let pose = godeform_core::render::camera::Pose {
         rotation: glam::Mat3::from_quat(turn),
         translation: glam::Vec3::ZERO,
     };
@@ -104,7 +104,7 @@ fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant()
     assert_eq!(by_pose.friction, turned.friction);
     // Moved as well (the wrench frame's centre moved with it), the same grasp.
     let shift = glam::Vec3::new(0.3, -1.0, 2.0);
-    let moved = g.moved_by(&godeform_core::camera::Pose {
+    let moved = g.moved_by(&godeform_core::render::camera::Pose {
         translation: shift,
         ..pose
     });

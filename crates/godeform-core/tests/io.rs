@@ -1,4 +1,4 @@
-use godeform_core::cloud::{Property, Scalars};
+use godeform_core::geometry::cloud::{Property, Scalars};
 use godeform_core::io::npy::{NpyArray, NpyData, encode_npy, parse_npy};
 use godeform_core::io::obj::parse_obj;
 use godeform_core::io::ply::{Encoding, encode_ply, parse_ply, read_ply, write_ply};
@@ -360,8 +360,8 @@ fn a_missing_mesh_is_reported_as_missing_whatever_its_extension() {
 /// infinity (or looped on).
 #[test]
 fn coordinates_beyond_the_f32_range_of_squared_distances_are_refused() {
-    use godeform_core::chamfer::{ChamferOptions, chamfer};
-    use godeform_core::emd::{EmdOptions, emd};
+    use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
+    use godeform_core::geometry::emd::{EmdOptions, emd};
     let a = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(3e19, 0.0, 0.0)];
     let b = vec![Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 0.0)];
     let e = chamfer(&a, &b, ChamferOptions::default())
@@ -383,7 +383,7 @@ fn coordinates_beyond_the_f32_range_of_squared_distances_are_refused() {
 /// instead, before anything is allocated.
 #[test]
 fn emd_beyond_the_memory_budget_is_refused_with_advice() {
-    use godeform_core::emd::{EmdOptions, cost_bytes, emd};
+    use godeform_core::geometry::emd::{EmdOptions, cost_bytes, emd};
     assert_eq!(cost_bytes(100_000), 100_000 * 100_000 * 4);
     let big = vec![Vec3::ZERO; 40_000];
     let e = emd(&big, &big, EmdOptions::default())

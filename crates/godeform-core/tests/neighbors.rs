@@ -1,4 +1,4 @@
-use godeform_core::neighbors::{KdTree, knn, knn_brute, radius_brute};
+use godeform_core::geometry::neighbors::{KdTree, knn, knn_brute, radius_brute};
 use godeform_core::rng::Rng;
 use proptest::prelude::*;
 

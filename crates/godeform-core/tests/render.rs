@@ -1,5 +1,7 @@
 use glam::Vec2;
-use godeform_core::camera::{Camera, Intrinsics, Pose, orbit_camera, random_view, template_views};
+use godeform_core::render::camera::{
+    Camera, Intrinsics, Pose, orbit_camera, random_view, template_views,
+};
 use godeform_core::render::{
     FaceColors, RenderOptions, mask_iou, render_mesh, silhouette_iou, splat_points,
 };
@@ -366,8 +368,8 @@ fn images_and_cameras_round_trip_through_their_files() {
 /// except on silhouette and crease pixels.
 #[test]
 fn rasterised_depth_matches_ray_casts() {
-    use godeform_core::shapes::{Category, generate};
-    use godeform_core::visibility::RayScene;
+    use godeform_core::data::shapes::{Category, generate};
+    use godeform_core::render::visibility::RayScene;
     let mut rng = Rng::new(21);
     for (c, category) in Category::ALL.iter().enumerate() {
         let shape = generate(*category, c as u64).unwrap();
@@ -407,9 +409,9 @@ fn rasterised_depth_matches_ray_casts() {
 /// that the model's lifting uses.
 #[test]
 fn ray_cast_visibility_agrees_with_the_depth_test() {
-    use godeform_core::sampling::sample_surface;
-    use godeform_core::shapes::{Category, generate};
-    use godeform_core::visibility::RayScene;
+    use godeform_core::data::shapes::{Category, generate};
+    use godeform_core::geometry::sampling::sample_surface;
+    use godeform_core::render::visibility::RayScene;
     let shape = generate(Category::Chair, 3).unwrap();
     let points = sample_surface(&shape.mesh, 2000, 1).unwrap().positions;
     let scene = RayScene::new(&shape.mesh).unwrap();

@@ -1,6 +1,6 @@
-use godeform_core::frame::{Aabb, normalize};
+use godeform_core::geometry::frame::{Aabb, normalize};
+use godeform_core::geometry::sampling::{farthest_point_sampling, sample_surface};
 use godeform_core::rng::Rng;
-use godeform_core::sampling::{farthest_point_sampling, sample_surface};
 use godeform_core::{TriMesh, Vec3};
 
 use crate::common::random_cloud;

@@ -1,8 +1,8 @@
 use std::collections::BTreeSet;
 
-use godeform_core::frame::Aabb;
-use godeform_core::sampling::sample_surface;
-use godeform_core::shapes::{Category, generate, variant};
+use godeform_core::data::shapes::{Category, generate, variant};
+use godeform_core::geometry::frame::Aabb;
+use godeform_core::geometry::sampling::sample_surface;
 
 #[test]
 fn every_category_gives_valid_labelled_shapes_in_the_canonical_frame() {

@@ -1,14 +1,14 @@
 use glam::{Mat3, Quat};
 use godeform_core::Vec3;
-use godeform_core::camera::{Camera, Intrinsics, Pose, random_view, template_views};
-use godeform_core::render::{Image, rasterize_mesh};
-use godeform_core::rng::Rng;
-use godeform_core::sampling::sample_surface;
-use godeform_core::shapes::{Category, generate};
-use godeform_core::silhouette::{
+use godeform_core::data::shapes::{Category, generate};
+use godeform_core::fit::silhouette::{
     MaskTarget, ShapeObjective, SilhouetteOptions, estimate_pose, refine, rotation_error_degrees,
     silhouette_energy,
 };
+use godeform_core::geometry::sampling::sample_surface;
+use godeform_core::render::camera::{Camera, Intrinsics, Pose, random_view, template_views};
+use godeform_core::render::{Image, rasterize_mesh};
+use godeform_core::rng::Rng;
 
 use crate::common::{check_gradient_with_step, gradient_points};
 

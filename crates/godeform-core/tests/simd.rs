@@ -1,7 +1,7 @@
 //! Every kernel level (portable, AVX2, AVX-512) gives bit-identical results.
 
-use godeform_core::chamfer::{ChamferOptions, Direction, Method, chamfer};
-use godeform_core::emd::{EmdOptions, emd};
+use godeform_core::geometry::chamfer::{ChamferOptions, Direction, Method, chamfer};
+use godeform_core::geometry::emd::{EmdOptions, emd};
 use godeform_core::rng::Rng;
 use godeform_core::simd::{Simd, limit_simd, simd};
 

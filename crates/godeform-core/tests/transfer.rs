@@ -1,7 +1,7 @@
 use godeform_core::Vec3;
-use godeform_core::cloud::Scalars;
+use godeform_core::geometry::cloud::Scalars;
+use godeform_core::geometry::transfer::{by_correspondence, by_nearest, keypoints};
 use godeform_core::rng::Rng;
-use godeform_core::transfer::{by_correspondence, by_nearest, keypoints};
 
 use crate::common::random_cloud;
 

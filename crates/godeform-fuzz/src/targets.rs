@@ -146,7 +146,7 @@ pub fn all() -> Vec<Target> {
         },
         Target {
             name: "manifest",
-            about: "dataset manifests (JSON): core::dataset::parse_manifest",
+            about: "dataset manifests (JSON): core::data::dataset::parse_manifest",
             tokens: &[
                 "{",
                 "}",
@@ -281,7 +281,7 @@ mod run {
     }
 
     /// An accepted mesh validates, and its own binary PLY reads back with its sizes.
-    fn check_mesh(mesh: &godeform_core::mesh::TriMesh) -> Broken {
+    fn check_mesh(mesh: &godeform_core::geometry::mesh::TriMesh) -> Broken {
         mesh.validate()
             .map_err(|e| format!("an accepted mesh does not validate: {e}"))?;
         match ply::encode_ply(mesh, ply::Encoding::BinaryLittleEndian) {
@@ -366,7 +366,7 @@ mod run {
 
     pub fn manifest(data: &[u8]) -> Broken {
         if let Ok(text) = std::str::from_utf8(data) {
-            let _ = godeform_core::dataset::parse_manifest(text);
+            let _ = godeform_core::data::dataset::parse_manifest(text);
         }
         Ok(())
     }
@@ -404,7 +404,7 @@ mod seeds {
     use anyhow::Result;
     use base64::Engine;
     use godeform_core::Vec3;
-    use godeform_core::mesh::TriMesh;
+    use godeform_core::geometry::mesh::TriMesh;
 
     use super::*;
 
@@ -742,7 +742,7 @@ mod seeds {
     }
 
     pub fn manifest() -> Result<Vec<Vec<u8>>> {
-        use godeform_core::dataset::{DatasetConfig, plan};
+        use godeform_core::data::dataset::{DatasetConfig, plan};
         let config = DatasetConfig {
             shapes_per_category: 3,
             templates: 1,
@@ -753,7 +753,7 @@ mod seeds {
     }
 
     pub fn camera() -> Result<Vec<Vec<u8>>> {
-        let rig = godeform_core::camera::template_rig(2, 64)?;
+        let rig = godeform_core::render::camera::template_rig(2, 64)?;
         let mut out: Vec<Vec<u8>> = rig
             .iter()
             .map(|c| Ok(camera_json::camera_to_json(c)?.into_bytes()))

@@ -45,7 +45,7 @@ fn every_seed_is_accepted_by_its_reader() {
                             godeform_core::io::frames::decode(schema, &m.data).is_ok()
                         })
                 }
-                "manifest" => godeform_core::dataset::parse_manifest(text).is_ok(),
+                "manifest" => godeform_core::data::dataset::parse_manifest(text).is_ok(),
                 "camera" => camera_json::camera_from_json(text).is_ok(),
                 "grasp" => grasp_json::grasp_from_json(text).is_ok(),
                 other => panic!("a target this test does not know: {other}"),

@@ -459,13 +459,13 @@ impl Backend for Cpu {
     fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
         let (b, n, q) = ops::check_knn(points, queries, k)?;
         let (pv, qv) = (
-            godeform_core::cloud::points_from_flat(points.host("knn")?),
-            godeform_core::cloud::points_from_flat(queries.host("knn")?),
+            godeform_core::geometry::cloud::points_from_flat(points.host("knn")?),
+            godeform_core::geometry::cloud::points_from_flat(queries.host("knn")?),
         );
         let (pv, qv) = (pv?, qv?);
         let (mut idx, mut dist) = (Vec::with_capacity(b * q * k), Vec::with_capacity(b * q * k));
         for bi in 0..b {
-            let r = godeform_core::neighbors::knn(
+            let r = godeform_core::geometry::neighbors::knn(
                 &pv[bi * n..(bi + 1) * n],
                 &qv[bi * q..(bi + 1) * q],
                 k,
@@ -483,10 +483,12 @@ impl Backend for Cpu {
         start: usize,
     ) -> Result<Vec<u32>> {
         let (b, n) = ops::check_fps(points, count, start)?;
-        let pv = godeform_core::cloud::points_from_flat(points.host("farthest_point_sampling")?)?;
+        let pv = godeform_core::geometry::cloud::points_from_flat(
+            points.host("farthest_point_sampling")?,
+        )?;
         let mut out = Vec::with_capacity(b * count);
         for bi in 0..b {
-            out.extend(godeform_core::sampling::farthest_point_sampling(
+            out.extend(godeform_core::geometry::sampling::farthest_point_sampling(
                 &pv[bi * n..(bi + 1) * n],
                 count,
                 start,

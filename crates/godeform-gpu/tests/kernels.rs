@@ -679,10 +679,10 @@ fn knn_and_fps_equal_the_geometry_core() {
                 )
                 .unwrap();
             let d2 = backend.download(&d2).unwrap();
-            let p3 = godeform_core::cloud::points_from_flat(&pts).unwrap();
-            let q3 = godeform_core::cloud::points_from_flat(&qs).unwrap();
+            let p3 = godeform_core::geometry::cloud::points_from_flat(&pts).unwrap();
+            let q3 = godeform_core::geometry::cloud::points_from_flat(&qs).unwrap();
             for bi in 0..b {
-                let want = godeform_core::neighbors::knn(
+                let want = godeform_core::geometry::neighbors::knn(
                     &p3[bi * n..(bi + 1) * n],
                     &q3[bi * q..(bi + 1) * q],
                     k,
@@ -706,7 +706,7 @@ fn knn_and_fps_equal_the_geometry_core() {
                 .farthest_point_sampling(&backend.upload(&pts, &[b, n, 3]).unwrap(), count, n / 3)
                 .unwrap();
             for bi in 0..b {
-                let want = godeform_core::sampling::farthest_point_sampling(
+                let want = godeform_core::geometry::sampling::farthest_point_sampling(
                     &p3[bi * n..(bi + 1) * n],
                     count,
                     n / 3,

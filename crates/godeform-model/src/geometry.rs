@@ -117,16 +117,16 @@ impl GeometryEncoder {
         let mut near_rows = Vec::with_capacity(batch * n * c.interp_k);
         let mut weights = Vec::with_capacity(batch * n * c.interp_k);
         for (i, cloud) in clouds.iter().enumerate() {
-            let chosen = godeform_core::sampling::farthest_point_sampling(cloud, g, 0)?;
+            let chosen = godeform_core::geometry::sampling::farthest_point_sampling(cloud, g, 0)?;
             let cs: Vec<Vec3> = chosen.iter().map(|&j| cloud[j as usize]).collect();
-            let found = godeform_core::neighbors::knn(cloud, &cs, s)?;
+            let found = godeform_core::geometry::neighbors::knn(cloud, &cs, s)?;
             for (k, centre) in cs.iter().enumerate() {
                 centres.extend_from_slice(&centre.to_array());
                 for &j in &found.indices[k * s..(k + 1) * s] {
                     groups.extend_from_slice(&(cloud[j as usize] - *centre).to_array());
                 }
             }
-            let near = godeform_core::neighbors::knn(&cs, cloud, c.interp_k)?;
+            let near = godeform_core::geometry::neighbors::knn(&cs, cloud, c.interp_k)?;
             for (row, d2) in near
                 .indices
                 .chunks_exact(c.interp_k)

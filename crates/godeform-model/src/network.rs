@@ -483,8 +483,9 @@ impl GoDeform {
                 .collect();
             if candidates.len() > m {
                 let cloud: Vec<Vec3> = candidates.iter().map(|&i| points[i as usize]).collect();
-                let chosen = godeform_core::sampling::farthest_point_sampling(&cloud, m, 0)
-                    .map_err(|e| Error::input("prepare_template", e.to_string()))?;
+                let chosen =
+                    godeform_core::geometry::sampling::farthest_point_sampling(&cloud, m, 0)
+                        .map_err(|e| Error::input("prepare_template", e.to_string()))?;
                 candidates = chosen.iter().map(|&j| candidates[j as usize]).collect();
             }
             for slot in 0..m {

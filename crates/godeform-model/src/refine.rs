@@ -4,8 +4,8 @@
 //! energy kept ([`godeform_core::fit::refine`]); the template correspondence is kept.
 
 use godeform_core::Vec3;
-use godeform_core::camera::Camera;
 use godeform_core::fit::{Fit, FitOptions, refine};
+use godeform_core::render::camera::Camera;
 use godeform_core::render::{Image, depth_points};
 
 use crate::error::{Error, Result};

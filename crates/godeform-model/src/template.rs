@@ -7,14 +7,14 @@ use std::path::Path;
 
 use godeform_core::TriMesh;
 use godeform_core::Vec3;
-use godeform_core::appearance::PLAIN_COLOR;
-use godeform_core::camera::{Camera, template_rig};
+use godeform_core::data::appearance::PLAIN_COLOR;
+use godeform_core::geometry::sampling::{farthest_point_sampling, sample_surface};
 use godeform_core::io::npy::{NpyData, read_npy};
 use godeform_core::io::read_mesh;
+use godeform_core::render::camera::{Camera, template_rig};
 use godeform_core::render::{
     FaceColors, RenderOptions, part_color, render_mesh, splat_colors, splat_points,
 };
-use godeform_core::sampling::{farthest_point_sampling, sample_surface};
 
 use crate::error::{Error, Result};
 use crate::network::{GoDeform, PreparedTemplate, TemplateViews};

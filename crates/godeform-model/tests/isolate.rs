@@ -1,7 +1,7 @@
-use godeform_core::camera::{Intrinsics, random_view};
+use godeform_core::data::shapes::{Category, generate};
+use godeform_core::render::camera::{Intrinsics, random_view};
 use godeform_core::render::{FaceColors, Image, RenderOptions, mask_iou, part_color, render_mesh};
 use godeform_core::rng::Rng;
-use godeform_core::shapes::{Category, generate};
 use godeform_model::isolate::background_mask;
 
 #[test]

@@ -3,7 +3,8 @@
 //! names the argument and says how to fix it (never a silent copy or cast). Results go
 //! back as numpy arrays that take over the vector ([`array`]).
 
-use godeform_core::{TriMesh, Vec3, cloud};
+use godeform_core::geometry::cloud;
+use godeform_core::{TriMesh, Vec3};
 use numpy::{
     Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
     PyUntypedArray, PyUntypedArrayMethods,
@@ -33,7 +34,7 @@ impl<'py, T: Element> Borrowed<'py, T> {
 impl Borrowed<'_, f32> {
     /// The values as points (the last dimension is 3).
     pub fn points(&self) -> PyResult<&[Vec3]> {
-        godeform_core::cloud::points_from_flat(self.slice()?).map_err(crate::error::to_py)
+        godeform_core::geometry::cloud::points_from_flat(self.slice()?).map_err(crate::error::to_py)
     }
 }
 

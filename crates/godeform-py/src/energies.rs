@@ -1,7 +1,7 @@
 //! The Laplacian and ARAP energies with their gradients.
 
-use godeform_core::arap::arap_energy;
-use godeform_core::laplacian::laplacian_energy;
+use godeform_core::geometry::arap::arap_energy;
+use godeform_core::geometry::laplacian::laplacian_energy;
 use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, points, points_array};

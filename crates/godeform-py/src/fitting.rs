@@ -66,7 +66,7 @@ pub(crate) fn refine_silhouette<'py>(
     silhouette_weight: Option<f64>,
     shape_iterations: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    use godeform_core::silhouette::{MaskTarget, SilhouetteOptions};
+    use godeform_core::fit::silhouette::{MaskTarget, SilhouetteOptions};
     let d = SilhouetteOptions::default();
     let options = SilhouetteOptions {
         candidates: candidates.unwrap_or(d.candidates),
@@ -84,7 +84,7 @@ pub(crate) fn refine_silhouette<'py>(
         pixels: m.slice()?.to_vec(),
     };
     let (fx, fy, cx, cy) = intrinsics;
-    let k = godeform_core::camera::Intrinsics {
+    let k = godeform_core::render::camera::Intrinsics {
         fx,
         fy,
         cx,
@@ -99,19 +99,24 @@ pub(crate) fn refine_silhouette<'py>(
         .enumerate()
         .map(|(i, c)| {
             let row = |j: usize| [c[3 * j], c[3 * j + 1], c[3 * j + 2], 0.0];
-            godeform_core::camera::Pose::from_rows(&[row(0), row(1), row(2), [0.0, 0.0, 0.0, 1.0]])
-                .map(|pose| pose.rotation)
-                .map_err(|_| {
-                    PyValueError::new_err(format!(
-                        "rotations[{i}] is not a rotation (orthonormal, determinant 1)"
-                    ))
-                })
+            godeform_core::render::camera::Pose::from_rows(&[
+                row(0),
+                row(1),
+                row(2),
+                [0.0, 0.0, 0.0, 1.0],
+            ])
+            .map(|pose| pose.rotation)
+            .map_err(|_| {
+                PyValueError::new_err(format!(
+                    "rotations[{i}] is not a rotation (orthonormal, determinant 1)"
+                ))
+            })
         })
         .collect::<PyResult<_>>()?;
     let ps = p.points()?;
     let refined = interruptible(py, ps.len(), || {
         let target = MaskTarget::new(&image, &options)?;
-        godeform_core::silhouette::refine(ps, &target, &k, &turns, &options)
+        godeform_core::fit::silhouette::refine(ps, &target, &k, &turns, &options)
     })?
     .py_err()?;
     let out = PyDict::new(py);

@@ -66,7 +66,7 @@ pub(crate) fn read_mesh<'py>(
     }
     let props = PyDict::new(py);
     for p in &v.properties {
-        use godeform_core::cloud::Scalars;
+        use godeform_core::geometry::cloud::Scalars;
         let value = match &p.values {
             Scalars::U8(x) => PyArray1::from_slice(py, x).into_any(),
             Scalars::I32(x) => PyArray1::from_slice(py, x).into_any(),
@@ -96,7 +96,7 @@ pub(crate) fn write_ply<'py>(
     properties: Option<&Bound<'py, PyDict>>,
     encoding: &str,
 ) -> PyResult<()> {
-    use godeform_core::cloud::{Property, Scalars};
+    use godeform_core::geometry::cloud::{Property, Scalars};
     let encoding = match encoding {
         "ascii" => Encoding::Ascii,
         "binary_little_endian" => Encoding::BinaryLittleEndian,

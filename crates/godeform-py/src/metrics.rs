@@ -1,8 +1,8 @@
 //! Chamfer distance and EMD, single and batched.
 
 use godeform_core::Batch;
-use godeform_core::chamfer::{ChamferOptions, Direction, Method};
-use godeform_core::emd::{EmdMode, EmdOptions};
+use godeform_core::geometry::chamfer::{ChamferOptions, Direction, Method};
+use godeform_core::geometry::emd::{EmdMode, EmdOptions};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -66,7 +66,7 @@ pub(crate) fn chamfer<'py>(
     let (a, b) = (points(a, "a")?, points(b, "b")?);
     let (pa, pb) = (a.points()?, b.points()?);
     let r = py
-        .detach(|| godeform_core::chamfer::chamfer(pa, pb, options))
+        .detach(|| godeform_core::geometry::chamfer::chamfer(pa, pb, options))
         .py_err()?;
     let (na, nb) = (r.nearest_in_b.len(), r.nearest_in_a.len());
     Ok((
@@ -104,7 +104,7 @@ pub(crate) fn chamfer_batch<'py>(
     let (pa, pb) = (a.points()?, b.points()?);
     let results = py
         .detach(|| {
-            godeform_core::chamfer::chamfer_batch(
+            godeform_core::geometry::chamfer::chamfer_batch(
                 Batch::new(pa, sa[1])?,
                 Batch::new(pb, sb[1])?,
                 options,
@@ -152,19 +152,21 @@ pub(crate) fn emd<'py>(
     let (pa, pb) = (a.points()?, b.points()?);
     let options = emd_options(max_relative_gap);
     let r = match (labels_a, labels_b) {
-        (None, None) => interruptible(py, pa.len(), || godeform_core::emd::emd(pa, pb, options))?,
+        (None, None) => interruptible(py, pa.len(), || {
+            godeform_core::geometry::emd::emd(pa, pb, options)
+        })?,
         (Some(la), Some(lb)) => {
             let (la, lb) = (
                 borrow::<u32>(la, "labels_a", 1, &[])?,
                 borrow::<u32>(lb, "labels_b", 1, &[])?,
             );
-            let labels = godeform_core::emd::LabelPenalty {
+            let labels = godeform_core::geometry::emd::LabelPenalty {
                 a: la.slice()?,
                 b: lb.slice()?,
                 mismatch: mismatch_cost,
             };
             interruptible(py, pa.len(), || {
-                godeform_core::emd::emd_with_labels(pa, pb, labels, options)
+                godeform_core::geometry::emd::emd_with_labels(pa, pb, labels, options)
             })?
         }
         _ => {
@@ -202,7 +204,7 @@ pub(crate) fn emd_batch<'py>(
     }
     let (pa, pb) = (a.points()?, b.points()?);
     let results = interruptible(py, pa.len(), || {
-        godeform_core::emd::emd_batch(
+        godeform_core::geometry::emd::emd_batch(
             Batch::new(pa, sa[1])?,
             Batch::new(pb, sb[1])?,
             emd_options(max_relative_gap),

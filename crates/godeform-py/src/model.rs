@@ -99,7 +99,7 @@ impl PreparedTemplate {
     #[getter]
     fn points<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, f32>> {
         let n = self.inner.points.len();
-        let flat = godeform_core::cloud::flat_from_points(&self.inner.points).to_vec();
+        let flat = godeform_core::geometry::cloud::flat_from_points(&self.inner.points).to_vec();
         array(py, flat, &[n, 3])
     }
 
@@ -341,7 +341,7 @@ impl Model {
         let primaries = out.iter().map(|d| d.primary_view).collect();
         let flat: Vec<f32> = out
             .iter()
-            .flat_map(|d| godeform_core::cloud::flat_from_points(&d.points).to_vec())
+            .flat_map(|d| godeform_core::geometry::cloud::flat_from_points(&d.points).to_vec())
             .collect();
         Ok((array(py, flat, &[out.len(), n, 3])?, primaries))
     }
@@ -476,7 +476,7 @@ impl Model {
         let n = clouds.first().map_or(0, Vec::len);
         let flat: Vec<f32> = clouds
             .iter()
-            .flat_map(|c| godeform_core::cloud::flat_from_points(c).to_vec())
+            .flat_map(|c| godeform_core::geometry::cloud::flat_from_points(c).to_vec())
             .collect();
         array(py, flat, &[clouds.len(), n, 3])
     }

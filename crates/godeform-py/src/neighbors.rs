@@ -1,7 +1,7 @@
 //! k-NN queries, the kd-tree class and the neighbourhood graph class.
 
-use godeform_core::graph::Graph as CoreGraph;
-use godeform_core::neighbors::KdTree as CoreKdTree;
+use godeform_core::geometry::graph::Graph as CoreGraph;
+use godeform_core::geometry::neighbors::KdTree as CoreKdTree;
 use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, indices, mesh_from};

@@ -1,6 +1,6 @@
 //! Surface and farthest-point sampling, the canonical frame.
 
-use godeform_core::{frame, sampling};
+use godeform_core::geometry::{frame, sampling};
 use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, indices, mesh_from, points_array};

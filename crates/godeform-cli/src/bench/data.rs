@@ -6,15 +6,15 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use godeform_core::appearance::Style;
-use godeform_core::camera::{Camera, Intrinsics, random_view};
-use godeform_core::dataset::{DatasetConfig, generate_dataset};
-use godeform_core::eval::{EvalOptions, Method, Selection, evaluate};
+use godeform_core::data::appearance::Style;
+use godeform_core::data::dataset::{DatasetConfig, generate_dataset};
+use godeform_core::data::eval::{EvalOptions, Method, Selection, evaluate};
+use godeform_core::data::shapes::{Category, Shape, generate};
 use godeform_core::fit::FitOptions;
+use godeform_core::render::camera::{Camera, Intrinsics, random_view};
+use godeform_core::render::visibility::RayScene;
 use godeform_core::render::{FaceColors, RenderOptions, render_mesh};
 use godeform_core::rng::Rng;
-use godeform_core::shapes::{Category, Shape, generate};
-use godeform_core::visibility::RayScene;
 use serde_json::{Value, json};
 
 use crate::Format;

@@ -8,9 +8,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use godeform_core::data::shapes::{Category, generate};
+use godeform_core::geometry::sampling::sample_surface;
 use godeform_core::rng::Rng;
-use godeform_core::sampling::sample_surface;
-use godeform_core::shapes::{Category, generate};
 use godeform_gpu::profile::{Counting, Profiler, StageTime};
 use godeform_gpu::{Backend, DeviceChoice, Matmul};
 use godeform_model::{GoDeform, ModelConfig, PreparedTemplate};

@@ -5,8 +5,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{Error, Result};
+use crate::render::camera::{Camera, Intrinsics, Pose};
 
 #[derive(Serialize, Deserialize)]
 struct CameraJson {

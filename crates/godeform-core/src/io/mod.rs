@@ -15,7 +15,7 @@ pub mod ply;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 use crate::render::Image;
 
 /// The temporary file an atomic write of `path` goes through: `.<name>.partial` in the

@@ -117,7 +117,7 @@ pub fn write_npy(path: impl AsRef<Path>, array: &NpyArray) -> Result<()> {
 
 /// Writes `N x 3` points as a float32 `.npy` file.
 pub fn write_points_npy(path: impl AsRef<Path>, points: &[Vec3]) -> Result<()> {
-    let flat = crate::cloud::flat_from_points(points).to_vec();
+    let flat = crate::geometry::cloud::flat_from_points(points).to_vec();
     write_npy(
         path,
         &NpyArray {

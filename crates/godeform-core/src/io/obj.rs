@@ -10,7 +10,7 @@ use std::path::Path;
 use glam::Vec3;
 
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 
 const FORMAT: &str = "OBJ";
 

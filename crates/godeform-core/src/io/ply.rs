@@ -10,9 +10,9 @@ use std::path::Path;
 
 use glam::Vec3;
 
-use crate::cloud::{PointCloud, Property, Scalars};
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::cloud::{PointCloud, Property, Scalars};
+use crate::geometry::mesh::TriMesh;
 
 const FORMAT: &str = "PLY";
 

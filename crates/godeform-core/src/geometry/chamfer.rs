@@ -4,13 +4,13 @@
 //!
 //! Small clouds go through a blocked brute-force kernel (both directions in one pass,
 //! vectorised with AVX2 where the CPU has it); large ones through kd-trees. Both give
-//! the same nearest neighbours as [`crate::neighbors::knn_brute`] (ties to the lower
-//! index) with bitwise-equal distances ([`crate::neighbors::sq_dist`]).
+//! the same nearest neighbours as [`crate::geometry::neighbors::knn_brute`] (ties to the lower
+//! index) with bitwise-equal distances ([`crate::geometry::neighbors::sq_dist`]).
 
 use glam::Vec3;
 
-use crate::cloud::Batch;
 use crate::error::{Error, Result, check_cloud};
+use crate::geometry::cloud::Batch;
 
 /// Which terms to compute.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -120,8 +120,8 @@ type Nearest = (Vec<u32>, Vec<f32>, Vec<u32>, Vec<f32>);
 
 #[cfg(feature = "kdtree")]
 fn kdtree_nearest(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
-    use crate::neighbors::KdTree;
-    use crate::neighbors::kdtree::QueryOrder;
+    use crate::geometry::neighbors::KdTree;
+    use crate::geometry::neighbors::kdtree::QueryOrder;
     let tree_b = KdTree::build(b)?;
     if !both {
         let (ia, da) = tree_b.nearest_batch(a)?;

@@ -1,24 +1,14 @@
-//! `fit`, the classical baseline: a non-learned deformation of a template onto a
-//! target's partial point cloud (back-projected from depth, the information the paper
-//! gives its optimisation baselines). It minimises, over the deformed points `X'`,
-//!
-//! `E(X') = (1 / |P|) sum_p min_j |p - x'_j|^2 + w_arap ARAP(X, X') + w_lap Lap(X, X')`
-//!
-//! (one-sided squared Chamfer from the partial cloud `P` to the deformed template, then
-//! the [`crate::arap`] and [`crate::laplacian`] energies on the template's k-NN graph)
-//! with L-BFGS and an Armijo backtracking line search ([`crate::lbfgs`]). The nearest-neighbour term is
-//! piecewise smooth; its gradient is taken with the assignment held fixed, which is the
-//! gradient wherever the assignment does not change.
+//! The `fit` baseline and `refine` (`model+fit`), re-exported by [`crate::fit`].
 
 use glam::{DVec3, Vec3};
 
-use crate::arap::arap_energy;
 use crate::error::{Error, Result, check_cloud};
-use crate::graph::Graph;
-use crate::laplacian::laplacian_energy;
-use crate::lbfgs::{self, LbfgsOptions};
-use crate::neighbors::knn;
-use crate::sampling::farthest_point_sampling;
+use crate::fit::lbfgs::{self, LbfgsOptions};
+use crate::geometry::arap::arap_energy;
+use crate::geometry::graph::Graph;
+use crate::geometry::laplacian::laplacian_energy;
+use crate::geometry::neighbors::knn;
+use crate::geometry::sampling::farthest_point_sampling;
 
 /// Settings of [`fit`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -171,7 +161,7 @@ pub struct Evaluation {
     /// The weighted sum.
     pub value: f64,
     /// The data term alone (unweighted): the one-sided Chamfer of [`FitObjective`], the
-    /// silhouette energy of [`crate::silhouette::ShapeObjective`].
+    /// silhouette energy of [`crate::fit::silhouette::ShapeObjective`].
     pub chamfer: f64,
     /// dE/dX', `x, y, z` per point.
     pub gradient: Vec<f64>,
@@ -288,7 +278,7 @@ pub fn refine(
     })
 }
 
-/// [`fit`]'s L-BFGS on `objective` from `start` ([`crate::lbfgs`]; the first move is 1%
+/// [`fit`]'s L-BFGS on `objective` from `start` ([`crate::fit::lbfgs`]; the first move is 1%
 /// of the canonical frame's diagonal).
 fn minimise(objective: &FitObjective<'_>, start: &[Vec3], options: FitOptions) -> Result<Fit> {
     let found = lbfgs::minimise(

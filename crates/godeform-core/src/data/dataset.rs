@@ -12,15 +12,15 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::appearance::{Appearance, Style, render_fixed};
-use crate::camera::{Intrinsics, random_view, template_views};
-use crate::cloud::{PointCloud, Scalars};
+use crate::data::appearance::{Appearance, Style, render_fixed};
+use crate::data::shapes::{Category, generate};
 use crate::error::{Error, Result};
+use crate::geometry::cloud::{PointCloud, Scalars};
+use crate::geometry::sampling::sample_surface;
 use crate::io::npy::{NpyArray, NpyData, write_npy};
 use crate::io::ply::{Encoding, write_ply};
+use crate::render::camera::{Intrinsics, random_view, template_views};
 use crate::rng::Rng;
-use crate::sampling::sample_surface;
-use crate::shapes::{Category, generate};
 
 /// What to generate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -142,8 +142,8 @@ impl Default for DatasetConfig {
             points: 1024,
             dense_points: 16384,
             views: 16,
-            fov_degrees: crate::camera::TEMPLATE_FOV_DEGREES,
-            camera_distance: crate::camera::TEMPLATE_DISTANCE,
+            fov_degrees: crate::render::camera::TEMPLATE_FOV_DEGREES,
+            camera_distance: crate::render::camera::TEMPLATE_DISTANCE,
             aspect_jitter: 0.0,
             extra_categories: Vec::new(),
             appearance: Appearance::Random,
@@ -254,7 +254,7 @@ pub fn plan(config: &DatasetConfig) -> Result<Manifest> {
                 .wrapping_add((category as u64) << 32 | i as u64);
             let role = role_of(i, templates, category.seen());
             let id = format!("{}_{i:04}", category.name());
-            let variant = crate::shapes::variant(category, shape_seed).to_owned();
+            let variant = crate::data::shapes::variant(category, shape_seed).to_owned();
             if role == Role::Template {
                 category_templates.push(id.clone());
             }
@@ -508,7 +508,7 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
     let (mut mesh, face_parts, parts) = match (&entry.source, &manifest.source_root) {
         (Some(source), Some(source_root)) => {
             let mut mesh = crate::io::read_mesh(Path::new(source_root).join(source))?;
-            crate::frame::normalize(&mut mesh.vertices.positions)?;
+            crate::geometry::frame::normalize(&mut mesh.vertices.positions)?;
             mesh.vertices.normals = None;
             let faces = mesh.faces.len();
             (mesh, vec![0; faces], vec!["mesh".to_owned()])
@@ -523,7 +523,7 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
         for p in &mut mesh.vertices.positions {
             *p *= scale;
         }
-        crate::frame::normalize(&mut mesh.vertices.positions)?;
+        crate::geometry::frame::normalize(&mut mesh.vertices.positions)?;
         mesh.vertices.normals = None;
     }
     let final_dir = shape_dir(root, entry)?;
@@ -585,7 +585,7 @@ pub fn write_shape(root: &Path, entry: &Entry, manifest: &Manifest) -> Result<()
         )?;
     }
     let k = Intrinsics::from_fov(config.fov_degrees, config.resolution, config.resolution)?;
-    let views: Vec<(crate::camera::Camera, Option<Style>)> = match entry.role {
+    let views: Vec<(crate::render::camera::Camera, Option<Style>)> = match entry.role {
         Role::Template => template_views(config.views, config.camera_distance, k)?
             .into_iter()
             .map(|c| (c, None))

@@ -6,7 +6,7 @@
 use glam::{DVec3, Vec3};
 
 use crate::error::{Error, Result, check_cloud};
-use crate::graph::{Energy, Graph};
+use crate::geometry::graph::{Energy, Graph};
 
 /// The Laplacian coordinates `delta_i(X)` of `points` on `graph`, in f64.
 pub fn laplacian_coordinates(graph: &Graph, points: &[Vec3]) -> Result<Vec<DVec3>> {

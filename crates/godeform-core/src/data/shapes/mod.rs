@@ -8,7 +8,7 @@ mod primitives;
 pub use categories::{Category, generate, variant};
 pub use primitives::ShapeBuilder;
 
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 
 /// A generated shape: its mesh in the canonical frame, a part label per face, the part
 /// names (indexed by label) and the structural variant it was built as.

@@ -21,9 +21,9 @@
 
 use glam::{DMat3, DVec2, DVec3, Mat3, Vec3};
 
-use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{Error, Result, check_cloud};
-use crate::neighbors::knn;
+use crate::geometry::neighbors::knn;
+use crate::render::camera::{Camera, Intrinsics, Pose};
 use crate::render::{Image, mask_iou, splat_points};
 
 /// Settings of [`estimate_pose`] and [`refine`].
@@ -749,7 +749,7 @@ pub struct Refinement {
 
 /// `model+refine` on a mask: the pose of `start` ([`estimate_pose`] from `rotations`),
 /// then the shape refined against the silhouette under that pose with ARAP and
-/// Laplacian energies toward `start` (L-BFGS, [`crate::lbfgs`]), then the pose fitted
+/// Laplacian energies toward `start` (L-BFGS, [`crate::fit::lbfgs`]), then the pose fitted
 /// again to the refined shape. The points stay in the object frame and in
 /// correspondence with `start`'s.
 #[cfg(feature = "arap")]
@@ -768,13 +768,13 @@ pub fn refine(
         target,
         options,
     )?;
-    let found = crate::lbfgs::minimise(
+    let found = crate::fit::lbfgs::minimise(
         |x| {
             let e = objective.evaluate(&crate::fit::to_points(x))?;
             Ok((e.value, e.gradient))
         },
         crate::fit::to_flat(start),
-        crate::lbfgs::LbfgsOptions {
+        crate::fit::lbfgs::LbfgsOptions {
             iterations: options.shape_iterations,
             tolerance: 1e-7,
             history: 10,

@@ -12,17 +12,17 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::Vec3;
-use crate::chamfer::{ChamferOptions, chamfer};
-use crate::dataset::{Entry, Manifest, Role, shape_dir};
-use crate::emd::{EmdOptions, emd};
+use crate::data::dataset::{Entry, Manifest, Role, shape_dir};
 use crate::error::{Error, Result};
+use crate::fit::silhouette::{MaskTarget, SilhouetteOptions, rotation_error_degrees};
 use crate::fit::{FitOptions, fit, refine};
+use crate::geometry::chamfer::{ChamferOptions, chamfer};
+use crate::geometry::emd::{EmdOptions, emd};
 use crate::io::camera_json::read_camera;
 use crate::io::image::read_depth;
 use crate::io::image::read_mask;
 use crate::io::ply::read_ply;
 use crate::render::{depth_points, silhouette_iou};
-use crate::silhouette::{MaskTarget, SilhouetteOptions, rotation_error_degrees};
 
 /// How the template of a target is chosen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -66,7 +66,7 @@ pub enum Method {
         options: FitOptions,
     },
     /// Predictions as in [`Method::Predictions`], each refined against the target view's
-    /// mask with its pose estimated ([`crate::silhouette::refine`], `model+refine`): no
+    /// mask with its pose estimated ([`crate::fit::silhouette::refine`], `model+refine`): no
     /// depth, and of the camera only its intrinsics (its pose is what the pose errors are
     /// measured against). The starting rotations are the template rig's views in the
     /// order of `dir/<target>__<template>.views.json` ([`write_view_ranking`]).
@@ -294,7 +294,7 @@ pub fn part_accuracy(
             "one label per point is needed on both shapes",
         ));
     }
-    let nearest = crate::neighbors::knn(predicted, truth, 1)?;
+    let nearest = crate::geometry::neighbors::knn(predicted, truth, 1)?;
     let hits = nearest
         .indices
         .iter()
@@ -329,12 +329,13 @@ pub fn part_ceiling(
         template_parts.iter().map(id).collect(),
         truth_parts.iter().map(id).collect(),
     );
-    let labels = crate::emd::LabelPenalty {
+    let labels = crate::geometry::emd::LabelPenalty {
         a: &la,
         b: &lb,
         mismatch,
     };
-    let phi = crate::emd::emd_with_labels(template, truth, labels, EmdOptions::default())?;
+    let phi =
+        crate::geometry::emd::emd_with_labels(template, truth, labels, EmdOptions::default())?;
     let placed: Vec<Vec3> = phi.assignment.iter().map(|&j| truth[j as usize]).collect();
     part_accuracy(&placed, template_parts, truth, truth_parts)
 }
@@ -441,7 +442,7 @@ fn score(
             let start = prediction(dir)?;
             let ranking =
                 read_view_ranking(&dir.join(format!("{}__{template}.views.json", target.id)))?;
-            let rig = crate::camera::template_rig(ranking.len(), camera.intrinsics.width)?;
+            let rig = crate::render::camera::template_rig(ranking.len(), camera.intrinsics.width)?;
             let rotations: Vec<_> = ranking
                 .iter()
                 .map(|&v| rig[v].camera_from_world().rotation)
@@ -449,15 +450,21 @@ fn score(
             let mask_path = dir_of_view.join("mask.png");
             let mask = read_mask(&mask_path)?;
             let mask = MaskTarget::new(&mask, options).map_err(|e| e.in_file(&mask_path))?;
-            let refined =
-                crate::silhouette::refine(&start, &mask, &camera.intrinsics, &rotations, options)?;
+            let refined = crate::fit::silhouette::refine(
+                &start,
+                &mask,
+                &camera.intrinsics,
+                &rotations,
+                options,
+            )?;
             let truth_pose = camera.camera_from_world();
             let estimate = refined.pose.camera_from_object;
-            let diagonal = f64::from(crate::frame::Aabb::of(gt)?.diagonal());
-            let placed = |p: &crate::camera::Pose| -> Vec<Vec3> {
+            let diagonal = f64::from(crate::geometry::frame::Aabb::of(gt)?.diagonal());
+            let placed = |p: &crate::render::camera::Pose| -> Vec<Vec3> {
                 gt.iter().map(|&q| p.rotation * q + p.translation).collect()
             };
-            let nearest = crate::neighbors::knn(&placed(&truth_pose), &placed(&estimate), 1)?;
+            let nearest =
+                crate::geometry::neighbors::knn(&placed(&truth_pose), &placed(&estimate), 1)?;
             let add_s = nearest
                 .sq_dists
                 .iter()

@@ -234,7 +234,7 @@ pub fn generate(category: Category, seed: u64) -> Result<Shape> {
         Category::Faucet => faucet(&mut b, &mut rng, variant),
     }
     let (mut mesh, face_parts, parts) = b.finish();
-    crate::frame::normalize(&mut mesh.vertices.positions)?;
+    crate::geometry::frame::normalize(&mut mesh.vertices.positions)?;
     Ok(Shape {
         category,
         variant,

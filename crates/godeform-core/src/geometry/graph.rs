@@ -4,7 +4,7 @@
 use glam::{DVec3, Vec3};
 
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 
 /// A directed weighted graph over `N` vertices in CSR form: the neighbours of vertex `i`
 /// are `neighbors[offsets[i]..offsets[i + 1]]` with the same range of `weights`.
@@ -50,7 +50,7 @@ impl Graph {
                 ),
             ));
         }
-        let found = crate::neighbors::knn(points, points, k + 1)?;
+        let found = crate::geometry::neighbors::knn(points, points, k + 1)?;
         let mut neighbors = Vec::with_capacity(points.len() * k);
         for (i, row) in found.indices.chunks_exact(k + 1).enumerate() {
             // Drop the point itself (not always first when points repeat), else the farthest.

@@ -9,7 +9,7 @@ use glam::{DMat3, DVec3, Vec3};
 use nalgebra::Matrix3;
 
 use crate::error::{Error, Result, check_cloud};
-use crate::graph::{Energy, Graph};
+use crate::geometry::graph::{Energy, Graph};
 
 /// The ARAP energy, its gradient and the optimal rotations.
 #[derive(Clone, Debug, PartialEq)]

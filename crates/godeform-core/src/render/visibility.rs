@@ -5,10 +5,10 @@
 use glam::{Vec2, Vec3};
 use parry3d::query::{Ray, RayCast};
 
-use crate::camera::Camera;
 use crate::error::{Error, Result, check_cloud};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 use crate::render::Image;
+use crate::render::camera::Camera;
 
 /// A mesh prepared for ray casts.
 pub struct RayScene {

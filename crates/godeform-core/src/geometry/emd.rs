@@ -14,8 +14,8 @@
 
 use glam::Vec3;
 
-use crate::cloud::Batch;
 use crate::error::{Error, Result, check_cloud};
+use crate::geometry::cloud::Batch;
 use crate::simd::Simd;
 
 /// How hard to solve the assignment.

@@ -13,9 +13,9 @@
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
+use crate::render::camera::Camera;
 use crate::render::{
     FaceColors, Image, Raster, Render, RenderOptions, part_color, rasterize_mesh, render_mesh,
 };

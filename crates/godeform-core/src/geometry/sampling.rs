@@ -3,7 +3,7 @@
 use glam::Vec3;
 
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 use crate::rng::Rng;
 
 /// Points sampled on a mesh surface.

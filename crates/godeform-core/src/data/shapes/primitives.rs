@@ -2,7 +2,7 @@
 
 use glam::{Mat3, Vec3};
 
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
 
 /// Builds a mesh part by part; each added primitive is labelled with a part name.
 #[derive(Clone, Debug, Default)]

@@ -2,8 +2,8 @@
 
 use glam::Vec3;
 
-use crate::cloud::PointCloud;
 use crate::error::{Error, Result};
+use crate::geometry::cloud::PointCloud;
 
 /// An indexed triangle mesh: vertices (with their attributes) and faces of three
 /// vertex indices in counter-clockwise order seen from outside.

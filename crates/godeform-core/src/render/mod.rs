@@ -1,14 +1,20 @@
-//! A CPU renderer: triangle meshes rasterised with a depth buffer into RGB (diffuse
+//! Cameras and rendering: [`camera`] (pinhole intrinsics, poses, the template and
+//! target view rigs), [`visibility`] (exact ray casts, feature `parry`), and here the CPU
+//! renderer: triangle meshes rasterised with a depth buffer into RGB (diffuse
 //! shading, per-face colours), depth (camera z, world units, 0 = background) and mask;
 //! point clouds splatted as disks into mask and depth. Multi-threaded over bands of
 //! rows, each band drawing its primitives in index order, so the result does not
 //! depend on the thread count.
 
+pub mod camera;
+#[cfg(feature = "parry")]
+pub mod visibility;
+
 use glam::{Vec2, Vec3};
 
-use crate::camera::{Camera, Intrinsics, project_camera};
 use crate::error::{Error, Result};
-use crate::mesh::TriMesh;
+use crate::geometry::mesh::TriMesh;
+use crate::render::camera::{Camera, Intrinsics, project_camera};
 
 /// A row-major image of `width x height` pixels.
 #[derive(Clone, Debug, PartialEq)]
@@ -147,7 +153,7 @@ fn for_each_band<P: Send>(
 
 /// A rasterised mesh: per pixel the nearest face and its depth, and per face its
 /// camera-frame geometry; what [`render_mesh`] and the styled renders of
-/// [`crate::appearance`] shade.
+/// [`crate::data::appearance`] shade.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Raster {
     /// Index of the nearest face, [`Raster::NONE`] where nothing was drawn.

@@ -3,8 +3,8 @@
 //! `template_index[i]`), and from there onto any other cloud by nearest neighbours.
 
 use crate::Vec3;
-use crate::cloud::Scalars;
 use crate::error::{Error, Result};
+use crate::geometry::cloud::Scalars;
 
 /// `values` (one per template point) for each point of a deformed shape whose points are
 /// template points `template_index`.
@@ -28,7 +28,7 @@ pub fn by_nearest(values: &Scalars, from: &[Vec3], to: &[Vec3]) -> Result<Scalar
             format!("{} values for {} points", values.len(), from.len()),
         ));
     }
-    let nearest = crate::neighbors::knn(from, to, 1)?;
+    let nearest = crate::geometry::neighbors::knn(from, to, 1)?;
     Ok(pick(values, &nearest.indices))
 }
 
@@ -65,7 +65,7 @@ pub fn keypoints(
     }
     let at: Vec<Vec3> = named.iter().map(|(_, p)| *p).collect();
     crate::error::check_finite("keypoints", &at)?;
-    let nearest = crate::neighbors::knn(template, &at, 1)?;
+    let nearest = crate::geometry::neighbors::knn(template, &at, 1)?;
     Ok(named
         .iter()
         .zip(&nearest.indices)

@@ -1,5 +1,5 @@
 //! L-BFGS with an Armijo backtracking line search, for the smooth-almost-everywhere
-//! objectives of the fitting methods ([`crate::fit`], [`crate::silhouette`]): a flat
+//! objectives of the fitting methods ([`crate::fit`], [`crate::fit::silhouette`]): a flat
 //! `f64` vector, an objective returning its value and gradient, a cancellation check
 //! ([`crate::cancel`]) every iteration.
 

@@ -1,5 +1,21 @@
 //! The wgpu backend: a device context that compiles each kernel once, keeps a pool of
 //! storage buffers to reuse instead of allocating per call, and runs the WGSL kernels.
+//! Each kernel family's dispatch code is a module beside its WGSL file (`matmul.rs` and
+//! `matmul.wgsl`, ...); this module holds the context and the [`Backend`] impl, which
+//! forwards to them.
+
+mod attention;
+mod bilinear;
+mod copy;
+mod elementwise;
+mod fps;
+mod knn;
+mod matmul;
+mod patchify;
+mod rope;
+mod rows;
+mod segment;
+mod sparse_conv;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, Weak};
@@ -7,27 +23,28 @@ use std::sync::{Arc, Mutex, Weak};
 use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, Attention, Backend, Matmul, Segment};
+use crate::ops::{Activation, Attention, Backend, Matmul, Segment};
 use crate::sparse::NeighborTable;
 use crate::tensor::{Storage, Tensor, check_len};
 
 /// The WGSL prelude shared by every kernel.
-const COMMON: &str = include_str!("shaders/common.wgsl");
+const COMMON: &str = include_str!("common.wgsl");
 
-/// The kernels: name and WGSL source (without the prelude).
+/// The kernels: name and WGSL source (without the prelude), each beside its family's
+/// dispatch code.
 const KERNELS: &[(&str, &str)] = &[
-    ("matmul", include_str!("shaders/matmul.wgsl")),
-    ("elementwise", include_str!("shaders/elementwise.wgsl")),
-    ("rows", include_str!("shaders/rows.wgsl")),
-    ("copy", include_str!("shaders/copy.wgsl")),
-    ("attention", include_str!("shaders/attention.wgsl")),
-    ("rope", include_str!("shaders/rope.wgsl")),
-    ("bilinear", include_str!("shaders/bilinear.wgsl")),
-    ("patchify", include_str!("shaders/patchify.wgsl")),
-    ("knn", include_str!("shaders/knn.wgsl")),
-    ("fps", include_str!("shaders/fps.wgsl")),
-    ("sparse_conv", include_str!("shaders/sparse_conv.wgsl")),
-    ("segment", include_str!("shaders/segment.wgsl")),
+    ("matmul", matmul::SOURCE),
+    ("elementwise", elementwise::SOURCE),
+    ("rows", rows::SOURCE),
+    ("copy", copy::SOURCE),
+    ("attention", attention::SOURCE),
+    ("rope", rope::SOURCE),
+    ("bilinear", bilinear::SOURCE),
+    ("patchify", patchify::SOURCE),
+    ("knn", knn::SOURCE),
+    ("fps", fps::SOURCE),
+    ("sparse_conv", sparse_conv::SOURCE),
+    ("segment", segment::SOURCE),
 ];
 
 /// Every kernel's complete WGSL source (prelude included), for validation in tests.
@@ -326,52 +343,6 @@ impl Wgpu {
     fn download_indices(&self, t: &Tensor) -> Result<Vec<u32>> {
         Ok(self.download(t)?.into_iter().map(|v| v as u32).collect())
     }
-
-    fn elementwise(
-        &self,
-        x: &Tensor,
-        y: Option<&Tensor>,
-        op: u32,
-        scalar: f32,
-        what: &'static str,
-    ) -> Result<Tensor> {
-        let xb = x.gpu(what)?;
-        let yb = self.optional(y, what)?;
-        let out = self.alloc(x.len())?;
-        let len = x.len() as u32;
-        self.dispatch(
-            "elementwise",
-            &[len, op, scalar.to_bits(), 0],
-            &[xb.raw()?, yb],
-            &out,
-            [len.div_ceil(256), 1, 1],
-        )?;
-        Ok(Self::tensor(x.shape.clone(), out))
-    }
-
-    fn rows(
-        &self,
-        x: &Tensor,
-        gamma: Option<(&Tensor, &Tensor)>,
-        op: u32,
-        eps: f32,
-        what: &'static str,
-    ) -> Result<Tensor> {
-        let (rows, cols) = x.rows_cols(what)?;
-        let (g, b) = match gamma {
-            Some((g, b)) => (g.gpu(what)?.raw()?, b.gpu(what)?.raw()?),
-            None => (&self.dummy, &self.dummy),
-        };
-        let out = self.alloc(x.len())?;
-        self.dispatch(
-            "rows",
-            &[rows as u32, cols as u32, op, eps.to_bits()],
-            &[x.gpu(what)?.raw()?, g, b],
-            &out,
-            [rows as u32, 1, 1],
-        )?;
-        Ok(Self::tensor(x.shape.clone(), out))
-    }
 }
 
 impl Backend for Wgpu {
@@ -448,116 +419,39 @@ impl Backend for Wgpu {
         bias: Option<&Tensor>,
         spec: Matmul,
     ) -> Result<Tensor> {
-        let d = spec.dims(a, b, bias)?;
-        let out = self.alloc(d.batch * d.m * d.n)?;
-        let bias_buf = self.optional(bias, "matmul")?;
-        let flags = u32::from(spec.trans_a)
-            | (u32::from(spec.trans_b) << 1)
-            | (u32::from(bias.is_some()) << 2)
-            | (spec.activation.code() << 8);
-        let b_stride = if d.b_batched { d.k * d.n } else { 0 };
-        let params = [
-            d.m as u32,
-            d.n as u32,
-            d.k as u32,
-            (d.m * d.k) as u32,
-            b_stride as u32,
-            flags,
-            0,
-            0,
-        ];
-        let groups = [
-            d.n.div_ceil(16) as u32,
-            d.m.div_ceil(16) as u32,
-            d.batch as u32,
-        ];
-        self.dispatch(
-            "matmul",
-            &params,
-            &[a.gpu("matmul")?.raw()?, b.gpu("matmul")?.raw()?, bias_buf],
-            &out,
-            groups,
-        )?;
-        Ok(Self::tensor(d.out_shape, out))
+        matmul::matmul(self, a, b, bias, spec)
     }
 
     fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
-        ops::check_norm_params(x, gamma, beta)?;
-        self.rows(x, Some((gamma, beta)), 0, eps, "layer_norm")
+        rows::layer_norm(self, x, gamma, beta, eps)
     }
 
     fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        self.elementwise(x, None, activation.code(), 0.0, "activation")
+        elementwise::activation(self, x, activation)
     }
 
     fn add(&self, a: &Tensor, b: &Tensor) -> Result<Tensor> {
-        ops::same_shape("add", a, b)?;
-        self.elementwise(a, Some(b), 5, 0.0, "add")
+        elementwise::add(self, a, b)
     }
 
     fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor> {
-        self.elementwise(x, None, 4, s, "scale")
+        elementwise::scale(self, x, s)
     }
 
     fn softmax(&self, x: &Tensor) -> Result<Tensor> {
-        self.rows(x, None, 1, 0.0, "softmax")
+        rows::softmax(self, x)
     }
 
     fn concat(&self, parts: &[&Tensor]) -> Result<Tensor> {
-        let shape = ops::concat_shape(parts)?;
-        let cols = shape[shape.len() - 1];
-        let rows: usize = shape[..shape.len() - 1].iter().product();
-        let out = self.alloc(rows * cols)?;
-        let mut offset = 0;
-        for p in parts {
-            let (_, pc) = p.rows_cols("concat")?;
-            let params = [
-                rows as u32,
-                pc as u32,
-                cols as u32,
-                offset as u32,
-                0,
-                0,
-                0,
-                0,
-            ];
-            self.dispatch(
-                "copy",
-                &params,
-                &[p.gpu("concat")?.raw()?, &self.dummy],
-                &out,
-                [((rows * pc) as u32).div_ceil(256), 1, 1],
-            )?;
-            offset += pc;
-        }
-        Ok(Self::tensor(shape, out))
+        copy::concat(self, parts)
     }
 
     fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
-        let (rows, cols) = x.rows_cols("gather_rows")?;
-        ops::check_rows(indices, rows)?;
-        let idx = self
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("indices"),
-                contents: bytemuck::cast_slice(if indices.is_empty() { &[0u32] } else { indices }),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-        let out = self.alloc(indices.len() * cols)?;
-        let n = indices.len();
-        let params = [n as u32, cols as u32, cols as u32, 0, 1, 0, 0, 0];
-        self.dispatch(
-            "copy",
-            &params,
-            &[x.gpu("gather_rows")?.raw()?, &idx],
-            &out,
-            [((n * cols) as u32).div_ceil(256), 1, 1],
-        )?;
-        Ok(Self::tensor(vec![n, cols], out))
+        copy::gather_rows(self, x, indices)
     }
 
     fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
-        self.rows(x, None, 2, 1e-12, "l2_normalize")
+        rows::l2_normalize(self, x)
     }
 
     fn attention(
@@ -568,29 +462,7 @@ impl Backend for Wgpu {
         mask: Option<&Tensor>,
         spec: Attention,
     ) -> Result<Tensor> {
-        const OP: &str = "attention";
-        let d = spec.dims(q, k, v, mask)?;
-        let out = self.alloc(d.batch * d.nq * spec.heads * d.dv)?;
-        let mask_buf = self.optional(mask, OP)?;
-        let params = [
-            d.nq as u32,
-            d.nk as u32,
-            spec.heads as u32,
-            d.dq as u32,
-            d.dv as u32,
-            u32::from(mask.is_some()),
-            spec.scale_for(d.dq).to_bits(),
-            0,
-        ];
-        let inputs = [
-            q.gpu(OP)?.raw()?,
-            k.gpu(OP)?.raw()?,
-            v.gpu(OP)?.raw()?,
-            mask_buf,
-        ];
-        let groups = [d.nq.div_ceil(16) as u32, spec.heads as u32, d.batch as u32];
-        self.dispatch("attention", &params, &inputs, &out, groups)?;
-        Ok(Self::tensor(vec![d.batch, d.nq, spec.heads * d.dv], out))
+        attention::attention(self, q, k, v, mask, spec)
     }
 
     fn rope(
@@ -601,90 +473,19 @@ impl Backend for Wgpu {
         heads: usize,
         first: usize,
     ) -> Result<Tensor> {
-        let (n, dh) = ops::check_rope(x, cos, sin, heads, first)?;
-        let out = self.alloc(x.len())?;
-        let len = x.len() as u32;
-        let params = [
-            len,
-            n as u32,
-            heads as u32,
-            dh as u32,
-            first as u32,
-            0,
-            0,
-            0,
-        ];
-        let inputs = [
-            x.gpu("rope")?.raw()?,
-            cos.gpu("rope")?.raw()?,
-            sin.gpu("rope")?.raw()?,
-        ];
-        self.dispatch("rope", &params, &inputs, &out, [len.div_ceil(256), 1, 1])?;
-        Ok(Self::tensor(x.shape.clone(), out))
+        rope::rope(self, x, cos, sin, heads, first)
     }
 
     fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
-        let (b, h, w, c, n) = ops::check_bilinear(grid, points)?;
-        let out = self.alloc(b * n * c)?;
-        let params = [b as u32, n as u32, h as u32, w as u32, c as u32, 0, 0, 0];
-        let inputs = [grid.gpu("bilinear")?.raw()?, points.gpu("bilinear")?.raw()?];
-        self.dispatch(
-            "bilinear",
-            &params,
-            &inputs,
-            &out,
-            [((b * n * c) as u32).div_ceil(256), 1, 1],
-        )?;
-        Ok(Self::tensor(vec![b, n, c], out))
+        bilinear::bilinear(self, grid, points)
     }
 
     fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor> {
-        let (b, c, h, w) = ops::check_patchify(images, patch)?;
-        let (patches, cols) = ((h / patch) * (w / patch), c * patch * patch);
-        let out = self.alloc(b * patches * cols)?;
-        let params = [
-            b as u32,
-            c as u32,
-            h as u32,
-            w as u32,
-            patch as u32,
-            0,
-            0,
-            0,
-        ];
-        let groups = [((b * patches * cols) as u32).div_ceil(256), 1, 1];
-        self.dispatch(
-            "patchify",
-            &params,
-            &[images.gpu("patchify")?.raw()?],
-            &out,
-            groups,
-        )?;
-        Ok(Self::tensor(vec![b, patches, cols], out))
+        patchify::patchify(self, images, patch)
     }
 
     fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
-        let (b, n, q) = ops::check_knn(points, queries, k)?;
-        let idx = self.alloc(b * q * k)?;
-        let dist = self.alloc(b * q * k)?;
-        let params = [b as u32, q as u32, n as u32, k as u32];
-        let inputs = [
-            points.gpu("knn")?.raw()?,
-            queries.gpu("knn")?.raw()?,
-            idx.raw()?,
-        ];
-        self.dispatch(
-            "knn",
-            &params,
-            &inputs,
-            &dist,
-            [((b * q) as u32).div_ceil(64), 1, 1],
-        )?;
-        let idx = Self::tensor(vec![b, q, k], idx);
-        Ok((
-            self.download_indices(&idx)?,
-            Self::tensor(vec![b, q, k], dist),
-        ))
+        knn::knn(self, points, queries, k)
     }
 
     fn farthest_point_sampling(
@@ -693,16 +494,7 @@ impl Backend for Wgpu {
         count: usize,
         start: usize,
     ) -> Result<Vec<u32>> {
-        let (b, n) = ops::check_fps(points, count, start)?;
-        let scratch = self.alloc(b * n)?;
-        let out = self.alloc(b * count)?;
-        let params = [b as u32, n as u32, count as u32, start as u32];
-        let inputs = [
-            points.gpu("farthest_point_sampling")?.raw()?,
-            scratch.raw()?,
-        ];
-        self.dispatch("fps", &params, &inputs, &out, [b as u32, 1, 1])?;
-        self.download_indices(&Self::tensor(vec![b, count], out))
+        fps::farthest_point_sampling(self, points, count, start)
     }
 
     fn sparse_conv(
@@ -712,51 +504,10 @@ impl Backend for Wgpu {
         weight: &Tensor,
         bias: Option<&Tensor>,
     ) -> Result<Tensor> {
-        const OP: &str = "sparse_conv";
-        let (cin, cout) = ops::check_sparse_conv(x, nb, weight, bias)?;
-        let table = self.table(&nb.table.iter().map(|&j| j as f32).collect::<Vec<_>>());
-        let out = self.alloc(nb.n * cout)?;
-        let bias_buf = self.optional(bias, OP)?;
-        let params = [
-            nb.n as u32,
-            nb.k as u32,
-            cin as u32,
-            cout as u32,
-            u32::from(bias.is_some()),
-            0,
-            0,
-            0,
-        ];
-        let inputs = [x.gpu(OP)?.raw()?, &table, weight.gpu(OP)?.raw()?, bias_buf];
-        self.dispatch(
-            "sparse_conv",
-            &params,
-            &inputs,
-            &out,
-            [((nb.n * cout) as u32).div_ceil(256), 1, 1],
-        )?;
-        Ok(Self::tensor(vec![nb.n, cout], out))
+        sparse_conv::sparse_conv(self, x, nb, weight, bias)
     }
 
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
-        let (rows, c) = x.rows_cols("segment_reduce")?;
-        ops::check_segments(offsets, rows)?;
-        let segments = offsets.len() - 1;
-        let table = self.table(&offsets.iter().map(|&o| o as f32).collect::<Vec<_>>());
-        let out = self.alloc(segments * c)?;
-        let code = match op {
-            Segment::Max => 0,
-            Segment::Mean => 1,
-        };
-        let params = [segments as u32, c as u32, code, 0];
-        let inputs = [x.gpu("segment_reduce")?.raw()?, &table];
-        self.dispatch(
-            "segment",
-            &params,
-            &inputs,
-            &out,
-            [((segments * c) as u32).div_ceil(256), 1, 1],
-        )?;
-        Ok(Self::tensor(vec![segments, c], out))
+        segment::segment_reduce(self, x, offsets, op)
     }
 }

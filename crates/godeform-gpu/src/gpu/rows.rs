@@ -1,0 +1,52 @@
+//! Row kernels: layer norm, softmax and L2 normalisation (`rows.wgsl`).
+
+use super::Wgpu;
+use crate::error::Result;
+use crate::ops;
+use crate::tensor::Tensor;
+
+/// The WGSL source (without the shared prelude).
+pub(super) const SOURCE: &str = include_str!("rows.wgsl");
+
+pub(super) fn rows(
+    gpu: &Wgpu,
+    x: &Tensor,
+    gamma: Option<(&Tensor, &Tensor)>,
+    op: u32,
+    eps: f32,
+    what: &'static str,
+) -> Result<Tensor> {
+    let (rows, cols) = x.rows_cols(what)?;
+    let (gamma, beta) = match gamma {
+        Some((gamma, beta)) => (gamma.gpu(what)?.raw()?, beta.gpu(what)?.raw()?),
+        None => (&gpu.dummy, &gpu.dummy),
+    };
+    let out = gpu.alloc(x.len())?;
+    gpu.dispatch(
+        "rows",
+        &[rows as u32, cols as u32, op, eps.to_bits()],
+        &[x.gpu(what)?.raw()?, gamma, beta],
+        &out,
+        [rows as u32, 1, 1],
+    )?;
+    Ok(Wgpu::tensor(x.shape.clone(), out))
+}
+
+pub(super) fn layer_norm(
+    gpu: &Wgpu,
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f32,
+) -> Result<Tensor> {
+    ops::check_norm_params(x, gamma, beta)?;
+    rows(gpu, x, Some((gamma, beta)), 0, eps, "layer_norm")
+}
+
+pub(super) fn softmax(gpu: &Wgpu, x: &Tensor) -> Result<Tensor> {
+    rows(gpu, x, None, 1, 0.0, "softmax")
+}
+
+pub(super) fn l2_normalize(gpu: &Wgpu, x: &Tensor) -> Result<Tensor> {
+    rows(gpu, x, None, 2, 1e-12, "l2_normalize")
+}
