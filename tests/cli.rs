@@ -92,9 +92,16 @@ fn generated_dataset(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
 }
 
 /// [`generated_dataset`] with `points` points per shape.
-fn generated_dataset_with_points(name: &str, points: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
+/// A fresh folder `<tmp>/<name>-<pid>` for the outputs of one test.
+fn fresh_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn generated_dataset_with_points(name: &str, points: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
+    let dir = fresh_dir(name);
     let data = dir.join("data");
     let mut args = vec![
         "dataset",
@@ -571,9 +578,7 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
 fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
     use godeform_core::geometry::cloud::{PointCloud, Scalars};
     use godeform_core::io::ply::{Encoding, write_ply_cloud};
-    let dir = std::env::temp_dir().join(format!("godeform-cli-grasp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("godeform-cli-grasp");
     let s = |p: &Path| p.to_str().unwrap().to_owned();
     // A sphere of points, and its deformation stretched 1.5x along x.
     let mut rng = godeform_core::rng::Rng::new(9);
@@ -684,36 +689,21 @@ fn default_model() -> PathBuf {
     root().join("assets/model/model.safetensors")
 }
 
-#[test]
-fn the_embedded_model_deforms_the_shipped_examples() {
-    assert!(
-        default_model().exists(),
-        "assets/model/model.safetensors is missing"
-    );
-    let dir = std::env::temp_dir().join(format!("godeform-cli-default-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let read = |p: &Path| {
-        godeform_core::io::ply::read_ply(p)
-            .unwrap()
-            .vertices
-            .positions
-    };
-    let cd = |a: &[godeform_core::Vec3], b: &[godeform_core::Vec3]| {
-        godeform_core::geometry::chamfer::chamfer(a, b, Default::default())
-            .unwrap()
-            .distance
-    };
-    // Over the seen categories' examples, with each category's first shipped template,
-    // the deformation brings the template closer to the object in the image on average.
-    let (mut before, mut after) = (0.0, 0.0);
-    for category in [
-        "chair", "table", "airplane", "car", "cabinet", "bowl", "bottle",
-    ] {
-        let template = format!("assets/templates/{category}/{category}_0000");
-        let image = format!("assets/examples/{category}/rgb.png");
-        let out = dir.join(format!("{category}.ply"));
-        let report = godeform_json(&[
+/// The points of a PLY file.
+fn ply_points(p: &Path) -> Vec<godeform_core::Vec3> {
+    godeform_core::io::ply::read_ply(p)
+        .unwrap()
+        .vertices
+        .positions
+}
+
+/// `godeform deform --format json` of a shipped example with a category's first shipped
+/// template (and `extra` flags) into `out`: its JSON summary.
+fn deform_shipped_example(category: &str, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let template = format!("assets/templates/{category}/{category}_0000");
+    let image = format!("assets/examples/{category}/rgb.png");
+    let args = [
+        &[
             "deform",
             "--template",
             &template,
@@ -725,22 +715,54 @@ fn the_embedded_model_deforms_the_shipped_examples() {
             "cpu",
             "--format",
             "json",
-        ]);
+        ][..],
+        extra,
+    ]
+    .concat();
+    godeform_json(&args)
+}
+
+#[test]
+fn the_embedded_model_brings_the_templates_closer_to_the_shipped_examples() {
+    assert!(
+        default_model().exists(),
+        "assets/model/model.safetensors is missing"
+    );
+    let dir = fresh_dir("godeform-cli-default");
+    let cd = |a: &[godeform_core::Vec3], b: &[godeform_core::Vec3]| {
+        godeform_core::geometry::chamfer::chamfer(a, b, Default::default())
+            .unwrap()
+            .distance
+    };
+    // Over the seen categories' examples, with each category's first shipped template,
+    // the deformation brings the template closer to the object in the image on average.
+    let (mut before, mut after) = (0.0, 0.0);
+    for category in [
+        "chair", "table", "airplane", "car", "cabinet", "bowl", "bottle",
+    ] {
+        let out = dir.join(format!("{category}.ply"));
+        let report = deform_shipped_example(category, &out, &[]);
         // Trained weights (untrained ones would carry trained_steps 0 and a warning).
         assert!(report["trained_steps"].as_u64().unwrap() > 0);
-        let truth = read(&root().join(format!("assets/examples/{category}/points.ply")));
-        before += cd(
-            &read(&root().join(format!("{template}/points.ply"))),
-            &truth,
-        );
-        after += cd(&read(&out), &truth);
+        let truth = ply_points(&root().join(format!("assets/examples/{category}/points.ply")));
+        let template = root().join(format!(
+            "assets/templates/{category}/{category}_0000/points.ply"
+        ));
+        before += cd(&ply_points(&template), &truth);
+        after += cd(&ply_points(&out), &truth);
     }
     assert!(
         after < 0.8 * before,
         "mean CD {after} after vs {before} before"
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn weights_in_a_training_run_folder_deform_as_the_embedded_ones() {
     // The same weights in a training run folder, where config.json is the trainer's
     // config: the model config is taken from model.json, and the result is the same.
+    let dir = fresh_dir("godeform-cli-run-folder");
     let run = dir.join("run");
     std::fs::create_dir_all(&run).unwrap();
     for name in ["model.safetensors", "model.json"] {
@@ -751,24 +773,18 @@ fn the_embedded_model_deforms_the_shipped_examples() {
         r#"{"seed": 0, "optim": {"steps": 1}}"#,
     )
     .unwrap();
-    let copy = dir.join("copy.ply");
-    let report = godeform_json(&[
-        "deform",
-        "--template",
-        "assets/templates/chair/chair_0000",
-        "--image",
-        "assets/examples/chair/rgb.png",
-        "--weights",
-        run.join("model.safetensors").to_str().unwrap(),
-        "--out",
-        copy.to_str().unwrap(),
-        "--device",
-        "cpu",
-        "--format",
-        "json",
-    ]);
+    let (embedded, copy) = (dir.join("embedded.ply"), dir.join("copy.ply"));
+    deform_shipped_example("chair", &embedded, &[]);
+    let weights = run.join("model.safetensors");
+    let report = deform_shipped_example("chair", &copy, &["--weights", weights.to_str().unwrap()]);
     assert!(report["trained_steps"].as_u64().unwrap() > 0);
-    assert_eq!(read(&copy), read(&dir.join("chair.ply")));
+    assert_eq!(ply_points(&copy), ply_points(&embedded));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn grasp_moves_a_mug_grasp_onto_the_shipped_example() {
+    let dir = fresh_dir("godeform-cli-mug-grasp");
     // A grasp on the mug template, moved onto the mug in the image by the network.
     let mug =
         godeform_core::io::ply::read_ply(root().join("assets/templates/mug/mug_0000/points.ply"))
@@ -1377,59 +1393,131 @@ fn a_run_without_a_display_session_prints_only_godeforms_own_lines() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `godeform deform --mask --camera --pose-out --out --render --turntable` on the first
+/// test pair of a fresh network dataset (removed on drop).
+struct PoseRun {
+    dir: PathBuf,
+    template: PathBuf,
+    /// The target view's folder (rgb.png, mask.png, camera.json).
+    view: PathBuf,
+    pose_json: PathBuf,
+    out: PathBuf,
+    panel: PathBuf,
+    turntable: PathBuf,
+}
+
+impl PoseRun {
+    fn new(name: &str) -> PoseRun {
+        let (dir, data) = network_dataset(name);
+        let (template, target, _) = first_test_pair(&data);
+        let run = PoseRun {
+            view: target.join("views/00"),
+            template,
+            pose_json: dir.join("pose.json"),
+            out: dir.join("out.ply"),
+            panel: dir.join("panel.png"),
+            turntable: dir.join("turn.png"),
+            dir,
+        };
+        let s = |p: &Path| p.to_str().unwrap().to_owned();
+        let mut args = run.base();
+        for (flag, path) in [
+            ("--mask", run.view.join("mask.png")),
+            ("--camera", run.view.join("camera.json")),
+            ("--pose-out", run.pose_json.clone()),
+            ("--out", run.out.clone()),
+            ("--render", run.panel.clone()),
+            ("--turntable", run.turntable.clone()),
+        ] {
+            args.extend([flag.to_owned(), s(&path)]);
+        }
+        let done = godeform(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(
+            done.status.success(),
+            "{}",
+            String::from_utf8_lossy(&done.stderr)
+        );
+        run
+    }
+
+    /// The `deform` arguments for the run's image on the CPU.
+    fn base(&self) -> Vec<String> {
+        let s = |p: &Path| p.to_str().unwrap().to_owned();
+        vec![
+            "deform".to_owned(),
+            "--template".into(),
+            s(&self.template),
+            "--image".into(),
+            s(&self.view.join("rgb.png")),
+            "--device".into(),
+            "cpu".into(),
+        ]
+    }
+
+    /// The run's pose JSON.
+    fn pose(&self) -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&self.pose_json).unwrap()).unwrap()
+    }
+
+    /// The rigid camera_from_object of the run's pose JSON.
+    fn camera_from_object(&self) -> godeform_core::render::camera::Pose {
+        let rows: Vec<[f32; 4]> =
+            serde_json::from_value(self.pose()["camera_from_object"].clone()).unwrap();
+        godeform_core::render::camera::Pose::from_rows(&[rows[0], rows[1], rows[2], rows[3]])
+            .expect("camera_from_object is rigid")
+    }
+}
+
+impl Drop for PoseRun {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 #[test]
 fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
-    let (dir, data) = network_dataset("godeform-cli-pose");
-    let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let (template, target, _) = first_test_pair(&data);
-    let view = target.join("views/00");
-    let (pose_json, out, panel) = (
-        dir.join("pose.json"),
-        dir.join("out.ply"),
-        dir.join("panel.png"),
-    );
-    let base = [
-        "deform".to_owned(),
-        "--template".into(),
-        s(&template),
-        "--image".into(),
-        s(&view.join("rgb.png")),
-        "--device".into(),
-        "cpu".into(),
-    ];
-    let base: Vec<&str> = base.iter().map(String::as_str).collect();
-    let mask = s(&view.join("mask.png"));
-    let camera = s(&view.join("camera.json"));
-    let (pose_s, out_s, panel_s) = (s(&pose_json), s(&out), s(&panel));
-    let turntable = dir.join("turn.png");
-    let turntable_s = s(&turntable);
-    let with_pose = [
-        &base[..],
-        &[
-            "--mask",
-            &mask,
-            "--camera",
-            &camera,
-            "--pose-out",
-            &pose_s,
-            "--out",
-            &out_s,
-            "--render",
-            &panel_s,
-            "--turntable",
-            &turntable_s,
-        ],
-    ]
-    .concat();
-    let run = godeform(&with_pose);
+    let run = PoseRun::new("godeform-cli-pose");
+    let (pose, m) = (run.pose(), run.camera_from_object());
+    let iou = pose["silhouette_iou"].as_f64().unwrap();
+    assert!(iou > 0.3 && iou <= 1.0, "{pose}");
     assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+        pose["energy"]["shape_objective"].as_f64()
+            <= pose["energy"]["shape_objective_before"].as_f64()
     );
+    // The camera-frame shape is the canonical one under the pose, point for point.
+    let canonical = godeform_core::io::ply::read_ply(&run.out)
+        .unwrap()
+        .vertices
+        .positions;
+    let in_camera = godeform_core::io::ply::read_ply(run.dir.join("pose.camera.ply"))
+        .unwrap()
+        .vertices
+        .positions;
+    assert_eq!(canonical.len(), in_camera.len());
+    for (a, b) in canonical.iter().zip(&in_camera) {
+        assert!((m.apply(*a) - *b).length() < 1e-4, "{a} -> {b}");
+    }
+    // In front of the camera, at about the dataset's camera distance.
+    let depth = in_camera.iter().map(|p| p.z).sum::<f32>() / in_camera.len() as f32;
+    assert!((1.0..3.0).contains(&depth), "mean depth {depth}");
+    // The panel gains the overlay tile: image, template, result, overlay (square tiles
+    // of the display size), under their labels and over the legend.
+    let picture = godeform_core::io::image::read_rgb(&run.panel).unwrap();
+    let tile = 256;
+    assert!(
+        picture.width == 4 * tile && (tile + 16..tile + 80).contains(&picture.height),
+        "{}x{}",
+        picture.width,
+        picture.height
+    );
+}
+
+#[test]
+fn deform_turntable_is_an_animated_png_of_the_coloured_points() {
+    let run = PoseRun::new("godeform-cli-turntable");
     // The turntable: an animated PNG of 36 frames, looping, whose first frame (what a
     // viewer without APNG shows) holds the coloured points.
-    let apng = std::fs::read(&turntable).unwrap();
+    let apng = std::fs::read(&run.turntable).unwrap();
     let be = |i: usize| u32::from_be_bytes(apng[i..i + 4].try_into().unwrap());
     // The chunks, walked by their lengths: (type, data offset).
     let mut chunks = Vec::new();
@@ -1446,7 +1534,7 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     assert_eq!(actl.len(), 1);
     assert_eq!((be(actl[0]), be(actl[0] + 4)), (36, 0));
     assert_eq!(chunks.iter().filter(|c| c.0 == b"fcTL").count(), 36);
-    let first = godeform_core::io::image::read_rgb(&turntable).unwrap();
+    let first = godeform_core::io::image::read_rgb(&run.turntable).unwrap();
     assert_eq!((first.width, first.height), (320, 320));
     let coloured = first
         .pixels
@@ -1454,36 +1542,17 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         .filter(|p| p.iter().max().unwrap() - p.iter().min().unwrap() > 40)
         .count();
     assert!(coloured > 1000, "{coloured} coloured pixels");
-    let pose: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&pose_json).unwrap()).unwrap();
-    let rows: Vec<[f32; 4]> = serde_json::from_value(pose["camera_from_object"].clone()).unwrap();
-    let m = godeform_core::render::camera::Pose::from_rows(&[rows[0], rows[1], rows[2], rows[3]])
-        .expect("camera_from_object is rigid");
-    let iou = pose["silhouette_iou"].as_f64().unwrap();
-    assert!(iou > 0.3 && iou <= 1.0, "{pose}");
-    assert!(
-        pose["energy"]["shape_objective"].as_f64()
-            <= pose["energy"]["shape_objective_before"].as_f64()
-    );
-    // The camera-frame shape is the canonical one under the pose, point for point.
-    let canonical = godeform_core::io::ply::read_ply(&out)
-        .unwrap()
-        .vertices
-        .positions;
-    let in_camera = godeform_core::io::ply::read_ply(dir.join("pose.camera.ply"))
-        .unwrap()
-        .vertices
-        .positions;
-    assert_eq!(canonical.len(), in_camera.len());
-    for (a, b) in canonical.iter().zip(&in_camera) {
-        assert!((m.apply(*a) - *b).length() < 1e-4, "{a} -> {b}");
-    }
-    // In front of the camera, at about the dataset's camera distance.
-    let depth = in_camera.iter().map(|p| p.z).sum::<f32>() / in_camera.len() as f32;
-    assert!((1.0..3.0).contains(&depth), "mean depth {depth}");
+}
+
+#[test]
+fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_refused() {
+    let run = PoseRun::new("godeform-cli-pose-grasp");
+    let (dir, m) = (&run.dir, run.camera_from_object());
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let (out_s, pose_s) = (s(&run.out), s(&run.pose_json));
     // A grasp on the template comes out in the camera frame too: the canonical one
     // under the pose.
-    let template_ply = s(&template.join("points.ply"));
+    let template_ply = s(&run.template.join("points.ply"));
     let grasp = dir.join("grasp.json");
     let t0 = godeform_core::io::ply::read_ply(&template_ply)
         .unwrap()
@@ -1552,15 +1621,19 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
         "{err}"
     );
     assert!(!refused.exists());
-    // The panel gains the overlay tile: image, template, result, overlay (square tiles
-    // of the display size), under their labels and over the legend.
-    let picture = godeform_core::io::image::read_rgb(&panel).unwrap();
-    let tile = 256;
-    assert!(
-        picture.width == 4 * tile && (tile + 16..tile + 80).contains(&picture.height),
-        "{}x{}",
-        picture.width,
-        picture.height
+}
+
+#[test]
+fn deform_refuses_pose_inputs_it_cannot_use_naming_them() {
+    let run = PoseRun::new("godeform-cli-pose-refusals");
+    let dir = &run.dir;
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let base = run.base();
+    let base: Vec<&str> = base.iter().map(String::as_str).collect();
+    let (mask, camera, pose_json) = (
+        s(&run.view.join("mask.png")),
+        s(&run.view.join("camera.json")),
+        run.pose_json.clone(),
     );
     // Without a mask, a render's object is told from its one-colour background (the
     // shipped example); this dataset's renders (random appearance: textured
@@ -1626,7 +1699,6 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let stray = godeform(&[&base[..], &["--camera", &camera]].concat());
     assert_eq!(stray.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&stray.stderr).contains("--camera is the camera of"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

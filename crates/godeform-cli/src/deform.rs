@@ -23,6 +23,7 @@ use crate::outputs::{
     Deformation, resized, write_deformation_ply, write_mcap, write_panel, write_turntable,
 };
 use crate::recording::Recording;
+use crate::report::{self, DeformRun, DeformedImage};
 use crate::template::ModelArgs;
 
 /// Arguments of `godeform deform`.
@@ -224,15 +225,6 @@ fn output(path: &Path, many: bool, name: &str, ext: &str) -> Result<PathBuf> {
     }
     std::fs::create_dir_all(path).with_context(|| format!("{}: cannot create", path.display()))?;
     Ok(path.join(format!("{name}.{ext}")))
-}
-
-struct Done {
-    image: PathBuf,
-    out: PathBuf,
-    primary_view: usize,
-    refinement: Option<serde_json::Value>,
-    /// `--pose-out`: the file and what it holds.
-    pose: Option<serde_json::Value>,
 }
 
 /// The depth map and camera of each image (`--depth`, `--camera`), checked for count.
@@ -513,83 +505,6 @@ fn run_recording(
 /// Runs the command.
 /// Prints each image's result and the run's totals (text or one JSON object), and with
 /// --profile the time and FLOPs of each stage.
-fn print_summary(
-    args: &Args,
-    model: &GoDeform,
-    done: &[Done],
-    stages: &[godeform_gpu::profile::StageTime],
-    seconds: f64,
-    prepared_in: f64,
-) -> Result<()> {
-    let stage_json: Vec<_> = stages
-        .iter()
-        .map(|t| json!({"stage": t.stage, "seconds": t.seconds, "gflop": t.flops as f64 / 1e9, "gflops": t.flops as f64 / t.seconds / 1e9}))
-        .collect();
-    if args.format == Format::Text && !stages.is_empty() {
-        eprintln!("| stage | ms | GFLOP | GFLOP/s |");
-        eprintln!("|---|---:|---:|---:|");
-        for t in stages {
-            eprintln!(
-                "| {} | {:.2} | {:.3} | {:.1} |",
-                t.stage,
-                t.seconds * 1e3,
-                t.flops as f64 / 1e9,
-                t.flops as f64 / t.seconds / 1e9
-            );
-        }
-    }
-    match args.format {
-        Format::Json => {
-            let results: Vec<_> = done
-                .iter()
-                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
-                .collect();
-            outln!(
-                "{}",
-                json!({
-                    "results": results, "device": model.backend().name(), "steps": args.steps,
-                    "trained_steps": model.trained_steps(), "template_seconds": prepared_in,
-                    "seconds_per_image": seconds / done.len() as f64,
-                    "profile": stage_json,
-                })
-            );
-        }
-        Format::Text => {
-            for d in done {
-                let refined = match &d.refinement {
-                    Some(r) => format!(
-                        ", refined against depth: energy {:.4e} -> {:.4e}",
-                        r["energy_before"].as_f64().unwrap_or(f64::NAN),
-                        r["energy"].as_f64().unwrap_or(f64::NAN)
-                    ),
-                    None => String::new(),
-                };
-                let posed = match &d.pose {
-                    Some(p) => format!(
-                        ", pose in {} (silhouette IoU {:.2})",
-                        p["file"].as_str().unwrap_or("?"),
-                        p["pose"]["silhouette_iou"].as_f64().unwrap_or(f64::NAN)
-                    ),
-                    None => String::new(),
-                };
-                outln!(
-                    "{} -> {} (primary view {}{refined}{posed})",
-                    d.image.display(),
-                    d.out.display(),
-                    d.primary_view
-                );
-            }
-            outln!(
-                "{} images in {seconds:.2} s ({:.0} ms each) on {}; template ready in {prepared_in:.2} s",
-                done.len(),
-                1e3 * seconds / done.len() as f64,
-                model.backend().name()
-            );
-        }
-    }
-    Ok(())
-}
-
 /// What `run` checked and decided before the network runs.
 struct Plan {
     images: Vec<PathBuf>,
@@ -656,7 +571,7 @@ fn finish(
     path: &Path,
     image: &Image<[u8; 3]>,
     result: &godeform_model::Deformation,
-) -> Result<Done> {
+) -> Result<DeformedImage> {
     let name = &plan.names[index];
     let (mut deformed, primary) = (&result.points, result.primary_view);
     let mut refinement = None;
@@ -735,7 +650,7 @@ fn finish(
     if let Some(p) = &args.mcap {
         write_mcap(&output(p, plan.many, name, "mcap")?, &d)?;
     }
-    Ok(Done {
+    Ok(DeformedImage {
         image: path.to_owned(),
         out,
         primary_view: primary,
@@ -791,7 +706,18 @@ pub fn run(args: &Args) -> Result<()> {
     bar.finish_and_clear();
     let seconds = began.elapsed().as_secs_f64();
     let stages: Vec<_> = profiler.map(|p| p.take()).unwrap_or_default();
-    print_summary(args, &model, &done, &stages, seconds, prepared_in)
+    report::print_deform_summary(
+        args.format,
+        &DeformRun {
+            device: model.backend().name(),
+            steps: args.steps,
+            trained_steps: model.trained_steps(),
+            template_seconds: prepared_in,
+            seconds,
+            images: &done,
+            stages: &stages,
+        },
+    )
 }
 
 #[cfg(test)]

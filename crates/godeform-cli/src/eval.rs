@@ -266,7 +266,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     }
     let (all, skipped) = if args.merge {
-        (crate::report::results_in(&eval_dir)?, Vec::new())
+        (crate::report::html::results_in(&eval_dir)?, Vec::new())
     } else {
         let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} pairs, {eta} left");
         let out = evaluate(
@@ -285,11 +285,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if let Some(path) = &args.grid {
         let (name, dir) = shown_method(&options.methods, "--grid")?;
         let selection = options.selections[0];
-        let shown = report::shown_targets(&args.dataset, &manifest, &all, name, dir, selection)?;
+        let shown =
+            report::html::shown_targets(&args.dataset, &manifest, &all, name, dir, selection)?;
         if shown.is_empty() {
             bail!("--grid: no results of {name} under {selection:?}");
         }
-        write_rgb(path, &report::grid(&shown)?)?;
+        write_rgb(path, &report::html::grid(&shown)?)?;
     }
     let wanted: Vec<String> = options.methods.iter().map(Method::name).collect();
     let all: Vec<_> = all
@@ -298,7 +299,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .collect();
     if let Some(path) = &args.report {
         let shown = shown_method(&options.methods, "--report").ok();
-        report::write(
+        report::html::write(
             path,
             &args.dataset,
             &manifest,

@@ -41,7 +41,7 @@ mod transfer;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 
 /// Shape recovery by template deformation, and the geometry around it.
 #[derive(Parser)]
@@ -105,7 +105,7 @@ enum Command {
     Eval(eval::Args),
     /// One self-contained HTML report of a dataset's evaluation results: Table 1,
     /// paired differences, per-category bars, the grid and interactive 3D views.
-    Report(report::Args),
+    Report(report::html::Args),
     /// The classical baseline: a template fitted to a depth map's partial cloud.
     Fit(fit::Args),
     /// The network's deformation of a template onto the object in each image.
@@ -118,15 +118,7 @@ enum Command {
     Grasp(grasp::Args),
 }
 
-/// How results are printed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
-pub enum Format {
-    /// For people.
-    #[default]
-    Text,
-    /// One JSON object on stdout.
-    Json,
-}
+pub use report::Format;
 
 /// Writes one line to stdout. The error of a closed pipe is [`StdoutClosed`], so that
 /// `main` can end quietly as Unix tools do.
@@ -167,7 +159,7 @@ fn main() -> ExitCode {
     QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
-        Command::Report(args) => report::run(&args).map(|()| ExitCode::SUCCESS),
+        Command::Report(args) => report::html::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Fit(args) => fit::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Deform(args) => deform::run(&args).map(|()| ExitCode::SUCCESS),
         Command::Template(args) => template::run(&args).map(|()| ExitCode::SUCCESS),

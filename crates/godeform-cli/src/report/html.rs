@@ -15,9 +15,7 @@ use anyhow::{Context, Result, bail};
 use base64::Engine;
 use godeform_core::Vec3;
 use godeform_core::data::dataset::{Manifest, read_manifest, shape_dir};
-use godeform_core::data::eval::{
-    PairResult, Selection, Skipped, cell, merge_results, paired, pose_by_category,
-};
+use godeform_core::data::eval::{PairResult, Selection, cell, merge_results, paired};
 use godeform_core::geometry::frame::Aabb;
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{encode_rgb, read_rgb};
@@ -26,7 +24,6 @@ use godeform_core::render::Image;
 use godeform_core::render::camera::Camera;
 use serde_json::json;
 
-use crate::Format;
 use crate::caption::labelled;
 use crate::outputs::{Deformation, correspondence_colors, resized, side_by_side, stacked, tiles};
 
@@ -467,127 +464,6 @@ pub fn write(
         .replace("<!--REPORT_BODY-->", &body)
         .replace("/*REPORT_DATA*/", &data);
     godeform_core::io::write_atomically(path, page.as_bytes())?;
-    Ok(())
-}
-
-fn percent(share: Option<f64>) -> String {
-    share.map_or("-".to_owned(), |a| format!("{:.1}", a * 100.0))
-}
-
-/// Prints Table 1 of `results` for the `wanted` methods (a column per split and
-/// selection; per method with poses, their medians overall and per category) as text,
-/// or as one JSON object with the skipped pairs and the results file; the skipped pairs
-/// are named on stderr in text.
-pub fn print_table(
-    format: Format,
-    wanted: &[String],
-    selections: &[Selection],
-    all: &[PairResult],
-    skipped: &[Skipped],
-    results: &Path,
-) -> Result<()> {
-    let columns: Vec<(bool, Selection)> = [true, false]
-        .iter()
-        .flat_map(|&seen| selections.iter().map(move |&s| (seen, s)))
-        .collect();
-    match format {
-        Format::Json => {
-            let table: Vec<_> = wanted
-                .iter()
-                .map(|m| {
-                    let cells: Vec<_> = columns.iter().map(|&(seen, s)| json!({"seen": seen, "selection": s, "scores": cell(all, m, seen, s)})).collect();
-                    json!({"method": m, "cells": cells})
-                })
-                .collect();
-            let skipped: Vec<_> = skipped
-                .iter()
-                .map(|s| json!({"pair": s.what, "reason": s.reason}))
-                .collect();
-            outln!(
-                "{}",
-                json!({"table": table, "skipped": skipped, "results": results})
-            );
-        }
-        Format::Text => {
-            let head: Vec<String> = columns
-                .iter()
-                .map(|(seen, s)| {
-                    format!(
-                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc % (ceiling %)",
-                        if *seen { "seen" } else { "unseen" },
-                        s
-                    )
-                    .to_lowercase()
-                })
-                .collect();
-            outln!("| method | {} |", head.join(" | "));
-            outln!("|---|{}", "---|".repeat(columns.len()));
-            for m in wanted {
-                let cells: Vec<String> = columns
-                    .iter()
-                    .map(|&(seen, s)| {
-                        let c = cell(all, m, seen, s);
-                        if c.pairs == 0 {
-                            "-".into()
-                        } else {
-                            format!(
-                                "{:.2} / {:.2} / {:.1} / {} ({}) ({} pairs)",
-                                c.cd * 1e3,
-                                c.emd * 1e2,
-                                c.siou * 100.0,
-                                percent(c.part_accuracy),
-                                percent(c.part_ceiling),
-                                c.pairs
-                            )
-                        }
-                    })
-                    .collect();
-                outln!("| {m} | {} |", cells.join(" | "));
-            }
-            for m in wanted {
-                let poses = pose_by_category(all, m);
-                if poses.is_empty() {
-                    continue;
-                }
-                let columns: Vec<String> = columns
-                    .iter()
-                    .map(|&(seen, s)| match cell(all, m, seen, s).pose {
-                        Some(p) => format!(
-                            "{} {:?} {:.1} deg / {:.1} % / {:.1} %",
-                            if seen { "seen" } else { "unseen" },
-                            s,
-                            p.rotation_degrees,
-                            p.translation * 100.0,
-                            p.symmetric_distance * 100.0
-                        )
-                        .to_lowercase(),
-                        None => "-".into(),
-                    })
-                    .collect();
-                outln!(
-                    "\n{m}: median pose errors (rotation / translation / ADD-S, both over the object's size): {}",
-                    columns.join(", ")
-                );
-                outln!("| category | rotation (deg) | translation (%) | ADD-S (%) | pairs |");
-                outln!("|---|---|---|---|---|");
-                for (category, p) in poses {
-                    outln!(
-                        "| {category} | {:.1} | {:.1} | {:.1} | {} |",
-                        p.rotation_degrees,
-                        p.translation * 100.0,
-                        p.symmetric_distance * 100.0,
-                        p.pairs
-                    );
-                }
-            }
-            for s in skipped {
-                eprintln!("skipped {}: {}", s.what, s.reason);
-            }
-            if !skipped.is_empty() {
-                eprintln!("{} pairs could not be scored", skipped.len());
-            }
-        }
-    }
     Ok(())
 }
 
