@@ -1624,6 +1624,90 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
 }
 
 #[test]
+fn grasp_with_the_pose_and_the_image_draws_and_records_it_from_the_camera() {
+    let run = PoseRun::new("godeform-cli-pose-grasp-image");
+    let dir = &run.dir;
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let template_ply = s(&run.template.join("points.ply"));
+    let t0 = ply_points(&run.template.join("points.ply"));
+    let grasp = dir.join("grasp.json");
+    write_grasp(
+        &grasp,
+        0.5,
+        [0usize, 300, 700]
+            .into_iter()
+            .map(|i| (t0[i], -t0[i].normalize())),
+    );
+    let (png, scene) = (dir.join("grasp.png"), dir.join("grasp.mcap"));
+    let done = godeform(&[
+        "grasp",
+        "--grasp",
+        &s(&grasp),
+        "--template",
+        &template_ply,
+        "--image",
+        &s(&run.view.join("rgb.png")),
+        "--device",
+        "cpu",
+        "--pose",
+        &s(&run.pose_json),
+        "--out",
+        &s(&dir.join("moved.json")),
+        "--render",
+        &s(&png),
+        "--mcap",
+        &s(&scene),
+    ]);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    // The panel gains a third tile, the result and its contacts over the image from the
+    // pose's camera (the image's size); the contacts' red is drawn there.
+    let camera = godeform_core::io::camera_json::read_camera(run.view.join("camera.json")).unwrap();
+    let picture = godeform_core::io::image::read_rgb(&png).unwrap();
+    let width = camera.intrinsics.width;
+    assert_eq!(picture.width, 2 * 320 + width);
+    let red = (0..picture.height)
+        .flat_map(|y| (2 * 320..picture.width).map(move |x| (x, y)))
+        .filter(|&(x, y)| picture.pixels[(y * picture.width + x) as usize] == [220, 30, 30])
+        .count();
+    assert!(red > 0, "no contact drawn in the camera tile");
+    // The recording holds the image and the camera at the pose (its /tf the inverse of
+    // camera_from_object), so Foxglove draws the object over the image.
+    let bytes = std::fs::read(&scene).unwrap();
+    let mut topics = std::collections::BTreeSet::new();
+    let m = run.camera_from_object().inverse();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        if message.channel.topic == "/tf" {
+            let v: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+            let t = &v["translation"];
+            let got = godeform_core::Vec3::new(
+                t["x"].as_f64().unwrap() as f32,
+                t["y"].as_f64().unwrap() as f32,
+                t["z"].as_f64().unwrap() as f32,
+            );
+            assert!(
+                (got - m.translation).length() < 1e-4,
+                "{got} vs {}",
+                m.translation
+            );
+        }
+        topics.insert(message.channel.topic.clone());
+    }
+    for topic in [
+        "/target/image",
+        "/target/calibration",
+        "/tf",
+        "/deformed/grasp",
+    ] {
+        assert!(topics.contains(topic), "{topic} missing from {topics:?}");
+    }
+}
+
+#[test]
 fn deform_refuses_pose_inputs_it_cannot_use_naming_them() {
     let run = PoseRun::new("godeform-cli-pose-refusals");
     let dir = &run.dir;

@@ -357,21 +357,51 @@ fn pose_from_mask(
     })
 }
 
-/// The part of a pose JSON (`deform --pose-out`) that its readers use.
+/// The fields of a pose JSON (`deform --pose-out`) that its readers use.
 #[derive(serde::Deserialize)]
 struct PoseFile {
     camera_from_object: [[f32; 4]; 4],
+    /// The camera's intrinsics (written by `--pose-out`; absent from a hand-made pose).
+    intrinsics: Option<serde_json::Value>,
 }
 
-/// The camera_from_object of a pose JSON written by `--pose-out` (untrusted: it must
-/// be a rigid transform).
-pub fn read_pose(path: &Path) -> Result<godeform_core::render::camera::Pose> {
+/// A pose JSON written by `--pose-out` (or by hand: only `camera_from_object` is needed).
+pub struct PoseInput {
+    /// The object's pose in the camera.
+    pub camera_from_object: godeform_core::render::camera::Pose,
+    /// The camera at that pose, when the file gives its intrinsics.
+    pub camera: Option<Camera>,
+}
+
+/// Reads a pose JSON (untrusted: camera_from_object must be a rigid transform, the
+/// intrinsics those of a camera JSON).
+pub fn read_pose(path: &Path) -> Result<PoseInput> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read", path.display()))?;
     let file: PoseFile =
         godeform_core::io::parse_json("pose", &text).with_context(|| path.display().to_string())?;
-    godeform_core::render::camera::Pose::from_rows(&file.camera_from_object)
-        .with_context(|| format!("{}: camera_from_object", path.display()))
+    let camera_from_object =
+        godeform_core::render::camera::Pose::from_rows(&file.camera_from_object)
+            .with_context(|| format!("{}: camera_from_object", path.display()))?;
+    let camera = match file.intrinsics {
+        Some(serde_json::Value::Object(mut k)) => {
+            k.insert(
+                "world_from_camera".into(),
+                json!(camera_from_object.inverse().to_rows()),
+            );
+            let camera = godeform_core::io::camera_json::camera_from_json(
+                &serde_json::Value::Object(k).to_string(),
+            )
+            .with_context(|| format!("{}: intrinsics", path.display()))?;
+            Some(camera)
+        }
+        Some(_) => bail!("{}: intrinsics: expected an object", path.display()),
+        None => None,
+    };
+    Ok(PoseInput {
+        camera_from_object,
+        camera,
+    })
 }
 
 /// Writes the pose JSON at `path` and the shape in the camera frame beside it.

@@ -9,13 +9,15 @@ use anyhow::{Context, Result};
 use godeform_core::Vec3;
 use godeform_core::grasp::{Grasp, Quality, WrenchFrame, quality, transfer};
 use godeform_core::io::grasp_json::{grasp_to_json, read_grasp};
+use godeform_core::io::image::read_rgb;
 use godeform_core::io::read_mesh;
 use godeform_core::render::camera::{Camera, Intrinsics, orbit_camera};
 use godeform_core::render::{Image, splat_colors};
 use serde_json::json;
 
 use crate::Format;
-use crate::outputs::{correspondence_colors, labelled_panel};
+use crate::deform::read_pose;
+use crate::outputs::{correspondence_colors, labelled_panel, overlay};
 use crate::recording::{Recording, wall_clock_ns};
 use crate::transfer::Source;
 
@@ -39,7 +41,10 @@ pub struct Args {
     #[arg(long, default_value = "grasp.json")]
     out: PathBuf,
     /// The object's pose in a camera (the JSON of `godeform deform --pose-out`): the
-    /// transferred grasp is also written in that camera's frame, to --out-camera.
+    /// transferred grasp is also written in that camera's frame, to --out-camera; with
+    /// the camera's intrinsics in it, --render adds the result seen from that camera
+    /// (over the --image) and --mcap the camera and image, so Foxglove shows the object
+    /// and its contacts over the image.
     #[arg(long)]
     pose: Option<PathBuf>,
     /// Where the grasp in the camera frame goes (with --pose) [default: the --out name
@@ -99,14 +104,19 @@ fn disc(image: &mut Image<[u8; 3]>, at: glam::Vec2, radius: i64, color: [u8; 3])
     }
 }
 
-/// The points coloured by correspondence, each contact a dot with an arrow pointing in.
+/// The points coloured by correspondence, each contact a dot with an arrow pointing in;
+/// over `photo` (the camera's image) when given.
 fn tile(
     points: &[Vec3],
     colors: &[[u8; 3]],
     grasp: &Grasp,
     camera: &Camera,
+    photo: Option<&Image<[u8; 3]>>,
 ) -> Result<Image<[u8; 3]>> {
-    let mut image = splat_colors(points, colors, camera, 0.012, [255; 3])?;
+    let mut image = match photo {
+        Some(photo) => overlay(photo, points, colors, camera)?,
+        None => splat_colors(points, colors, camera, 0.012, [255; 3])?,
+    };
     for c in &grasp.contacts {
         let (Some(tip), Some(tail)) = (
             camera.project(c.position),
@@ -139,17 +149,20 @@ pub fn run(args: &Args) -> Result<()> {
         .context("quality on the template")?;
     let after = quality(&moved, &WrenchFrame::for_grasp(&moved, &surface)?)
         .context("quality on the target")?;
-    // The pose is read before anything is written, so a bad one leaves no output.
-    let in_camera = match &args.pose {
-        Some(path) => {
-            let pose = crate::deform::read_pose(path)?;
-            let out = args
-                .out_camera
-                .clone()
-                .unwrap_or_else(|| args.out.with_extension("camera.json"));
-            Some((out, moved.moved_by(&pose)))
-        }
-        None => None,
+    // The pose (and the image it is drawn over) are read before anything is written, so
+    // a bad one leaves no output.
+    let pose = args.pose.as_deref().map(read_pose).transpose()?;
+    let in_camera = pose.as_ref().map(|p| {
+        let out = args
+            .out_camera
+            .clone()
+            .unwrap_or_else(|| args.out.with_extension("camera.json"));
+        (out, moved.moved_by(&p.camera_from_object))
+    });
+    let seen_by = pose.and_then(|p| p.camera);
+    let photo = match (&seen_by, args.source.image()) {
+        (Some(_), Some(path)) => Some(read_rgb(path)?),
+        _ => None,
     };
     godeform_core::io::write_atomically(&args.out, grasp_to_json(&moved)?.as_bytes())?;
     if let Some((out, grasp)) = &in_camera {
@@ -158,15 +171,27 @@ pub fn run(args: &Args) -> Result<()> {
     let colors = correspondence_colors(template)?;
     if let Some(path) = &args.render {
         let camera = orbit_camera(30.0, 25.0, 2.0, Intrinsics::from_fov(40.0, 320, 320)?)?;
-        let tiles = [
-            ("template", tile(template, &colors, &grasp, &camera)?),
-            ("result", tile(&deformed, &colors, &moved, &camera)?),
+        let mut tiles = vec![
+            ("template", tile(template, &colors, &grasp, &camera, None)?),
+            ("result", tile(&deformed, &colors, &moved, &camera, None)?),
         ];
+        if let Some(seen_by) = &seen_by {
+            let drawn = tile(&deformed, &colors, &moved, seen_by, photo.as_ref())
+                .context("--render: the result from the pose's camera")?;
+            tiles.push(("in the camera", drawn));
+        }
         godeform_core::io::image::write_rgb(path, &labelled_panel(&tiles)?)?;
     }
     if let Some(path) = &args.mcap {
         let mut rec = Recording::create(path)?;
         let now = wall_clock_ns();
+        // With the pose's camera, Foxglove shows the object over the image (/tf).
+        if let Some(seen_by) = &seen_by {
+            if let Some(photo) = &photo {
+                rec.image("/target/image", now, photo)?;
+            }
+            rec.camera("/target/calibration", now, seen_by)?;
+        }
         rec.points("/template", now, template, &colors)?;
         rec.points("/deformed", now, &deformed, &colors)?;
         let arrows = |g: &Grasp| -> Vec<(Vec3, Vec3)> {

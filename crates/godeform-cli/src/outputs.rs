@@ -118,23 +118,10 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Tile>> {
     tiles.push(("template", draw(d.template)?));
     tiles.push(("result", draw(d.deformed)?));
     if let (true, Some(image)) = (d.overlay, d.image) {
-        let drawn = draw(d.deformed)?;
-        let (covered, _) = splat_points(d.deformed, d.camera, SPLAT_RADIUS)?;
-        let mut over = image.clone();
-        for ((o, &c), &p) in over
-            .pixels
-            .iter_mut()
-            .zip(&covered.pixels)
-            .zip(&drawn.pixels)
-        {
-            if c {
-                for (a, b) in o.iter_mut().zip(p) {
-                    *a = (OVERLAY_OPACITY * b as f32 + (1.0 - OVERLAY_OPACITY) * *a as f32).round()
-                        as u8;
-                }
-            }
-        }
-        tiles.push(("result over image", over));
+        tiles.push((
+            "result over image",
+            overlay(image, d.deformed, &colors, d.camera)?,
+        ));
     }
     if let Some(truth) = d.truth {
         let grey = vec![TRUTH_COLOR; truth.len()];
@@ -144,6 +131,43 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Tile>> {
         ));
     }
     Ok(tiles)
+}
+
+/// `points` (coloured `colors`) drawn over `image` as seen by `camera`, blended at
+/// [`OVERLAY_OPACITY`]; the image must be the camera's size.
+pub fn overlay(
+    image: &Image<[u8; 3]>,
+    points: &[Vec3],
+    colors: &[[u8; 3]],
+    camera: &Camera,
+) -> Result<Image<[u8; 3]>> {
+    let k = camera.intrinsics;
+    if (image.width, image.height) != (k.width, k.height) {
+        bail!(
+            "the image is {}x{} but its camera is {}x{}",
+            image.width,
+            image.height,
+            k.width,
+            k.height
+        );
+    }
+    let drawn = splat_colors(points, colors, camera, SPLAT_RADIUS, BACKGROUND)?;
+    let (covered, _) = splat_points(points, camera, SPLAT_RADIUS)?;
+    let mut over = image.clone();
+    for ((o, &c), &p) in over
+        .pixels
+        .iter_mut()
+        .zip(&covered.pixels)
+        .zip(&drawn.pixels)
+    {
+        if c {
+            for (a, b) in o.iter_mut().zip(p) {
+                *a = (OVERLAY_OPACITY * b as f32 + (1.0 - OVERLAY_OPACITY) * *a as f32).round()
+                    as u8;
+            }
+        }
+    }
+    Ok(over)
 }
 
 /// The colour [`correspondence_colors`] gives channel `axis` at `t` of the box's extent

@@ -39,6 +39,13 @@ pub struct Source {
     model: ModelArgs,
 }
 
+impl Source {
+    /// The target image, when the deformation is the network's on it (`--image`).
+    pub fn image(&self) -> Option<&std::path::Path> {
+        self.image.as_deref()
+    }
+}
+
 /// A template and its deformation.
 pub struct Deformed {
     /// The template's points and their properties.
