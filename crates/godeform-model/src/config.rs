@@ -74,6 +74,16 @@ pub struct StreamConfig {
     pub mlp_ratio: usize,
     pub aggregation_layers: usize,
     pub alignment_layers: usize,
+    /// Whether the aggregation adds its query q0 once more after its blocks (which carry
+    /// it through their own residual): true for the `tiny` preset and the embedded model,
+    /// false for the paper's single residual (`paper`). Absent: true.
+    #[serde(default = "yes")]
+    pub aggregation_residual: bool,
+}
+
+/// The default of switches that are on unless a config says otherwise.
+fn yes() -> bool {
+    true
 }
 
 /// The Point-MAE-style geometric encoder.

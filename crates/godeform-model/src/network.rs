@@ -97,8 +97,12 @@ impl Stream {
 /// View-adaptive aggregation (step 5), as `godeform.model.network.Aggregation`:
 /// `q0 = in_proj(queries)`, the `cross` block to `in_proj(keys)` (padded keys masked),
 /// then the self-attention `layers` over the primary view's tokens; `F_partial =
-/// F_fused + q0`.
-struct Aggregation(Stream);
+/// F_fused + q0`, the blocks' own residual carrying q0 once, plus q0 again when
+/// `residual` (the config's `stream.aggregation_residual`).
+struct Aggregation {
+    stream: Stream,
+    residual: bool,
+}
 
 impl Aggregation {
     /// `queries` `[B, M, D]`, `keys` `[B, K M, D]`, masks `[B, K M]` and `[B, M]`.
@@ -110,12 +114,12 @@ impl Aggregation {
         key_mask: &Tensor,
         query_mask: &Tensor,
     ) -> Result<Tensor> {
-        let q0 = self.0.proj.apply(b, queries, Activation::None)?;
-        let kv = self.0.proj.apply(b, keys, Activation::None)?;
+        let q0 = self.stream.proj.apply(b, queries, Activation::None)?;
+        let kv = self.stream.proj.apply(b, keys, Activation::None)?;
         let x = self
-            .0
+            .stream
             .attend(b, &q0, &kv, Some(key_mask), Some(query_mask))?;
-        Ok(b.add(&x, &q0)?)
+        Ok(if self.residual { b.add(&x, &q0)? } else { x })
     }
 }
 
@@ -359,12 +363,10 @@ impl GoDeform {
         let t = &config.time;
         let model = GoDeform {
             pose_embed: l.linear("pose_embed", 12, d)?,
-            aggregation: Aggregation(stream(
-                &mut l,
-                "aggregation",
-                "in_proj",
-                s.aggregation_layers,
-            )?),
+            aggregation: Aggregation {
+                stream: stream(&mut l, "aggregation", "in_proj", s.aggregation_layers)?,
+                residual: s.aggregation_residual,
+            },
             geometry: GeometryEncoder::load(&mut l, &config.geometry, eps)?,
             alignment: Alignment(stream(
                 &mut l,

@@ -186,6 +186,12 @@ class StreamConfig:
     """Self-attention blocks after the cross-view block."""
     alignment_layers: int
     """Self-attention blocks after the cross-attention to the target."""
+    aggregation_residual: bool = True
+    """Whether the aggregation adds its query q0 to the output of its blocks once more
+    (``F_partial = blocks(q0) + q0``). The blocks are pre-norm with their own residual, so
+    True counts q0 twice; the ``tiny`` preset (and the embedded model) was trained so.
+    False is the paper's ``F_partial = F_fused + q0`` with q0 once (the ``paper``
+    preset)."""
 
 
 @dataclass(frozen=True)
@@ -479,7 +485,7 @@ def paper() -> GODeformConfig:
         ),
         preprocess=PreprocessConfig(method="dinov3", shortest_edge=0, rescale_factor=1 / 255, image_mean=IMAGENET_MEAN, image_std=IMAGENET_STD),
         template=TemplateConfig(num_points=1024, num_views=16, num_visible=512, depth_tolerance=0.01),
-        stream=StreamConfig(width=512, heads=8, mlp_ratio=4, aggregation_layers=2, alignment_layers=2),
+        stream=StreamConfig(width=512, heads=8, mlp_ratio=4, aggregation_layers=2, alignment_layers=2, aggregation_residual=False),
         geometry=GeometryConfig(
             num_groups=64,
             group_size=32,

@@ -48,20 +48,22 @@ class Aggregation(nn.Module):
     """View-adaptive aggregation (step 5): ``q0 = in_proj(f_vis^{k*} + e*)``, keys/values
     ``in_proj(f_vis^k + e^k)`` of all K M visible points (padded ones masked); ``cross``
     block, then ``layers`` self-attention blocks over the M primary tokens (padded keys
-    masked); ``F_partial = F_fused + q0``."""
+    masked); ``F_partial = F_fused + q0``, the blocks' own residual carrying q0 once,
+    plus q0 again when ``aggregation_residual`` (:class:`StreamConfig`)."""
 
     def __init__(self, dim: int, s: StreamConfig, eps: float):
         super().__init__()
         self.in_proj = nn.Linear(dim, s.width)
         self.cross = Block(s.width, s.heads, s.mlp_ratio, eps, context_dim=s.width)
         self.layers = nn.ModuleList(Block(s.width, s.heads, s.mlp_ratio, eps) for _ in range(s.aggregation_layers))
+        self.residual = s.aggregation_residual
 
     def forward(self, queries: torch.Tensor, keys: torch.Tensor, key_mask: torch.Tensor, query_mask: torch.Tensor) -> torch.Tensor:
         q0 = self.in_proj(queries)
         x = self.cross(q0, self.in_proj(keys), key_mask)
         for layer in self.layers:
             x = layer(x, key_mask=query_mask)
-        return x + q0
+        return x + q0 if self.residual else x
 
 
 class Alignment(nn.Module):
