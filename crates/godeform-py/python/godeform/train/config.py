@@ -66,7 +66,9 @@ class OptimConfig:
     """Adam and the learning-rate schedule: ``lr`` constant for the first ``anneal_from``
     fraction of ``steps``, then cosine annealing to ``min_lr`` at the last step."""
 
-    lr: float = 1e-4
+    lr: float = 1e-5
+    """The paper's 1e-5 (constant, then cosine from half-way); the short runs of
+    docs/TRAINING.md set 2e-4."""
     betas: tuple[float, ...] = (0.9, 0.999)
     eps: float = 1e-8
     weight_decay: float = 0.0
