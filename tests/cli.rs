@@ -1621,6 +1621,46 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
         "{err}"
     );
     assert!(!refused.exists());
+    // So are intrinsics that are not a camera's (a negative focal length, a missing
+    // field): named, nothing written.
+    for (name, intrinsics) in [
+        (
+            "negative_focal",
+            r#"{"fx": -1, "fy": 100, "cx": 32, "cy": 32, "width": 64, "height": 64}"#,
+        ),
+        (
+            "no_width",
+            r#"{"fx": 100, "fy": 100, "cx": 32, "cy": 32, "height": 64}"#,
+        ),
+        ("not_an_object", "[1, 2]"),
+    ] {
+        let pose = dir.join(format!("{name}.json"));
+        std::fs::write(
+            &pose,
+            format!(r#"{{"camera_from_object": [[1,0,0,0],[0,1,0,0],[0,0,1,2],[0,0,0,1]], "intrinsics": {intrinsics}}}"#),
+        )
+        .unwrap();
+        let bad = godeform(&[
+            "grasp",
+            "--grasp",
+            &s(&grasp),
+            "--template",
+            &template_ply,
+            "--deformed",
+            &out_s,
+            "--pose",
+            &s(&pose),
+            "--out",
+            &s(&refused),
+        ]);
+        assert_eq!(bad.status.code(), Some(2), "{name}");
+        let err = String::from_utf8_lossy(&bad.stderr);
+        assert!(
+            err.contains(&format!("{name}.json")) && err.contains("intrinsics"),
+            "{name}: {err}"
+        );
+        assert!(!refused.exists(), "{name}");
+    }
 }
 
 #[test]
