@@ -1549,7 +1549,7 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
     let run = PoseRun::new("godeform-cli-pose-grasp");
     let (dir, m) = (&run.dir, run.camera_from_object());
     let s = |p: &Path| p.to_str().unwrap().to_owned();
-    let (out_s, pose_s) = (s(&run.out), s(&run.pose_json));
+    let out_s = s(&run.out);
     // A grasp on the template comes out in the camera frame too: the canonical one
     // under the pose.
     let template_ply = s(&run.template.join("points.ply"));
@@ -1566,19 +1566,23 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
             .map(|i| (t0[i], -t0[i].normalize())),
     );
     let moved = dir.join("moved.json");
-    let run = godeform(&[
-        "grasp",
-        "--grasp",
-        &s(&grasp),
-        "--template",
-        &template_ply,
-        "--deformed",
-        &out_s,
-        "--pose",
-        &pose_s,
-        "--out",
-        &s(&moved),
-    ]);
+    // `grasp` of the template's grasp onto the deformed template, with a pose file.
+    let grasp_with_pose = |pose: &Path, out: &Path| {
+        godeform(&[
+            "grasp",
+            "--grasp",
+            &s(&grasp),
+            "--template",
+            &template_ply,
+            "--deformed",
+            &out_s,
+            "--pose",
+            &s(pose),
+            "--out",
+            &s(out),
+        ])
+    };
+    let run = grasp_with_pose(&run.pose_json, &moved);
     assert!(
         run.status.success(),
         "{}",
@@ -1601,19 +1605,7 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
     )
     .unwrap();
     let refused = dir.join("refused.json");
-    let bad = godeform(&[
-        "grasp",
-        "--grasp",
-        &s(&grasp),
-        "--template",
-        &template_ply,
-        "--deformed",
-        &out_s,
-        "--pose",
-        &s(&bad_pose),
-        "--out",
-        &s(&refused),
-    ]);
+    let bad = grasp_with_pose(&bad_pose, &refused);
     assert_eq!(bad.status.code(), Some(2));
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(
@@ -1640,19 +1632,7 @@ fn grasp_with_the_pose_comes_out_in_the_camera_frame_and_a_non_rigid_pose_is_ref
             format!(r#"{{"camera_from_object": [[1,0,0,0],[0,1,0,0],[0,0,1,2],[0,0,0,1]], "intrinsics": {intrinsics}}}"#),
         )
         .unwrap();
-        let bad = godeform(&[
-            "grasp",
-            "--grasp",
-            &s(&grasp),
-            "--template",
-            &template_ply,
-            "--deformed",
-            &out_s,
-            "--pose",
-            &s(&pose),
-            "--out",
-            &s(&refused),
-        ]);
+        let bad = grasp_with_pose(&pose, &refused);
         assert_eq!(bad.status.code(), Some(2), "{name}");
         let err = String::from_utf8_lossy(&bad.stderr);
         assert!(
