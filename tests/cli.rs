@@ -574,6 +574,150 @@ fn transfer_moves_labels_through_the_correspondence_and_onto_a_target() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A template cloud denser than the network's N: deform, `template prepare`, and
+/// `transfer` read it once and the same way, and every result's `template_index` leads
+/// back to the point of the file it came from.
+#[test]
+fn a_dense_template_cloud_is_read_once_and_its_indices_lead_back_to_its_points() {
+    use godeform_core::geometry::cloud::{PointCloud, Scalars};
+    let dir = fresh_dir("godeform-cli-dense-template");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let mesh =
+        godeform_core::io::read_mesh(root().join("assets/templates/chair/chair_0000/mesh.ply"))
+            .unwrap();
+    let samples = godeform_core::geometry::sampling::sample_surface(&mesh, 2048, 7).unwrap();
+    let mut cloud = PointCloud::from_positions(samples.positions);
+    cloud
+        .set_property("label", Scalars::I32((0..2048).collect()))
+        .unwrap();
+    let dense = dir.join("dense.ply");
+    godeform_core::io::ply::write_ply_cloud(
+        &dense,
+        &cloud,
+        godeform_core::io::ply::Encoding::BinaryLittleEndian,
+    )
+    .unwrap();
+    let image = "assets/examples/chair/rgb.png";
+    let index_of = |p: &Path| -> Vec<i32> {
+        let read = godeform_core::io::ply::read_ply(p).unwrap().vertices;
+        match read.property("template_index") {
+            Some(Scalars::I32(v)) => v.clone(),
+            other => panic!("{}: template_index {other:?}", p.display()),
+        }
+    };
+    let deformed = dir.join("deformed.ply");
+    let deform = |template: &Path, out: &Path| {
+        let args = [
+            "deform",
+            "--template",
+            &s(template),
+            "--image",
+            image,
+            "--out",
+            &s(out),
+            "--device",
+            "cpu",
+            "--format",
+            "json",
+        ];
+        godeform_json(&args)
+    };
+    deform(&dense, &deformed);
+    let index = index_of(&deformed);
+    let got = godeform_core::io::ply::read_ply(&deformed)
+        .unwrap()
+        .vertices;
+    assert_eq!(index.len(), 1024);
+    let distinct: std::collections::BTreeSet<i32> = index.iter().copied().collect();
+    assert_eq!(distinct.len(), 1024, "the kept points are distinct");
+    assert!(
+        index.iter().any(|&i| i >= 1024),
+        "kept from all over the cloud, not its first 1024"
+    );
+    let component = |name: &str| match got.property(name) {
+        Some(Scalars::F32(v)) => v.clone(),
+        other => panic!("{name}: {other:?}"),
+    };
+    let (dx, dy, dz) = (component("dx"), component("dy"), component("dz"));
+    for (k, &i) in index.iter().enumerate() {
+        let back = got.positions[k] - godeform_core::Vec3::new(dx[k], dy[k], dz[k]);
+        assert!(
+            (back - cloud.positions[i as usize]).length() < 1e-5,
+            "point {k}: template_index {i}"
+        );
+    }
+    // The prepared cache keeps the indices.
+    let cache = dir.join("dense.template.safetensors");
+    let prepared = godeform(&[
+        "template",
+        "prepare",
+        &s(&dense),
+        "--out",
+        &s(&cache),
+        "--device",
+        "cpu",
+        "--quiet",
+    ]);
+    assert!(
+        prepared.status.success(),
+        "{}",
+        String::from_utf8_lossy(&prepared.stderr)
+    );
+    let from_cache = dir.join("from_cache.ply");
+    deform(&cache, &from_cache);
+    assert_eq!(index_of(&from_cache), index);
+    assert_eq!(ply_points(&from_cache), got.positions);
+    // transfer, on the network's deformation and on the deform output, carries each kept
+    // point's own label: its index in the file.
+    for (source, out) in [("--image", "by_image.ply"), ("--deformed", "by_file.ply")] {
+        let out = dir.join(out);
+        let from = if source == "--image" {
+            image.to_owned()
+        } else {
+            s(&deformed)
+        };
+        let args = [
+            "transfer",
+            "--template",
+            &s(&dense),
+            source,
+            &from,
+            "--out",
+            &s(&out),
+            "--device",
+            "cpu",
+            "--format",
+            "json",
+        ];
+        godeform_json(&args);
+        let t = godeform_core::io::ply::read_ply(&out).unwrap().vertices;
+        let labels: Vec<f64> = (0..t.len())
+            .map(|k| t.property("label").unwrap().get_f64(k).unwrap())
+            .collect();
+        assert_eq!(
+            labels,
+            index.iter().map(|&i| f64::from(i)).collect::<Vec<_>>(),
+            "{source}"
+        );
+        assert_eq!(t.positions, got.positions, "{source}");
+    }
+    // A mesh's sample count is the network's own with --image.
+    let refused = godeform(&[
+        "transfer",
+        "--template",
+        "assets/templates/chair/chair_0000/mesh.ply",
+        "--image",
+        image,
+        "--points",
+        "512",
+        "--device",
+        "cpu",
+    ]);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--points 512"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn grasp_moves_contacts_reports_quality_and_writes_a_scene() {
     use godeform_core::geometry::cloud::{PointCloud, Scalars};

@@ -59,6 +59,11 @@ def test_point_templates_and_prepared_caches_match_the_cli(model, tmp_path):
     from_file = model.deform(model.prepare(path), [IMAGE])[0]
     np.testing.assert_array_equal(from_array.points, from_file.points)
     np.testing.assert_array_equal(from_file.points, cli_points(tmp_path, "--template", path, "--image", IMAGE))
+    # 1024 of the 1500 points are kept; the correspondence names them, as the CLI's template_index does.
+    kept = from_file.correspondence
+    assert len(set(kept.tolist())) == 1024 and kept.max() >= 1024
+    np.testing.assert_array_equal(cloud[kept], model.prepare(path).points)
+    np.testing.assert_array_equal(kept, godeform.read_mesh(str(tmp_path / "cli.ply"))["properties"]["template_index"])
     cache = tmp_path / "chair.template.safetensors"
     assert run("template", "prepare", CHAIR, "--out", cache, "--device", "cpu").returncode == 0
     np.testing.assert_array_equal(

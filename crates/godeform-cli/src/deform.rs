@@ -405,11 +405,7 @@ pub fn read_pose(path: &Path) -> Result<PoseInput> {
 }
 
 /// Writes the pose JSON at `path` and the shape in the camera frame beside it.
-fn write_pose(
-    path: &Path,
-    template: &[godeform_core::Vec3],
-    p: &Posed,
-) -> Result<serde_json::Value> {
+fn write_pose(path: &Path, template: &PreparedTemplate, p: &Posed) -> Result<serde_json::Value> {
     let r = &p.refinement;
     let pose = r.pose.camera_from_object;
     let in_camera = |points: &[godeform_core::Vec3]| -> Vec<godeform_core::Vec3> {
@@ -420,7 +416,12 @@ fn write_pose(
             .with_context(|| format!("{}: cannot create", parent.display()))?;
     }
     let ply = path.with_extension("camera.ply");
-    write_deformation_ply(&ply, &in_camera(template), &in_camera(&r.points))?;
+    write_deformation_ply(
+        &ply,
+        &in_camera(&template.points),
+        &in_camera(&r.points),
+        Some(&template.source_index),
+    )?;
     let k = p.camera.intrinsics;
     let value = json!({
         "camera_from_object": pose.to_rows(),
@@ -634,7 +635,7 @@ fn finish(
             cams,
         )?;
         let at = output(pose_out, plan.many, name, "json")?;
-        let written = write_pose(&at, &template.points, &p)?;
+        let written = write_pose(&at, template, &p)?;
         pose = Some(json!({"file": at, "pose": written}));
         posed = Some(p);
     }
@@ -644,7 +645,12 @@ fn finish(
         deformed = &refined_points;
     }
     let out = output(&plan.out_base, plan.many, name, "ply")?;
-    write_deformation_ply(&out, &template.points, deformed)?;
+    write_deformation_ply(
+        &out,
+        &template.points,
+        deformed,
+        Some(&template.source_index),
+    )?;
     // Drawn from the estimated pose over the input image, else from the primary
     // template view next to the image.
     let (camera, shown) = match &posed {

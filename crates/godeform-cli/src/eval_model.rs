@@ -220,6 +220,7 @@ impl Network {
                     &dir.join(format!("{target}__{id}.ply")),
                     &t.points,
                     &deformed[0],
+                    Some(&t.source_index),
                 )?;
             }
             progress.inc(1);

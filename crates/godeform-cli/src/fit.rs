@@ -1,18 +1,18 @@
 //! `godeform fit`: the classical baseline, the template deformed onto the partial cloud
 //! of a depth map (one-sided Chamfer + ARAP + Laplacian, L-BFGS).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use godeform_core::Vec3;
 use godeform_core::fit::silhouette::SilhouetteOptions;
 use godeform_core::fit::{FitOptions, fit};
 use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
-use godeform_core::geometry::sampling::sample_surface;
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::read_rgb;
 use godeform_core::io::{read_depth_map, read_mesh};
 use godeform_core::render::depth_points;
+use godeform_model::template::read_points;
 use serde_json::json;
 
 use crate::Format;
@@ -121,32 +121,9 @@ pub struct Args {
     format: Format,
 }
 
-/// The points of a template: a dataset shape folder's `points.ply`, a point file's
-/// vertices, or `count` surface samples of a mesh.
-pub fn template_points(path: &Path, count: usize) -> Result<Vec<Vec3>> {
-    if path.is_dir() {
-        let points = path.join("points.ply");
-        if !points.is_file() {
-            bail!(
-                "{}: a folder template is a dataset shape folder, with points.ply; this one has none",
-                path.display()
-            );
-        }
-        return Ok(read_mesh(&points)?.vertices.positions);
-    }
-    let mesh = read_mesh(path)?;
-    if mesh.faces.is_empty() {
-        Ok(mesh.vertices.positions)
-    } else {
-        Ok(sample_surface(&mesh, count, 0)
-            .with_context(|| format!("{}: sampling the mesh", path.display()))?
-            .positions)
-    }
-}
-
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let template = template_points(&args.template, args.points)?;
+    let template = read_points(&args.template, args.points)?.positions;
     let camera = read_camera(&args.camera)?;
     let partial = depth_points(&read_depth_map(&args.depth)?, &camera)
         .with_context(|| args.depth.display().to_string())?;
@@ -158,7 +135,7 @@ pub fn run(args: &Args) -> Result<()> {
     let start = std::time::Instant::now();
     let result = fit(&template, &partial, args.fit.options()).context("fit")?;
     let seconds = start.elapsed().as_secs_f64();
-    write_deformation_ply(&args.out, &template, &result.points)?;
+    write_deformation_ply(&args.out, &template, &result.points, None)?;
     let deformation = Deformation {
         template: &template,
         deformed: &result.points,

@@ -63,8 +63,15 @@ fn channel(t: f32) -> u8 {
 
 /// Writes the deformed points with, per point, the displacement from the template
 /// (`dx, dy, dz`, float) and the template index (`template_index`, int: the signed
-/// type every PLY reader keeps, Open3D's tensor reader included), binary PLY.
-pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) -> Result<()> {
+/// type every PLY reader keeps, Open3D's tensor reader included), binary PLY. The
+/// index is the point's in the template file: `source_index` (when the network kept a
+/// subset of a larger cloud) or else the point's own.
+pub fn write_deformation_ply(
+    path: &Path,
+    template: &[Vec3],
+    deformed: &[Vec3],
+    source_index: Option<&[u32]>,
+) -> Result<()> {
     let mut cloud = PointCloud::from_positions(deformed.to_vec());
     for (axis, name) in ["dx", "dy", "dz"].iter().enumerate() {
         let values = deformed
@@ -74,7 +81,11 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
             .collect();
         cloud.set_property(name, Scalars::F32(values))?;
     }
-    cloud.set_property("template_index", template_index(deformed.len())?)?;
+    let index = match source_index {
+        Some(index) => template_index(index)?,
+        None => template_index(&(0..deformed.len() as u32).collect::<Vec<_>>())?,
+    };
+    cloud.set_property("template_index", index)?;
     write_ply(
         path,
         &TriMesh {
@@ -86,10 +97,15 @@ pub fn write_deformation_ply(path: &Path, template: &[Vec3], deformed: &[Vec3]) 
     Ok(())
 }
 
-/// The `template_index` property of `n` points in template order, as int.
-pub fn template_index(n: usize) -> Result<Scalars> {
-    let n = i32::try_from(n).context("more points than a PLY int property can index")?;
-    Ok(Scalars::I32((0..n).collect()))
+/// The `template_index` property of points whose template points are `index`, as int.
+pub fn template_index(index: &[u32]) -> Result<Scalars> {
+    let values = index
+        .iter()
+        .map(|&i| i32::try_from(i))
+        .collect::<Result<Vec<_>, _>>();
+    Ok(Scalars::I32(values.context(
+        "more points than a PLY int property can index",
+    )?))
 }
 
 /// A picture's tile and its label.

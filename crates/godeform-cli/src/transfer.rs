@@ -2,7 +2,7 @@
 //! keypoints moved onto a deformed template through its correspondence, and onto a
 //! separate target cloud or mesh by nearest neighbours.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::Vec3;
@@ -13,6 +13,8 @@ use godeform_core::io::ply::{Encoding, read_ply, write_ply_cloud};
 use godeform_core::io::read_mesh;
 use godeform_core::render::camera::{Intrinsics, orbit_camera};
 use godeform_core::render::{part_color, splat_colors};
+use godeform_model::Template;
+use godeform_model::template::read_points;
 use serde_json::json;
 
 use crate::Format;
@@ -26,9 +28,10 @@ pub struct Source {
     /// shape folder, or a mesh sampled at --points).
     #[arg(long)]
     template: PathBuf,
-    /// Points sampled from a mesh template.
-    #[arg(long, default_value_t = 1024)]
-    points: usize,
+    /// Points sampled from a mesh template [default: 1024; with --image, the network's
+    /// own count, and no other].
+    #[arg(long)]
+    points: Option<usize>,
     /// The deformed template (`godeform deform` / `fit` output, with `template_index`).
     #[arg(long, conflicts_with = "image")]
     deformed: Option<PathBuf>,
@@ -71,9 +74,9 @@ impl Deformed {
 impl Source {
     /// Reads the template and its deformation (running the network for --image).
     pub fn load(&self) -> Result<Deformed> {
-        let template = template_cloud(&self.template, self.points)?;
-        let (points, index): (Vec<Vec3>, Vec<u32>) = match (&self.deformed, &self.image) {
+        match (&self.deformed, &self.image) {
             (Some(path), _) => {
+                let template = read_points(&self.template, self.points.unwrap_or(1024))?;
                 let cloud = read_ply(path)?.vertices;
                 let index = match cloud.property("template_index") {
                     Some(Scalars::U32(v)) => v.clone(),
@@ -94,31 +97,33 @@ impl Source {
                         template.len()
                     );
                 }
-                (cloud.positions, index)
+                Ok(Deformed {
+                    template,
+                    points: cloud.positions,
+                    index,
+                })
             }
             (None, Some(image)) => {
                 let (model, _) = self.model.load(false)?;
-                let prepared = model.load_prepared(&self.template)?;
-                if prepared.points != template.positions {
+                let n = model.config.template.num_points;
+                if let Some(p) = self.points.filter(|&p| p != n) {
                     bail!(
-                        "{}: the network samples this template differently; pass a point cloud of {} points",
-                        self.template.display(),
-                        model.config.template.num_points
+                        "--points {p}: with --image the network samples a mesh template at its own {n} points"
                     );
                 }
+                let template = Template::read(&self.template, n)?;
+                let prepared = model.prepare(&template)?;
                 let im = godeform_core::io::image::read_rgb(image)?;
                 let out = model.deform_images(&prepared, &[im], 1)?;
-                let n = template.len() as u32;
                 let points = out.into_iter().next().map(|d| d.points);
-                (points.unwrap_or_default(), (0..n).collect())
+                Ok(Deformed {
+                    points: points.unwrap_or_default(),
+                    index: template.source_index,
+                    template: template.source,
+                })
             }
             (None, None) => bail!("give --deformed d.ply or --image x.png"),
-        };
-        Ok(Deformed {
-            template,
-            points,
-            index,
-        })
+        }
     }
 }
 
@@ -154,19 +159,6 @@ pub struct Args {
 
 /// Properties written by godeform's own outputs, not template attributes.
 const NOT_ATTRIBUTES: [&str; 4] = ["template_index", "dx", "dy", "dz"];
-
-fn template_cloud(path: &Path, count: usize) -> Result<PointCloud> {
-    if path.is_dir() {
-        return Ok(read_ply(path.join("points.ply"))?.vertices);
-    }
-    let mesh = read_mesh(path)?;
-    if mesh.faces.is_empty() {
-        return Ok(mesh.vertices);
-    }
-    Ok(PointCloud::from_positions(crate::fit::template_points(
-        path, count,
-    )?))
-}
 
 fn attributes(args: &Args, template: &PointCloud) -> Result<Vec<(String, Scalars)>> {
     let from_cloud = |cloud: &PointCloud| -> Vec<(String, Scalars)> {

@@ -35,6 +35,9 @@ pub struct TemplateViews {
 pub struct PreparedTemplate {
     /// The N template points S.
     pub points: Vec<Vec3>,
+    /// The template file's point of each of `points` ([`crate::Template::source_index`]:
+    /// `0..N` unless farthest point sampling kept N of more).
+    pub source_index: Vec<u32>,
     /// The K views' cameras E^k.
     pub world_from_camera: Vec<[[f32; 4]; 4]>,
     /// `K x D` global tokens of the views.
@@ -509,6 +512,7 @@ impl GoDeform {
         }
         Ok(PreparedTemplate {
             points: points.to_vec(),
+            source_index: (0..points.len() as u32).collect(),
             world_from_camera: views.world_from_camera.clone(),
             global_tokens: b.download(&out.global)?,
             visible_index: index,
@@ -693,7 +697,8 @@ impl GoDeform {
 impl PreparedTemplate {
     /// The template as safetensors bytes (all f32: `points [N, 3]`, `world_from_camera
     /// [K, 4, 4]`, `global_tokens [K, D]`, `visible_index [K, M]` (exact below 2^24),
-    /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`), with `weights`
+    /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`, and `source_index
+    /// [N]` when it is not `0..N`), with `weights`
     /// (the digest of the network's weights) and `config` in the metadata, so that a
     /// cache made with other weights is recognised.
     pub fn to_safetensors(&self, weights: &str, config: &str) -> Result<Vec<u8>> {
@@ -701,7 +706,7 @@ impl PreparedTemplate {
         let (k, n) = (self.world_from_camera.len(), self.points.len());
         let m = self.visible_index.len() / k.max(1);
         let d = self.global_tokens.len() / k.max(1);
-        let tensors: Vec<(&str, Vec<f32>, Vec<usize>)> = vec![
+        let mut tensors: Vec<(&str, Vec<f32>, Vec<usize>)> = vec![
             (
                 "points",
                 self.points.iter().flat_map(|p| p.to_array()).collect(),
@@ -737,6 +742,16 @@ impl PreparedTemplate {
                 vec![k, m, d],
             ),
         ];
+        if !self.source_index.iter().copied().eq(0..n as u32) {
+            if self.source_index.iter().any(|&i| i >= 1 << 24) {
+                return Err(Error::input(
+                    "template cache",
+                    "the template file has more than 2^24 points, beyond what the cache's f32 indices hold",
+                ));
+            }
+            let index = self.source_index.iter().map(|&i| i as f32).collect();
+            tensors.push(("source_index", index, vec![n]));
+        }
         let bytes: Vec<(&str, Vec<u8>, Vec<usize>)> = tensors
             .into_iter()
             .map(|(name, v, shape)| (name, bytemuck::cast_slice(&v).to_vec(), shape))
@@ -799,11 +814,25 @@ impl PreparedTemplate {
                 reason: format!("visible_index holds {bad}, not an index below {n}"),
             });
         }
+        let source_index = match w.shape("source_index") {
+            None => (0..n as u32).collect(),
+            Some(_) => {
+                let v = w.take("source_index", &[n])?;
+                if let Some(bad) = v.iter().find(|&&i| !(i >= 0.0 && i.fract() == 0.0)) {
+                    return Err(Error::Weights {
+                        file: w.file().to_owned(),
+                        reason: format!("source_index holds {bad}, not a point index"),
+                    });
+                }
+                v.iter().map(|&i| i as u32).collect()
+            }
+        };
         let template = PreparedTemplate {
             points: points
                 .chunks_exact(3)
                 .map(|c| Vec3::new(c[0], c[1], c[2]))
                 .collect(),
+            source_index,
             world_from_camera: cameras
                 .chunks_exact(16)
                 .map(|c| std::array::from_fn(|r| std::array::from_fn(|col| c[r * 4 + col])))

@@ -8,6 +8,7 @@ use std::path::Path;
 use godeform_core::TriMesh;
 use godeform_core::Vec3;
 use godeform_core::data::appearance::PLAIN_COLOR;
+use godeform_core::geometry::cloud::PointCloud;
 use godeform_core::geometry::sampling::{farthest_point_sampling, sample_surface};
 use godeform_core::io::npy::{NpyData, read_npy};
 use godeform_core::io::read_mesh;
@@ -29,6 +30,12 @@ pub const SPLAT_RADIUS: f32 = 0.015;
 pub struct Template {
     /// The N points the network deforms (world units, the dataset's frame).
     pub points: Vec<Vec3>,
+    /// The template's points as read ([`read_points`]), with their properties (part
+    /// labels, contact maps); `points[i]` is `source.positions[source_index[i]]`.
+    pub source: PointCloud,
+    /// The source point of each of `points` (farthest point sampling keeps N of a
+    /// larger cloud; `0..N` otherwise): what `template_index` in a result refers to.
+    pub source_index: Vec<u32>,
     /// The surface and a colour per face, when there is one.
     mesh: Option<(TriMesh, Vec<[u8; 3]>)>,
     /// A colour per point, for point-only templates.
@@ -46,19 +53,47 @@ fn template_error(path: &Path, reason: impl Into<String>) -> Error {
 fn naming(path: &Path) -> impl Fn(Error) -> Error + '_ {
     move |e| match e {
         Error::Input { reason, .. } => template_error(path, reason),
+        Error::Core(e) => template_error(path, format!("sampling: {e}")),
         other => other,
     }
+}
+
+/// The points of the template at `path`, as every command reads them: a dataset shape
+/// folder's `points.ply`, a point file's vertices (with their properties and colours),
+/// or `count` samples of a mesh's surface (seed 0).
+pub fn read_points(path: &Path, count: usize) -> Result<PointCloud> {
+    Ok(read_source(path, count)?.0)
+}
+
+/// [`read_points`], and the mesh of a mesh file (a folder's surface is its `mesh.ply`).
+fn read_source(path: &Path, count: usize) -> Result<(PointCloud, Option<TriMesh>)> {
+    if path.is_dir() {
+        let points = path.join("points.ply");
+        if !points.is_file() {
+            return Err(template_error(
+                path,
+                "a folder template is a dataset shape folder, with points.ply; this one has none",
+            ));
+        }
+        return Ok((read_mesh(points)?.vertices, None));
+    }
+    let mesh = read_mesh(path)?;
+    if mesh.faces.is_empty() {
+        return Ok((mesh.vertices, None));
+    }
+    let samples = sample_surface(&mesh, count, 0).map_err(|e| naming(path)(e.into()))?;
+    Ok((PointCloud::from_positions(samples.positions), Some(mesh)))
 }
 
 impl Template {
     /// Reads a template with `n` points: a dataset shape folder (`mesh.ply`,
     /// `points.ply`, part colours from `face_parts.npy`), a mesh file (its surface
-    /// sampled at `n` points, grey), or a point-only PLY (`n` points kept by farthest
-    /// point sampling, its colours or grey).
+    /// sampled at `n` points, grey), or a point-only PLY (its colours or grey); a cloud
+    /// of more than `n` points keeps `n` by farthest point sampling.
     pub fn read(path: &Path, n: usize) -> Result<Template> {
-        if path.is_dir() {
+        let (source, mesh) = read_source(path, n)?;
+        let surface = if path.is_dir() {
             let mesh = read_mesh(path.join("mesh.ply"))?;
-            let points = read_mesh(path.join("points.ply"))?.vertices.positions;
             let parts = read_npy(path.join("face_parts.npy"))?;
             let NpyData::U32(parts) = parts.data else {
                 return Err(template_error(
@@ -73,32 +108,21 @@ impl Template {
                 ));
             }
             let colors = parts.iter().map(|&p| part_color(p)).collect();
-            return Ok(Template {
-                points: fit_count(points, n, path)?,
-                mesh: Some((mesh, colors)),
-                colors: Vec::new(),
-            });
-        }
-        let mesh = read_mesh(path)?;
-        if mesh.faces.is_empty() {
-            let colors = mesh.vertices.colors.clone();
-            return Template::from_points(mesh.vertices.positions, colors, n).map_err(naming(path));
-        }
-        Template::from_mesh(mesh, n).map_err(|e| match e {
-            Error::Core(e) => template_error(path, format!("sampling: {e}")),
-            other => other,
-        })
+            Some((mesh, colors))
+        } else {
+            mesh.map(|m| {
+                let colors = vec![PLAIN_COLOR; m.faces.len()];
+                (m, colors)
+            })
+        };
+        Template::from_source(source, surface, n).map_err(naming(path))
     }
 
     /// A mesh template: its surface sampled at `n` points (seed 0), its views grey.
     pub fn from_mesh(mesh: TriMesh, n: usize) -> Result<Template> {
-        let points = sample_surface(&mesh, n, 0)?.positions;
+        let source = PointCloud::from_positions(sample_surface(&mesh, n, 0)?.positions);
         let colors = vec![PLAIN_COLOR; mesh.faces.len()];
-        Ok(Template {
-            points,
-            mesh: Some((mesh, colors)),
-            colors: Vec::new(),
-        })
+        Template::from_source(source, Some((mesh, colors)), n)
     }
 
     /// A point-only template: `n` of `points` kept by farthest point sampling (from
@@ -117,41 +141,42 @@ impl Template {
                 format!("{} colours for {} points", c.len(), points.len()),
             ));
         }
+        let mut source = PointCloud::from_positions(points);
+        source.colors = colors;
+        Template::from_source(source, None, n)
+    }
+
+    /// `n` points of `source` (farthest point sampling from point 0 when it has more)
+    /// under `surface`, or splats in the source's colours (grey without) when none.
+    fn from_source(
+        source: PointCloud,
+        surface: Option<(TriMesh, Vec<[u8; 3]>)>,
+        n: usize,
+    ) -> Result<Template> {
+        let points = &source.positions;
         if points.len() < n {
             return Err(Error::input(
                 "template",
                 format!("{} template points, the network needs {n}", points.len()),
             ));
         }
-        let keep = if points.len() > n {
-            farthest_point_sampling(&points, n, 0)?
+        let source_index = if points.len() > n {
+            farthest_point_sampling(points, n, 0)?
         } else {
             (0..points.len() as u32).collect()
         };
-        let colors = match colors {
-            Some(c) => keep.iter().map(|&i| c[i as usize]).collect(),
-            None => vec![PLAIN_COLOR; keep.len()],
+        let colors = match (&surface, &source.colors) {
+            (Some(_), _) => Vec::new(),
+            (None, Some(c)) => source_index.iter().map(|&i| c[i as usize]).collect(),
+            (None, None) => vec![PLAIN_COLOR; source_index.len()],
         };
         Ok(Template {
-            points: keep.iter().map(|&i| points[i as usize]).collect(),
-            mesh: None,
+            points: source_index.iter().map(|&i| points[i as usize]).collect(),
+            source,
+            source_index,
+            mesh: surface,
             colors,
         })
-    }
-}
-
-/// `points` brought to `n` by farthest point sampling; fewer is an error naming `path`.
-fn fit_count(points: Vec<Vec3>, n: usize, path: &Path) -> Result<Vec<Vec3>> {
-    match points.len() {
-        m if m == n => Ok(points),
-        m if m > n => Ok(farthest_point_sampling(&points, n, 0)?
-            .iter()
-            .map(|&i| points[i as usize])
-            .collect()),
-        m => Err(template_error(
-            path,
-            format!("{m} template points, the network needs {n}"),
-        )),
     }
 }
 
@@ -216,7 +241,9 @@ impl GoDeform {
     /// deformation of this template shares.
     pub fn prepare(&self, template: &Template) -> Result<PreparedTemplate> {
         let views = self.template_views(template)?;
-        self.prepare_template(&template.points, &views)
+        let mut prepared = self.prepare_template(&template.points, &views)?;
+        prepared.source_index = template.source_index.clone();
+        Ok(prepared)
     }
 
     /// A prepared template from `path`: a cache file written by `godeform template

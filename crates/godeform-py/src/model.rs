@@ -82,6 +82,7 @@ impl PreparedTemplate {
             .collect();
         Ok(PreparedTemplate {
             inner: Prepared {
+                source_index: (0..p.points()?.len() as u32).collect(),
                 points: p.points()?.to_vec(),
                 world_from_camera: cameras,
                 global_tokens: g.slice()?.to_vec(),
@@ -101,6 +102,20 @@ impl PreparedTemplate {
         let n = self.inner.points.len();
         let flat = godeform_core::geometry::cloud::flat_from_points(&self.inner.points).to_vec();
         array(py, flat, &[n, 3])
+    }
+
+    /// (N,) int64: the template file's point of each of `points` (`0..N` unless
+    /// farthest point sampling kept N of a larger cloud), as `template_index` in the PLY
+    /// `godeform deform` writes.
+    #[getter]
+    fn source_index<'py>(&self, py: Python<'py>) -> PyResult<Array<'py, i64>> {
+        let index = self
+            .inner
+            .source_index
+            .iter()
+            .map(|&i| i64::from(i))
+            .collect();
+        array(py, index, &[self.inner.source_index.len()])
     }
 
     /// (K, D) global tokens of the views.

@@ -58,6 +58,7 @@ fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
     let mut random = |len: usize| (0..len).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
     let cams = model.template_cameras()?;
     Ok(PreparedTemplate {
+        source_index: (0..points.len() as u32).collect(),
         points,
         world_from_camera: cams.iter().map(|c| c.world_from_camera.to_rows()).collect(),
         global_tokens: random(k * d),

@@ -30,9 +30,10 @@ class Deformation(NamedTuple):
     points: np.ndarray
     """(N, 3) float32: the deformed template, world units in the template's frame."""
     correspondence: np.ndarray
-    """(N,) int64: the template point each deformed point is (``points[i]`` is template
-    point ``correspondence[i]`` moved; the identity, as in ``template_index`` of the
-    PLY ``godeform deform`` writes)."""
+    """(N,) int64: the template point each deformed point is (``points[i]`` is point
+    ``correspondence[i]`` of the template as given, moved: the identity unless the
+    network kept N points of a denser cloud), as ``template_index`` in the PLY
+    ``godeform deform`` writes."""
     primary_view: int
     """The template view whose global token is most similar to the image's."""
 
@@ -107,5 +108,5 @@ class Model:
         if not pixels:
             return []
         points, primaries = self._native.deform_images(prepared, pixels, masks, mask_fill, steps)
-        index = np.arange(points.shape[1], dtype=np.int64)
+        index = prepared.source_index
         return [Deformation(p, index.copy(), int(v)) for p, v in zip(points, primaries)]
