@@ -27,7 +27,7 @@ from godeform.pretrain.__main__ import main
 from godeform.pretrain.evaluate import evaluate, format_report
 from godeform.pretrain.heads import losses, total_loss
 from godeform.pretrain.targets import EDGE_PIXELS, patch_part_shares, patch_targets, pixel_targets
-from godeform.pretrain.trainer import CheckpointError, Jitter, batch_indices, build, jitter, learning_rate, load_checkpoint, make_batch, shape_index
+from godeform.pretrain.trainer import CheckpointError, Jitter, batch_indices, build, jitter, learning_rate, load_checkpoint, make_batch, on_white, shape_index
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARIES = [Path(os.environ["GODEFORM_BIN"])] if os.environ.get("GODEFORM_BIN") else [ROOT / "target" / "release" / "godeform", ROOT / "target" / "debug" / "godeform"]
@@ -217,6 +217,22 @@ def test_jitter_is_seeded_and_off_at_zero():
     assert np.array_equal(jitter(rgb, Jitter(0.0, 0.0, 0.0, 0.0), np.random.default_rng(0)), rgb)
 
 
+def test_on_white_whitens_the_background_of_the_picked_share_only():
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 255, (400, 6, 6, 3), dtype=np.uint8)
+    mask = rng.uniform(size=(400, 6, 6)) < 0.5
+    out = on_white(rgb, mask, 0.3, np.random.default_rng([1, 2, 2]))
+    assert np.array_equal(out, on_white(rgb, mask, 0.3, np.random.default_rng([1, 2, 2])))
+    assert np.array_equal(out[mask], rgb[mask])  # the object is never touched
+    white = np.array([(out[i][~mask[i]] == 255).all() for i in range(400)])
+    changed = np.array([not np.array_equal(out[i], rgb[i]) for i in range(400)])
+    assert np.array_equal(white, changed) and 0.22 < white.mean() < 0.38  # a whole image or none, about 30%
+    assert np.array_equal(on_white(rgb, mask, 0.0, np.random.default_rng(0)), rgb)
+    assert (on_white(rgb, mask, 1.0, np.random.default_rng(0))[~mask] == 255).all()
+    with pytest.raises(ValueError, match="white_background"):
+        PretrainConfig(white_background=1.5)
+
+
 def test_learning_rate_warms_up_then_decays_to_the_minimum():
     c = PretrainConfig(steps=100, warmup_steps=10, lr=1e-3, min_lr=1e-5)
     lrs = [learning_rate(c, s) for s in range(100)]
@@ -268,6 +284,10 @@ def test_views_hold_the_seen_categories_with_their_targets(data):
     assert len(v) == sum(4 if s["role"] == "template" else 1 for s in shapes)
     assert {i.category for i in v.info} == {"chair", "table", "airplane", "car", "cabinet", "bowl", "bottle"}
     assert v.rgb.shape == (len(v), 32, 32, 3) and v.xyz.shape == (len(v), 16, 3)
+    assert v.mask.shape == (len(v), 32, 32) and v.mask.dtype == bool
+    # Every patch with surface pixels has mask pixels (the targets' pixels are the mask's with depth).
+    patch_has_mask = v.mask.reshape(len(v), 4, 8, 4, 8).any(axis=(2, 4)).reshape(len(v), 16)
+    assert (patch_has_mask >= (v.coverage > 0)).all() and 0 < v.mask.mean() < 1
     np.testing.assert_allclose(np.linalg.norm(v.extent, axis=1), 1.0, atol=1e-4)
     np.testing.assert_allclose(np.linalg.norm(v.direction, axis=1), 1.0, atol=1e-5)
     # Patch means of points on the object lie in its bounding box (a convex set).

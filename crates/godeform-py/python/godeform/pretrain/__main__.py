@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     r.add_argument("--init", default=None, metavar="ENCODER", help="start from these encoder weights (encoder.safetensors or an export folder) instead of the seeded initialisation")
     r.add_argument("--parts", action="store_true", help="add the part head: its classes are every category/part name of the trained categories in the dataset's parts.json files")
     r.add_argument("--no-jitter", action="store_true", help="no colour jitter")
+    r.add_argument("--white-background", type=float, default=None, metavar="SHARE", help="share of images put on white by their mask after the jitter, as deform --mask shows a photo (default 0)")
     r.add_argument("--resume", action="store_true", help="continue the run in RUN from its checkpoint, with its stored settings")
     r.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop (checkpointed) after N steps of this call")
     r.add_argument("--max-minutes", type=float, default=None, metavar="M", help="stop (checkpointed) after M minutes")
@@ -55,6 +56,8 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             changes = {k: getattr(args, k) for k in ("steps", "batch_size", "lr", "seed", "model", "warmup_steps") if getattr(args, k) is not None}
+            if args.white_background is not None:
+                changes["white_background"] = args.white_background
             if args.no_jitter:
                 changes["jitter"] = Jitter(0.0, 0.0, 0.0, 0.0)
             if args.categories is not None:

@@ -68,7 +68,8 @@ class Views:
     """All views of the shapes of ``roles`` in ``categories`` of the dataset at ``root``, in
     manifest order (then view order), with targets for ``grid x grid`` patches.
 
-    Arrays (V views, P = grid^2 patches): ``rgb`` (V, H, W, 3) uint8; ``xyz`` (V, P, 3),
+    Arrays (V views, P = grid^2 patches): ``rgb`` (V, H, W, 3) uint8; ``mask`` (V, H, W)
+    bool (``mask.png`` above 127: the object, as ``godeform deform --mask`` reads a mask); ``xyz`` (V, P, 3),
     ``depth`` (V, P), ``normal`` (V, P, 3), ``coverage`` (V, P), ``normal_weight`` (V, P);
     ``category`` (V,) int64 (index into ``categories``), ``direction`` (V, 3), ``extent``
     (V, 3); with ``parts`` (part classes), ``part`` (V, P, len(parts)) and ``part_weight``
@@ -93,7 +94,7 @@ class Views:
             raise DataError(f"{self.root}: no shapes of roles {', '.join(roles)} in categories {', '.join(missing)}")
         self.settings = settings
         self.parts = tuple(parts)
-        names = ("rgb", "xyz", "depth", "normal", "coverage", "normal_weight", "category", "direction", "extent") + (("part", "part_weight") if parts else ())
+        names = ("rgb", "mask", "xyz", "depth", "normal", "coverage", "normal_weight", "category", "direction", "extent") + (("part", "part_weight") if parts else ())
         columns: dict[str, list] = {k: [] for k in names}
         self.info: list[ViewInfo] = []
         for s in shapes:
@@ -104,9 +105,10 @@ class Views:
             if not views:
                 raise DataError(f"{folder / 'views'}: no views")
             for k, vdir in enumerate(views):
-                rgb, pixels, direction = self._view(vdir, grid)
+                rgb, mask, pixels, direction = self._view(vdir, grid)
                 targets = patch_targets(pixels, grid)
                 columns["rgb"].append(rgb)
+                columns["mask"].append(mask > 127)
                 for name in ("xyz", "depth", "normal", "coverage", "normal_weight"):
                     columns[name].append(getattr(targets, name))
                 if parts:
@@ -121,6 +123,7 @@ class Views:
         if len(sizes) != 1:
             raise DataError(f"{self.root}: views of different sizes {sorted(sizes)}")
         self.rgb = np.stack(columns.pop("rgb"))
+        self.mask = np.stack(columns.pop("mask"))
         self.category = np.asarray(columns.pop("category"), dtype=np.int64)
         for name, values in columns.items():
             setattr(self, name, np.stack(values).astype(np.float32))
@@ -167,4 +170,4 @@ class Views:
                 raise DataError(f"{folder / (name + '.png')}: {image.shape[1]} x {image.shape[0]} pixels, camera.json says {size[1]} x {size[0]}")
         if size[0] != size[1] or size[0] % grid:
             raise DataError(f"{folder}: {size[1]} x {size[0]} images; pretraining needs square ones whose side is a multiple of {grid} (the patch grid)")
-        return np.ascontiguousarray(rgb), pixel_targets(depth, mask, intrinsics, world_from_camera), view_direction(world_from_camera)
+        return np.ascontiguousarray(rgb), mask, pixel_targets(depth, mask, intrinsics, world_from_camera), view_direction(world_from_camera)

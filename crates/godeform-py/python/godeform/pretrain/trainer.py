@@ -5,7 +5,8 @@ Everything random is a function of the seed and the step: the initialisation com
 ``torch.manual_seed(seed)``; step s takes the views at positions ``[s B, (s + 1) B)`` of the
 stream made of one permutation of all views per epoch (epoch e's from
 ``numpy.random.default_rng([seed, e])``); its colour jitter comes from
-``default_rng([seed, s, 1])``; the learning rate is a function of s. So a run stopped
+``default_rng([seed, s, 1])``, which images of it go on white from ``default_rng([seed, s,
+2])``; the learning rate is a function of s. So a run stopped
 after any step and resumed from its checkpoint (model, heads and optimizer state) gives
 the same weights as an uninterrupted run, bit for bit, with the same number of threads.
 
@@ -35,7 +36,7 @@ from .data import SEEN, Views
 from .export import export_encoder, load_encoder
 from .heads import LOSS_TERMS, Batch, LossWeights, Pretrainer, losses, total_loss
 
-__all__ = ["CheckpointError", "Jitter", "PretrainConfig", "batch_indices", "build", "jitter", "learning_rate", "load_checkpoint", "make_batch", "train"]
+__all__ = ["CheckpointError", "Jitter", "PretrainConfig", "batch_indices", "build", "jitter", "learning_rate", "load_checkpoint", "make_batch", "on_white", "train"]
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"
@@ -87,6 +88,10 @@ class PretrainConfig:
     """Temperature of the target similarity softmax (``contrast`` term)."""
     loss: LossWeights = field(default_factory=LossWeights)
     jitter: Jitter = field(default_factory=Jitter)
+    white_background: float = 0.0
+    """The share of images whose background (outside ``mask.png``) is made white after the
+    jitter, as ``godeform deform --mask`` shows a photo's object: so the encoder learns the
+    look of a masked photo as well as the render's own background. In [0, 1]."""
     categories: tuple[str, ...] = SEEN
     """The categories whose views are trained on, in the order of the category head's classes."""
     parts: tuple[str, ...] = ()
@@ -99,6 +104,10 @@ class PretrainConfig:
     roles: tuple[str, ...] = ("template", "train")
     """Shapes whose views are used: all K views of templates, the one of targets (test
     targets are left out so the same dataset can hold the deformation's test set)."""
+
+    def __post_init__(self):
+        if not 0.0 <= self.white_background <= 1.0:
+            raise ValueError(f"white_background must be a share in [0, 1], got {self.white_background}")
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
@@ -171,6 +180,16 @@ def jitter(rgb: np.ndarray, j: Jitter, rng: np.random.Generator) -> np.ndarray:
         rot = np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * kx @ kx  # Rodrigues
         out[i] = y @ rot.T.astype(np.float32)
     return np.round(np.clip(out, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def on_white(rgb: np.ndarray, mask: np.ndarray, share: float, rng: np.random.Generator) -> np.ndarray:
+    """uint8 images (B, H, W, 3) with, for each image that a draw from ``rng`` below
+    ``share`` picks, every pixel outside its ``mask`` (B, H, W) bool set to 255; one draw
+    per image, always."""
+    picked = rng.uniform(size=rgb.shape[0]) < share
+    out = rgb.copy()
+    out[picked[:, None, None] & ~mask] = 255
+    return out
 
 
 def make_batch(views: Views, idx: np.ndarray, model_config: GODeformConfig, shape_ids: np.ndarray, rgb: np.ndarray | None = None) -> Batch:
@@ -362,6 +381,7 @@ def train(
             while step < c.steps:
                 idx = batch_indices(c.seed, step, c.batch_size, len(views))
                 rgb = jitter(views.rgb[idx], c.jitter, np.random.default_rng([c.seed, step, 1]))
+                rgb = on_white(rgb, views.mask[idx], c.white_background, np.random.default_rng([c.seed, step, 2]))
                 batch = make_batch(views, idx, model_config, shapes, rgb)
                 lr = learning_rate(c, step)
                 for g in optimizer.param_groups:
