@@ -38,6 +38,7 @@ from godeform.train import (
     Objective,
     OptimConfig,
     PairPlan,
+    SilhouetteConfig,
     TrainConfig,
     correspondence,
     lr_factor,
@@ -45,7 +46,7 @@ from godeform.train import (
     train,
 )
 from godeform.train.__main__ import main
-from godeform.train.silhouette import soft_silhouette
+from godeform.train.silhouette import TargetSilhouettes, soft_silhouette, squared_difference_loss
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARIES = [Path(p) for p in (os.environ.get("GODEFORM_BIN"),) if p] + [ROOT / "target" / build / "godeform" for build in ("release", "debug")]
@@ -112,6 +113,8 @@ def batch_for(model: GODeform, config: TrainConfig, ds: Dataset, cache: FeatureC
     target = cache.target([p[0] for p in pairs])
     x1 = torch.stack([p[torch.from_numpy(correspondence(x0.numpy(), p.numpy()))] for x0, p in zip(template.points, target["points"])])
     graphs = [godeform.Graph.knn(np.ascontiguousarray(x0.numpy()), config.graph_neighbors) for x0 in template.points]
+    if config.silhouette.needs_template_masks(config.loss):
+        target["template_masks"] = TargetSilhouettes(ds, config.silhouette.resolution)([p[0] for p in pairs], intrinsics, template.world_from_camera, target["mask"].shape[-1])
     return Batch(template, intrinsics, target, x1, t, graphs)
 
 
@@ -151,6 +154,42 @@ def test_soft_silhouette_of_one_point():
     assert p.grad[0, 0, 0] < 0 and p.grad[0, 0, 1] < 0  # moving away from pixel (7, 7) lowers it
 
 
+def test_the_papers_silhouette_loss_is_the_squared_difference_summed_over_views_and_pixels(rng):
+    pred, ref = (torch.from_numpy(rng.uniform(size=(2, 3, 5, 4))) for _ in range(2))
+    want = np.mean([sum((pred[b, k, i, j] - ref[b, k, i, j]).item() ** 2 for k in range(3) for i in range(5) for j in range(4)) for b in range(2)])
+    assert squared_difference_loss(pred, ref).item() == pytest.approx(want, rel=1e-12)
+    assert squared_difference_loss(ref, ref).item() == 0
+
+
+def test_target_silhouettes_in_the_template_views_are_its_mesh_rendered_there(dataset, tmp_path):
+    """L_sil's reference in the K template views: the target's mesh rendered in each
+    camera, which for a template's own mesh are its stored masks; and the objective's term
+    is the transcription sum_k |sil_k(T) - mask_k|^2, batch mean."""
+    import godeform
+
+    config, model, ds, cache, plan = setup(dataset, tmp_path, silhouette=SilhouetteConfig(views="template", reference="mask", compare="l2", resolution=32))
+    template_id = next(iter(ds.templates_by_category().values()))[0]
+    entry, intrinsics = cache.template([template_id])
+    stored = np.stack([ds.view(template_id, k).mask > 127 for k in range(ds.config.template.num_views)])
+    masks = TargetSilhouettes(ds, 32)([template_id], intrinsics, entry.world_from_camera, stored.shape[-1])
+    assert masks.shape == (1, *stored.shape) and np.array_equal(masks[0].numpy() > 0, stored)
+    _, pairs, t = plan.batch(0)
+    batch = batch_for(model, config, ds, cache, pairs, t)
+    prediction = batch.template.points + 0.01
+    got = Objective(model, config).silhouette(prediction, batch)
+    s = config.silhouette
+    want = 0.0
+    for b, (target, _) in enumerate(pairs):
+        vertices, faces = ds.mesh(target)
+        for k in range(batch.template.world_from_camera.shape[1]):
+            kk = batch.template_intrinsics[b, k] * (32 / batch.target["mask"].shape[-1])
+            e = batch.template.world_from_camera[b, k]
+            ref = godeform.render_masks(vertices, faces, kk[None].numpy().astype(np.float32), e[None].numpy().astype(np.float32), 32, 32)[0]
+            sil = soft_silhouette(prediction[b : b + 1], kk[None, None], e[None, None], 32, s.sigma, s.opacity)[0, 0]
+            want += float(((sil - torch.from_numpy(ref).float()) ** 2).sum())
+    assert got.item() == pytest.approx(want / len(pairs), rel=1e-5)
+
+
 def test_lr_schedule_is_constant_then_cosine():
     o = OptimConfig(lr=1e-3, steps=100, anneal_from=0.5, min_lr=1e-4)
     assert [lr_factor(s, o) for s in (0, 25, 49, 50)] == [1.0, 1.0, 1.0, 1.0]
@@ -171,7 +210,9 @@ def test_train_config_json_round_trip_and_strictness():
     with pytest.raises(ValueError, match="loss.chamfer: expected float"):
         TrainConfig.from_json('{"loss": {"chamfer": "100"}}')
     with pytest.raises(ValueError, match="silhouette.reference"):
-        TrainConfig.from_json('{"silhouette": {"views": "template", "reference": "mask"}}')
+        TrainConfig.from_json('{"silhouette": {"reference": "depth"}}')
+    with pytest.raises(ValueError, match="silhouette.compare"):
+        TrainConfig.from_json('{"silhouette": {"compare": "l1"}}')
 
 
 def test_the_full_network_config_is_unchanged_by_the_switches():
@@ -281,6 +322,32 @@ def test_cache_detects_stale_and_corrupt_entries(dataset, tmp_path):
     assert FeatureCache(config.cache_dir, other, ds).key != cache.key
 
 
+def test_white_background_encodes_the_picked_targets_on_white(dataset, tmp_path):
+    from godeform.dataset import on_white
+    from godeform.train.cache import on_white_target
+
+    ids = [f"chair_{i:04d}" for i in range(2000)]
+    assert not any(on_white_target(i, 0.0) for i in ids) and all(on_white_target(i, 1.0) for i in ids)
+    assert 0.45 < np.mean([on_white_target(i, 0.5) for i in ids]) < 0.55
+    assert [on_white_target(i, 0.3) for i in ids] == [on_white_target(i, 0.3) for i in ids]
+    config, model, ds, cache, plan = setup(dataset, tmp_path)
+    assert FeatureCache(config.cache_dir, model, ds, 0.0).key == cache.key  # caches made before keep their key
+    white = FeatureCache(config.cache_dir, model, ds, 1.0)
+    assert white.key != cache.key
+    target = plan.batch(0)[1][0][0]
+    view = ds.view(target, 0)
+    whitened = on_white(view.rgb, view.mask)
+    assert (whitened[view.mask <= 127] == 255).all() and np.array_equal(whitened[view.mask > 127], view.rgb[view.mask > 127])
+    assert not np.array_equal(whitened, view.rgb), "the render has a background to whiten"
+    with torch.no_grad():
+        tokens, _ = model.encode(ds.encoder_pixels([dataclasses.replace(view, rgb=whitened)]))
+        plain, _ = model.encode(ds.encoder_pixels([view]))
+    torch.testing.assert_close(white.get("targets", target)["tokens"], tokens[0])
+    torch.testing.assert_close(cache.get("targets", target)["tokens"], plain[0])
+    with pytest.raises(ValueError, match="white_background"):
+        TrainConfig().replace(white_background=2.0)
+
+
 def terms_of(dataset, tmp_path, **changes):
     config, model, ds, cache, plan = setup(dataset, tmp_path, **changes)
     _, pairs, t = plan.batch(0)
@@ -288,10 +355,10 @@ def terms_of(dataset, tmp_path, **changes):
     return model, Objective(model, config), batch
 
 
-@pytest.mark.parametrize("silhouette", [("target", "mask"), ("template", "points")])
+@pytest.mark.parametrize("silhouette", [("target", "mask", "iou"), ("template", "points", "iou"), ("template", "mask", "l2"), ("target", "mask", "l2")])
 def test_every_term_is_finite_and_has_gradients(dataset, tmp_path, silhouette):
-    model, objective, batch = terms_of(dataset, tmp_path)
-    objective.config = objective.config.replace(silhouette=dataclasses.replace(objective.config.silhouette, views=silhouette[0], reference=silhouette[1]))
+    views, reference, compare = silhouette
+    model, objective, batch = terms_of(dataset, tmp_path, silhouette=SilhouetteConfig(views=views, reference=reference, compare=compare, resolution=32))
     total, terms = objective(batch)
     assert set(terms) == {"flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette"}
     params = [p for p in model.parameters() if p.requires_grad]

@@ -2,7 +2,7 @@
 //! each function borrows its numpy inputs ([`arrays`]), releases the GIL, calls the
 //! library, and hands back numpy arrays; errors become Python exceptions in one place
 //! ([`error`]). One module per topic: [`metrics`], [`neighbors`], [`energies`],
-//! [`fitting`], [`grasp`], [`sampling`], [`io`] and the network, [`model`].
+//! [`fitting`], [`grasp`], [`sampling`], [`render`], [`io`] and the network, [`model`].
 
 mod arrays;
 mod energies;
@@ -14,6 +14,7 @@ mod io;
 mod metrics;
 mod model;
 mod neighbors;
+mod render;
 mod sampling;
 
 use pyo3::prelude::*;
@@ -39,6 +40,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(grasp::grasp_quality, m)?)?;
     m.add_function(wrap_pyfunction!(sampling::sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(sampling::normalize, m)?)?;
+    m.add_function(wrap_pyfunction!(render::render_masks, m)?)?;
     m.add_function(wrap_pyfunction!(io::read_image, m)?)?;
     m.add_function(wrap_pyfunction!(io::read_mask, m)?)?;
     m.add("TRAINING_FILL", godeform_model::isolate::TRAINING_FILL)?;

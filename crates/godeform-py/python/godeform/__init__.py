@@ -1,7 +1,7 @@
 """godeform: shape recovery by template deformation.
 
 This package exposes the Rust geometry core on numpy arrays (``godeform.chamfer``,
-``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, IO) and,
+``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, mesh silhouettes, IO) and,
 in ``godeform.torch``, autograd-ready losses for PyTorch, and the network itself:
 ``godeform.Model`` prepares a template and deforms it onto images (``godeform.pipeline``).
 
@@ -27,6 +27,7 @@ from ._native import (
     read_mask,
     read_mesh,
     refine_silhouette,
+    render_masks,
     sample_surface,
     threads,
     write_ply,
@@ -55,6 +56,7 @@ __all__ = [
     "read_mask",
     "read_mesh",
     "refine_silhouette",
+    "render_masks",
     "sample_surface",
     "threads",
     "write_ply",

@@ -27,6 +27,7 @@ __all__ = [
     "Manifest",
     "ManifestShape",
     "name_problem",
+    "on_white",
     "read_camera",
     "read_json",
     "read_manifest",
@@ -43,6 +44,16 @@ MAX_NAME_BYTES = 128
 
 MANIFEST_VERSION = 1
 """The manifest layout this reader reads (``godeform_core::dataset::MANIFEST_VERSION``)."""
+
+
+def on_white(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``rgb`` (..., H, W, 3) uint8 with every pixel outside ``mask`` (..., H, W) (bool, or
+    uint8 above 127 as ``mask.png``) set to white: a render seen as ``godeform deform
+    --mask`` shows a photo's object."""
+    inside = mask if mask.dtype == bool else mask > 127
+    out = rgb.copy()
+    out[~inside] = 255
+    return out
 
 
 class DatasetError(ValueError):

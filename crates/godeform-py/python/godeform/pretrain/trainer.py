@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..dataset import on_white as put_on_white
 from ..model.config import GODeformConfig, tiny
 from ..model.preprocessing import preprocess
 from .data import SEEN, Views
@@ -188,7 +189,7 @@ def on_white(rgb: np.ndarray, mask: np.ndarray, share: float, rng: np.random.Gen
     per image, always."""
     picked = rng.uniform(size=rgb.shape[0]) < share
     out = rgb.copy()
-    out[picked[:, None, None] & ~mask] = 255
+    out[picked] = put_on_white(rgb[picked], mask[picked])
     return out
 
 

@@ -3,8 +3,9 @@ so that epochs (and later runs) do not re-encode images.
 
 Layout: ``<cache_dir>/<key>/templates/<id>.safetensors`` and ``.../targets/<id>.safetensors``.
 The key (:func:`cache_key`) hashes the encoder's weights, the parts of the model config the
-features depend on (encoder, preprocessing, template) and the dataset (its folder and
-manifest), so a new encoder or config never reads old features.
+features depend on (encoder, preprocessing, template), the dataset (its folder and
+manifest) and the share of targets put on white, so a new encoder or config never reads
+old features.
 
 An entry holds the tensors below and, in its safetensors metadata, the key, the size and
 modification time of each source file and a SHA-256 of the tensors. An entry whose
@@ -23,6 +24,7 @@ Target entry: ``tokens`` (T, D) patch tokens, ``global_token`` (D,), ``points`` 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -33,10 +35,11 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from ..dataset import on_white
 from ..model import GODeform, PreparedTemplate
 from .dataset import Dataset
 
-__all__ = ["FeatureCache", "cache_key", "default_cache_dir"]
+__all__ = ["FeatureCache", "cache_key", "default_cache_dir", "on_white_target"]
 
 FORMAT = "godeform-features-1"
 
@@ -53,15 +56,24 @@ def _tensor_digest(h, tensors: dict[str, torch.Tensor]) -> None:
         h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
 
 
-def cache_key(model: GODeform, dataset: Dataset) -> str:
+def on_white_target(id: str, share: float) -> bool:
+    """Whether target ``id``'s image is put on white for a ``white_background`` of
+    ``share``: the first 8 bytes of SHA-256(id) as a fraction of 2^64, below ``share``."""
+    return int.from_bytes(hashlib.sha256(id.encode()).digest()[:8], "big") / 2.0**64 < share
+
+
+def cache_key(model: GODeform, dataset: Dataset, white_background: float = 0.0) -> str:
     """16 hex digits of SHA-256 over the encoder's state (names, dtypes, shapes, bytes), the
-    encoder / preprocess / template config, the dataset's resolved folder and manifest."""
+    encoder / preprocess / template config, the dataset's resolved folder and manifest, and
+    ``white_background`` when it is not 0 (so caches made without it keep their key)."""
     h = hashlib.sha256(FORMAT.encode())
     _tensor_digest(h, {k: v.detach().cpu() for k, v in model.encoder.state_dict().items()})
     c = model.config
     h.update(json.dumps([repr(c.encoder), repr(c.preprocess), repr(c.template)]).encode())
     h.update(str(dataset.root.resolve()).encode())
     h.update(dataset.manifest_text.encode())
+    if white_background:
+        h.update(f"white_background:{white_background!r}".encode())
     return h.hexdigest()[:16]
 
 
@@ -72,11 +84,13 @@ def _digest(tensors: dict[str, torch.Tensor]) -> str:
 
 
 class FeatureCache:
-    """Cached features of ``dataset``'s shapes under the encoder of ``model``."""
+    """Cached features of ``dataset``'s shapes under the encoder of ``model``, a share
+    ``white_background`` of the targets encoded on white (:func:`on_white_target`)."""
 
-    def __init__(self, root: str | Path, model: GODeform, dataset: Dataset):
+    def __init__(self, root: str | Path, model: GODeform, dataset: Dataset, white_background: float = 0.0):
         self.model, self.dataset = model, dataset
-        self.key = cache_key(model, dataset)
+        self.white_background = white_background
+        self.key = cache_key(model, dataset, white_background)
         self.folder = Path(root) / self.key
         self.stats = {"hits": 0, "computed": 0, "stale": 0, "corrupt": 0}
         self._checked: set[Path] = set()
@@ -171,6 +185,8 @@ class FeatureCache:
                 "visible_features": prepared.visible_features[0],
             }
         view = ds.view(id, 0)
+        if on_white_target(id, self.white_background):
+            view = dataclasses.replace(view, rgb=on_white(view.rgb, view.mask))
         with torch.no_grad():
             tokens, global_token = (x.cpu() for x in model.encode(ds.encoder_pixels([view]).to(device)))
         return {

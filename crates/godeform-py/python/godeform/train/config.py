@@ -22,6 +22,7 @@ __all__ = ["LossWeights", "OptimConfig", "SilhouetteConfig", "TrainConfig", "mod
 PRESETS = {"tiny": tiny, "paper": paper}
 SILHOUETTE_VIEWS = ("target", "template")
 SILHOUETTE_REFERENCES = ("mask", "points")
+SILHOUETTE_COMPARES = ("iou", "l2")
 
 
 @dataclass(frozen=True)
@@ -40,25 +41,36 @@ class LossWeights:
 @dataclass(frozen=True)
 class SilhouetteConfig:
     """The silhouette term: the predicted points softly splatted into camera images
-    (:func:`godeform.train.silhouette.soft_silhouette`), compared by soft IoU.
+    (:func:`godeform.train.silhouette.soft_silhouette`), compared with the target's.
 
     ``views``: ``"target"`` (default), the target's own camera (the one its input image was
-    rendered with); or ``"template"``, the template's K cameras.
-    ``reference``: ``"mask"`` (default), the target's rendered ``mask.png`` area-averaged to
-    ``resolution`` (target view only: the dataset renders targets in one view); or
+    rendered with); or ``"template"``, the template's K cameras (the paper's L_sil).
+    ``reference``: ``"mask"`` (default), the target's silhouette: in its own view its
+    rendered ``mask.png`` area-averaged to ``resolution``; in the template's views its
+    ``mesh.ply`` rendered in those cameras at ``resolution`` (:func:`godeform.render_masks`,
+    as the dataset renders masks; training targets only, the test data is unchanged); or
     ``"points"``, the target's ground-truth points splatted the same way as the
     prediction (zero loss at the ground truth; the mask's solid fill cannot be matched
     exactly by N splatted points, which biases the optimum slightly).
+    ``compare``: ``"iou"`` (default), 1 - soft IoU per image, averaged over the views and
+    the batch (:func:`godeform.train.silhouette.soft_iou_loss`); or ``"l2"``, the paper's
+    squared difference of the silhouettes, summed over the views and their pixels, averaged
+    over the batch (:func:`godeform.train.silhouette.squared_difference_loss`).
     """
 
     views: str = "target"
     reference: str = "mask"
+    compare: str = "iou"
     resolution: int = 128
     """Side of the silhouette images, px (camera intrinsics are scaled to it)."""
     sigma: float = 1.0
     """Standard deviation of each point's Gaussian footprint, px at ``resolution``."""
     opacity: float = 0.9
     """A point's occupancy at its own centre (< 1, so that the product stays differentiable)."""
+
+    def needs_template_masks(self, loss: LossWeights) -> bool:
+        """Whether batches need the targets' masks in the template's cameras."""
+        return self.views == "template" and self.reference == "mask" and loss.silhouette > 0
 
 
 @dataclass(frozen=True)
@@ -111,6 +123,11 @@ class TrainConfig:
     ``|p - q| + part_mismatch * (part names differ)`` between template and target points,
     so that labels and contacts land on the right part; 0 (and any pair where a shape has
     no part labels, e.g. imported meshes): plain EMD, geometry alone."""
+    white_background: float = 0.0
+    """Share of the training targets whose image is put on white by its mask before it is
+    encoded, as ``godeform deform --mask`` shows a photo's object (which ones: a hash of
+    the target's id, :func:`godeform.train.cache.on_white_target`, so the cache holds one
+    encoding per target); 0: every image as rendered. In [0, 1]."""
     graph_neighbors: int = 8
     """k of the template's uniform k-NN graph for the Laplacian and ARAP terms."""
     silhouette: SilhouetteConfig = SilhouetteConfig()
@@ -158,10 +175,11 @@ class TrainConfig:
             need(getattr(w, name) >= 0, f"loss.{name}", "must be non-negative")
         need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
         need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
+        need(0 <= self.white_background <= 1, "white_background", "must be a share in [0, 1]")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")
         need(s.views in SILHOUETTE_VIEWS, "silhouette.views", f"expected one of {SILHOUETTE_VIEWS}, got {s.views!r}")
         need(s.reference in SILHOUETTE_REFERENCES, "silhouette.reference", f"expected one of {SILHOUETTE_REFERENCES}, got {s.reference!r}")
-        need(s.views == "target" or s.reference == "points", "silhouette.reference", "the template's views have no masks of the target: use 'points' with views 'template'")
+        need(s.compare in SILHOUETTE_COMPARES, "silhouette.compare", f"expected one of {SILHOUETTE_COMPARES}, got {s.compare!r}")
         need(s.resolution > 0, "silhouette.resolution", "must be positive")
         need(s.sigma > 0, "silhouette.sigma", "must be positive")
         need(0 < s.opacity < 1, "silhouette.opacity", "must be in (0, 1)")

@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import godeform
+
 from ..dataset import DatasetError, ManifestShape, read_camera, read_manifest, read_part_names, read_png, read_points
 from ..model import GODeformConfig, Views, preprocess
 
@@ -81,6 +83,17 @@ class Dataset:
 
     def points_file(self, id: str) -> Path:
         return self.shapes[id].folder / "points.ply"
+
+    def mesh(self, id: str) -> tuple[np.ndarray, np.ndarray]:
+        """Shape ``id``'s ``mesh.ply``: vertices (V, 3) float32 and faces (F, 3) uint32."""
+        path = self.shapes[id].folder / "mesh.ply"
+        try:
+            mesh = godeform.read_mesh(str(path))
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{path}: {e}") from None
+        if len(mesh["faces"]) == 0:
+            raise DatasetError(f"{path}: no faces, so no silhouette to render")
+        return mesh["vertices"], mesh["faces"]
 
     def view_files(self, id: str, k: int) -> dict[str, Path]:
         folder = self.shapes[id].folder / "views" / f"{k:02d}"

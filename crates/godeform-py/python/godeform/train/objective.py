@@ -15,8 +15,9 @@ For a batch of pairs (template S = x0, target points P, its image features):
   template's uniform ``graph_neighbors``-NN graph (:func:`godeform.torch.laplacian_loss`, :func:`godeform.torch.arap_loss`);
   ``reg = mean_{b,i} |D_i|^2``; ``sil`` = 1 - soft IoU of T's soft splatting
   (:mod:`godeform.train.silhouette`) into the target's camera against the target's mask
-  by default (see :class:`~godeform.train.config.SilhouetteConfig` for the template's
-  cameras, and for the ground-truth points as the reference).
+  by default; the paper's ``sum_k |sil_k(T) - sil_k(P)|^2`` over the template's K cameras
+  with ``views`` template, ``compare`` l2 (:class:`~godeform.train.config.SilhouetteConfig`,
+  also for the ground-truth points as the reference).
 - ``L = w_fm FM + w_cd CD + w_lap Lap + w_arap ARAP + w_reg reg + w_sil sil`` (the paper's
   weights 1, 100, 1, 1, 1, 5 by default); every term is a mean over the batch.
 """
@@ -32,7 +33,7 @@ import godeform.torch as gt
 
 from ..model import GODeform, PreparedTemplate
 from .config import TrainConfig
-from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silhouette
+from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silhouette, squared_difference_loss
 
 __all__ = ["Batch", "Objective", "TERMS", "correspondence"]
 
@@ -65,7 +66,10 @@ class Batch:
         self.template_intrinsics = template_intrinsics
         """(B, K, 4) of the stored template views."""
         self.target = target
-        """Target cache entries stacked: tokens, global_token, points, intrinsics, world_from_camera, mask."""
+        """Target cache entries stacked: tokens, global_token, points, intrinsics, world_from_camera, mask;
+        with a silhouette of ``views`` template and ``reference`` mask also ``template_masks``
+        (B, K, R, R) float, the target's mesh rendered in the template's cameras at the
+        silhouette's resolution."""
         self.x1 = x1
         """(B, N, 3) target points in the template's order (EMD bijection)."""
         self.t = t
@@ -93,13 +97,15 @@ class Objective(nn.Module):
         else:
             intrinsics = scale_intrinsics(batch.template_intrinsics, source, s.resolution)
             cameras = batch.template.world_from_camera
-        if s.reference == "mask":
+        if s.reference == "mask" and s.views == "template":
+            reference = target["template_masks"]
+        elif s.reference == "mask":
             reference = resize_mask(target["mask"][:, None], s.resolution)
         else:
             with torch.no_grad():
                 reference = soft_silhouette(target["points"], intrinsics, cameras, s.resolution, s.sigma, s.opacity)
         predicted = soft_silhouette(prediction, intrinsics, cameras, s.resolution, s.sigma, s.opacity)
-        return soft_iou_loss(predicted, reference)
+        return squared_difference_loss(predicted, reference) if s.compare == "l2" else soft_iou_loss(predicted, reference)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         w, model = self.config.loss, self.model

@@ -1,5 +1,6 @@
 """A differentiable silhouette of a point cloud: soft splatting of the points into camera
-images, and the soft-IoU loss against a mask.
+images, and the losses against a reference silhouette (soft IoU; the paper's squared
+difference).
 
 Each point p projects (pinhole, OpenCV axes, ``world_from_camera`` camera-to-world) to
 pixel coordinates (u, v) (pixel (i, j)'s centre at (j + 0.5, i + 0.5)) and covers the
@@ -13,10 +14,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["camera_points", "resize_mask", "scale_intrinsics", "soft_iou_loss", "soft_silhouette"]
+import godeform
+
+__all__ = ["TargetSilhouettes", "camera_points", "resize_mask", "scale_intrinsics", "soft_iou_loss", "soft_silhouette", "squared_difference_loss"]
 
 
 def camera_points(points: torch.Tensor, world_from_camera: torch.Tensor) -> torch.Tensor:
@@ -76,3 +80,37 @@ def soft_iou_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-6) -
     inter = (pred * target).sum(dim=(-2, -1))
     union = (pred + target - pred * target).sum(dim=(-2, -1))
     return (1 - inter / (union + eps)).mean()
+
+
+def squared_difference_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The paper's L_sil: ``sum_k |pred_k - target_k|^2`` over the views and pixels of each
+    item's images (B, V, H, W), averaged over the batch."""
+    return ((pred - target) ** 2).sum(dim=(-3, -2, -1)).mean()
+
+
+class TargetSilhouettes:
+    """Training targets' silhouettes in the templates' cameras, the reference of the paper's
+    L_sil: each target's ``mesh.ply`` (``dataset.mesh``) rendered at ``resolution`` x
+    ``resolution`` (:func:`godeform.render_masks`, as the dataset renders masks), kept per
+    target for the cameras it was last rendered in (the template rig is one for all
+    templates, so each target is rendered once)."""
+
+    def __init__(self, dataset, resolution: int):
+        self.dataset = dataset
+        self.resolution = resolution
+        self._kept: dict[str, tuple[np.ndarray, torch.Tensor]] = {}
+
+    def __call__(self, targets: list[str], intrinsics: torch.Tensor, world_from_camera: torch.Tensor, source: int) -> torch.Tensor:
+        """(B, K, R, R) float32 in {0, 1}: target b in the K cameras ``intrinsics`` (B, K, 4)
+        (pixels of ``source`` x ``source`` images) and ``world_from_camera`` (B, K, 4, 4)."""
+        return torch.stack([self._masks(t, k, e, source) for t, k, e in zip(targets, intrinsics, world_from_camera)])
+
+    def _masks(self, target: str, intrinsics: torch.Tensor, cameras: torch.Tensor, source: int) -> torch.Tensor:
+        k = np.ascontiguousarray(scale_intrinsics(intrinsics.cpu(), source, self.resolution).numpy(), dtype=np.float32)
+        e = np.ascontiguousarray(cameras.cpu().numpy(), dtype=np.float32)
+        key = np.concatenate([k.ravel(), e.ravel()])
+        kept = self._kept.get(target)
+        if kept is None or not np.array_equal(kept[0], key):
+            masks = godeform.render_masks(*self.dataset.mesh(target), k, e, self.resolution, self.resolution)
+            kept = self._kept[target] = (key, torch.from_numpy(masks).to(torch.float32))
+        return kept[1].to(intrinsics.device)

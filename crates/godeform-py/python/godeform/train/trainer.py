@@ -47,6 +47,7 @@ from .config import OptimConfig, TrainConfig, model_config
 from .dataset import Dataset
 from .objective import TERMS, Batch, Objective, correspondence
 from .pairs import PairPlan
+from .silhouette import TargetSilhouettes
 from .plot import plot_curves
 
 __all__ = ["CheckpointError", "Distributed", "Result", "export_checkpoint", "load_checkpoint", "lr_factor", "train"]
@@ -242,7 +243,7 @@ def train(
 
     data = Dataset(dataset, mconfig)
     plan = PairPlan(data, config.seed, o.batch_size, config.nearest_pairs)
-    cache = FeatureCache(config.cache_dir or default_cache_dir(), model, data)
+    cache = FeatureCache(config.cache_dir or default_cache_dir(), model, data, config.white_background)
     _say(d, f"features: {cache.folder}")
     started = time.monotonic()
 
@@ -282,10 +283,14 @@ def train(
             names[id] = data.part_names(id)
         return names[id]
 
+    silhouettes = TargetSilhouettes(data, config.silhouette.resolution) if config.silhouette.needs_template_masks(config.loss) else None
+
     def make_batch(pairs, t) -> Batch:
         targets, templates = [p[0] for p in pairs], [p[1] for p in pairs]
         template, intrinsics = cache.template(templates)
         target = cache.target(targets)
+        if silhouettes is not None:
+            target["template_masks"] = silhouettes(targets, intrinsics, template.world_from_camera, target["mask"].shape[-1])
         x1 = []
         for (tgt, tpl), x0, p in zip(pairs, template.points, target["points"]):
             if (tpl, tgt) not in assignments:
