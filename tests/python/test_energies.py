@@ -130,3 +130,46 @@ def test_rigid_motions_cost_nothing(rng):
     assert godeform.laplacian(graph, rest, shifted)[0] < 1e-9
     with pytest.raises(ValueError, match="degenerate"):
         godeform.Graph.cotangent(rest[:3].copy(), np.array([[0, 1, 1]], np.uint32))
+
+
+def test_graph_from_edges_holds_each_edge_both_ways_and_refuses_bad_ones():
+    i, j, w = np.array([0, 2, 1, 0]), np.array([1, 1, 3, 1]), np.array([0.5, 2.0, 1.5, 0.25])
+    g = godeform.Graph.from_edges(4, i, j, w)
+    dense = graph_matrix(g, 4).toarray()
+    W = np.zeros((4, 4))
+    for a, b, x in zip(i, j, w):
+        W[a, b] += x
+        W[b, a] += x
+    np.testing.assert_allclose(dense, np.diag(W.sum(1)) - W)  # 0 - 1 given twice: its weights add
+    with pytest.raises(ValueError, match="not below n = 4"):
+        godeform.Graph.from_edges(4, np.array([0]), np.array([4]), np.array([1.0]))
+    with pytest.raises(ValueError, match="edge 0"):
+        godeform.Graph.from_edges(4, np.array([2]), np.array([2]), np.array([1.0]))
+    with pytest.raises(ValueError, match="edge 0"):
+        godeform.Graph.from_edges(4, np.array([0]), np.array([1]), np.array([np.nan]))
+    with pytest.raises(ValueError, match="one entry per edge"):
+        godeform.Graph.from_edges(4, np.array([0, 1]), np.array([1]), np.array([1.0]))
+
+
+def test_the_point_cloud_cotangent_graph_is_the_delaunay_meshs_inside():
+    """On a jittered triangular lattice (a plane, well-shaped triangles) the trainer's
+    ``graph`` cotangent (the point cloud's cotangent weights) equals libigl's cotangent
+    Laplacian of the points' Delaunay triangulation (scipy) at every point two rows or more
+    from the border, where each point's neighbours see the whole of its triangle fan."""
+    from scipy.spatial import Delaunay
+
+    from godeform.train import TrainConfig
+    from godeform.train.objective import template_graph
+
+    rng = np.random.default_rng(3)
+    side = 14
+    i, j = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    xy = np.stack([i + 0.5 * (j % 2), j * np.sqrt(3) / 2], -1).reshape(-1, 2) * 0.1
+    xy += rng.uniform(-0.01, 0.01, xy.shape)
+    points = np.stack([xy[:, 0], np.zeros(len(xy)), xy[:, 1]], 1).astype(np.float32)
+    faces = Delaunay(xy).simplices.astype(np.int64)
+    L = graph_matrix(template_graph(points, TrainConfig(graph="cotangent", graph_neighbors=12)), len(points)).toarray()
+    C = igl.cotmatrix(points.astype(np.float64), faces).toarray()
+    inside = ((i >= 2) & (i < side - 2) & (j >= 2) & (j < side - 2)).ravel()
+    np.testing.assert_allclose(L[inside], -C[inside], atol=1e-4)
+    assert (np.abs(L[inside]) > 1e-9).sum(1).min() >= 6, "every inner point has its fan of neighbours"

@@ -37,15 +37,18 @@ from godeform.train import (
     FeatureCache,
     Objective,
     OptimConfig,
+    LossWeights,
     PairPlan,
     SilhouetteConfig,
     TrainConfig,
     correspondence,
     lr_factor,
     model_config,
+    paper_recipe,
     train,
 )
 from godeform.train.__main__ import main
+from godeform.train.objective import template_graph
 from godeform.train.silhouette import TargetSilhouettes, soft_silhouette, squared_difference_loss
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -112,7 +115,7 @@ def batch_for(model: GODeform, config: TrainConfig, ds: Dataset, cache: FeatureC
     template, intrinsics = cache.template([p[1] for p in pairs])
     target = cache.target([p[0] for p in pairs])
     x1 = torch.stack([p[torch.from_numpy(correspondence(x0.numpy(), p.numpy()))] for x0, p in zip(template.points, target["points"])])
-    graphs = [godeform.Graph.knn(np.ascontiguousarray(x0.numpy()), config.graph_neighbors) for x0 in template.points]
+    graphs = [template_graph(x0.numpy(), config) for x0 in template.points]
     if config.silhouette.needs_template_masks(config.loss):
         target["template_masks"] = TargetSilhouettes(ds, config.silhouette.resolution)([p[0] for p in pairs], intrinsics, template.world_from_camera, target["mask"].shape[-1])
     return Batch(template, intrinsics, target, x1, t, graphs)
@@ -188,6 +191,59 @@ def test_target_silhouettes_in_the_template_views_are_its_mesh_rendered_there(da
             sil = soft_silhouette(prediction[b : b + 1], kk[None, None], e[None, None], 32, s.sigma, s.opacity)[0, 0]
             want += float(((sil - torch.from_numpy(ref).float()) ** 2).sum())
     assert got.item() == pytest.approx(want / len(pairs), rel=1e-5)
+
+
+def test_the_papers_regularisers_are_sums_on_cotangent_weights(dataset, tmp_path):
+    """With ``sums`` and ``graph`` cotangent, CD, Laplacian and ARAP are the paper's sums,
+    checked against a float64 transcription: brute-force nearest neighbours, the
+    point-cloud Laplacian's weights taken from robust_laplacian directly, rotations by SVD."""
+    import robust_laplacian
+
+    changes = dict(graph="cotangent", graph_neighbors=12, sums=True, loss=LossWeights(silhouette=0.0))
+    model, objective, batch = terms_of(dataset, tmp_path, **changes)
+    _, terms = objective(batch)
+    x0 = batch.template.points
+    with torch.no_grad():
+        c = model.condition(batch.template, batch.target["tokens"], batch.target["global_token"])
+        prediction = (x0 + model.velocity(x0, torch.zeros(x0.shape[0]), c)).double().numpy()
+    rest, target = x0.double().numpy(), batch.target["points"].double().numpy()
+    cd, lap, arap = [], [], []
+    for T, S, P in zip(prediction, rest, target):
+        d2 = ((T[:, None] - P[None]) ** 2).sum(-1)
+        cd.append(d2.min(1).sum() + d2.min(0).sum())
+        L, _ = robust_laplacian.point_cloud_laplacian(S.astype(np.float32).astype(np.float64), n_neighbors=12)
+        W = -L.toarray()
+        np.fill_diagonal(W, 0.0)
+        delta = lambda X: W.sum(1)[:, None] * X - W @ X  # noqa: E731
+        lap.append(((delta(T) - delta(S)) ** 2).sum())
+        energy = 0.0
+        for i in range(len(S)):
+            js = np.nonzero(W[i])[0]
+            e, e2, w = S[i] - S[js], T[i] - T[js], W[i, js]
+            U, _, Vt = np.linalg.svd((w[:, None, None] * e[:, :, None] * e2[:, None, :]).sum(0))
+            R = Vt.T @ U.T
+            if np.linalg.det(R) < 0:
+                U[:, -1] *= -1
+                R = Vt.T @ U.T
+            energy += (w * ((e2 - e @ R.T) ** 2).sum(1)).sum()
+        arap.append(energy)
+    assert terms["chamfer"].item() == pytest.approx(np.mean(cd), rel=1e-4)
+    assert terms["laplacian"].item() == pytest.approx(np.mean(lap), rel=1e-3)
+    assert terms["arap"].item() == pytest.approx(np.mean(arap), rel=1e-3)
+    means = terms_of(dataset, tmp_path / "means", **(changes | dict(sums=False)))
+    _, mean_terms = means[1](means[2])
+    n = x0.shape[1]
+    assert mean_terms["laplacian"].item() == pytest.approx(terms["laplacian"].item() / n, rel=1e-5)
+
+
+def test_the_paper_recipe_file_is_the_recipe():
+    text = (Path(__file__).resolve().parents[2] / "assets/configs/train-paper.json").read_text()
+    recipe = paper_recipe()
+    assert TrainConfig.from_json(text) == recipe, "assets/configs/train-paper.json is stale: run assets/configs/make.py"
+    assert (recipe.model, recipe.graph, recipe.sums, recipe.optim.lr, recipe.optim.anneal_from) == ("paper", "cotangent", True, 1e-5, 0.5)
+    assert (recipe.silhouette.views, recipe.silhouette.reference, recipe.silhouette.compare) == ("template", "mask", "l2")
+    w = recipe.loss
+    assert (w.flow_matching, w.chamfer, w.laplacian, w.arap, w.regularization, w.silhouette) == (1, 100, 1, 1, 1, 5)
 
 
 def test_lr_schedule_is_constant_then_cosine():

@@ -2,9 +2,10 @@
 
 use godeform_core::geometry::graph::Graph as CoreGraph;
 use godeform_core::geometry::neighbors::KdTree as CoreKdTree;
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{Array, array, indices, mesh_from};
+use crate::arrays::{Array, array, borrow, indices, mesh_from};
 use crate::error::IntoPy;
 
 /// The `k` nearest points of `points` (N, 3) to each query (Q, 3), nearest first, ties
@@ -84,6 +85,9 @@ impl KdTree {
     }
 }
 
+/// The most vertices [`Graph::from_edges`] takes (its offsets are allocated up front).
+const MAX_GRAPH_VERTICES: usize = 1 << 27;
+
 /// A weighted neighbourhood graph for the Laplacian and ARAP energies.
 #[pyclass(module = "godeform._native", frozen)]
 pub(crate) struct Graph {
@@ -112,6 +116,62 @@ impl Graph {
         let mesh = mesh_from(vertices, faces)?;
         Ok(Graph {
             graph: py.detach(|| CoreGraph::cotangent(&mesh)).py_err()?,
+        })
+    }
+
+    /// The graph of `n` vertices with the undirected edges `i[e] - j[e]` (int64, each
+    /// pair once, i != j) of weight `w[e]` (float64, finite), held in both directions (a
+    /// pair given twice adds its weights): e.g. a Laplacian's off-diagonal weights.
+    #[staticmethod]
+    fn from_edges(
+        n: usize,
+        i: &Bound<'_, PyAny>,
+        j: &Bound<'_, PyAny>,
+        w: &Bound<'_, PyAny>,
+    ) -> PyResult<Graph> {
+        if n > MAX_GRAPH_VERTICES {
+            return Err(PyValueError::new_err(format!(
+                "n = {n} vertices: at most {MAX_GRAPH_VERTICES}"
+            )));
+        }
+        let (i, j) = (borrow::<i64>(i, "i", 1, &[])?, borrow::<i64>(j, "j", 1, &[])?);
+        let w = borrow::<f64>(w, "w", 1, &[])?;
+        let (i, j, w) = (i.slice()?, j.slice()?, w.slice()?);
+        if i.len() != j.len() || i.len() != w.len() {
+            return Err(PyValueError::new_err(format!(
+                "i, j and w must have one entry per edge, got {}, {} and {}",
+                i.len(),
+                j.len(),
+                w.len()
+            )));
+        }
+        let index = |name: &str, v: i64| -> PyResult<u32> {
+            u32::try_from(v)
+                .ok()
+                .filter(|&x| (x as usize) < n)
+                .ok_or_else(|| PyValueError::new_err(format!("{name}: vertex {v} is not below n = {n}")))
+        };
+        let mut edges = Vec::with_capacity(i.len());
+        for e in 0..i.len() {
+            let (a, b) = (index("i", i[e])?, index("j", j[e])?);
+            if a == b || !w[e].is_finite() {
+                return Err(PyValueError::new_err(format!(
+                    "edge {e}: {a} - {b} of weight {}: an edge joins two vertices with a finite weight",
+                    w[e]
+                )));
+            }
+            edges.push((a.min(b), a.max(b), w[e]));
+        }
+        edges.sort_by_key(|&(a, b, _)| (a, b));
+        edges.dedup_by(|later, kept| {
+            let same = (later.0, later.1) == (kept.0, kept.1);
+            if same {
+                kept.2 += later.2;
+            }
+            same
+        });
+        Ok(Graph {
+            graph: CoreGraph::from_symmetric_edges(n, &edges),
         })
     }
 

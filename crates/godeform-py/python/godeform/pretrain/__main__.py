@@ -2,6 +2,7 @@
 
     python -m godeform.pretrain run DATASET RUN [--steps N] [--batch-size B] [--lr LR]
                                    [--seed S] [--model tiny|CONFIG.json] [--no-jitter]
+                                   [--white-background SHARE]
                                    [--categories all|A,B,...] [--parts] [--init ENCODER]
                                    [--resume] [--stop-after N] [--max-minutes M]
                                    [--threads N] [--checkpoint-minutes M] [--log-every N]

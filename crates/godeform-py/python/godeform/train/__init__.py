@@ -13,7 +13,7 @@
 """
 
 from .cache import FeatureCache, cache_key
-from .config import LossWeights, OptimConfig, SilhouetteConfig, TrainConfig, model_config
+from .config import LossWeights, OptimConfig, SilhouetteConfig, TrainConfig, model_config, paper_recipe
 from .dataset import Dataset, DatasetError
 from .objective import Batch, Objective, correspondence
 from .pairs import PairPlan
@@ -38,5 +38,6 @@ __all__ = [
     "load_checkpoint",
     "lr_factor",
     "model_config",
+    "paper_recipe",
     "train",
 ]

@@ -17,12 +17,13 @@ from pathlib import Path
 from ..model import GODeformConfig, paper, tiny
 from ..model.config import AblationConfig, from_data
 
-__all__ = ["LossWeights", "OptimConfig", "SilhouetteConfig", "TrainConfig", "model_config"]
+__all__ = ["LossWeights", "OptimConfig", "SilhouetteConfig", "TrainConfig", "model_config", "paper_recipe"]
 
 PRESETS = {"tiny": tiny, "paper": paper}
 SILHOUETTE_VIEWS = ("target", "template")
 SILHOUETTE_REFERENCES = ("mask", "points")
 SILHOUETTE_COMPARES = ("iou", "l2")
+GRAPHS = ("knn", "cotangent")
 
 
 @dataclass(frozen=True)
@@ -128,8 +129,18 @@ class TrainConfig:
     encoded, as ``godeform deform --mask`` shows a photo's object (which ones: a hash of
     the target's id, :func:`godeform.train.cache.on_white_target`, so the cache holds one
     encoding per target); 0: every image as rendered. In [0, 1]."""
+    graph: str = "knn"
+    """The template graph of the Laplacian and ARAP terms: ``"knn"``, the uniform
+    ``graph_neighbors``-NN graph (weights 1/k); or ``"cotangent"``, the paper's cotangent
+    weights on the point cloud: the off-diagonal of Sharp and Crane's point-cloud
+    Laplacian over ``graph_neighbors`` neighbours (``robust_laplacian``), the cotangent
+    Laplacian of a local Delaunay triangulation, as a mesh's would be."""
     graph_neighbors: int = 8
-    """k of the template's uniform k-NN graph for the Laplacian and ARAP terms."""
+    """k of the template graph (see ``graph``)."""
+    sums: bool = False
+    """True: the paper's sums over points for the Chamfer, Laplacian and ARAP terms (Chamfer
+    summed both ways); False: their means (N times smaller, so the same weights balance
+    them differently: docs/TRAINING.md)."""
     silhouette: SilhouetteConfig = SilhouetteConfig()
     optim: OptimConfig = OptimConfig()
     cache_dir: str = ""
@@ -176,6 +187,7 @@ class TrainConfig:
         need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
         need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
         need(0 <= self.white_background <= 1, "white_background", "must be a share in [0, 1]")
+        need(self.graph in GRAPHS, "graph", f"expected one of {GRAPHS}, got {self.graph!r}")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")
         need(s.views in SILHOUETTE_VIEWS, "silhouette.views", f"expected one of {SILHOUETTE_VIEWS}, got {s.views!r}")
         need(s.reference in SILHOUETTE_REFERENCES, "silhouette.reference", f"expected one of {SILHOUETTE_REFERENCES}, got {s.reference!r}")
@@ -194,6 +206,23 @@ class TrainConfig:
         need(o.grad_clip >= 0, "optim.grad_clip", "must be non-negative")
         need(self.checkpoint_minutes > 0, "checkpoint_minutes", "must be positive")
         need(self.log_every > 0, "log_every", "must be positive")
+
+
+def paper_recipe() -> TrainConfig:
+    """The paper's recipe where it speaks (docs/TRAINING.md "Where the paper speaks"): the
+    ``paper`` network; L_sil as the squared difference of silhouettes over the K template
+    views; CD, Laplacian and ARAP as sums, on cotangent weights; the weights 1, 100, 1, 1,
+    1, 5; Adam at 1e-5, cosine from half-way; flow targets by plain EMD (no part cost). Written as ``assets/configs/train-paper.json``
+    (``assets/configs/make.py``); ``encoder_weights`` (DINOv3) and the run's length are the
+    user's."""
+    return TrainConfig(
+        model="paper",
+        part_mismatch=0.0,
+        graph="cotangent",
+        graph_neighbors=30,
+        sums=True,
+        silhouette=SilhouetteConfig(views="template", reference="mask", compare="l2"),
+    )
 
 
 def model_config(config: TrainConfig, base: Path | None = None) -> GODeformConfig:

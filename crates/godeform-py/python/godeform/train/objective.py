@@ -13,6 +13,8 @@ For a batch of pairs (template S = x0, target points P, its image features):
   ``Lap`` = ``(1/N) sum_i |delta_i(T) - delta_i(S)|^2`` and ``ARAP`` =
   ``(1/N) sum_i sum_j w_ij |T_i - T_j - R_i (S_i - S_j)|^2`` (optimal rotations R_i) on the
   template's uniform ``graph_neighbors``-NN graph (:func:`godeform.torch.laplacian_loss`, :func:`godeform.torch.arap_loss`);
+  with ``sums`` (the paper's forms) the three are sums over points instead of means, and
+  with ``graph`` cotangent the graph has the point cloud's cotangent weights (:func:`template_graph`);
   ``reg = mean_{b,i} |D_i|^2``; ``sil`` = 1 - soft IoU of T's soft splatting
   (:mod:`godeform.train.silhouette`) into the target's camera against the target's mask
   by default; the paper's ``sum_k |sil_k(T) - sil_k(P)|^2`` over the template's K cameras
@@ -35,7 +37,7 @@ from ..model import GODeform, PreparedTemplate
 from .config import TrainConfig
 from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silhouette, squared_difference_loss
 
-__all__ = ["Batch", "Objective", "TERMS", "correspondence"]
+__all__ = ["Batch", "Objective", "TERMS", "correspondence", "template_graph"]
 
 TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette")
 
@@ -76,6 +78,20 @@ class Batch:
         """(B,) flow times."""
         self.graphs = graphs
         """The templates' k-NN ``godeform.Graph``s."""
+
+
+def template_graph(points: np.ndarray, config: TrainConfig) -> godeform.Graph:
+    """The Laplacian and ARAP graph of template ``points`` (N, 3) float32 (``config.graph``)."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    if config.graph == "knn":
+        return godeform.Graph.knn(points, config.graph_neighbors)
+    import robust_laplacian
+    import scipy.sparse as sp
+
+    laplacian, _ = robust_laplacian.point_cloud_laplacian(points.astype(np.float64), n_neighbors=config.graph_neighbors)
+    off = sp.triu(laplacian, k=1).tocoo()
+    keep = off.data != 0
+    return godeform.Graph.from_edges(len(points), off.row[keep].astype(np.int64), off.col[keep].astype(np.int64), -off.data[keep].astype(np.float64))
 
 
 class Objective(nn.Module):
@@ -121,12 +137,14 @@ class Objective(nn.Module):
         elif not self.config.flow_matching:
             terms["flow_matching"] = ((d - (x1 - x0)) ** 2).sum(-1).mean()
         prediction = x0 + d
+        per_point = x0.shape[1] if self.config.sums else 1  # (1/N) sum_i -> sum_i
         if w.chamfer > 0:
-            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"])[0]
+            reduction = "sum" if self.config.sums else "mean"
+            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"], point_reduction=reduction)[0]
         if w.laplacian > 0:
-            terms["laplacian"] = gt.laplacian_loss(prediction, x0, graphs=batch.graphs)
+            terms["laplacian"] = per_point * gt.laplacian_loss(prediction, x0, graphs=batch.graphs)
         if w.arap > 0:
-            terms["arap"] = gt.arap_loss(prediction, x0, graphs=batch.graphs)
+            terms["arap"] = per_point * gt.arap_loss(prediction, x0, graphs=batch.graphs)
         terms["regularization"] = (d**2).sum(-1).mean()
         if w.silhouette > 0:
             terms["silhouette"] = self.silhouette(prediction, batch)

@@ -45,7 +45,7 @@ from ..model.export import load_weights
 from .cache import FeatureCache, default_cache_dir
 from .config import OptimConfig, TrainConfig, model_config
 from .dataset import Dataset
-from .objective import TERMS, Batch, Objective, correspondence
+from .objective import TERMS, Batch, Objective, correspondence, template_graph
 from .pairs import PairPlan
 from .silhouette import TargetSilhouettes
 from .plot import plot_curves
@@ -300,7 +300,7 @@ def train(
                 assignments[(tpl, tgt)] = phi.astype(np.int16 if len(phi) < 2**15 else np.int32)
             x1.append(p[torch.from_numpy(assignments[(tpl, tgt)].astype(np.int64))])
             if tpl not in graphs:
-                graphs[tpl] = godeform.Graph.knn(np.ascontiguousarray(x0.numpy()), config.graph_neighbors)
+                graphs[tpl] = template_graph(x0.numpy(), config)
         move = lambda x: x.to(device)  # noqa: E731
         template = type(template)(**{k: move(v) for k, v in vars(template).items()})
         return Batch(template, move(intrinsics), {k: move(v) for k, v in target.items()}, move(torch.stack(x1)), move(t), [graphs[i] for i in templates])
