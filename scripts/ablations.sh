@@ -20,8 +20,12 @@ declare -A variants=(
   [no_propagation]="--set ablation.propagation=false"
   [no_alignment]="--set ablation.relational_alignment=false"
   [no_flow_matching]="--set flow_matching=false"
+  # The paper's own definitions of three rows (docs/TRAINING.md, "Ablation switches").
+  [paper_single_view]="--set ablation.multi_view_template=false"
+  [paper_no_primary_view]="--set ablation.primary_view_query=false"
+  [paper_no_pose_aware]="--set ablation.pose_aware_fusion=false"
 )
-for name in ${VARIANTS:-full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching}; do
+for name in ${VARIANTS:-full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching paper_single_view paper_no_primary_view paper_no_pose_aware}; do
   if [[ -z "${variants[$name]+set}" ]]; then
     echo "unknown variant $name" >&2
     exit 2

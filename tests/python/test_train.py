@@ -53,7 +53,7 @@ from godeform.train.silhouette import TargetSilhouettes, soft_silhouette, square
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARIES = [Path(p) for p in (os.environ.get("GODEFORM_BIN"),) if p] + [ROOT / "target" / build / "godeform" for build in ("release", "debug")]
-ABLATIONS = ["view_aggregation", "primary_view_selection", "pose_embedding", "propagation", "relational_alignment"]
+ABLATIONS = ["view_aggregation", "multi_view_template", "primary_view_selection", "primary_view_query", "pose_embedding", "pose_aware_fusion", "propagation", "relational_alignment"]
 
 
 def small_model() -> GODeformConfig:
@@ -448,7 +448,8 @@ def test_each_ablation_switch_trains(dataset, tmp_path, switch):
     changes = {"flow_matching": False} if switch == "flow_matching" else {"ablation": AblationConfig(**{switch: False})}
     model, objective, batch = terms_of(dataset, tmp_path, **changes)
     keys = model.state_dict().keys()
-    assert any(k.startswith("pose_embed.") for k in keys) == (switch != "pose_embedding")
+    assert any(k.startswith("pose_embed.") for k in keys) == (switch not in ("pose_embedding", "pose_aware_fusion"))
+    assert any(k.startswith("aggregation.cross.") for k in keys) == (switch != "pose_aware_fusion")
     assert any(k.startswith("geometry.") for k in keys) == (switch != "propagation")
     assert any(k.startswith("alignment.cross.") for k in keys) == (switch != "relational_alignment")
     total, terms = objective(batch)
@@ -484,6 +485,55 @@ def test_ablations_change_what_they_say(dataset, tmp_path):
         torch.testing.assert_close(condition(primary_view_selection=False), model.condition(forced, tokens, glob))
     assert not torch.equal(condition(pose_embedding=False), full)
     assert not torch.equal(condition(propagation=False), full)
+    # Our-SV (the paper's): the full network given a template of view 0 alone
+    view0 = dataclasses.replace(template, **{f: getattr(template, f)[:, :1] for f in ("world_from_camera", "global_tokens", "visible_index", "visible_mask", "visible_features")})
+    with torch.no_grad():
+        torch.testing.assert_close(condition(multi_view_template=False), model.condition(view0, tokens, glob))
+    assert not torch.equal(condition(multi_view_template=False), full)
+
+
+def test_the_papers_ablations_compute_what_the_paper_defines(dataset, tmp_path):
+    """w/o PrimSel: the aggregation's query is the mean of the K views' visible features
+    (plus e*, poses relative to view 0); w/o PoseAware: each primary-view point's feature is
+    the mean of in_proj of its features over the views that see it, checked by loops."""
+    model, _, batch = terms_of(dataset, tmp_path)
+    template, tokens, glob = batch.template, batch.target["tokens"], batch.target["global_token"]
+    state = model.state_dict()
+
+    def network(**switch):
+        m = GODeform(model.config.replace(ablation=AblationConfig(**switch)))
+        m.load_state_dict({k: v for k, v in state.items() if k in m.state_dict()}, strict=False)
+        return m
+
+    m = network(primary_view_query=False)
+    seen = {}
+    m.aggregation.register_forward_pre_hook(lambda _mod, args: seen.update(queries=args[0].detach().clone()))
+    with torch.no_grad():
+        m.condition(template, tokens, glob)
+        e_star = m.pose_embed(torch.tensor([1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0]))
+    f, mask = template.visible_features, template.visible_mask
+    b, k, mm, d = f.shape
+    want = torch.zeros(b, mm, d)
+    for i in range(b):
+        for t in range(mm):
+            views = [v for v in range(k) if mask[i, v, t]]
+            if views:
+                want[i, t] = sum(f[i, v, t] for v in views) / len(views)
+    torch.testing.assert_close(seen["queries"], want + e_star)
+
+    m = network(pose_aware_fusion=False)
+    similarity = torch.nn.functional.normalize(template.global_tokens, dim=-1) @ torch.nn.functional.normalize(glob, dim=-1)[:, :, None]
+    primary = similarity.squeeze(-1).argmax(-1)
+    with torch.no_grad():
+        got = m.aggregation(template, primary)
+        projected = m.aggregation.in_proj(f)
+    for i in range(b):
+        for t in range(mm):
+            if not mask[i, primary[i], t]:
+                continue
+            point = template.visible_index[i, primary[i], t]
+            hits = [(v, u) for v in range(k) for u in range(mm) if mask[i, v, u] and template.visible_index[i, v, u] == point]
+            torch.testing.assert_close(got[i, t], sum(projected[i, v, u] for v, u in hits) / len(hits))
 
 
 # ---------------------------------------------------------------- the loop

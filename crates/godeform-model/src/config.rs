@@ -146,14 +146,18 @@ pub struct BackboneConfig {
 }
 
 /// The ablation switches of the Python trainer (all on: the full network). The Rust
-/// inference runs the full network only; a config with a switch off is refused.
+/// inference runs the full network only; a config with a switch off is refused
+/// (`python -m godeform.train predict` runs the ablations).
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 #[allow(missing_docs)]
 pub struct AblationConfig {
     pub view_aggregation: bool,
+    pub multi_view_template: bool,
     pub primary_view_selection: bool,
+    pub primary_view_query: bool,
     pub pose_embedding: bool,
+    pub pose_aware_fusion: bool,
     pub propagation: bool,
     pub relational_alignment: bool,
 }
@@ -162,8 +166,11 @@ impl Default for AblationConfig {
     fn default() -> Self {
         AblationConfig {
             view_aggregation: true,
+            multi_view_template: true,
             primary_view_selection: true,
+            primary_view_query: true,
             pose_embedding: true,
+            pose_aware_fusion: true,
             propagation: true,
             relational_alignment: true,
         }
@@ -224,6 +231,11 @@ impl ModelConfig {
             &self.geometry,
             &self.backbone,
         );
+        need(
+            self.ablation == AblationConfig::default(),
+            "ablation",
+            "a switch is off: the Rust inference runs the full network only (run an ablation with python -m godeform.train predict)",
+        )?;
         need(
             e.kind == "dinov3" || e.kind == "dinov2",
             "encoder.kind",

@@ -2,6 +2,7 @@
 //! geometry-guided propagation against its definition, on every backend under test
 //! (`godeform_gpu::backends_under_test`).
 
+mod config;
 mod encoder;
 mod isolate;
 mod propagation;

@@ -134,7 +134,10 @@ impl Graph {
                 "n = {n} vertices: at most {MAX_GRAPH_VERTICES}"
             )));
         }
-        let (i, j) = (borrow::<i64>(i, "i", 1, &[])?, borrow::<i64>(j, "j", 1, &[])?);
+        let (i, j) = (
+            borrow::<i64>(i, "i", 1, &[])?,
+            borrow::<i64>(j, "j", 1, &[])?,
+        );
         let w = borrow::<f64>(w, "w", 1, &[])?;
         let (i, j, w) = (i.slice()?, j.slice()?, w.slice()?);
         if i.len() != j.len() || i.len() != w.len() {
@@ -149,7 +152,9 @@ impl Graph {
             u32::try_from(v)
                 .ok()
                 .filter(|&x| (x as usize) < n)
-                .ok_or_else(|| PyValueError::new_err(format!("{name}: vertex {v} is not below n = {n}")))
+                .ok_or_else(|| {
+                    PyValueError::new_err(format!("{name}: vertex {v} is not below n = {n}"))
+                })
         };
         let mut edges = Vec::with_capacity(i.len());
         for e in 0..i.len() {

@@ -278,10 +278,20 @@ class AblationConfig:
     each False replaces one component (details in :meth:`godeform.model.GODeform.condition`):
 
     - ``view_aggregation`` False, "single view": the aggregation's keys and values are the
-      primary view's visible points only (the network as if the template had one view).
+      primary view's visible points only (the primary still chosen among the K views).
+    - ``multi_view_template`` False, the paper's "Our-SV": a single-view template, view 0
+      alone (no primary to choose, keys and values from it).
     - ``primary_view_selection`` False: k* = 0 (the first view) instead of the argmax of
       the global-token cosine similarity.
+    - ``primary_view_query`` False, the paper's "w/o PrimSel": no primary view; the
+      aggregation's query is the mean of all K views' visible features (token m: the mean
+      of the views' m-th visible points, over the views that have one), keys and poses as
+      with k* = 0, and the tokens propagate from view 0's points.
     - ``pose_embedding`` False: e^k = e* = 0; there is no ``pose_embed`` module.
+    - ``pose_aware_fusion`` False, the paper's "w/o PoseAware": the views' features are
+      averaged directly: each of the primary view's visible points gets the mean of
+      ``aggregation.in_proj`` of its features over the views that see it (no pose
+      embedding, no attention); there is no ``pose_embed`` and no aggregation block.
     - ``propagation`` False: the primary view's visible points keep their fused features and
       every other point gets their (masked) mean; there is no ``geometry`` module.
     - ``relational_alignment`` False: FiLM by the mean of the target's patch tokens instead
@@ -295,8 +305,11 @@ class AblationConfig:
     """
 
     view_aggregation: bool = True
+    multi_view_template: bool = True
     primary_view_selection: bool = True
+    primary_view_query: bool = True
     pose_embedding: bool = True
+    pose_aware_fusion: bool = True
     propagation: bool = True
     relational_alignment: bool = True
 

@@ -13,6 +13,7 @@ A deformation: :meth:`GODeform.prepare_template` once per template (cacheable), 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -27,6 +28,9 @@ from .transformer import Block
 from .vit import ViT
 
 __all__ = ["GODeform", "FiLMAlignment", "mean_fill", "relative_poses"]
+
+VIEW_FIELDS = ("world_from_camera", "global_tokens", "visible_index", "visible_mask", "visible_features")
+"""The :class:`PreparedTemplate` fields with a view axis (axis 1)."""
 
 IDENTITY_POSE = (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -102,6 +106,28 @@ class FiLMAlignment(nn.Module):
         return x
 
 
+class MeanFusion(nn.Module):
+    """The paper's "w/o PoseAware" ablation of step 5: ``F_partial`` (B, M, width) of the
+    primary view's visible points, each the mean of ``in_proj`` of its lifted features over
+    the views that see it (a point seen by no other view keeps its own)."""
+
+    def __init__(self, dim: int, s: StreamConfig):
+        super().__init__()
+        self.in_proj = nn.Linear(dim, s.width)
+
+    def forward(self, template: PreparedTemplate, primary: torch.Tensor) -> torch.Tensor:
+        b, k, m, _ = template.visible_features.shape
+        n = template.points.shape[1]
+        projected = self.in_proj(template.visible_features) * template.visible_mask[..., None]
+        rows = torch.where(template.visible_mask, template.visible_index, n).reshape(b, k * m)  # padding to a spare row
+        width = projected.shape[-1]
+        sums = projected.new_zeros(b, n + 1, width).scatter_add(1, rows[..., None].expand(-1, -1, width), projected.reshape(b, k * m, width))
+        counts = projected.new_zeros(b, n + 1).scatter_add(1, rows, template.visible_mask.reshape(b, k * m).to(projected.dtype))
+        mean = sums / counts.clamp(min=1)[..., None]
+        index = template.visible_index[torch.arange(b, device=primary.device), primary]
+        return gather_points(mean, index)
+
+
 def mean_fill(partial: torch.Tensor, index: torch.Tensor, mask: torch.Tensor, num_points: int) -> torch.Tensor:
     """The "no propagation" ablation of step 7: features (B, N, D) where the visible points
     ``index`` (B, M) (``mask`` True) keep their rows of ``partial`` (B, M, D) and every other
@@ -142,9 +168,9 @@ class GODeform(nn.Module):
         dim, width, eps = c.encoder.hidden_size, c.stream.width, c.layer_norm_eps
         a = c.ablation
         self.encoder = ViT(c.encoder).requires_grad_(False)
-        if a.pose_embedding:
+        if a.pose_embedding and a.pose_aware_fusion:
             self.pose_embed = nn.Linear(12, dim)
-        self.aggregation = Aggregation(dim, c.stream, eps)
+        self.aggregation = Aggregation(dim, c.stream, eps) if a.pose_aware_fusion else MeanFusion(dim, c.stream)
         if a.propagation:
             self.geometry = GeometryEncoder(c.geometry, eps)
         self.alignment = Alignment(dim, c.stream, eps) if a.relational_alignment else FiLMAlignment(dim, c.stream, eps)
@@ -169,33 +195,45 @@ class GODeform(nn.Module):
         5. :class:`Aggregation`; 6. G = ``geometry(points)``; 7. :func:`propagate` with the
            G rows of the primary view's visible points and its mask; 8. :class:`Alignment`.
 
-        The ablation switches (``config.ablation``) change: 3. k* = 0
-        (``primary_view_selection``); 4. e^k = e* = 0 (``pose_embedding``); 5. keys and
-        values from view k* only (``view_aggregation``); 6-7. :func:`mean_fill` instead
-        (``propagation``); 8. :class:`FiLMAlignment` (``relational_alignment``).
+        The ablation switches (``config.ablation``) change: 2. view 0 alone
+        (``multi_view_template``); 3. k* = 0 (``primary_view_selection``, and
+        ``primary_view_query``, whose query is then the views' mean); 4. e^k = e* = 0
+        (``pose_embedding``); 5. keys and values from view k* only (``view_aggregation``),
+        :class:`MeanFusion` instead of 4-5 (``pose_aware_fusion``); 6-7. :func:`mean_fill`
+        instead (``propagation``); 8. :class:`FiLMAlignment` (``relational_alignment``).
         """
         a = self.config.ablation
+        if not a.multi_view_template:
+            template = dataclasses.replace(template, **{f: getattr(template, f)[:, :1] for f in VIEW_FIELDS})
         b = template.points.shape[0]
         rows = torch.arange(b, device=template.points.device)
-        if a.primary_view_selection:
+        if a.primary_view_selection and a.primary_view_query and a.multi_view_template:
             similarity = (F.normalize(template.global_tokens, dim=-1) @ F.normalize(target_global, dim=-1)[:, :, None]).squeeze(-1)
             primary = similarity.argmax(dim=-1)
         else:
             primary = torch.zeros(b, dtype=torch.long, device=rows.device)
         features, mask = template.visible_features, template.visible_mask
-        if a.pose_embedding:
-            e = self.pose_embed(relative_poses(template.world_from_camera, primary))
-            e_star = self.pose_embed(torch.tensor(IDENTITY_POSE, device=e.device))
-        else:
-            e = torch.zeros(*features.shape[:2], features.shape[-1], device=features.device)
-            e_star = torch.zeros(features.shape[-1], device=features.device)
-        queries = features[rows, primary] + e_star
         primary_mask = mask[rows, primary]
-        if a.view_aggregation:
-            keys = (features + e[:, :, None, :]).flatten(1, 2)
-            partial = self.aggregation(queries, keys, mask.flatten(1, 2), primary_mask)
+        if not a.pose_aware_fusion:
+            partial = self.aggregation(template, primary)
         else:
-            partial = self.aggregation(queries, features[rows, primary] + e[rows, primary][:, None, :], primary_mask, primary_mask)
+            if a.pose_embedding:
+                e = self.pose_embed(relative_poses(template.world_from_camera, primary))
+                e_star = self.pose_embed(torch.tensor(IDENTITY_POSE, device=e.device))
+            else:
+                e = torch.zeros(*features.shape[:2], features.shape[-1], device=features.device)
+                e_star = torch.zeros(features.shape[-1], device=features.device)
+            if a.primary_view_query:
+                queries = features[rows, primary]
+            else:
+                weights = mask.to(features.dtype)[..., None]
+                queries = (features * weights).sum(1) / weights.sum(1).clamp(min=1)
+            queries = queries + e_star
+            if a.view_aggregation:
+                keys = (features + e[:, :, None, :]).flatten(1, 2)
+                partial = self.aggregation(queries, keys, mask.flatten(1, 2), primary_mask)
+            else:
+                partial = self.aggregation(queries, features[rows, primary] + e[rows, primary][:, None, :], primary_mask, primary_mask)
         if a.propagation:
             g = self.geometry(template.points)
             g_vis = gather_points(g, template.visible_index[rows, primary])

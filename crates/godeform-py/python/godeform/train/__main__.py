@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     pred.add_argument("dataset")
     pred.add_argument("out", help="folder of <target>__<template>.ply (for godeform eval --method predictions:OUT)")
     pred.add_argument("--selection", default="random", help="random, or the retrieved-templates JSON of godeform eval")
-    pred.add_argument("--switch", action="append", default=[], metavar="NAME=false", help="a test-time ablation switch (view_aggregation, primary_view_selection)")
+    pred.add_argument("--switch", action="append", default=[], metavar="NAME=false", help="a test-time ablation switch (view_aggregation, multi_view_template, primary_view_selection, primary_view_query)")
     pred.add_argument("--steps", type=int, default=1)
     pred.add_argument("--threads", type=int, metavar="N")
     args = parser.parse_args(argv)

@@ -26,7 +26,7 @@ from ..model.network import GODeform
 from .dataset import Dataset, DatasetError
 
 #: Switches that leave the weights as they are, so a trained network runs with them off.
-TEST_TIME_SWITCHES = ("view_aggregation", "primary_view_selection")
+TEST_TIME_SWITCHES = ("view_aggregation", "multi_view_template", "primary_view_selection", "primary_view_query")
 
 
 def load_network(weights: str | Path, config: str | Path, switches: dict[str, bool]) -> GODeform:
