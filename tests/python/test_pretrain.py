@@ -568,7 +568,7 @@ def test_views_label_each_pixel_with_its_nearest_points_part(data, tmp_path):
     # Against a brute-force nearest point on one view.
     info = v.info[0]
     folder = root / "shapes" / info.category / info.shape
-    _, pixels, _ = Views._view(folder / "views" / "00", 4)
+    _, _, pixels, _ = Views._view(folder / "views" / "00", 4)
     mesh = godeform.read_mesh(str(folder / "points.ply"))
     names = json.loads((folder / "parts.json").read_text())
     labels = np.asarray(mesh["properties"]["part"])

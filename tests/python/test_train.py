@@ -691,7 +691,7 @@ def test_predict_writes_the_networks_deformations_for_eval(dataset, tmp_path, ca
     assert np.abs(other - got).max() > 1e-6
     capsys.readouterr()
     assert main(["predict", str(tmp_path), str(dataset), str(single), "--switch", "propagation=false"]) == 2
-    assert "only view_aggregation, primary_view_selection" in capsys.readouterr().err
+    assert "only view_aggregation, multi_view_template, primary_view_selection, primary_view_query" in capsys.readouterr().err
     assert main(["predict", str(tmp_path), str(dataset), str(single), "--selection", str(tmp_path / "none.json")]) == 2
     assert "none.json: missing" in capsys.readouterr().err
 
