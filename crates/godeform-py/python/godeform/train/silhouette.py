@@ -99,6 +99,8 @@ class TargetSilhouettes:
         self.dataset = dataset
         self.resolution = resolution
         self._kept: dict[str, tuple[np.ndarray, torch.Tensor]] = {}
+        """Per target: the cameras' key and the (K, R, R) bool masks (K R^2 bytes: 128 KB
+        at 8 views of 128 px, 300 MB for the 2394 training targets of docs/TRAINING.md)."""
 
     def __call__(self, targets: list[str], intrinsics: torch.Tensor, world_from_camera: torch.Tensor, source: int) -> torch.Tensor:
         """(B, K, R, R) float32 in {0, 1}: target b in the K cameras ``intrinsics`` (B, K, 4)
@@ -112,5 +114,5 @@ class TargetSilhouettes:
         kept = self._kept.get(target)
         if kept is None or not np.array_equal(kept[0], key):
             masks = godeform.render_masks(*self.dataset.mesh(target), k, e, self.resolution, self.resolution)
-            kept = self._kept[target] = (key, torch.from_numpy(masks).to(torch.float32))
-        return kept[1].to(intrinsics.device)
+            kept = self._kept[target] = (key, torch.from_numpy(masks))  # bool: 8x less memory than float
+        return kept[1].to(device=intrinsics.device, dtype=torch.float32)
