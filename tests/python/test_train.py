@@ -27,6 +27,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from godeform.model import GODeform, load, tiny
+from godeform.model.network import VIEW_FIELDS
 from godeform.model.export import WeightsError
 from godeform.model.config import AblationConfig, GODeformConfig, StreamConfig, TemplateConfig, TimeConfig
 from godeform.train import (
@@ -459,16 +460,20 @@ def test_each_ablation_switch_trains(dataset, tmp_path, switch):
             assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().max() > 0, name
 
 
+def ablated(model: GODeform, **switch) -> GODeform:
+    """``model``'s network with ablation ``switch``es off, carrying the weights it keeps."""
+    m = GODeform(model.config.replace(ablation=AblationConfig(**switch)))
+    m.load_state_dict({k: v for k, v in model.state_dict().items() if k in m.state_dict()}, strict=False)
+    return m
+
+
 def test_ablations_change_what_they_say(dataset, tmp_path):
     model, objective, batch = terms_of(dataset, tmp_path)
     template, tokens, glob = batch.template, batch.target["tokens"], batch.target["global_token"]
-    state = model.state_dict()
 
     def condition(**switch):
-        m = GODeform(model.config.replace(ablation=AblationConfig(**switch)))
-        m.load_state_dict({k: v for k, v in state.items() if k in m.state_dict()}, strict=False)
         with torch.no_grad():
-            return m.condition(template, tokens, glob)
+            return ablated(model, **switch).condition(template, tokens, glob)
 
     full = condition()
     # single view = the full network given only the primary view's features
@@ -486,7 +491,7 @@ def test_ablations_change_what_they_say(dataset, tmp_path):
     assert not torch.equal(condition(pose_embedding=False), full)
     assert not torch.equal(condition(propagation=False), full)
     # Our-SV (the paper's): the full network given a template of view 0 alone
-    view0 = dataclasses.replace(template, **{f: getattr(template, f)[:, :1] for f in ("world_from_camera", "global_tokens", "visible_index", "visible_mask", "visible_features")})
+    view0 = dataclasses.replace(template, **{f: getattr(template, f)[:, :1] for f in VIEW_FIELDS})
     with torch.no_grad():
         torch.testing.assert_close(condition(multi_view_template=False), model.condition(view0, tokens, glob))
     assert not torch.equal(condition(multi_view_template=False), full)
@@ -498,14 +503,7 @@ def test_the_papers_ablations_compute_what_the_paper_defines(dataset, tmp_path):
     the mean of in_proj of its features over the views that see it, checked by loops."""
     model, _, batch = terms_of(dataset, tmp_path)
     template, tokens, glob = batch.template, batch.target["tokens"], batch.target["global_token"]
-    state = model.state_dict()
-
-    def network(**switch):
-        m = GODeform(model.config.replace(ablation=AblationConfig(**switch)))
-        m.load_state_dict({k: v for k, v in state.items() if k in m.state_dict()}, strict=False)
-        return m
-
-    m = network(primary_view_query=False)
+    m = ablated(model, primary_view_query=False)
     seen = {}
     m.aggregation.register_forward_pre_hook(lambda _mod, args: seen.update(queries=args[0].detach().clone()))
     with torch.no_grad():
@@ -521,7 +519,7 @@ def test_the_papers_ablations_compute_what_the_paper_defines(dataset, tmp_path):
                 want[i, t] = sum(f[i, v, t] for v in views) / len(views)
     torch.testing.assert_close(seen["queries"], want + e_star)
 
-    m = network(pose_aware_fusion=False)
+    m = ablated(model, pose_aware_fusion=False)
     similarity = torch.nn.functional.normalize(template.global_tokens, dim=-1) @ torch.nn.functional.normalize(glob, dim=-1)[:, :, None]
     primary = similarity.squeeze(-1).argmax(-1)
     with torch.no_grad():
