@@ -1624,6 +1624,17 @@ fn deform_pose_out_writes_the_pose_and_the_shape_in_both_frames() {
     let (pose, m) = (run.pose(), run.camera_from_object());
     let iou = pose["silhouette_iou"].as_f64().unwrap();
     assert!(iou > 0.3 && iou <= 1.0, "{pose}");
+    // The shape is refined exactly when the prediction's IoU under the first pose reaches
+    // the default minimum; otherwise the objective stays where it started.
+    let start_iou = pose["start_silhouette_iou"].as_f64().unwrap();
+    let refined = pose["shape_refined"].as_bool().unwrap();
+    assert_eq!(refined, start_iou >= 0.78, "{pose}");
+    if !refined {
+        assert_eq!(
+            pose["energy"]["shape_objective"],
+            pose["energy"]["shape_objective_before"]
+        );
+    }
     assert!(
         pose["energy"]["shape_objective"].as_f64()
             <= pose["energy"]["shape_objective_before"].as_f64()

@@ -63,11 +63,17 @@ def test_refinement_lowers_its_objective_and_keeps_the_correspondence():
     truth_r, truth_t = rotation([1, 2, 0.5], 0.8), np.array([0.0, 0.0, 2.0])
     mask = draw_mask(l_shape(rng, 100_000) * [1.2, 1.0, 1.0], truth_r, truth_t, k, size)
     shape = l_shape(rng, 512)
-    out = godeform.refine_silhouette(shape, mask, k, truth_r[None].astype(np.float32))
-    assert out["energy"] <= out["initial_energy"]
+    turns = truth_r[None].astype(np.float32)
+    out = godeform.refine_silhouette(shape, mask, k, turns, min_pose_iou=0.0)
+    assert out["shape_refined"] and out["energy"] < out["initial_energy"]
     assert out["points"].shape == shape.shape
-    again = godeform.refine_silhouette(shape, mask, k, truth_r[None].astype(np.float32))
+    again = godeform.refine_silhouette(shape, mask, k, turns, min_pose_iou=0.0)
     np.testing.assert_array_equal(out["points"], again["points"])
+    # A minimum above the first pose's IoU keeps the shape as given.
+    kept = godeform.refine_silhouette(shape, mask, k, turns, min_pose_iou=1.0)
+    assert not kept["shape_refined"] and kept["start_iou"] < 1.0
+    np.testing.assert_array_equal(kept["points"], shape)
+    assert kept["energy"] == kept["initial_energy"]
 
 
 def test_bad_inputs_are_named():

@@ -427,6 +427,8 @@ fn write_pose(path: &Path, template: &PreparedTemplate, p: &Posed) -> Result<ser
         "camera_from_object": pose.to_rows(),
         "scale": 1.0,
         "silhouette_iou": r.pose.iou,
+        "start_silhouette_iou": r.start_iou,
+        "shape_refined": r.shape_refined,
         "energy": {
             "silhouette": r.pose.energy,
             "shape_objective_before": r.initial_energy,

@@ -65,6 +65,11 @@ pub struct SilhouetteArgs {
     /// only).
     #[arg(long, default_value_t = SilhouetteOptions::default().shape_iterations)]
     shape_iterations: usize,
+    /// The shape is refined only when the prediction's silhouette under the estimated
+    /// pose reaches this IoU with the mask (0 to 1); below it the prediction is kept and
+    /// only the pose reported.
+    #[arg(long, default_value_t = SilhouetteOptions::default().min_pose_iou)]
+    min_pose_iou: f64,
 }
 
 impl SilhouetteArgs {
@@ -74,6 +79,7 @@ impl SilhouetteArgs {
             silhouette_weight: self.silhouette_weight,
             candidates: self.pose_candidates,
             shape_iterations: self.shape_iterations,
+            min_pose_iou: self.min_pose_iou,
             arap_weight: fit.arap_weight,
             laplacian_weight: fit.laplacian_weight,
             neighbors: fit.fit_neighbors,

@@ -245,9 +245,13 @@ fn shape_objective_gradient_matches_finite_differences() {
 #[test]
 fn refinement_lowers_its_objective_and_matches_the_mask_better() {
     // The shape of one chair, the mask of another: refining toward the mask lowers the
-    // objective from its start and raises the silhouette IoU.
+    // objective from its start and raises the silhouette IoU (whatever the first pose's
+    // IoU: the minimum is tested below).
     let k = intrinsics();
-    let options = SilhouetteOptions::default();
+    let options = SilhouetteOptions {
+        min_pose_iou: 0.0,
+        ..SilhouetteOptions::default()
+    };
     let (start, _, _) = scene(Category::Chair, 7);
     let (_, camera, mask) = scene(Category::Chair, 8);
     let target = MaskTarget::new(&mask, &options).unwrap();
@@ -262,10 +266,41 @@ fn refinement_lowers_its_objective_and_matches_the_mask_better() {
         before.iou
     );
     assert_eq!(refined.points.len(), start.len());
+    assert!(refined.shape_refined);
+    assert_eq!(refined.start_iou, before.iou);
     assert_eq!(
         refine(&start, &target, &k, &[truth.rotation], &options).unwrap(),
         refined
     );
+}
+
+#[test]
+fn a_pose_below_the_minimum_iou_leaves_the_shape_alone() {
+    // The same pair with the minimum IoU just above and just below the first pose's: above
+    // it the start and the first pose come back unchanged, at or below it the shape moves.
+    let k = intrinsics();
+    let (start, _, _) = scene(Category::Chair, 7);
+    let (_, camera, mask) = scene(Category::Chair, 8);
+    let options = SilhouetteOptions::default();
+    let target = MaskTarget::new(&mask, &options).unwrap();
+    let rotations = [camera.camera_from_world().rotation];
+    let first = estimate_pose(&start, &target, &k, &rotations, &options).unwrap();
+    let strict = SilhouetteOptions {
+        min_pose_iou: (first.iou + 1e-6).min(1.0),
+        ..options
+    };
+    let kept = refine(&start, &target, &k, &rotations, &strict).unwrap();
+    assert!(!kept.shape_refined);
+    assert_eq!(kept.points, start);
+    assert_eq!(kept.pose, first);
+    assert_eq!((kept.iterations, kept.energy), (0, kept.initial_energy));
+    let loose = SilhouetteOptions {
+        min_pose_iou: first.iou,
+        ..options
+    };
+    let moved = refine(&start, &target, &k, &rotations, &loose).unwrap();
+    assert!(moved.shape_refined && moved.points != start);
+    assert_eq!(kept.initial_energy, moved.initial_energy);
 }
 
 #[test]
@@ -302,4 +337,12 @@ fn bad_inputs_are_named_errors() {
     };
     let err = MaskTarget::new(&mask, &bad).unwrap_err();
     assert!(err.to_string().contains("silhouette weight"), "{err}");
+    for iou in [-0.1, 1.5, f64::NAN] {
+        let bad = SilhouetteOptions {
+            min_pose_iou: iou,
+            ..options
+        };
+        let err = MaskTarget::new(&mask, &bad).unwrap_err();
+        assert!(err.to_string().contains("minimum pose IoU"), "{err}");
+    }
 }

@@ -51,10 +51,12 @@ pub(crate) fn fit<'py>(
 /// first; the first `candidates` tried), then the shape refined against the silhouette
 /// under ARAP + Laplacian toward `points` and the pose fitted again. Returns a dict:
 /// `points` (N, 3), `camera_from_object` (4, 4), `iou`, `silhouette_energy` (world
-/// units squared), `energy` and `initial_energy` (the shape objective), `candidate`.
-/// `shape_iterations=0` estimates the pose only.
+/// units squared), `energy` and `initial_energy` (the shape objective), `candidate`,
+/// `start_iou` (the IoU of `points` under the first pose) and `shape_refined` (false when
+/// `start_iou` is below `min_pose_iou`: the shape is `points`). `shape_iterations=0`
+/// estimates the pose only.
 #[pyfunction]
-#[pyo3(signature = (points, mask, intrinsics, rotations, candidates = None, silhouette_weight = None, shape_iterations = None))]
+#[pyo3(signature = (points, mask, intrinsics, rotations, candidates = None, silhouette_weight = None, shape_iterations = None, min_pose_iou = None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn refine_silhouette<'py>(
     py: Python<'py>,
@@ -65,6 +67,7 @@ pub(crate) fn refine_silhouette<'py>(
     candidates: Option<usize>,
     silhouette_weight: Option<f64>,
     shape_iterations: Option<usize>,
+    min_pose_iou: Option<f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
     use godeform_core::fit::silhouette::{MaskTarget, SilhouetteOptions};
     let d = SilhouetteOptions::default();
@@ -72,6 +75,7 @@ pub(crate) fn refine_silhouette<'py>(
         candidates: candidates.unwrap_or(d.candidates),
         silhouette_weight: silhouette_weight.unwrap_or(d.silhouette_weight),
         shape_iterations: shape_iterations.unwrap_or(d.shape_iterations),
+        min_pose_iou: min_pose_iou.unwrap_or(d.min_pose_iou),
         ..d
     };
     let p = crate::arrays::points(points, "points")?;
@@ -131,5 +135,7 @@ pub(crate) fn refine_silhouette<'py>(
     out.set_item("energy", refined.energy)?;
     out.set_item("initial_energy", refined.initial_energy)?;
     out.set_item("candidate", refined.pose.candidate)?;
+    out.set_item("start_iou", refined.start_iou)?;
+    out.set_item("shape_refined", refined.shape_refined)?;
     Ok(out)
 }

@@ -144,6 +144,14 @@ pub struct PoseError {
     pub symmetric_distance: f64,
     /// The silhouette IoU the estimate reached against the mask.
     pub iou: f64,
+    /// The prediction's silhouette IoU under the first pose, before the shape
+    /// refinement (absent from rows written before it was recorded).
+    #[serde(default)]
+    pub start_iou: Option<f64>,
+    /// Whether the shape was refined (false: the first pose's IoU was below the minimum,
+    /// and the row's shape is the prediction).
+    #[serde(default)]
+    pub shape_refined: Option<bool>,
 }
 
 /// The template views of a prediction, most similar to the target image first (the
@@ -477,6 +485,8 @@ fn score(
                 translation: f64::from(estimate.translation.distance(truth_pose.translation))
                     / diagonal,
                 iou: refined.pose.iou,
+                start_iou: Some(refined.start_iou),
+                shape_refined: Some(refined.shape_refined),
             });
             refined.points
         }

@@ -48,20 +48,29 @@ pub struct SilhouetteOptions {
     pub shape_iterations: usize,
     /// World radius of the splats the reached silhouette IoU is measured with.
     pub splat_radius: f32,
+    /// The shape is refined only when the starting shape's silhouette under the
+    /// estimated pose reaches this IoU with the mask (0 to 1). Below it the pose does not
+    /// explain the mask, and pulling the outline onto the mask under that pose would
+    /// bend the shape toward a wrong view: the start is kept and the pose reported.
+    pub min_pose_iou: f64,
 }
 
+/// The silhouette weight and the minimum pose IoU were chosen on a validation seed
+/// (docs/RESULTS.md, "From the image alone"): the pair that lowered CD and raised S-IoU
+/// in all four columns there.
 impl Default for SilhouetteOptions {
     fn default() -> Self {
         SilhouetteOptions {
             mask_samples: 2048,
             candidates: 4,
             pose_iterations: 200,
-            silhouette_weight: 1.0,
+            silhouette_weight: 0.3,
             arap_weight: 0.1,
             laplacian_weight: 3.0,
             neighbors: 8,
             shape_iterations: 100,
             splat_radius: 0.015,
+            min_pose_iou: 0.78,
         }
     }
 }
@@ -79,6 +88,12 @@ impl SilhouetteOptions {
                     format!("must be finite and >= 0, got {w}"),
                 ));
             }
+        }
+        if !(0.0..=1.0).contains(&self.min_pose_iou) {
+            return Err(Error::invalid(
+                "minimum pose IoU",
+                format!("must be in [0, 1], got {}", self.min_pose_iou),
+            ));
         }
         if self.mask_samples == 0 || self.candidates == 0 {
             return Err(Error::invalid(
@@ -745,13 +760,20 @@ pub struct Refinement {
     pub energy: f64,
     /// L-BFGS iterations of the shape refinement.
     pub iterations: usize,
+    /// The silhouette IoU of the starting shape under the first pose.
+    pub start_iou: f64,
+    /// Whether the shape was refined: false when `start_iou` is below
+    /// [`SilhouetteOptions::min_pose_iou`] (then `points` is the start and `pose` the
+    /// first pose).
+    pub shape_refined: bool,
 }
 
 /// `model+refine` on a mask: the pose of `start` ([`estimate_pose`] from `rotations`),
 /// then the shape refined against the silhouette under that pose with ARAP and
 /// Laplacian energies toward `start` (L-BFGS, [`crate::fit::lbfgs`]), then the pose fitted
 /// again to the refined shape. The points stay in the object frame and in
-/// correspondence with `start`'s.
+/// correspondence with `start`'s. When the first pose's IoU is below
+/// [`SilhouetteOptions::min_pose_iou`] the shape is not refined ([`Refinement::shape_refined`]).
 #[cfg(feature = "arap")]
 pub fn refine(
     start: &[Vec3],
@@ -768,6 +790,18 @@ pub fn refine(
         target,
         options,
     )?;
+    if first.iou < options.min_pose_iou {
+        let energy = objective.evaluate(start)?.value;
+        return Ok(Refinement {
+            points: start.to_vec(),
+            start_iou: first.iou,
+            pose: first,
+            initial_energy: energy,
+            energy,
+            iterations: 0,
+            shape_refined: false,
+        });
+    }
     let found = crate::fit::lbfgs::minimise(
         |x| {
             let e = objective.evaluate(&crate::fit::to_points(x))?;
@@ -805,6 +839,8 @@ pub fn refine(
         initial_energy: found.initial_value,
         energy: found.value,
         iterations: found.iterations,
+        start_iou: first.iou,
+        shape_refined: true,
     })
 }
 
