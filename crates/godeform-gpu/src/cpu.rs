@@ -106,6 +106,9 @@ impl Backend for Cpu {
     fn synchronize(&self) -> Result<()> {
         Ok(())
     }
+    fn gpu_counts(&self) -> Option<crate::ops::GpuCounts> {
+        None
+    }
 
     fn download(&self, t: &Tensor) -> Result<Vec<f32>> {
         Ok(t.host("download")?.to_vec())

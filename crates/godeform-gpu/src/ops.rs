@@ -485,6 +485,35 @@ pub(crate) fn check_rows(indices: &[u32], rows: usize) -> Result<()> {
     Ok(())
 }
 
+/// What a GPU backend has asked of its driver since it was opened (running totals: the
+/// difference of two readings is what ran between them).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuCounts {
+    /// Kernel dispatches.
+    pub dispatches: u64,
+    /// Queue submissions (each dispatch batch, and each readback's).
+    pub submissions: u64,
+    /// Storage buffers created (not counting those the pool reused).
+    pub storage_buffers: u64,
+    /// Uniform and index-table buffers created (one per dispatch and table).
+    pub small_buffers: u64,
+    /// Downloads to the host.
+    pub readbacks: u64,
+}
+
+impl GpuCounts {
+    /// The counts from `earlier` to `self`.
+    pub fn since(&self, earlier: &GpuCounts) -> GpuCounts {
+        GpuCounts {
+            dispatches: self.dispatches - earlier.dispatches,
+            submissions: self.submissions - earlier.submissions,
+            storage_buffers: self.storage_buffers - earlier.storage_buffers,
+            small_buffers: self.small_buffers - earlier.small_buffers,
+            readbacks: self.readbacks - earlier.readbacks,
+        }
+    }
+}
+
 /// The operations of the network, on one backend. Tensors must live on the backend
 /// that is asked to use them.
 ///
@@ -501,6 +530,8 @@ pub trait Backend: Send + Sync {
     /// Waits until all submitted work has finished (a no-op on the CPU); benchmarks stop
     /// their clocks after it.
     fn synchronize(&self) -> Result<()>;
+    /// What this backend has asked of a GPU driver so far; `None` on the CPU.
+    fn gpu_counts(&self) -> Option<GpuCounts>;
     /// Copies a tensor's values back to the host.
     fn download(&self, t: &Tensor) -> Result<Vec<f32>>;
     /// `act(op(A) op(B) + bias)`, see [`Matmul`].

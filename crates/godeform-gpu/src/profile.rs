@@ -55,6 +55,9 @@ impl Backend for Counting {
     fn synchronize(&self) -> Result<()> {
         self.inner.synchronize()
     }
+    fn gpu_counts(&self) -> Option<crate::ops::GpuCounts> {
+        self.inner.gpu_counts()
+    }
     fn download(&self, t: &Tensor) -> Result<Vec<f32>> {
         self.inner.download(t)
     }

@@ -48,3 +48,55 @@ fn device_choices_parse_and_open() {
     // Auto never fails: a hardware GPU, or the CPU with a note on stderr.
     assert!(DeviceChoice::Auto.open().is_ok());
 }
+
+#[test]
+fn dispatches_are_batched_and_ordered_before_uploads() {
+    // A chain of matmuls is recorded into one submission, submitted by its download; an
+    // upload into a pooled buffer the recorded work still reads waits for that work.
+    use godeform_gpu::Matmul;
+    let spec = Matmul {
+        trans_a: false,
+        trans_b: false,
+        activation: godeform_gpu::Activation::None,
+    };
+    let n = 64;
+    let x0: Vec<f32> = (0..n * n)
+        .map(|i| ((i * 37) % 11) as f32 / 11.0 - 0.5)
+        .collect();
+    let w: Vec<f32> = (0..n * n)
+        .map(|i| (((i * 13) % 7) as f32 / 7.0 - 0.5) * 0.25)
+        .collect();
+    let run = |b: &dyn Backend| -> (Vec<f32>, Vec<f32>) {
+        let wt = b.upload(&w, &[n, n]).unwrap();
+        let mut x = b.upload(&x0, &[n, n]).unwrap();
+        for _ in 0..10 {
+            x = b.matmul(&x, &wt, None, spec).unwrap();
+        }
+        // The last product reads `x`; dropping `x` frees its buffer for the upload,
+        // which must not overwrite it before the product has run.
+        let y = b.matmul(&x, &wt, None, spec).unwrap();
+        drop(x);
+        let other = b.upload(&vec![7.0; n * n], &[n, n]).unwrap();
+        (b.download(&y).unwrap(), b.download(&other).unwrap())
+    };
+    let cpu = godeform_gpu::Cpu;
+    let want = run(&cpu);
+    assert_eq!(cpu.gpu_counts(), None);
+    for under in all() {
+        let b = under.backend.as_ref();
+        let Some(before) = b.gpu_counts() else {
+            continue;
+        };
+        let got = run(b);
+        let c = b.gpu_counts().unwrap().since(&before);
+        assert_eq!(c.dispatches, 11, "{c:?}");
+        assert_eq!(c.readbacks, 2, "{c:?}");
+        // The upload of `other` submits the 11 products; each download submits itself.
+        assert_eq!(c.submissions, 3, "{c:?}");
+        assert_eq!(got.1, want.1);
+        let scale = want.0.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        for (g, e) in got.0.iter().zip(&want.0) {
+            assert!((g - e).abs() <= 1e-3 * scale, "{g} vs {e}");
+        }
+    }
+}

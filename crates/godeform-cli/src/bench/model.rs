@@ -141,6 +141,15 @@ pub fn run(args: &ModelArgs) -> Result<()> {
             }
             runs += 1;
         }
+        // What one image asks of a GPU driver (the stage marks synchronise, so each
+        // stage ends a submission).
+        let counts = match backend.gpu_counts() {
+            Some(before) => {
+                run_once(&model, &profiler, &template, &pixels)?;
+                backend.gpu_counts().map(|after| after.since(&before))
+            }
+            None => None,
+        };
         let stages = best.unwrap_or_default();
         let total: f64 = stages.iter().map(|t| t.seconds).sum();
         let flops: u64 = stages.iter().map(|t| t.flops).sum();
@@ -155,6 +164,11 @@ pub fn run(args: &ModelArgs) -> Result<()> {
             "config": model.config.name, "device": backend.name(), "ms_per_image": total * 1e3,
             "gflop": flops as f64 / 1e9, "of_gemm": flops as f64 / total / 1e9 / gemm,
             "gemm_gflops": gemm, "peak_rss_mib": peak_rss_mib(), "stages": stage_rows,
+            "gpu_per_image": counts.map(|c| json!({
+                "dispatches": c.dispatches, "submissions": c.submissions,
+                "storage_buffers_created": c.storage_buffers,
+                "small_buffers_created": c.small_buffers, "readbacks": c.readbacks,
+            })),
         }));
     }
     match args.format {
@@ -171,6 +185,17 @@ pub fn run(args: &ModelArgs) -> Result<()> {
                     r["gemm_gflops"].as_f64().unwrap_or(0.0),
                     r["peak_rss_mib"].as_f64().unwrap_or(f64::NAN),
                 );
+                if let Some(c) = r["gpu_per_image"].as_object() {
+                    let n = |k: &str| c.get(k).and_then(Value::as_u64).unwrap_or(0);
+                    outln!(
+                        "per image: {} dispatches in {} submissions, {} readbacks; {} storage and {} uniform or table buffers created",
+                        n("dispatches"),
+                        n("submissions"),
+                        n("readbacks"),
+                        n("storage_buffers_created"),
+                        n("small_buffers_created")
+                    );
+                }
                 outln!("| stage | ms | GFLOP | GFLOP/s | of GEMM |");
                 outln!("|---|---:|---:|---:|---:|");
                 for s in r["stages"].as_array().into_iter().flatten() {

@@ -1,6 +1,6 @@
 //! Copies: concatenation along the last axis and row gathers (`copy.wgsl`).
 
-use super::Wgpu;
+use super::{Counters, Wgpu};
 use crate::error::Result;
 use crate::ops;
 use crate::tensor::Tensor;
@@ -42,6 +42,7 @@ pub(super) fn concat(gpu: &Wgpu, parts: &[&Tensor]) -> Result<Tensor> {
 pub(super) fn gather_rows(gpu: &Wgpu, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
     let (rows, cols) = x.rows_cols("gather_rows")?;
     ops::check_rows(indices, rows)?;
+    Counters::bump(&gpu.counters.small_buffers);
     let idx = gpu
         .device
         .create_buffer_init(&wgpu::util::BufferInitDescriptor {

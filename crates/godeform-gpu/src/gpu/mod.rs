@@ -18,12 +18,13 @@ mod segment;
 mod sparse_conv;
 
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, Weak};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, Weak};
 
 use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
-use crate::ops::{Activation, Attention, Backend, Matmul, Segment};
+use crate::ops::{Activation, Attention, Backend, GpuCounts, Matmul, Segment};
 use crate::sparse::NeighborTable;
 use crate::tensor::{Storage, Tensor, check_len};
 
@@ -58,6 +59,36 @@ pub fn shader_sources() -> Vec<(&'static str, String)> {
 /// Storage buffers are allocated in power-of-two sizes (at least this many bytes), so
 /// that a freed buffer can serve the next request of its size class.
 const MIN_BUFFER_BYTES: u64 = 256;
+
+/// At most this many dispatches are recorded before they are submitted.
+const MAX_BATCH: usize = 256;
+
+/// Dispatches recorded into one command encoder since the last submission. They are
+/// submitted together by a download, an upload, a synchronisation, or when
+/// [`MAX_BATCH`] are waiting: one submission per stage of the network rather than one per
+/// kernel.
+#[derive(Default)]
+struct Batch {
+    encoder: Option<wgpu::CommandEncoder>,
+    /// The kernels recorded, in order (for the error message of a failed submission).
+    kernels: Vec<&'static str>,
+}
+
+/// What the backend has asked of the driver so far ([`GpuCounts`]).
+#[derive(Default)]
+struct Counters {
+    dispatches: AtomicU64,
+    submissions: AtomicU64,
+    storage_buffers: AtomicU64,
+    small_buffers: AtomicU64,
+    readbacks: AtomicU64,
+}
+
+impl Counters {
+    fn bump(counter: &AtomicU64) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
 
 /// Freed buffers by size class.
 #[derive(Default)]
@@ -108,6 +139,8 @@ pub struct Wgpu {
     pool: Arc<Mutex<Pool>>,
     /// A 4-byte buffer bound where a kernel's optional input is absent.
     dummy: wgpu::Buffer,
+    batch: Mutex<Batch>,
+    counters: Counters,
 }
 
 impl std::fmt::Debug for Wgpu {
@@ -164,6 +197,8 @@ impl Wgpu {
             pipelines: Mutex::default(),
             pool: Arc::default(),
             dummy,
+            batch: Mutex::default(),
+            counters: Counters::default(),
         })
     }
 
@@ -229,6 +264,7 @@ impl Wgpu {
             .ok()
             .and_then(|mut p| p.free.get_mut(&bytes).and_then(Vec::pop));
         let buffer = reused.unwrap_or_else(|| {
+            Counters::bump(&self.counters.storage_buffers);
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: None,
                 size: bytes,
@@ -265,6 +301,7 @@ impl Wgpu {
     ) -> Result<()> {
         let pipeline = self.pipeline(name)?;
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        Counters::bump(&self.counters.small_buffers);
         let uniform = self
             .device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -300,10 +337,12 @@ impl Wgpu {
                 "{name}: a grid of {groups:?} workgroups exceeds the adapter's limit {max}"
             )));
         }
-        let mut encoder = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(name) });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!("kernel {name}: {e}")));
+        }
+        let mut batch = self.batch()?;
         {
+            let encoder = self.encoder(&mut batch);
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(name),
                 timestamp_writes: None,
@@ -314,11 +353,57 @@ impl Wgpu {
                 pass.dispatch_workgroups(x, y, z);
             }
         }
+        batch.kernels.push(name);
+        Counters::bump(&self.counters.dispatches);
+        if batch.kernels.len() >= MAX_BATCH {
+            self.submit(&mut batch)?;
+        }
+        Ok(())
+    }
+
+    fn batch(&self) -> Result<MutexGuard<'_, Batch>> {
+        self.batch
+            .lock()
+            .map_err(|_| Error::Gpu("command batch poisoned".into()))
+    }
+
+    /// The batch's encoder, opened if it has none.
+    fn encoder<'a>(&self, batch: &'a mut Batch) -> &'a mut wgpu::CommandEncoder {
+        batch.encoder.get_or_insert_with(|| {
+            self.device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("batch"),
+                })
+        })
+    }
+
+    /// Submits what the batch holds (nothing when it is empty); an error names the
+    /// kernels it held.
+    fn submit(&self, batch: &mut Batch) -> Result<()> {
+        let Some(encoder) = batch.encoder.take() else {
+            return Ok(());
+        };
+        let kernels = std::mem::take(&mut batch.kernels);
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         self.queue.submit([encoder.finish()]);
+        Counters::bump(&self.counters.submissions);
         match pollster::block_on(scope.pop()) {
-            Some(e) => Err(Error::Gpu(format!("kernel {name}: {e}"))),
+            Some(e) => {
+                let mut names = kernels.clone();
+                names.dedup();
+                Err(Error::Gpu(format!(
+                    "a batch of {} dispatches ({}): {e}",
+                    kernels.len(),
+                    names.join(", ")
+                )))
+            }
             None => Ok(()),
         }
+    }
+
+    /// Submits the recorded dispatches.
+    fn flush(&self) -> Result<()> {
+        self.submit(&mut *self.batch()?)
     }
 
     /// The buffer of an optional input, or the dummy buffer where it is absent.
@@ -331,6 +416,7 @@ impl Wgpu {
 
     /// A storage buffer holding `values` (index tables and offsets, stored as f32).
     fn table(&self, values: &[f32]) -> wgpu::Buffer {
+        Counters::bump(&self.counters.small_buffers);
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("table"),
@@ -359,7 +445,20 @@ impl Backend for Wgpu {
         self.info.device_type == wgpu::DeviceType::Cpu
     }
 
+    fn gpu_counts(&self) -> Option<GpuCounts> {
+        let read = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        let c = &self.counters;
+        Some(GpuCounts {
+            dispatches: read(&c.dispatches),
+            submissions: read(&c.submissions),
+            storage_buffers: read(&c.storage_buffers),
+            small_buffers: read(&c.small_buffers),
+            readbacks: read(&c.readbacks),
+        })
+    }
+
     fn synchronize(&self) -> Result<()> {
+        self.flush()?;
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map(|_| ())
@@ -370,6 +469,9 @@ impl Backend for Wgpu {
         check_len("upload", shape, data.len())?;
         let buffer = self.alloc(data.len())?;
         if !data.is_empty() {
+            // A write lands before the next submission's commands: the recorded ones go
+            // first, since the buffer may be a pooled one they still use.
+            self.flush()?;
             self.queue
                 .write_buffer(buffer.raw()?, 0, bytemuck::cast_slice(data));
         }
@@ -388,13 +490,13 @@ impl Backend for Wgpu {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut encoder = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("download"),
-            });
-        encoder.copy_buffer_to_buffer(src.raw()?, 0, &staging, 0, bytes);
-        self.queue.submit([encoder.finish()]);
+        {
+            let mut batch = self.batch()?;
+            self.encoder(&mut batch)
+                .copy_buffer_to_buffer(src.raw()?, 0, &staging, 0, bytes);
+            self.submit(&mut batch)?;
+        }
+        Counters::bump(&self.counters.readbacks);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {
             let _ = tx.send(r);
