@@ -495,8 +495,8 @@ pub struct GpuCounts {
     pub submissions: u64,
     /// Storage buffers created (not counting those the pool reused).
     pub storage_buffers: u64,
-    /// Uniform and index-table buffers created (one per dispatch and table).
-    pub small_buffers: u64,
+    /// Index-table buffers created (kernel parameters share one uniform buffer).
+    pub tables: u64,
     /// Downloads to the host.
     pub readbacks: u64,
 }
@@ -508,7 +508,7 @@ impl GpuCounts {
             dispatches: self.dispatches - earlier.dispatches,
             submissions: self.submissions - earlier.submissions,
             storage_buffers: self.storage_buffers - earlier.storage_buffers,
-            small_buffers: self.small_buffers - earlier.small_buffers,
+            tables: self.tables - earlier.tables,
             readbacks: self.readbacks - earlier.readbacks,
         }
     }

@@ -51,25 +51,26 @@ fn device_choices_parse_and_open() {
 
 #[test]
 fn dispatches_are_batched_and_ordered_before_uploads() {
-    // A chain of matmuls is recorded into one submission, submitted by its download; an
-    // upload into a pooled buffer the recorded work still reads waits for that work.
+    // A chain of 300 products by a permutation (exact in f32) is recorded into batches
+    // of at most 256 dispatches; an upload into a pooled buffer the recorded work still
+    // reads waits for that work.
     use godeform_gpu::Matmul;
     let spec = Matmul {
         trans_a: false,
         trans_b: false,
         activation: godeform_gpu::Activation::None,
     };
-    let n = 64;
-    let x0: Vec<f32> = (0..n * n)
-        .map(|i| ((i * 37) % 11) as f32 / 11.0 - 0.5)
-        .collect();
-    let w: Vec<f32> = (0..n * n)
-        .map(|i| (((i * 13) % 7) as f32 / 7.0 - 0.5) * 0.25)
-        .collect();
+    let (n, products) = (64, 300);
+    let x0: Vec<f32> = (0..n * n).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+    // Column j of the product is column j + 1 of x (a cyclic shift).
+    let mut w = vec![0.0f32; n * n];
+    for j in 0..n {
+        w[((j + 1) % n) * n + j] = 1.0;
+    }
     let run = |b: &dyn Backend| -> (Vec<f32>, Vec<f32>) {
         let wt = b.upload(&w, &[n, n]).unwrap();
         let mut x = b.upload(&x0, &[n, n]).unwrap();
-        for _ in 0..10 {
+        for _ in 0..products - 1 {
             x = b.matmul(&x, &wt, None, spec).unwrap();
         }
         // The last product reads `x`; dropping `x` frees its buffer for the upload,
@@ -82,6 +83,10 @@ fn dispatches_are_batched_and_ordered_before_uploads() {
     let cpu = godeform_gpu::Cpu;
     let want = run(&cpu);
     assert_eq!(cpu.gpu_counts(), None);
+    let shifted: Vec<f32> = (0..n * n)
+        .map(|i| x0[(i / n) * n + (i % n + products) % n])
+        .collect();
+    assert_eq!(want.0, shifted);
     for under in all() {
         let b = under.backend.as_ref();
         let Some(before) = b.gpu_counts() else {
@@ -89,14 +94,10 @@ fn dispatches_are_batched_and_ordered_before_uploads() {
         };
         let got = run(b);
         let c = b.gpu_counts().unwrap().since(&before);
-        assert_eq!(c.dispatches, 11, "{c:?}");
-        assert_eq!(c.readbacks, 2, "{c:?}");
-        // The upload of `other` submits the 11 products; each download submits itself.
-        assert_eq!(c.submissions, 3, "{c:?}");
-        assert_eq!(got.1, want.1);
-        let scale = want.0.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        for (g, e) in got.0.iter().zip(&want.0) {
-            assert!((g - e).abs() <= 1e-3 * scale, "{g} vs {e}");
-        }
+        assert_eq!((c.dispatches, c.readbacks, c.tables), (300, 2, 0), "{c:?}");
+        // 256 products fill a batch; the upload of `other` submits the other 44; each
+        // download submits itself.
+        assert_eq!(c.submissions, 4, "{c:?}");
+        assert_eq!(got, want);
     }
 }

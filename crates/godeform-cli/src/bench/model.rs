@@ -167,7 +167,7 @@ pub fn run(args: &ModelArgs) -> Result<()> {
             "gpu_per_image": counts.map(|c| json!({
                 "dispatches": c.dispatches, "submissions": c.submissions,
                 "storage_buffers_created": c.storage_buffers,
-                "small_buffers_created": c.small_buffers, "readbacks": c.readbacks,
+                "table_buffers_created": c.tables, "readbacks": c.readbacks,
             })),
         }));
     }
@@ -188,12 +188,12 @@ pub fn run(args: &ModelArgs) -> Result<()> {
                 if let Some(c) = r["gpu_per_image"].as_object() {
                     let n = |k: &str| c.get(k).and_then(Value::as_u64).unwrap_or(0);
                     outln!(
-                        "per image: {} dispatches in {} submissions, {} readbacks; {} storage and {} uniform or table buffers created",
+                        "per image: {} dispatches in {} submissions, {} readbacks; {} storage and {} index-table buffers created",
                         n("dispatches"),
                         n("submissions"),
                         n("readbacks"),
                         n("storage_buffers_created"),
-                        n("small_buffers_created")
+                        n("table_buffers_created")
                     );
                 }
                 outln!("| stage | ms | GFLOP | GFLOP/s | of GEMM |");

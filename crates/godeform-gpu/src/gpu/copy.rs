@@ -42,7 +42,7 @@ pub(super) fn concat(gpu: &Wgpu, parts: &[&Tensor]) -> Result<Tensor> {
 pub(super) fn gather_rows(gpu: &Wgpu, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
     let (rows, cols) = x.rows_cols("gather_rows")?;
     ops::check_rows(indices, rows)?;
-    Counters::bump(&gpu.counters.small_buffers);
+    Counters::bump(&gpu.counters.tables);
     let idx = gpu
         .device
         .create_buffer_init(&wgpu::util::BufferInitDescriptor {

@@ -72,7 +72,16 @@ struct Batch {
     encoder: Option<wgpu::CommandEncoder>,
     /// The kernels recorded, in order (for the error message of a failed submission).
     kernels: Vec<&'static str>,
+    /// The kernels' parameters, the i-th at byte `i * PARAMS_STRIDE`: written into
+    /// [`Wgpu::params`] just before the batch is submitted (a queue write lands before
+    /// the next submission's commands and after the previous submission's).
+    params: Vec<u8>,
 }
+
+/// Bytes between two dispatches' parameters in [`Wgpu::params`]: the most a kernel's
+/// parameters take, and a multiple of every adapter's uniform offset alignment (at most
+/// 256 bytes by the WebGPU limits).
+const PARAMS_STRIDE: usize = 256;
 
 /// What the backend has asked of the driver so far ([`GpuCounts`]).
 #[derive(Default)]
@@ -80,7 +89,7 @@ struct Counters {
     dispatches: AtomicU64,
     submissions: AtomicU64,
     storage_buffers: AtomicU64,
-    small_buffers: AtomicU64,
+    tables: AtomicU64,
     readbacks: AtomicU64,
 }
 
@@ -139,6 +148,8 @@ pub struct Wgpu {
     pool: Arc<Mutex<Pool>>,
     /// A 4-byte buffer bound where a kernel's optional input is absent.
     dummy: wgpu::Buffer,
+    /// The uniform buffer of a batch's kernel parameters ([`Batch::params`]).
+    params: wgpu::Buffer,
     batch: Mutex<Batch>,
     counters: Counters,
 }
@@ -189,6 +200,12 @@ impl Wgpu {
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
+        let params = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: (MAX_BATCH * PARAMS_STRIDE) as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
         Ok(Wgpu {
             device,
             queue,
@@ -197,6 +214,7 @@ impl Wgpu {
             pipelines: Mutex::default(),
             pool: Arc::default(),
             dummy,
+            params,
             batch: Mutex::default(),
             counters: Counters::default(),
         })
@@ -300,31 +318,13 @@ impl Wgpu {
         groups: [u32; 3],
     ) -> Result<()> {
         let pipeline = self.pipeline(name)?;
-        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        Counters::bump(&self.counters.small_buffers);
-        let uniform = self
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("params"),
-                contents: bytemuck::cast_slice(params),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-        let out = output.raw()?;
-        let mut entries = vec![wgpu::BindGroupEntry {
-            binding: 0,
-            resource: uniform.as_entire_binding(),
-        }];
-        for (i, b) in inputs.iter().chain(std::iter::once(&out)).enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: i as u32 + 1,
-                resource: b.as_entire_binding(),
-            });
+        let bytes: &[u8] = bytemuck::cast_slice(params);
+        if bytes.is_empty() || bytes.len() > PARAMS_STRIDE {
+            return Err(Error::Gpu(format!(
+                "kernel {name}: {} bytes of parameters (1 to {PARAMS_STRIDE} fit)",
+                bytes.len()
+            )));
         }
-        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(name),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        });
         let max = self.limits.max_compute_workgroups_per_dimension.max(1);
         let [x, y, z] = groups;
         let (x, y) = if x > max {
@@ -337,10 +337,35 @@ impl Wgpu {
                 "{name}: a grid of {groups:?} workgroups exceeds the adapter's limit {max}"
             )));
         }
+        let out = output.raw()?;
+        let mut batch = self.batch()?;
+        let offset = batch.params.len();
+        batch.params.extend_from_slice(bytes);
+        batch.params.resize(offset + PARAMS_STRIDE, 0);
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &self.params,
+                offset: offset as u64,
+                size: std::num::NonZeroU64::new(bytes.len() as u64),
+            }),
+        }];
+        for (i, b) in inputs.iter().chain(std::iter::once(&out)).enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32 + 1,
+                resource: b.as_entire_binding(),
+            });
+        }
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(name),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
         if let Some(e) = pollster::block_on(scope.pop()) {
+            batch.params.truncate(offset);
             return Err(Error::Gpu(format!("kernel {name}: {e}")));
         }
-        let mut batch = self.batch()?;
         {
             let encoder = self.encoder(&mut batch);
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -384,7 +409,11 @@ impl Wgpu {
             return Ok(());
         };
         let kernels = std::mem::take(&mut batch.kernels);
+        let params = std::mem::take(&mut batch.params);
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        if !params.is_empty() {
+            self.queue.write_buffer(&self.params, 0, &params);
+        }
         self.queue.submit([encoder.finish()]);
         Counters::bump(&self.counters.submissions);
         match pollster::block_on(scope.pop()) {
@@ -416,7 +445,7 @@ impl Wgpu {
 
     /// A storage buffer holding `values` (index tables and offsets, stored as f32).
     fn table(&self, values: &[f32]) -> wgpu::Buffer {
-        Counters::bump(&self.counters.small_buffers);
+        Counters::bump(&self.counters.tables);
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("table"),
@@ -452,7 +481,7 @@ impl Backend for Wgpu {
             dispatches: read(&c.dispatches),
             submissions: read(&c.submissions),
             storage_buffers: read(&c.storage_buffers),
-            small_buffers: read(&c.small_buffers),
+            tables: read(&c.tables),
             readbacks: read(&c.readbacks),
         })
     }
