@@ -62,6 +62,11 @@ fn matmul_with_transposes_batches_bias_and_activations() {
         (33, 7, 1025, 1),
         (1000, 17, 33, 1),
         (5, 1025, 64, 3),
+        // At least 64 x 64 outputs: the wgpu backend's register-blocked kernel, with
+        // whole blocks, partial blocks and k not a multiple of its 16-wide steps.
+        (64, 64, 16, 1),
+        (130, 70, 47, 2),
+        (200, 129, 300, 1),
     ];
     for Under { backend, tol } in all() {
         for &(m, n, k, batch) in &cases {
@@ -160,7 +165,17 @@ fn matmul_rejects_mismatched_shapes() {
 fn rowwise_kernels_match_the_reference() {
     let mut rng = Rng::new(2);
     for Under { backend, tol } in all() {
-        for &(rows, cols) in &[(1usize, 1usize), (7, 33), (33, 1000), (3, 1025), (1000, 7)] {
+        // Row widths of 1 to over 256 invocations per row (wgpu takes the width rounded up
+        // to a power of two, at most 256), with partial workgroups of rows.
+        for &(rows, cols) in &[
+            (1usize, 1usize),
+            (7, 33),
+            (33, 1000),
+            (3, 1025),
+            (1000, 7),
+            (100, 32),
+            (5, 256),
+        ] {
             let x: Vec<f32> = random(&mut rng, rows * cols)
                 .iter()
                 .map(|v| v * 3.0 + 1.0)
@@ -170,6 +185,7 @@ fn rowwise_kernels_match_the_reference() {
             let eps = 1e-5f32;
             let mut ln = vec![0f64; rows * cols];
             let mut sm = vec![0f64; rows * cols];
+            let mut l2 = vec![0f64; rows * cols];
             for r in 0..rows {
                 let row: Vec<f64> = x[r * cols..(r + 1) * cols]
                     .iter()
@@ -179,7 +195,9 @@ fn rowwise_kernels_match_the_reference() {
                 let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / cols as f64;
                 let max = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let z: f64 = row.iter().map(|v| (v - max).exp()).sum();
+                let norm = row.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
                 for j in 0..cols {
+                    l2[r * cols + j] = row[j] / norm;
                     ln[r * cols + j] = (row[j] - mean) / (var + f64::from(eps)).sqrt()
                         * f64::from(gamma[j])
                         + f64::from(beta[j]);
@@ -202,6 +220,13 @@ fn rowwise_kernels_match_the_reference() {
                 &format!("{name}: softmax {rows}x{cols}"),
                 &backend.download(&out).unwrap(),
                 &sm,
+                tol * 10.0,
+            );
+            let out = backend.l2_normalize(&tx).unwrap();
+            assert_close(
+                &format!("{name}: l2_normalize {rows}x{cols}"),
+                &backend.download(&out).unwrap(),
+                &l2,
                 tol * 10.0,
             );
         }

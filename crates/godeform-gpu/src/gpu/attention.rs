@@ -36,7 +36,9 @@ pub(super) fn attention(
         v.gpu(OP)?.raw()?,
         mask_buf,
     ];
-    let groups = [d.nq.div_ceil(16) as u32, spec.heads as u32, d.batch as u32];
+    // Query tiles of 16 rows times value chunks of 64 columns (attention.wgsl).
+    let tiles = d.nq.div_ceil(16) * d.dv.div_ceil(64);
+    let groups = [tiles as u32, spec.heads as u32, d.batch as u32];
     gpu.dispatch("attention", &params, &inputs, &out, groups)?;
     Ok(Wgpu::tensor(vec![d.batch, d.nq, spec.heads * d.dv], out))
 }

@@ -1,11 +1,15 @@
 // Fused multi-head attention with online softmax (flash-style): out = softmax(q k^T *
 // scale, masked) v per head, the score matrix never stored. A workgroup owns 16 query
-// rows of one (batch, head) and walks the keys 16 at a time: scores in workgroup
-// memory, running max and sum per row, and the owned output rows in the output buffer
-// rescaled as the maximum grows. Works for any head sizes (scores are accumulated over
-// 64-wide chunks of the query/key dimension).
-// Grid: (query tiles, heads, batch). Layouts: q [B, nq, heads * dq], k [B, nk, heads * dq],
-// v [B, nk, heads * dv], mask [B, nk] (> 0.5 = attend), out [B, nq, heads * dv].
+// rows of one (batch, head) and up to 64 of its value columns, and walks the keys 16 at
+// a time: the query and key tiles, the scores and the value tile in workgroup memory,
+// running max and sum per row, and the owned outputs (4 per invocation) in registers,
+// rescaled as the maximum grows and written once at the end. Works for any head sizes:
+// scores are accumulated over 64-wide chunks of the query/key dimension (the query tile
+// is loaded once when there is one chunk), and value dimensions beyond 64 take further
+// workgroups, which recompute the scores.
+// Grid: (query tiles x value chunks, heads, batch). Layouts: q [B, nq, heads * dq],
+// k [B, nk, heads * dq], v [B, nk, heads * dv], mask [B, nk] (> 0.5 = attend),
+// out [B, nq, heads * dv].
 
 struct Params {
     nq: u32,
@@ -29,11 +33,14 @@ const QT: u32 = 16u;
 const KT: u32 = 16u;
 const DC: u32 = 64u;
 const WG: u32 = 256u;
+// Outputs per invocation: QT * DC / WG.
+const OWN: u32 = 4u;
 // Scores of masked keys; anything below half of it is treated as masked.
 const MASKED: f32 = -3.0e38;
 
 var<workgroup> q_tile: array<array<f32, 64>, 16>;
 var<workgroup> k_tile: array<array<f32, 64>, 16>;
+var<workgroup> v_tile: array<array<f32, 64>, 16>;
 var<workgroup> weights: array<array<f32, 16>, 16>;
 var<workgroup> row_max: array<f32, 16>;
 var<workgroup> row_sum: array<f32, 16>;
@@ -41,26 +48,23 @@ var<workgroup> row_rescale: array<f32, 16>;
 
 @compute @workgroup_size(256, 1, 1)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let q0 = wg.x * QT;
+    let v_chunks = (p.dv + DC - 1u) / DC;
+    let q0 = (wg.x / v_chunks) * QT;
+    let dv0 = (wg.x % v_chunks) * DC;
+    // The value columns of this workgroup: dv0 .. dv0 + width.
+    let width = min(DC, p.dv - dv0);
     let h = wg.y;
     let b = wg.z;
     let qi = lid / KT;
     let kj = lid % KT;
     let q_stride = p.heads * p.dq;
     let v_stride = p.heads * p.dv;
-    let block = QT * p.dv;
 
-    for (var e = lid; e < block; e += WG) {
-        let r = e / p.dv;
-        if q0 + r < p.nq {
-            out[(b * p.nq + q0 + r) * v_stride + h * p.dv + e % p.dv] = 0.0;
-        }
-    }
+    var acc: array<f32, 4>;
     if lid < QT {
         row_max[lid] = MASKED;
         row_sum[lid] = 0.0;
     }
-    workgroupBarrier();
 
     let key_tiles = (p.nk + KT - 1u) / KT;
     let chunks = (p.dq + DC - 1u) / DC;
@@ -69,12 +73,15 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         var s = 0.0;
         for (var c = 0u; c < chunks; c++) {
             let d0 = c * DC;
+            let load_q = chunks > 1u || t == 0u;
             for (var e = lid; e < QT * DC; e += WG) {
                 let r = e / DC;
                 let d = d0 + e % DC;
-                let row_q = q0 + r;
+                if load_q {
+                    let row_q = q0 + r;
+                    q_tile[r][e % DC] = select(0.0, q[(b * p.nq + row_q) * q_stride + h * p.dq + d], row_q < p.nq && d < p.dq);
+                }
                 let row_k = k0 + r;
-                q_tile[r][e % DC] = select(0.0, q[(b * p.nq + row_q) * q_stride + h * p.dq + d], row_q < p.nq && d < p.dq);
                 k_tile[r][e % DC] = select(0.0, k[(b * p.nk + row_k) * q_stride + h * p.dq + d], row_k < p.nk && d < p.dq);
             }
             workgroupBarrier();
@@ -89,6 +96,12 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
             attend = mask[b * p.nk + key] > 0.5;
         }
         weights[qi][kj] = select(MASKED, s * p.scale, attend);
+        for (var e = lid; e < KT * width; e += WG) {
+            let j = e / width;
+            let d = e % width;
+            let key_j = k0 + j;
+            v_tile[j][d] = select(0.0, v[(b * p.nk + key_j) * v_stride + h * p.dv + dv0 + d], key_j < p.nk);
+        }
         workgroupBarrier();
 
         if lid < QT {
@@ -110,29 +123,27 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
         workgroupBarrier();
 
-        for (var e = lid; e < block; e += WG) {
-            let r = e / p.dv;
-            let d = e % p.dv;
-            if q0 + r < p.nq {
-                let o = (b * p.nq + q0 + r) * v_stride + h * p.dv + d;
-                var acc = out[o] * row_rescale[r];
+        for (var o = 0u; o < OWN; o++) {
+            let e = lid + o * WG;
+            if e < QT * width {
+                let r = e / width;
+                let d = e % width;
+                var a = acc[o] * row_rescale[r];
                 for (var j = 0u; j < KT; j++) {
-                    let key_j = k0 + j;
-                    if key_j < p.nk {
-                        acc = fma(weights[r][j], v[(b * p.nk + key_j) * v_stride + h * p.dv + d], acc);
-                    }
+                    a = fma(weights[r][j], v_tile[j][d], a);
                 }
-                out[o] = acc;
+                acc[o] = a;
             }
         }
         workgroupBarrier();
     }
 
-    for (var e = lid; e < block; e += WG) {
-        let r = e / p.dv;
-        if q0 + r < p.nq {
-            let o = (b * p.nq + q0 + r) * v_stride + h * p.dv + e % p.dv;
-            out[o] = select(0.0, out[o] / row_sum[r], row_sum[r] > 0.0);
+    for (var o = 0u; o < OWN; o++) {
+        let e = lid + o * WG;
+        let r = e / width;
+        if e < QT * width && q0 + r < p.nq {
+            let out_i = (b * p.nq + q0 + r) * v_stride + h * p.dv + dv0 + e % width;
+            out[out_i] = select(0.0, acc[o] / row_sum[r], row_sum[r] > 0.0);
         }
     }
 }

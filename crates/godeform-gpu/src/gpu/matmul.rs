@@ -1,12 +1,36 @@
-//! Batched matrix products with optional transposes, bias and activation (`matmul.wgsl`).
+//! Batched matrix products with optional transposes, bias and activation: the
+//! register-blocked kernel (`matmul_blocked.wgsl`) for products of at least
+//! [`BLOCK`] rows and columns, the plain 16 x 16 tiled one (`matmul.wgsl`) below that;
+//! both on the loads and epilogue of `matmul_common.wgsl`.
 
 use super::Wgpu;
 use crate::error::Result;
 use crate::ops::Matmul;
 use crate::tensor::Tensor;
 
-/// The WGSL source (without the shared prelude).
-pub(super) const SOURCE: &str = include_str!("matmul.wgsl");
+/// The plain kernel's WGSL source (without the shared prelude).
+pub(super) const SOURCE: &str = concat!(
+    include_str!("matmul_common.wgsl"),
+    include_str!("matmul.wgsl")
+);
+
+/// The blocked kernel's WGSL source (without the shared prelude).
+pub(super) const BLOCKED_SOURCE: &str = concat!(
+    include_str!("matmul_common.wgsl"),
+    include_str!("matmul_blocked.wgsl")
+);
+
+/// The blocked kernel's output block (rows and columns per workgroup).
+const BLOCK: usize = 64;
+
+/// The plain kernel's output tile.
+const TILE: usize = 16;
+
+/// Whether a product of `m` x `n` outputs runs on the blocked kernel: when it fills at
+/// least one whole block each way.
+fn blocked(m: usize, n: usize) -> bool {
+    m >= BLOCK && n >= BLOCK
+}
 
 pub(super) fn matmul(
     gpu: &Wgpu,
@@ -33,13 +57,18 @@ pub(super) fn matmul(
         0,
         0,
     ];
+    let (kernel, tile) = if blocked(d.m, d.n) {
+        ("matmul_blocked", BLOCK)
+    } else {
+        ("matmul", TILE)
+    };
     let groups = [
-        d.n.div_ceil(16) as u32,
-        d.m.div_ceil(16) as u32,
+        d.n.div_ceil(tile) as u32,
+        d.m.div_ceil(tile) as u32,
         d.batch as u32,
     ];
     gpu.dispatch(
-        "matmul",
+        kernel,
         &params,
         &[a.gpu("matmul")?.raw()?, b.gpu("matmul")?.raw()?, bias_buf],
         &out,

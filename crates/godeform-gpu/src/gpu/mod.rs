@@ -35,6 +35,7 @@ const COMMON: &str = include_str!("common.wgsl");
 /// dispatch code.
 const KERNELS: &[(&str, &str)] = &[
     ("matmul", matmul::SOURCE),
+    ("matmul_blocked", matmul::BLOCKED_SOURCE),
     ("elementwise", elementwise::SOURCE),
     ("rows", rows::SOURCE),
     ("copy", copy::SOURCE),

@@ -8,6 +8,9 @@ use crate::tensor::Tensor;
 /// The WGSL source (without the shared prelude).
 pub(super) const SOURCE: &str = include_str!("rows.wgsl");
 
+/// Invocations per workgroup (`WG` in rows.wgsl).
+const ROW_GROUP: usize = 256;
+
 pub(super) fn rows(
     gpu: &Wgpu,
     x: &Tensor,
@@ -22,12 +25,24 @@ pub(super) fn rows(
         None => (&gpu.dummy, &gpu.dummy),
     };
     let out = gpu.alloc(x.len())?;
+    // Invocations per row: the width rounded up to a power of two, 1 to 256 (rows.wgsl).
+    let lanes = cols.next_power_of_two().clamp(1, ROW_GROUP);
+    let params = [
+        rows as u32,
+        cols as u32,
+        op,
+        eps.to_bits(),
+        lanes as u32,
+        0,
+        0,
+        0,
+    ];
     gpu.dispatch(
         "rows",
-        &[rows as u32, cols as u32, op, eps.to_bits()],
+        &params,
         &[x.gpu(what)?.raw()?, gamma, beta],
         &out,
-        [rows as u32, 1, 1],
+        [rows.div_ceil(ROW_GROUP / lanes) as u32, 1, 1],
     )?;
     Ok(Wgpu::tensor(x.shape.clone(), out))
 }

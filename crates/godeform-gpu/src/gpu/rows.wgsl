@@ -1,12 +1,18 @@
-// Row-wise kernels, one workgroup of 256 invocations per row: layer norm (op 0),
-// softmax (op 1) and L2 normalisation x / max(|x|, eps) (op 2) over the last
-// dimension, with tree reductions in workgroup memory.
+// Row-wise kernels: layer norm (op 0), softmax (op 1) and L2 normalisation
+// x / max(|x|, eps) (op 2) over the last dimension, with tree reductions in workgroup
+// memory. Each row takes `lanes` invocations (a power of two, at most 256: the host
+// picks the row width rounded up), so a workgroup of 256 holds 256 / lanes rows and
+// narrow rows do not leave most of it idle.
 
 struct Params {
     rows: u32,
     cols: u32,
     op: u32,
     eps: f32,
+    lanes: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -18,64 +24,67 @@ struct Params {
 const WG: u32 = 256u;
 var<workgroup> scratch: array<f32, 256>;
 
-// Sum (max when want_max) of every invocation's `value`, returned to all of them.
-fn reduce(value: f32, lid: u32, want_max: bool) -> f32 {
+// Sum (max when want_max) of `value` over the lanes of one row (lane = lid % lanes),
+// returned to all of them.
+fn reduce(value: f32, lid: u32, lane: u32, want_max: bool) -> f32 {
     scratch[lid] = value;
     workgroupBarrier();
-    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
-        if lid < stride {
+    for (var stride = p.lanes / 2u; stride > 0u; stride /= 2u) {
+        if lane < stride {
             let other = scratch[lid + stride];
             scratch[lid] = select(scratch[lid] + other, max(scratch[lid], other), want_max);
         }
         workgroupBarrier();
     }
-    let total = scratch[0];
+    let total = scratch[lid - lane];
     workgroupBarrier();
     return total;
 }
 
 @compute @workgroup_size(256, 1, 1)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    // Every invocation of a workgroup takes the same branch: the row is uniform.
-    let row = wg.y * groups.x + wg.x;
+    // Every invocation of a workgroup takes the same branch: the op is uniform.
+    let lanes = p.lanes;
+    let lane = lid % lanes;
+    let row = (wg.y * groups.x + wg.x) * (WG / lanes) + lid / lanes;
     let valid = row < p.rows;
     let base = row * p.cols;
     if p.op == 0u {
         var sum = 0.0;
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             sum += x[base + j];
         }
-        let mean = reduce(sum, lid, false) / f32(p.cols);
+        let mean = reduce(sum, lid, lane, false) / f32(p.cols);
         var sq = 0.0;
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             let d = x[base + j] - mean;
             sq += d * d;
         }
-        let inv = inverseSqrt(reduce(sq, lid, false) / f32(p.cols) + p.eps);
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        let inv = inverseSqrt(reduce(sq, lid, lane, false) / f32(p.cols) + p.eps);
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             out[base + j] = (x[base + j] - mean) * inv * gamma[j] + beta[j];
         }
     } else if p.op == 2u {
         var sq = 0.0;
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             sq += x[base + j] * x[base + j];
         }
-        let inv = 1.0 / max(sqrt(reduce(sq, lid, false)), p.eps);
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        let inv = 1.0 / max(sqrt(reduce(sq, lid, lane, false)), p.eps);
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             out[base + j] = x[base + j] * inv;
         }
     } else {
         var m = -3.4028235e38;
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             m = max(m, x[base + j]);
         }
-        let row_max = reduce(m, lid, true);
+        let row_max = reduce(m, lid, lane, true);
         var sum = 0.0;
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             sum += exp(x[base + j] - row_max);
         }
-        let inv = 1.0 / reduce(sum, lid, false);
-        for (var j = lid; valid && j < p.cols; j += WG) {
+        let inv = 1.0 / reduce(sum, lid, lane, false);
+        for (var j = lane; valid && j < p.cols; j += lanes) {
             out[base + j] = exp(x[base + j] - row_max) * inv;
         }
     }
