@@ -27,9 +27,39 @@ pub fn all() -> Vec<Under> {
         .collect()
 }
 
+/// [`all`] and, where the wgpu backend takes subgroup kernels, the same adapter opened
+/// without them, so that both variants of those kernels are tested. Under
+/// `GODEFORM_REQUIRE_GPU=1` an adapter without subgroups is an error, as a missing
+/// adapter is: the subgroup kernels cannot silently go untested.
+pub fn all_and_plain_gpu() -> Vec<Under> {
+    let mut backends = all();
+    match godeform_gpu::Wgpu::new(true) {
+        Ok(gpu) if gpu.uses_subgroups() => {
+            let plain =
+                godeform_gpu::Wgpu::open(true, false).expect("the adapter opened a moment ago");
+            assert!(!plain.uses_subgroups());
+            backends.push(Under {
+                backend: Arc::new(plain),
+                tol: 1e-4,
+            });
+        }
+        found => {
+            let why = found.map_or_else(
+                |e| e.to_string(),
+                |g| format!("{} has no subgroups", g.name()),
+            );
+            if std::env::var("GODEFORM_REQUIRE_GPU").is_ok_and(|v| v == "1") {
+                panic!("GODEFORM_REQUIRE_GPU=1 but {why}: the subgroup kernels would go untested");
+            }
+            eprintln!("skipping the plain wgpu variants: {why}");
+        }
+    }
+    backends
+}
+
 #[test]
 fn lists_the_backends_under_test() {
-    for under in all() {
+    for under in all_and_plain_gpu() {
         println!("backend under test: {}", under.backend.name());
     }
 }

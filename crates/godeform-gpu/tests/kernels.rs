@@ -14,7 +14,7 @@
 use godeform_core::rng::Rng;
 use godeform_gpu::{Activation, Matmul};
 
-use crate::backends::{Under, all};
+use crate::backends::{Under, all, all_and_plain_gpu};
 
 fn random(rng: &mut Rng, n: usize) -> Vec<f32> {
     (0..n).map(|_| rng.normal() as f32).collect()
@@ -164,9 +164,11 @@ fn matmul_rejects_mismatched_shapes() {
 #[test]
 fn rowwise_kernels_match_the_reference() {
     let mut rng = Rng::new(2);
-    for Under { backend, tol } in all() {
+    // On wgpu with and without the subgroup reductions where the adapter has them.
+    for Under { backend, tol } in all_and_plain_gpu() {
         // Row widths of 1 to over 256 invocations per row (wgpu takes the width rounded up
-        // to a power of two, at most 256), with partial workgroups of rows.
+        // to a power of two, at most 256), with partial workgroups of rows: narrower and
+        // wider than a subgroup (8 lanes on lavapipe, 32 on NVIDIA).
         for &(rows, cols) in &[
             (1usize, 1usize),
             (7, 33),

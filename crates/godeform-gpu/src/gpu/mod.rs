@@ -38,6 +38,7 @@ const KERNELS: &[(&str, &str)] = &[
     ("matmul_blocked", matmul::BLOCKED_SOURCE),
     ("elementwise", elementwise::SOURCE),
     ("rows", rows::SOURCE),
+    (rows::SUBGROUP_KERNEL, rows::SUBGROUP_SOURCE),
     ("copy", copy::SOURCE),
     ("attention", attention::SOURCE),
     ("rope", rope::SOURCE),
@@ -49,11 +50,19 @@ const KERNELS: &[(&str, &str)] = &[
     ("segment", segment::SOURCE),
 ];
 
-/// Every kernel's complete WGSL source (prelude included), for validation in tests.
-pub fn shader_sources() -> Vec<(&'static str, String)> {
+/// Every kernel's complete WGSL source (prelude included), for validation in tests, and
+/// whether it needs the adapter's `subgroups` feature (those kernels run only where the
+/// device was opened with it: [`Wgpu::uses_subgroups`]).
+pub fn shader_sources() -> Vec<(&'static str, String, bool)> {
     KERNELS
         .iter()
-        .map(|(name, src)| (*name, format!("{COMMON}\n{src}")))
+        .map(|(name, src)| {
+            (
+                *name,
+                format!("{COMMON}\n{src}"),
+                *name == rows::SUBGROUP_KERNEL,
+            )
+        })
         .collect()
 }
 
@@ -153,6 +162,9 @@ pub struct Wgpu {
     params: wgpu::Buffer,
     batch: Mutex<Batch>,
     counters: Counters,
+    /// Whether the device was opened with the `subgroups` feature, so that kernels with a
+    /// subgroup variant take it.
+    subgroups: bool,
 }
 
 impl std::fmt::Debug for Wgpu {
@@ -163,8 +175,16 @@ impl std::fmt::Debug for Wgpu {
 
 impl Wgpu {
     /// Opens the first adapter wgpu finds (a real GPU first; software adapters such as
-    /// Mesa's lavapipe only when `allow_software`).
+    /// Mesa's lavapipe only when `allow_software`), with subgroup kernels where the
+    /// adapter has the `subgroups` feature.
     pub fn new(allow_software: bool) -> Result<Wgpu> {
+        Wgpu::open(allow_software, true)
+    }
+
+    /// [`Wgpu::new`], choosing whether kernels with a subgroup variant may take it
+    /// (`subgroups`; where the adapter lacks the feature they never do). `false` keeps
+    /// every kernel on its plain path, to compare the two.
+    pub fn open(allow_software: bool, subgroups: bool) -> Result<Wgpu> {
         let instance =
             wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
@@ -188,9 +208,15 @@ impl Wgpu {
         })?;
         let info = adapter.get_info();
         let limits = adapter.limits();
+        let subgroups = subgroups && adapter.features().contains(wgpu::Features::SUBGROUP);
+        let features = if subgroups {
+            wgpu::Features::SUBGROUP
+        } else {
+            wgpu::Features::empty()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("godeform"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -218,7 +244,13 @@ impl Wgpu {
             params,
             batch: Mutex::default(),
             counters: Counters::default(),
+            subgroups,
         })
+    }
+
+    /// Whether kernels with a subgroup variant take it (see [`Wgpu::open`]).
+    pub fn uses_subgroups(&self) -> bool {
+        self.subgroups
     }
 
     /// The adapter's description.
@@ -468,7 +500,11 @@ impl Backend for Wgpu {
         } else {
             "GPU"
         };
-        format!("{} ({kind}, {:?})", self.info.name, self.info.backend)
+        let subgroups = if self.subgroups { ", subgroups" } else { "" };
+        format!(
+            "{} ({kind}, {:?}{subgroups})",
+            self.info.name, self.info.backend
+        )
     }
 
     fn is_software(&self) -> bool {

@@ -5,8 +5,15 @@ use crate::error::Result;
 use crate::ops;
 use crate::tensor::Tensor;
 
-/// The WGSL source (without the shared prelude).
-pub(super) const SOURCE: &str = include_str!("rows.wgsl");
+/// The WGSL source (without the shared prelude): the ops with the plain reductions.
+pub(super) const SOURCE: &str = concat!(include_str!("rows.wgsl"), include_str!("rows_plain.wgsl"));
+
+/// The name and source of the variant with subgroup reductions (the `subgroups` feature).
+pub(super) const SUBGROUP_KERNEL: &str = "rows_subgroup";
+pub(super) const SUBGROUP_SOURCE: &str = concat!(
+    include_str!("rows.wgsl"),
+    include_str!("rows_subgroup.wgsl")
+);
 
 /// Invocations per workgroup (`WG` in rows.wgsl).
 const ROW_GROUP: usize = 256;
@@ -37,8 +44,13 @@ pub(super) fn rows(
         0,
         0,
     ];
+    let kernel = if gpu.subgroups {
+        SUBGROUP_KERNEL
+    } else {
+        "rows"
+    };
     gpu.dispatch(
-        "rows",
+        kernel,
         &params,
         &[x.gpu(what)?.raw()?, gamma, beta],
         &out,
