@@ -24,8 +24,13 @@ declare -A variants=(
   [paper_single_view]="--set ablation.multi_view_template=false"
   [paper_no_primary_view]="--set ablation.primary_view_query=false"
   [paper_no_pose_aware]="--set ablation.pose_aware_fusion=false"
+  # The silhouette term's forms (issue 25): the paper's squared difference over the K
+  # template views, soft IoU in those views, and no silhouette term at all.
+  [sil_paper]="--set silhouette.views=\"template\" --set silhouette.compare=\"l2\""
+  [sil_template_iou]="--set silhouette.views=\"template\""
+  [no_silhouette]="--set loss.silhouette=0"
 )
-for name in ${VARIANTS:-full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching paper_single_view paper_no_primary_view paper_no_pose_aware}; do
+for name in ${VARIANTS:-full single_view no_primary_view no_pose_embedding no_propagation no_alignment no_flow_matching paper_single_view paper_no_primary_view paper_no_pose_aware sil_paper sil_template_iou no_silhouette}; do
   if [[ -z "${variants[$name]+set}" ]]; then
     echo "unknown variant $name" >&2
     exit 2

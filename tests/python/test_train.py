@@ -163,6 +163,8 @@ def test_the_papers_silhouette_loss_is_the_squared_difference_summed_over_views_
     want = np.mean([sum((pred[b, k, i, j] - ref[b, k, i, j]).item() ** 2 for k in range(3) for i in range(5) for j in range(4)) for b in range(2)])
     assert squared_difference_loss(pred, ref).item() == pytest.approx(want, rel=1e-12)
     assert squared_difference_loss(ref, ref).item() == 0
+    # without the paper's sums (the tiny preset): the same per view and pixel
+    assert squared_difference_loss(pred, ref, sums=False).item() == pytest.approx(want / (3 * 5 * 4), rel=1e-12)
 
 
 def test_target_silhouettes_in_the_template_views_are_its_mesh_rendered_there(dataset, tmp_path):
@@ -171,7 +173,7 @@ def test_target_silhouettes_in_the_template_views_are_its_mesh_rendered_there(da
     is the transcription sum_k |sil_k(T) - mask_k|^2, batch mean."""
     import godeform
 
-    config, model, ds, cache, plan = setup(dataset, tmp_path, silhouette=SilhouetteConfig(views="template", reference="mask", compare="l2", resolution=32))
+    config, model, ds, cache, plan = setup(dataset, tmp_path, sums=True, silhouette=SilhouetteConfig(views="template", reference="mask", compare="l2", resolution=32))
     template_id = next(iter(ds.templates_by_category().values()))[0]
     entry, intrinsics = cache.template([template_id])
     stored = np.stack([ds.view(template_id, k).mask > 127 for k in range(ds.config.template.num_views)])
@@ -192,6 +194,10 @@ def test_target_silhouettes_in_the_template_views_are_its_mesh_rendered_there(da
             sil = soft_silhouette(prediction[b : b + 1], kk[None, None], e[None, None], 32, s.sigma, s.opacity)[0, 0]
             want += float(((sil - torch.from_numpy(ref).float()) ** 2).sum())
     assert got.item() == pytest.approx(want / len(pairs), rel=1e-5)
+    # the tiny preset's means: the same divided by the views and pixels
+    views = batch.template.world_from_camera.shape[1]
+    mean = Objective(model, dataclasses.replace(config, sums=False)).silhouette(prediction, batch)
+    assert mean.item() == pytest.approx(want / len(pairs) / (views * 32 * 32), rel=1e-5)
 
 
 def test_the_papers_regularisers_are_sums_on_cotangent_weights(dataset, tmp_path):
@@ -714,3 +720,60 @@ def test_part_aware_correspondence_is_the_optimum_of_the_penalised_cost(rng):
     # Parts kept: the penalised target matches more points to the same part name.
     same = lambda phi: np.mean(parts[0] == parts[1][phi])  # noqa: E731
     assert same(correspondence(template, target, parts, 0.3)) > same(correspondence(template, target)) + 0.2
+
+
+def test_part_aware_chamfer_is_the_brute_force_penalised_chamfer(rng):
+    """Against a float64 numpy transcription of ``min (|p - q|^2 + m^2 [labels differ])``
+    both ways, on random clouds and labels; plain Chamfer at m = 0; the gradient against
+    finite differences."""
+    import godeform.torch as gt
+
+    from godeform.train.objective import part_aware_chamfer
+
+    b, n, m = 2, 37, 29
+    x, y = torch.from_numpy(rng.normal(size=(b, n, 3))), torch.from_numpy(rng.normal(size=(b, m, 3)))
+    lx, ly = torch.from_numpy(rng.integers(0, 3, (b, n))), torch.from_numpy(rng.integers(0, 3, (b, m)))
+    for mismatch in (0.0, 0.5):
+        cost = ((x.numpy()[:, :, None] - y.numpy()[:, None]) ** 2).sum(-1) + mismatch**2 * (lx.numpy()[:, :, None] != ly.numpy()[:, None])
+        for reduction, reduce in (("mean", np.mean), ("sum", np.sum)):
+            want = np.mean([reduce(c.min(1)) + reduce(c.min(0)) for c in cost])
+            assert part_aware_chamfer(x, y, lx, ly, mismatch, reduction).item() == pytest.approx(want, rel=1e-12)
+    plain = gt.chamfer_distance(x.float(), y.float())[0].item()
+    assert part_aware_chamfer(x, y, lx, ly, 0.0).item() == pytest.approx(plain, rel=1e-5)
+    # the penalty moves the neighbours: a different value from the plain distance
+    assert part_aware_chamfer(x, y, lx, ly, 0.5).item() > plain + 0.05
+    xg = x.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a: part_aware_chamfer(a, y, lx, ly, 0.5), (xg,), eps=1e-7, atol=1e-6)
+
+
+def test_the_trainer_takes_the_part_aware_chamfer_with_labels(dataset, tmp_path):
+    """``part_labels`` numbers two shapes' names alike; with ``chamfer_part_mismatch`` the
+    objective's Chamfer term is :func:`part_aware_chamfer` on them, and the trainer feeds
+    it: from the same start, its first logged Chamfer term is above the plain one while
+    the flow-matching term (the same x1) is unchanged."""
+    from godeform.train.objective import part_aware_chamfer, part_labels
+
+    config, model, ds, cache, plan = setup(dataset, tmp_path, chamfer_part_mismatch=0.3)
+    _, pairs, t = plan.batch(0)
+    batch = batch_for(model, config, ds, cache, pairs, t)
+    labels = []
+    for target, template in pairs:
+        names = (ds.part_names(template), ds.part_names(target))
+        la, lb = part_labels(names)
+        assert np.array_equal(la[:, None] == lb[None, :], names[0][:, None] == names[1][None, :])
+        labels.append(torch.from_numpy(np.stack([la, lb]).astype(np.int64)))
+    batch.parts = torch.stack(labels)
+    _, terms = Objective(model, config)(batch)
+    with torch.no_grad():
+        c = model.condition(batch.template, batch.target["tokens"], batch.target["global_token"])
+        prediction = batch.template.points + model.velocity(batch.template.points, torch.zeros(len(pairs)), c)
+    want = part_aware_chamfer(prediction, batch.target["points"], batch.parts[:, 0], batch.parts[:, 1], 0.3)
+    assert terms["chamfer"].item() == pytest.approx(want.item(), rel=1e-5)
+
+    logs = {}
+    for mismatch in (0.0, 0.3):
+        changed = config.replace(chamfer_part_mismatch=mismatch, log_every=1, cache_dir=str(tmp_path / "cache"))
+        train(dataset, tmp_path / f"run-{mismatch}", changed)
+        logs[mismatch] = [json.loads(line) for line in (tmp_path / f"run-{mismatch}" / "log.jsonl").read_text().splitlines()]
+    assert logs[0.3][0]["chamfer"] > logs[0.0][0]["chamfer"] * 1.01
+    assert logs[0.3][0]["flow_matching"] == pytest.approx(logs[0.0][0]["flow_matching"], rel=1e-6)

@@ -55,8 +55,9 @@ class SilhouetteConfig:
     exactly by N splatted points, which biases the optimum slightly).
     ``compare``: ``"iou"`` (default), 1 - soft IoU per image, averaged over the views and
     the batch (:func:`godeform.train.silhouette.soft_iou_loss`); or ``"l2"``, the paper's
-    squared difference of the silhouettes, summed over the views and their pixels, averaged
-    over the batch (:func:`godeform.train.silhouette.squared_difference_loss`).
+    squared difference of the silhouettes, summed over the views and their pixels (with
+    ``sums``; without it the mean over them, as the other terms are means), averaged over
+    the batch (:func:`godeform.train.silhouette.squared_difference_loss`).
     """
 
     views: str = "target"
@@ -124,6 +125,12 @@ class TrainConfig:
     ``|p - q| + part_mismatch * (part names differ)`` between template and target points,
     so that labels and contacts land on the right part; 0 (and any pair where a shape has
     no part labels, e.g. imported meshes): plain EMD, geometry alone."""
+    chamfer_part_mismatch: float = 0.0
+    """The Chamfer term's part-mismatch penalty (canonical units): a pair of points of
+    different part names costs ``|p - q|^2 + chamfer_part_mismatch^2``, so that the
+    nearest neighbours the term pulls each point to keep to its part, as the part-aware
+    x1 does (:func:`godeform.train.objective.part_aware_chamfer`); 0 (and any pair where a
+    shape has no part labels): the plain Chamfer distance."""
     white_background: float = 0.0
     """Share of the training targets whose image is put on white by its mask before it is
     encoded, as ``godeform deform --mask`` shows a photo's object (which ones: a hash of
@@ -139,8 +146,9 @@ class TrainConfig:
     """k of the template graph (see ``graph``)."""
     sums: bool = False
     """True: the paper's sums over points for the Chamfer, Laplacian and ARAP terms (Chamfer
-    summed both ways); False: their means (N times smaller, so the same weights balance
-    them differently: docs/TRAINING.md)."""
+    summed both ways), and over views and pixels for the l2 silhouette; False: their means
+    (N, or V H W, times smaller, so the same weights balance them differently:
+    docs/TRAINING.md)."""
     silhouette: SilhouetteConfig = SilhouetteConfig()
     optim: OptimConfig = OptimConfig()
     cache_dir: str = ""
@@ -186,6 +194,7 @@ class TrainConfig:
             need(getattr(w, name) >= 0, f"loss.{name}", "must be non-negative")
         need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
         need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
+        need(0 <= self.chamfer_part_mismatch < float("inf"), "chamfer_part_mismatch", "must be finite and at least 0")
         need(0 <= self.white_background <= 1, "white_background", "must be a share in [0, 1]")
         need(self.graph in GRAPHS, "graph", f"expected one of {GRAPHS}, got {self.graph!r}")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")

@@ -9,12 +9,15 @@ For a batch of pairs (template S = x0, target points P, its image features):
   With ``flow_matching`` off (the "no flow matching" ablation), direct regression instead:
   ``FM = mean |v(S, 0, c) - (x1 - x0)|^2``, and no x_t is drawn.
 - At the t = 0 prediction ``T = S + D``, ``D = v(S, 0, c)``:
-  ``CD`` = Chamfer(T, P) (squared L2, mean both ways, :func:`godeform.torch.chamfer_distance`);
+  ``CD`` = Chamfer(T, P) (squared L2, mean both ways, :func:`godeform.torch.chamfer_distance`;
+  with ``chamfer_part_mismatch`` > 0, :func:`part_aware_chamfer`, whose neighbours keep to
+  their part as the part-aware x1 does);
   ``Lap`` = ``(1/N) sum_i |delta_i(T) - delta_i(S)|^2`` and ``ARAP`` =
   ``(1/N) sum_i sum_j w_ij |T_i - T_j - R_i (S_i - S_j)|^2`` (optimal rotations R_i) on the
   template's uniform ``graph_neighbors``-NN graph (:func:`godeform.torch.laplacian_loss`, :func:`godeform.torch.arap_loss`);
   with ``sums`` (the paper's forms) the three are sums over points instead of means, and
   with ``graph`` cotangent the graph has the point cloud's cotangent weights (:func:`template_graph`);
+  without ``sums`` the l2 silhouette below is a mean over views and pixels too;
   ``reg = mean_{b,i} |D_i|^2``; ``sil`` = 1 - soft IoU of T's soft splatting
   (:mod:`godeform.train.silhouette`) into the target's camera against the target's mask
   by default; the paper's ``sum_k |sil_k(T) - sil_k(P)|^2`` over the template's K cameras
@@ -37,7 +40,7 @@ from ..model import GODeform, PreparedTemplate
 from .config import TrainConfig
 from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silhouette, squared_difference_loss
 
-__all__ = ["Batch", "Objective", "TERMS", "correspondence", "template_graph"]
+__all__ = ["Batch", "Objective", "TERMS", "correspondence", "part_aware_chamfer", "part_labels", "template_graph"]
 
 TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette")
 
@@ -54,15 +57,44 @@ def correspondence(template: np.ndarray, target: np.ndarray, parts: tuple[np.nda
     a, b = np.ascontiguousarray(template, np.float32), np.ascontiguousarray(target, np.float32)
     if parts is None or mismatch == 0.0:
         return godeform.emd(a, b).assignment
-    names = {n: i for i, n in enumerate(sorted(set(parts[0]) | set(parts[1])))}
-    labels = [np.fromiter((names[n] for n in p), dtype=np.uint32, count=len(p)) for p in parts]
+    labels = part_labels(parts)
     return godeform.emd(a, b, labels_a=labels[0], labels_b=labels[1], mismatch_cost=mismatch).assignment
+
+
+def part_labels(parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Two shapes' part names per point (object arrays) as uint32 labels of one numbering
+    (the sorted union of the names), so that equal labels mean equal names."""
+    names = {n: i for i, n in enumerate(sorted(set(parts[0]) | set(parts[1])))}
+    a, b = (np.fromiter((names[n] for n in p), dtype=np.uint32, count=len(p)) for p in parts)
+    return a, b
+
+
+def part_aware_chamfer(x: torch.Tensor, y: torch.Tensor, x_labels: torch.Tensor, y_labels: torch.Tensor, mismatch: float, reduction: str = "mean") -> torch.Tensor:
+    """Chamfer distance of ``x`` (B, N, 3) and ``y`` (B, M, 3) whose cost counts a pair of
+    different labels (``x_labels`` (B, N), ``y_labels`` (B, M) integers) ``mismatch``
+    (canonical units) farther apart: ``c(p, q) = |p - q|^2 + mismatch^2 [label p != label
+    q]``. Per cloud ``red_x min_y c + red_y min_x c`` with ``red`` the mean (``reduction``
+    "mean") or the sum ("sum") over points, then the mean over the batch; with
+    ``mismatch`` 0 it is :func:`godeform.torch.chamfer_distance`. The neighbours are
+    chosen without gradient; the gradient is that of the chosen pairs' squared distances
+    (a subgradient where two neighbours tie)."""
+    penalty = mismatch**2 * (x_labels[:, :, None] != y_labels[:, None, :]).to(x.dtype)
+    with torch.no_grad():
+        cost = torch.cdist(x, y) ** 2 + penalty
+        nearest_y, nearest_x = cost.argmin(2), cost.argmin(1)  # (B, N) into y, (B, M) into x
+
+    def term(a: torch.Tensor, b: torch.Tensor, nearest: torch.Tensor, pen: torch.Tensor) -> torch.Tensor:
+        partner = torch.gather(b, 1, nearest[..., None].expand(-1, -1, 3))
+        per_point = ((a - partner) ** 2).sum(-1) + torch.gather(pen, 2, nearest[..., None])[..., 0]
+        return per_point.sum(1) if reduction == "sum" else per_point.mean(1)
+
+    return (term(x, y, nearest_y, penalty) + term(y, x, nearest_x, penalty.transpose(1, 2))).mean()
 
 
 class Batch:
     """What one training step needs, assembled by the trainer from the feature cache."""
 
-    def __init__(self, template: PreparedTemplate, template_intrinsics: torch.Tensor, target: dict[str, torch.Tensor], x1: torch.Tensor, t: torch.Tensor, graphs: list):
+    def __init__(self, template: PreparedTemplate, template_intrinsics: torch.Tensor, target: dict[str, torch.Tensor], x1: torch.Tensor, t: torch.Tensor, graphs: list, parts: torch.Tensor | None = None):
         self.template = template
         """Prepared templates (B, ...); ``template.points`` is x0."""
         self.template_intrinsics = template_intrinsics
@@ -78,6 +110,10 @@ class Batch:
         """(B,) flow times."""
         self.graphs = graphs
         """The templates' k-NN ``godeform.Graph``s."""
+        self.parts = parts
+        """(B, 2, N) int64 part labels of the template's and the target's points, one
+        numbering per pair (:func:`part_labels`; all 0 for a pair where a shape has none),
+        when ``chamfer_part_mismatch`` > 0; else None."""
 
 
 def template_graph(points: np.ndarray, config: TrainConfig) -> godeform.Graph:
@@ -121,7 +157,9 @@ class Objective(nn.Module):
             with torch.no_grad():
                 reference = soft_silhouette(target["points"], intrinsics, cameras, s.resolution, s.sigma, s.opacity)
         predicted = soft_silhouette(prediction, intrinsics, cameras, s.resolution, s.sigma, s.opacity)
-        return squared_difference_loss(predicted, reference) if s.compare == "l2" else soft_iou_loss(predicted, reference)
+        if s.compare == "l2":
+            return squared_difference_loss(predicted, reference, sums=self.config.sums)
+        return soft_iou_loss(predicted, reference)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         w, model = self.config.loss, self.model
@@ -140,7 +178,11 @@ class Objective(nn.Module):
         per_point = x0.shape[1] if self.config.sums else 1  # (1/N) sum_i -> sum_i
         if w.chamfer > 0:
             reduction = "sum" if self.config.sums else "mean"
-            terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"], point_reduction=reduction)[0]
+            if batch.parts is not None:
+                labels = batch.parts
+                terms["chamfer"] = part_aware_chamfer(prediction, batch.target["points"], labels[:, 0], labels[:, 1], self.config.chamfer_part_mismatch, reduction)
+            else:
+                terms["chamfer"] = gt.chamfer_distance(prediction, batch.target["points"], point_reduction=reduction)[0]
         if w.laplacian > 0:
             terms["laplacian"] = per_point * gt.laplacian_loss(prediction, x0, graphs=batch.graphs)
         if w.arap > 0:

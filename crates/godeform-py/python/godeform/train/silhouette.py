@@ -82,10 +82,13 @@ def soft_iou_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-6) -
     return (1 - inter / (union + eps)).mean()
 
 
-def squared_difference_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def squared_difference_loss(pred: torch.Tensor, target: torch.Tensor, sums: bool = True) -> torch.Tensor:
     """The paper's L_sil: ``sum_k |pred_k - target_k|^2`` over the views and pixels of each
-    item's images (B, V, H, W), averaged over the batch."""
-    return ((pred - target) ** 2).sum(dim=(-3, -2, -1)).mean()
+    item's images (B, V, H, W), averaged over the batch; with ``sums`` false the mean over
+    the views and pixels instead (the sum divided by V H W), the normalisation of the
+    project's other terms."""
+    per_item = ((pred - target) ** 2).flatten(1)
+    return (per_item.sum(1) if sums else per_item.mean(1)).mean()
 
 
 class TargetSilhouettes:

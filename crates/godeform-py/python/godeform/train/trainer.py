@@ -45,7 +45,7 @@ from ..model.export import load_weights
 from .cache import FeatureCache, default_cache_dir
 from .config import OptimConfig, TrainConfig, model_config
 from .dataset import Dataset
-from .objective import TERMS, Batch, Objective, correspondence, template_graph
+from .objective import TERMS, Batch, Objective, correspondence, part_labels, template_graph
 from .pairs import PairPlan
 from .silhouette import TargetSilhouettes
 from .plot import plot_curves
@@ -291,19 +291,23 @@ def train(
         target = cache.target(targets)
         if silhouettes is not None:
             target["template_masks"] = silhouettes(targets, intrinsics, template.world_from_camera, target["mask"].shape[-1])
-        x1 = []
+        x1, labels = [], []
         for (tgt, tpl), x0, p in zip(pairs, template.points, target["points"]):
+            names = (part_names(tpl), part_names(tgt)) if config.part_mismatch > 0 or config.chamfer_part_mismatch > 0 else (None, None)
+            parts = None if names[0] is None or names[1] is None else names
             if (tpl, tgt) not in assignments:
-                names = (part_names(tpl), part_names(tgt)) if config.part_mismatch > 0 else (None, None)
-                parts = None if names[0] is None or names[1] is None else names
                 phi = correspondence(x0.numpy(), p.numpy(), parts, config.part_mismatch)
                 assignments[(tpl, tgt)] = phi.astype(np.int16 if len(phi) < 2**15 else np.int32)
             x1.append(p[torch.from_numpy(assignments[(tpl, tgt)].astype(np.int64))])
+            if config.chamfer_part_mismatch > 0:
+                pair = part_labels(parts) if parts is not None else (np.zeros(len(x0), np.uint32), np.zeros(len(p), np.uint32))
+                labels.append(torch.from_numpy(np.stack(pair).astype(np.int64)))
             if tpl not in graphs:
                 graphs[tpl] = template_graph(x0.numpy(), config)
         move = lambda x: x.to(device)  # noqa: E731
         template = type(template)(**{k: move(v) for k, v in vars(template).items()})
-        return Batch(template, move(intrinsics), {k: move(v) for k, v in target.items()}, move(torch.stack(x1)), move(t), [graphs[i] for i in templates])
+        parts_tensor = move(torch.stack(labels)) if labels else None
+        return Batch(template, move(intrinsics), {k: move(v) for k, v in target.items()}, move(torch.stack(x1)), move(t), [graphs[i] for i in templates], parts_tensor)
 
     def write_checkpoint() -> None:
         if not d.main:
