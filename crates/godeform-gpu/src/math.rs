@@ -70,9 +70,36 @@ fn fold_lanes(row: &[f32], init: f32, f: impl Fn(f32, f32) -> f32) -> f32 {
     acc.into_iter().chain(rest.iter().copied()).fold(init, f)
 }
 
+/// Whether the loops here may run their AVX2 copies (the CPU has AVX2 and
+/// [`godeform_core::simd::simd`] allows it). The copies compute bit-identical results:
+/// Rust never fuses a multiply and an add by itself, so only the vector width changes
+/// (8 lanes where baseline x86-64 gives the compiler 4).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn avx2() -> bool {
+    godeform_core::simd::simd() >= godeform_core::simd::Simd::Avx2
+}
+
 /// Softmax of `row` in place. Entries of `-inf` (masked keys) get weight 0, and a row
 /// of only `-inf` becomes zeros.
 pub fn softmax_in_place(row: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: the CPU has AVX2 (`avx2`).
+        return unsafe { softmax_avx2(row) };
+    }
+    softmax_body(row)
+}
+
+/// [`softmax_in_place`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn softmax_avx2(row: &mut [f32]) {
+    softmax_body(row)
+}
+
+#[inline(always)]
+fn softmax_body(row: &mut [f32]) {
     // `f32::max` handles NaN operands and does not vectorise; this comparison does.
     let max = fold_lanes(row, f32::NEG_INFINITY, |a, b| if b > a { b } else { a });
     if max == f32::NEG_INFINITY {
@@ -109,6 +136,35 @@ mod tests {
         assert_eq!(super::exp(-200.0), super::exp(-87.3));
         assert!(super::exp(-87.3) > 0.0 && super::exp(-87.3) < 1e-37);
         assert!(super::exp(100.0) > 1e38);
+    }
+
+    #[test]
+    fn the_avx2_copies_are_bit_identical_to_the_baseline() {
+        use crate::ops::Activation;
+        use godeform_core::simd::{Simd, limit_simd, simd};
+        let mut rng = godeform_core::rng::Rng::new(11);
+        let x: Vec<f32> = (0..4099)
+            .map(|_| (rng.next_f64() * 60.0 - 30.0) as f32)
+            .collect();
+        let run = || {
+            let mut outs = vec![x.clone()];
+            super::softmax_in_place(&mut outs[0]);
+            for act in [Activation::Gelu, Activation::Silu, Activation::Relu] {
+                let mut y = x.clone();
+                act.apply_all(&mut y);
+                outs.push(y);
+            }
+            outs
+        };
+        let wide = run();
+        let level = simd();
+        limit_simd(Simd::Portable);
+        let baseline = run();
+        limit_simd(Simd::Avx512);
+        assert_eq!(simd(), level);
+        for (w, b) in wide.iter().zip(&baseline) {
+            assert!(w.iter().zip(b).all(|(w, b)| w.to_bits() == b.to_bits()));
+        }
     }
 
     #[test]

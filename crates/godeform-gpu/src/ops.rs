@@ -31,8 +31,27 @@ impl Activation {
     }
 
     /// Applies the activation to every value of `xs` in place: one match, then a loop
-    /// the compiler can vectorise.
+    /// the compiler can vectorise (8 lanes wide where the CPU has AVX2:
+    /// [`crate::math::avx2`]).
     pub fn apply_all(self, xs: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::math::avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { self.apply_all_avx2(xs) };
+        }
+        self.apply_all_body(xs)
+    }
+
+    /// [`Activation::apply_all`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn apply_all_avx2(self, xs: &mut [f32]) {
+        self.apply_all_body(xs)
+    }
+
+    #[inline(always)]
+    fn apply_all_body(self, xs: &mut [f32]) {
+        #[inline(always)]
         fn each(xs: &mut [f32], f: impl Fn(f32) -> f32) {
             xs.iter_mut().for_each(|x| *x = f(*x));
         }
