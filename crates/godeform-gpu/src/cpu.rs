@@ -325,14 +325,7 @@ impl Backend for Cpu {
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
             .with_min_len(rows_per_task(cols))
-            .for_each(|(o, r)| {
-                let mean = r.iter().sum::<f32>() / cols as f32;
-                let var = r.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / cols as f32;
-                let inv = 1.0 / (var + eps).sqrt();
-                for j in 0..cols {
-                    o[j] = (r[j] - mean) * inv * g[j] + b[j];
-                }
-            });
+            .for_each(|(o, r)| crate::math::layer_norm_row(o, r, g, b, eps));
         Ok(host(x.shape.clone(), out))
     }
 

@@ -118,6 +118,45 @@ fn softmax_body(row: &mut [f32]) {
     row.iter_mut().for_each(|v| *v *= inv);
 }
 
+/// Layer norm of row `r` into `o` with weights `g` and biases `b` (all of one length):
+/// `(r - mean) / sqrt(var + eps) * g + b`, the mean and the (biased) variance summed in
+/// [`LANES`] accumulators so that they vectorise.
+pub fn layer_norm_row(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: the CPU has AVX2 (`avx2`).
+        return unsafe { layer_norm_row_avx2(o, r, g, b, eps) };
+    }
+    layer_norm_row_body(o, r, g, b, eps)
+}
+
+/// [`layer_norm_row`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn layer_norm_row_avx2(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
+    layer_norm_row_body(o, r, g, b, eps)
+}
+
+#[inline(always)]
+fn layer_norm_row_body(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
+    let n = r.len() as f32;
+    let mean = fold_lanes(r, 0.0, |a, v| a + v) / n;
+    let mut acc = [0f32; LANES];
+    let chunks = r.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] += (c[l] - mean) * (c[l] - mean);
+        }
+    }
+    let var =
+        (acc.iter().sum::<f32>() + rest.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>()) / n;
+    let inv = 1.0 / (var + eps).sqrt();
+    for (((o, &v), &g), &b) in o.iter_mut().zip(r).zip(g).zip(b) {
+        *o = (v - mean) * inv * g + b;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -149,6 +188,10 @@ mod tests {
         let run = || {
             let mut outs = vec![x.clone()];
             super::softmax_in_place(&mut outs[0]);
+            let (g, b): (Vec<f32>, Vec<f32>) = x.iter().map(|v| (v * 0.1, 1.0 - v)).unzip();
+            let mut ln = vec![0.0; x.len()];
+            super::layer_norm_row(&mut ln, &x, &g, &b, 1e-5);
+            outs.push(ln);
             for act in [Activation::Gelu, Activation::Silu, Activation::Relu] {
                 let mut y = x.clone();
                 act.apply_all(&mut y);
