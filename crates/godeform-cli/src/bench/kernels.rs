@@ -138,6 +138,20 @@ fn rows(side: usize) -> Vec<Row> {
             shapes: vec![vec![1024, 768], vec![768], vec![768]],
             run: Box::new(|b, t| b.layer_norm(&t[0], &t[1], &t[2], 1e-6)),
         },
+        Row {
+            name: "layer norm: 8192 x 32, tiny's width (bytes read + written)".into(),
+            work: 2.0 * 4.0 * 8192.0 * 32.0,
+            unit: "GB/s",
+            shapes: vec![vec![8192, 32], vec![32], vec![32]],
+            run: Box::new(|b, t| b.layer_norm(&t[0], &t[1], &t[2], 1e-6)),
+        },
+        Row {
+            name: "softmax: 4096 x 256 (bytes read + written)".into(),
+            work: 2.0 * 4.0 * 4096.0 * 256.0,
+            unit: "GB/s",
+            shapes: vec![vec![4096, 256]],
+            run: Box::new(|b, t| b.softmax(&t[0])),
+        },
     ]
 }
 

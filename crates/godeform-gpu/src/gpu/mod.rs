@@ -148,6 +148,17 @@ impl std::fmt::Debug for Pool {
     }
 }
 
+/// Whether subgroup kernels may be used, from `GODEFORM_GPU_SUBGROUPS` (`None`: unset).
+fn subgroups_setting(value: Option<&str>) -> Result<bool> {
+    match value {
+        None | Some("1") => Ok(true),
+        Some("0") => Ok(false),
+        Some(v) => Err(Error::Gpu(format!(
+            "GODEFORM_GPU_SUBGROUPS={v:?}: expected 0 (plain kernels) or 1 (subgroup kernels where the adapter has them)"
+        ))),
+    }
+}
+
 /// The wgpu backend on one adapter.
 pub struct Wgpu {
     device: wgpu::Device,
@@ -176,9 +187,12 @@ impl std::fmt::Debug for Wgpu {
 impl Wgpu {
     /// Opens the first adapter wgpu finds (a real GPU first; software adapters such as
     /// Mesa's lavapipe only when `allow_software`), with subgroup kernels where the
-    /// adapter has the `subgroups` feature.
+    /// adapter has the `subgroups` feature, unless `GODEFORM_GPU_SUBGROUPS=0` (for a
+    /// comparison, or a driver whose subgroup operations misbehave; `1` or unset: use
+    /// them).
     pub fn new(allow_software: bool) -> Result<Wgpu> {
-        Wgpu::open(allow_software, true)
+        let setting = std::env::var("GODEFORM_GPU_SUBGROUPS").ok();
+        Wgpu::open(allow_software, subgroups_setting(setting.as_deref())?)
     }
 
     /// [`Wgpu::new`], choosing whether kernels with a subgroup variant may take it
@@ -677,5 +691,22 @@ impl Backend for Wgpu {
 
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
         segment::segment_reduce(self, x, offsets, op)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_subgroup_setting_takes_0_or_1_and_names_anything_else() {
+        assert!(super::subgroups_setting(None).unwrap());
+        assert!(super::subgroups_setting(Some("1")).unwrap());
+        assert!(!super::subgroups_setting(Some("0")).unwrap());
+        let e = super::subgroups_setting(Some("off"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("GODEFORM_GPU_SUBGROUPS=\"off\"") && e.contains("expected 0"),
+            "{e}"
+        );
     }
 }
