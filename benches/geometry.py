@@ -6,13 +6,16 @@ Each row is measured in a fresh child process so that its peak memory (the growt
 the process's high-water RSS during the timed calls) belongs to it alone. Times are the
 best of several repetitions (at least half a second of them) after a warm-up. Prints a Markdown table: our time, the
 reference's time, the ratio (reference / ours, > 1 means godeform is faster), and peak
-extra memory of each.
+extra memory of each. One reference is godeform itself: `godeform_floor`, the same call
+on one thread divided by the thread count, the floor of perfect scaling (its ratio is
+below 1 by what the parallel call costs beyond that).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -30,6 +33,17 @@ def cloud(n, seed, scale=1.0, offset=0.0):
 def chamfer_godeform(a, b):
     import godeform
     return godeform.chamfer(a, b).distance
+
+
+def chamfer_godeform_floor(a, b):
+    """The same call on one thread (its child runs with RAYON_NUM_THREADS=1), timed as
+    that time over the parent's thread count: the floor of perfect scaling, which a
+    call's fixed costs (the threads' wake-up, the merge, Python) keep it above."""
+    return chamfer_godeform(a, b)
+
+
+# Implementations measured on one thread, their time divided by the parent's threads.
+ONE_THREAD = {"chamfer_godeform_floor"}
 
 
 def chamfer_ckdtree(a, b):
@@ -83,11 +97,11 @@ def knn_ckdtree(a, b):
     return float((d ** 2).sum())
 
 
-IMPLEMENTATIONS = {f.__name__: f for f in [chamfer_godeform, chamfer_ckdtree, chamfer_pykdtree, chamfer_torch_cdist, emd_godeform, emd_scipy, emd_pot, knn_godeform, knn_ckdtree]}
+IMPLEMENTATIONS = {f.__name__: f for f in [chamfer_godeform, chamfer_godeform_floor, chamfer_ckdtree, chamfer_pykdtree, chamfer_torch_cdist, emd_godeform, emd_scipy, emd_pot, knn_godeform, knn_ckdtree]}
 
 # (row name, points, ours, references, repetitions)
 ROWS = [
-    ("Chamfer 1024 vs 1024", 1024, "chamfer_godeform", ["chamfer_ckdtree", "chamfer_pykdtree", "chamfer_torch_cdist"], 50),
+    ("Chamfer 1024 vs 1024", 1024, "chamfer_godeform", ["chamfer_godeform_floor", "chamfer_ckdtree", "chamfer_pykdtree", "chamfer_torch_cdist"], 50),
     ("Chamfer 16384 vs 16384", 16384, "chamfer_godeform", ["chamfer_ckdtree", "chamfer_pykdtree", "chamfer_torch_cdist"], 5),
     ("Exact EMD 1024", 1024, "emd_godeform", ["emd_scipy", "emd_pot"], 3),
     ("Exact EMD 2048", 2048, "emd_godeform", ["emd_scipy", "emd_pot"], 2),
@@ -116,10 +130,15 @@ def measure(impl: str, n: int, reps: int) -> dict:
 
 
 def child(impl: str, n: int, reps: int) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--child", impl, str(n), str(reps)], capture_output=True, text=True)
+    env = {**os.environ, "RAYON_NUM_THREADS": "1"} if impl in ONE_THREAD else None
+    out = subprocess.run([sys.executable, __file__, "--child", impl, str(n), str(reps)], capture_output=True, text=True, env=env)
     if out.returncode != 0:
         return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
-    return json.loads(out.stdout)
+    result = json.loads(out.stdout)
+    if impl in ONE_THREAD:
+        import godeform
+        result["seconds"] /= godeform.threads()
+    return result
 
 
 def fmt_time(s):
