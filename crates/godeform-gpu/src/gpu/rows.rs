@@ -44,7 +44,7 @@ pub(super) fn rows(
         0,
         0,
     ];
-    let kernel = if gpu.subgroups {
+    let kernel = if uses_subgroups(gpu, lanes) {
         SUBGROUP_KERNEL
     } else {
         "rows"
@@ -57,6 +57,20 @@ pub(super) fn rows(
         [rows.div_ceil(ROW_GROUP / lanes) as u32, 1, 1],
     )?;
     Ok(Wgpu::tensor(x.shape.clone(), out))
+}
+
+/// Most subgroups a row may span for the subgroup reduction: beyond a subgroup, each
+/// invocation reads every run's result (rows_subgroup.wgsl), where the tree takes
+/// log2(lanes) steps. On lavapipe (8-lane subgroups, beside a training run) the subgroup
+/// kernel was 2x faster than the tree at 32 lanes (4 runs) and 1.6x to 2x slower at
+/// 256 (32 runs): docs/BENCHMARKS.md.
+const MAX_SUBGROUP_RUNS: usize = 4;
+
+/// Whether rows of `lanes` invocations take the subgroup kernel: the device has
+/// subgroups and a row spans at most [`MAX_SUBGROUP_RUNS`] of the smallest subgroups the
+/// adapter may use.
+pub(super) fn uses_subgroups(gpu: &Wgpu, lanes: usize) -> bool {
+    gpu.subgroups && lanes <= MAX_SUBGROUP_RUNS * gpu.info.subgroup_min_size.max(1) as usize
 }
 
 pub(super) fn layer_norm(

@@ -3,7 +3,8 @@
 // row's lanes, consecutive slots, fill aligned runs of one subgroup. A reduction is a
 // butterfly of subgroupShuffleXor over min(lanes, subgroup size) lanes, then, for rows
 // wider than a subgroup, one pass over the row's runs in workgroup memory: two barriers
-// where the tree takes log2(lanes) + 2.
+// where the tree takes log2(lanes) + 2. That pass reads every run, so the host takes
+// this kernel only for rows of at most a few subgroups (`rows::MAX_SUBGROUP_RUNS`).
 
 var<private> subgroup_width: u32;
 
