@@ -407,6 +407,8 @@ fn fused_attention_matches_the_reference() {
         (1, 33, 1025, 2, 64, 64, true),
         (1, 1000, 7, 1, 65, 130, true),
         (2, 17, 40, 4, 16, 16, true),
+        // Wider than one workgroup's 12 value chunks (768 values): two value groups.
+        (1, 20, 50, 2, 32, 800, true),
     ];
     for Under { backend, tol } in all() {
         let name = backend.name();

@@ -5,8 +5,16 @@ use crate::error::Result;
 use crate::ops::Attention;
 use crate::tensor::Tensor;
 
-/// The WGSL source (without the shared prelude).
-pub(super) const SOURCE: &str = include_str!("attention.wgsl");
+/// The WGSL sources (without the shared prelude): one 64-wide value chunk per
+/// workgroup, for heads of at most 64 values, and 12 chunks, for wider ones, so that a
+/// key tile's scores are computed once for up to 768 values (`VC` in attention.wgsl).
+pub(super) const SOURCE: &str = concat!("const VC: u32 = 1u;\n", include_str!("attention.wgsl"));
+pub(super) const WIDE_SOURCE: &str =
+    concat!("const VC: u32 = 12u;\n", include_str!("attention.wgsl"));
+
+/// Value columns per value chunk, and chunks per workgroup of the wide kernel.
+const CHUNK: usize = 64;
+const WIDE_CHUNKS: usize = 12;
 
 pub(super) fn attention(
     gpu: &Wgpu,
@@ -36,9 +44,14 @@ pub(super) fn attention(
         v.gpu(OP)?.raw()?,
         mask_buf,
     ];
-    // Query tiles of 16 rows times value chunks of 64 columns (attention.wgsl).
-    let tiles = d.nq.div_ceil(16) * d.dv.div_ceil(64);
+    // Query tiles of 16 rows times value groups of one or 12 chunks (attention.wgsl).
+    let (kernel, span) = if d.dv <= CHUNK {
+        ("attention", CHUNK)
+    } else {
+        ("attention_wide", CHUNK * WIDE_CHUNKS)
+    };
+    let tiles = d.nq.div_ceil(16) * d.dv.div_ceil(span);
     let groups = [tiles as u32, spec.heads as u32, d.batch as u32];
-    gpu.dispatch("attention", &params, &inputs, &out, groups)?;
+    gpu.dispatch(kernel, &params, &inputs, &out, groups)?;
     Ok(Wgpu::tensor(vec![d.batch, d.nq, spec.heads * d.dv], out))
 }

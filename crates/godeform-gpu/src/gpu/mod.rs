@@ -41,6 +41,7 @@ const KERNELS: &[(&str, &str)] = &[
     (rows::SUBGROUP_KERNEL, rows::SUBGROUP_SOURCE),
     ("copy", copy::SOURCE),
     ("attention", attention::SOURCE),
+    ("attention_wide", attention::WIDE_SOURCE),
     ("rope", rope::SOURCE),
     ("bilinear", bilinear::SOURCE),
     ("patchify", patchify::SOURCE),
