@@ -163,13 +163,14 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         workgroupBarrier();
     }
 
-    for (var c = 0u; c < chunks_here; c++) {
+    // Constant loop bounds throughout, so that `acc` can stay in registers.
+    for (var c = 0u; c < VC; c++) {
         let dv0 = dv_base + c * DC;
-        let width = min(DC, p.dv - dv0);
+        let width = min(DC, p.dv - min(dv0, p.dv));
         for (var o = 0u; o < OWN; o++) {
             let e = lid + o * WG;
-            let r = e / width;
-            if e < QT * width && q0 + r < p.nq {
+            let r = e / max(width, 1u);
+            if c < chunks_here && e < QT * width && q0 + r < p.nq {
                 let out_i = (b * p.nq + q0 + r) * v_stride + h * p.dv + dv0 + e % width;
                 out[out_i] = select(0.0, acc[c * OWN + o] / row_sum[r], row_sum[r] > 0.0);
             }
