@@ -699,12 +699,13 @@ impl Backend for Wgpu {
 mod tests {
     #[test]
     fn the_subgroup_setting_takes_0_or_1_and_names_anything_else() {
-        assert!(super::subgroups_setting(None).unwrap());
-        assert!(super::subgroups_setting(Some("1")).unwrap());
-        assert!(!super::subgroups_setting(Some("0")).unwrap());
+        assert!(matches!(super::subgroups_setting(None), Ok(true)));
+        assert!(matches!(super::subgroups_setting(Some("1")), Ok(true)));
+        assert!(matches!(super::subgroups_setting(Some("0")), Ok(false)));
         let e = super::subgroups_setting(Some("off"))
-            .unwrap_err()
-            .to_string();
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(
             e.contains("GODEFORM_GPU_SUBGROUPS=\"off\"") && e.contains("expected 0"),
             "{e}"
