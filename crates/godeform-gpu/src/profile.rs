@@ -6,6 +6,10 @@
 //! (propagation is attention), sparse convolution `2 pairs Cin Cout` over the occupied
 //! neighbour pairs, k-NN `8 B N Q` (3 differences, 3 products, 2 sums per pair). Row
 //! kernels (norms, activations, gathers) are memory-bound and not counted.
+//!
+//! With [`Counting::timing`] it also times every operation, synchronising the backend
+//! after each one: on the CPU backend, which runs each operation to completion, that is
+//! the operation's own time; on a GPU it adds one submission per operation.
 
 use std::sync::Arc;
 use std::sync::Mutex;
@@ -21,6 +25,19 @@ use crate::tensor::Tensor;
 pub struct Counting {
     inner: Arc<dyn Backend>,
     flops: AtomicU64,
+    /// Per-operation totals, when timing (see [`Counting::timing`]).
+    ops: Option<Mutex<Vec<OpTime>>>,
+}
+
+/// One operation's totals: how often it ran and for how long.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OpTime {
+    /// The [`Backend`] method's name.
+    pub op: &'static str,
+    /// Calls.
+    pub calls: u64,
+    /// Wall time, seconds, the backend synchronised after each call.
+    pub seconds: f64,
 }
 
 impl Counting {
@@ -29,6 +46,15 @@ impl Counting {
         Counting {
             inner,
             flops: AtomicU64::new(0),
+            ops: None,
+        }
+    }
+
+    /// Wraps `inner`, and times every operation.
+    pub fn timing(inner: Arc<dyn Backend>) -> Counting {
+        Counting {
+            ops: Some(Mutex::new(Vec::new())),
+            ..Counting::new(inner)
         }
     }
 
@@ -37,9 +63,58 @@ impl Counting {
         self.flops.load(Ordering::Relaxed)
     }
 
+    /// Per-operation totals so far (empty unless timing).
+    pub fn op_times(&self) -> Vec<OpTime> {
+        self.ops
+            .as_ref()
+            .and_then(|o| o.lock().ok().map(|o| o.clone()))
+            .unwrap_or_default()
+    }
+
     fn add(&self, n: usize) {
         self.flops.fetch_add(n as u64, Ordering::Relaxed);
     }
+
+    /// Runs `f` as operation `op`, timed when timing.
+    fn timed<T>(&self, op: &'static str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let Some(ops) = &self.ops else {
+            return f();
+        };
+        let start = Instant::now();
+        let out = f()?;
+        self.inner.synchronize()?;
+        let seconds = start.elapsed().as_secs_f64();
+        if let Ok(mut ops) = ops.lock() {
+            match ops.iter_mut().find(|t| t.op == op) {
+                Some(t) => {
+                    t.calls += 1;
+                    t.seconds += seconds;
+                }
+                None => ops.push(OpTime {
+                    op,
+                    calls: 1,
+                    seconds,
+                }),
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `after - before`, per operation, those that ran.
+fn op_times_since(before: &[OpTime], after: &[OpTime]) -> Vec<OpTime> {
+    after
+        .iter()
+        .filter_map(|a| {
+            let b = before.iter().find(|b| b.op == a.op);
+            let calls = a.calls - b.map_or(0, |b| b.calls);
+            (calls > 0).then(|| OpTime {
+                op: a.op,
+                calls,
+                seconds: a.seconds - b.map_or(0.0, |b| b.seconds),
+            })
+        })
+        .collect()
 }
 
 impl Backend for Counting {
@@ -70,31 +145,31 @@ impl Backend for Counting {
     ) -> Result<Tensor> {
         let d = spec.dims(a, b, bias)?;
         self.add(2 * d.batch * d.m * d.n * d.k);
-        self.inner.matmul(a, b, bias, spec)
+        self.timed("matmul", || self.inner.matmul(a, b, bias, spec))
     }
     fn layer_norm(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
-        self.inner.layer_norm(x, gamma, beta, eps)
+        self.timed("layer_norm", || self.inner.layer_norm(x, gamma, beta, eps))
     }
     fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        self.inner.activation(x, activation)
+        self.timed("activation", || self.inner.activation(x, activation))
     }
     fn add(&self, a: &Tensor, b: &Tensor) -> Result<Tensor> {
-        self.inner.add(a, b)
+        self.timed("add", || self.inner.add(a, b))
     }
     fn scale(&self, x: &Tensor, s: f32) -> Result<Tensor> {
-        self.inner.scale(x, s)
+        self.timed("scale", || self.inner.scale(x, s))
     }
     fn softmax(&self, x: &Tensor) -> Result<Tensor> {
-        self.inner.softmax(x)
+        self.timed("softmax", || self.inner.softmax(x))
     }
     fn concat(&self, parts: &[&Tensor]) -> Result<Tensor> {
-        self.inner.concat(parts)
+        self.timed("concat", || self.inner.concat(parts))
     }
     fn gather_rows(&self, x: &Tensor, indices: &[u32]) -> Result<Tensor> {
-        self.inner.gather_rows(x, indices)
+        self.timed("gather_rows", || self.inner.gather_rows(x, indices))
     }
     fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
-        self.inner.l2_normalize(x)
+        self.timed("l2_normalize", || self.inner.l2_normalize(x))
     }
     fn attention(
         &self,
@@ -106,7 +181,7 @@ impl Backend for Counting {
     ) -> Result<Tensor> {
         let d = spec.dims(q, k, v, mask)?;
         self.add(2 * d.batch * spec.heads * d.nq * d.nk * (d.dq + d.dv));
-        self.inner.attention(q, k, v, mask, spec)
+        self.timed("attention", || self.inner.attention(q, k, v, mask, spec))
     }
     fn rope(
         &self,
@@ -116,19 +191,19 @@ impl Backend for Counting {
         heads: usize,
         first: usize,
     ) -> Result<Tensor> {
-        self.inner.rope(x, cos, sin, heads, first)
+        self.timed("rope", || self.inner.rope(x, cos, sin, heads, first))
     }
     fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
-        self.inner.bilinear(grid, points)
+        self.timed("bilinear", || self.inner.bilinear(grid, points))
     }
     fn patchify(&self, images: &Tensor, patch: usize) -> Result<Tensor> {
-        self.inner.patchify(images, patch)
+        self.timed("patchify", || self.inner.patchify(images, patch))
     }
     fn knn(&self, points: &Tensor, queries: &Tensor, k: usize) -> Result<(Vec<u32>, Tensor)> {
         let (n, q) = (points.len() / 3, queries.len() / 3);
         let batch = points.shape().first().copied().unwrap_or(1).max(1);
         self.add(8 * n * q / batch);
-        self.inner.knn(points, queries, k)
+        self.timed("knn", || self.inner.knn(points, queries, k))
     }
     fn farthest_point_sampling(
         &self,
@@ -136,7 +211,9 @@ impl Backend for Counting {
         count: usize,
         start: usize,
     ) -> Result<Vec<u32>> {
-        self.inner.farthest_point_sampling(points, count, start)
+        self.timed("farthest_point_sampling", || {
+            self.inner.farthest_point_sampling(points, count, start)
+        })
     }
     fn sparse_conv(
         &self,
@@ -151,10 +228,14 @@ impl Backend for Counting {
             weight.shape().get(2).copied().unwrap_or(0),
         );
         self.add(2 * pairs * cin * cout);
-        self.inner.sparse_conv(x, nb, weight, bias)
+        self.timed("sparse_conv", || {
+            self.inner.sparse_conv(x, nb, weight, bias)
+        })
     }
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
-        self.inner.segment_reduce(x, offsets, op)
+        self.timed("segment_reduce", || {
+            self.inner.segment_reduce(x, offsets, op)
+        })
     }
 }
 
@@ -167,22 +248,39 @@ pub struct StageTime {
     pub seconds: f64,
     /// FLOPs counted in it.
     pub flops: u64,
+    /// Its operations' times, longest first (empty unless the counter is timing).
+    pub ops: Vec<OpTime>,
+}
+
+/// Where the current stage began: time, FLOPs and operation totals.
+struct Began {
+    at: Instant,
+    flops: u64,
+    ops: Vec<OpTime>,
 }
 
 /// Times consecutive stages: [`Profiler::mark`] closes the stage that began at the
 /// previous mark (or at [`Profiler::start`]).
 pub struct Profiler {
     counter: Arc<Counting>,
-    state: Mutex<(Instant, u64, Vec<StageTime>)>,
+    state: Mutex<(Began, Vec<StageTime>)>,
 }
 
 impl Profiler {
     /// A profiler over the counting backend the network runs on.
     pub fn new(counter: Arc<Counting>) -> Profiler {
-        let flops = counter.flops();
+        let began = Profiler::now(&counter);
         Profiler {
             counter,
-            state: Mutex::new((Instant::now(), flops, Vec::new())),
+            state: Mutex::new((began, Vec::new())),
+        }
+    }
+
+    fn now(counter: &Counting) -> Began {
+        Began {
+            at: Instant::now(),
+            flops: counter.flops(),
+            ops: counter.op_times(),
         }
     }
 
@@ -190,8 +288,7 @@ impl Profiler {
     pub fn start(&self) -> Result<()> {
         self.counter.synchronize()?;
         if let Ok(mut s) = self.state.lock() {
-            s.0 = Instant::now();
-            s.1 = self.counter.flops();
+            s.0 = Profiler::now(&self.counter);
         }
         Ok(())
     }
@@ -199,23 +296,25 @@ impl Profiler {
     /// Ends the current stage under `stage` (stages of the same name add up).
     pub fn mark(&self, stage: &str) -> Result<()> {
         self.counter.synchronize()?;
-        let (now, flops) = (Instant::now(), self.counter.flops());
+        let now = Profiler::now(&self.counter);
         if let Ok(mut s) = self.state.lock() {
-            let seconds = now.duration_since(s.0).as_secs_f64();
-            let spent = flops - s.1;
-            match s.2.iter_mut().find(|t| t.stage == stage) {
+            let seconds = now.at.duration_since(s.0.at).as_secs_f64();
+            let spent = now.flops - s.0.flops;
+            let ops = op_times_since(&s.0.ops, &now.ops);
+            match s.1.iter_mut().find(|t| t.stage == stage) {
                 Some(t) => {
                     t.seconds += seconds;
                     t.flops += spent;
+                    t.ops = add_op_times(std::mem::take(&mut t.ops), &ops);
                 }
-                None => s.2.push(StageTime {
+                None => s.1.push(StageTime {
                     stage: stage.to_owned(),
                     seconds,
                     flops: spent,
+                    ops: add_op_times(Vec::new(), &ops),
                 }),
             }
             s.0 = now;
-            s.1 = flops;
         }
         Ok(())
     }
@@ -224,7 +323,22 @@ impl Profiler {
     pub fn take(&self) -> Vec<StageTime> {
         self.state
             .lock()
-            .map(|mut s| std::mem::take(&mut s.2))
+            .map(|mut s| std::mem::take(&mut s.1))
             .unwrap_or_default()
     }
+}
+
+/// `total + more`, per operation, longest first.
+fn add_op_times(mut total: Vec<OpTime>, more: &[OpTime]) -> Vec<OpTime> {
+    for m in more {
+        match total.iter_mut().find(|t| t.op == m.op) {
+            Some(t) => {
+                t.calls += m.calls;
+                t.seconds += m.seconds;
+            }
+            None => total.push(m.clone()),
+        }
+    }
+    total.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
+    total
 }

@@ -3,4 +3,5 @@
 
 mod backends;
 mod kernels;
+mod profile;
 mod shaders;

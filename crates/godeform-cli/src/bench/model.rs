@@ -30,6 +30,10 @@ pub struct ModelArgs {
     /// Seconds of repetitions per config (the fastest run is reported, at least 3).
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
+    /// Also time every operation of the network, per stage (the backend synchronised
+    /// after each: on a GPU this adds a submission per operation, so stage times grow).
+    #[arg(long)]
+    ops: bool,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -120,7 +124,10 @@ pub fn run(args: &ModelArgs) -> Result<()> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
         let config = ModelConfig::from_json(&text, &path.display().to_string())?;
-        let counter = Arc::new(Counting::new(backend.clone()));
+        let counter = Arc::new(match args.ops {
+            true => Counting::timing(backend.clone()),
+            false => Counting::new(backend.clone()),
+        });
         let mut model = GoDeform::synthetic(config, 0, counter.clone())?;
         let profiler = Arc::new(Profiler::new(counter));
         model.set_profiler(profiler.clone());
@@ -157,7 +164,8 @@ pub fn run(args: &ModelArgs) -> Result<()> {
             .iter()
             .map(|t| {
                 let rate = t.flops as f64 / t.seconds / 1e9;
-                json!({"stage": t.stage, "ms": t.seconds * 1e3, "gflop": t.flops as f64 / 1e9, "gflops": rate, "of_gemm": rate / gemm})
+                let ops: Vec<Value> = t.ops.iter().map(|o| json!({"op": o.op, "calls": o.calls, "ms": o.seconds * 1e3})).collect();
+                json!({"stage": t.stage, "ms": t.seconds * 1e3, "gflop": t.flops as f64 / 1e9, "gflops": rate, "of_gemm": rate / gemm, "ops": ops})
             })
             .collect();
         rows.push(json!({
@@ -207,6 +215,24 @@ pub fn run(args: &ModelArgs) -> Result<()> {
                         s["gflops"].as_f64().unwrap_or(0.0),
                         100.0 * s["of_gemm"].as_f64().unwrap_or(0.0)
                     );
+                }
+                if args.ops {
+                    outln!("\n| stage | op | calls | ms | of stage |");
+                    outln!("|---|---|---:|---:|---:|");
+                    for s in r["stages"].as_array().into_iter().flatten() {
+                        let stage_ms = s["ms"].as_f64().unwrap_or(0.0);
+                        for o in s["ops"].as_array().into_iter().flatten() {
+                            let ms = o["ms"].as_f64().unwrap_or(0.0);
+                            outln!(
+                                "| {} | {} | {} | {:.2} | {:.0}% |",
+                                s["stage"].as_str().unwrap_or(""),
+                                o["op"].as_str().unwrap_or(""),
+                                o["calls"].as_u64().unwrap_or(0),
+                                ms,
+                                100.0 * ms / stage_ms.max(1e-12)
+                            );
+                        }
+                    }
                 }
             }
         }
