@@ -434,6 +434,26 @@ def test_every_term_is_finite_and_has_gradients(dataset, tmp_path, silhouette):
     assert torch.allclose(total, sum(getattr(w, n) * v for n, v in terms.items()))
 
 
+def test_the_correspondence_term_holds_the_one_step_prediction_to_x1(dataset, tmp_path):
+    model, objective, batch = terms_of(dataset, tmp_path, loss=LossWeights(correspondence=2.5))
+    total, terms = objective(batch)
+    x0, x1 = batch.template.points.double(), batch.x1.double()
+    c = model.condition(batch.template, batch.target["tokens"], batch.target["global_token"])
+    with torch.no_grad():
+        d = model.velocity(batch.template.points, torch.zeros(x0.shape[0]), c).double()
+    # Transcription: mean over pairs and points of the squared norm of D_i - (x1 - x0)_i.
+    b, n = x0.shape[:2]
+    expected = sum(float(((d[i, j] - (x1[i, j] - x0[i, j])) ** 2).sum()) for i in range(b) for j in range(n)) / (b * n)
+    assert abs(terms["correspondence"].item() - expected) <= 1e-5 * expected
+    w = objective.config.loss
+    assert torch.allclose(total, sum(getattr(w, k) * v for k, v in terms.items()))
+    params = [p for p in model.parameters() if p.requires_grad]
+    grads = torch.autograd.grad(terms["correspondence"], params, allow_unused=True)
+    assert any(g is not None and g.abs().max() > 0 for g in grads)
+    _, _, default = terms_of(dataset, tmp_path / "default")
+    assert "correspondence" not in Objective(model, objective.config.replace(loss=LossWeights()))(default)[1]
+
+
 def test_loss_decreases_when_overfitting_one_pair(dataset, tmp_path):
     config, model, ds, cache, plan = setup(dataset, tmp_path)
     objective = Objective(model, config)

@@ -37,6 +37,7 @@ class LossWeights:
     arap: float = 1.0
     regularization: float = 1.0
     silhouette: float = 5.0
+    correspondence: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -18,13 +18,17 @@ For a batch of pairs (template S = x0, target points P, its image features):
   with ``sums`` (the paper's forms) the three are sums over points instead of means, and
   with ``graph`` cotangent the graph has the point cloud's cotangent weights (:func:`template_graph`);
   without ``sums`` the l2 silhouette below is a mean over views and pixels too;
-  ``reg = mean_{b,i} |D_i|^2``; ``sil`` = 1 - soft IoU of T's soft splatting
+  ``reg = mean_{b,i} |D_i|^2``; ``corr = mean_{b,i} |D_i - (x1 - x0)_i|^2``, the
+  one-step prediction held to the correspondence itself (not in the paper, weight 0 by
+  default: FM supervises x1 only through x_t at random t, while the network is run at
+  t = 0, where CD and the silhouette, which ignore correspondence, dominate); ``sil`` = 1 - soft IoU of T's soft splatting
   (:mod:`godeform.train.silhouette`) into the target's camera against the target's mask
   by default; the paper's ``sum_k |sil_k(T) - sil_k(P)|^2`` over the template's K cameras
   with ``views`` template, ``compare`` l2 (:class:`~godeform.train.config.SilhouetteConfig`,
   also for the ground-truth points as the reference).
-- ``L = w_fm FM + w_cd CD + w_lap Lap + w_arap ARAP + w_reg reg + w_sil sil`` (the paper's
-  weights 1, 100, 1, 1, 1, 5 by default); every term is a mean over the batch.
+- ``L = w_fm FM + w_cd CD + w_lap Lap + w_arap ARAP + w_reg reg + w_sil sil + w_corr corr``
+  (the paper's weights 1, 100, 1, 1, 1, 5 by default, and 0); every term is a mean over the
+  batch.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from .silhouette import resize_mask, scale_intrinsics, soft_iou_loss, soft_silho
 
 __all__ = ["Batch", "Objective", "TERMS", "correspondence", "part_aware_chamfer", "part_labels", "template_graph"]
 
-TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette")
+TERMS = ("flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette", "correspondence")
 
 
 def correspondence(template: np.ndarray, target: np.ndarray, parts: tuple[np.ndarray, np.ndarray] | None = None, mismatch: float = 0.0) -> np.ndarray:
@@ -168,12 +172,15 @@ class Objective(nn.Module):
         zeros = torch.zeros(x0.shape[0], device=x0.device)
         d = model.velocity(x0, zeros, c)
         terms = {}
+        one_step_error = ((d - (x1 - x0)) ** 2).sum(-1).mean()
         if self.config.flow_matching and w.flow_matching > 0:
             tt = batch.t[:, None, None]
             v = model.velocity((1 - tt) * x0 + tt * x1, batch.t, c)
             terms["flow_matching"] = ((v - (x1 - x0)) ** 2).sum(-1).mean()
         elif not self.config.flow_matching:
-            terms["flow_matching"] = ((d - (x1 - x0)) ** 2).sum(-1).mean()
+            terms["flow_matching"] = one_step_error
+        if w.correspondence > 0:
+            terms["correspondence"] = one_step_error
         prediction = x0 + d
         per_point = x0.shape[1] if self.config.sums else 1  # (1/N) sum_i -> sum_i
         if w.chamfer > 0:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 __all__ = ["plot_curves"]
 
-PANELS = ("loss", "flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette", "lr")
+PANELS = ("loss", "flow_matching", "chamfer", "laplacian", "arap", "regularization", "silhouette", "correspondence", "lr")
 
 
 def plot_curves(log: str | Path, png: str | Path) -> bool:

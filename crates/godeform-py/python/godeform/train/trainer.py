@@ -53,7 +53,7 @@ from .plot import plot_curves
 __all__ = ["CheckpointError", "Distributed", "Result", "export_checkpoint", "load_checkpoint", "lr_factor", "train"]
 
 CHECKPOINT_FORMAT = "godeform-train-checkpoint-1"
-SHORT = {"flow_matching": "fm", "chamfer": "cd", "laplacian": "lap", "arap": "arap", "regularization": "reg", "silhouette": "sil"}
+SHORT = {"flow_matching": "fm", "chamfer": "cd", "laplacian": "lap", "arap": "arap", "regularization": "reg", "silhouette": "sil", "correspondence": "corr"}
 
 
 class CheckpointError(ValueError):
