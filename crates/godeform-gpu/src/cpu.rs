@@ -31,9 +31,6 @@ fn rows_per_task(cols: usize) -> usize {
 /// Queries per block in attention: the block's scores (`QUERY_BLOCK x nk`) are the
 /// only scores held at a time.
 const QUERY_BLOCK: usize = 64;
-/// Values (rows x kernel offsets x input channels) gathered per product in the sparse
-/// convolution: 4 MiB.
-const SPARSE_CONV_BLOCK: usize = 1 << 20;
 
 /// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`) for strided f32 matrices with gemm: `lhs` is `m x k`
 /// with strides `(lhs_rs, lhs_cs)`, `rhs` is `k x n` with `(rhs_rs, rhs_cs)`, `dst` is
@@ -510,47 +507,63 @@ impl Backend for Cpu {
                 .with_min_len(rows_per_task(cout))
                 .for_each(|row| row.copy_from_slice(b));
         }
-        // One product per block of rows: gather each row's neighbours, all offsets side
-        // by side (zeros where absent), into `[rows, k Cin]`, then
-        // out += gathered x weight viewed as `[k Cin, Cout]`. One large product instead of
-        // one per offset keeps gemm efficient at the backbone's small widths.
-        let width = nb.k * cin;
-        let block_rows = (SPARSE_CONV_BLOCK / width.max(1)).max(1);
-        let mut gathered = vec![0f32; block_rows.min(n) * width];
-        for first in (0..n).step_by(block_rows) {
-            let rows = block_rows.min(n - first);
-            let g = &mut gathered[..rows * width];
-            g.par_chunks_mut(width.max(1))
-                .enumerate()
-                .with_min_len(rows_per_task(width))
-                .for_each(|(r, g)| {
-                    let neighbours = &nb.table[(first + r) * nb.k..(first + r + 1) * nb.k];
-                    for (slot, &j) in g.chunks_mut(cin.max(1)).zip(neighbours) {
-                        match usize::try_from(j) {
-                            Ok(j) => slot.copy_from_slice(&xv[j * cin..(j + 1) * cin]),
-                            Err(_) => slot.fill(0.0),
-                        }
+        // One product per kernel offset over the rows that have a neighbour there: their
+        // neighbours' inputs gathered into `[pairs, Cin]` times the offset's `[Cin, Cout]`
+        // weights. On a surface about 10 of the 27 offsets of a voxel are occupied, so
+        // this does only the occupied pairs' work (one `[rows, k Cin]` product over all
+        // offsets, zeros where absent, did k offsets' work). The products run in
+        // parallel; their rows are added into the output in offset order, so the result
+        // does not depend on the thread count.
+        let mut pairs: Vec<(Vec<u32>, Vec<u32>)> = vec![(Vec::new(), Vec::new()); nb.k];
+        for (r, neighbours) in nb.table.chunks_exact(nb.k.max(1)).enumerate() {
+            for (t, &j) in neighbours.iter().enumerate() {
+                if let Ok(j) = u32::try_from(j) {
+                    pairs[t].0.push(r as u32);
+                    pairs[t].1.push(j);
+                }
+            }
+        }
+        let products: Vec<Vec<f32>> = pairs
+            .par_iter()
+            .enumerate()
+            .map(|(t, (_, sources))| {
+                let mut gathered = Vec::with_capacity(sources.len() * cin);
+                for &j in sources {
+                    gathered.extend_from_slice(&xv[j as usize * cin..(j as usize + 1) * cin]);
+                }
+                let mut product = vec![0f32; sources.len() * cout];
+                if !sources.is_empty() && cin > 0 && cout > 0 {
+                    // SAFETY: gathered is pairs x Cin, the offset's weights are the
+                    // Cin x Cout block t of the row-major [k, Cin, Cout] weight, product
+                    // is pairs x Cout.
+                    unsafe {
+                        gemm_into(
+                            sources.len(),
+                            cout,
+                            cin,
+                            product.as_mut_ptr(),
+                            cout,
+                            gathered.as_ptr(),
+                            cin,
+                            1,
+                            wv.as_ptr().add(t * cin * cout),
+                            cout,
+                            1,
+                            false,
+                            false,
+                        );
                     }
-                });
-            if width > 0 && cout > 0 {
-                // SAFETY: gathered is rows x k Cin, weight is k Cin x Cout (row-major
-                // [k, Cin, Cout]), out's rows first.. are rows x Cout.
-                unsafe {
-                    gemm_into(
-                        rows,
-                        cout,
-                        width,
-                        out.as_mut_ptr().add(first * cout),
-                        cout,
-                        g.as_ptr(),
-                        width,
-                        1,
-                        wv.as_ptr(),
-                        cout,
-                        1,
-                        true,
-                        true,
-                    );
+                }
+                product
+            })
+            .collect();
+        for ((rows, _), product) in pairs.iter().zip(&products) {
+            for (&r, p) in rows.iter().zip(product.chunks_exact(cout.max(1))) {
+                for (o, v) in out[r as usize * cout..(r as usize + 1) * cout]
+                    .iter_mut()
+                    .zip(p)
+                {
+                    *o += v;
                 }
             }
         }

@@ -785,10 +785,8 @@ fn sparse_convolution_matches_a_dense_reference() {
         }
     }
     assert!(neighbor_table(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
-    // 300 input channels make the CPU backend's gathered rows (27 x 300 values) fill its
-    // block in 129 voxels, so the second case spans two blocks.
+    // Wide inputs (300 channels) and a narrow output, and the reverse.
     let n = coords.len();
-    assert!(n > 129, "{n} voxels: too few for two blocks");
     for Under { backend, tol } in all() {
         for (cin, cout) in [(7usize, 33usize), (300, 5)] {
             let x = random(&mut rng, n * cin);
@@ -825,6 +823,36 @@ fn sparse_convolution_matches_a_dense_reference() {
                 tol * 15.0,
             );
         }
+    }
+    // The CPU backend's per-offset products run in parallel; their sum must not depend on
+    // how many threads there are.
+    let (cin, cout) = (16, 24);
+    let (x, w) = (random(&mut rng, n * cin), random(&mut rng, 27 * cin * cout));
+    let run = |threads: usize| {
+        use godeform_gpu::Backend;
+        let cpu = godeform_gpu::Cpu;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let out = cpu
+                .sparse_conv(
+                    &cpu.upload(&x, &[n, cin]).unwrap(),
+                    &nb,
+                    &cpu.upload(&w, &[27, cin, cout]).unwrap(),
+                    None,
+                )
+                .unwrap();
+            cpu.download(&out).unwrap()
+        })
+    };
+    let one = run(1);
+    for threads in [2, 3, 8] {
+        assert!(
+            run(threads) == one,
+            "sparse_conv on {threads} threads differs from one"
+        );
     }
 }
 
