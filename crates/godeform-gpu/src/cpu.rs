@@ -327,12 +327,11 @@ impl Backend for Cpu {
     }
 
     fn activation(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
-        let out = x
-            .host("activation")?
-            .par_iter()
-            .with_min_len(TASK_VALUES)
-            .map(|&v| activation.apply(v))
-            .collect();
+        // In chunks through `apply_all`, which has an AVX2 copy: the same values as
+        // `apply` one by one (no fused multiply-adds), in 8 lanes instead of 4.
+        let mut out = x.host("activation")?.to_vec();
+        out.par_chunks_mut(TASK_VALUES)
+            .for_each(|chunk| activation.apply_all(chunk));
         Ok(host(x.shape.clone(), out))
     }
 

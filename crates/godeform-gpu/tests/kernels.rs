@@ -251,6 +251,11 @@ fn elementwise_concat_and_gather_match_the_reference() {
                     .download(&backend.activation(&tx, act).unwrap())
                     .unwrap();
                 assert_close(&format!("{name}: {act:?} of {n}"), &got, &want, tol);
+                if name.starts_with("CPU") {
+                    // The CPU's vectorised chunks are its one-value definition, bit for bit.
+                    let one_by_one: Vec<f32> = x.iter().map(|&v| act.apply(v)).collect();
+                    assert!(got == one_by_one, "{name}: {act:?} of {n} is not `apply`'s");
+                }
             }
             let sum: Vec<f64> = x
                 .iter()
