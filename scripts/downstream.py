@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 
 import godeform
 from godeform import _native
+from godeform.train.objective import correspondence
 
 #: The part a robot touches, per category (grasped, pressed or placed on).
 CONTACT_PART = {
@@ -61,34 +62,17 @@ FRICTION = 0.5
 MISMATCH = 0.3
 
 
-def read_ply(path: Path) -> np.ndarray:
-    """A binary little-endian PLY's vertex table as a structured array."""
-    raw = path.read_bytes()
-    end = raw.find(b"end_header\n")
-    if end < 0:
-        raise ValueError(f"{path}: not a PLY (no end_header)")
-    head = raw[:end].decode("ascii", "replace")
-    if "binary_little_endian" not in head:
-        raise ValueError(f"{path}: only binary little-endian PLY is read")
-    n = int(head.split("element vertex ")[1].split()[0])
-    kinds = {"float": "<f4", "int": "<i4", "uint": "<u4", "uchar": "u1"}
-    props = [line.split() for line in head.splitlines() if line.startswith("property")]
-    dtype = np.dtype([(p[2], kinds[p[1]]) for p in props])
-    body = raw[end + len(b"end_header\n") :]
-    if len(body) < n * dtype.itemsize:
-        raise ValueError(f"{path}: {n} vertices announced, {len(body) // dtype.itemsize} stored")
-    return np.frombuffer(body[: n * dtype.itemsize], dtype)
-
-
 class Shape:
     """A dataset shape's points (N, 3), outward normals (N, 3) and part names (N,)."""
 
     def __init__(self, folder: Path):
-        v = read_ply(folder / "points.ply")
+        cloud = godeform.read_mesh(str(folder / "points.ply"))
         names = json.loads((folder / "parts.json").read_text())
-        self.points = np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float64)
-        self.normals = np.stack([v["nx"], v["ny"], v["nz"]], 1).astype(np.float64)
-        self.parts = np.array([names[i] for i in v["part"]])
+        if "normals" not in cloud or "part" not in cloud["properties"]:
+            raise ValueError(f"{folder / 'points.ply'}: a dataset shape's points need normals and a part property")
+        self.points = cloud["vertices"].astype(np.float64)
+        self.normals = cloud["normals"].astype(np.float64)
+        self.parts = np.array([names[i] for i in cloud["properties"]["part"]])
 
 
 def shape_folder(dataset: Path, shape_id: str) -> Path:
@@ -96,24 +80,20 @@ def shape_folder(dataset: Path, shape_id: str) -> Path:
 
 
 def oracle(template: Shape, target: Shape, part_aware: bool) -> np.ndarray:
-    """Each template point at its exact EMD partner (part-aware with the mismatch cost)."""
-    a, b = template.points.astype(np.float32), target.points.astype(np.float32)
-    if not part_aware:
-        return target.points[godeform.emd(a, b).assignment]
-    names = sorted(set(template.parts) | set(target.parts))
-    la = np.searchsorted(names, template.parts).astype(np.uint32)
-    lb = np.searchsorted(names, target.parts).astype(np.uint32)
-    return target.points[godeform.emd(a, b, labels_a=la, labels_b=lb, mismatch_cost=MISMATCH).assignment]
+    """Each template point at its exact EMD partner (part-aware with the mismatch cost):
+    the trainer's flow target x1 (:func:`godeform.train.objective.correspondence`)."""
+    parts = (template.parts, target.parts) if part_aware else None
+    return target.points[correspondence(template.points, target.points, parts, MISMATCH if part_aware else 0.0)]
 
 
 def prediction(path: Path, n: int) -> np.ndarray:
     """A predicted deformation in the template's point order."""
-    v = read_ply(path)
-    order = v["template_index"]
-    if len(v) != n or sorted(order.tolist()) != list(range(n)):
+    cloud = godeform.read_mesh(str(path))
+    order = cloud["properties"].get("template_index")
+    if order is None or len(order) != n or sorted(order.tolist()) != list(range(n)):
         raise ValueError(f"{path}: template_index is not a permutation of the template's {n} points")
     out = np.empty((n, 3))
-    out[order] = np.stack([v["x"], v["y"], v["z"]], 1)
+    out[order] = cloud["vertices"]
     return out
 
 

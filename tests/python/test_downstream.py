@@ -3,7 +3,6 @@ closure, the oracles on a pair of identical shapes, and bad prediction files nam
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -11,18 +10,10 @@ import numpy as np
 import pytest
 
 import godeform
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "downstream.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("downstream", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from scripts_under_test import load
 
 
-ds = load_script()
+ds = load("downstream")
 
 
 def sphere(n: int, seed: int, stretch=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:

@@ -3,21 +3,11 @@ stale row (another template for the same target) that must not be paired."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 from scipy import stats
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "paired_differences.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("paired_differences", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from scripts_under_test import load
 
 
 def test_means_and_standard_errors_match_scipy_on_shared_pairs(tmp_path, capsys):
@@ -34,7 +24,7 @@ def test_means_and_standard_errors_match_scipy_on_shared_pairs(tmp_path, capsys)
     rows.append({"method": "identity", "selection": "retrieved", "target": "mug_0000", "template": "mug_t9", "category": "mug", "seen": False, "cd": 1.0, "emd": 1.0})
     path = tmp_path / "r.jsonl"
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    assert load_script().main(["identity", str(path), "--selection", "retrieved"]) == 0
+    assert load("paired_differences").main(["identity", str(path), "--selection", "retrieved"]) == 0
     line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("| model@abc"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[1:3] == ["unseen", str(n)]
