@@ -172,7 +172,9 @@ class Objective(nn.Module):
         zeros = torch.zeros(x0.shape[0], device=x0.device)
         d = model.velocity(x0, zeros, c)
         terms = {}
-        one_step_error = ((d - (x1 - x0)) ** 2).sum(-1).mean()
+        # The one-step prediction's squared distance to x1: the "no flow matching"
+        # ablation's regression and the correspondence term (computed only for them).
+        one_step_error = ((d - (x1 - x0)) ** 2).sum(-1).mean() if not self.config.flow_matching or w.correspondence > 0 else None
         if self.config.flow_matching and w.flow_matching > 0:
             tt = batch.t[:, None, None]
             v = model.velocity((1 - tt) * x0 + tt * x1, batch.t, c)
