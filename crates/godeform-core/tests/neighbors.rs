@@ -43,6 +43,50 @@ fn kdtree_equals_brute_force_on_random_and_tied_clouds() {
     }
 }
 
+/// Batches large enough to be searched in Morton order, and a cloud's own k-NN (searched
+/// in tree order): consecutive queries are close there, so each starts from the bound its
+/// predecessor gives, which must lose no neighbour, tie or rounding case included.
+#[test]
+fn batches_in_search_order_equal_brute_force() {
+    let mut rng = Rng::new(3);
+    for tied in [false, true] {
+        let points = if tied {
+            grid_cloud(&mut rng, 3000, 12)
+        } else {
+            random_cloud(&mut rng, 3000, 1.0, 0.0)
+        };
+        let queries = if tied {
+            grid_cloud(&mut rng, 2500, 12)
+        } else {
+            random_cloud(&mut rng, 2500, 1.1, 0.0)
+        };
+        let tree = KdTree::build(&points).unwrap();
+        let k = 16;
+        for (name, queries, got) in [
+            ("batch", &queries, tree.knn_batch(&queries, k).unwrap()),
+            ("self", &points, knn(&points, &points, k).unwrap()),
+        ] {
+            let (nearest, nearest_d) = tree.nearest_batch(queries).unwrap();
+            for (qi, &q) in queries.iter().enumerate() {
+                let brute = knn_brute(&points, q, k).unwrap();
+                let row: Vec<(u32, u32)> = (qi * k..(qi + 1) * k)
+                    .map(|j| (got.indices[j], got.sq_dists[j].to_bits()))
+                    .collect();
+                let want: Vec<(u32, u32)> = brute
+                    .iter()
+                    .map(|n| (n.index, n.sq_dist.to_bits()))
+                    .collect();
+                assert_eq!(row, want, "{name} query {qi}, tied {tied}");
+                assert_eq!(
+                    (nearest[qi], nearest_d[qi].to_bits()),
+                    want[0],
+                    "{name} nearest {qi}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn knn_rejects_bad_input() {
     let points = random_cloud(&mut Rng::new(2), 10, 1.0, 0.0);

@@ -1,7 +1,7 @@
 //! k-NN queries, the kd-tree class and the neighbourhood graph class.
 
 use godeform_core::geometry::graph::Graph as CoreGraph;
-use godeform_core::geometry::neighbors::KdTree as CoreKdTree;
+use godeform_core::geometry::neighbors::{KdTree as CoreKdTree, KnnResult};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -10,6 +10,7 @@ use crate::error::IntoPy;
 
 /// The `k` nearest points of `points` (N, 3) to each query (Q, 3), nearest first, ties
 /// to the lower index. Returns `(indices (Q, k) int64, sq_dists (Q, k) float32)`.
+/// Passing one array as both (a cloud's own k-NN graph) searches in the tree's order.
 #[pyfunction]
 pub(crate) fn knn<'py>(
     py: Python<'py>,
@@ -17,8 +18,27 @@ pub(crate) fn knn<'py>(
     queries: &Bound<'py, PyAny>,
     k: usize,
 ) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
-    let tree = KdTree::new(py, points)?;
-    tree.knn(py, queries, k)
+    let (p, q) = (
+        crate::arrays::points(points, "points")?,
+        crate::arrays::points(queries, "queries")?,
+    );
+    let (p, q) = (p.points()?, q.points()?);
+    let r = py
+        .detach(|| godeform_core::geometry::neighbors::knn(p, q, k))
+        .py_err()?;
+    knn_arrays(py, r, q.len())
+}
+
+/// A k-NN result as `(indices (Q, k) int64, sq_dists (Q, k) float32)`.
+fn knn_arrays<'py>(
+    py: Python<'py>,
+    r: KnnResult,
+    queries: usize,
+) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
+    Ok((
+        array(py, indices(&r.indices), &[queries, r.k])?,
+        array(py, r.sq_dists, &[queries, r.k])?,
+    ))
 }
 
 /// A kd-tree over a point cloud, for repeated exact k-NN and radius queries.
@@ -53,11 +73,7 @@ impl KdTree {
         let q = crate::arrays::points(queries, "queries")?;
         let slice = q.points()?;
         let r = py.detach(|| self.tree.knn_batch(slice, k)).py_err()?;
-        let n = slice.len();
-        Ok((
-            array(py, indices(&r.indices), &[n, k])?,
-            array(py, r.sq_dists, &[n, k])?,
-        ))
+        knn_arrays(py, r, slice.len())
     }
 
     /// Points within `radius` of each query as CSR: `(offsets (Q + 1,), indices, sq_dists)`,

@@ -28,7 +28,9 @@ impl Neighbor {
     /// Whether `self` comes before `other`: nearer, or as near with a lower index.
     #[inline(always)]
     fn before(&self, other: &Neighbor) -> bool {
-        self.sq_dist < other.sq_dist || (self.sq_dist == other.sq_dist && self.index < other.index)
+        // Bitwise, not short-circuit: no branch to mispredict on the tie test.
+        (self.sq_dist < other.sq_dist)
+            | ((self.sq_dist == other.sq_dist) & (self.index < other.index))
     }
 }
 
@@ -43,81 +45,66 @@ pub struct KnnResult {
     pub sq_dists: Vec<f32>,
 }
 
-/// The best `k` neighbours seen so far, as a binary max-heap on (distance, index): the
-/// root is the worst kept neighbour, so a candidate is tested against it alone.
-struct Best {
-    k: usize,
-    items: Vec<Neighbor>,
+/// The best `k` neighbours seen so far, kept sorted nearest first in a row of `k`
+/// slots (the caller's output row, so nothing is allocated or copied per query): a
+/// candidate is tested against the last kept one alone.
+struct Best<'a> {
+    len: usize,
+    items: &'a mut [Neighbor],
+    /// A squared distance within which at least `k` points are known to lie: the bound
+    /// while the row is not full (infinite when nothing is known).
+    limit: f32,
 }
 
-impl Best {
-    fn new(k: usize, items: Vec<Neighbor>) -> Best {
-        let mut items = items;
-        items.clear();
-        Best { k, items }
+impl<'a> Best<'a> {
+    /// An empty row whose capacity `k` is the length of `items`.
+    fn new(items: &'a mut [Neighbor]) -> Best<'a> {
+        Best::within(items, f32::INFINITY)
     }
 
-    /// The distance a candidate must not exceed to enter (infinite while not full).
+    /// An empty row that only takes points within `limit` (squared), which must hold at
+    /// least `k` points for the row to fill.
+    fn within(items: &'a mut [Neighbor], limit: f32) -> Best<'a> {
+        Best {
+            len: 0,
+            items,
+            limit,
+        }
+    }
+
+    /// The distance a candidate must not exceed to enter.
     #[cfg(feature = "kdtree")]
     #[inline(always)]
     fn bound(&self) -> f32 {
-        if self.items.len() < self.k {
-            f32::INFINITY
+        if self.len < self.items.len() {
+            self.limit
         } else {
-            self.items[0].sq_dist
+            self.items[self.len - 1].sq_dist
         }
     }
 
     /// Keeps `n` if it is among the best `k` so far.
     #[inline(always)]
     fn offer(&mut self, n: Neighbor) {
-        let items = &mut self.items;
-        if items.len() < self.k {
-            // Sift up.
-            items.push(n);
-            let mut j = items.len() - 1;
-            while j > 0 {
-                let parent = (j - 1) / 2;
-                if !items[parent].before(&items[j]) {
-                    break;
-                }
-                items.swap(parent, j);
-                j = parent;
-            }
-            return;
-        }
-        if !n.before(&items[0]) {
-            return;
-        }
-        // Replace the root and sift down.
-        let len = items.len();
-        let mut j = 0;
-        loop {
-            let (l, r) = (2 * j + 1, 2 * j + 2);
-            let mut worst = j;
-            let value = if worst == j { n } else { items[worst] };
-            let mut worst_value = value;
-            if l < len && worst_value.before(&items[l]) {
-                worst = l;
-                worst_value = items[l];
-            }
-            if r < len && worst_value.before(&items[r]) {
-                worst = r;
-            }
-            if worst == j {
-                items[j] = n;
+        let k = self.items.len();
+        if self.len == k {
+            if !n.before(&self.items[k - 1]) {
                 return;
             }
-            items[j] = items[worst];
-            j = worst;
+        } else if n.sq_dist <= self.limit {
+            self.len += 1;
+        } else {
+            return;
         }
-    }
-
-    /// The kept neighbours, nearest first.
-    fn into_sorted(mut self) -> Vec<Neighbor> {
-        self.items
-            .sort_unstable_by(|a, b| a.sq_dist.total_cmp(&b.sq_dist).then(a.index.cmp(&b.index)));
-        self.items
+        // Its place is the count of kept ones before it (the row is sorted), found
+        // without a data-dependent branch; the farther ones move down a slot.
+        let last = self.len - 1;
+        let at: usize = self.items[..last]
+            .iter()
+            .map(|m| usize::from(m.before(&n)))
+            .sum();
+        self.items.copy_within(at..last, at + 1);
+        self.items[at] = n;
     }
 }
 
@@ -134,14 +121,15 @@ fn check_k(k: usize, len: usize) -> Result<()> {
 /// The `k` nearest points of `points` to `query` by brute force, nearest first.
 pub fn knn_brute(points: &[Vec3], query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
     check_k(k, points.len())?;
-    let mut best = Best::new(k, Vec::with_capacity(k + 1));
+    let mut row = empty_row(k);
+    let mut best = Best::new(&mut row);
     for (i, &p) in points.iter().enumerate() {
         best.offer(Neighbor {
             index: i as u32,
             sq_dist: sq_dist(p, query),
         });
     }
-    Ok(best.into_sorted())
+    Ok(row)
 }
 
 /// All points of `points` within distance `radius` of `query` (`sq_dist <= radius^2`),
@@ -191,40 +179,47 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
                 });
             }
         });
-        Ok(KnnResult::from_rows(found, k))
+        let (indices, sq_dists) = split_rows(found.chunks(k), found.len());
+        Ok(KnnResult {
+            k,
+            indices,
+            sq_dists,
+        })
     }
 }
 
 /// Runs `search(i, best)` for each of `count` queries, in parallel, and returns the
 /// `k` best of each, nearest first, as `count x k` rows.
+#[cfg(not(feature = "kdtree"))]
 fn search_rows<F>(count: usize, k: usize, search: F) -> Vec<Neighbor>
 where
-    F: Fn(usize, &mut Best) + Sync + Send,
+    F: Fn(usize, &mut Best<'_>) + Sync + Send,
 {
-    let mut found = vec![
+    let mut found = empty_row(count * k);
+    crate::parallel::fill_rows(&mut found, k, |i, row| search(i, &mut Best::new(row)));
+    found
+}
+
+/// `len` placeholder neighbours, to be overwritten (a search with `k <= points` fills
+/// every slot).
+fn empty_row(len: usize) -> Vec<Neighbor> {
+    vec![
         Neighbor {
             index: 0,
             sq_dist: 0.0
         };
-        count * k
-    ];
-    crate::parallel::fill_rows(&mut found, k, |i, row| {
-        let mut best = Best::new(k, Vec::with_capacity(k + 1));
-        search(i, &mut best);
-        row.copy_from_slice(&best.into_sorted());
-    });
-    found
+        len
+    ]
 }
 
-impl KnnResult {
-    fn from_rows(found: Vec<Neighbor>, k: usize) -> KnnResult {
-        let (indices, sq_dists) = found.into_iter().map(|n| (n.index, n.sq_dist)).unzip();
-        KnnResult {
-            k,
-            indices,
-            sq_dists,
-        }
+/// The indices and distances of `rows`, concatenated in the order given.
+fn split_rows<'a>(rows: impl Iterator<Item = &'a [Neighbor]>, len: usize) -> (Vec<u32>, Vec<f32>) {
+    let (mut indices, mut sq_dists) = (Vec::with_capacity(len), Vec::with_capacity(len));
+    for n in rows.flatten() {
+        indices.push(n.index);
+        sq_dists.push(n.sq_dist);
     }
+    (indices, sq_dists)
 }
 
 fn sort_neighbors(out: &mut [Neighbor]) {
@@ -314,9 +309,9 @@ pub(crate) mod kdtree {
         /// The `k` nearest points to `query`, nearest first.
         pub fn knn(&self, query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
             check_k(k, self.len())?;
-            let mut best = Best::new(k, Vec::with_capacity(k + 1));
-            self.visit(0, query, [0.0; 3], &mut best);
-            Ok(best.into_sorted())
+            let mut row = empty_row(k);
+            self.visit(0, query, [0.0; 3], &mut Best::new(&mut row));
+            Ok(row)
         }
 
         /// All points with `sq_dist <= radius^2` from `query`, nearest first.
@@ -342,21 +337,15 @@ pub(crate) mod kdtree {
             order: &QueryOrder,
         ) -> Result<(Vec<u32>, Vec<f32>)> {
             crate::error::check_finite("queries", queries)?;
-            let mut found = vec![
-                Neighbor {
-                    index: 0,
-                    sq_dist: 0.0
+            let found = search_runs(queries, 1, order, |q, limit, row| {
+                let mut best = Neighbor {
+                    index: u32::MAX,
+                    sq_dist: limit,
                 };
-                queries.len()
-            ];
-            fill_rows(&mut found, 1, |i, row| {
-                row[0] = self.nearest(queries[order.get(i)])
+                self.visit(0, q, [0.0; 3], &mut best);
+                row[0] = best;
             });
-            Ok(order
-                .restore(found, 1)
-                .into_iter()
-                .map(|n| (n.index, n.sq_dist))
-                .unzip())
+            Ok(order.restore(&found, 1))
         }
 
         /// The `k` nearest points to every query, in parallel.
@@ -378,10 +367,15 @@ pub(crate) mod kdtree {
         ) -> Result<KnnResult> {
             check_k(k, self.len())?;
             crate::error::check_finite("queries", queries)?;
-            let found = search_rows(queries.len(), k, |i, best| {
-                self.visit(0, queries[order.get(i)], [0.0; 3], best)
+            let found = search_runs(queries, k, order, |q, limit, row| {
+                self.visit(0, q, [0.0; 3], &mut Best::within(row, limit))
             });
-            Ok(KnnResult::from_rows(order.restore(found, k), k))
+            let (indices, sq_dists) = order.restore(&found, k);
+            Ok(KnnResult {
+                k,
+                indices,
+                sq_dists,
+            })
         }
 
         /// Points within `radius` of every query, in parallel, as CSR: the neighbours of
@@ -476,25 +470,59 @@ pub(crate) mod kdtree {
             }
         }
 
-        /// Puts rows of `row_len` results, computed in processing order, back into the
-        /// callers' order.
-        fn restore<T: Copy>(&self, found: Vec<T>, row_len: usize) -> Vec<T> {
+        /// Rows of `row_len` neighbours, computed in processing order, as the indices
+        /// and distances in the caller's order (one pass, no intermediate copy).
+        fn restore(&self, found: &[Neighbor], row_len: usize) -> (Vec<u32>, Vec<f32>) {
             match self {
-                QueryOrder::Given => found,
+                QueryOrder::Given => split_rows(found.chunks(row_len), found.len()),
                 QueryOrder::Sorted(order) => {
                     let mut step_of = vec![0u32; order.len()];
                     for (step, &q) in order.iter().enumerate() {
                         step_of[q as usize] = step as u32;
                     }
-                    let mut out = Vec::with_capacity(found.len());
-                    for &step in &step_of {
+                    let rows = step_of.iter().map(|&step| {
                         let step = step as usize;
-                        out.extend_from_slice(&found[step * row_len..(step + 1) * row_len]);
-                    }
-                    out
+                        &found[step * row_len..(step + 1) * row_len]
+                    });
+                    split_rows(rows, found.len())
                 }
             }
         }
+    }
+
+    /// Queries are searched in runs of this many, in processing order, each after the
+    /// first with a limit from its predecessor's result ([`warm_limit`]).
+    const RUN: usize = 8;
+
+    /// The `k` best of every query, `queries x k` rows in processing order, in parallel
+    /// over runs: `search(query, limit, row)` fills `row` (nearest first) with the points
+    /// within the squared distance `limit`, of which there are at least `k`.
+    fn search_runs<F>(queries: &[Vec3], k: usize, order: &QueryOrder, search: F) -> Vec<Neighbor>
+    where
+        F: Fn(Vec3, f32, &mut [Neighbor]) + Sync + Send,
+    {
+        let mut found = empty_row(queries.len() * k);
+        fill_rows(&mut found, k * RUN, |run, rows| {
+            let mut previous: Option<(Vec3, f32)> = None;
+            for (j, row) in rows.chunks_mut(k).enumerate() {
+                let q = queries[order.get(run * RUN + j)];
+                let limit = previous.map_or(f32::INFINITY, |(p, kth)| warm_limit(p, kth, q));
+                search(q, limit, row);
+                previous = Some((q, row[k - 1].sq_dist));
+            }
+        });
+        found
+    }
+
+    /// A squared distance from `q` within which lie all the points within `kth` (squared)
+    /// of `p`: `(|p - q| + sqrt(kth))^2` by the triangle inequality, widened by 1e-4 to
+    /// cover the rounding of every distance involved (a few f32 ulps). Consecutive
+    /// queries are close, so it is nearly the k-th distance itself, and the search offers
+    /// few points and prunes from the first leaf on.
+    #[inline(always)]
+    fn warm_limit(p: Vec3, kth: f32, q: Vec3) -> f32 {
+        let r = ((p - q).length() + kth.sqrt()) * (1.0 + 1e-4);
+        r * r + f32::MIN_POSITIVE
     }
 
     fn query_order(queries: &[Vec3]) -> QueryOrder {
@@ -553,7 +581,7 @@ pub(crate) mod kdtree {
         }
     }
 
-    impl Collector for Best {
+    impl Collector for Best<'_> {
         fn bound(&self) -> f32 {
             Best::bound(self)
         }
