@@ -1,7 +1,9 @@
-//! Every kernel level (portable, AVX2, AVX-512) gives bit-identical results.
+//! Every kernel level (portable, AVX2, AVX-512) gives bit-identical results: the
+//! brute-force and kd-tree Chamfer, k-NN and exact EMD.
 
 use godeform_core::geometry::chamfer::{ChamferOptions, Direction, Method, chamfer};
 use godeform_core::geometry::emd::{EmdOptions, emd};
+use godeform_core::geometry::neighbors::knn;
 use godeform_core::rng::Rng;
 use godeform_core::simd::{Simd, limit_simd, simd};
 
@@ -25,6 +27,10 @@ fn every_simd_level_gives_identical_results() {
         direction: Direction::Both,
         method: Method::BruteForce,
     };
+    let kdtree = ChamferOptions {
+        method: Method::KdTree,
+        ..brute
+    };
     let best = simd();
     let reference: Vec<_> = cases
         .iter()
@@ -32,14 +38,22 @@ fn every_simd_level_gives_identical_results() {
             (
                 chamfer(a, b, brute).unwrap(),
                 emd(a, b, EmdOptions::default()).unwrap(),
+                knn(a, b, 5).unwrap(),
             )
         })
         .collect();
     for level in [Simd::Portable, Simd::Avx2, Simd::Avx512] {
         limit_simd(level);
         println!("level {:?} runs as {:?}", level, simd());
-        for ((a, b), (cd, e)) in cases.iter().zip(&reference) {
+        for ((a, b), (cd, e, nn)) in cases.iter().zip(&reference) {
             assert_eq!(chamfer(a, b, brute).unwrap(), *cd, "Chamfer at {level:?}");
+            assert_eq!(chamfer(a, b, kdtree).unwrap(), *cd, "kd-tree at {level:?}");
+            let got = knn(a, b, 5).unwrap();
+            assert_eq!(
+                (got.indices, got.sq_dists),
+                (nn.indices.clone(), nn.sq_dists.clone()),
+                "k-NN at {level:?}"
+            );
             let got = emd(a, b, EmdOptions::default()).unwrap();
             assert_eq!(got.assignment, e.assignment, "EMD at {level:?}");
             assert_eq!(got.distance, e.distance);

@@ -96,15 +96,14 @@ impl<'a> Best<'a> {
         } else {
             return;
         }
-        // Its place is the count of kept ones before it (the row is sorted), found
-        // without a data-dependent branch; the farther ones move down a slot.
-        let last = self.len - 1;
-        let at: usize = self.items[..last]
-            .iter()
-            .map(|m| usize::from(m.before(&n)))
-            .sum();
-        self.items.copy_within(at..last, at + 1);
-        self.items[at] = n;
+        // Insertion from the end: the farther ones move down a slot (a loop, not a
+        // `copy_within`, whose memmove call cost more than these few moves).
+        let mut j = self.len - 1;
+        while j > 0 && n.before(&self.items[j - 1]) {
+            self.items[j] = self.items[j - 1];
+            j -= 1;
+        }
+        self.items[j] = n;
     }
 }
 
@@ -273,15 +272,15 @@ pub(crate) mod kdtree {
             if points.len() >= u32::MAX as usize {
                 return Err(Error::invalid("points", "more than 2^32 - 1 points"));
             }
-            let mut order: Vec<u32> = (0..points.len() as u32).collect();
+            let mut items: Vec<Item> = points.iter().copied().zip(0..).collect();
             let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
-            build_node(points, &mut order, 0, &mut nodes);
-            let coord = |axis: usize| order.iter().map(|&i| points[i as usize][axis]).collect();
+            build_node(&mut items, 0, &mut nodes);
+            let coord = |axis: usize| items.iter().map(|(p, _)| p[axis]).collect();
             Ok(KdTree {
                 xs: coord(0),
                 ys: coord(1),
                 zs: coord(2),
-                indices: order,
+                indices: items.iter().map(|&(_, i)| i).collect(),
                 nodes,
             })
         }
@@ -302,7 +301,7 @@ pub(crate) mod kdtree {
                 index: u32::MAX,
                 sq_dist: f32::INFINITY,
             };
-            self.visit(0, query, [0.0; 3], &mut best);
+            self.visit(query, &mut best);
             best
         }
 
@@ -310,7 +309,7 @@ pub(crate) mod kdtree {
         pub fn knn(&self, query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
             check_k(k, self.len())?;
             let mut row = empty_row(k);
-            self.visit(0, query, [0.0; 3], &mut Best::new(&mut row));
+            self.visit(query, &mut Best::new(&mut row));
             Ok(row)
         }
 
@@ -320,7 +319,7 @@ pub(crate) mod kdtree {
                 r2: radius * radius,
                 found: Vec::new(),
             };
-            self.visit(0, query, [0.0; 3], &mut within);
+            self.visit(query, &mut within);
             sort_neighbors(&mut within.found);
             within.found
         }
@@ -342,7 +341,7 @@ pub(crate) mod kdtree {
                     index: u32::MAX,
                     sq_dist: limit,
                 };
-                self.visit(0, q, [0.0; 3], &mut best);
+                self.visit(q, &mut best);
                 row[0] = best;
             });
             Ok(order.restore(&found, 1))
@@ -368,7 +367,7 @@ pub(crate) mod kdtree {
             check_k(k, self.len())?;
             crate::error::check_finite("queries", queries)?;
             let found = search_runs(queries, k, order, |q, limit, row| {
-                self.visit(0, q, [0.0; 3], &mut Best::within(row, limit))
+                self.visit(q, &mut Best::within(row, limit))
             });
             let (indices, sq_dists) = order.restore(&found, k);
             Ok(KnnResult {
@@ -405,50 +404,95 @@ pub(crate) mod kdtree {
             Ok((offsets, flat))
         }
 
-        /// Visits the leaves of the subtree at `node` that may hold a point within
-        /// `collector.bound()` of `q`, nearer side first. `off` holds the per-axis
-        /// offsets from `q` to the node's cell; the cell's squared distance is computed
-        /// from them with the formula of [`sq_dist`], so (rounding being monotone) it
-        /// never exceeds the computed distance of a point inside, and no tie is lost.
-        fn visit<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], collector: &mut C) {
+        /// Visits the leaves that may hold a point within `collector.bound()` of `q`,
+        /// nearer side first, in a copy compiled for AVX2 where the CPU has it (the
+        /// same operations, so the same results, in 8 lanes where baseline x86-64 has
+        /// 4).
+        #[inline]
+        fn visit<C: Collector>(&self, q: Vec3, collector: &mut C) {
+            #[cfg(target_arch = "x86_64")]
+            if crate::simd::simd() >= crate::simd::Simd::Avx2 {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                unsafe { self.walk_avx2(0, q, [0.0; 3], collector) };
+                return;
+            }
+            self.walk_portable(0, q, [0.0; 3], collector);
+        }
+
+        fn walk_portable<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], c: &mut C) {
+            self.walk(node, q, off, c, |tree, node, off, c| {
+                tree.walk_portable(node, q, off, c)
+            });
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn walk_avx2<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], c: &mut C) {
+            self.walk(node, q, off, c, |tree, node, off, c| {
+                // SAFETY: called from the AVX2 copy, so the CPU has AVX2.
+                unsafe { tree.walk_avx2(node, q, off, c) }
+            });
+        }
+
+        /// The traversal behind [`KdTree::visit`] of the subtree at `node`, which
+        /// `recurse` continues into a child. `off` holds the per-axis offsets from `q`
+        /// to the node's cell; the cell's squared distance is computed from them with
+        /// the formula of [`sq_dist`], so (rounding being monotone) it never exceeds
+        /// the computed distance of a point inside, and no tie is lost.
+        #[inline(always)]
+        fn walk<C: Collector>(
+            &self,
+            node: usize,
+            q: Vec3,
+            off: [f32; 3],
+            collector: &mut C,
+            recurse: impl Fn(&KdTree, usize, [f32; 3], &mut C),
+        ) {
             let n = self.nodes[node];
             if n.dim == LEAF {
-                let (a, b) = (n.a as usize, n.b as usize);
-                // Distances of the whole leaf first (a loop the compiler vectorises), then
-                // only those within the bound are offered.
-                let mut d = [0f32; LEAF_SIZE];
-                for ((((d, &x), &y), &z), _) in d
-                    .iter_mut()
-                    .zip(&self.xs[a..b])
-                    .zip(&self.ys[a..b])
-                    .zip(&self.zs[a..b])
-                    .zip(a..b)
-                {
-                    let (dx, dy, dz) = (x - q.x, y - q.y, z - q.z);
-                    *d = dx * dx + dy * dy + dz * dz;
-                }
-                let bound = collector.bound();
-                let mut within = 0u32;
-                for (t, &dist) in d[..b - a].iter().enumerate() {
-                    within |= u32::from(dist <= bound) << t;
-                }
-                while within != 0 {
-                    let t = within.trailing_zeros() as usize;
-                    within &= within - 1;
-                    collector.offer(self.indices[a + t], d[t]);
-                }
+                self.scan_leaf(n, q, collector);
                 return;
             }
             let d = n.dim as usize;
             let diff = q[d] - n.split;
             let (near, far) = if diff < 0.0 { (n.a, n.b) } else { (n.b, n.a) };
-            self.visit(near as usize, q, off, collector);
-            let mut far_off = off;
-            far_off[d] = diff;
+            recurse(self, near as usize, off, collector);
+            // The far cell's offsets, selected in registers: writing `diff` into a copy
+            // of `off` in memory and reading it back stalls on store forwarding.
+            let far_off: [f32; 3] =
+                std::array::from_fn(|axis| if axis == d { diff } else { off[axis] });
             let far_cell =
                 far_off[0] * far_off[0] + far_off[1] * far_off[1] + far_off[2] * far_off[2];
             if far_cell <= collector.bound() {
-                self.visit(far as usize, q, far_off, collector);
+                recurse(self, far as usize, far_off, collector);
+            }
+        }
+
+        /// Offers the points of leaf `n` within `collector.bound()` of `q`: the
+        /// distances of the whole leaf first (a loop the compiler vectorises), then
+        /// only those within the bound.
+        #[inline(always)]
+        fn scan_leaf<C: Collector>(&self, n: Node, q: Vec3, collector: &mut C) {
+            let (a, b) = (n.a as usize, n.b as usize);
+            let mut d = [0f32; LEAF_SIZE];
+            for (((d, &x), &y), &z) in d
+                .iter_mut()
+                .zip(&self.xs[a..b])
+                .zip(&self.ys[a..b])
+                .zip(&self.zs[a..b])
+            {
+                let (dx, dy, dz) = (x - q.x, y - q.y, z - q.z);
+                *d = dx * dx + dy * dy + dz * dz;
+            }
+            let bound = collector.bound();
+            let mut within = 0u32;
+            for (t, &dist) in d[..b - a].iter().enumerate() {
+                within |= u32::from(dist <= bound) << t;
+            }
+            while within != 0 {
+                let t = within.trailing_zeros() as usize;
+                within &= within - 1;
+                collector.offer(self.indices[a + t], d[t]);
             }
         }
     }
@@ -476,15 +520,22 @@ pub(crate) mod kdtree {
             match self {
                 QueryOrder::Given => split_rows(found.chunks(row_len), found.len()),
                 QueryOrder::Sorted(order) => {
-                    let mut step_of = vec![0u32; order.len()];
-                    for (step, &q) in order.iter().enumerate() {
-                        step_of[q as usize] = step as u32;
+                    // Scattered writes, read in order: stores do not stall on a cache
+                    // miss the way the reads of a gather do.
+                    let (mut indices, mut sq_dists) =
+                        (vec![0u32; found.len()], vec![0f32; found.len()]);
+                    for (row, &q) in found.chunks(row_len).zip(order) {
+                        let at = q as usize * row_len;
+                        let (ri, rd) = (
+                            &mut indices[at..at + row_len],
+                            &mut sq_dists[at..at + row_len],
+                        );
+                        for ((i, d), n) in ri.iter_mut().zip(rd.iter_mut()).zip(row) {
+                            *i = n.index;
+                            *d = n.sq_dist;
+                        }
                     }
-                    let rows = step_of.iter().map(|&step| {
-                        let step = step as usize;
-                        &found[step * row_len..(step + 1) * row_len]
-                    });
-                    split_rows(rows, found.len())
+                    (indices, sq_dists)
                 }
             }
         }
@@ -569,6 +620,7 @@ pub(crate) mod kdtree {
     }
 
     impl Collector for Neighbor {
+        #[inline(always)]
         fn bound(&self) -> f32 {
             self.sq_dist
         }
@@ -582,6 +634,7 @@ pub(crate) mod kdtree {
     }
 
     impl Collector for Best<'_> {
+        #[inline(always)]
         fn bound(&self) -> f32 {
             Best::bound(self)
         }
@@ -600,6 +653,7 @@ pub(crate) mod kdtree {
     }
 
     impl Collector for Within {
+        #[inline(always)]
         fn bound(&self) -> f32 {
             self.r2
         }
@@ -615,11 +669,15 @@ pub(crate) mod kdtree {
     #[cfg(feature = "parallel")]
     const PARALLEL_BUILD_MIN: usize = 1 << 15;
 
-    /// Builds the subtree over `order[..]` (which starts at tree position `start`) and
+    /// A point and its index in the cloud, moved as one while the tree is built: the
+    /// median selections compare contiguous values rather than chase indices.
+    type Item = (Vec3, u32);
+
+    /// Builds the subtree over `items` (which starts at tree position `start`) and
     /// returns its node index.
-    fn build_node(points: &[Vec3], order: &mut [u32], start: usize, nodes: &mut Vec<Node>) -> u32 {
+    fn build_node(items: &mut [Item], start: usize, nodes: &mut Vec<Node>) -> u32 {
         let id = nodes.len() as u32;
-        let len = order.len();
+        let len = items.len();
         if len <= LEAF_SIZE {
             let (a, b) = (start as u32, (start + len) as u32);
             nodes.push(Node {
@@ -630,33 +688,33 @@ pub(crate) mod kdtree {
             });
             return id;
         }
-        let (split, dim, mid) = split_node(points, order);
+        let (split, dim, mid) = split_node(items);
         nodes.push(Node {
             split,
             dim: dim as u32,
             a: 0,
             b: 0,
         });
-        let (left, right) = order.split_at_mut(mid);
+        let (left, right) = items.split_at_mut(mid);
         #[cfg(feature = "parallel")]
         let (a, b) = if len >= PARALLEL_BUILD_MIN {
-            let build = |part: &mut [u32], at: usize| {
+            let build = |part: &mut [Item], at: usize| {
                 let mut sub = Vec::with_capacity(2 * part.len() / LEAF_SIZE + 1);
-                build_node(points, part, at, &mut sub);
+                build_node(part, at, &mut sub);
                 sub
             };
             let (l, r) = rayon::join(|| build(left, start), || build(right, start + mid));
             (append_subtree(nodes, l), append_subtree(nodes, r))
         } else {
             (
-                build_node(points, left, start, nodes),
-                build_node(points, right, start + mid, nodes),
+                build_node(left, start, nodes),
+                build_node(right, start + mid, nodes),
             )
         };
         #[cfg(not(feature = "parallel"))]
         let (a, b) = (
-            build_node(points, left, start, nodes),
-            build_node(points, right, start + mid, nodes),
+            build_node(left, start, nodes),
+            build_node(right, start + mid, nodes),
         );
         nodes[id as usize].a = a;
         nodes[id as usize].b = b;
@@ -682,13 +740,18 @@ pub(crate) mod kdtree {
         base
     }
 
-    /// Splits `order` at the median of the widest dimension of its points: returns the
-    /// split value, the dimension, and the position of the median.
-    fn split_node(points: &[Vec3], order: &mut [u32]) -> (f32, usize, usize) {
-        let (lo, hi) = order
+    /// Moves the item whose `key` ranks `mid` to `items[mid]`, those below it before,
+    /// those above after.
+    fn select_median(items: &mut [Item], mid: usize, key: impl Fn(&Vec3) -> f32) {
+        items.select_nth_unstable_by(mid, |a, b| key(&a.0).total_cmp(&key(&b.0)));
+    }
+
+    /// Splits `items` at the median of the widest dimension of their points: returns
+    /// the split value, the dimension, and the position of the median.
+    fn split_node(items: &mut [Item]) -> (f32, usize, usize) {
+        let (lo, hi) = items
             .iter()
-            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &i| {
-                let p = points[i as usize];
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &(p, _)| {
                 (lo.min(p), hi.max(p))
             });
         let extent = hi - lo;
@@ -699,13 +762,16 @@ pub(crate) mod kdtree {
         } else {
             2
         };
-        let mid = order.len() / 2;
-        order.select_nth_unstable_by(mid, |&i, &j| {
-            points[i as usize][dim].total_cmp(&points[j as usize][dim])
-        });
+        let mid = items.len() / 2;
+        // One comparator per axis, so that none branches on the axis.
+        match dim {
+            0 => select_median(items, mid, |p| p.x),
+            1 => select_median(items, mid, |p| p.y),
+            _ => select_median(items, mid, |p| p.z),
+        }
         // Points below the median go left, the rest (median and above) go right, so a
         // query exactly on the plane (diff == 0) descends right first and both sides
         // are still searched when the bound allows.
-        (points[order[mid] as usize][dim], dim, mid)
+        (items[mid].0[dim], dim, mid)
     }
 }
