@@ -419,12 +419,14 @@ pub(crate) mod kdtree {
             self.walk_portable(0, q, [0.0; 3], collector);
         }
 
+        /// [`KdTree::walk`] compiled for the build's target (baseline x86-64 here).
         fn walk_portable<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], c: &mut C) {
             self.walk(node, q, off, c, |tree, node, off, c| {
                 tree.walk_portable(node, q, off, c)
             });
         }
 
+        /// [`KdTree::walk`] compiled for AVX2; the caller checks that the CPU has it.
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         unsafe fn walk_avx2<C: Collector>(&self, node: usize, q: Vec3, off: [f32; 3], c: &mut C) {
