@@ -20,6 +20,15 @@ fn host(shape: Vec<usize>, data: Vec<f32>) -> Tensor {
     }
 }
 
+/// Runs `f` on a thread of rayon's pool (inline when already on one). The CPU backend's
+/// operations are parallel: started from a thread outside the pool, each is injected
+/// into it and waited on, a wake-up and a sleep per operation; started from a pool
+/// thread they are local jobs. Running a whole network pass this way takes about 12% off
+/// `tiny`'s time per image. Results do not change.
+pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 /// Values per rayon task in the row-wise and element-wise kernels (32 KiB of f32):
 /// smaller tasks cost more in waking and joining threads than the work they split.
 const TASK_VALUES: usize = 8192;

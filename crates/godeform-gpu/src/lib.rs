@@ -27,7 +27,7 @@ pub mod profile;
 pub mod sparse;
 pub mod tensor;
 
-pub use cpu::Cpu;
+pub use cpu::{Cpu, on_pool};
 pub use device::{DeviceChoice, backends_under_test, every_backend};
 pub use error::{Error, Result};
 pub use gpu::{Wgpu, shader_sources};

@@ -900,3 +900,48 @@ fn segment_max_and_mean_match_the_reference() {
         assert!(backend.segment_reduce(&t, &[0, 5], Segment::Max).is_err());
     }
 }
+
+/// `on_pool` runs its closure on a thread of rayon's pool (inline when already on one)
+/// and returns its value; the CPU backend's results are the same from a pool thread as
+/// from outside the pool, bit for bit, at sizes that split across threads.
+#[test]
+fn on_pool_runs_on_the_pool_with_the_same_results() {
+    use godeform_gpu::{Backend, Cpu, on_pool};
+    assert_eq!(
+        rayon::current_thread_index(),
+        None,
+        "a test thread is not a pool thread"
+    );
+    let (index, nested) = on_pool(|| {
+        (
+            rayon::current_thread_index(),
+            on_pool(rayon::current_thread_index),
+        )
+    });
+    assert!(index.is_some(), "the closure ran outside the pool");
+    assert_eq!(nested, index, "a nested call did not run inline");
+
+    let mut rng = Rng::new(40);
+    let (m, k, n) = (700, 96, 130);
+    let (a, b, bias) = (
+        random(&mut rng, m * k),
+        random(&mut rng, k * n),
+        random(&mut rng, n),
+    );
+    let product = || {
+        let cpu = Cpu;
+        let spec = Matmul {
+            activation: Activation::Gelu,
+            ..Default::default()
+        };
+        let (ta, tb, tbias) = (
+            cpu.upload(&a, &[m, k]).unwrap(),
+            cpu.upload(&b, &[k, n]).unwrap(),
+            cpu.upload(&bias, &[n]).unwrap(),
+        );
+        let c = cpu.matmul(&ta, &tb, Some(&tbias), spec).unwrap();
+        let s = cpu.softmax(&c).unwrap();
+        (cpu.download(&c).unwrap(), cpu.download(&s).unwrap())
+    };
+    assert_eq!(on_pool(product), product());
+}

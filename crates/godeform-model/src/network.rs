@@ -421,103 +421,107 @@ impl GoDeform {
         points: &[Vec3],
         views: &TemplateViews,
     ) -> Result<PreparedTemplate> {
-        let b = self.backend();
-        let c = &self.config;
-        let (k, s, m) = (
-            c.template.num_views,
-            c.encoder.image_size,
-            c.template.num_visible,
-        );
-        let patch = c.encoder.patch_size;
-        let bad = |what: &str, why: String| {
-            Err(Error::input("prepare_template", format!("{what}: {why}")))
-        };
-        if points.len() != c.template.num_points {
-            return bad(
-                "points",
-                format!(
-                    "{} points, the config wants {}",
-                    points.len(),
-                    c.template.num_points
-                ),
+        godeform_gpu::on_pool(|| {
+            let b = self.backend();
+            let c = &self.config;
+            let (k, s, m) = (
+                c.template.num_views,
+                c.encoder.image_size,
+                c.template.num_visible,
             );
-        }
-        if views.pixels.shape() != [k, 3, s, s]
-            || views.intrinsics.len() != k
-            || views.world_from_camera.len() != k
-            || views.depth.len() != k * s * s
-        {
-            return bad(
-                "views",
-                format!(
-                    "need {k} views of {s} x {s} pixels (images {:?})",
-                    views.pixels.shape()
-                ),
+            let patch = c.encoder.patch_size;
+            let bad = |what: &str, why: String| {
+                Err(Error::input("prepare_template", format!("{what}: {why}")))
+            };
+            if points.len() != c.template.num_points {
+                return bad(
+                    "points",
+                    format!(
+                        "{} points, the config wants {}",
+                        points.len(),
+                        c.template.num_points
+                    ),
+                );
+            }
+            if views.pixels.shape() != [k, 3, s, s]
+                || views.intrinsics.len() != k
+                || views.world_from_camera.len() != k
+                || views.depth.len() != k * s * s
+            {
+                return bad(
+                    "views",
+                    format!(
+                        "need {k} views of {s} x {s} pixels (images {:?})",
+                        views.pixels.shape()
+                    ),
+                );
+            }
+            if let Some(i) = points.iter().position(|p| !p.is_finite()) {
+                return bad("points", format!("point {i} is not finite"));
+            }
+            let out = self.encoder.forward(&views.pixels)?;
+            let tol = c.template.depth_tolerance as f32;
+            let (mut index, mut mask, mut uv) = (
+                Vec::with_capacity(k * m),
+                Vec::with_capacity(k * m),
+                Vec::with_capacity(k * m * 2),
             );
-        }
-        if let Some(i) = points.iter().position(|p| !p.is_finite()) {
-            return bad("points", format!("point {i} is not finite"));
-        }
-        let out = self.encoder.forward(&views.pixels)?;
-        let tol = c.template.depth_tolerance as f32;
-        let (mut index, mut mask, mut uv) = (
-            Vec::with_capacity(k * m),
-            Vec::with_capacity(k * m),
-            Vec::with_capacity(k * m * 2),
-        );
-        for v in 0..k {
-            let e = &views.world_from_camera[v];
-            let [fx, fy, cx, cy] = views.intrinsics[v];
-            let depth = &views.depth[v * s * s..(v + 1) * s * s];
-            let projected: Vec<(f32, f32, bool)> = points
-                .iter()
-                .map(|p| {
-                    let d = [p.x - e[0][3], p.y - e[1][3], p.z - e[2][3]];
-                    let cam = [0, 1, 2].map(|i| (d[0] * e[0][i] + d[1] * e[1][i]) + d[2] * e[2][i]);
-                    let z = cam[2];
-                    let (u, vv) = (fx * (cam[0] / z) + cx, fy * (cam[1] / z) + cy);
-                    let inside = z > 0.0 && u >= 0.0 && u < s as f32 && vv >= 0.0 && vv < s as f32;
-                    let col = (u.floor() as i64).clamp(0, s as i64 - 1) as usize;
-                    let row = (vv.floor() as i64).clamp(0, s as i64 - 1) as usize;
-                    let dz = depth[row * s + col];
-                    (u, vv, inside && dz > 0.0 && (z - dz).abs() <= tol)
-                })
-                .collect();
-            let mut candidates: Vec<u32> = (0..points.len() as u32)
-                .filter(|&i| projected[i as usize].2)
-                .collect();
-            if candidates.len() > m {
-                let cloud: Vec<Vec3> = candidates.iter().map(|&i| points[i as usize]).collect();
-                let chosen =
-                    godeform_core::geometry::sampling::farthest_point_sampling(&cloud, m, 0)
-                        .map_err(|e| Error::input("prepare_template", e.to_string()))?;
-                candidates = chosen.iter().map(|&j| candidates[j as usize]).collect();
+            for v in 0..k {
+                let e = &views.world_from_camera[v];
+                let [fx, fy, cx, cy] = views.intrinsics[v];
+                let depth = &views.depth[v * s * s..(v + 1) * s * s];
+                let projected: Vec<(f32, f32, bool)> = points
+                    .iter()
+                    .map(|p| {
+                        let d = [p.x - e[0][3], p.y - e[1][3], p.z - e[2][3]];
+                        let cam =
+                            [0, 1, 2].map(|i| (d[0] * e[0][i] + d[1] * e[1][i]) + d[2] * e[2][i]);
+                        let z = cam[2];
+                        let (u, vv) = (fx * (cam[0] / z) + cx, fy * (cam[1] / z) + cy);
+                        let inside =
+                            z > 0.0 && u >= 0.0 && u < s as f32 && vv >= 0.0 && vv < s as f32;
+                        let col = (u.floor() as i64).clamp(0, s as i64 - 1) as usize;
+                        let row = (vv.floor() as i64).clamp(0, s as i64 - 1) as usize;
+                        let dz = depth[row * s + col];
+                        (u, vv, inside && dz > 0.0 && (z - dz).abs() <= tol)
+                    })
+                    .collect();
+                let mut candidates: Vec<u32> = (0..points.len() as u32)
+                    .filter(|&i| projected[i as usize].2)
+                    .collect();
+                if candidates.len() > m {
+                    let cloud: Vec<Vec3> = candidates.iter().map(|&i| points[i as usize]).collect();
+                    let chosen =
+                        godeform_core::geometry::sampling::farthest_point_sampling(&cloud, m, 0)
+                            .map_err(|e| Error::input("prepare_template", e.to_string()))?;
+                    candidates = chosen.iter().map(|&j| candidates[j as usize]).collect();
+                }
+                for slot in 0..m {
+                    let i = candidates.get(slot).copied().unwrap_or(0);
+                    index.push(i);
+                    mask.push(slot < candidates.len());
+                    let (u, vv, _) = projected[i as usize];
+                    uv.extend_from_slice(&[u / patch as f32 - 0.5, vv / patch as f32 - 0.5]);
+                }
             }
-            for slot in 0..m {
-                let i = candidates.get(slot).copied().unwrap_or(0);
-                index.push(i);
-                mask.push(slot < candidates.len());
-                let (u, vv, _) = projected[i as usize];
-                uv.extend_from_slice(&[u / patch as f32 - 0.5, vv / patch as f32 - 0.5]);
+            let (gh, gw) = out.grid;
+            let dim = c.encoder.hidden_size;
+            let grid = out.patches.reshape(&[k, gh, gw, dim])?;
+            let mut features = b.download(&b.bilinear(&grid, &b.upload(&uv, &[k, m, 2])?)?)?;
+            for (row, &keep) in features.chunks_exact_mut(dim).zip(&mask) {
+                if !keep {
+                    row.iter_mut().for_each(|x| *x = 0.0);
+                }
             }
-        }
-        let (gh, gw) = out.grid;
-        let dim = c.encoder.hidden_size;
-        let grid = out.patches.reshape(&[k, gh, gw, dim])?;
-        let mut features = b.download(&b.bilinear(&grid, &b.upload(&uv, &[k, m, 2])?)?)?;
-        for (row, &keep) in features.chunks_exact_mut(dim).zip(&mask) {
-            if !keep {
-                row.iter_mut().for_each(|x| *x = 0.0);
-            }
-        }
-        Ok(PreparedTemplate {
-            points: points.to_vec(),
-            source_index: (0..points.len() as u32).collect(),
-            world_from_camera: views.world_from_camera.clone(),
-            global_tokens: b.download(&out.global)?,
-            visible_index: index,
-            visible_mask: mask,
-            visible_features: features,
+            Ok(PreparedTemplate {
+                points: points.to_vec(),
+                source_index: (0..points.len() as u32).collect(),
+                world_from_camera: views.world_from_camera.clone(),
+                global_tokens: b.download(&out.global)?,
+                visible_index: index,
+                visible_mask: mask,
+                visible_features: features,
+            })
         })
     }
 
@@ -550,113 +554,117 @@ impl GoDeform {
         target_tokens: &Tensor,
         target_global: &[f32],
     ) -> Result<Tensor> {
-        let b = self.backend();
-        let c = &self.config;
-        let (k, m, d) = (
-            c.template.num_views,
-            c.template.num_visible,
-            c.encoder.hidden_size,
-        );
-        let batch = templates.len();
-        if target_global.len() != batch * d || target_tokens.shape().first() != Some(&batch) {
-            return Err(Error::input(
-                "condition",
-                format!("{batch} templates need {batch} targets"),
-            ));
-        }
-        // 3. Primary views; 4. pose vectors (all B K of them, then the identity's).
-        let mut primaries = Vec::with_capacity(batch);
-        let mut poses = Vec::with_capacity(batch * k * 12 + 12);
-        for (i, t) in templates.iter().enumerate() {
-            let primary = self.primary_view(t, &target_global[i * d..(i + 1) * d]);
-            primaries.push(primary);
-            for e in &t.world_from_camera {
-                poses.extend_from_slice(&relative_pose(&t.world_from_camera[primary], e));
+        godeform_gpu::on_pool(|| {
+            let b = self.backend();
+            let c = &self.config;
+            let (k, m, d) = (
+                c.template.num_views,
+                c.template.num_visible,
+                c.encoder.hidden_size,
+            );
+            let batch = templates.len();
+            if target_global.len() != batch * d || target_tokens.shape().first() != Some(&batch) {
+                return Err(Error::input(
+                    "condition",
+                    format!("{batch} templates need {batch} targets"),
+                ));
             }
-        }
-        poses.extend_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
-        let e = b.download(&self.pose_embed.apply(
-            b,
-            &b.upload(&poses, &[batch * k + 1, 12])?,
-            Activation::None,
-        )?)?;
-        let e_star = &e[batch * k * d..];
-        self.mark("primary view, pose embedding")?;
-        // Queries f*^{k*} + e*, keys f^k + e^k, masks (on the host: the features are).
-        let (mut queries, mut keys) = (
-            Vec::with_capacity(batch * m * d),
-            Vec::with_capacity(batch * k * m * d),
-        );
-        let (mut key_mask, mut query_mask, mut vis_rows) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, t) in templates.iter().enumerate() {
-            let p = primaries[i];
-            for v in 0..k {
-                let ev = &e[(i * k + v) * d..(i * k + v + 1) * d];
-                for slot in 0..m {
-                    let f = &t.visible_features[(v * m + slot) * d..(v * m + slot + 1) * d];
-                    keys.extend(f.iter().zip(ev).map(|(a, b)| a + b));
-                    key_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
-                    if v == p {
-                        queries.extend(f.iter().zip(e_star).map(|(a, b)| a + b));
-                        query_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
-                        vis_rows.push(
-                            (i * c.template.num_points) as u32 + t.visible_index[v * m + slot],
-                        );
+            // 3. Primary views; 4. pose vectors (all B K of them, then the identity's).
+            let mut primaries = Vec::with_capacity(batch);
+            let mut poses = Vec::with_capacity(batch * k * 12 + 12);
+            for (i, t) in templates.iter().enumerate() {
+                let primary = self.primary_view(t, &target_global[i * d..(i + 1) * d]);
+                primaries.push(primary);
+                for e in &t.world_from_camera {
+                    poses.extend_from_slice(&relative_pose(&t.world_from_camera[primary], e));
+                }
+            }
+            poses.extend_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+            let e = b.download(&self.pose_embed.apply(
+                b,
+                &b.upload(&poses, &[batch * k + 1, 12])?,
+                Activation::None,
+            )?)?;
+            let e_star = &e[batch * k * d..];
+            self.mark("primary view, pose embedding")?;
+            // Queries f*^{k*} + e*, keys f^k + e^k, masks (on the host: the features are).
+            let (mut queries, mut keys) = (
+                Vec::with_capacity(batch * m * d),
+                Vec::with_capacity(batch * k * m * d),
+            );
+            let (mut key_mask, mut query_mask, mut vis_rows) = (Vec::new(), Vec::new(), Vec::new());
+            for (i, t) in templates.iter().enumerate() {
+                let p = primaries[i];
+                for v in 0..k {
+                    let ev = &e[(i * k + v) * d..(i * k + v + 1) * d];
+                    for slot in 0..m {
+                        let f = &t.visible_features[(v * m + slot) * d..(v * m + slot + 1) * d];
+                        keys.extend(f.iter().zip(ev).map(|(a, b)| a + b));
+                        key_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
+                        if v == p {
+                            queries.extend(f.iter().zip(e_star).map(|(a, b)| a + b));
+                            query_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
+                            vis_rows.push(
+                                (i * c.template.num_points) as u32 + t.visible_index[v * m + slot],
+                            );
+                        }
                     }
                 }
             }
-        }
-        let query_mask = b.upload(&query_mask, &[batch, m])?;
-        let partial = self.aggregation.apply(
-            b,
-            &b.upload(&queries, &[batch, m, d])?,
-            &b.upload(&keys, &[batch, k * m, d])?,
-            &b.upload(&key_mask, &[batch, k * m])?,
-            &query_mask,
-        )?;
-        self.mark("view-adaptive aggregation")?;
-        // 6. Geometry; 7. propagation from the primary view's visible points.
-        let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
-        let g = self.geometry.forward(b, &clouds)?;
-        self.mark("geometric encoder")?;
-        let n = c.template.num_points;
-        let out_dim = c.geometry.out_dim;
-        let g_vis = b
-            .gather_rows(&g.reshape(&[batch * n, out_dim])?, &vis_rows)?
-            .reshape(&[batch, m, out_dim])?;
-        let complete = crate::geometry::propagate(
-            b,
-            &g,
-            &g_vis,
-            &partial,
-            Some(&query_mask),
-            c.propagation.tau as f32,
-        )?;
-        self.mark("propagation")?;
-        // 8. Alignment with the target's patch tokens.
-        let x = self.alignment.apply(b, &complete, target_tokens)?;
-        self.mark("semantic alignment")?;
-        Ok(x)
+            let query_mask = b.upload(&query_mask, &[batch, m])?;
+            let partial = self.aggregation.apply(
+                b,
+                &b.upload(&queries, &[batch, m, d])?,
+                &b.upload(&keys, &[batch, k * m, d])?,
+                &b.upload(&key_mask, &[batch, k * m])?,
+                &query_mask,
+            )?;
+            self.mark("view-adaptive aggregation")?;
+            // 6. Geometry; 7. propagation from the primary view's visible points.
+            let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
+            let g = self.geometry.forward(b, &clouds)?;
+            self.mark("geometric encoder")?;
+            let n = c.template.num_points;
+            let out_dim = c.geometry.out_dim;
+            let g_vis = b
+                .gather_rows(&g.reshape(&[batch * n, out_dim])?, &vis_rows)?
+                .reshape(&[batch, m, out_dim])?;
+            let complete = crate::geometry::propagate(
+                b,
+                &g,
+                &g_vis,
+                &partial,
+                Some(&query_mask),
+                c.propagation.tau as f32,
+            )?;
+            self.mark("propagation")?;
+            // 8. Alignment with the target's patch tokens.
+            let x = self.alignment.apply(b, &complete, target_tokens)?;
+            self.mark("semantic alignment")?;
+            Ok(x)
+        })
     }
 
     /// v(x, t, c) `[B, N, 3]` for points `x` (host, `B x N x 3` flat), times `t` (one per
     /// cloud, in [0, 1]) and condition `c` `[B, N, width]`.
     pub fn velocity(&self, x: &[f32], t: &[f32], c: &Tensor) -> Result<Tensor> {
-        let b = self.backend();
-        let cfg = &self.config.time;
-        let batch = t.len();
-        let n = x.len() / 3 / batch.max(1);
-        let temb = self.time_embed.apply(b, t)?;
-        let rows: Vec<u32> = (0..batch * n).map(|r| (r / n) as u32).collect();
-        let temb = b
-            .gather_rows(&temb, &rows)?
-            .reshape(&[batch, n, cfg.width])?;
-        let xt = b.upload(x, &[batch, n, 3])?;
-        let features = b.concat(&[&xt, c, &temb])?;
-        self.mark("time embedding")?;
-        let v = self.backbone.forward(b, x, batch, &features)?;
-        self.mark("backbone")?;
-        Ok(v)
+        godeform_gpu::on_pool(|| {
+            let b = self.backend();
+            let cfg = &self.config.time;
+            let batch = t.len();
+            let n = x.len() / 3 / batch.max(1);
+            let temb = self.time_embed.apply(b, t)?;
+            let rows: Vec<u32> = (0..batch * n).map(|r| (r / n) as u32).collect();
+            let temb = b
+                .gather_rows(&temb, &rows)?
+                .reshape(&[batch, n, cfg.width])?;
+            let xt = b.upload(x, &[batch, n, 3])?;
+            let features = b.concat(&[&xt, c, &temb])?;
+            self.mark("time embedding")?;
+            let v = self.backbone.forward(b, x, batch, &features)?;
+            self.mark("backbone")?;
+            Ok(v)
+        })
     }
 
     /// The deformed templates `B x N` (host): `steps` Euler steps of the flow from
@@ -667,30 +675,32 @@ impl GoDeform {
         c: &Tensor,
         steps: usize,
     ) -> Result<Vec<Vec<Vec3>>> {
-        if steps == 0 {
-            return Err(Error::input("deform", "steps must be at least 1"));
-        }
-        let mut x: Vec<f32> = templates
-            .iter()
-            .flat_map(|t| t.points.iter().flat_map(|p| p.to_array()))
-            .collect();
-        let batch = templates.len();
-        for i in 0..steps {
-            let t = vec![i as f32 / steps as f32; batch];
-            let v = self.backend().download(&self.velocity(&x, &t, c)?)?;
-            x.iter_mut()
-                .zip(&v)
-                .for_each(|(a, dv)| *a += (1.0 / steps as f32) * dv);
-        }
-        let n = x.len() / 3 / batch.max(1);
-        Ok(x.chunks_exact(3 * n.max(1))
-            .map(|cloud| {
-                cloud
-                    .chunks_exact(3)
-                    .map(|p| Vec3::new(p[0], p[1], p[2]))
-                    .collect()
-            })
-            .collect())
+        godeform_gpu::on_pool(|| {
+            if steps == 0 {
+                return Err(Error::input("deform", "steps must be at least 1"));
+            }
+            let mut x: Vec<f32> = templates
+                .iter()
+                .flat_map(|t| t.points.iter().flat_map(|p| p.to_array()))
+                .collect();
+            let batch = templates.len();
+            for i in 0..steps {
+                let t = vec![i as f32 / steps as f32; batch];
+                let v = self.backend().download(&self.velocity(&x, &t, c)?)?;
+                x.iter_mut()
+                    .zip(&v)
+                    .for_each(|(a, dv)| *a += (1.0 / steps as f32) * dv);
+            }
+            let n = x.len() / 3 / batch.max(1);
+            Ok(x.chunks_exact(3 * n.max(1))
+                .map(|cloud| {
+                    cloud
+                        .chunks_exact(3)
+                        .map(|p| Vec3::new(p[0], p[1], p[2]))
+                        .collect()
+                })
+                .collect())
+        })
     }
 }
 

@@ -85,24 +85,26 @@ impl GoDeform {
     /// The encoder's patch tokens `[B, T, D]` (on the backend) and global tokens (host,
     /// `B x D`) of RGB images of any size (resized by the config's preprocessing).
     pub fn encode_images(&self, images: &[Image<[u8; 3]>]) -> Result<(Tensor, Vec<f32>)> {
-        let s = self.config.encoder.image_size;
-        let mut pixels = Vec::with_capacity(images.len() * 3 * s * s);
-        for im in images {
-            let bytes: Vec<u8> = im.pixels.iter().flatten().copied().collect();
-            pixels.extend(preprocess(
-                &bytes,
-                im.width as usize,
-                im.height as usize,
-                &self.config,
-            )?);
-        }
-        let b = self.backend();
-        let encoded = self
-            .encoder
-            .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
-        let global = b.download(&encoded.global)?;
-        self.mark("encode targets")?;
-        Ok((encoded.patches, global))
+        godeform_gpu::on_pool(|| {
+            let s = self.config.encoder.image_size;
+            let mut pixels = Vec::with_capacity(images.len() * 3 * s * s);
+            for im in images {
+                let bytes: Vec<u8> = im.pixels.iter().flatten().copied().collect();
+                pixels.extend(preprocess(
+                    &bytes,
+                    im.width as usize,
+                    im.height as usize,
+                    &self.config,
+                )?);
+            }
+            let b = self.backend();
+            let encoded = self
+                .encoder
+                .forward(&b.upload(&pixels, &[images.len(), 3, s, s])?)?;
+            let global = b.download(&encoded.global)?;
+            self.mark("encode targets")?;
+            Ok((encoded.patches, global))
+        })
     }
 
     /// Deforms `template` onto the object of each image in one batch, with `steps` Euler
@@ -113,22 +115,24 @@ impl GoDeform {
         images: &[Image<[u8; 3]>],
         steps: usize,
     ) -> Result<Vec<Deformation>> {
-        let (patches, global) = self.encode_images(images)?;
-        let refs = vec![template; images.len()];
-        let c = self.condition(&refs, &patches, &global)?;
-        let d = self.config.encoder.hidden_size;
-        let clouds = self.deform(&refs, &c, steps)?;
-        Ok(clouds
-            .into_iter()
-            .zip(global.chunks_exact(d))
-            .map(|(points, g)| {
-                let view_ranking = self.view_ranking(template, g);
-                Deformation {
-                    points,
-                    primary_view: view_ranking[0],
-                    view_ranking,
-                }
-            })
-            .collect())
+        godeform_gpu::on_pool(|| {
+            let (patches, global) = self.encode_images(images)?;
+            let refs = vec![template; images.len()];
+            let c = self.condition(&refs, &patches, &global)?;
+            let d = self.config.encoder.hidden_size;
+            let clouds = self.deform(&refs, &c, steps)?;
+            Ok(clouds
+                .into_iter()
+                .zip(global.chunks_exact(d))
+                .map(|(points, g)| {
+                    let view_ranking = self.view_ranking(template, g);
+                    Deformation {
+                        points,
+                        primary_view: view_ranking[0],
+                        view_ranking,
+                    }
+                })
+                .collect())
+        })
     }
 }

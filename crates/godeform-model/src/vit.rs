@@ -377,98 +377,100 @@ impl Vit {
 
     /// Encodes normalised images `[B, C, H, W]` (H and W multiples of the patch size).
     pub fn forward(&self, images: &Tensor) -> Result<VitOutput> {
-        let b = self.backend.as_ref();
-        let cfg = &self.config;
-        let &[batch, c, hh, ww] = images.shape() else {
-            return Err(Error::input(
-                "vit",
-                format!("images must be [B, C, H, W], got {:?}", images.shape()),
-            ));
-        };
-        if c != cfg.channels
-            || !hh.is_multiple_of(cfg.patch)
-            || !ww.is_multiple_of(cfg.patch)
-            || hh == 0
-            || ww == 0
-        {
-            return Err(Error::input(
-                "vit",
-                format!(
-                    "images {:?}: expected {} channels and sides that are positive multiples of {}",
-                    images.shape(),
-                    cfg.channels,
-                    cfg.patch
-                ),
-            ));
-        }
-        let (gh, gw) = (hh / cfg.patch, ww / cfg.patch);
-        let np = gh * gw;
-        let d = cfg.hidden;
-        let patches = b.patchify(images, cfg.patch)?;
-        let embedded = b.matmul(
-            &patches,
-            &self.patch_weight,
-            Some(&self.patch_bias),
-            Matmul {
-                trans_b: true,
-                ..Matmul::default()
-            },
-        )?;
-        // The sequence [class, registers, patches] (+ positions for DINOv2), on the host.
-        let embedded = b.download(&embedded)?;
-        let prefix = cfg.prefix();
-        let tokens = prefix + np;
-        let positions = self
-            .positions
-            .as_ref()
-            .map(|(side, table)| interpolate_positions(table, *side, gh, gw, d));
-        let mut seq = Vec::with_capacity(batch * tokens * d);
-        for i in 0..batch {
-            let start = seq.len();
-            seq.extend_from_slice(&self.cls);
-            seq.extend_from_slice(&self.registers);
-            seq.extend_from_slice(&embedded[i * np * d..(i + 1) * np * d]);
-            if let Some(pos) = &positions {
-                seq[start..].iter_mut().zip(pos).for_each(|(x, p)| *x += p);
+        godeform_gpu::on_pool(|| {
+            let b = self.backend.as_ref();
+            let cfg = &self.config;
+            let &[batch, c, hh, ww] = images.shape() else {
+                return Err(Error::input(
+                    "vit",
+                    format!("images must be [B, C, H, W], got {:?}", images.shape()),
+                ));
+            };
+            if c != cfg.channels
+                || !hh.is_multiple_of(cfg.patch)
+                || !ww.is_multiple_of(cfg.patch)
+                || hh == 0
+                || ww == 0
+            {
+                return Err(Error::input(
+                    "vit",
+                    format!(
+                        "images {:?}: expected {} channels and sides that are positive multiples of {}",
+                        images.shape(),
+                        cfg.channels,
+                        cfg.patch
+                    ),
+                ));
             }
-        }
-        let mut x = b.upload(&seq, &[batch, tokens, d])?;
-        let rope = match cfg.family {
-            Family::Dinov3 => Some(self.rope_tables(gh, gw)?),
-            Family::Dinov2 => None,
-        };
-        let spec = Attention {
-            heads: cfg.heads,
-            scale: None,
-        };
-        for block in &self.blocks {
-            let n1 = block.norm1.apply(b, &x)?;
-            let mut q = block.q.apply(b, &n1, Activation::None)?;
-            let mut k = block.k.apply(b, &n1, Activation::None)?;
-            let v = block.v.apply(b, &n1, Activation::None)?;
-            if let Some((cos, sin)) = &rope {
-                q = b.rope(&q, cos, sin, cfg.heads, prefix)?;
-                k = b.rope(&k, cos, sin, cfg.heads, prefix)?;
+            let (gh, gw) = (hh / cfg.patch, ww / cfg.patch);
+            let np = gh * gw;
+            let d = cfg.hidden;
+            let patches = b.patchify(images, cfg.patch)?;
+            let embedded = b.matmul(
+                &patches,
+                &self.patch_weight,
+                Some(&self.patch_bias),
+                Matmul {
+                    trans_b: true,
+                    ..Matmul::default()
+                },
+            )?;
+            // The sequence [class, registers, patches] (+ positions for DINOv2), on the host.
+            let embedded = b.download(&embedded)?;
+            let prefix = cfg.prefix();
+            let tokens = prefix + np;
+            let positions = self
+                .positions
+                .as_ref()
+                .map(|(side, table)| interpolate_positions(table, *side, gh, gw, d));
+            let mut seq = Vec::with_capacity(batch * tokens * d);
+            for i in 0..batch {
+                let start = seq.len();
+                seq.extend_from_slice(&self.cls);
+                seq.extend_from_slice(&self.registers);
+                seq.extend_from_slice(&embedded[i * np * d..(i + 1) * np * d]);
+                if let Some(pos) = &positions {
+                    seq[start..].iter_mut().zip(pos).for_each(|(x, p)| *x += p);
+                }
             }
-            let a = b.attention(&q, &k, &v, None, spec)?;
-            x = b.add(&x, &block.o.apply(b, &a, Activation::None)?)?;
-            let n2 = block.norm2.apply(b, &x)?;
-            let hidden = block.up.apply(b, &n2, Activation::Gelu)?;
-            x = b.add(&x, &block.down.apply(b, &hidden, Activation::None)?)?;
-        }
-        let x = self.norm.apply(b, &x)?;
-        let rows = |offset: usize, count: usize| -> Vec<u32> {
-            (0..batch)
-                .flat_map(|i| (0..count).map(move |t| (i * tokens + offset + t) as u32))
-                .collect()
-        };
-        let flat = x.reshape(&[batch * tokens, d])?;
-        Ok(VitOutput {
-            patches: b
-                .gather_rows(&flat, &rows(prefix, np))?
-                .reshape(&[batch, np, d])?,
-            global: b.gather_rows(&flat, &rows(0, 1))?,
-            grid: (gh, gw),
+            let mut x = b.upload(&seq, &[batch, tokens, d])?;
+            let rope = match cfg.family {
+                Family::Dinov3 => Some(self.rope_tables(gh, gw)?),
+                Family::Dinov2 => None,
+            };
+            let spec = Attention {
+                heads: cfg.heads,
+                scale: None,
+            };
+            for block in &self.blocks {
+                let n1 = block.norm1.apply(b, &x)?;
+                let mut q = block.q.apply(b, &n1, Activation::None)?;
+                let mut k = block.k.apply(b, &n1, Activation::None)?;
+                let v = block.v.apply(b, &n1, Activation::None)?;
+                if let Some((cos, sin)) = &rope {
+                    q = b.rope(&q, cos, sin, cfg.heads, prefix)?;
+                    k = b.rope(&k, cos, sin, cfg.heads, prefix)?;
+                }
+                let a = b.attention(&q, &k, &v, None, spec)?;
+                x = b.add(&x, &block.o.apply(b, &a, Activation::None)?)?;
+                let n2 = block.norm2.apply(b, &x)?;
+                let hidden = block.up.apply(b, &n2, Activation::Gelu)?;
+                x = b.add(&x, &block.down.apply(b, &hidden, Activation::None)?)?;
+            }
+            let x = self.norm.apply(b, &x)?;
+            let rows = |offset: usize, count: usize| -> Vec<u32> {
+                (0..batch)
+                    .flat_map(|i| (0..count).map(move |t| (i * tokens + offset + t) as u32))
+                    .collect()
+            };
+            let flat = x.reshape(&[batch * tokens, d])?;
+            Ok(VitOutput {
+                patches: b
+                    .gather_rows(&flat, &rows(prefix, np))?
+                    .reshape(&[batch, np, d])?,
+                global: b.gather_rows(&flat, &rows(0, 1))?,
+                grid: (gh, gw),
+            })
         })
     }
 }

@@ -101,12 +101,15 @@ fn run_once(
     let b = model.backend();
     let s = model.config.encoder.image_size;
     profiler.start()?;
-    let encoded = model.encoder.forward(&b.upload(pixels, &[1, 3, s, s])?)?;
-    let global = b.download(&encoded.global)?;
-    model.mark("encode target")?;
-    let c = model.condition(&[template], &encoded.patches, &global)?;
-    model.deform(&[template], &c, 1)?;
-    model.mark("output")?;
+    // On the pool, as `Pipeline::deform_images` runs.
+    godeform_gpu::on_pool(|| {
+        let encoded = model.encoder.forward(&b.upload(pixels, &[1, 3, s, s])?)?;
+        let global = b.download(&encoded.global)?;
+        model.mark("encode target")?;
+        let c = model.condition(&[template], &encoded.patches, &global)?;
+        model.deform(&[template], &c, 1)?;
+        model.mark("output")
+    })?;
     Ok(profiler.take())
 }
 
