@@ -640,11 +640,10 @@ pub(crate) mod kdtree {
         fn bound(&self) -> f32 {
             Best::bound(self)
         }
+        /// `Best::offer` tests the bound itself.
         #[inline(always)]
         fn offer(&mut self, index: u32, sq_dist: f32) {
-            if sq_dist <= Best::bound(self) {
-                Best::offer(self, Neighbor { index, sq_dist });
-            }
+            Best::offer(self, Neighbor { index, sq_dist });
         }
     }
 
