@@ -38,7 +38,8 @@ fn rows_per_task(cols: usize) -> usize {
     (TASK_VALUES / cols.max(1)).max(1)
 }
 /// Queries per block in attention: the block's scores (`QUERY_BLOCK x nk`) are the
-/// only scores held at a time.
+/// only scores held at a time. (Blocks sized to keep the scores in L2, 16 rows for the
+/// aggregation's 2048 keys, made tiny slower: more, smaller products.)
 const QUERY_BLOCK: usize = 64;
 
 /// `dst = lhs * rhs` (or `dst += lhs * rhs` when `accumulate`) for strided f32 matrices with gemm: `lhs` is `m x k`
@@ -95,6 +96,23 @@ unsafe fn gemm_into(
     }
 }
 
+/// A vector of `len` values written by `write` through the pointer it is given: a
+/// product of inner dimension `k` into a fresh buffer, without first zeroing it (zeros
+/// when `k` or `len` is 0, where there is no product to run).
+///
+/// # Safety
+/// When `k` and `len` are positive, `write` must initialise all `len` values.
+unsafe fn written_by_gemm(len: usize, k: usize, write: impl FnOnce(*mut f32)) -> Vec<f32> {
+    if len == 0 || k == 0 {
+        return vec![0.0; len];
+    }
+    let mut out = Vec::with_capacity(len);
+    write(out.as_mut_ptr());
+    // SAFETY: `write` initialised the `len` values (the caller's contract).
+    unsafe { out.set_len(len) };
+    out
+}
+
 impl Backend for Cpu {
     fn name(&self) -> String {
         format!("CPU ({} threads)", rayon::current_num_threads())
@@ -130,45 +148,45 @@ impl Backend for Cpu {
         let d = spec.dims(a, b, bias)?;
         let (av, bv) = (a.host("matmul")?, b.host("matmul")?);
         let bias = bias.map(|t| t.host("matmul")).transpose()?;
-        let mut out = vec![0f32; d.batch * d.m * d.n];
         // Strides (in elements) of op(A) as m x k and op(B) as k x n.
         let (a_rs, a_cs) = if spec.trans_a { (1, d.m) } else { (d.k, 1) };
         let (b_rs, b_cs) = if spec.trans_b { (1, d.k) } else { (d.n, 1) };
-        for bi in 0..d.batch {
-            let a_mat = &av[bi * d.m * d.k..(bi + 1) * d.m * d.k];
-            let b_off = if d.b_batched { bi * d.k * d.n } else { 0 };
-            let b_mat = &bv[b_off..b_off + d.k * d.n];
-            let o = &mut out[bi * d.m * d.n..(bi + 1) * d.m * d.n];
-            if d.k > 0 {
-                // SAFETY: the slices cover m*k, k*n and m*n values with these strides
-                // (checked by `dims`), and the output does not alias the inputs.
-                unsafe {
+        // SAFETY: each batch's slices cover m*k, k*n and m*n values with these strides
+        // (checked by `dims`), the output does not alias the inputs, and the products
+        // write all batch*m*n outputs.
+        let mut out = unsafe {
+            written_by_gemm(d.batch * d.m * d.n, d.k, |dst| {
+                for bi in 0..d.batch {
+                    let b_off = if d.b_batched { bi * d.k * d.n } else { 0 };
                     gemm_into(
                         d.m,
                         d.n,
                         d.k,
-                        o.as_mut_ptr(),
+                        dst.add(bi * d.m * d.n),
                         d.n,
-                        a_mat.as_ptr(),
+                        av[bi * d.m * d.k..(bi + 1) * d.m * d.k].as_ptr(),
                         a_rs,
                         a_cs,
-                        b_mat.as_ptr(),
+                        bv[b_off..b_off + d.k * d.n].as_ptr(),
                         b_rs,
                         b_cs,
                         true,
                         false,
                     );
                 }
-            }
+            })
+        };
+        // Without a bias or an activation there is nothing to do (and no tasks to wake).
+        if bias.is_some() || spec.activation != Activation::None {
+            out.par_chunks_mut(d.n.max(1))
+                .with_min_len(rows_per_task(d.n))
+                .for_each(|row| {
+                    if let Some(b) = bias {
+                        row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
+                    }
+                    spec.activation.apply_all(row);
+                });
         }
-        out.par_chunks_mut(d.n.max(1))
-            .with_min_len(rows_per_task(d.n))
-            .for_each(|row| {
-                if let Some(b) = bias {
-                    row.iter_mut().zip(b).for_each(|(v, b)| *v += b);
-                }
-                spec.activation.apply_all(row);
-            });
         Ok(host(d.out_shape, out))
     }
 
@@ -214,17 +232,16 @@ impl Backend for Cpu {
             .map(|(b, hh, qb)| {
                 let q0 = qb * QUERY_BLOCK;
                 let rows = QUERY_BLOCK.min(d.nq - q0);
-                let mut scores = vec![0f32; rows * d.nk];
-                let mut block = vec![0f32; rows * d.dv];
-                if d.nk > 0 && d.dq > 0 {
-                    // SAFETY: q rows q0.. of head hh (rows x dq, row stride h*dq), k of head hh
-                    // read transposed (dq x nk), all within the checked tensors.
-                    unsafe {
+                // SAFETY: q rows q0.. of head hh (rows x dq, row stride h*dq), k of head hh
+                // read transposed (dq x nk), all within the checked tensors; the product
+                // writes all rows x nk scores.
+                let mut scores = unsafe {
+                    written_by_gemm(rows * d.nk, d.dq, |dst| {
                         gemm_into(
                             rows,
                             d.nk,
                             d.dq,
-                            scores.as_mut_ptr(),
+                            dst,
                             d.nk,
                             qv.as_ptr().add((b * d.nq + q0) * q_rs + hh * d.dq),
                             q_rs,
@@ -234,31 +251,24 @@ impl Backend for Cpu {
                             q_rs,
                             false,
                             false,
-                        );
-                    }
-                }
+                        )
+                    })
+                };
                 let key_mask = mask.map(|m| &m[b * d.nk..(b + 1) * d.nk]);
-                for row in scores.chunks_mut(d.nk.max(1)) {
-                    match key_mask {
-                        Some(m) => row.iter_mut().zip(m).for_each(|(s, &m)| {
-                            *s = if m > 0.5 {
-                                *s * scale
-                            } else {
-                                f32::NEG_INFINITY
-                            }
-                        }),
-                        None => row.iter_mut().for_each(|s| *s *= scale),
-                    }
-                    crate::math::softmax_in_place(row);
-                }
-                if d.nk > 0 && d.dv > 0 {
-                    // SAFETY: scores (rows x nk) and v of head hh (nk x dv, row stride h*dv).
-                    unsafe {
+                // Each row's weights unnormalised; its output is scaled by `inv` below.
+                let inv: Vec<f32> = scores
+                    .chunks_mut(d.nk.max(1))
+                    .map(|row| crate::math::attention_weights(row, scale, key_mask))
+                    .collect();
+                // SAFETY: the weights (rows x nk) and v of head hh (nk x dv, row stride
+                // h*dv); the product writes all rows x dv values.
+                let mut block = unsafe {
+                    written_by_gemm(rows * d.dv, d.nk, |dst| {
                         gemm_into(
                             rows,
                             d.dv,
                             d.nk,
-                            block.as_mut_ptr(),
+                            dst,
                             d.dv,
                             scores.as_ptr(),
                             d.nk,
@@ -268,8 +278,11 @@ impl Backend for Cpu {
                             1,
                             false,
                             false,
-                        );
-                    }
+                        )
+                    })
+                };
+                for (row, inv) in block.chunks_mut(d.dv.max(1)).zip(inv) {
+                    row.iter_mut().for_each(|v| *v *= inv);
                 }
                 (b, hh, q0, block)
             })
@@ -305,15 +318,15 @@ impl Backend for Cpu {
                 }
                 let t = (token - first) * dh;
                 let xr = &xv[row * heads * dh..(row + 1) * heads * dh];
-                for hh in 0..heads {
-                    let xh = &xr[hh * dh..(hh + 1) * dh];
-                    for i in 0..dh {
-                        let partner = if i < half {
-                            -xh[i + half]
-                        } else {
-                            xh[i - half]
-                        };
-                        o[hh * dh + i] = xh[i] * c[t + i] + partner * s[t + i];
+                let (c, s) = (&c[t..t + dh], &s[t..t + dh]);
+                // The two halves without a branch, so that the loop vectorises:
+                // `x c - y s` equals `x c + (-y) s` bit for bit.
+                for (xh, oh) in xr.chunks_exact(dh).zip(o.chunks_exact_mut(dh)) {
+                    let (x1, x2) = xh.split_at(half);
+                    let (o1, o2) = oh.split_at_mut(half);
+                    for i in 0..half {
+                        o1[i] = x1[i] * c[i] - x2[i] * s[i];
+                        o2[i] = x2[i] * c[half + i] + x1[i] * s[half + i];
                     }
                 }
             });
@@ -539,17 +552,16 @@ impl Backend for Cpu {
                 for &j in sources {
                     gathered.extend_from_slice(&xv[j as usize * cin..(j as usize + 1) * cin]);
                 }
-                let mut product = vec![0f32; sources.len() * cout];
-                if !sources.is_empty() && cin > 0 && cout > 0 {
-                    // SAFETY: gathered is pairs x Cin, the offset's weights are the
-                    // Cin x Cout block t of the row-major [k, Cin, Cout] weight, product
-                    // is pairs x Cout.
-                    unsafe {
+                // SAFETY: gathered is pairs x Cin, the offset's weights are the Cin x Cout
+                // block t of the row-major [k, Cin, Cout] weight, and the product writes
+                // all pairs x Cout values.
+                unsafe {
+                    written_by_gemm(sources.len() * cout, cin, |dst| {
                         gemm_into(
                             sources.len(),
                             cout,
                             cin,
-                            product.as_mut_ptr(),
+                            dst,
                             cout,
                             gathered.as_ptr(),
                             cin,
@@ -559,10 +571,9 @@ impl Backend for Cpu {
                             1,
                             false,
                             false,
-                        );
-                    }
+                        )
+                    })
                 }
-                product
             })
             .collect();
         for ((rows, _), product) in pairs.iter().zip(&products) {

@@ -118,6 +118,57 @@ fn softmax_body(row: &mut [f32]) {
     row.iter_mut().for_each(|v| *v *= inv);
 }
 
+/// One row of attention weights before normalisation, in place: `row[j] = exp(scale
+/// row[j] - max)` for the keys `mask` keeps (`mask[j] > 0.5`, all of them when `None`),
+/// 0 for the others, `max` being the largest kept `scale row[j]`. Returns the reciprocal
+/// of the row's sum (0 when every key is masked), by which the caller scales the row's
+/// output: `softmax_in_place` of the scaled, masked row is this row times it, bit for bit.
+/// Its final pass over the row, the normalisation, moves to the caller's smaller output.
+pub fn attention_weights(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: the CPU has AVX2 (`avx2`).
+        return unsafe { attention_weights_avx2(row, scale, mask) };
+    }
+    attention_weights_body(row, scale, mask)
+}
+
+/// [`attention_weights`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn attention_weights_avx2(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> f32 {
+    attention_weights_body(row, scale, mask)
+}
+
+#[inline(always)]
+fn attention_weights_body(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> f32 {
+    // Plain loops and `fold_lanes`, as in `softmax_body`: these vectorise, where one loop
+    // that maps and accumulates at once stays scalar.
+    match mask {
+        Some(mask) => row.iter_mut().zip(mask).for_each(|(v, &m)| {
+            *v = if m > 0.5 {
+                *v * scale
+            } else {
+                f32::NEG_INFINITY
+            }
+        }),
+        None => row.iter_mut().for_each(|v| *v *= scale),
+    }
+    let max = fold_lanes(row, f32::NEG_INFINITY, |a, b| if b > a { b } else { a });
+    if max == f32::NEG_INFINITY {
+        row.fill(0.0);
+        return 0.0;
+    }
+    for v in row.iter_mut() {
+        *v = if *v == f32::NEG_INFINITY {
+            0.0
+        } else {
+            exp(*v - max)
+        };
+    }
+    1.0 / fold_lanes(row, 0.0, |a, b| a + b)
+}
+
 /// Layer norm of row `r` into `o` with weights `g` and biases `b` (all of one length):
 /// `(r - mean) / sqrt(var + eps) * g + b`, the mean and the (biased) variance summed in
 /// [`LANES`] accumulators so that they vectorise.
@@ -186,8 +237,13 @@ mod tests {
             .map(|_| (rng.next_f64() * 60.0 - 30.0) as f32)
             .collect();
         let run = || {
-            let mut outs = vec![x.clone()];
+            let mut outs = vec![x.clone(), x.clone()];
             super::softmax_in_place(&mut outs[0]);
+            let mask: Vec<f32> = (0..x.len())
+                .map(|i| f32::from(u8::from(i % 3 > 0)))
+                .collect();
+            let inv = super::attention_weights(&mut outs[1], 0.125, Some(&mask));
+            outs.push(vec![inv]);
             let (g, b): (Vec<f32>, Vec<f32>) = x.iter().map(|v| (v * 0.1, 1.0 - v)).unzip();
             let mut ln = vec![0.0; x.len()];
             super::layer_norm_row(&mut ln, &x, &g, &b, 1e-5);
@@ -208,6 +264,48 @@ mod tests {
         for (w, b) in wide.iter().zip(&baseline) {
             assert!(w.iter().zip(b).all(|(w, b)| w.to_bits() == b.to_bits()));
         }
+    }
+
+    #[test]
+    fn attention_weights_times_their_scale_are_the_softmax_bit_for_bit() {
+        let mut rng = godeform_core::rng::Rng::new(9);
+        for len in [1usize, 5, 8, 16, 31, 261, 2048] {
+            for masked in [false, true] {
+                let row: Vec<f32> = (0..len)
+                    .map(|_| (rng.next_f64() * 80.0 - 40.0) as f32)
+                    .collect();
+                let mask: Vec<f32> = (0..len)
+                    .map(|_| f32::from(u8::from(rng.next_f64() > 0.3)))
+                    .collect();
+                let scale = (rng.next_f64() * 0.5 + 0.05) as f32;
+                let mask = masked.then_some(&mask[..]);
+                let mut want: Vec<f32> = row
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &v)| match mask {
+                        Some(m) if m[j] <= 0.5 => f32::NEG_INFINITY,
+                        _ => v * scale,
+                    })
+                    .collect();
+                super::softmax_in_place(&mut want);
+                let mut got = row.clone();
+                let inv = super::attention_weights(&mut got, scale, mask);
+                for (j, (g, w)) in got.iter().zip(&want).enumerate() {
+                    assert_eq!(
+                        (g * inv).to_bits(),
+                        w.to_bits(),
+                        "len {len} masked {masked} key {j}"
+                    );
+                }
+            }
+        }
+        // Every key masked: zero weights and a zero scale, not NaN.
+        let mut row = [1.0f32, 2.0, 3.0];
+        assert_eq!(
+            super::attention_weights(&mut row, 0.5, Some(&[0.0; 3])),
+            0.0
+        );
+        assert_eq!(row, [0.0; 3]);
     }
 
     #[test]
