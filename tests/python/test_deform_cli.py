@@ -80,6 +80,10 @@ def test_prepare_and_deform_match_pytorch(tmp_path):
         visible_features=torch.from_numpy(t["visible_features"])[None],
     )
     assert np.array_equal(t["points"], godeform.read_mesh(str(template))["vertices"])
+    # The cache keeps the points' geometric features (step 6): PyTorch's, on its points.
+    with torch.no_grad():
+        geometry = model.geometry(prepared.points)[0].numpy()
+    close("cached geometric features", t["geometry"], geometry, 1e-4)
     for i, image in enumerate(images):
         with torch.no_grad():
             tokens, g = model.encode(preprocess(image, config.encoder, config.preprocess))

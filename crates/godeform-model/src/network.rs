@@ -48,6 +48,11 @@ pub struct PreparedTemplate {
     pub visible_mask: Vec<bool>,
     /// `K x M x D` lifted patch features (0 where padded).
     pub visible_features: Vec<f32>,
+    /// `N x G` point features of the geometric encoder (step 6; G is the config's
+    /// `geometry.out_dim`), which depend on the points alone. `None` for a template
+    /// assembled elsewhere (from Python arrays, say): [`GoDeform::condition`] then
+    /// computes them on every call.
+    pub geometry: Option<Vec<f32>>,
 }
 
 /// The network on one backend.
@@ -521,8 +526,44 @@ impl GoDeform {
                 visible_index: index,
                 visible_mask: mask,
                 visible_features: features,
+                geometry: Some(self.geometry_features(points)?),
             })
         })
+    }
+
+    /// Step 6 for one template's points: the geometric encoder's `N x G` point features
+    /// (host), which [`PreparedTemplate::geometry`] keeps.
+    pub fn geometry_features(&self, points: &[Vec3]) -> Result<Vec<f32>> {
+        godeform_gpu::on_pool(|| {
+            let b = self.backend();
+            Ok(b.download(&self.geometry.forward(b, &[points.to_vec()])?)?)
+        })
+    }
+
+    /// The geometric features `[B, N, G]` of `templates`: each one's own
+    /// [`PreparedTemplate::geometry`], or computed now where it has none.
+    fn template_geometry(&self, templates: &[&PreparedTemplate]) -> Result<Tensor> {
+        let (n, g) = (
+            self.config.template.num_points,
+            self.config.geometry.out_dim,
+        );
+        let mut features = Vec::with_capacity(templates.len() * n * g);
+        for (i, t) in templates.iter().enumerate() {
+            match &t.geometry {
+                Some(f) if f.len() == n * g => features.extend_from_slice(f),
+                Some(f) => {
+                    return Err(Error::input(
+                        "condition",
+                        format!(
+                            "template {i} has {} geometric features, the config wants {n} x {g}",
+                            f.len()
+                        ),
+                    ));
+                }
+                None => features.extend(self.geometry_features(&t.points)?),
+            }
+        }
+        Ok(self.backend().upload(&features, &[templates.len(), n, g])?)
     }
 
     /// Step 3: the view of `template` whose global token is most cosine-similar to the
@@ -620,10 +661,10 @@ impl GoDeform {
                 &query_mask,
             )?;
             self.mark("view-adaptive aggregation")?;
-            // 6. Geometry; 7. propagation from the primary view's visible points.
-            let clouds: Vec<Vec<Vec3>> = templates.iter().map(|t| t.points.clone()).collect();
-            let g = self.geometry.forward(b, &clouds)?;
-            self.mark("geometric encoder")?;
+            // 6. Geometry (kept by the prepared templates); 7. propagation from the
+            // primary view's visible points.
+            let g = self.template_geometry(templates)?;
+            self.mark("geometric features")?;
             let n = c.template.num_points;
             let out_dim = c.geometry.out_dim;
             let g_vis = b
@@ -707,8 +748,8 @@ impl GoDeform {
 impl PreparedTemplate {
     /// The template as safetensors bytes (all f32: `points [N, 3]`, `world_from_camera
     /// [K, 4, 4]`, `global_tokens [K, D]`, `visible_index [K, M]` (exact below 2^24),
-    /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`, and `source_index
-    /// [N]` when it is not `0..N`), with `weights`
+    /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`, `geometry [N, G]`
+    /// when kept, and `source_index [N]` when it is not `0..N`), with `weights`
     /// (the digest of the network's weights) and `config` in the metadata, so that a
     /// cache made with other weights is recognised.
     pub fn to_safetensors(&self, weights: &str, config: &str) -> Result<Vec<u8>> {
@@ -752,6 +793,9 @@ impl PreparedTemplate {
                 vec![k, m, d],
             ),
         ];
+        if let Some(g) = &self.geometry {
+            tensors.push(("geometry", g.clone(), vec![n, g.len() / n.max(1)]));
+        }
         if !self.source_index.iter().copied().eq(0..n as u32) {
             if self.source_index.iter().any(|&i| i >= 1 << 24) {
                 return Err(Error::input(
@@ -787,13 +831,15 @@ impl PreparedTemplate {
     }
 
     /// Reads a template written by [`PreparedTemplate::to_safetensors`] for a network
-    /// with `k` views, `m` visible points and `d`-wide features; returns it and the
+    /// with `k` views, `m` visible points, `d`-wide features and `g`-wide geometric
+    /// features (a cache written before they were kept has none); returns it and the
     /// digest of the weights it was made with.
     pub fn from_weights_file(
         w: &mut Weights,
         k: usize,
         m: usize,
         d: usize,
+        g: usize,
     ) -> Result<(PreparedTemplate, String)> {
         if w.metadata.get("format").map(String::as_str) != Some("godeform-template-1") {
             return Err(Error::Weights {
@@ -851,6 +897,10 @@ impl PreparedTemplate {
             visible_index: index.iter().map(|&i| i as u32).collect(),
             visible_mask: mask.iter().map(|&v| v != 0.0).collect(),
             visible_features: w.take("visible_features", &[k, m, d])?,
+            geometry: match w.shape("geometry") {
+                None => None,
+                Some(_) => Some(w.take("geometry", &[n, g])?),
+            },
         };
         Ok((
             template,

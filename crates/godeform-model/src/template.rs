@@ -253,11 +253,12 @@ impl GoDeform {
         let c = &self.config;
         if path.extension().is_some_and(|e| e == "safetensors") {
             let mut w = Weights::read(path)?;
-            let (t, digest) = PreparedTemplate::from_weights_file(
+            let (mut t, digest) = PreparedTemplate::from_weights_file(
                 &mut w,
                 c.template.num_views,
                 c.template.num_visible,
                 c.encoder.hidden_size,
+                c.geometry.out_dim,
             )?;
             if digest != self.digest {
                 return Err(template_error(
@@ -267,6 +268,10 @@ impl GoDeform {
                         self.digest
                     ),
                 ));
+            }
+            // A cache written before templates kept their geometric features.
+            if t.geometry.is_none() {
+                t.geometry = Some(self.geometry_features(&t.points)?);
             }
             return Ok(t);
         }

@@ -89,6 +89,7 @@ impl PreparedTemplate {
                 visible_index: index,
                 visible_mask: mask.slice()?.to_vec(),
                 visible_features: f.slice()?.to_vec(),
+                geometry: None,
             },
             views: k,
             visible: m,

@@ -47,8 +47,8 @@ pub fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-/// A prepared template of the network's sizes with random features: every view sees M
-/// distinct points.
+/// A prepared template of the network's sizes with random view features (every view
+/// sees M distinct points) and its points' geometric features, as a cache keeps them.
 fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
     let c = &model.config;
     let (n, k, m, d) = (
@@ -61,6 +61,7 @@ fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
     let mut rng = Rng::new(1);
     let mut random = |len: usize| (0..len).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
     let cams = model.template_cameras()?;
+    let geometry = Some(model.geometry_features(&points)?);
     Ok(PreparedTemplate {
         source_index: (0..points.len() as u32).collect(),
         points,
@@ -71,6 +72,7 @@ fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
             .collect(),
         visible_mask: vec![true; k * m],
         visible_features: random(k * m * d),
+        geometry,
     })
 }
 
