@@ -540,26 +540,17 @@ impl GoDeform {
         })
     }
 
-    /// The geometric features `[B, N, G]` of `templates`: each one's own
-    /// [`PreparedTemplate::geometry`], or computed now where it has none.
+    /// The geometric features `[B, N, G]` of `templates` (their sizes checked): each
+    /// one's own [`PreparedTemplate::geometry`], or computed now where it has none.
     fn template_geometry(&self, templates: &[&PreparedTemplate]) -> Result<Tensor> {
         let (n, g) = (
             self.config.template.num_points,
             self.config.geometry.out_dim,
         );
         let mut features = Vec::with_capacity(templates.len() * n * g);
-        for (i, t) in templates.iter().enumerate() {
+        for t in templates {
             match &t.geometry {
-                Some(f) if f.len() == n * g => features.extend_from_slice(f),
-                Some(f) => {
-                    return Err(Error::input(
-                        "condition",
-                        format!(
-                            "template {i} has {} geometric features, the config wants {n} x {g}",
-                            f.len()
-                        ),
-                    ));
-                }
+                Some(f) => features.extend_from_slice(f),
                 None => features.extend(self.geometry_features(&t.points)?),
             }
         }
@@ -610,6 +601,10 @@ impl GoDeform {
                     format!("{batch} templates need {batch} targets"),
                 ));
             }
+            for (i, t) in templates.iter().enumerate() {
+                t.check_sizes(c)
+                    .map_err(|e| Error::input("condition", format!("template {i}: {e}")))?;
+            }
             // 3. Primary views; 4. pose vectors (all B K of them, then the identity's).
             let mut primaries = Vec::with_capacity(batch);
             let mut poses = Vec::with_capacity(batch * k * 12 + 12);
@@ -621,42 +616,45 @@ impl GoDeform {
                 }
             }
             poses.extend_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
-            let e = b.download(&self.pose_embed.apply(
+            let e = self.pose_embed.apply(
                 b,
                 &b.upload(&poses, &[batch * k + 1, 12])?,
                 Activation::None,
-            )?)?;
-            let e_star = &e[batch * k * d..];
+            )?;
             self.mark("primary view, pose embedding")?;
-            // Queries f*^{k*} + e*, keys f^k + e^k, masks (on the host: the features are).
-            let (mut queries, mut keys) = (
-                Vec::with_capacity(batch * m * d),
-                Vec::with_capacity(batch * k * m * d),
-            );
-            let (mut key_mask, mut query_mask, mut vis_rows) = (Vec::new(), Vec::new(), Vec::new());
+            // Keys f^k + e^k and queries f*^{k*} + e*: the features and masks come from
+            // the host, the pose vectors stay on the backend (no readback).
+            let mut features = Vec::with_capacity(batch * k * m * d);
+            let (mut key_mask, mut query_mask) = (Vec::new(), Vec::new());
+            let (mut query_rows, mut vis_rows) = (Vec::new(), Vec::new());
             for (i, t) in templates.iter().enumerate() {
                 let p = primaries[i];
-                for v in 0..k {
-                    let ev = &e[(i * k + v) * d..(i * k + v + 1) * d];
-                    for slot in 0..m {
-                        let f = &t.visible_features[(v * m + slot) * d..(v * m + slot + 1) * d];
-                        keys.extend(f.iter().zip(ev).map(|(a, b)| a + b));
-                        key_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
-                        if v == p {
-                            queries.extend(f.iter().zip(e_star).map(|(a, b)| a + b));
-                            query_mask.push(f32::from(u8::from(t.visible_mask[v * m + slot])));
-                            vis_rows.push(
-                                (i * c.template.num_points) as u32 + t.visible_index[v * m + slot],
-                            );
-                        }
-                    }
+                features.extend_from_slice(&t.visible_features);
+                key_mask.extend(t.visible_mask.iter().map(|&v| f32::from(u8::from(v))));
+                for slot in 0..m {
+                    query_rows.push(((i * k + p) * m + slot) as u32);
+                    query_mask.push(f32::from(u8::from(t.visible_mask[p * m + slot])));
+                    vis_rows
+                        .push((i * c.template.num_points) as u32 + t.visible_index[p * m + slot]);
                 }
             }
+            let features = b.upload(&features, &[batch * k * m, d])?;
+            let key_poses: Vec<u32> = (0..batch * k * m).map(|r| (r / m) as u32).collect();
+            let keys = b
+                .add(&features, &b.gather_rows(&e, &key_poses)?)?
+                .reshape(&[batch, k * m, d])?;
+            let identity = vec![(batch * k) as u32; batch * m];
+            let queries = b
+                .add(
+                    &b.gather_rows(&features, &query_rows)?,
+                    &b.gather_rows(&e, &identity)?,
+                )?
+                .reshape(&[batch, m, d])?;
             let query_mask = b.upload(&query_mask, &[batch, m])?;
             let partial = self.aggregation.apply(
                 b,
-                &b.upload(&queries, &[batch, m, d])?,
-                &b.upload(&keys, &[batch, k * m, d])?,
+                &queries,
+                &keys,
                 &b.upload(&key_mask, &[batch, k * m])?,
                 &query_mask,
             )?;
@@ -746,6 +744,39 @@ impl GoDeform {
 }
 
 impl PreparedTemplate {
+    /// Whether its arrays have the sizes of `config`'s network (N points, K views, M
+    /// visible points, D-wide features, G-wide geometric features) and its visible
+    /// indices are points of it; the error says which does not.
+    pub fn check_sizes(&self, config: &ModelConfig) -> std::result::Result<(), String> {
+        let c = &config.template;
+        let (n, k, m) = (c.num_points, c.num_views, c.num_visible);
+        let (d, g) = (config.encoder.hidden_size, config.geometry.out_dim);
+        let sizes = [
+            ("points", self.points.len(), n),
+            ("world_from_camera", self.world_from_camera.len(), k),
+            ("global_tokens", self.global_tokens.len(), k * d),
+            ("visible_index", self.visible_index.len(), k * m),
+            ("visible_mask", self.visible_mask.len(), k * m),
+            ("visible_features", self.visible_features.len(), k * m * d),
+            (
+                "geometry",
+                self.geometry.as_ref().map_or(n * g, Vec::len),
+                n * g,
+            ),
+        ];
+        for (name, got, want) in sizes {
+            if got != want {
+                return Err(format!(
+                    "{name} holds {got} values, the network wants {want} (N {n}, K {k}, M {m}, D {d}, G {g})"
+                ));
+            }
+        }
+        match self.visible_index.iter().find(|&&i| i as usize >= n) {
+            Some(i) => Err(format!("visible_index holds {i}, not a point below {n}")),
+            None => Ok(()),
+        }
+    }
+
     /// The template as safetensors bytes (all f32: `points [N, 3]`, `world_from_camera
     /// [K, 4, 4]`, `global_tokens [K, D]`, `visible_index [K, M]` (exact below 2^24),
     /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`, `geometry [N, G]`

@@ -1,7 +1,8 @@
 //! The prepared template keeps its points' geometric features (step 6, which does not
 //! depend on the image): `condition` gives the same condition from them as from
 //! computing them, and the template cache keeps them (a cache written before they were
-//! kept gets them when it is read).
+//! kept gets them when it is read). A template of other sizes than the network's is
+//! refused by `condition` with the array it concerns.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -65,13 +66,41 @@ fn kept_geometric_features_give_the_condition_of_computed_ones_and_survive_the_c
             .all(|(a, b)| a.to_bits() == b.to_bits())
     );
 
-    // Features of the wrong size are refused, not read past.
-    let short = PreparedTemplate {
-        geometry: Some(kept[1..].to_vec()),
-        ..prepared.clone()
-    };
-    let err = condition(&model, &short).unwrap_err().to_string();
-    assert!(err.contains("geometric features"), "{err}");
+    // Arrays of the wrong size, or indices past the points, are refused, not read past.
+    let broken = [
+        (
+            PreparedTemplate {
+                geometry: Some(kept[1..].to_vec()),
+                ..prepared.clone()
+            },
+            "geometry holds",
+        ),
+        (
+            PreparedTemplate {
+                visible_features: prepared.visible_features[..c.encoder.hidden_size].to_vec(),
+                ..prepared.clone()
+            },
+            "visible_features holds",
+        ),
+        (
+            PreparedTemplate {
+                world_from_camera: prepared.world_from_camera[..1].to_vec(),
+                ..prepared.clone()
+            },
+            "world_from_camera holds",
+        ),
+        (
+            PreparedTemplate {
+                visible_index: vec![c.template.num_points as u32; prepared.visible_index.len()],
+                ..prepared.clone()
+            },
+            "not a point below",
+        ),
+    ];
+    for (t, want) in broken {
+        let err = condition(&model, &t).unwrap_err().to_string();
+        assert!(err.contains("template 0") && err.contains(want), "{err}");
+    }
 
     // The cache keeps them; a cache without them gets them when it is read.
     let dir = std::env::temp_dir().join(format!("godeform-template-cache-{}", std::process::id()));
