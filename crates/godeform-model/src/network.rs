@@ -751,23 +751,30 @@ impl PreparedTemplate {
         let c = &config.template;
         let (n, k, m) = (c.num_points, c.num_views, c.num_visible);
         let (d, g) = (config.encoder.hidden_size, config.geometry.out_dim);
+        let geometry = self.geometry.as_ref().map_or(n * g, Vec::len);
         let sizes = [
-            ("points", self.points.len(), n),
-            ("world_from_camera", self.world_from_camera.len(), k),
-            ("global_tokens", self.global_tokens.len(), k * d),
-            ("visible_index", self.visible_index.len(), k * m),
-            ("visible_mask", self.visible_mask.len(), k * m),
-            ("visible_features", self.visible_features.len(), k * m * d),
+            ("points", self.points.len(), n, "points"),
             (
-                "geometry",
-                self.geometry.as_ref().map_or(n * g, Vec::len),
-                n * g,
+                "world_from_camera",
+                self.world_from_camera.len(),
+                k,
+                "cameras",
             ),
+            ("global_tokens", self.global_tokens.len(), k * d, "values"),
+            ("visible_index", self.visible_index.len(), k * m, "values"),
+            ("visible_mask", self.visible_mask.len(), k * m, "values"),
+            (
+                "visible_features",
+                self.visible_features.len(),
+                k * m * d,
+                "values",
+            ),
+            ("geometry", geometry, n * g, "values"),
         ];
-        for (name, got, want) in sizes {
+        for (name, got, want, unit) in sizes {
             if got != want {
                 return Err(format!(
-                    "{name} holds {got} values, the network wants {want} (N {n}, K {k}, M {m}, D {d}, G {g})"
+                    "{name} holds {got} {unit}, the network wants {want} (N {n}, K {k}, M {m}, D {d}, G {g})"
                 ));
             }
         }
