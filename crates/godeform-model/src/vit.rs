@@ -415,25 +415,21 @@ impl Vit {
                     ..Matmul::default()
                 },
             )?;
-            // The sequence [class, registers, patches] (+ positions for DINOv2), on the host.
-            let embedded = b.download(&embedded)?;
+            // The sequence [class, registers, patches] (+ positions for DINOv2), built on
+            // the backend (no readback): each image's tokens as one row of tokens x d
+            // values, the class token and registers repeated for every image.
             let prefix = cfg.prefix();
             let tokens = prefix + np;
-            let positions = self
-                .positions
-                .as_ref()
-                .map(|(side, table)| interpolate_positions(table, *side, gh, gw, d));
-            let mut seq = Vec::with_capacity(batch * tokens * d);
-            for i in 0..batch {
-                let start = seq.len();
-                seq.extend_from_slice(&self.cls);
-                seq.extend_from_slice(&self.registers);
-                seq.extend_from_slice(&embedded[i * np * d..(i + 1) * np * d]);
-                if let Some(pos) = &positions {
-                    seq[start..].iter_mut().zip(pos).for_each(|(x, p)| *x += p);
-                }
+            let once = vec![0u32; batch];
+            let leading: Vec<f32> = self.cls.iter().chain(&self.registers).copied().collect();
+            let leading = b.gather_rows(&b.upload(&leading, &[1, prefix * d])?, &once)?;
+            let mut x = b.concat(&[&leading, &embedded.reshape(&[batch, np * d])?])?;
+            if let Some((side, table)) = &self.positions {
+                let positions = interpolate_positions(table, *side, gh, gw, d);
+                let positions = b.upload(&positions, &[1, tokens * d])?;
+                x = b.add(&x, &b.gather_rows(&positions, &once)?)?;
             }
-            let mut x = b.upload(&seq, &[batch, tokens, d])?;
+            let mut x = x.reshape(&[batch, tokens, d])?;
             let rope = match cfg.family {
                 Family::Dinov3 => Some(self.rope_tables(gh, gw)?),
                 Family::Dinov2 => None,
