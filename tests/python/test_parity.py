@@ -74,6 +74,9 @@ def check(config, tmp_path, device, tol, batch=2, seed=0):
         assert np.array_equal(t.visible_index, arr(prepared.visible_index[b]))
         close("lifted features", t.visible_features, prepared.visible_features[b], tol)
         close("view global tokens", t.global_tokens, prepared.global_tokens[b], tol)
+        with torch.no_grad():
+            geometry = model.geometry(points[b : b + 1])[0]
+        close("kept geometric features", t.geometry, geometry, tol)
         templates.append(t)
     # Downstream stages start from the reference's encoder outputs, so that each stage's
     # tolerance is its own.
@@ -81,6 +84,7 @@ def check(config, tmp_path, device, tol, batch=2, seed=0):
                                       arr(prepared.global_tokens[b]), arr(prepared.visible_index[b]),
                                       arr(prepared.visible_mask[b]), arr(prepared.visible_features[b]))
              for b in range(batch)]
+    assert all(t.geometry is None for t in exact)  # computed in each call below
     r_cond = rust.condition(exact, arr(tokens), arr(global_token))
     close("condition", r_cond, cond, tol)
     # The velocity at moved points (the second Euler step's input). Whole multi-step runs

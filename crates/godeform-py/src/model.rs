@@ -29,6 +29,7 @@ pub struct PreparedTemplate {
 impl PreparedTemplate {
     /// From arrays: points (N, 3), world_from_camera (K, 4, 4), global_tokens (K, D),
     /// visible_index (K, M) int64, visible_mask (K, M) bool, visible_features (K, M, D).
+    /// It has no `geometry`: the network computes the geometric features on each use.
     #[new]
     fn new(
         points: &Bound<'_, PyAny>,
@@ -161,6 +162,18 @@ impl PreparedTemplate {
             self.inner.visible_features.clone(),
             &[self.views, self.visible, self.dim],
         )
+    }
+
+    /// (N, G) float32 features of the geometric encoder, which a prepared template keeps
+    /// (step 6 depends on the points alone); None for one built from arrays.
+    #[getter]
+    fn geometry<'py>(&self, py: Python<'py>) -> PyResult<Option<Array<'py, f32>>> {
+        let n = self.inner.points.len();
+        self.inner
+            .geometry
+            .as_ref()
+            .map(|g| array(py, g.clone(), &[n, g.len() / n.max(1)]))
+            .transpose()
     }
 }
 
