@@ -100,11 +100,21 @@ unsafe fn softmax_avx2(row: &mut [f32]) {
 
 #[inline(always)]
 fn softmax_body(row: &mut [f32]) {
+    let inv = exp_shifted(row);
+    row.iter_mut().for_each(|v| *v *= inv);
+}
+
+/// `row[j] = exp(row[j] - max)` in place (`-inf` entries, masked keys, become exactly 0;
+/// a row of only `-inf` becomes zeros); returns the reciprocal of the row's new sum, 0
+/// for a row of zeros. The shared part of [`softmax_in_place`] and
+/// [`attention_weights`].
+#[inline(always)]
+fn exp_shifted(row: &mut [f32]) -> f32 {
     // `f32::max` handles NaN operands and does not vectorise; this comparison does.
     let max = fold_lanes(row, f32::NEG_INFINITY, |a, b| if b > a { b } else { a });
     if max == f32::NEG_INFINITY {
         row.fill(0.0);
-        return;
+        return 0.0;
     }
     for v in row.iter_mut() {
         // Masked entries get exactly 0 (`exp` would saturate at about 1.2e-38, not 0).
@@ -114,8 +124,7 @@ fn softmax_body(row: &mut [f32]) {
             exp(*v - max)
         };
     }
-    let inv = 1.0 / fold_lanes(row, 0.0, |a, b| a + b);
-    row.iter_mut().for_each(|v| *v *= inv);
+    1.0 / fold_lanes(row, 0.0, |a, b| a + b)
 }
 
 /// One row of attention weights before normalisation, in place: `row[j] = exp(scale
@@ -142,8 +151,6 @@ unsafe fn attention_weights_avx2(row: &mut [f32], scale: f32, mask: Option<&[f32
 
 #[inline(always)]
 fn attention_weights_body(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> f32 {
-    // Plain loops and `fold_lanes`, as in `softmax_body`: these vectorise, where one loop
-    // that maps and accumulates at once stays scalar.
     match mask {
         Some(mask) => row.iter_mut().zip(mask).for_each(|(v, &m)| {
             *v = if m > 0.5 {
@@ -154,19 +161,7 @@ fn attention_weights_body(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> 
         }),
         None => row.iter_mut().for_each(|v| *v *= scale),
     }
-    let max = fold_lanes(row, f32::NEG_INFINITY, |a, b| if b > a { b } else { a });
-    if max == f32::NEG_INFINITY {
-        row.fill(0.0);
-        return 0.0;
-    }
-    for v in row.iter_mut() {
-        *v = if *v == f32::NEG_INFINITY {
-            0.0
-        } else {
-            exp(*v - max)
-        };
-    }
-    1.0 / fold_lanes(row, 0.0, |a, b| a + b)
+    exp_shifted(row)
 }
 
 /// Layer norm of row `r` into `o` with weights `g` and biases `b` (all of one length):
