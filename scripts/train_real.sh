@@ -6,7 +6,9 @@
 #
 # Environment: RUN (the run's name, default real-ft), PROCEDURAL_SHAPES (procedural
 # shapes per category, default 120: with the real corpus, a quarter of the training
-# samples are real), LR (peak learning rate, default 2e-4).
+# samples are real), LR (peak learning rate, default 2e-4), REAL (0: train on the
+# procedural set alone, no corpus), PART_LABELS (1: train the template's part-label input,
+# docs/MODEL.md step 7b, with PART_DROPOUT, default 0.3, of the templates unlabelled).
 #
 # WORK/corpus        the real-mesh corpus (scripts/real_corpus.sh; kept when there)
 # WORK/procedural-N  procedural shapes as the embedded model's data, N per category
@@ -25,17 +27,22 @@ steps="${2:-1500}"
 run_name="${RUN:-real-ft}"
 shapes="${PROCEDURAL_SHAPES:-120}"
 lr="${LR:-2e-4}"
+real="${REAL:-1}"
+part_labels=()
+[ "${PART_LABELS:-0}" = 1 ] && part_labels=(--set part_labels=true --set part_dropout="${PART_DROPOUT:-0.3}")
 venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
 bin=target/release/godeform
 settings=(--resolution 128 --views 8 --points 1024 --seed 1)
 mkdir -p "$work/runs"
 
-[ -e "$work/corpus/splits.json" ] || bash scripts/real_corpus.sh "$work/corpus"
+[ "$real" = 0 ] || [ -e "$work/corpus/splits.json" ] || bash scripts/real_corpus.sh "$work/corpus"
 # Resumes when interrupted, and is quick when complete.
 "$bin" dataset generate "$work/procedural-$shapes" --shapes-per-category "$shapes" --templates 10 \
   --aspect-jitter 0.25 --extra-categories lamp,display,loudspeaker,watercraft \
   --appearance random "${settings[@]}"
 
+data="$work/procedural-$shapes"
+if [ "$real" != 0 ]; then
 "$venv/bin/python" - "$work" "$shapes" <<'PY'
 import json, os, sys
 from pathlib import Path
@@ -79,6 +86,7 @@ mixed="$work/mixed-$shapes"
 data="$work/train-mixed-$shapes"
 "$bin" dataset import "$mixed/meshes" "$data" --splits "$mixed/splits.json" \
   --unseen "$(cat "$mixed/unseen.txt")" "${settings[@]}"
+fi
 
 run="$work/runs/$run_name"
 if [ -e "$run/checkpoint.pt" ]; then
@@ -88,4 +96,4 @@ exec "$venv/bin/python" -m godeform.train run "$data" "$run" --threads 1 \
   --set seed=8 --set model='"assets/model/model.json"' \
   --set init_weights='"assets/model/model.safetensors"' --set nearest_pairs=0.5 \
   --set optim.steps="$steps" --set optim.lr="$lr" --set optim.grad_clip=1.0 --set log_every=10 \
-  --set part_mismatch=0.3
+  --set part_mismatch=0.3 "${part_labels[@]}"

@@ -56,8 +56,16 @@ def check(config, tmp_path, device, tol, batch=2, seed=0):
     model = randomised(config, seed)
     points, views, target = synthetic(config, batch=batch, seed=seed)
     rust = rust_model(model, tmp_path, device)
+    # With part labels: template 0 labelled with random rows (unknown among them), the
+    # others without (None on the Rust side, row 0 everywhere on the PyTorch side).
+    rows = [None] * batch
+    if config.part_labels:
+        g = torch.Generator().manual_seed(seed + 2)
+        rows[0] = torch.randint(0, len(config.part_labels) + 1, (points.shape[1],), generator=g)
     with torch.no_grad():
         prepared = model.prepare_template(points, views)
+        if config.part_labels:
+            prepared.parts = torch.stack([torch.zeros(points.shape[1], dtype=torch.long) if r is None else r for r in rows])
         tokens, global_token = model.encode(target)
         cond = model.condition(prepared, tokens, global_token)
         out1 = model(prepared, tokens, global_token, steps=1)
@@ -82,8 +90,11 @@ def check(config, tmp_path, device, tol, batch=2, seed=0):
     # tolerance is its own.
     exact = [_native.PreparedTemplate(arr(points[b]), arr(views.world_from_camera[b]),
                                       arr(prepared.global_tokens[b]), arr(prepared.visible_index[b]),
-                                      arr(prepared.visible_mask[b]), arr(prepared.visible_features[b]))
+                                      arr(prepared.visible_mask[b]), arr(prepared.visible_features[b]),
+                                      None if rows[b] is None else arr(rows[b]))
              for b in range(batch)]
+    for t, r in zip(exact, rows):
+        assert (t.parts is None) if r is None else np.array_equal(t.parts, arr(r))
     assert all(t.geometry is None for t in exact)  # computed in each call below
     r_cond = rust.condition(exact, arr(tokens), arr(global_token))
     close("condition", r_cond, cond, tol)
@@ -97,8 +108,11 @@ def check(config, tmp_path, device, tol, batch=2, seed=0):
     half = arr(points) + 0.5 * rust.velocity(arr(points), np.zeros(batch, np.float32), r_cond)
     two = half + 0.5 * rust.velocity(np.ascontiguousarray(half, np.float32), np.full(batch, 0.5, np.float32), r_cond)
     close("2 Euler steps", rust.deform(exact, arr(tokens), arr(global_token), steps=2), two, 1e-6)
-    # End to end from Rust's own template preparation and target encoding.
-    close("end to end", rust.deform(templates, r_tokens, r_global) - arr(points), d1, 10 * tol)
+    # End to end from Rust's own template preparation and target encoding (labelled
+    # templates compared only through the arrays above: Rust's preparation has no labels).
+    if not config.part_labels:
+        close("end to end", rust.deform(templates, r_tokens, r_global) - arr(points), d1, 10 * tol)
+    return model, rust
 
 
 def test_tiny_config_matches_pytorch_on_the_cpu(tmp_path):
@@ -106,10 +120,42 @@ def test_tiny_config_matches_pytorch_on_the_cpu(tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_config_with_a_small_encoder_matches_pytorch_on_wgpu(tmp_path):
+@pytest.mark.parametrize("labels", [(), ("seat", "back", "leg")])
+def test_tiny_config_with_a_small_encoder_matches_pytorch_on_wgpu(tmp_path, labels):
     # Lavapipe runs the kernels on the CPU at under 1 GFLOP/s: the full tiny encoder
     # would take a minute here, and it is the same code path.
-    check(small_encoder(tiny()), tmp_path, "gpu", 1e-3)
+    check(small_encoder(tiny()).replace(part_labels=labels), tmp_path, "gpu", 1e-3)
+
+
+def test_part_labels_match_pytorch_on_the_cpu(tmp_path):
+    """The part-label input (step 7b) on the CPU backend; the labels change the condition
+    (so the comparison above tests them) and a row past the vocabulary is refused."""
+    config = small_encoder(tiny()).replace(part_labels=("seat", "back", "leg"))
+    model, rust = check(config, tmp_path, "cpu", 1e-4)
+    points, views, target = synthetic(config, batch=1, seed=4)
+    with torch.no_grad():
+        prepared = model.prepare_template(points, views)
+        tokens, global_token = model.encode(target)
+        plain = model.condition(prepared, tokens, global_token)
+        prepared.parts = torch.randint(1, 4, (1, points.shape[1]))
+        assert not torch.allclose(plain, model.condition(prepared, tokens, global_token), atol=1e-4)
+    fields = [arr(points[0]), arr(views.world_from_camera[0]), arr(prepared.global_tokens[0]), arr(prepared.visible_index[0]),
+              arr(prepared.visible_mask[0]), arr(prepared.visible_features[0])]
+    beyond = _native.PreparedTemplate(*fields, np.full(points.shape[1], 4, np.int64))
+    with pytest.raises(ValueError, match="parts holds row 4"):
+        rust.condition([beyond], arr(tokens), arr(global_token))
+    with pytest.raises(ValueError, match="parts holds 3 rows"):
+        _native.PreparedTemplate(*fields, np.zeros(3, np.int64))
+    # Named points prepared by Rust: rows by the vocabulary, unknown names 0; one name
+    # for every point is no labels.
+    n = config.template.num_points
+    cloud = np.ascontiguousarray(arr(points[0]))
+    names = [("seat", "leg", "lamp")[i % 3] for i in range(n)]
+    assert rust.prepare_points(cloud, None, names).parts.tolist() == [(1, 3, 0)[i % 3] for i in range(n)]
+    assert rust.prepare_points(cloud, None, ["seat"] * n).parts is None
+    assert rust.prepare_points(cloud).parts is None
+    with pytest.raises(ValueError, match="1 part names for"):
+        rust.prepare_points(cloud, None, ["seat"])
 
 
 def test_paper_config_with_a_small_encoder_matches_pytorch_on_the_cpu(tmp_path):

@@ -797,3 +797,52 @@ def test_the_trainer_takes_the_part_aware_chamfer_with_labels(dataset, tmp_path)
         logs[mismatch] = [json.loads(line) for line in (tmp_path / f"run-{mismatch}" / "log.jsonl").read_text().splitlines()]
     assert logs[0.3][0]["chamfer"] > logs[0.0][0]["chamfer"] * 1.01
     assert logs[0.3][0]["flow_matching"] == pytest.approx(logs[0.0][0]["flow_matching"], rel=1e-6)
+
+
+def test_part_labels_are_learnt_from_a_start_without_them(dataset, tmp_path):
+    """``part_labels``: the vocabulary is the sorted names of the seen template and train
+    shapes; a fine-tune from weights without ``part_embed`` starts with it at zero (the
+    same network: the condition equals the unlabelled one's), the labels then change the
+    condition, a template's names map to their rows (unknown 0) and ``part_dropout`` 1
+    shows every template unlabelled (its run equals the one that never sees labels)."""
+    from godeform.model import part_rows
+    from godeform.train import part_vocabulary
+
+    base = config_for(dataset, tmp_path / "cache", optim=OptimConfig(batch_size=4, steps=2, lr=1e-3))
+    first = train(dataset, tmp_path / "first", base)
+    ds = Dataset(dataset, first.model.config)
+    want = sorted({n for i in ds.ids("template") + ds.ids("train") for n in (ds.part_names(i) if ds.part_names(i) is not None else [])})
+    assert part_vocabulary(ds) == tuple(want) and len(want) > 3
+    labelled = base.replace(init_weights=str(tmp_path / "first" / "model.safetensors"), part_labels=True)
+    start = train(dataset, tmp_path / "start", labelled, stop_after=0).model
+    assert start.config.part_labels == tuple(want)
+    assert torch.count_nonzero(start.part_embed.weight) == 0
+    assert GODeformConfig.from_json((tmp_path / "start" / "model.json").read_text()).part_labels == tuple(want)
+
+    template_id = ds.ids("template")[0]
+    names = ds.part_names(template_id)
+    rows = part_rows(names, start.config.part_labels, len(names))
+    assert all(start.config.part_labels[r - 1] == n for r, n in zip(rows.tolist(), names))
+    assert part_rows(["no-such-part", names[0]], start.config.part_labels, 2).tolist() == [0, want.index(names[0]) + 1]
+    with pytest.raises(ValueError, match="3 part names for 2"):
+        part_rows(["a", "b", "c"], start.config.part_labels, 2)
+
+    tuned = train(dataset, tmp_path / "tuned", labelled).model
+    assert torch.count_nonzero(tuned.part_embed.weight) > 0
+    cache = FeatureCache(base.cache_dir, tuned, ds)
+    template, _ = cache.template([template_id])
+    target = cache.target([ds.ids("train")[0]])
+    with torch.no_grad():
+        unlabelled = tuned.condition(template, target["tokens"], target["global_token"])
+        template.parts = rows[None]
+        with_labels = tuned.condition(template, target["tokens"], target["global_token"])
+        assert not torch.allclose(unlabelled, with_labels)
+        template.parts = torch.zeros_like(rows)[None]
+        assert torch.equal(tuned.condition(template, target["tokens"], target["global_token"]), unlabelled)
+
+    # Dropout 1: only the unknown row is ever used, so only it moves.
+    dropped = train(dataset, tmp_path / "dropped", labelled.replace(part_dropout=1.0)).model
+    assert torch.count_nonzero(dropped.part_embed.weight[0]) > 0
+    assert torch.count_nonzero(dropped.part_embed.weight[1:]) == 0
+    with pytest.raises(ValueError, match="part_dropout"):
+        labelled.replace(part_dropout=1.5)

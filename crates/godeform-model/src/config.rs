@@ -194,12 +194,34 @@ pub struct ModelConfig {
     pub layer_norm_eps: f64,
     #[serde(default)]
     pub ablation: AblationConfig,
+    /// The part-name vocabulary of the template's part-label input (docs/MODEL.md, step
+    /// 7b): `part_embed` has a row per name after row 0, the unknown part. Empty (and
+    /// absent in configs written before it existed): no part-label input.
+    #[serde(default)]
+    pub part_labels: Vec<String>,
 }
 
 /// The serialization orders the backbone knows.
 pub const ORDERS: [&str; 4] = ["z", "z-trans", "hilbert", "hilbert-trans"];
 
 impl ModelConfig {
+    /// The `part_embed` row of each part name (`None`: a template without labels, every
+    /// point unknown): 1 + the name's index in `part_labels`, 0 for a name outside it.
+    pub fn part_rows(&self, names: Option<&[String]>, count: usize) -> Vec<u32> {
+        match names {
+            None => vec![0; count],
+            Some(names) => names
+                .iter()
+                .map(|n| {
+                    self.part_labels
+                        .iter()
+                        .position(|v| v == n)
+                        .map_or(0, |i| i as u32 + 1)
+                })
+                .collect(),
+        }
+    }
+
     /// Parses and validates the JSON of `file`.
     pub fn from_json(text: &str, file: &str) -> Result<ModelConfig> {
         let config: ModelConfig =
@@ -235,6 +257,17 @@ impl ModelConfig {
             self.ablation == AblationConfig::default(),
             "ablation",
             "a switch is off: the Rust inference runs the full network only (run an ablation with python -m godeform.train predict)",
+        )?;
+        need(
+            self.part_labels.iter().all(|n| !n.is_empty())
+                && self
+                    .part_labels
+                    .iter()
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .len()
+                    == self.part_labels.len(),
+            "part_labels",
+            "names must be non-empty and unique",
         )?;
         need(
             e.kind == "dinov3" || e.kind == "dinov2",

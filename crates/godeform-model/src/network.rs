@@ -53,6 +53,9 @@ pub struct PreparedTemplate {
     /// assembled elsewhere (from Python arrays, say): [`GoDeform::condition`] then
     /// computes them on every call.
     pub geometry: Option<Vec<f32>>,
+    /// The `part_embed` row of each of the N points ([`ModelConfig::part_rows`]: 0 for
+    /// an unknown part), for a network with `part_labels`; `None`: every point unknown.
+    pub parts: Option<Vec<u32>>,
 }
 
 /// The network on one backend.
@@ -70,6 +73,8 @@ pub struct GoDeform {
     pose_embed: Linear,
     aggregation: Aggregation,
     geometry: GeometryEncoder,
+    /// `[V + 1, width]` part-label embedding (step 7b), with `part_labels` only.
+    part_embed: Option<Tensor>,
     alignment: Alignment,
     time_embed: TimeEmbedding,
     backbone: Backbone,
@@ -376,6 +381,10 @@ impl GoDeform {
                 residual: s.aggregation_residual,
             },
             geometry: GeometryEncoder::load(&mut l, &config.geometry, eps)?,
+            part_embed: match config.part_labels.len() {
+                0 => None,
+                v => Some(l.tensor("part_embed.weight", &[v + 1, s.width])?),
+            },
             alignment: Alignment(stream(
                 &mut l,
                 "alignment",
@@ -527,6 +536,7 @@ impl GoDeform {
                 visible_mask: mask,
                 visible_features: features,
                 geometry: Some(self.geometry_features(points)?),
+                parts: None,
             })
         })
     }
@@ -677,6 +687,23 @@ impl GoDeform {
                 c.propagation.tau as f32,
             )?;
             self.mark("propagation")?;
+            // 7b. The template's part labels.
+            let complete = match &self.part_embed {
+                None => complete,
+                Some(table) => {
+                    let rows: Vec<u32> = templates
+                        .iter()
+                        .flat_map(|t| match &t.parts {
+                            Some(p) => p.clone(),
+                            None => vec![0; n],
+                        })
+                        .collect();
+                    let e = b
+                        .gather_rows(table, &rows)?
+                        .reshape(&[batch, n, c.stream.width])?;
+                    b.add(&complete, &e)?
+                }
+            };
             // 8. Alignment with the target's patch tokens.
             let x = self.alignment.apply(b, &complete, target_tokens)?;
             self.mark("semantic alignment")?;
@@ -770,6 +797,12 @@ impl PreparedTemplate {
                 "values",
             ),
             ("geometry", geometry, n * g, "values"),
+            (
+                "parts",
+                self.parts.as_ref().map_or(n, Vec::len),
+                n,
+                "values",
+            ),
         ];
         for (name, got, want, unit) in sizes {
             if got != want {
@@ -778,8 +811,14 @@ impl PreparedTemplate {
                 ));
             }
         }
-        match self.visible_index.iter().find(|&&i| i as usize >= n) {
-            Some(i) => Err(format!("visible_index holds {i}, not a point below {n}")),
+        if let Some(i) = self.visible_index.iter().find(|&&i| i as usize >= n) {
+            return Err(format!("visible_index holds {i}, not a point below {n}"));
+        }
+        let rows = config.part_labels.len() + 1;
+        match self.parts.iter().flatten().find(|&&r| r as usize >= rows) {
+            Some(r) => Err(format!(
+                "parts holds row {r}, beyond the {rows} rows of the network's part labels (prepared for another vocabulary?)"
+            )),
             None => Ok(()),
         }
     }
@@ -787,7 +826,8 @@ impl PreparedTemplate {
     /// The template as safetensors bytes (all f32: `points [N, 3]`, `world_from_camera
     /// [K, 4, 4]`, `global_tokens [K, D]`, `visible_index [K, M]` (exact below 2^24),
     /// `visible_mask [K, M]` (0 or 1), `visible_features [K, M, D]`, `geometry [N, G]`
-    /// when kept, and `source_index [N]` when it is not `0..N`), with `weights`
+    /// when kept, `parts [N]` (part-label rows) when labelled, and `source_index [N]`
+    /// when it is not `0..N`), with `weights`
     /// (the digest of the network's weights) and `config` in the metadata, so that a
     /// cache made with other weights is recognised.
     pub fn to_safetensors(&self, weights: &str, config: &str) -> Result<Vec<u8>> {
@@ -833,6 +873,9 @@ impl PreparedTemplate {
         ];
         if let Some(g) = &self.geometry {
             tensors.push(("geometry", g.clone(), vec![n, g.len() / n.max(1)]));
+        }
+        if let Some(parts) = &self.parts {
+            tensors.push(("parts", parts.iter().map(|&r| r as f32).collect(), vec![n]));
         }
         if !self.source_index.iter().copied().eq(0..n as u32) {
             if self.source_index.iter().any(|&i| i >= 1 << 24) {
@@ -908,19 +951,22 @@ impl PreparedTemplate {
                 reason: format!("visible_index holds {bad}, not an index below {n}"),
             });
         }
-        let source_index = match w.shape("source_index") {
-            None => (0..n as u32).collect(),
-            Some(_) => {
-                let v = w.take("source_index", &[n])?;
-                if let Some(bad) = v.iter().find(|&&i| !(i >= 0.0 && i.fract() == 0.0)) {
-                    return Err(Error::Weights {
-                        file: w.file().to_owned(),
-                        reason: format!("source_index holds {bad}, not a point index"),
-                    });
-                }
-                v.iter().map(|&i| i as u32).collect()
+        let mut indices = |key: &str, what: &str| -> Result<Option<Vec<u32>>> {
+            if w.shape(key).is_none() {
+                return Ok(None);
             }
+            let v = w.take(key, &[n])?;
+            if let Some(bad) = v.iter().find(|&&i| !(i >= 0.0 && i.fract() == 0.0)) {
+                return Err(Error::Weights {
+                    file: w.file().to_owned(),
+                    reason: format!("{key} holds {bad}, not {what}"),
+                });
+            }
+            Ok(Some(v.iter().map(|&i| i as u32).collect()))
         };
+        let source_index =
+            indices("source_index", "a point index")?.unwrap_or_else(|| (0..n as u32).collect());
+        let parts = indices("parts", "a part-label row")?;
         let template = PreparedTemplate {
             points: points
                 .chunks_exact(3)
@@ -939,6 +985,7 @@ impl PreparedTemplate {
                 None => None,
                 Some(_) => Some(w.take("geometry", &[n, g])?),
             },
+            parts,
         };
         Ok((
             template,

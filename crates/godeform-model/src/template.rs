@@ -36,6 +36,10 @@ pub struct Template {
     /// The source point of each of `points` (farthest point sampling keeps N of a
     /// larger cloud; `0..N` otherwise): what `template_index` in a result refers to.
     pub source_index: Vec<u32>,
+    /// The part name of each of `points`, for a dataset shape folder with part labels
+    /// (`points.ply`'s `part` and `parts.json` naming at least two parts; one name, as an
+    /// imported mesh has, counts as none): the network's part-label input.
+    pub part_names: Option<Vec<String>>,
     /// The surface and a colour per face, when there is one.
     mesh: Option<(TriMesh, Vec<[u8; 3]>)>,
     /// A colour per point, for point-only templates.
@@ -92,6 +96,11 @@ impl Template {
     /// of more than `n` points keeps `n` by farthest point sampling.
     pub fn read(path: &Path, n: usize) -> Result<Template> {
         let (source, mesh) = read_source(path, n)?;
+        let names = if path.is_dir() {
+            godeform_core::data::dataset::point_parts(path, &source)?
+        } else {
+            None
+        };
         let surface = if path.is_dir() {
             let mesh = read_mesh(path.join("mesh.ply"))?;
             let parts = read_npy(path.join("face_parts.npy"))?;
@@ -115,7 +124,34 @@ impl Template {
                 (m, colors)
             })
         };
-        Template::from_source(source, surface, n).map_err(naming(path))
+        let template = Template::from_source(source, surface, n).map_err(naming(path))?;
+        match names {
+            Some(names) => template.with_part_names(names).map_err(naming(path)),
+            None => Ok(template),
+        }
+    }
+
+    /// The template with `names`, one part name per source point, as its labels (kept
+    /// for its N points; every point of one name counts as unlabelled, as an imported
+    /// mesh's single part). A count other than the source's is an error.
+    pub fn with_part_names(mut self, names: Vec<String>) -> Result<Template> {
+        if names.len() != self.source.len() {
+            return Err(Error::input(
+                "template",
+                format!(
+                    "{} part names for {} points",
+                    names.len(),
+                    self.source.len()
+                ),
+            ));
+        }
+        self.part_names = names.iter().any(|name| *name != names[0]).then(|| {
+            self.source_index
+                .iter()
+                .map(|&i| names[i as usize].clone())
+                .collect()
+        });
+        Ok(self)
     }
 
     /// A mesh template: its surface sampled at `n` points (seed 0), its views grey.
@@ -174,6 +210,7 @@ impl Template {
             points: source_index.iter().map(|&i| points[i as usize]).collect(),
             source,
             source_index,
+            part_names: None,
             mesh: surface,
             colors,
         })
@@ -243,6 +280,12 @@ impl GoDeform {
         let views = self.template_views(template)?;
         let mut prepared = self.prepare_template(&template.points, &views)?;
         prepared.source_index = template.source_index.clone();
+        if !self.config.part_labels.is_empty() {
+            prepared.parts = template
+                .part_names
+                .as_deref()
+                .map(|names| self.config.part_rows(Some(names), names.len()));
+        }
         Ok(prepared)
     }
 

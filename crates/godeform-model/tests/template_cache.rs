@@ -138,3 +138,112 @@ fn kept_geometric_features_give_the_condition_of_computed_ones_and_survive_the_c
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The tiny network with a part-label vocabulary (step 7b).
+fn labelled(labels: &[&str]) -> GoDeform {
+    let path = root().join("assets/configs/tiny.json");
+    let mut config =
+        ModelConfig::from_json(&std::fs::read_to_string(&path).unwrap(), "tiny").unwrap();
+    config.part_labels = labels.iter().map(|s| s.to_string()).collect();
+    GoDeform::synthetic(config, 5, Arc::new(Cpu)).unwrap()
+}
+
+#[test]
+fn part_labels_reach_the_prepared_template_its_cache_and_the_condition() {
+    let dir = root().join("assets/templates/mug/mug_0000");
+    // The vocabulary leaves "inside" out: its points are unknown (row 0).
+    let model = labelled(&["handle", "outside"]);
+    let c = &model.config;
+    let template = Template::read(&dir, c.template.num_points).unwrap();
+    let names = template
+        .part_names
+        .clone()
+        .expect("a shape folder with parts.json");
+    let all: Vec<String> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("parts.json")).unwrap()).unwrap();
+    assert!(names.iter().all(|n| all.contains(n)));
+    let prepared = model.prepare(&template).unwrap();
+    let rows = prepared
+        .parts
+        .clone()
+        .expect("a labelled network keeps the rows");
+    for (name, row) in names.iter().zip(&rows) {
+        let want = match name.as_str() {
+            "handle" => 1,
+            "outside" => 2,
+            _ => 0,
+        };
+        assert_eq!(*row, want, "{name}");
+    }
+    assert!(rows.contains(&0) && rows.contains(&1) && rows.contains(&2));
+
+    // The labels change the condition; None is every point unknown.
+    let with = condition(&model, &prepared).unwrap();
+    let none = PreparedTemplate {
+        parts: None,
+        ..prepared.clone()
+    };
+    let unknown = PreparedTemplate {
+        parts: Some(vec![0; rows.len()]),
+        ..prepared.clone()
+    };
+    let without = condition(&model, &none).unwrap();
+    assert_eq!(without, condition(&model, &unknown).unwrap());
+    assert!(with.iter().zip(&without).any(|(a, b)| (a - b).abs() > 1e-4));
+
+    // The cache keeps the rows; rows past the vocabulary or of the wrong count are refused.
+    let bytes = prepared.to_safetensors(&model.digest, &c.name).unwrap();
+    let mut w = Weights::parse(&bytes, "labelled".to_owned()).unwrap();
+    let (read, _) = PreparedTemplate::from_weights_file(
+        &mut w,
+        c.template.num_views,
+        c.template.num_visible,
+        c.encoder.hidden_size,
+        c.geometry.out_dim,
+    )
+    .unwrap();
+    assert_eq!(read, prepared);
+    for (parts, want) in [
+        (vec![3; rows.len()], "parts holds row 3"),
+        (vec![0; rows.len() - 1], "parts holds"),
+    ] {
+        let t = PreparedTemplate {
+            parts: Some(parts),
+            ..prepared.clone()
+        };
+        let err = condition(&model, &t).unwrap_err().to_string();
+        assert!(err.contains(want), "{err}");
+    }
+
+    // A network without part labels keeps none, so its caches are as before.
+    assert_eq!(tiny().prepare(&template).unwrap().parts, None);
+    // A point template has no labels.
+    let points =
+        Template::from_points(template.points.clone(), None, c.template.num_points).unwrap();
+    assert!(points.part_names.is_none());
+}
+
+#[test]
+fn a_folder_of_one_part_name_is_unlabelled_and_bad_part_files_are_named() {
+    let src = root().join("assets/templates/mug/mug_0000");
+    let tmp = std::env::temp_dir().join(format!("godeform-parts-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    for f in ["mesh.ply", "points.ply", "face_parts.npy"] {
+        std::fs::copy(src.join(f), tmp.join(f)).unwrap();
+    }
+    let model = labelled(&["handle", "outside"]);
+    let n = model.config.template.num_points;
+    // Every point named "mesh": no labels.
+    std::fs::write(tmp.join("parts.json"), r#"["mesh","mesh","mesh"]"#).unwrap();
+    assert!(Template::read(&tmp, n).unwrap().part_names.is_none());
+    // Too few names for the labels, or not a list of names: an error naming the file.
+    for text in [r#"["a"]"#, r#"{"a": 1}"#] {
+        std::fs::write(tmp.join("parts.json"), text).unwrap();
+        let err = Template::read(&tmp, n).unwrap_err().to_string();
+        assert!(
+            err.contains("parts.json") || err.contains("points.ply"),
+            "{err}"
+        );
+    }
+    std::fs::remove_dir_all(&tmp).unwrap();
+}

@@ -28,9 +28,12 @@ pub struct PreparedTemplate {
 #[pymethods]
 impl PreparedTemplate {
     /// From arrays: points (N, 3), world_from_camera (K, 4, 4), global_tokens (K, D),
-    /// visible_index (K, M) int64, visible_mask (K, M) bool, visible_features (K, M, D).
+    /// visible_index (K, M) int64, visible_mask (K, M) bool, visible_features (K, M, D),
+    /// and optionally parts (N,) int64, each point's part-label row (0: unknown).
     /// It has no `geometry`: the network computes the geometric features on each use.
     #[new]
+    #[pyo3(signature = (points, world_from_camera, global_tokens, visible_index, visible_mask, visible_features, parts=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         points: &Bound<'_, PyAny>,
         world_from_camera: &Bound<'_, PyAny>,
@@ -38,6 +41,7 @@ impl PreparedTemplate {
         visible_index: &Bound<'_, PyAny>,
         visible_mask: &Bound<'_, PyAny>,
         visible_features: &Bound<'_, PyAny>,
+        parts: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let p = crate::arrays::points(points, "points")?;
         let e = borrow::<f32>(
@@ -76,6 +80,28 @@ impl PreparedTemplate {
                     })
             })
             .collect::<PyResult<_>>()?;
+        let parts = match parts {
+            None => None,
+            Some(a) => {
+                let rows = borrow::<i64>(a, "parts", 1, &[])?;
+                if rows.shape()[0] != n {
+                    return Err(PyValueError::new_err(format!(
+                        "parts holds {} rows for {n} points",
+                        rows.shape()[0]
+                    )));
+                }
+                let rows = rows
+                    .slice()?
+                    .iter()
+                    .map(|&r| {
+                        u32::try_from(r).map_err(|_| {
+                            PyValueError::new_err(format!("parts holds {r}, not a row index"))
+                        })
+                    })
+                    .collect::<PyResult<Vec<u32>>>()?;
+                Some(rows)
+            }
+        };
         let cameras = e
             .slice()?
             .chunks_exact(16)
@@ -91,6 +117,7 @@ impl PreparedTemplate {
                 visible_mask: mask.slice()?.to_vec(),
                 visible_features: f.slice()?.to_vec(),
                 geometry: None,
+                parts,
             },
             views: k,
             visible: m,
@@ -166,6 +193,19 @@ impl PreparedTemplate {
 
     /// (N, G) float32 features of the geometric encoder, which a prepared template keeps
     /// (step 6 depends on the points alone); None for one built from arrays.
+    /// (N,) int64 part-label rows of the points (0: unknown), or None when unlabelled.
+    #[getter]
+    fn parts<'py>(&self, py: Python<'py>) -> PyResult<Option<Array<'py, i64>>> {
+        self.inner
+            .parts
+            .as_ref()
+            .map(|rows| {
+                let v: Vec<i64> = rows.iter().map(|&r| i64::from(r)).collect();
+                array(py, v, &[rows.len()])
+            })
+            .transpose()
+    }
+
     #[getter]
     fn geometry<'py>(&self, py: Python<'py>) -> PyResult<Option<Array<'py, f32>>> {
         let n = self.inner.points.len();
@@ -288,13 +328,15 @@ impl Model {
     }
 
     /// A prepared template from points (M, 3) float32, M >= N (N kept by farthest point
-    /// sampling), drawn in `colors` (M, 3) uint8 or grey.
-    #[pyo3(signature = (points, colors = None))]
+    /// sampling), drawn in `colors` (M, 3) uint8 or grey, with `part_names` (M strings)
+    /// as its part labels for a network with a part-label input.
+    #[pyo3(signature = (points, colors = None, part_names = None))]
     fn prepare_points(
         &self,
         py: Python<'_>,
         points: &Bound<'_, PyAny>,
         colors: Option<&Bound<'_, PyAny>>,
+        part_names: Option<Vec<String>>,
     ) -> PyResult<PreparedTemplate> {
         let p = crate::arrays::points(points, "points")?.points()?.to_vec();
         let colors = match colors {
@@ -312,7 +354,10 @@ impl Model {
         let n = self.model.config.template.num_points;
         let inner = py
             .detach(|| {
-                let template = Template::from_points(p, colors, n)?;
+                let mut template = Template::from_points(p, colors, n)?;
+                if let Some(names) = part_names {
+                    template = template.with_part_names(names)?;
+                }
                 self.model.prepare(&template)
             })
             .py_err()?;

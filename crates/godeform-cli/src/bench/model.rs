@@ -73,6 +73,7 @@ fn synthetic_template(model: &GoDeform) -> Result<PreparedTemplate> {
         visible_mask: vec![true; k * m],
         visible_features: random(k * m * d),
         geometry,
+        parts: None,
     })
 }
 

@@ -618,6 +618,43 @@ pub fn parse_manifest(text: &str) -> Result<Manifest> {
     Ok(manifest)
 }
 
+/// The part name of each point of a shape folder `dir`'s `cloud` (its `points.ply`): the
+/// `part` property indexing `dir/parts.json`'s names. `None` when the cloud has no `part`
+/// property or the folder no `parts.json`; a `parts.json` that is not a list of names, or
+/// a label past its end, is an error naming the file.
+pub fn point_parts(dir: &Path, cloud: &PointCloud) -> Result<Option<Vec<String>>> {
+    let names_path = dir.join("parts.json");
+    let Some(labels) = cloud.property("part") else {
+        return Ok(None);
+    };
+    if !names_path.is_file() {
+        return Ok(None);
+    }
+    let text =
+        std::fs::read_to_string(&names_path).map_err(|e| Error::from(e).in_file(&names_path))?;
+    let names: Vec<String> =
+        crate::io::parse_json("part names", &text).map_err(|e| e.in_file(&names_path))?;
+    (0..cloud.len())
+        .map(|i| {
+            labels
+                .get_f64(i)
+                .filter(|l| *l >= 0.0 && l.fract() == 0.0)
+                .and_then(|l| names.get(l as usize).cloned())
+                .ok_or_else(|| {
+                    Error::invalid(
+                        dir.join("points.ply").display().to_string(),
+                        format!(
+                            "point {i} has part label {:?}, not one of the {} names of parts.json",
+                            labels.get_f64(i),
+                            names.len()
+                        ),
+                    )
+                })
+        })
+        .collect::<Result<Vec<_>>>()
+        .map(Some)
+}
+
 /// The part labels of an imported mesh: `face_parts.npy` (one uint32 per face, an index
 /// into `parts.json`'s names) and `parts.json` beside it, as `scripts/real_corpus.py`
 /// writes them and a generated shape folder holds them; one part `mesh` when the folder

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::Vec3;
-use crate::data::dataset::{Entry, Manifest, Role, shape_dir};
+use crate::data::dataset::{Entry, Manifest, Role, point_parts, shape_dir};
 use crate::error::{Error, Result};
 use crate::fit::silhouette::{MaskTarget, SilhouetteOptions, rotation_error_degrees};
 use crate::fit::{FitOptions, fit, refine};
@@ -304,26 +304,7 @@ struct Labelled {
 /// `dir/points.ply` with its part names.
 fn labelled(dir: &Path) -> Result<Labelled> {
     let cloud = read_ply(dir.join("points.ply"))?.vertices;
-    let names: Option<Vec<String>> = std::fs::read_to_string(dir.join("parts.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let parts = match (cloud.property("part"), names) {
-        (Some(labels), Some(names)) => (0..cloud.len())
-            .map(|i| {
-                labels
-                    .get_f64(i)
-                    .and_then(|l| names.get(l as usize).cloned())
-                    .ok_or_else(|| {
-                        Error::invalid(
-                            dir.join("points.ply").display().to_string(),
-                            format!("point {i} has no part in parts.json"),
-                        )
-                    })
-            })
-            .collect::<Result<Vec<_>>>()
-            .map(Some)?,
-        _ => None,
-    };
+    let parts = point_parts(dir, &cloud)?;
     Ok(Labelled {
         points: cloud.positions,
         parts,

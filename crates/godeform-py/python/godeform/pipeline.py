@@ -76,19 +76,22 @@ class Model:
         """N, the template points the network deforms."""
         return self._native.num_points
 
-    def prepare(self, template: str | os.PathLike | np.ndarray, colors: np.ndarray | None = None):
+    def prepare(self, template: str | os.PathLike | np.ndarray, colors: np.ndarray | None = None,
+                part_names: Sequence[str] | None = None):
         """The template side of every deformation, done once: renders the template's
         views, encodes them and lifts their features onto its points.
 
         ``template``: a path (a dataset shape folder, a mesh whose surface is sampled at
         N points, a point-only PLY, or a ``.safetensors`` cache from ``godeform template
         prepare``), or an (M, 3) float32 point array with M >= N (``colors``: (M, 3)
-        uint8 for its splats, else grey).
+        uint8 for its splats, else grey; ``part_names``: M part names, the labels a
+        network with a part-label input reads; a shape folder carries its own).
         """
         if isinstance(template, np.ndarray):
-            return self._native.prepare_points(template, colors)
-        if colors is not None:
-            raise ValueError("colors go with a point array; a template file carries its own")
+            names = None if part_names is None else [str(n) for n in part_names]
+            return self._native.prepare_points(template, colors, names)
+        if colors is not None or part_names is not None:
+            raise ValueError("colors and part_names go with a point array; a template file carries its own")
         return self._native.prepare(os.fspath(template))
 
     def deform(self, prepared, images: Sequence[Image], masks: Sequence[Image] | None = None,

@@ -16,6 +16,6 @@ from .config import AblationConfig, GODeformConfig, paper, tiny
 from .export import WeightsError, load, load_weights, save
 from .network import GODeform
 from .preprocessing import preprocess
-from .template import PreparedTemplate, Views
+from .template import PreparedTemplate, Views, part_rows
 
-__all__ = ["AblationConfig", "GODeform", "GODeformConfig", "PreparedTemplate", "Views", "WeightsError", "load", "load_weights", "paper", "preprocess", "save", "tiny"]
+__all__ = ["AblationConfig", "GODeform", "GODeformConfig", "PreparedTemplate", "Views", "WeightsError", "load", "load_weights", "paper", "part_rows", "preprocess", "save", "tiny"]

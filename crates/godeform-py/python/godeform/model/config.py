@@ -335,13 +335,20 @@ class GODeformConfig:
     backbone: BackboneConfig
     layer_norm_eps: float
     ablation: AblationConfig = AblationConfig()
+    part_labels: tuple[str, ...] = ()
+    """The part-name vocabulary of the template's part-label input (docs/MODEL.md, step
+    7b): ``part_embed`` holds one learned row per name after row 0, the "unknown part" row
+    that a point of no label or of a name outside this list gets. Empty (the default, and
+    every config written before it existed): no part-label input."""
 
     def to_json(self) -> str:
         """The config as indented JSON (floats written exactly); the ``ablation`` object only
-        when some switch is off."""
+        when some switch is off, ``part_labels`` only when there are some."""
         data = dataclasses.asdict(self)
         if self.ablation.full:
             del data["ablation"]
+        if not self.part_labels:
+            del data["part_labels"]
         return json.dumps(data, indent=2) + "\n"
 
     @classmethod
@@ -415,6 +422,9 @@ class GODeformConfig:
             need(h > 0 and c % h == 0, "backbone.enc_heads" if i < stages else "backbone.dec_heads", f"{h} heads do not divide {c} channels")
         need(all(v > 0 for v in b.enc_patch_size + b.dec_patch_size), "backbone.enc_patch_size", "patch sizes must be positive")
         need(self.layer_norm_eps > 0, "layer_norm_eps", "must be positive")
+        labels = self.part_labels
+        need(all(isinstance(n, str) and n for n in labels), "part_labels", "names must be non-empty strings")
+        need(len(set(labels)) == len(labels), "part_labels", "names must be unique")
 
 
 def from_data(cls, data, path: str = ""):

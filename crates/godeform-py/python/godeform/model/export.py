@@ -36,15 +36,16 @@ def save(model: GODeform, weights: str | Path, config: str | Path, trained_steps
     Path(config).write_text(model.config.to_json())
 
 
-def load_weights(module: nn.Module, path: str | Path) -> None:
+def load_weights(module: nn.Module, path: str | Path, may_miss: tuple[str, ...] = ()) -> None:
     """Loads the safetensors file ``path`` into ``module``: every key of its ``state_dict``
     must be there with the same shape, in float32, and nothing else; a ``WeightsError``
-    names the first key that is missing, unexpected, or of the wrong shape or dtype."""
+    names the first key that is missing, unexpected, or of the wrong shape or dtype. Keys
+    in ``may_miss`` (a fine-tune's new modules) keep the module's values when missing."""
     expected = module.state_dict()
     state = {}
     with safe_open(str(path), framework="pt") as f:
         keys = list(f.keys())
-        for key in sorted(set(expected) - set(keys)):
+        for key in sorted(set(expected) - set(keys) - set(may_miss)):
             raise WeightsError(f"{path}: missing key '{key}' (expected shape {tuple(expected[key].shape)})")
         for key in keys:
             if key not in expected:
@@ -55,6 +56,8 @@ def load_weights(module: nn.Module, path: str | Path) -> None:
             if t.shape != expected[key].shape:
                 raise WeightsError(f"{path}: key '{key}' has shape {tuple(t.shape)}, expected {tuple(expected[key].shape)}")
             state[key] = t
+    for key in set(may_miss) & set(expected) - set(keys):
+        state[key] = expected[key]
     module.load_state_dict(state, strict=True)
 
 

@@ -1,7 +1,8 @@
 """The GODeform network (docs/MODEL.md), the reference the Rust inference follows.
 
 Module tree (= weight keys): ``encoder`` (:class:`ViT`, HF names), ``pose_embed``,
-``aggregation``, ``geometry``, ``alignment``, ``time_embed``, ``backbone``. The ablation
+``aggregation``, ``geometry``, ``part_embed`` (only with ``config.part_labels``),
+``alignment``, ``time_embed``, ``backbone``. The ablation
 switches of ``config.ablation`` (:class:`~godeform.model.config.AblationConfig`) drop
 ``pose_embed`` or ``geometry`` and swap ``alignment`` for :class:`FiLMAlignment`; with all
 switches on (the default) the module tree and forward pass are the full network's.
@@ -173,6 +174,10 @@ class GODeform(nn.Module):
         self.aggregation = Aggregation(dim, c.stream, eps) if a.pose_aware_fusion else MeanFusion(dim, c.stream)
         if a.propagation:
             self.geometry = GeometryEncoder(c.geometry, eps)
+        if c.part_labels:
+            # Zeros: a network fine-tuned from weights without part labels starts as that network.
+            self.part_embed = nn.Embedding(len(c.part_labels) + 1, width)
+            nn.init.zeros_(self.part_embed.weight)
         self.alignment = Alignment(dim, c.stream, eps) if a.relational_alignment else FiLMAlignment(dim, c.stream, eps)
         self.time_embed = TimeEmbedding(c.time.frequency_dim, c.time.max_period, c.time.scale, c.time.width)
         self.backbone = Backbone(3 + width + c.time.width, c.backbone, eps)
@@ -193,7 +198,9 @@ class GODeform(nn.Module):
            maximum on ties).
         4. e^k = ``pose_embed(relative_poses)``, e* = ``pose_embed(identity [I | 0])``.
         5. :class:`Aggregation`; 6. G = ``geometry(points)``; 7. :func:`propagate` with the
-           G rows of the primary view's visible points and its mask; 8. :class:`Alignment`.
+           G rows of the primary view's visible points and its mask; 7b. with
+           ``part_labels``, F_complete += ``part_embed(template.parts)`` (row 0, unknown,
+           for every point when ``parts`` is None); 8. :class:`Alignment`.
 
         The ablation switches (``config.ablation``) change: 2. view 0 alone
         (``multi_view_template``); 3. k* = 0 (``primary_view_selection``, and
@@ -240,6 +247,11 @@ class GODeform(nn.Module):
             complete = propagate(g, g_vis, partial, primary_mask, self.config.propagation.tau)
         else:
             complete = mean_fill(partial, template.visible_index[rows, primary], primary_mask, template.points.shape[1])
+        if self.config.part_labels:
+            parts = template.parts
+            if parts is None:
+                parts = torch.zeros(template.points.shape[:2], dtype=torch.long, device=complete.device)
+            complete = complete + self.part_embed(parts)
         return self.alignment(complete, target_tokens)
 
     def velocity(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:

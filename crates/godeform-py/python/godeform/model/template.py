@@ -17,7 +17,7 @@ import godeform
 
 from .config import GODeformConfig
 
-__all__ = ["PreparedTemplate", "Views", "bilinear", "lift", "prepare", "project", "select_visible", "visible"]
+__all__ = ["PreparedTemplate", "Views", "bilinear", "lift", "part_rows", "prepare", "project", "select_visible", "visible"]
 
 
 @dataclass
@@ -50,6 +50,25 @@ class PreparedTemplate:
     """(B, K, M) bool, False for padding."""
     visible_features: torch.Tensor
     """(B, K, M, D) lifted patch features f_vis^k (0 where padded)."""
+    parts: torch.Tensor | None = None
+    """(B, N) int64 rows of ``part_embed`` (:func:`part_rows`: 0 for an unknown part), for a
+    network with ``part_labels``; None: every point unknown."""
+
+    def to(self, device) -> PreparedTemplate:
+        """A copy with every tensor on ``device``."""
+        return PreparedTemplate(**{k: None if v is None else v.to(device) for k, v in vars(self).items()})
+
+
+def part_rows(names, vocabulary: tuple[str, ...], count: int) -> torch.Tensor:
+    """(count,) int64: each point's row of the part-label embedding for its part name in
+    ``names`` (``count`` strings, or None for a template without labels: all 0): 1 + the
+    name's index in ``vocabulary``, 0 (unknown) for a name outside it."""
+    if names is None:
+        return torch.zeros(count, dtype=torch.long)
+    if len(names) != count:
+        raise ValueError(f"{len(names)} part names for {count} template points")
+    index = {n: i + 1 for i, n in enumerate(vocabulary)}
+    return torch.tensor([index.get(n, 0) for n in names], dtype=torch.long)
 
 
 def project(points: torch.Tensor, intrinsics: torch.Tensor, world_from_camera: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -14,7 +14,7 @@
 
 from .cache import FeatureCache, cache_key
 from .config import LossWeights, OptimConfig, SilhouetteConfig, TrainConfig, model_config, paper_recipe
-from .dataset import Dataset, DatasetError
+from .dataset import Dataset, DatasetError, part_vocabulary
 from .objective import Batch, Objective, correspondence
 from .pairs import PairPlan
 from .trainer import CheckpointError, Result, export_checkpoint, load_checkpoint, lr_factor, train
@@ -38,6 +38,7 @@ __all__ = [
     "load_checkpoint",
     "lr_factor",
     "model_config",
+    "part_vocabulary",
     "paper_recipe",
     "train",
 ]

@@ -173,7 +173,7 @@ class FeatureCache:
             views = ds.template_views(id)
             views = type(views)(**{k: v.to(device) for k, v in vars(views).items()})
             prepared = model.prepare_template(points[None].to(device), views)
-            prepared = type(prepared)(**{k: v.cpu() for k, v in vars(prepared).items()})
+            prepared = prepared.to("cpu")
             stored = [ds.view(id, k) for k in range(ds.config.template.num_views)]
             return {
                 "points": points,

@@ -132,6 +132,16 @@ class TrainConfig:
     nearest neighbours the term pulls each point to keep to its part, as the part-aware
     x1 does (:func:`godeform.train.objective.part_aware_chamfer`); 0 (and any pair where a
     shape has no part labels): the plain Chamfer distance."""
+    part_labels: bool = False
+    """Train the template's part-label input (docs/MODEL.md, step 7b): the model config
+    gets ``part_labels``, the sorted part names of the dataset's seen template and train
+    shapes, unless it has its own; each template's points carry their names' rows (none
+    for a shape without labels). False: the model config's own ``part_labels`` (none for
+    the presets)."""
+    part_dropout: float = 0.3
+    """With part labels: the probability that a training template is shown unlabelled
+    (every point unknown), so that the unlabelled path (a user's mesh) is trained as well;
+    drawn per pair from the run's seeded numpy state. In [0, 1]."""
     white_background: float = 0.0
     """Share of the training targets whose image is put on white by its mask before it is
     encoded, as ``godeform deform --mask`` shows a photo's object (which ones: a hash of
@@ -196,6 +206,7 @@ class TrainConfig:
         need(0 <= self.nearest_pairs <= 1, "nearest_pairs", "must be in [0, 1]")
         need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
         need(0 <= self.chamfer_part_mismatch < float("inf"), "chamfer_part_mismatch", "must be finite and at least 0")
+        need(0 <= self.part_dropout <= 1, "part_dropout", "must be in [0, 1]")
         need(0 <= self.white_background <= 1, "white_background", "must be a share in [0, 1]")
         need(self.graph in GRAPHS, "graph", f"expected one of {GRAPHS}, got {self.graph!r}")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")

@@ -22,7 +22,7 @@ import godeform
 from ..dataset import DatasetError, ManifestShape, read_camera, read_manifest, read_part_names, read_png, read_points
 from ..model import GODeformConfig, Views, preprocess
 
-__all__ = ["Dataset", "DatasetError", "Shape", "View", "encoder_view"]
+__all__ = ["Dataset", "DatasetError", "Shape", "View", "encoder_view", "part_vocabulary"]
 
 Shape = ManifestShape
 """One manifest entry (:class:`godeform.dataset.ManifestShape`)."""
@@ -118,7 +118,7 @@ class Dataset:
             raise DatasetError(f"{path}: {points.shape[0]} points, the model config's template.num_points is {n}")
         return points
 
-    def part_names(self, id: str) -> np.ndarray:
+    def part_names(self, id: str) -> np.ndarray | None:
         """(N,) object array: the part name of each of shape ``id``'s surface points (its
         ``part`` labels in ``points.ply`` named by ``parts.json``); None when the shape has
         no part labels (one label, as imported meshes have, counts as none)."""
@@ -171,3 +171,17 @@ def encoder_view(view: View, config: GODeformConfig) -> tuple[np.ndarray, np.nda
         return intrinsics, np.ascontiguousarray(view.depth)
     source = np.clip(np.floor((np.arange(s) + offset + 0.5) / scale).astype(np.int64), 0, r - 1)
     return intrinsics, np.ascontiguousarray(view.depth[source[:, None], source[None, :]])
+
+
+def part_vocabulary(data: Dataset) -> tuple[str, ...]:
+    """The sorted part names of ``data``'s seen template and train shapes (those with part
+    labels): the ``part_labels`` of a network trained on it. A ``DatasetError`` when no
+    shape has labels."""
+    names: set[str] = set()
+    for id in data.ids("template") + data.ids("train"):
+        labels = data.part_names(id)
+        if labels is not None:
+            names.update(labels.tolist())
+    if not names:
+        raise DatasetError(f"{data.root}: no seen template or train shape has part labels (points.ply's part and parts.json), so there is nothing for part_labels to learn")
+    return tuple(sorted(names))

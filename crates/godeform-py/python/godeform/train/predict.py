@@ -23,6 +23,7 @@ import godeform
 from ..model.config import GODeformConfig
 from ..model.export import load_weights
 from ..model.network import GODeform
+from ..model.template import part_rows
 from .dataset import Dataset, DatasetError
 
 #: Switches that leave the weights as they are, so a trained network runs with them off.
@@ -72,6 +73,9 @@ def predict(model: GODeform, dataset: Dataset, chosen: list[tuple[str, str]], ou
         if template not in prepared:
             points = torch.from_numpy(dataset.points(template))[None]
             prepared[template] = model.prepare_template(points, dataset.template_views(template))
+            if model.config.part_labels:
+                rows = part_rows(dataset.part_names(template), model.config.part_labels, points.shape[1])
+                prepared[template].parts = rows[None]
         tokens, global_token = model.encode(dataset.encoder_pixels([dataset.view(target, 0)]))
         deformed = model(prepared[template], tokens, global_token, steps=steps)[0].numpy()
         partial = path.with_suffix(".partial")

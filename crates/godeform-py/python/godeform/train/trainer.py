@@ -42,9 +42,10 @@ import godeform
 from ..model import GODeform, save
 from ..model.config import GODeformConfig
 from ..model.export import load_weights
+from ..model.template import part_rows
 from .cache import FeatureCache, default_cache_dir
 from .config import OptimConfig, TrainConfig, model_config
-from .dataset import Dataset
+from .dataset import Dataset, part_vocabulary
 from .objective import TERMS, Batch, Objective, correspondence, part_labels, template_graph
 from .pairs import PairPlan
 from .silhouette import TargetSilhouettes
@@ -53,6 +54,9 @@ from .plot import plot_curves
 __all__ = ["CheckpointError", "Distributed", "Result", "export_checkpoint", "load_checkpoint", "lr_factor", "train"]
 
 CHECKPOINT_FORMAT = "godeform-train-checkpoint-1"
+PART_DROPOUT_STREAM = 7
+"""Which templates a step shows unlabelled: numpy's generator on (seed, this, step), so a
+resumed run draws what the uninterrupted one does."""
 SHORT = {"flow_matching": "fm", "chamfer": "cd", "laplacian": "lap", "arap": "arap", "regularization": "reg", "silhouette": "sil", "correspondence": "corr"}
 
 
@@ -218,6 +222,8 @@ def train(
             raise CheckpointError(f"{checkpoint_path}: exists; pass --resume to continue that run, or choose a new run folder")
         config = config or TrainConfig()
         mconfig = model_config(config)
+        if config.part_labels and not mconfig.part_labels:
+            mconfig = mconfig.replace(part_labels=part_vocabulary(Dataset(dataset, mconfig)))
     o = config.optim
     if o.batch_size % d.world:
         raise ValueError(f"optim.batch_size: {o.batch_size} does not split over {d.world} processes")
@@ -234,7 +240,7 @@ def train(
             _say(d, f"warning: {checkpoint_path} was trained on {state['dataset']}, resuming on {Path(dataset).resolve()}")
     else:
         if config.init_weights:
-            load_weights(model, config.init_weights)
+            load_weights(model, config.init_weights, may_miss=("part_embed.weight",))
         if config.encoder_weights:
             load_weights(model.encoder, config.encoder_weights)
         elif not config.init_weights:
@@ -285,9 +291,13 @@ def train(
 
     silhouettes = TargetSilhouettes(data, config.silhouette.resolution) if config.silhouette.needs_template_masks(config.loss) else None
 
-    def make_batch(pairs, t) -> Batch:
+    def make_batch(pairs, t, step) -> Batch:
         targets, templates = [p[0] for p in pairs], [p[1] for p in pairs]
         template, intrinsics = cache.template(templates)
+        if mconfig.part_labels:
+            n = template.points.shape[1]
+            shown = np.random.default_rng((config.seed, PART_DROPOUT_STREAM, step)).random(len(pairs)) >= config.part_dropout
+            template.parts = torch.stack([part_rows(part_names(tpl) if keep else None, mconfig.part_labels, n) for tpl, keep in zip(templates, shown)])
         target = cache.target(targets)
         if silhouettes is not None:
             target["template_masks"] = silhouettes(targets, intrinsics, template.world_from_camera, target["mask"].shape[-1])
@@ -305,7 +315,7 @@ def train(
             if tpl not in graphs:
                 graphs[tpl] = template_graph(x0.numpy(), config)
         move = lambda x: x.to(device)  # noqa: E731
-        template = type(template)(**{k: move(v) for k, v in vars(template).items()})
+        template = template.to(device)
         parts_tensor = move(torch.stack(labels)) if labels else None
         return Batch(template, move(intrinsics), {k: move(v) for k, v in target.items()}, move(torch.stack(x1)), move(t), [graphs[i] for i in templates], parts_tensor)
 
@@ -337,7 +347,7 @@ def train(
     with _Interrupt() as interrupt, open(log_path, "a") if d.main else open(os.devnull, "w") as log:
         while step < end:
             epoch, pairs, t = plan.batch(step, d.rank, d.world)
-            batch = make_batch(pairs, t)
+            batch = make_batch(pairs, t, step)
             lr = optimizer.param_groups[0]["lr"]
             loss, terms = wrapped(batch)
             optimizer.zero_grad(set_to_none=True)
