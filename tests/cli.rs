@@ -1198,6 +1198,81 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
         before,
         "files outside the dataset changed"
     );
+    std::fs::remove_file(&source).unwrap();
+    std::fs::rename(&moved, &source).unwrap();
+
+    // Links inside the dataset to files outside it: a shape's points.ply, the results
+    // file, its lock, the eval folder. Each is refused naming the link (a file in a
+    // shape folder as that pair's failure, the others before anything is written), and
+    // the outside files are untouched.
+    let victim = sentinel.join("victim.txt");
+    std::fs::write(&victim, "precious\nunterminated").unwrap();
+    let before = snapshot(&sentinel);
+    let eval = data.join("eval");
+    let points = source.join("points.ply");
+    let kept = dir.join("points.ply");
+    std::fs::rename(&points, &kept).unwrap();
+    std::os::unix::fs::symlink(sentinel.join("escaped/points.ply"), &points).unwrap();
+    let out = godeform(&[
+        "eval",
+        data.to_str().unwrap(),
+        "--method",
+        "identity",
+        "--selection",
+        "random",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("points.ply") && err.contains("leads outside"),
+        "{err}"
+    );
+    std::fs::remove_file(&points).unwrap();
+    std::fs::rename(&kept, &points).unwrap();
+    std::fs::remove_dir_all(&eval).ok();
+    let links: [(&str, Box<dyn Fn()>); 3] = [
+        (
+            "results.jsonl",
+            Box::new(|| {
+                std::fs::create_dir_all(&eval).unwrap();
+                std::os::unix::fs::symlink(&victim, eval.join("results.jsonl")).unwrap();
+            }),
+        ),
+        (
+            "results.jsonl.lock",
+            Box::new(|| {
+                std::fs::create_dir_all(&eval).unwrap();
+                std::os::unix::fs::symlink(&victim, eval.join("results.jsonl.lock")).unwrap();
+            }),
+        ),
+        (
+            "eval",
+            Box::new(|| std::os::unix::fs::symlink(&sentinel, &eval).unwrap()),
+        ),
+    ];
+    for (name, make) in links {
+        make();
+        let out = godeform(&[
+            "eval",
+            data.to_str().unwrap(),
+            "--method",
+            "identity",
+            "--selection",
+            "random",
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        assert!(
+            err.contains(name) && err.contains("leads outside"),
+            "{name}: {err}"
+        );
+        assert_eq!(snapshot(&sentinel), before, "{name}: files outside changed");
+        if eval.is_symlink() {
+            std::fs::remove_file(&eval).unwrap();
+        } else {
+            std::fs::remove_dir_all(&eval).unwrap();
+        }
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -231,6 +231,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         Some((i, n)) => eval_dir.join(format!("results.shard{i}of{n}.jsonl")),
         None => eval_dir.join("results.jsonl"),
     });
+    // What eval writes inside the dataset stays inside it (a linked eval/ or predictions/
+    // folder is refused before anything is written).
+    godeform_core::paths::confine(&args.dataset, &model.1)?;
     if let Some(net) = network.as_mut().filter(|_| !args.merge) {
         let targets = test_targets(&manifest, &options);
         if options.selections.contains(&Selection::Retrieved) {

@@ -78,11 +78,21 @@ pub fn join_under(root: &Path, what: &str, names: &[&str]) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// Checks that `path`, when it exists, resolves to a place inside `root` (also
-/// resolved): a symlink inside a dataset must not lead out of it.
+/// Checks that `path` (a path under `root`, as `root.join(...)` builds it) resolves to a
+/// place inside `root` (also resolved), symlinks followed: `path` itself when it exists,
+/// else its nearest existing ancestor below `root`, so that a file about to be created
+/// inside a linked folder is caught too. A symlink inside a dataset must not lead out of
+/// it.
 pub fn confine(root: &Path, path: &Path) -> Result<()> {
-    let Ok(resolved) = path.canonicalize() else {
-        return Ok(());
+    let mut probe = path;
+    let resolved = loop {
+        if let Ok(resolved) = probe.canonicalize() {
+            break resolved;
+        }
+        match probe.parent() {
+            Some(parent) if parent != root && parent.starts_with(root) => probe = parent,
+            _ => return Ok(()),
+        }
     };
     let base = root
         .canonicalize()
@@ -91,7 +101,7 @@ pub fn confine(root: &Path, path: &Path) -> Result<()> {
         Ok(())
     } else {
         Err(Error::invalid(
-            path.display().to_string(),
+            probe.display().to_string(),
             format!(
                 "leads outside {} (to {}): a symlink out of the dataset is refused",
                 base.display(),
@@ -99,4 +109,29 @@ pub fn confine(root: &Path, path: &Path) -> Result<()> {
             ),
         ))
     }
+}
+
+/// [`confine`] for a folder and every symlink inside it, down to `depth` levels (a
+/// shape folder's files and its `views/NN/` files at depth 3): a link to a file outside
+/// the dataset, such as `points.ply -> /etc/passwd`, is refused before anything reads it.
+pub fn confine_tree(root: &Path, dir: &Path, depth: usize) -> Result<()> {
+    confine(root, dir)?;
+    if depth == 0 {
+        return Ok(());
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::from(e).in_file(dir))?;
+        let kind = entry
+            .file_type()
+            .map_err(|e| Error::from(e).in_file(entry.path()))?;
+        if kind.is_symlink() {
+            confine(root, &entry.path())?;
+        } else if kind.is_dir() {
+            confine_tree(root, &entry.path(), depth - 1)?;
+        }
+    }
+    Ok(())
 }

@@ -543,10 +543,13 @@ fn split_roles(
 }
 
 /// The folder of a shape, `root/shapes/<category>/<id>`: its names are checked and,
-/// when it exists, it must stay inside `root` once symlinks are followed
-/// ([`crate::paths::join_under`]); every path built from a manifest goes through here.
+/// when it exists, it and every symlink in it (its files, `views/NN/` files) must stay
+/// inside `root` once symlinks are followed ([`crate::paths::join_under`],
+/// [`crate::paths::confine_tree`]); every path built from a manifest goes through here.
 pub fn shape_dir(root: &Path, entry: &Entry) -> Result<PathBuf> {
-    crate::paths::join_under(root, "shape", &["shapes", &entry.category, &entry.id])
+    let dir = crate::paths::join_under(root, "shape", &["shapes", &entry.category, &entry.id])?;
+    crate::paths::confine_tree(root, &dir, 3)?;
+    Ok(dir)
 }
 
 /// The manifest layout version this crate reads and writes.

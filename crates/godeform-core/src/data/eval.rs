@@ -590,6 +590,12 @@ pub fn evaluate(
         ));
     }
     options.check(manifest)?;
+    // A results file (or its lock) in the dataset must not be a link out of it.
+    for path in [results.to_path_buf(), ResultsLock::path(results)] {
+        if path.starts_with(root) {
+            crate::paths::confine(root, &path)?;
+        }
+    }
     if let Some(parent) = results.parent() {
         std::fs::create_dir_all(parent).map_err(|e| Error::from(e).in_file(parent))?;
     }
@@ -773,10 +779,15 @@ struct ResultsLock {
 }
 
 impl ResultsLock {
-    fn take(results: &Path) -> Result<ResultsLock> {
+    /// `<results>.lock`.
+    fn path(results: &Path) -> PathBuf {
         let mut name = results.as_os_str().to_owned();
         name.push(".lock");
-        let path = PathBuf::from(name);
+        PathBuf::from(name)
+    }
+
+    fn take(results: &Path) -> Result<ResultsLock> {
+        let path = ResultsLock::path(results);
         let mut file = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
