@@ -8,7 +8,8 @@
 # shapes per category, default 120: with the real corpus, a quarter of the training
 # samples are real), LR (peak learning rate, default 2e-4), REAL (0: train on the
 # procedural set alone, no corpus), PART_LABELS (1: train the template's part-label input,
-# docs/MODEL.md step 7b, with PART_DROPOUT, default 0.3, of the templates unlabelled).
+# docs/MODEL.md step 7b, with PART_DROPOUT, default 0.3, of the templates unlabelled, and
+# the embedding's own peak learning rate PART_LR, default 3e-3).
 #
 # WORK/corpus        the real-mesh corpus (scripts/real_corpus.sh; kept when there)
 # WORK/procedural-N  procedural shapes as the embedded model's data, N per category
@@ -29,7 +30,7 @@ shapes="${PROCEDURAL_SHAPES:-120}"
 lr="${LR:-2e-4}"
 real="${REAL:-1}"
 part_labels=()
-[ "${PART_LABELS:-0}" = 1 ] && part_labels=(--set part_labels=true --set part_dropout="${PART_DROPOUT:-0.3}")
+[ "${PART_LABELS:-0}" = 1 ] && part_labels=(--set part_labels=true --set part_dropout="${PART_DROPOUT:-0.3}" --set part_lr="${PART_LR:-3e-3}")
 venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
 bin=target/release/godeform
 settings=(--resolution 128 --views 8 --points 1024 --seed 1)

@@ -411,6 +411,27 @@ fn rows() -> Vec<Row> {
             "dataset import assets/templates OUT --splits @",
             &["splits JSON", "chair/x", "held-out"],
         ),
+        // Templates, through `deform`: no shape, or not in the canonical frame.
+        r(
+            "degenerate template",
+            "point.ply",
+            Bytes(ascii_ply(&"0.1 0.2 0.3\n".repeat(1100), 1100, None)),
+            "deform --device cpu --template @ --image IMAGE",
+            &["all its points coincide"],
+        ),
+        r(
+            "template in millimetres",
+            "millimetres.ply",
+            Bytes(ascii_ply(
+                &(0..1100)
+                    .map(|i| format!("{} {} {}\n", i % 400, (i * 7) % 300, (i * 13) % 200))
+                    .collect::<String>(),
+                1100,
+                None,
+            )),
+            "deform --device cpu --template @ --image IMAGE",
+            &["bounding-box diagonal is", "canonical frame"],
+        ),
         // Images, through `deform`.
         r(
             "empty file",

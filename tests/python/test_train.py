@@ -840,6 +840,11 @@ def test_part_labels_are_learnt_from_a_start_without_them(dataset, tmp_path):
         template.parts = torch.zeros_like(rows)[None]
         assert torch.equal(tuned.condition(template, target["tokens"], target["global_token"]), unlabelled)
 
+    # part_lr: the table's own rate (Adam moves a weight by about its rate per step).
+    fast = train(dataset, tmp_path / "fast", labelled.replace(part_lr=0.1)).model
+    assert fast.part_embed.weight.abs().max() > 20 * tuned.part_embed.weight.abs().max()
+    with pytest.raises(ValueError, match="part_lr"):
+        labelled.replace(part_lr=-1.0)
     # Dropout 1: only the unknown row is ever used, so only it moves.
     dropped = train(dataset, tmp_path / "dropped", labelled.replace(part_dropout=1.0)).model
     assert torch.count_nonzero(dropped.part_embed.weight[0]) > 0

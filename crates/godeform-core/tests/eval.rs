@@ -493,3 +493,45 @@ fn evaluation_returns_exactly_its_selection_and_checks_options_first() {
     assert_eq!(std::fs::read(&results).unwrap(), before);
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A results file is untrusted: a score that cannot be one, or the same pair with the
+/// same template scored twice with different numbers, is refused naming the file (and
+/// the line); the same pair rescored with another template (a new retrieval) keeps the
+/// last row.
+#[test]
+fn results_rows_with_impossible_or_conflicting_scores_are_refused() {
+    use godeform_core::data::eval::{merge_results, read_results};
+    let dir = std::env::temp_dir().join(format!("godeform-results-rows-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let row = |template: &str, cd: f64, siou: f64, part: Option<f64>| {
+        let mut v = serde_json::json!({"method": "identity", "selection": "random", "target": "mug_0001",
+            "template": template, "category": "mug", "seen": false, "cd": cd, "emd": 0.05, "siou": siou});
+        if let Some(p) = part {
+            v["part_accuracy"] = p.into();
+        }
+        v.to_string() + "\n"
+    };
+    let file = dir.join("results.jsonl");
+    for (text, want) in [
+        (row("mug_0000", -5.0, 0.5, None), "cd is -5"),
+        (row("mug_0000", 0.01, 1.5, None), "siou is 1.5"),
+        (row("mug_0000", 0.01, 0.5, Some(-0.1)), "part_accuracy is -0.1"),
+    ] {
+        std::fs::write(&file, format!("{}{text}", row("mug_0002", 0.01, 0.5, None))).unwrap();
+        let err = read_results(&file).unwrap_err().to_string();
+        assert!(err.contains(want) && err.contains("line 2") && err.contains("results.jsonl"), "{err}");
+    }
+    std::fs::write(&file, row("mug_0000", 0.01, 0.5, None) + &row("mug_0000", 0.02, 0.5, None)).unwrap();
+    let err = merge_results(std::slice::from_ref(&file)).unwrap_err().to_string();
+    assert!(err.contains("appears twice with different scores") && err.contains("results.jsonl"), "{err}");
+    // The same row twice is one pair; another template for the pair replaces it.
+    std::fs::write(
+        &file,
+        row("mug_0000", 0.01, 0.5, None) + &row("mug_0000", 0.01, 0.5, None) + &row("mug_0003", 0.03, 0.4, None),
+    )
+    .unwrap();
+    let merged = merge_results(std::slice::from_ref(&file)).unwrap();
+    assert_eq!(merged.len(), 1);
+    assert_eq!((merged[0].template.as_str(), merged[0].cd), ("mug_0003", 0.03));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -196,6 +196,7 @@ impl Template {
                 format!("{} template points, the network needs {n}", points.len()),
             ));
         }
+        check_frame(points)?;
         let source_index = if points.len() > n {
             farthest_point_sampling(points, n, 0)?
         } else {
@@ -215,6 +216,40 @@ impl Template {
             colors,
         })
     }
+}
+
+/// The bounding-box diagonals a template may have: the network was trained on
+/// templates in the canonical frame (diagonal 1), and one far from it (millimetres,
+/// metres) is deformed as if it were another shape.
+pub const DIAGONAL_RANGE: (f32, f32) = (0.5, 2.0);
+
+/// Refuses points that are not finite, all coincide, or whose bounding box is not about
+/// the canonical frame's size ([`DIAGONAL_RANGE`]), with what to do about it.
+fn check_frame(points: &[Vec3]) -> Result<()> {
+    if let Some(i) = points.iter().position(|p| !p.is_finite()) {
+        return Err(Error::input("template", format!("point {i} is not finite")));
+    }
+    let (lo, hi) = points.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+    );
+    let diagonal = (hi - lo).length();
+    let (min, max) = DIAGONAL_RANGE;
+    if diagonal <= f32::EPSILON {
+        return Err(Error::input(
+            "template",
+            "all its points coincide: a template needs a shape",
+        ));
+    }
+    if !(min..=max).contains(&diagonal) {
+        return Err(Error::input(
+            "template",
+            format!(
+                "its bounding-box diagonal is {diagonal:.4} in its file's units, but templates are in the canonical frame (centred, diagonal 1; docs/MODEL.md, Conventions), and the network accepts {min} to {max}: a mesh in millimetres or metres must be scaled by 1/{diagonal:.4} first (godeform.normalize in Python does it)"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 impl GoDeform {

@@ -247,3 +247,26 @@ fn a_folder_of_one_part_name_is_unlabelled_and_bad_part_files_are_named() {
     }
     std::fs::remove_dir_all(&tmp).unwrap();
 }
+
+#[test]
+fn templates_without_a_shape_or_outside_the_canonical_frame_are_refused() {
+    let n = 1024;
+    let chair = Template::read(&root().join("assets/templates/chair/chair_0000"), n).unwrap();
+    let scaled = |k: f32| chair.points.iter().map(|p| *p * k).collect::<Vec<_>>();
+    for (points, want) in [
+        (vec![godeform_core::Vec3::splat(0.2); n], "all its points coincide"),
+        (scaled(1000.0), "bounding-box diagonal is 1000"),
+        (scaled(0.15), "bounding-box diagonal is 0.15"),
+    ] {
+        let err = Template::from_points(points, None, n).unwrap_err().to_string();
+        assert!(err.contains(want), "{err}");
+    }
+    let mut bad = chair.points.clone();
+    bad[7].y = f32::NAN;
+    let err = Template::from_points(bad, None, n).unwrap_err().to_string();
+    assert!(err.contains("point 7 is not finite"), "{err}");
+    // The canonical frame's own templates, and modest rescalings, are kept.
+    for k in [0.6, 1.0, 1.9] {
+        Template::from_points(scaled(k), None, n).unwrap();
+    }
+}

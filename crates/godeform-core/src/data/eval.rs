@@ -840,6 +840,9 @@ pub fn read_results(path: &Path) -> Result<Vec<PairResult>> {
                         Error::format("results", format!("line {}: {e}", i + 1)).in_file(path)
                     })?;
                 }
+                r.check_values().map_err(|why| {
+                    Error::format("results", format!("line {}: {why}", i + 1)).in_file(path)
+                })?;
                 out.push(r)
             }
             Err(_) if i + 1 == lines.len() => {}
@@ -860,7 +863,22 @@ pub fn merge_results(paths: &[PathBuf]) -> Result<Vec<PairResult>> {
     for p in paths {
         for r in read_results(p)? {
             match index.entry((r.method.clone(), r.selection, r.target.clone())) {
-                std::collections::hash_map::Entry::Occupied(e) => out[*e.get()] = r,
+                std::collections::hash_map::Entry::Occupied(e) => {
+                    let old: &PairResult = &out[*e.get()];
+                    // The same pair scored again gives the same numbers; other numbers
+                    // mean the file was edited or mixes two evaluations.
+                    if old.template == r.template && old != &r {
+                        return Err(Error::format(
+                            "results",
+                            format!(
+                                "{} / {:?} / {} with template {} appears twice with different scores (cd {} and {}): the file mixes evaluations or was edited; remove one",
+                                r.method, r.selection, r.target, r.template, old.cd, r.cd
+                            ),
+                        )
+                        .in_file(p));
+                    }
+                    out[*e.get()] = r
+                }
                 std::collections::hash_map::Entry::Vacant(e) => {
                     e.insert(out.len());
                     out.push(r);
@@ -869,6 +887,36 @@ pub fn merge_results(paths: &[PathBuf]) -> Result<Vec<PairResult>> {
         }
     }
     Ok(out)
+}
+
+impl PairResult {
+    /// Whether its scores can be scores: CD and EMD finite and at least 0, S-IoU and the
+    /// part scores in [0, 1]; the error says which is not.
+    pub fn check_values(&self) -> std::result::Result<(), String> {
+        let distance = |v: f64| v.is_finite() && v >= 0.0;
+        let share = |v: f64| (0.0..=1.0).contains(&v);
+        let checks = [
+            ("cd", distance(self.cd), self.cd),
+            ("emd", distance(self.emd), self.emd),
+            ("siou", share(self.siou), self.siou),
+            (
+                "part_accuracy",
+                self.part_accuracy.is_none_or(share),
+                self.part_accuracy.unwrap_or(0.0),
+            ),
+            (
+                "part_ceiling",
+                self.part_ceiling.is_none_or(share),
+                self.part_ceiling.unwrap_or(0.0),
+            ),
+        ];
+        match checks.iter().find(|(_, ok, _)| !ok) {
+            Some((name, _, v)) => Err(format!(
+                "{name} is {v}, not a score (CD and EMD are at least 0, the others in [0, 1])"
+            )),
+            None => Ok(()),
+        }
+    }
 }
 
 /// One cell of the table: means over pairs, and their count.

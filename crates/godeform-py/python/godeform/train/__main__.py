@@ -83,6 +83,7 @@ def main(argv=None) -> int:
     pred.add_argument("--selection", default="random", help="random, or the retrieved-templates JSON of godeform eval")
     pred.add_argument("--switch", action="append", default=[], metavar="NAME=false", help="a test-time ablation switch (view_aggregation, multi_view_template, primary_view_selection, primary_view_query)")
     pred.add_argument("--steps", type=int, default=1)
+    pred.add_argument("--unlabelled", action="store_true", help="show every template without its part labels (a network with a part-label input then takes its unknown-part path, as for a user's mesh)")
     pred.add_argument("--threads", type=int, metavar="N")
     args = parser.parse_args(argv)
     try:
@@ -103,7 +104,7 @@ def main(argv=None) -> int:
             folder = Path(args.model)
             model = load_network(folder / "model.safetensors", folder / "model.json", switches)
             dataset = Dataset(args.dataset, model.config)
-            written = predict(model, dataset, pairs(dataset, args.selection), args.out, steps=args.steps)
+            written = predict(model, dataset, pairs(dataset, args.selection), args.out, steps=args.steps, labels=not args.unlabelled)
             print(f"{written} predictions written to {args.out}")
         else:
             if args.threads is not None:

@@ -142,6 +142,11 @@ class TrainConfig:
     """With part labels: the probability that a training template is shown unlabelled
     (every point unknown), so that the unlabelled path (a user's mesh) is trained as well;
     drawn per pair from the run's seeded numpy state. In [0, 1]."""
+    part_lr: float = 0.0
+    """With part labels: the peak learning rate of ``part_embed`` (the schedule's factor
+    applies to it as to ``optim.lr``); 0: ``optim.lr``. The table starts at zero and must
+    grow to the scale of F_complete (rows of norm about 20 in the tiny network, points
+    about 5 apart), much further than Adam moves a weight at a fine-tune's rate."""
     white_background: float = 0.0
     """Share of the training targets whose image is put on white by its mask before it is
     encoded, as ``godeform deform --mask`` shows a photo's object (which ones: a hash of
@@ -207,6 +212,7 @@ class TrainConfig:
         need(0 <= self.part_mismatch < float("inf"), "part_mismatch", "must be finite and at least 0")
         need(0 <= self.chamfer_part_mismatch < float("inf"), "chamfer_part_mismatch", "must be finite and at least 0")
         need(0 <= self.part_dropout <= 1, "part_dropout", "must be in [0, 1]")
+        need(0 <= self.part_lr < float("inf"), "part_lr", "must be finite and at least 0")
         need(0 <= self.white_background <= 1, "white_background", "must be a share in [0, 1]")
         need(self.graph in GRAPHS, "graph", f"expected one of {GRAPHS}, got {self.graph!r}")
         need(self.graph_neighbors > 0, "graph_neighbors", "must be positive")

@@ -59,9 +59,10 @@ def pairs(dataset: Dataset, selection: str) -> list[tuple[str, str]]:
 
 
 @torch.no_grad()
-def predict(model: GODeform, dataset: Dataset, chosen: list[tuple[str, str]], out: str | Path, steps: int = 1) -> int:
+def predict(model: GODeform, dataset: Dataset, chosen: list[tuple[str, str]], out: str | Path, steps: int = 1, labels: bool = True) -> int:
     """Writes the deformation of each (target, template) into ``out``; files already there
-    are kept (a rerun resumes). Returns the number written."""
+    are kept (a rerun resumes). Returns the number written. ``labels``: give a network with
+    a part-label input the templates' labels (False: every point unknown)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     prepared = {}
@@ -73,7 +74,7 @@ def predict(model: GODeform, dataset: Dataset, chosen: list[tuple[str, str]], ou
         if template not in prepared:
             points = torch.from_numpy(dataset.points(template))[None]
             prepared[template] = model.prepare_template(points, dataset.template_views(template))
-            if model.config.part_labels:
+            if model.config.part_labels and labels:
                 rows = part_rows(dataset.part_names(template), model.config.part_labels, points.shape[1])
                 prepared[template].parts = rows[None]
         tokens, global_token = model.encode(dataset.encoder_pixels([dataset.view(target, 0)]))

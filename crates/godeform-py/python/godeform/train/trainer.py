@@ -264,7 +264,11 @@ def train(
 
     objective = Objective(model, config)
     parameters = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(parameters, lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay)
+    embed = [model.part_embed.weight] if mconfig.part_labels and config.part_lr > 0 else []
+    groups = [{"params": [p for p in parameters if all(p is not e for e in embed)]}]
+    if embed:
+        groups.append({"params": embed, "lr": config.part_lr})
+    optimizer = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, o))
     step = 0
     if state is not None:
