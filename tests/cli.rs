@@ -2176,3 +2176,84 @@ fn completions_for_each_shell_and_the_exit_codes_in_the_help() {
         "{help}"
     );
 }
+
+/// An RGBA image with a transparent background is a cut-out: its alpha is the mask
+/// (the same deformation as the opaque image with that mask given), said on stderr; a
+/// tiny image deforms with a warning.
+#[test]
+fn cutouts_use_their_alpha_as_the_mask_and_tiny_images_are_warned_about() {
+    let (dir, data) = small_dataset("godeform-cli-cutout");
+    let (_, target, category) = first_test_pair(&data);
+    // The network's own template of the category (the small dataset's have too few points).
+    let mut shipped: Vec<PathBuf> =
+        std::fs::read_dir(root().join("assets/templates").join(&category))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+    shipped.sort();
+    let template = shipped[0].clone();
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let view = target.join("views/00");
+    let rgb = godeform_core::io::image::read_rgb(view.join("rgb.png")).unwrap();
+    let mask = godeform_core::io::image::read_mask(view.join("mask.png")).unwrap();
+    let mut rgba = Vec::new();
+    for (p, &m) in rgb.pixels.iter().zip(&mask.pixels) {
+        rgba.extend_from_slice(&[p[0], p[1], p[2], if m { 255 } else { 0 }]);
+    }
+    let cutout = dir.join("cutout.png");
+    let file = std::fs::File::create(&cutout).unwrap();
+    let mut encoder = png::Encoder::new(file, rgb.width, rgb.height);
+    encoder.set_color(png::ColorType::Rgba);
+    encoder
+        .write_header()
+        .unwrap()
+        .write_image_data(&rgba)
+        .unwrap();
+    let run = |image: &Path, extra: &[&str], out: &Path| {
+        let mut args = vec![
+            "deform".to_owned(),
+            "--device".to_owned(),
+            "cpu".to_owned(),
+            "--template".to_owned(),
+            s(&template),
+            "--image".to_owned(),
+            s(image),
+            "--out".to_owned(),
+            s(out),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = godeform(&refs);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = run(&cutout, &[], &dir.join("cutout.ply"));
+    assert!(err.contains("transparent background"), "{err}");
+    let mask_path = s(&view.join("mask.png"));
+    run(
+        &view.join("rgb.png"),
+        &["--mask", &mask_path],
+        &dir.join("masked.ply"),
+    );
+    assert_eq!(
+        std::fs::read(dir.join("cutout.ply")).unwrap(),
+        std::fs::read(dir.join("masked.ply")).unwrap()
+    );
+    // An opaque RGBA image is no cut-out; a 4 x 4 image deforms with a warning.
+    let tiny = dir.join("tiny.png");
+    godeform_core::io::image::write_rgb(
+        &tiny,
+        &godeform_core::render::Image {
+            width: 4,
+            height: 4,
+            pixels: vec![[200, 30, 30]; 16],
+        },
+    )
+    .unwrap();
+    let err = run(&tiny, &[], &dir.join("tiny.ply"));
+    assert!(
+        err.contains("only 4 x 4 pixels") && !err.contains("transparent"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

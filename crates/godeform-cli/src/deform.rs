@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use godeform_core::fit::silhouette::{self, MaskTarget, Refinement};
 use godeform_core::io::camera_json::read_camera;
-use godeform_core::io::image::{read_mask, read_rgb};
+use godeform_core::io::image::{read_mask, read_rgb_cutout};
 use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
 use godeform_core::render::camera::{Camera, Intrinsics};
@@ -39,8 +39,9 @@ pub struct Args {
     /// Object masks, one per target image in order (PNG or JPEG; covered where the alpha
     /// of a cut-out, or else the grey value, is above 127): the object is put on white
     /// and framed as in the training renders (centred, its larger side --mask-fill of
-    /// the image), for photos with a background. Without it, images must already look
-    /// like renders.
+    /// the image), for photos with a background. Without it, a cut-out image (a PNG or
+    /// WebP with a transparent background) is masked by its own alpha, and other images
+    /// must already look like renders.
     #[arg(long = "mask")]
     masks: Vec<PathBuf>,
     /// A text file listing masks, one path per line (relative to the file), after any
@@ -158,15 +159,34 @@ fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
     Ok(images)
 }
 
-/// The target image at `path`, isolated by its mask when there is one.
+/// Images smaller than this on a side get a warning: the network sees them upscaled.
+const SMALL_IMAGE: u32 = 32;
+
+/// The target image at `path`, isolated by its mask when there is one: `mask`, else
+/// the image's own alpha when it is a cut-out (a transparent background).
 fn target_image(path: &Path, mask: Option<&PathBuf>, fill: f32) -> Result<Image<[u8; 3]>> {
-    let image = read_rgb(path)?;
-    let Some(mask_path) = mask else {
-        return Ok(image);
+    let (image, cutout) = read_rgb_cutout(path)?;
+    if image.width.min(image.height) < SMALL_IMAGE {
+        eprintln!(
+            "godeform: warning: {} is only {} x {} pixels; the network sees it upscaled to its input size, and the shape it gives is a guess",
+            path.display(),
+            image.width,
+            image.height
+        );
+    }
+    let (mask, source) = match (mask, cutout) {
+        (Some(mask_path), _) => (read_mask(mask_path)?, mask_path.display().to_string()),
+        (None, Some(alpha)) => {
+            note!(
+                "godeform: {} has a transparent background: its alpha is the object's mask",
+                path.display()
+            );
+            (alpha, "its alpha".to_owned())
+        }
+        (None, None) => return Ok(image),
     };
-    let mask = read_mask(mask_path)?;
     isolate(&image, &mask, fill)
-        .with_context(|| format!("{} with the mask {}", path.display(), mask_path.display()))
+        .with_context(|| format!("{} with the mask {source}", path.display()))
 }
 
 /// Pictures are drawn at least this many pixels wide.
@@ -326,10 +346,11 @@ fn pose_from_mask(
 ) -> Result<Posed> {
     // The image as given (the network may have seen it isolated), read once: for the
     // mask when there is none, and for the pictures drawn at the pose.
-    let image = read_rgb(image_path)?;
-    let (mask, mask_path) = match mask_path {
-        Some(p) => (read_mask(p)?, p.as_path()),
-        None => (
+    let (image, cutout) = read_rgb_cutout(image_path)?;
+    let (mask, mask_path) = match (mask_path, cutout) {
+        (Some(p), _) => (read_mask(p)?, p.as_path()),
+        (None, Some(alpha)) => (alpha, image_path),
+        (None, None) => (
             background_mask(&image).with_context(|| image_path.display().to_string())?,
             image_path,
         ),

@@ -515,23 +515,43 @@ fn results_rows_with_impossible_or_conflicting_scores_are_refused() {
     for (text, want) in [
         (row("mug_0000", -5.0, 0.5, None), "cd is -5"),
         (row("mug_0000", 0.01, 1.5, None), "siou is 1.5"),
-        (row("mug_0000", 0.01, 0.5, Some(-0.1)), "part_accuracy is -0.1"),
+        (
+            row("mug_0000", 0.01, 0.5, Some(-0.1)),
+            "part_accuracy is -0.1",
+        ),
     ] {
         std::fs::write(&file, format!("{}{text}", row("mug_0002", 0.01, 0.5, None))).unwrap();
         let err = read_results(&file).unwrap_err().to_string();
-        assert!(err.contains(want) && err.contains("line 2") && err.contains("results.jsonl"), "{err}");
+        assert!(
+            err.contains(want) && err.contains("line 2") && err.contains("results.jsonl"),
+            "{err}"
+        );
     }
-    std::fs::write(&file, row("mug_0000", 0.01, 0.5, None) + &row("mug_0000", 0.02, 0.5, None)).unwrap();
-    let err = merge_results(std::slice::from_ref(&file)).unwrap_err().to_string();
-    assert!(err.contains("appears twice with different scores") && err.contains("results.jsonl"), "{err}");
+    std::fs::write(
+        &file,
+        row("mug_0000", 0.01, 0.5, None) + &row("mug_0000", 0.02, 0.5, None),
+    )
+    .unwrap();
+    let err = merge_results(std::slice::from_ref(&file))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("appears twice with different scores") && err.contains("results.jsonl"),
+        "{err}"
+    );
     // The same row twice is one pair; another template for the pair replaces it.
     std::fs::write(
         &file,
-        row("mug_0000", 0.01, 0.5, None) + &row("mug_0000", 0.01, 0.5, None) + &row("mug_0003", 0.03, 0.4, None),
+        row("mug_0000", 0.01, 0.5, None)
+            + &row("mug_0000", 0.01, 0.5, None)
+            + &row("mug_0003", 0.03, 0.4, None),
     )
     .unwrap();
     let merged = merge_results(std::slice::from_ref(&file)).unwrap();
     assert_eq!(merged.len(), 1);
-    assert_eq!((merged[0].template.as_str(), merged[0].cd), ("mug_0003", 0.03));
+    assert_eq!(
+        (merged[0].template.as_str(), merged[0].cd),
+        ("mug_0003", 0.03)
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

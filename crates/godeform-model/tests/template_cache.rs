@@ -254,11 +254,16 @@ fn templates_without_a_shape_or_outside_the_canonical_frame_are_refused() {
     let chair = Template::read(&root().join("assets/templates/chair/chair_0000"), n).unwrap();
     let scaled = |k: f32| chair.points.iter().map(|p| *p * k).collect::<Vec<_>>();
     for (points, want) in [
-        (vec![godeform_core::Vec3::splat(0.2); n], "all its points coincide"),
+        (
+            vec![godeform_core::Vec3::splat(0.2); n],
+            "all its points coincide",
+        ),
         (scaled(1000.0), "bounding-box diagonal is 1000"),
         (scaled(0.15), "bounding-box diagonal is 0.15"),
     ] {
-        let err = Template::from_points(points, None, n).unwrap_err().to_string();
+        let err = Template::from_points(points, None, n)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains(want), "{err}");
     }
     let mut bad = chair.points.clone();

@@ -218,6 +218,23 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
     Ok(decode_colour(bytes)?.0)
 }
 
+/// Reads a colour image as [`read_rgb`] does and, when it is a cut-out (an alpha
+/// channel with some pixel at most 127: a transparent background), its mask: covered
+/// where the alpha is above 127, as [`read_mask`] reads it.
+pub fn read_rgb_cutout(path: impl AsRef<Path>) -> Result<(Image<[u8; 3]>, Option<Image<bool>>)> {
+    let path = path.as_ref();
+    let bytes = read_image_file(path)?;
+    let (rgb, alpha) = decode_colour(&bytes).map_err(|e| e.in_file(path))?;
+    let mask = alpha
+        .filter(|a| a.iter().any(|&v| v <= 127))
+        .map(|a| Image {
+            width: rgb.width,
+            height: rgb.height,
+            pixels: a.iter().map(|&v| v > 127).collect(),
+        });
+    Ok((rgb, mask))
+}
+
 /// Reads a mask: covered where the alpha channel is above 127 when the PNG has one (a
 /// cut-out), otherwise where the grey value (the red channel of a colour image) is above
 /// 127, as [`write_mask`] writes it. Any format [`read_rgb`] reads.
