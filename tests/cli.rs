@@ -1344,6 +1344,21 @@ fn a_closed_stdout_ends_quietly_and_a_full_one_is_an_error() {
             err.contains("writing to stdout") && err.contains("No space"),
             "{err}"
         );
+        // The help and the version too.
+        for args in [&["--help"][..], &["eval", "--help"], &["--version"]] {
+            let full = std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap();
+            let out = Command::new(env!("CARGO_BIN_EXE_godeform"))
+                .args(args)
+                .stdout(full)
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+            assert!(err.contains("No space"), "{args:?}: {err}");
+        }
     }
 }
 

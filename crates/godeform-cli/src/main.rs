@@ -159,6 +159,33 @@ fn write_stdout(line: std::fmt::Arguments<'_>) -> anyhow::Result<()> {
     }
 }
 
+/// What a command line clap did not run ends with: its help or version on stdout (exit
+/// 0, or 2 when stdout cannot take it: `godeform --help >/dev/full`; a closed pipe is
+/// quiet), or the usage error on stderr (exit 2).
+fn parse_failure(e: &clap::Error) -> ExitCode {
+    use clap::error::ErrorKind::{DisplayHelp, DisplayVersion};
+    if !matches!(e.kind(), DisplayHelp | DisplayVersion) {
+        // Usage errors: clap's own message and exit code (2), to stderr.
+        let _ = e.print();
+        return ExitCode::from(2);
+    }
+    use std::io::IsTerminal;
+    let styled = e.render();
+    let text = if std::io::stdout().is_terminal() {
+        styled.ansi().to_string()
+    } else {
+        styled.to_string()
+    };
+    match write_stdout(format_args!("{}", text.trim_end())) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) if err.is::<StdoutClosed>() => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("godeform: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 /// The reader of stdout went away (a closed pipe).
 #[derive(Debug)]
 struct StdoutClosed;
@@ -191,7 +218,10 @@ fn main() -> ExitCode {
         // SAFETY: the first statement of main, before any other thread exists.
         unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return parse_failure(&e),
+    };
     QUIET.store(cli.quiet, std::sync::atomic::Ordering::Relaxed);
     let result = match cli.command {
         Command::Eval(args) => eval::run(&args),
