@@ -1230,28 +1230,22 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
     std::fs::remove_file(&points).unwrap();
     std::fs::rename(&kept, &points).unwrap();
     std::fs::remove_dir_all(&eval).ok();
-    let links: [(&str, Box<dyn Fn()>); 3] = [
-        (
-            "results.jsonl",
-            Box::new(|| {
-                std::fs::create_dir_all(&eval).unwrap();
-                std::os::unix::fs::symlink(&victim, eval.join("results.jsonl")).unwrap();
-            }),
-        ),
+    // (what the error names, the link, where it leads, whether eval/ is a real folder)
+    let links = [
+        ("results.jsonl", eval.join("results.jsonl"), &victim, true),
         (
             "results.jsonl.lock",
-            Box::new(|| {
-                std::fs::create_dir_all(&eval).unwrap();
-                std::os::unix::fs::symlink(&victim, eval.join("results.jsonl.lock")).unwrap();
-            }),
+            eval.join("results.jsonl.lock"),
+            &victim,
+            true,
         ),
-        (
-            "eval",
-            Box::new(|| std::os::unix::fs::symlink(&sentinel, &eval).unwrap()),
-        ),
+        ("eval", eval.clone(), &sentinel, false),
     ];
-    for (name, make) in links {
-        make();
+    for (name, link, to, folder) in links {
+        if folder {
+            std::fs::create_dir_all(&eval).unwrap();
+        }
+        std::os::unix::fs::symlink(to, &link).unwrap();
         let out = godeform(&[
             "eval",
             data.to_str().unwrap(),

@@ -62,3 +62,21 @@ def test_outputs_are_fresh_numpy_arrays(rng):
     assert r.nearest_in_b.dtype == np.int64 and r.nearest_in_b.flags.c_contiguous
     np.testing.assert_array_equal(r.nearest_in_b, np.arange(50))
     assert r.distance == 0.0
+
+
+def test_negative_counts_are_value_errors_naming_the_argument():
+    """A count or index from Python (k, count, start, n, edges, steps) below 0 is a
+    ValueError, with pyo3's note naming the argument, not an OverflowError."""
+    p = np.zeros((10, 3), np.float32)
+    p[:, 0] = np.arange(10)
+    calls = {
+        "k": lambda: godeform.knn(p, p, -1),
+        "count": lambda: godeform.farthest_point_sampling(p, -2),
+        "start": lambda: godeform.farthest_point_sampling(p, 2, -1),
+        "n": lambda: godeform.Graph.from_edges(-3, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)),
+    }
+    for name, call in calls.items():
+        with pytest.raises(ValueError, match="at least 0, got -") as e:
+            call()
+        assert any(f"'{name}'" in n for n in getattr(e.value, "__notes__", [])), (name, e.value)
+    assert godeform.knn(p, p, 2)[0].shape == (10, 2)

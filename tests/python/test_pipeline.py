@@ -52,7 +52,7 @@ def test_the_embedded_model_deforms_like_the_cli(model, tmp_path):
 
 def test_point_templates_and_prepared_caches_match_the_cli(model, tmp_path):
     rng = np.random.default_rng(0)
-    cloud = rng.normal(size=(1500, 3)).astype(np.float32) * 0.3
+    cloud = rng.uniform(-0.3, 0.3, size=(1500, 3)).astype(np.float32)  # in the canonical frame (diagonal about 1)
     path = tmp_path / "cloud.ply"
     godeform.write_ply(str(path), cloud)
     from_array = model.deform(model.prepare(cloud), [IMAGE])[0]

@@ -221,7 +221,7 @@ impl Template {
 /// The bounding-box diagonals a template may have: the network was trained on
 /// templates in the canonical frame (diagonal 1), and one far from it (millimetres,
 /// metres) is deformed as if it were another shape.
-pub const DIAGONAL_RANGE: (f32, f32) = (0.5, 2.0);
+pub const DIAGONAL_RANGE: (f32, f32) = (0.25, 4.0);
 
 /// Refuses points that are not finite, all coincide, or whose bounding box is not about
 /// the canonical frame's size ([`DIAGONAL_RANGE`]), with what to do about it.

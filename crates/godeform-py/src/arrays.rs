@@ -116,6 +116,22 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
 pub(crate) type Array<'py, T> = Bound<'py, numpy::PyArrayDyn<T>>;
 
 /// A flat vector as a numpy array of `shape` (moved, not copied).
+/// A count or index from Python: an int at least 0. A negative one is a `ValueError`
+/// (pyo3 notes the argument's name on it), not the `OverflowError` of a `usize`.
+#[derive(Clone, Copy, Debug)]
+pub struct Count(pub usize);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Count {
+    type Error = PyErr;
+
+    fn extract(obj: pyo3::Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let v: i64 = obj.extract()?;
+        usize::try_from(v)
+            .map(Count)
+            .map_err(|_| PyValueError::new_err(format!("expected an integer at least 0, got {v}")))
+    }
+}
+
 pub(crate) fn array<'py, T: numpy::Element>(
     py: Python<'py>,
     values: Vec<T>,

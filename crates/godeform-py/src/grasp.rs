@@ -5,7 +5,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{array, points};
+use crate::arrays::{Count, array, points};
 use crate::error::IntoPy;
 
 /// The cone model named by `cones` (`"exact"`) and `edges` (`"inscribed"` or
@@ -27,7 +27,7 @@ fn cone_model(cones: &str, edges: usize) -> PyResult<godeform_core::grasp::Cones
 /// `force_closure`, `rank`, `margin` (None when no balanced forces exist), `epsilon`,
 /// `direction` (6,) and `radial`.
 #[pyfunction]
-#[pyo3(signature = (positions, normals, friction, center = (0.0, 0.0, 0.0), torque_scale = 1.0, cones = "exact", edges = 8, directions = None, seed = 0))]
+#[pyo3(signature = (positions, normals, friction, center = (0.0, 0.0, 0.0), torque_scale = 1.0, cones = "exact", edges = Count(8), directions = None, seed = 0))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn grasp_quality<'py>(
     py: Python<'py>,
@@ -37,8 +37,8 @@ pub(crate) fn grasp_quality<'py>(
     center: (f32, f32, f32),
     torque_scale: f64,
     cones: &str,
-    edges: usize,
-    directions: Option<usize>,
+    edges: Count,
+    directions: Option<Count>,
     seed: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     use godeform_core::grasp::{Contact, EpsilonOptions, Grasp, WrenchFrame};
@@ -64,10 +64,10 @@ pub(crate) fn grasp_quality<'py>(
         center: Vec3::new(center.0, center.1, center.2),
         torque_scale,
     };
-    let cones = cone_model(cones, edges)?;
+    let cones = cone_model(cones, edges.0)?;
     let d = EpsilonOptions::default();
     let options = EpsilonOptions {
-        directions: directions.unwrap_or(d.directions),
+        directions: directions.map_or(d.directions, |c| c.0),
         seed,
         ..d
     };

@@ -13,7 +13,7 @@ use godeform_model::{GoDeform, PreparedTemplate as Prepared, Template, TemplateV
 use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
 
-use crate::arrays::{Array, array, borrow};
+use crate::arrays::{Array, Count, array, borrow};
 use crate::error::IntoPy;
 
 /// A prepared template (the cacheable template side), as arrays.
@@ -368,7 +368,7 @@ impl Model {
     /// isolated by its mask ((H, W) bool) when `masks` are given, framed at `mask_fill`:
     /// (points (B, N, 3) float32, primary views (B,)). Point i of each cloud is template
     /// point i moved.
-    #[pyo3(signature = (template, images, masks = None, mask_fill = TRAINING_FILL, steps = 1))]
+    #[pyo3(signature = (template, images, masks = None, mask_fill = TRAINING_FILL, steps = Count(1)))]
     fn deform_images<'py>(
         &self,
         py: Python<'py>,
@@ -376,8 +376,9 @@ impl Model {
         images: Vec<Bound<'py, PyAny>>,
         masks: Option<Vec<Bound<'py, PyAny>>>,
         mask_fill: f32,
-        steps: usize,
+        steps: Count,
     ) -> PyResult<(Array<'py, f32>, Vec<usize>)> {
+        let steps = steps.0;
         if let Some(m) = &masks
             && m.len() != images.len()
         {
@@ -530,15 +531,16 @@ impl Model {
     }
 
     /// The deformed templates (B, N, 3) after `steps` Euler steps of the flow.
-    #[pyo3(signature = (templates, target_tokens, target_global, steps = 1))]
+    #[pyo3(signature = (templates, target_tokens, target_global, steps = Count(1)))]
     fn deform<'py>(
         &self,
         py: Python<'py>,
         templates: Vec<PyRef<'py, PreparedTemplate>>,
         target_tokens: &Bound<'py, PyAny>,
         target_global: &Bound<'py, PyAny>,
-        steps: usize,
+        steps: Count,
     ) -> PyResult<Array<'py, f32>> {
+        let steps = steps.0;
         let (tokens, global) = self.tokens(target_tokens, target_global)?;
         let refs: Vec<&Prepared> = templates.iter().map(|t| &t.inner).collect();
         let clouds = py

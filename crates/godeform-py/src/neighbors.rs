@@ -5,7 +5,7 @@ use godeform_core::geometry::neighbors::{KdTree as CoreKdTree, KnnResult};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::arrays::{Array, array, borrow, indices, mesh_from};
+use crate::arrays::{Array, Count, array, borrow, indices, mesh_from};
 use crate::error::IntoPy;
 
 /// The `k` nearest points of `points` (N, 3) to each query (Q, 3), nearest first, ties
@@ -16,8 +16,9 @@ pub(crate) fn knn<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
     queries: &Bound<'py, PyAny>,
-    k: usize,
+    k: Count,
 ) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
+    let k = k.0;
     let (p, q) = (
         crate::arrays::points(points, "points")?,
         crate::arrays::points(queries, "queries")?,
@@ -68,8 +69,9 @@ impl KdTree {
         &self,
         py: Python<'py>,
         queries: &Bound<'py, PyAny>,
-        k: usize,
+        k: Count,
     ) -> PyResult<(Array<'py, i64>, Array<'py, f32>)> {
+        let k = k.0;
         let q = crate::arrays::points(queries, "queries")?;
         let slice = q.points()?;
         let r = py.detach(|| self.tree.knn_batch(slice, k)).py_err()?;
@@ -140,11 +142,12 @@ impl Graph {
     /// pair given twice adds its weights): e.g. a Laplacian's off-diagonal weights.
     #[staticmethod]
     fn from_edges(
-        n: usize,
+        n: Count,
         i: &Bound<'_, PyAny>,
         j: &Bound<'_, PyAny>,
         w: &Bound<'_, PyAny>,
     ) -> PyResult<Graph> {
+        let n = n.0;
         if n > MAX_GRAPH_VERTICES {
             return Err(PyValueError::new_err(format!(
                 "n = {n} vertices: at most {MAX_GRAPH_VERTICES}"

@@ -3,18 +3,19 @@
 use godeform_core::geometry::{frame, sampling};
 use pyo3::prelude::*;
 
-use crate::arrays::{Array, array, indices, mesh_from, points_array};
+use crate::arrays::{Array, Count, array, indices, mesh_from, points_array};
 use crate::error::IntoPy;
 
 /// Farthest point sampling: `count` distinct indices into `points`, from `start`.
 #[pyfunction]
-#[pyo3(signature = (points, count, start = 0))]
+#[pyo3(signature = (points, count, start = Count(0)))]
 pub(crate) fn farthest_point_sampling<'py>(
     py: Python<'py>,
     points: &Bound<'py, PyAny>,
-    count: usize,
-    start: usize,
+    count: Count,
+    start: Count,
 ) -> PyResult<Array<'py, i64>> {
+    let (count, start) = (count.0, start.0);
     let p = crate::arrays::points(points, "points")?;
     let slice = p.points()?;
     let picked = py
@@ -30,9 +31,10 @@ pub(crate) fn sample_surface<'py>(
     py: Python<'py>,
     vertices: &Bound<'py, PyAny>,
     faces: &Bound<'py, PyAny>,
-    count: usize,
+    count: Count,
     seed: u64,
 ) -> PyResult<(Array<'py, f32>, Array<'py, f32>, Array<'py, i64>)> {
+    let count = count.0;
     let mesh = mesh_from(vertices, faces)?;
     let s = py
         .detach(|| sampling::sample_surface(&mesh, count, seed))

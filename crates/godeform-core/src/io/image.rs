@@ -218,10 +218,13 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<Image<[u8; 3]>> {
     Ok(decode_colour(bytes)?.0)
 }
 
+/// A colour image and, when it is a cut-out, its alpha's mask ([`read_rgb_cutout`]).
+pub type Cutout = (Image<[u8; 3]>, Option<Image<bool>>);
+
 /// Reads a colour image as [`read_rgb`] does and, when it is a cut-out (an alpha
 /// channel with some pixel at most 127: a transparent background), its mask: covered
 /// where the alpha is above 127, as [`read_mask`] reads it.
-pub fn read_rgb_cutout(path: impl AsRef<Path>) -> Result<(Image<[u8; 3]>, Option<Image<bool>>)> {
+pub fn read_rgb_cutout(path: impl AsRef<Path>) -> Result<Cutout> {
     let path = path.as_ref();
     let bytes = read_image_file(path)?;
     let (rgb, alpha) = decode_colour(&bytes).map_err(|e| e.in_file(path))?;
