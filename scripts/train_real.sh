@@ -9,7 +9,8 @@
 # samples are real), LR (peak learning rate, default 2e-4), REAL (0: train on the
 # procedural set alone, no corpus), PART_LABELS (1: train the template's part-label input,
 # docs/MODEL.md step 7b, with PART_DROPOUT, default 0.3, of the templates unlabelled, and
-# the embedding's own peak learning rate PART_LR, default 3e-3).
+# the embedding's own peak learning rate PART_LR, default 3e-3), SETS (more trainer
+# settings, space-separated FIELD=VALUE, e.g. SETS="loss.flow_matching=20").
 #
 # WORK/corpus        the real-mesh corpus (scripts/real_corpus.sh; kept when there)
 # WORK/procedural-N  procedural shapes as the embedded model's data, N per category
@@ -30,6 +31,8 @@ shapes="${PROCEDURAL_SHAPES:-120}"
 lr="${LR:-2e-4}"
 real="${REAL:-1}"
 part_labels=()
+sets=()
+for item in ${SETS:-}; do sets+=(--set "$item"); done
 [ "${PART_LABELS:-0}" = 1 ] && part_labels=(--set part_labels=true --set part_dropout="${PART_DROPOUT:-0.3}" --set part_lr="${PART_LR:-3e-3}")
 venv="${GODEFORM_VENV:-$HOME/.cache/godeform/venv}"
 bin=target/release/godeform
@@ -97,4 +100,4 @@ exec "$venv/bin/python" -m godeform.train run "$data" "$run" --threads 1 \
   --set seed=8 --set model='"assets/model/model.json"' \
   --set init_weights='"assets/model/model.safetensors"' --set nearest_pairs=0.5 \
   --set optim.steps="$steps" --set optim.lr="$lr" --set optim.grad_clip=1.0 --set log_every=10 \
-  --set part_mismatch=0.3 "${part_labels[@]}"
+  --set part_mismatch=0.3 "${part_labels[@]}" "${sets[@]}"
