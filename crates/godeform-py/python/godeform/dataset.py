@@ -220,8 +220,8 @@ def read_points(path: Path) -> np.ndarray:
 def read_part_names(points_path: Path, names_path: Path) -> np.ndarray | None:
     """(N,) object array: the part name of each point of ``points_path`` (its ``part``
     labels) as named by ``names_path`` (``parts.json``, a list of names); None when there
-    are no part labels (one name for every point, as imported meshes have, counts as none:
-    the rule of the Rust template reader)."""
+    are no part labels (one name in ``parts.json``, or one for every point, as imported
+    meshes have, counts as none, as for the Rust template reader)."""
     try:
         labels = godeform.read_mesh(str(points_path)).get("properties", {}).get("part")
         names = json.loads(Path(names_path).read_text()) if Path(names_path).exists() else None
@@ -231,6 +231,8 @@ def read_part_names(points_path: Path, names_path: Path) -> np.ndarray | None:
         return None
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise DatasetError(f"{names_path}: expected a list of part names")
+    if len(names) < 2:
+        return None
     labels = np.asarray(labels)
     if labels.size and (labels.min() < 0 or labels.max() >= len(names)):
         raise DatasetError(f"{points_path}: part labels up to {labels.max()} for the {len(names)} names of {names_path}")
