@@ -1104,6 +1104,16 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
         std::fs::copy(source.join(f), sentinel.join("escaped").join(f)).unwrap();
     }
     let before = snapshot(&sentinel);
+    let score_identity = || {
+        godeform(&[
+            "eval",
+            data.to_str().unwrap(),
+            "--method",
+            "identity",
+            "--selection",
+            "random",
+        ])
+    };
     let long = "x".repeat(200);
     let cases: Vec<(&str, serde_json::Value, &str)> = vec![
         ("id", "../../../sentinel/escaped".into(), "path separator"),
@@ -1120,14 +1130,7 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
         let mut m = original.clone();
         m["shapes"][test][field] = value.clone();
         std::fs::write(&manifest_path, serde_json::to_string(&m).unwrap()).unwrap();
-        let out = godeform(&[
-            "eval",
-            data.to_str().unwrap(),
-            "--method",
-            "identity",
-            "--selection",
-            "random",
-        ]);
+        let out = score_identity();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{field} = {value}: {err}");
         assert!(
@@ -1179,14 +1182,7 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
     let moved = dir.join("moved");
     std::fs::rename(&source, &moved).unwrap();
     std::os::unix::fs::symlink(sentinel.join("escaped"), &source).unwrap();
-    let out = godeform(&[
-        "eval",
-        data.to_str().unwrap(),
-        "--method",
-        "identity",
-        "--selection",
-        "random",
-    ]);
+    let out = score_identity();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
@@ -1213,14 +1209,7 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
     let kept = dir.join("points.ply");
     std::fs::rename(&points, &kept).unwrap();
     std::os::unix::fs::symlink(sentinel.join("escaped/points.ply"), &points).unwrap();
-    let out = godeform(&[
-        "eval",
-        data.to_str().unwrap(),
-        "--method",
-        "identity",
-        "--selection",
-        "random",
-    ]);
+    let out = score_identity();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
@@ -1246,14 +1235,7 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
             std::fs::create_dir_all(&eval).unwrap();
         }
         std::os::unix::fs::symlink(to, &link).unwrap();
-        let out = godeform(&[
-            "eval",
-            data.to_str().unwrap(),
-            "--method",
-            "identity",
-            "--selection",
-            "random",
-        ]);
+        let out = score_identity();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{name}: {err}");
         assert!(
