@@ -39,6 +39,14 @@ if ! "$venv/bin/python" -m pip install -q --disable-pip-version-check -r require
   exit 2
 fi
 
+# The salient-object network that finds masks in photos (4.6 MB; --large-mask adds the
+# full one, 176 MB).
+if [ "${1:-}" = --large-mask ]; then
+  bash scripts/fetch_salient.sh --large
+else
+  bash scripts/fetch_salient.sh
+fi
+
 echo "setup: building the godeform binary (release)"
 cargo build --release --locked -p godeform-cli
 

@@ -323,7 +323,7 @@ def test_a_jpeg_target_deforms_like_the_png_of_its_pixels(tmp_path):
     common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
     results = []
     for name in ("photo.jpg", "photo.png"):
-        out = run("deform", *common, "--image", tmp_path / name, "--out", tmp_path / f"{name}.ply")
+        out = run("deform", *common, "--image", tmp_path / name, "--mask", "none", "--out", tmp_path / f"{name}.ply")
         assert out.returncode == 0, out.stderr
         results.append(godeform.read_mesh(str(tmp_path / f"{name}.ply"))["vertices"])
     assert np.array_equal(results[0], results[1])
@@ -363,8 +363,8 @@ def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
               "--out", tmp_path / "cutout.ply")
     assert out.returncode == 0, out.stderr
     assert np.array_equal(godeform.read_mesh(str(tmp_path / "cutout.ply"))["vertices"], want)
-    # Without the mask the clutter reaches the network.
-    out = run("deform", *common, "--image", tmp_path / "photo.png", "--out", tmp_path / "raw.ply")
+    # Seen as it is (--mask none), the clutter reaches the network.
+    out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", "none", "--out", tmp_path / "raw.ply")
     assert out.returncode == 0, out.stderr
     assert not np.array_equal(godeform.read_mesh(str(tmp_path / "raw.ply"))["vertices"], want)
 
@@ -375,8 +375,6 @@ def test_a_masked_photo_deforms_like_the_render_it_was_cut_from(tmp_path):
     assert out.returncode != 0 and "small.png" in out.stderr and "120 x 50" in out.stderr
     out = run("deform", *common, "--image", tmp_path / "photo.png", "--mask", tmp_path / "mask.png", "--mask-fill", "1.5")
     assert out.returncode != 0 and "mask fill must be in (0, 1]" in out.stderr
-    out = run("deform", *common, "--image", tmp_path / "render.png", "--mask-fill", "0.5")
-    assert out.returncode != 0 and "give --mask or --masks-from" in out.stderr
     # Lists for batches: the photo and the render, each with its mask (the render's own
     # object box), read relative to the list files.
     mask_render = np.zeros((64, 64), np.uint8)

@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use godeform_core::fit::silhouette::{self, MaskTarget, Refinement};
 use godeform_core::io::camera_json::read_camera;
-use godeform_core::io::image::{read_mask, read_rgb_cutout};
+use godeform_core::io::image::{read_rgb_cutout, write_mask};
 use godeform_core::io::read_depth_map;
 use godeform_core::render::Image;
 use godeform_core::render::camera::{Camera, Intrinsics};
@@ -19,8 +19,10 @@ use serde_json::json;
 
 use crate::Format;
 use crate::fit::{FitArgs, SilhouetteArgs};
+use crate::masks::{MaskArg, MaskFinder, ObjectMask};
 use crate::outputs::{
-    Deformation, resized, write_deformation_ply, write_mcap, write_panel, write_turntable,
+    Deformation, isolated_mask, resized, with_outline, write_deformation_ply, write_mcap,
+    write_panel, write_turntable,
 };
 use crate::recording::Recording;
 use crate::report::{self, DeformRun, DeformedImage};
@@ -37,19 +39,34 @@ pub struct Args {
     #[arg(long = "image")]
     images: Vec<PathBuf>,
     /// Object masks, one per target image in order (PNG or JPEG; covered where the alpha
-    /// of a cut-out, or else the grey value, is above 127): the object is put on white
-    /// and framed as in the training renders (centred, its larger side --mask-fill of
-    /// the image), for photos with a background. Without it, a cut-out image (a PNG or
-    /// WebP with a transparent background) is masked by its own alpha, and other images
-    /// must already look like renders.
+    /// of a cut-out, or else the grey value, is above 127), `auto` to find it with the
+    /// salient-object network (U-2-Net, assets/salient/), or `none` to see the image as
+    /// it is (`auto` and `none` once for every image, or in an image's place; `./auto`
+    /// for a file named so): the object is put on white and framed as in the training
+    /// renders (centred, its larger side --mask-fill of the image). Without it, a cut-out image (a PNG or WebP with a transparent
+    /// background) is masked by its own alpha, an image whose border is one colour (a
+    /// render) is seen as it is, and any other image (a photo) has its mask found.
     #[arg(long = "mask")]
     masks: Vec<PathBuf>,
+    /// Find the object's mask inside this pixel box, x0,y0,x1,y1 (x1 and y1 excluded),
+    /// and keep its largest connected part there: picks one object of several. One box
+    /// for every image without a mask file.
+    #[arg(long = "box", value_name = "X0,Y0,X1,Y1")]
+    region: Option<godeform_model::salient::PixelBox>,
+    /// Write the mask each image was seen through (PNG; a render's pixels unlike its
+    /// border colour); with several images, a folder.
+    #[arg(long, value_name = "PNG")]
+    mask_out: Option<PathBuf>,
+    /// The salient-object network's ONNX file for automatic masks [default:
+    /// assets/salient/u2netp.onnx, fetched by scripts/setup.sh].
+    #[arg(long, value_name = "ONNX")]
+    mask_model: Option<PathBuf>,
     /// A text file listing masks, one path per line (relative to the file), after any
     /// --mask: one per target image, in the order of --image then --images-from.
     #[arg(long)]
     masks_from: Option<PathBuf>,
-    /// With --mask or --masks-from: the share of the image side the object's larger
-    /// side spans [default: 0.53, the training renders' median].
+    /// The share of the image side a masked object's larger side spans in what the
+    /// network sees [default: 0.53, the training renders' median].
     #[arg(long)]
     mask_fill: Option<f32>,
     /// Depth maps, one per target image in order (16-bit PNG in 1/10000 units as
@@ -71,8 +88,8 @@ pub struct Args {
     /// most similar to the image, then the shape refined against the silhouette) and
     /// write it here as JSON (camera_from_object, the IoU reached, the energies), with
     /// the shape in the camera frame beside it (`.camera.ply`); with several images, a
-    /// folder. The mask is --mask's, else the pixels unlike the image's border colour (a
-    /// render on one background). The PLY, --render and --mcap outputs show the refined
+    /// folder. The mask is the one the image was seen through (--mask, its alpha or the
+    /// automatic one), else the pixels unlike the image's border colour (a render). The PLY, --render and --mcap outputs show the refined
     /// shape, the picture and recording at its pose over the image.
     #[arg(long, conflicts_with = "depths")]
     pose_out: Option<PathBuf>,
@@ -162,9 +179,21 @@ fn image_list(args: &Args) -> Result<Vec<PathBuf>> {
 /// Images smaller than this on a side get a warning: the network sees them upscaled.
 const SMALL_IMAGE: u32 = 32;
 
-/// The target image at `path`, isolated by its mask when there is one: `mask`, else
-/// the image's own alpha when it is a cut-out (a transparent background).
-fn target_image(path: &Path, mask: Option<&PathBuf>, fill: f32) -> Result<Image<[u8; 3]>> {
+/// A target image as given, its object's mask (none for a render) and what the network
+/// sees: the image isolated by the mask, or as it is.
+struct Target {
+    image: Image<[u8; 3]>,
+    mask: Option<ObjectMask>,
+    input: Image<[u8; 3]>,
+}
+
+/// The target image at `path` and its mask ([`MaskFinder::object_mask`]).
+fn target_image(
+    path: &Path,
+    given: Option<&MaskArg>,
+    fill: f32,
+    finder: &MaskFinder,
+) -> Result<Target> {
     let (image, cutout) = read_rgb_cutout(path)?;
     if image.width.min(image.height) < SMALL_IMAGE {
         eprintln!(
@@ -174,19 +203,13 @@ fn target_image(path: &Path, mask: Option<&PathBuf>, fill: f32) -> Result<Image<
             image.height
         );
     }
-    let (mask, source) = match (mask, cutout) {
-        (Some(mask_path), _) => (read_mask(mask_path)?, mask_path.display().to_string()),
-        (None, Some(alpha)) => {
-            note!(
-                "godeform: {} has a transparent background: its alpha is the object's mask",
-                path.display()
-            );
-            (alpha, "its alpha".to_owned())
-        }
-        (None, None) => return Ok(image),
+    let mask = finder.object_mask(path, &image, cutout, given)?;
+    let input = match &mask {
+        Some(m) => isolate(&image, &m.mask, fill)
+            .with_context(|| format!("{} with the mask {}", path.display(), m.source))?,
+        None => image.clone(),
     };
-    isolate(&image, &mask, fill)
-        .with_context(|| format!("{} with the mask {source}", path.display()))
+    Ok(Target { image, mask, input })
 }
 
 /// Pictures are drawn at least this many pixels wide.
@@ -329,42 +352,33 @@ struct Posed {
     camera: Camera,
     /// The template view the winning pose started from.
     view: usize,
-    /// The image as given.
-    image: Image<[u8; 3]>,
 }
 
-/// `model+refine` of `prediction` against the mask at `mask_path`, or without one the
-/// object's pixels in the image at `image_path` ([`background_mask`]).
+/// `model+refine` of `prediction` against `mask`, the mask of the image at `image_path`.
 fn pose_from_mask(
     args: &Args,
     i: usize,
     image_path: &Path,
-    mask_path: Option<&PathBuf>,
+    mask: &Image<bool>,
     prediction: &[godeform_core::Vec3],
     ranking: &[usize],
     rig: &[Camera],
 ) -> Result<Posed> {
-    // The image as given (the network may have seen it isolated), read once: for the
-    // mask when there is none, and for the pictures drawn at the pose.
-    let (image, cutout) = read_rgb_cutout(image_path)?;
-    let (mask, mask_path) = match (mask_path, cutout) {
-        (Some(p), _) => (read_mask(p)?, p.as_path()),
-        (None, Some(alpha)) => (alpha, image_path),
-        (None, None) => (
-            background_mask(&image).with_context(|| image_path.display().to_string())?,
-            image_path,
-        ),
-    };
-    let intrinsics = pose_intrinsics(args, i, &mask)?;
+    let intrinsics = pose_intrinsics(args, i, mask)?;
     let options = args.silhouette.options(&args.refine);
-    let target =
-        MaskTarget::new(&mask, &options).with_context(|| mask_path.display().to_string())?;
+    let target = MaskTarget::new(mask, &options)
+        .with_context(|| format!("the mask of {}", image_path.display()))?;
     let rotations: Vec<_> = ranking
         .iter()
         .map(|&v| rig[v].camera_from_world().rotation)
         .collect();
     let refinement = silhouette::refine(prediction, &target, &intrinsics, &rotations, &options)
-        .with_context(|| format!("estimating the pose from {}", mask_path.display()))?;
+        .with_context(|| {
+            format!(
+                "estimating the pose from the mask of {}",
+                image_path.display()
+            )
+        })?;
     let camera = Camera {
         intrinsics,
         world_from_camera: refinement.pose.camera_from_object.inverse(),
@@ -374,7 +388,6 @@ fn pose_from_mask(
         refinement,
         camera,
         view,
-        image,
     })
 }
 
@@ -563,7 +576,7 @@ fn run_recording(
 struct Plan {
     images: Vec<PathBuf>,
     /// One per image, or none.
-    masks: Vec<PathBuf>,
+    masks: Vec<MaskArg>,
     /// `--mask-fill`, or the training renders' fill.
     fill: f32,
     /// One per image, or none.
@@ -583,9 +596,12 @@ impl Plan {
         if args.batch == 0 {
             bail!("--batch must be at least 1");
         }
-        let masks = paths(&args.masks, args.masks_from.as_deref())?;
-        if masks.is_empty() && args.mask_fill.is_some() {
-            bail!("--mask-fill frames masked objects: give --mask or --masks-from too");
+        let mut masks: Vec<MaskArg> = paths(&args.masks, args.masks_from.as_deref())?
+            .into_iter()
+            .map(MaskArg::from)
+            .collect();
+        if let [one @ (MaskArg::Auto | MaskArg::Nothing)] = masks.as_slice() {
+            masks = vec![one.clone(); images.len()];
         }
         if !masks.is_empty() && masks.len() != images.len() {
             bail!(
@@ -623,7 +639,7 @@ fn finish(
     cams: &[Camera],
     index: usize,
     path: &Path,
-    image: &Image<[u8; 3]>,
+    target: &Target,
     result: &godeform_model::Deformation,
 ) -> Result<DeformedImage> {
     let name = &plan.names[index];
@@ -646,13 +662,27 @@ fn finish(
         refined = r.points;
         deformed = &refined;
     }
+    // The mask the image was seen through, else (a render) its pixels unlike the border.
+    let rendered;
+    let mask = match &target.mask {
+        Some(m) => Some(&m.mask),
+        None if args.pose_out.is_some() || args.mask_out.is_some() => {
+            rendered =
+                background_mask(&target.image).with_context(|| path.display().to_string())?;
+            Some(&rendered)
+        }
+        None => None,
+    };
+    if let (Some(at), Some(mask)) = (&args.mask_out, mask) {
+        write_mask(&output(at, plan.many, name, "png")?, mask)?;
+    }
     let (mut posed, mut pose) = (None, None);
-    if let Some(pose_out) = &args.pose_out {
+    if let (Some(pose_out), Some(mask)) = (&args.pose_out, mask) {
         let p = pose_from_mask(
             args,
             index,
             path,
-            plan.masks.get(index),
+            mask,
             deformed,
             &result.view_ranking,
             cams,
@@ -676,16 +706,26 @@ fn finish(
     )?;
     // Drawn from the estimated pose over the input image, else from the primary
     // template view next to the image.
+    // The mask's outline drawn over the image: at the pose over the image as given,
+    // else over what the network saw (the mask isolated with it).
     let (camera, shown) = match &posed {
         Some(p) => {
             let camera = display_camera(&p.camera);
             let k = camera.intrinsics;
-            (camera, resized(&p.image, k.width, k.height))
+            let outlined = match mask {
+                Some(m) => with_outline(&target.image, m),
+                None => target.image.clone(),
+            };
+            (camera, resized(&outlined, k.width, k.height))
         }
         None => {
             let camera = display_camera(&cams[primary]);
             let k = camera.intrinsics;
-            (camera, resized(image, k.width, k.height))
+            let outlined = match &target.mask {
+                Some(m) => with_outline(&target.input, &isolated_mask(&m.mask, plan.fill)?),
+                None => target.input.clone(),
+            };
+            (camera, resized(&outlined, k.width, k.height))
         }
     };
     let d = Deformation {
@@ -735,6 +775,7 @@ pub fn run(args: &Args) -> Result<()> {
         images.len() as u64,
         "{bar:40} {pos}/{len} images, {eta} left",
     );
+    let finder = MaskFinder::new(args.mask_model.clone(), model.shared_backend(), args.region);
     let mut done = Vec::new();
     let began = Instant::now();
     for (c, chunk) in images.chunks(args.batch).enumerate() {
@@ -742,13 +783,14 @@ pub fn run(args: &Args) -> Result<()> {
             p.start()?;
         }
         let first = c * args.batch;
-        let loaded: Vec<Image<[u8; 3]>> = chunk
+        let loaded: Vec<Target> = chunk
             .iter()
             .enumerate()
-            .map(|(i, p)| target_image(p, plan.masks.get(first + i), plan.fill))
+            .map(|(i, p)| target_image(p, plan.masks.get(first + i), plan.fill, &finder))
             .collect::<Result<_>>()?;
-        let results = model.deform_images(&template, &loaded, args.steps)?;
-        for (i, ((path, image), result)) in chunk.iter().zip(&loaded).zip(&results).enumerate() {
+        let inputs: Vec<Image<[u8; 3]>> = loaded.iter().map(|t| t.input.clone()).collect();
+        let results = model.deform_images(&template, &inputs, args.steps)?;
+        for (i, ((path, target), result)) in chunk.iter().zip(&loaded).zip(&results).enumerate() {
             done.push(finish(
                 args,
                 &plan,
@@ -756,7 +798,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &cams,
                 first + i,
                 path,
-                image,
+                target,
                 result,
             )?);
             bar.inc(1);

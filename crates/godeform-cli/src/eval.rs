@@ -11,7 +11,7 @@ use godeform_core::data::eval::{
 use godeform_core::io::image::write_rgb;
 
 use crate::Format;
-use crate::eval_model::{Network, Retrieval};
+use crate::eval_model::{EvalMask, Network, Retrieval};
 use crate::fit::{FitArgs, SilhouetteArgs};
 use crate::report;
 use crate::template::ModelArgs;
@@ -41,11 +41,14 @@ pub struct Args {
     /// What `retrieved` compares the target image's global token with.
     #[arg(long, value_enum, default_value_t = Retrieval::Canonical)]
     retrieval: Retrieval,
-    /// The network sees each target image isolated by its stored mask (views/00/mask.png),
-    /// on white and framed as `godeform deform --mask` does, for datasets rendered with
-    /// backgrounds (`--appearance random`); scored as `model@<digest>+mask`.
-    #[arg(long)]
-    mask: bool,
+    /// The network sees each target image isolated by a mask, on white and framed as
+    /// `godeform deform --mask` does, for datasets rendered with backgrounds
+    /// (`--appearance random`): `stored` (the default value), the view's stored mask
+    /// (views/00/mask.png), scored as `model@<digest>+mask`; `auto`, the mask the
+    /// salient-object network finds (`deform --mask auto`), scored as
+    /// `model@<digest>+automask`.
+    #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "stored", value_name = "stored|auto")]
+    mask: Option<EvalMask>,
     /// The share of the isolated image that the object's larger side spans (with --mask).
     #[arg(long, default_value_t = godeform_model::isolate::TRAINING_FILL, requires = "mask")]
     mask_fill: f32,
@@ -162,10 +165,11 @@ fn model_name(network: &Network, args: &Args) -> String {
         1 => format!("model@{}", network.digest()),
         k => format!("model@{}-{k}steps", network.digest()),
     };
-    match (args.mask, args.mask_fill) {
-        (false, _) => name,
-        (true, f) if f == godeform_model::isolate::TRAINING_FILL => format!("{name}+mask"),
-        (true, f) => format!("{name}+mask{f}"),
+    let Some(mask) = args.mask else { return name };
+    let kind = mask.suffix();
+    match args.mask_fill {
+        f if f == godeform_model::isolate::TRAINING_FILL => format!("{name}+{kind}"),
+        f => format!("{name}+{kind}{f}"),
     }
 }
 
@@ -199,7 +203,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         Some(Network::new(
             args.model.load(false)?.0,
             &args.dataset,
-            args.mask.then_some(args.mask_fill),
+            args.mask.map(|m| (m, args.mask_fill)),
         ))
     } else {
         None
@@ -245,7 +249,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                     format!(
                         "retrieved-{:?}{}.json",
                         args.retrieval,
-                        if args.mask { "+mask" } else { "" }
+                        args.mask
+                            .map_or(String::new(), |m| format!("+{}", m.suffix()))
                     )
                     .to_lowercase(),
                 ),

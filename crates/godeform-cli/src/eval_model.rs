@@ -15,6 +15,7 @@ use godeform_model::{GoDeform, PreparedTemplate, Template};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
+use crate::masks::MaskFinder;
 use crate::outputs::write_deformation_ply;
 
 /// Which template views a target's global token is compared with.
@@ -33,9 +34,30 @@ pub struct Network {
     model: GoDeform,
     root: PathBuf,
     prepared: HashMap<String, PreparedTemplate>,
-    /// With `Some(fill)`, each target image is isolated by its stored mask as
+    /// With `Some((mask, fill))`, each target image is isolated by that mask as
     /// `godeform deform --mask` does, at this fill.
-    mask_fill: Option<f32>,
+    mask: Option<(EvalMask, f32)>,
+    /// The salient-object network, for `EvalMask::Auto`.
+    finder: MaskFinder,
+}
+
+/// The masks `eval --mask` isolates target images by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalMask {
+    /// The view's stored mask.
+    Stored,
+    /// Found by the salient-object network.
+    Auto,
+}
+
+impl EvalMask {
+    /// The suffix of the method's name (`+mask`, `+automask`).
+    pub fn suffix(self) -> &'static str {
+        match self {
+            EvalMask::Stored => "mask",
+            EvalMask::Auto => "automask",
+        }
+    }
 }
 
 /// `retrieved.json`: the retrieval of one set of weights.
@@ -54,13 +76,14 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 }
 
 impl Network {
-    /// The network for the dataset at `root`; `mask_fill` as in [`Network::mask_fill`].
-    pub fn new(model: GoDeform, root: &Path, mask_fill: Option<f32>) -> Self {
+    /// The network for the dataset at `root`; `mask` as in [`Network::mask`].
+    pub fn new(model: GoDeform, root: &Path, mask: Option<(EvalMask, f32)>) -> Self {
         Network {
+            finder: MaskFinder::new(None, model.shared_backend(), None),
             model,
             root: root.to_path_buf(),
             prepared: HashMap::new(),
-            mask_fill,
+            mask,
         }
     }
 
@@ -91,11 +114,18 @@ impl Network {
         let view = shape_dir(&self.root, target)?.join("views/00");
         let path = view.join("rgb.png");
         let mut image = read_rgb(&path)?;
-        if let Some(fill) = self.mask_fill {
-            let mask_path = view.join("mask.png");
-            let mask = read_mask(&mask_path)?;
-            image =
-                isolate(&image, &mask, fill).with_context(|| mask_path.display().to_string())?;
+        if let Some((kind, fill)) = self.mask {
+            let (mask, source) = match kind {
+                EvalMask::Stored => {
+                    let mask_path = view.join("mask.png");
+                    (read_mask(&mask_path)?, mask_path.display().to_string())
+                }
+                EvalMask::Auto => (
+                    self.finder.find(&path, &image)?.mask,
+                    format!("the automatic mask of {}", path.display()),
+                ),
+            };
+            image = isolate(&image, &mask, fill).with_context(|| source)?;
         }
         self.model
             .encode_images(&[image])

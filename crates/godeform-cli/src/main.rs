@@ -31,6 +31,7 @@ mod eval;
 mod eval_model;
 mod fit;
 mod grasp;
+mod masks;
 mod metrics;
 mod outputs;
 mod recording;
@@ -116,7 +117,7 @@ enum Command {
     /// The classical baseline: a template fitted to a depth map's partial cloud.
     Fit(fit::Args),
     /// The network's deformation of a template onto the object in each image.
-    Deform(deform::Args),
+    Deform(Box<deform::Args>),
     /// Templates for the network (`godeform template prepare t.ply`).
     Template(template::Args),
     /// Template attributes and keypoints moved onto a deformed shape (and onto a target).

@@ -222,6 +222,53 @@ pub fn resized(image: &Image<[u8; 3]>, w: u32, h: u32) -> Image<[u8; 3]> {
     }
 }
 
+/// The colour of a mask's outline in pictures.
+const OUTLINE: [u8; 3] = [0, 220, 0];
+
+/// `image` with the outline of `mask` (the same size) drawn over it: the mask's pixels
+/// within `max(1, width / 256)` pixels of one outside it.
+pub fn with_outline(image: &Image<[u8; 3]>, mask: &Image<bool>) -> Image<[u8; 3]> {
+    let (w, h) = (image.width as i64, image.height as i64);
+    let r = (w / 256).max(1);
+    let inside = |x: i64, y: i64| {
+        (0..w).contains(&x) && (0..h).contains(&y) && mask.pixels[(y * w + x) as usize]
+    };
+    let mut out = image.clone();
+    if (mask.width, mask.height) != (image.width, image.height) {
+        return out;
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let edge =
+                inside(x, y) && (-r..=r).any(|dy| (-r..=r).any(|dx| !inside(x + dx, y + dy)));
+            if edge {
+                out.pixels[(y * w + x) as usize] = OUTLINE;
+            }
+        }
+    }
+    out
+}
+
+/// `mask` cropped and framed as [`godeform_model::isolate::isolate`] frames its image
+/// with it at `fill`, so that it lies over the isolated image.
+pub fn isolated_mask(mask: &Image<bool>, fill: f32) -> Result<Image<bool>> {
+    let dark = Image {
+        width: mask.width,
+        height: mask.height,
+        pixels: mask
+            .pixels
+            .iter()
+            .map(|&m| if m { [0; 3] } else { [255; 3] })
+            .collect(),
+    };
+    let framed = godeform_model::isolate::isolate(&dark, mask, fill)?;
+    Ok(Image {
+        width: framed.width,
+        height: framed.height,
+        pixels: framed.pixels.iter().map(|p| p[0] < 128).collect(),
+    })
+}
+
 /// Images of the same width stacked top to bottom.
 pub fn stacked(rows: &[Image<[u8; 3]>]) -> Result<Image<[u8; 3]>> {
     let w = rows.first().map_or(0, |r| r.width);

@@ -589,6 +589,73 @@ impl Backend for Cpu {
         Ok(host(vec![n, cout], out))
     }
 
+    /// Shifted products: the image zero-padded by `p = d (k - 1) / 2` on every side
+    /// and stored with rows of `w + 2p` pixels, the output computed on that wider grid
+    /// (its extra columns dropped at the end), where each kernel offset's inputs are one
+    /// contiguous `[h (w + 2p), Cin]` block of the padded buffer: one product per offset
+    /// added into the output, no gathering.
+    fn conv2d(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        spec: ops::Conv2d,
+    ) -> Result<Tensor> {
+        let (k, cin, cout) = spec.dims(x, weight, bias)?;
+        let (xv, wv) = (x.host("conv2d")?, weight.host("conv2d")?);
+        let (h, w, d) = (spec.height, spec.width, spec.dilation);
+        let p = d * (k / 2);
+        let wp = w + 2 * p;
+        // Rows h + 2p, and 2p pixels more: the last offset's block runs past the last row.
+        let mut padded = vec![0f32; ((h + 2 * p) * wp + 2 * p) * cin];
+        padded[p * wp * cin..]
+            .par_chunks_mut(wp * cin)
+            .take(h)
+            .zip(xv.par_chunks(w * cin))
+            .for_each(|(row, src)| row[p * cin..(p + w) * cin].copy_from_slice(src));
+        let rows = h * wp;
+        let mut wide = vec![0f32; rows * cout];
+        if let Some(b) = bias {
+            let b = b.host("conv2d")?;
+            wide.par_chunks_mut(cout.max(1))
+                .with_min_len(rows_per_task(cout))
+                .for_each(|row| row.copy_from_slice(b));
+        }
+        if cin > 0 && cout > 0 {
+            for t in 0..k * k {
+                let start = ((t / k) * d * wp + (t % k) * d) * cin;
+                // SAFETY: the block from `start` spans `rows` rows of Cin values inside
+                // `padded` (sized for the last offset), the weights' block t is Cin x Cout,
+                // and `wide` is rows x Cout, not aliased.
+                unsafe {
+                    gemm_into(
+                        rows,
+                        cout,
+                        cin,
+                        wide.as_mut_ptr(),
+                        cout,
+                        padded.as_ptr().add(start),
+                        cin,
+                        1,
+                        wv.as_ptr().add(t * cin * cout),
+                        cout,
+                        1,
+                        true,
+                        true,
+                    )
+                }
+            }
+        }
+        let mut out = vec![0f32; h * w * cout];
+        out.par_chunks_mut(w * cout)
+            .zip(wide.par_chunks(wp * cout))
+            .for_each(|(dst, src)| {
+                dst.copy_from_slice(&src[..w * cout]);
+                spec.activation.apply_all(dst);
+            });
+        Ok(host(vec![h * w, cout], out))
+    }
+
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
         let (rows, c) = x.rows_cols("segment_reduce")?;
         ops::check_segments(offsets, rows)?;

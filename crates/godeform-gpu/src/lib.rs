@@ -31,5 +31,5 @@ pub use cpu::{Cpu, on_pool};
 pub use device::{DeviceChoice, backends_under_test, every_backend};
 pub use error::{Error, Result};
 pub use gpu::{Wgpu, shader_sources};
-pub use ops::{Activation, Attention, Backend, GpuCounts, Matmul, Segment};
+pub use ops::{Activation, Attention, Backend, Conv2d, GpuCounts, Matmul, Segment};
 pub use tensor::Tensor;

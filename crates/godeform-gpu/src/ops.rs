@@ -389,6 +389,78 @@ pub(crate) fn check_sparse_conv(
     Ok((cin, cout))
 }
 
+/// A dense 2D convolution of one image stored as pixel rows: input `[height width,
+/// Cin]` (row by row), weights `[k^2, Cin, Cout]` for an odd `k x k` kernel (offsets
+/// `(dy, dx)` row by row, as a Conv2d weight `[Cout, Cin, ky, kx]` transposed), stride 1,
+/// zero padding `dilation (k - 1) / 2` so the output keeps the size, the activation
+/// applied after the bias.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2d {
+    /// Image rows.
+    pub height: usize,
+    /// Image columns.
+    pub width: usize,
+    /// Spacing of the kernel's taps, pixels (1: adjacent).
+    pub dilation: usize,
+    /// Applied to every output value.
+    pub activation: Activation,
+}
+
+impl Conv2d {
+    /// Checks `x`, `weight` and `bias`; returns `(k, cin, cout)`.
+    pub(crate) fn dims(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<(usize, usize, usize)> {
+        const OP: &str = "conv2d";
+        let pixels = self.height * self.width;
+        let cin = match x.shape() {
+            [n, c] if *n == pixels && pixels > 0 => *c,
+            s => {
+                return Err(Error::shape(
+                    OP,
+                    format!(
+                        "input {s:?} must be [{pixels}, channels] for a {} x {} image",
+                        self.height, self.width
+                    ),
+                ));
+            }
+        };
+        let (k, cout) = match weight.shape() {
+            [kk, ci, co] if *ci == cin => {
+                let k = kk.isqrt();
+                if k * k != *kk || k % 2 == 0 {
+                    return Err(Error::shape(
+                        OP,
+                        format!("{kk} kernel offsets are not an odd square"),
+                    ));
+                }
+                (k, *co)
+            }
+            s => {
+                return Err(Error::shape(
+                    OP,
+                    format!("weight {s:?} must be [k^2, {cin}, out channels]"),
+                ));
+            }
+        };
+        if self.dilation == 0 {
+            return Err(Error::shape(OP, "the dilation must be at least 1"));
+        }
+        if let Some(b) = bias
+            && b.len() != cout
+        {
+            return Err(Error::shape(
+                OP,
+                format!("bias has {} values for {cout} output channels", b.len()),
+            ));
+        }
+        Ok((k, cin, cout))
+    }
+}
+
 /// Checks segment offsets over `rows` rows: non-decreasing, from 0 to `rows`.
 pub(crate) fn check_segments(offsets: &[u32], rows: usize) -> Result<()> {
     let ok = offsets.first() == Some(&0)
@@ -623,6 +695,14 @@ pub trait Backend: Send + Sync {
         nb: &crate::sparse::NeighborTable,
         weight: &Tensor,
         bias: Option<&Tensor>,
+    ) -> Result<Tensor>;
+    /// A dense 2D convolution, see [`Conv2d`]. Out: `[height width, Cout]`.
+    fn conv2d(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        spec: Conv2d,
     ) -> Result<Tensor>;
     /// Max or mean of `x` `[N, C]` over each segment of rows `offsets[s]..offsets[s+1]`:
     /// `[S, C]`, zeros for an empty segment (serialized pooling).

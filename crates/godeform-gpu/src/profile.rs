@@ -232,6 +232,17 @@ impl Backend for Counting {
             self.inner.sparse_conv(x, nb, weight, bias)
         })
     }
+    fn conv2d(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        spec: crate::ops::Conv2d,
+    ) -> Result<Tensor> {
+        let (k, cin, cout) = spec.dims(x, weight, bias)?;
+        self.add(2 * spec.height * spec.width * k * k * cin * cout);
+        self.timed("conv2d", || self.inner.conv2d(x, weight, bias, spec))
+    }
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
         self.timed("segment_reduce", || {
             self.inner.segment_reduce(x, offsets, op)

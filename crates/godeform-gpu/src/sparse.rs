@@ -57,3 +57,28 @@ pub fn neighbor_table(coords: &[[i32; 3]], size: usize) -> Result<NeighborTable>
         table,
     })
 }
+
+/// The neighbour table of an `h x w` image grid (pixel `y w + x`) for a `k x k` kernel
+/// (`k` odd) of dilation `d`: offsets `(dy, dx)` row by row, each `-(k/2)..=k/2` times
+/// `d`, -1 beyond the image (zero padding).
+pub fn grid_table(h: usize, w: usize, k: usize, d: usize) -> NeighborTable {
+    let r = (k / 2) as i64;
+    let (h, w, d) = (h as i64, w as i64, d as i64);
+    let mut table = Vec::with_capacity((h * w) as usize * k * k);
+    for y in 0..h {
+        for x in 0..w {
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (ny, nx) = (y + dy * d, x + dx * d);
+                    let inside = (0..h).contains(&ny) && (0..w).contains(&nx);
+                    table.push(if inside { (ny * w + nx) as i32 } else { -1 });
+                }
+            }
+        }
+    }
+    NeighborTable {
+        n: (h * w) as usize,
+        k: k * k,
+        table,
+    }
+}

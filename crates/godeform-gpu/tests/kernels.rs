@@ -862,6 +862,110 @@ fn sparse_convolution_matches_a_dense_reference() {
 }
 
 #[test]
+fn image_convolution_matches_a_direct_sum() {
+    use godeform_gpu::Conv2d;
+    let mut rng = Rng::new(12);
+    // Odd and even sides, kernels 1, 3 and 5, dilations up to past the image's side
+    // (every tap but the centre in the padding), channel counts around the products'
+    // blocking.
+    let cases = [
+        (7usize, 5usize, 3usize, 1usize, 4usize, 9usize),
+        (9, 12, 3, 2, 17, 3),
+        (6, 6, 3, 8, 5, 6),
+        (5, 11, 5, 1, 3, 16),
+        (13, 4, 1, 1, 33, 7),
+    ];
+    for Under { backend, tol } in all() {
+        for &(h, w, k, d, cin, cout) in &cases {
+            for activation in [Activation::None, Activation::Relu] {
+                let x = random(&mut rng, h * w * cin);
+                let weight = random(&mut rng, k * k * cin * cout);
+                let bias = random(&mut rng, cout);
+                let r = (k / 2) as i64;
+                let mut want = vec![0f64; h * w * cout];
+                for y in 0..h as i64 {
+                    for xx in 0..w as i64 {
+                        for o in 0..cout {
+                            let mut acc = f64::from(bias[o]);
+                            for (t, (dy, dx)) in (-r..=r)
+                                .flat_map(|dy| (-r..=r).map(move |dx| (dy, dx)))
+                                .enumerate()
+                            {
+                                let (sy, sx) = (y + dy * d as i64, xx + dx * d as i64);
+                                if sy < 0 || sx < 0 || sy >= h as i64 || sx >= w as i64 {
+                                    continue;
+                                }
+                                let j = (sy * w as i64 + sx) as usize;
+                                for c in 0..cin {
+                                    acc += f64::from(x[j * cin + c])
+                                        * f64::from(weight[(t * cin + c) * cout + o]);
+                                }
+                            }
+                            let i = (y * w as i64 + xx) as usize;
+                            want[i * cout + o] = if activation == Activation::Relu {
+                                acc.max(0.0)
+                            } else {
+                                acc
+                            };
+                        }
+                    }
+                }
+                let spec = Conv2d {
+                    height: h,
+                    width: w,
+                    dilation: d,
+                    activation,
+                };
+                let out = backend
+                    .conv2d(
+                        &backend.upload(&x, &[h * w, cin]).unwrap(),
+                        &backend.upload(&weight, &[k * k, cin, cout]).unwrap(),
+                        Some(&backend.upload(&bias, &[cout]).unwrap()),
+                        spec,
+                    )
+                    .unwrap();
+                assert_close(
+                    &format!(
+                        "{}: conv2d {h}x{w} k{k} d{d} {cin}->{cout} {activation:?}",
+                        backend.name()
+                    ),
+                    &backend.download(&out).unwrap(),
+                    &want,
+                    tol * 15.0,
+                );
+            }
+        }
+        // Shapes that do not fit are refused, naming the operation.
+        let x = backend.upload(&[0.0; 12], &[6, 2]).unwrap();
+        let spec = |height, width, dilation| Conv2d {
+            height,
+            width,
+            dilation,
+            activation: Activation::None,
+        };
+        for (weight, spec, why) in [
+            (vec![4, 2, 3], spec(2, 3, 1), "an even kernel"),
+            (vec![8, 2, 3], spec(2, 3, 1), "8 offsets"),
+            (vec![9, 3, 3], spec(2, 3, 1), "3 input channels for 2"),
+            (vec![9, 2, 3], spec(3, 3, 1), "9 pixels for 6 rows"),
+            (vec![9, 2, 3], spec(2, 3, 0), "dilation 0"),
+        ] {
+            let n = weight.iter().product();
+            let wt = backend.upload(&vec![0.0; n], &weight).unwrap();
+            let err = backend
+                .conv2d(&x, &wt, None, spec)
+                .err()
+                .map(|e| e.to_string());
+            assert!(
+                err.as_deref().is_some_and(|e| e.contains("conv2d")),
+                "{}: {why}: {err:?}",
+                backend.name()
+            );
+        }
+    }
+}
+
+#[test]
 fn segment_max_and_mean_match_the_reference() {
     use godeform_gpu::Segment;
     let mut rng = Rng::new(11);

@@ -412,6 +412,11 @@ impl GoDeform {
         self.backend.as_ref()
     }
 
+    /// The backend, shared (for other networks to run beside this one).
+    pub fn shared_backend(&self) -> Arc<dyn Backend> {
+        Arc::clone(&self.backend)
+    }
+
     /// Times the stages of later calls with `profiler` (whose counting backend must be
     /// the one the network was loaded on).
     pub fn set_profiler(&mut self, profiler: Arc<Profiler>) {

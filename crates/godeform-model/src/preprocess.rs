@@ -17,38 +17,62 @@ use crate::error::{Error, Result};
 
 const PRECISION_BITS: u32 = 22;
 
+/// A resampling filter of Pillow's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Filter {
+    /// `BILINEAR`: the triangle, support 1.
+    Triangle,
+    /// `BICUBIC`: Keys' cubic with a = -0.5, support 2.
+    Bicubic,
+    /// `LANCZOS`: `sinc(x) sinc(x / 3)`, support 3.
+    Lanczos,
+}
+
+impl Filter {
+    fn support(self) -> f64 {
+        match self {
+            Filter::Triangle => 1.0,
+            Filter::Bicubic => 2.0,
+            Filter::Lanczos => 3.0,
+        }
+    }
+
+    fn weight(self, x: f64) -> f64 {
+        let x = x.abs();
+        match self {
+            Filter::Triangle if x < 1.0 => 1.0 - x,
+            Filter::Bicubic if x < 1.0 => ((-0.5 + 2.0) * x - (-0.5 + 3.0)) * x * x + 1.0,
+            Filter::Bicubic if x < 2.0 => (((x - 5.0) * x + 8.0) * x - 4.0) * -0.5,
+            Filter::Lanczos if x < 3.0 => sinc(x) * sinc(x / 3.0),
+            _ => 0.0,
+        }
+    }
+}
+
+/// `sin(pi x) / (pi x)`, 1 at 0 (Pillow's).
+fn sinc(x: f64) -> f64 {
+    if x == 0.0 {
+        1.0
+    } else {
+        let px = std::f64::consts::PI * x;
+        px.sin() / px
+    }
+}
+
 /// `(m x n)` weights resizing an axis of `n` samples to `m` (each row sums to 1): PIL's
 /// `precompute_coeffs`, output i centred at `(i + 0.5) n / m`, the filter stretched by
 /// `max(n / m, 1)`, in f64.
-fn resample_weights(n: usize, m: usize, bicubic: bool) -> Vec<Vec<(usize, f64)>> {
-    let filter = |x: f64| -> f64 {
-        let x = x.abs();
-        if bicubic {
-            let a = -0.5;
-            if x < 1.0 {
-                ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0
-            } else if x < 2.0 {
-                (((x - 5.0) * x + 8.0) * x - 4.0) * a
-            } else {
-                0.0
-            }
-        } else if x < 1.0 {
-            1.0 - x
-        } else {
-            0.0
-        }
-    };
-    let support = if bicubic { 2.0 } else { 1.0 };
+fn resample_weights(n: usize, m: usize, filter: Filter) -> Vec<Vec<(usize, f64)>> {
     let scale = n as f64 / m as f64;
     let stretch = scale.max(1.0);
-    let (support, inverse) = (support * stretch, 1.0 / stretch);
+    let (support, inverse) = (filter.support() * stretch, 1.0 / stretch);
     (0..m)
         .map(|i| {
             let centre = (i as f64 + 0.5) * scale;
             let lo = ((centre - support + 0.5) as i64).max(0) as usize;
             let hi = ((centre + support + 0.5) as i64).min(n as i64) as usize;
             let w: Vec<f64> = (lo..hi)
-                .map(|j| filter((j as f64 - centre + 0.5) * inverse))
+                .map(|j| filter.weight((j as f64 - centre + 0.5) * inverse))
                 .collect();
             let total: f64 = w.iter().sum();
             (lo..hi)
@@ -62,7 +86,7 @@ fn resample_weights(n: usize, m: usize, bicubic: bool) -> Vec<Vec<(usize, f64)>>
 /// A float `(h, w, 3)` image resized along x to `m` columns (f32 weights, as the
 /// reference's float32 einsum).
 fn resize_x_f32(x: &[f32], h: usize, w: usize, m: usize) -> Vec<f32> {
-    let weights = resample_weights(w, m, false);
+    let weights = resample_weights(w, m, Filter::Triangle);
     let mut out = vec![0f32; h * m * 3];
     for y in 0..h {
         for (o, taps) in weights.iter().enumerate() {
@@ -78,7 +102,7 @@ fn resize_x_f32(x: &[f32], h: usize, w: usize, m: usize) -> Vec<f32> {
 }
 
 fn resize_y_f32(x: &[f32], h: usize, w: usize, m: usize) -> Vec<f32> {
-    let weights = resample_weights(h, m, false);
+    let weights = resample_weights(h, m, Filter::Triangle);
     let mut out = vec![0f32; m * w * 3];
     for (o, taps) in weights.iter().enumerate() {
         for xx in 0..w {
@@ -115,64 +139,62 @@ fn clip8(acc: i64) -> u8 {
     (acc >> PRECISION_BITS).clamp(0, 255) as u8
 }
 
-/// One 8-bit bicubic pass of an `(h, w, 3)` image along x (`horizontal`) or y.
-fn resize_u8_pass(x: &[u8], h: usize, w: usize, m: usize, horizontal: bool) -> Vec<u8> {
+/// One 8-bit pass of an `(h, w, c)` image along x (`horizontal`) or y.
+fn resize_u8_pass(
+    x: &[u8],
+    (h, w, c): (usize, usize, usize),
+    m: usize,
+    horizontal: bool,
+    filter: Filter,
+) -> Vec<u8> {
     let half = 1i64 << (PRECISION_BITS - 1);
-    if horizontal {
-        let k: Vec<Vec<(usize, i64)>> = resample_weights(w, m, true)
-            .iter()
-            .map(|t| fixed(t))
-            .collect();
-        let mut out = vec![0u8; h * m * 3];
-        for y in 0..h {
-            for (o, taps) in k.iter().enumerate() {
-                for c in 0..3 {
-                    let acc: i64 = taps
-                        .iter()
-                        .map(|&(j, kk)| kk * i64::from(x[(y * w + j) * 3 + c]))
-                        .sum();
-                    out[(y * m + o) * 3 + c] = clip8(acc + half);
-                }
+    let k: Vec<Vec<(usize, i64)>> = resample_weights(if horizontal { w } else { h }, m, filter)
+        .iter()
+        .map(|t| fixed(t))
+        .collect();
+    let (oh, ow) = if horizontal { (h, m) } else { (m, w) };
+    let mut out = vec![0u8; oh * ow * c];
+    for y in 0..oh {
+        for xx in 0..ow {
+            let taps = &k[if horizontal { xx } else { y }];
+            for ch in 0..c {
+                let at = |j: usize| {
+                    if horizontal {
+                        (y * w + j) * c + ch
+                    } else {
+                        (j * w + xx) * c + ch
+                    }
+                };
+                let acc: i64 = taps.iter().map(|&(j, kk)| kk * i64::from(x[at(j)])).sum();
+                out[(y * ow + xx) * c + ch] = clip8(acc + half);
             }
         }
-        out
-    } else {
-        let k: Vec<Vec<(usize, i64)>> = resample_weights(h, m, true)
-            .iter()
-            .map(|t| fixed(t))
-            .collect();
-        let mut out = vec![0u8; m * w * 3];
-        for (o, taps) in k.iter().enumerate() {
-            for xx in 0..w {
-                for c in 0..3 {
-                    let acc: i64 = taps
-                        .iter()
-                        .map(|&(j, kk)| kk * i64::from(x[(j * w + xx) * 3 + c]))
-                        .sum();
-                    out[(o * w + xx) * 3 + c] = clip8(acc + half);
-                }
-            }
-        }
-        out
     }
+    out
 }
 
-/// Pillow 13's `resize(BICUBIC)` of an 8-bit image to `(h2, w2)`: the vertical pass
-/// first when `h - h2 > 2 (w - w2)` and `h > h2`, else the horizontal one.
-fn resize_u8(x: &[u8], h: usize, w: usize, h2: usize, w2: usize) -> Vec<u8> {
+/// Pillow 13's 8-bit `resize` with `filter` of an `(h, w, c)` image to `(h2, w2)`: the
+/// vertical pass first when `h - h2 > 2 (w - w2)` and `h > h2`, else the horizontal one;
+/// a pass to the size an axis already has is skipped.
+pub(crate) fn resize_u8(
+    x: &[u8],
+    (h, w, c): (usize, usize, usize),
+    (h2, w2): (usize, usize),
+    filter: Filter,
+) -> Vec<u8> {
     let vertical_first = h > h2 && (h as i64 - h2 as i64) > (w as i64 - w2 as i64) * 2;
     let step_x = |img: Vec<u8>, hh: usize| {
         if w2 == w {
             img
         } else {
-            resize_u8_pass(&img, hh, w, w2, true)
+            resize_u8_pass(&img, (hh, w, c), w2, true, filter)
         }
     };
     let step_y = |img: Vec<u8>, ww: usize| {
         if h2 == h {
             img
         } else {
-            resize_u8_pass(&img, h, ww, h2, false)
+            resize_u8_pass(&img, (h, ww, c), h2, false, filter)
         }
     };
     if vertical_first {
@@ -233,7 +255,7 @@ pub fn preprocess(
                     format!("shortest_edge {edge} is smaller than the encoder's {s}"),
                 ));
             }
-            let resized = resize_u8(rgb, height, width, h2, w2);
+            let resized = resize_u8(rgb, (height, width, 3), (h2, w2), Filter::Bicubic);
             let (top, left) = ((h2 - s) / 2, (w2 - s) / 2);
             let mut f = Vec::with_capacity(s * s * 3);
             for y in top..top + s {

@@ -15,6 +15,7 @@ mod metrics;
 mod model;
 mod neighbors;
 mod render;
+mod salient;
 mod sampling;
 
 use pyo3::prelude::*;
@@ -50,6 +51,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<neighbors::KdTree>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<model::PreparedTemplate>()?;
+    m.add_class::<salient::SalientNet>()?;
     m.add_class::<neighbors::Graph>()?;
     Ok(())
 }

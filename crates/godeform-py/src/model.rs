@@ -227,7 +227,12 @@ pub struct Model {
 
 /// An image of `width` x `height` `pixels` (row-major); an empty one is refused, naming
 /// the argument `name`.
-fn image_of<T>(width: usize, height: usize, pixels: Vec<T>, name: &str) -> PyResult<Image<T>> {
+pub(crate) fn image_of<T>(
+    width: usize,
+    height: usize,
+    pixels: Vec<T>,
+    name: &str,
+) -> PyResult<Image<T>> {
     let (Ok(w), Ok(h)) = (u32::try_from(width), u32::try_from(height)) else {
         return Err(PyValueError::new_err(format!("{name}: too large")));
     };

@@ -690,6 +690,24 @@ impl Backend for Wgpu {
         sparse_conv::sparse_conv(self, x, nb, weight, bias)
     }
 
+    /// The sparse convolution over the image grid's neighbour table (padding: no
+    /// neighbour), then the activation.
+    fn conv2d(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        spec: crate::ops::Conv2d,
+    ) -> Result<Tensor> {
+        let (k, ..) = spec.dims(x, weight, bias)?;
+        let table = crate::sparse::grid_table(spec.height, spec.width, k, spec.dilation);
+        let out = sparse_conv::sparse_conv(self, x, &table, weight, bias)?;
+        match spec.activation {
+            crate::ops::Activation::None => Ok(out),
+            a => self.activation(&out, a),
+        }
+    }
+
     fn segment_reduce(&self, x: &Tensor, offsets: &[u32], op: Segment) -> Result<Tensor> {
         segment::segment_reduce(self, x, offsets, op)
     }
