@@ -49,6 +49,11 @@ pub struct Args {
     /// `model@<digest>+automask`.
     #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "stored", value_name = "stored|auto")]
     mask: Option<EvalMask>,
+    /// With --mask auto: the salient-object network's ONNX file [default:
+    /// assets/salient/u2netp.onnx]; a network other than the default is named in the
+    /// method (`+automask-<file stem>`).
+    #[arg(long, value_name = "ONNX")]
+    mask_model: Option<PathBuf>,
     /// The share of the isolated image that the object's larger side spans (with --mask).
     #[arg(long, default_value_t = godeform_model::isolate::TRAINING_FILL, requires = "mask")]
     mask_fill: f32,
@@ -165,12 +170,28 @@ fn model_name(network: &Network, args: &Args) -> String {
         1 => format!("model@{}", network.digest()),
         k => format!("model@{}-{k}steps", network.digest()),
     };
-    let Some(mask) = args.mask else { return name };
-    let kind = mask.suffix();
+    let Some(kind) = mask_suffix(args) else {
+        return name;
+    };
     match args.mask_fill {
         f if f == godeform_model::isolate::TRAINING_FILL => format!("{name}+{kind}"),
         f => format!("{name}+{kind}{f}"),
     }
+}
+
+/// How the masking is named: `mask` (stored), `automask`, or `automask-<stem>` with a
+/// salient network other than the default; `None` without --mask.
+fn mask_suffix(args: &Args) -> Option<String> {
+    let mask = args.mask?;
+    Some(match (&args.mask_model, mask) {
+        (Some(m), EvalMask::Auto) => format!(
+            "{}-{}",
+            mask.suffix(),
+            m.file_stem()
+                .map_or("model".into(), |s| s.to_string_lossy())
+        ),
+        _ => mask.suffix().to_owned(),
+    })
 }
 
 pub fn parse_selection(s: &str) -> Result<Selection> {
@@ -204,6 +225,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             args.model.load(false)?.0,
             &args.dataset,
             args.mask.map(|m| (m, args.mask_fill)),
+            args.mask_model.clone(),
         ))
     } else {
         None
@@ -249,8 +271,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                     format!(
                         "retrieved-{:?}{}.json",
                         args.retrieval,
-                        args.mask
-                            .map_or(String::new(), |m| format!("+{}", m.suffix()))
+                        mask_suffix(args).map_or(String::new(), |m| format!("+{m}"))
                     )
                     .to_lowercase(),
                 ),

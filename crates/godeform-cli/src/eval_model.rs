@@ -76,10 +76,16 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 }
 
 impl Network {
-    /// The network for the dataset at `root`; `mask` as in [`Network::mask`].
-    pub fn new(model: GoDeform, root: &Path, mask: Option<(EvalMask, f32)>) -> Self {
+    /// The network for the dataset at `root`; `mask` as in [`Network::mask`], automatic
+    /// masks by the salient network `mask_model` (default: the small one).
+    pub fn new(
+        model: GoDeform,
+        root: &Path,
+        mask: Option<(EvalMask, f32)>,
+        mask_model: Option<PathBuf>,
+    ) -> Self {
         Network {
-            finder: MaskFinder::new(None, model.shared_backend(), None),
+            finder: MaskFinder::new(mask_model, model.shared_backend(), None),
             model,
             root: root.to_path_buf(),
             prepared: HashMap::new(),

@@ -29,6 +29,9 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }
 
+/// Output rows per task of the image convolution (`conv2d`).
+const CONV_ROWS: usize = 256;
+
 /// Values per rayon task in the row-wise and element-wise kernels (32 KiB of f32):
 /// smaller tasks cost more in waking and joining threads than the work they split.
 const TASK_VALUES: usize = 8192;
@@ -614,38 +617,46 @@ impl Backend for Cpu {
             .zip(xv.par_chunks(w * cin))
             .for_each(|(row, src)| row[p * cin..(p + w) * cin].copy_from_slice(src));
         let rows = h * wp;
+        let bias = bias.map(|b| b.host("conv2d")).transpose()?;
         let mut wide = vec![0f32; rows * cout];
-        if let Some(b) = bias {
-            let b = b.host("conv2d")?;
-            wide.par_chunks_mut(cout.max(1))
-                .with_min_len(rows_per_task(cout))
-                .for_each(|row| row.copy_from_slice(b));
-        }
-        if cin > 0 && cout > 0 {
-            for t in 0..k * k {
-                let start = ((t / k) * d * wp + (t % k) * d) * cin;
-                // SAFETY: the block from `start` spans `rows` rows of Cin values inside
-                // `padded` (sized for the last offset), the weights' block t is Cin x Cout,
-                // and `wide` is rows x Cout, not aliased.
-                unsafe {
-                    gemm_into(
-                        rows,
-                        cout,
-                        cin,
-                        wide.as_mut_ptr(),
-                        cout,
-                        padded.as_ptr().add(start),
-                        cin,
-                        1,
-                        wv.as_ptr().add(t * cin * cout),
-                        cout,
-                        1,
-                        true,
-                        true,
-                    )
+        // Blocks of CONV_ROWS output rows, one per task: the block's output and the
+        // offsets' input blocks stay in cache across the k^2 products.
+        wide.par_chunks_mut(CONV_ROWS * cout.max(1))
+            .enumerate()
+            .for_each(|(block, dst)| {
+                let first = block * CONV_ROWS;
+                let m = dst.len() / cout.max(1);
+                if let Some(b) = bias {
+                    dst.chunks_exact_mut(cout)
+                        .for_each(|row| row.copy_from_slice(b));
                 }
-            }
-        }
+                if cin == 0 || cout == 0 {
+                    return;
+                }
+                for t in 0..k * k {
+                    let start = (first + (t / k) * d * wp + (t % k) * d) * cin;
+                    // SAFETY: the block from `start` spans `m` rows of Cin values inside
+                    // `padded` (sized for the last offset of the last block), the
+                    // weights' block t is Cin x Cout, and `dst` is m x Cout, not aliased.
+                    unsafe {
+                        gemm_into(
+                            m,
+                            cout,
+                            cin,
+                            dst.as_mut_ptr(),
+                            cout,
+                            padded.as_ptr().add(start),
+                            cin,
+                            1,
+                            wv.as_ptr().add(t * cin * cout),
+                            cout,
+                            1,
+                            false,
+                            true,
+                        )
+                    }
+                }
+            });
         let mut out = vec![0f32; h * w * cout];
         out.par_chunks_mut(w * cout)
             .zip(wide.par_chunks(wp * cout))

@@ -36,7 +36,7 @@ pub const SMALL: (&str, &str) = (
 );
 
 /// The command that fetches the weights.
-pub const SETUP: &str = "scripts/setup.sh (or scripts/fetch_salient.sh)";
+pub const SETUP: &str = "scripts/setup.sh (or scripts/fetch_salient.sh) in godeform's source tree";
 
 /// ImageNet's channel means and standard deviations (the network's training inputs).
 const MEAN: [f64; 3] = [0.485, 0.456, 0.406];
@@ -196,6 +196,15 @@ impl SalientNet {
     /// Loads the network in the ONNX file at `path` onto `backend`, checking that every
     /// node it needs is one this module runs.
     pub fn open(path: &Path, backend: Arc<dyn Backend>) -> Result<SalientNet> {
+        if !path.exists() {
+            return Err(Error::Read {
+                file: path.display().to_string(),
+                error: std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    format!("the salient-object network is missing: run {SETUP}, or give a mask"),
+                ),
+            });
+        }
         let graph = onnx::read(path)?;
         SalientNet::from_graph(&graph, &path.display().to_string(), backend)
     }

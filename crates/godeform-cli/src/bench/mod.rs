@@ -4,6 +4,7 @@
 mod data;
 mod kernels;
 mod model;
+mod salient;
 
 use anyhow::Result;
 
@@ -22,6 +23,8 @@ enum What {
     Data(data::DataArgs),
     /// The network's per-image latency per stage, against the GEMM rate.
     Model(model::ModelArgs),
+    /// The salient-object network of automatic masks, per operation.
+    Salient(salient::SalientArgs),
 }
 
 /// Runs the command.
@@ -30,5 +33,6 @@ pub fn run(args: &Args) -> Result<()> {
         What::Kernels(a) => kernels::run(a),
         What::Data(a) => data::run(a),
         What::Model(a) => model::run(a),
+        What::Salient(a) => salient::run(a),
     }
 }

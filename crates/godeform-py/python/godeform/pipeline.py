@@ -6,6 +6,7 @@ deform`` (no subprocess).
     prepared = model.prepare("chair.ply")          # mesh, point-only PLY, shape folder
     out = model.deform(prepared, ["photo.png"])    # paths or (H, W, 3) uint8 arrays
     out[0].points                                   # (N, 3): template point i moved
+    model.deform(prepared, ["cup.jpg"], masks="auto")   # the object's mask found first
 """
 
 from __future__ import annotations
@@ -55,6 +56,20 @@ class Model:
             None if config is None else os.fspath(config),
             device,
         )
+        self._device = device
+        self._salient = None
+
+    def find_mask(self, image: Image, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """The object's mask (H, W) bool in an image (a path or an (H, W, 3) uint8 array)
+        found by the salient-object network (U-2-Net, ``assets/salient``), as ``godeform
+        deform --mask auto`` finds it; ``box`` (x0, y0, x1, y1), pixels, keeps the
+        largest object in it. A mask covering almost none or almost all of the image (or
+        box) raises ``ValueError``; missing network weights ``FileNotFoundError`` naming
+        the set-up command."""
+        if self._salient is None:
+            self._salient = _native.SalientNet(None, self._device)
+        pixels = _native.read_image(os.fspath(image)) if isinstance(image, (str, os.PathLike)) else image
+        return self._salient.mask(pixels, box)
 
     @property
     def device(self) -> str:
@@ -94,20 +109,28 @@ class Model:
             raise ValueError("colors and part_names go with a point array; a template file carries its own")
         return self._native.prepare(os.fspath(template))
 
-    def deform(self, prepared, images: Sequence[Image], masks: Sequence[Image] | None = None,
+    def deform(self, prepared, images: Sequence[Image], masks: Sequence[Image] | str | None = None,
                mask_fill: float = TRAINING_FILL, steps: int = 1) -> list[Deformation]:
         """Deforms ``prepared`` onto the object in each image, in one batch.
 
         ``images``: paths (PNG or JPEG) or (H, W, 3) uint8 arrays, read as ``godeform
-        deform --image`` reads them. ``masks``: one per image, paths or (H, W) bool
-        arrays; each object is then put on white and framed at ``mask_fill`` as
-        ``--mask`` does. ``steps``: Euler steps of the flow (1 is the paper's).
+        deform --image`` reads them. ``masks``: one per image, paths, (H, W) bool arrays
+        or ``"auto"`` (found by :meth:`find_mask`), or ``"auto"`` for every image; each
+        object is then put on white and framed at ``mask_fill`` as ``--mask`` does.
+        Without masks the images are seen as they are. ``steps``: Euler steps of the
+        flow (1 is the paper's).
         """
         if isinstance(images, (str, os.PathLike, np.ndarray)):
             raise TypeError("images must be a list of images (paths or arrays), not one image")
         pixels = [_native.read_image(os.fspath(i)) if isinstance(i, (str, os.PathLike)) else i for i in images]
+        if isinstance(masks, str):
+            if masks != "auto":
+                raise ValueError(f"masks={masks!r}: expected 'auto' or one mask per image")
+            masks = ["auto"] * len(pixels)
         if masks is not None:
-            masks = [_native.read_mask(os.fspath(m)) if isinstance(m, (str, os.PathLike)) else m for m in masks]
+            masks = [self.find_mask(p) if isinstance(m, str) and m == "auto"
+                     else _native.read_mask(os.fspath(m)) if isinstance(m, (str, os.PathLike)) else m
+                     for p, m in zip(pixels, masks)] + list(masks[len(pixels):])
         if not pixels:
             return []
         points, primaries = self._native.deform_images(prepared, pixels, masks, mask_fill, steps)
