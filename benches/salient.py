@@ -4,7 +4,7 @@ file on the CPU backend) against onnxruntime, on the same input in the same run.
     python benches/salient.py [--threads 2] [--repeats 5]
 
 Rows: the network alone on the normalised 320 x 320 input of a photo
-(assets/examples/photos/coffee.png), and the whole mask (resize, network, resize back:
+(assets/photos/coffee.png), and the whole mask (resize, network, resize back:
 ``godeform deform --mask auto``'s step) against rembg's steps on onnxruntime (Pillow's
 resizes); the small network, and the large one when scripts/setup.sh --large-mask has
 fetched it. Times are the best of --repeats after a warm-up, both sides on --threads
@@ -48,7 +48,7 @@ def main() -> None:
 
     from godeform import _native
 
-    photo = Image.open(ROOT / "assets" / "examples" / "photos" / "coffee.png").convert("RGB")
+    photo = Image.open(ROOT / "assets" / "photos" / "coffee.png").convert("RGB")
     pixels = np.array(photo)
     x = rembg_input(photo)
     print(f"| network | step | godeform (s) | onnxruntime (s) | ratio |\n|---|---|---:|---:|---:|")

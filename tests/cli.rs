@@ -1962,7 +1962,8 @@ fn deform_refuses_pose_inputs_it_cannot_use_naming_them() {
     );
     // Without a mask, a render's object is told from its one-colour background (the
     // shipped example); this dataset's renders (random appearance: textured
-    // backgrounds) are refused, asking for a mask.
+    // backgrounds) get the automatic mask, and seen as they are (`--mask none`) are
+    // refused, asking for a mask.
     let no_mask = godeform(&[
         "deform",
         "--template",
@@ -1985,6 +1986,8 @@ fn deform_refuses_pose_inputs_it_cannot_use_naming_them() {
         &[
             &base[..],
             &[
+                "--mask",
+                "none",
                 "--pose-out",
                 &s(&dir.join("n.json")),
                 "--out",

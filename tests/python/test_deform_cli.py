@@ -58,7 +58,8 @@ def test_prepare_and_deform_match_pytorch(tmp_path):
     assert cache == tmp_path / "ellipsoid.ply.template.safetensors"
     assert report["views"] == config.template.num_views and min(report["visible_points"]) > 0
 
-    out = run("deform", "--template", cache, "--image", tmp_path / "target0.png", "--image", tmp_path / "target1.png",
+    # Noise images, seen as they are (--mask none): not photos of an object to find.
+    out = run("deform", "--template", cache, "--image", tmp_path / "target0.png", "--image", tmp_path / "target1.png", "--mask", "none",
               "--weights", weights, "--config", cfg, "--device", "cpu", "--out", tmp_path / "out",
               "--render", tmp_path / "panels", "--mcap", tmp_path / "rec", "--profile", "--format", "json")
     assert out.returncode == 0, out.stderr
@@ -111,7 +112,7 @@ def test_a_template_prepared_with_other_weights_is_refused(tmp_path):
     png(tmp_path / "x.png", rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
     out = run("template", "prepare", tmp_path / "t.ply", "--weights", tmp_path / "a.safetensors", "--config", tmp_path / "a.json", "--device", "cpu")
     assert out.returncode == 0, out.stderr
-    out = run("deform", "--template", tmp_path / "t.ply.template.safetensors", "--image", tmp_path / "x.png",
+    out = run("deform", "--template", tmp_path / "t.ply.template.safetensors", "--image", tmp_path / "x.png", "--mask", "none",
               "--weights", tmp_path / "b.safetensors", "--config", tmp_path / "b.json", "--device", "cpu", "--out", tmp_path / "o.ply")
     assert out.returncode == 2 and "prepared with other weights" in out.stderr, out.stderr
 
@@ -133,7 +134,7 @@ def test_a_hugging_face_encoder_replaces_the_networks_own(tmp_path):
     rng = np.random.default_rng(2)
     godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(config.template.num_points, 3)).astype(np.float32) * 0.2)
     png(tmp_path / "x.png", rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
-    common = ["--template", tmp_path / "t.ply", "--image", tmp_path / "x.png", "--weights", tmp_path / "m.safetensors",
+    common = ["--template", tmp_path / "t.ply", "--image", tmp_path / "x.png", "--mask", "none", "--weights", tmp_path / "m.safetensors",
               "--config", tmp_path / "m.json", "--device", "cpu"]
     own = run("deform", *common, "--out", tmp_path / "own.ply")
     assert own.returncode == 0, own.stderr
@@ -235,7 +236,7 @@ def test_deform_on_a_robot_recording(tmp_path):
     assert [t for t, _ in clouds] == [10**9, 2 * 10**9, 4 * 10**9]
     # The cloud at the first frame equals `godeform deform` on that frame as a PNG.
     png(tmp_path / "f0.png", frames[0])
-    single = run("deform", "--template", tmp_path / "t.ply", "--image", tmp_path / "f0.png", "--weights", tmp_path / "model.safetensors",
+    single = run("deform", "--template", tmp_path / "t.ply", "--image", tmp_path / "f0.png", "--mask", "none", "--weights", tmp_path / "model.safetensors",
                  "--device", "cpu", "--out", tmp_path / "f0.ply")
     assert single.returncode == 0, single.stderr
     import base64
@@ -299,7 +300,7 @@ def test_compressed_and_foxglove_frames_decode_like_the_png(tmp_path):
         w.finish()
     png(tmp_path / "x.png", im)
     common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
-    assert run("deform", *common, "--image", tmp_path / "x.png", "--out", tmp_path / "x.ply").returncode == 0
+    assert run("deform", *common, "--image", tmp_path / "x.png", "--mask", "none", "--out", tmp_path / "x.ply").returncode == 0
     want = godeform.read_mesh(str(tmp_path / "x.ply"))["vertices"]
     from mcap.reader import make_reader
     for topic in ("/compressed", "/raw"):

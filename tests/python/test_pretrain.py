@@ -434,7 +434,7 @@ def test_deform_takes_the_exported_hf_folder(data, tmp_path):
     rng = np.random.default_rng(2)
     godeform.write_ply(str(tmp_path / "t.ply"), rng.normal(size=(mc.template.num_points, 3)).astype(np.float32) * 0.2)
     Image.fromarray(rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)).save(tmp_path / "x.png")
-    common = [str(binary), "deform", "--template", str(tmp_path / "t.ply"), "--image", str(tmp_path / "x.png"), "--weights", str(tmp_path / "m.safetensors"),
+    common = [str(binary), "deform", "--template", str(tmp_path / "t.ply"), "--image", str(tmp_path / "x.png"), "--mask", "none", "--weights", str(tmp_path / "m.safetensors"),
               "--config", str(tmp_path / "m.json"), "--device", "cpu"]
     own = subprocess.run([*common, "--out", str(tmp_path / "own.ply")], capture_output=True, text=True)
     assert own.returncode == 0, own.stderr

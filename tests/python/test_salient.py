@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target" / "release" / "godeform"
 SMALL = ROOT / "assets" / "salient" / "u2netp.onnx"
 LARGE = ROOT / "assets" / "salient" / "u2net.onnx"
-PHOTO = ROOT / "assets" / "examples" / "photos" / "coffee.png"
+PHOTO = ROOT / "assets" / "photos" / "coffee.png"
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 

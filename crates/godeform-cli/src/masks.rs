@@ -10,7 +10,7 @@ use anyhow::{Context, Result, anyhow};
 use godeform_core::io::image::read_mask;
 use godeform_core::render::Image;
 use godeform_gpu::Backend;
-use godeform_model::isolate::background_mask;
+use godeform_model::isolate::border_colour;
 use godeform_model::salient::{self, PixelBox, SalientNet};
 
 /// A `--mask` value: `auto`, `none`, or a mask file (`./auto`, `./none` for files of
@@ -145,7 +145,7 @@ impl MaskFinder {
                 }
             }
             (None, None) => {
-                if background_mask(image).is_ok() {
+                if border_colour(image).is_ok() {
                     return Ok(None);
                 }
                 note!(

@@ -201,6 +201,23 @@ pub fn all() -> Vec<Target> {
             run: run::safetensors,
         },
         Target {
+            name: "onnx",
+            about: "salient-object networks (ONNX): model::onnx and model::salient (opened and, when small, run)",
+            tokens: &[
+                "Conv",
+                "Resize",
+                "MaxPool",
+                "Concat",
+                "linear",
+                "half_pixel",
+                "\x08\x01",
+                "\x12\x00",
+                "\x7f\x7f",
+            ],
+            seeds: seeds::onnx,
+            run: run::onnx,
+        },
+        Target {
             name: "config",
             about: "network configs (JSON): model::config",
             tokens: &[
@@ -449,6 +466,28 @@ mod run {
             promise(Some(values.len()) == len, || {
                 format!("tensor {key}: values for its shape")
             })?;
+        }
+        Ok(())
+    }
+
+    pub fn onnx(data: &[u8]) -> Broken {
+        use godeform_model::salient::SalientNet;
+        let Ok(graph) = godeform_model::onnx::parse(data) else {
+            return Ok(());
+        };
+        let Ok(net) =
+            SalientNet::from_graph(&graph, "fuzz", std::sync::Arc::new(godeform_gpu::Cpu))
+        else {
+            return Ok(());
+        };
+        let s = net.size();
+        if s <= 16 {
+            // Runs or fails with an error; a result is one value per input pixel.
+            if let Ok(out) = net.run(&vec![0.25; s * s * 3]) {
+                promise(out.len() == s * s, || {
+                    format!("{} outputs for a {s} x {s} input", out.len())
+                })?;
+            }
         }
         Ok(())
     }
@@ -815,6 +854,11 @@ mod seeds {
             out.extend([webp, tiff.into_inner(), bmp]);
         }
         Ok(out)
+    }
+
+    pub fn onnx() -> Result<Vec<Vec<u8>>> {
+        let weights: Vec<f32> = (0..91).map(|i| (i as f32 * 0.37).sin()).collect();
+        Ok(vec![godeform_model::onnx::sample_model(&weights)])
     }
 
     pub fn safetensors() -> Result<Vec<Vec<u8>>> {

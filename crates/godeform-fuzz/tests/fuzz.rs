@@ -40,6 +40,14 @@ fn every_seed_is_accepted_by_its_reader() {
                     godeform_model::weights::Weights::parse(seed, "seed".into()).is_ok()
                 }
                 "config" => godeform_model::config::ModelConfig::from_json(text, "seed").is_ok(),
+                "onnx" => godeform_model::onnx::parse(seed).is_ok_and(|g| {
+                    godeform_model::salient::SalientNet::from_graph(
+                        &g,
+                        "seed",
+                        std::sync::Arc::new(godeform_gpu::Cpu),
+                    )
+                    .is_ok()
+                }),
                 "mcap" => {
                     let mut read = godeform_core::io::mcap::read_bytes(seed, |_| true).unwrap();
                     let messages: Vec<_> = read.by_ref().collect();

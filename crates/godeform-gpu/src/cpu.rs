@@ -592,11 +592,12 @@ impl Backend for Cpu {
         Ok(host(vec![n, cout], out))
     }
 
-    /// Shifted products: the image zero-padded by `p = d (k - 1) / 2` on every side
+    /// Over a padded buffer: the image zero-padded by `p = d (k - 1) / 2` on every side
     /// and stored with rows of `w + 2p` pixels, the output computed on that wider grid
-    /// (its extra columns dropped at the end), where each kernel offset's inputs are one
-    /// contiguous `[h (w + 2p), Cin]` block of the padded buffer: one product per offset
-    /// added into the output, no gathering.
+    /// (its extra columns dropped at the end), where each kernel offset's inputs for a
+    /// run of output rows are one contiguous block of the buffer. Each block of
+    /// [`CONV_ROWS`] output rows (one task) copies its k^2 offsets' blocks side by side
+    /// and runs one product of inner dimension k^2 Cin.
     fn conv2d(
         &self,
         x: &Tensor,
@@ -619,8 +620,7 @@ impl Backend for Cpu {
         let rows = h * wp;
         let bias = bias.map(|b| b.host("conv2d")).transpose()?;
         let mut wide = vec![0f32; rows * cout];
-        // Blocks of CONV_ROWS output rows, one per task: the block's output and the
-        // offsets' input blocks stay in cache across the k^2 products.
+        // Blocks of CONV_ROWS output rows, one per task, each in cache while it is made.
         wide.par_chunks_mut(CONV_ROWS * cout.max(1))
             .enumerate()
             .for_each(|(block, dst)| {
@@ -633,28 +633,36 @@ impl Backend for Cpu {
                 if cin == 0 || cout == 0 {
                     return;
                 }
-                for t in 0..k * k {
-                    let start = (first + (t / k) * d * wp + (t % k) * d) * cin;
-                    // SAFETY: the block from `start` spans `m` rows of Cin values inside
-                    // `padded` (sized for the last offset of the last block), the
-                    // weights' block t is Cin x Cout, and `dst` is m x Cout, not aliased.
-                    unsafe {
-                        gemm_into(
-                            m,
-                            cout,
-                            cin,
-                            dst.as_mut_ptr(),
-                            cout,
-                            padded.as_ptr().add(start),
-                            cin,
-                            1,
-                            wv.as_ptr().add(t * cin * cout),
-                            cout,
-                            1,
-                            false,
-                            true,
-                        )
+                // The block's k^2 shifted inputs side by side, `[m, k^2 Cin]` (offset-major,
+                // as the weights' rows), so that one product with inner dimension k^2 Cin
+                // does the block.
+                let k2 = k * k;
+                let mut cols = vec![0f32; m * k2 * cin];
+                for (t, offset) in (0..k2).map(|t| (t, ((t / k) * d * wp + (t % k) * d) * cin)) {
+                    let src = &padded[first * cin + offset..];
+                    for r in 0..m {
+                        cols[(r * k2 + t) * cin..(r * k2 + t + 1) * cin]
+                            .copy_from_slice(&src[r * cin..(r + 1) * cin]);
                     }
+                }
+                // SAFETY: `cols` is m x k^2 Cin, the weights k^2 Cin x Cout (row-major
+                // [k^2, Cin, Cout]), and `dst` m x Cout, not aliased.
+                unsafe {
+                    gemm_into(
+                        m,
+                        cout,
+                        k2 * cin,
+                        dst.as_mut_ptr(),
+                        cout,
+                        cols.as_ptr(),
+                        k2 * cin,
+                        1,
+                        wv.as_ptr(),
+                        cout,
+                        1,
+                        false,
+                        true,
+                    )
                 }
             });
         let mut out = vec![0f32; h * w * cout];

@@ -25,6 +25,33 @@ const UNIFORM_BORDER: f64 = 0.9;
 /// channel. An image whose border is not one colour (under [`UNIFORM_BORDER`] of it),
 /// or with nothing but background, is an error that asks for a mask.
 pub fn background_mask(image: &Image<[u8; 3]>) -> Result<Image<bool>> {
+    let background = border_colour(image)?;
+    let is_background = |p: &[u8; 3]| near(p, &background);
+    let pixels: Vec<bool> = image.pixels.iter().map(|p| !is_background(p)).collect();
+    if !pixels.contains(&true) {
+        return Err(Error::input(
+            "image",
+            format!("holds nothing but its background colour {background:?}"),
+        ));
+    }
+    Ok(Image {
+        width: image.width,
+        height: image.height,
+        pixels,
+    })
+}
+
+/// Whether `p` is within [`BACKGROUND_TOLERANCE`] of `background` in every channel.
+fn near(p: &[u8; 3], background: &[u8; 3]) -> bool {
+    p.iter()
+        .zip(background)
+        .all(|(a, b)| a.abs_diff(*b) <= BACKGROUND_TOLERANCE)
+}
+
+/// The background colour of an image on one background colour (a render): the median
+/// of each channel over the border pixels, when at least [`UNIFORM_BORDER`] of them are
+/// within [`BACKGROUND_TOLERANCE`] of it; an error asking for a mask otherwise.
+pub fn border_colour(image: &Image<[u8; 3]>) -> Result<[u8; 3]> {
     let (w, h) = (image.width as usize, image.height as usize);
     if w == 0 || h == 0 || image.pixels.len() != w * h {
         return Err(Error::input("image", "has no pixels to find an object in"));
@@ -40,11 +67,7 @@ pub fn background_mask(image: &Image<[u8; 3]>) -> Result<Image<bool>> {
         channel.sort_unstable();
         *b = channel[channel.len() / 2];
     }
-    let is_background = |p: &[u8; 3]| {
-        p.iter()
-            .zip(&background)
-            .all(|(a, b)| a.abs_diff(*b) <= BACKGROUND_TOLERANCE)
-    };
+    let is_background = |p: &[u8; 3]| near(p, &background);
     let uniform = border.iter().filter(|p| is_background(p)).count();
     if (uniform as f64) < UNIFORM_BORDER * border.len() as f64 {
         return Err(Error::input(
@@ -55,18 +78,7 @@ pub fn background_mask(image: &Image<[u8; 3]>) -> Result<Image<bool>> {
             ),
         ));
     }
-    let pixels: Vec<bool> = image.pixels.iter().map(|p| !is_background(p)).collect();
-    if !pixels.contains(&true) {
-        return Err(Error::input(
-            "image",
-            format!("holds nothing but its background colour {background:?}"),
-        ));
-    }
-    Ok(Image {
-        width: image.width,
-        height: image.height,
-        pixels,
-    })
+    Ok(background)
 }
 
 /// The isolated image is at most this many pixels wide (the network reads 128 to 512).

@@ -412,8 +412,8 @@ fn attribute(a: &AttributeProto) -> std::result::Result<Attribute, String> {
     })
 }
 
-/// Model files built in tests (prost's encoding of the same messages).
-#[cfg(test)]
+/// Model files built for tests and the fuzzer's seeds (prost's encoding of the same
+/// messages).
 pub(crate) mod build {
     use super::*;
 
@@ -453,6 +453,8 @@ pub(crate) mod build {
     }
 
     /// A node of the default domain.
+    /// A node, for tests that build one.
+    #[cfg(test)]
     pub(crate) type NodeT = NodeProto;
 
     /// A node of the default domain (built).
@@ -528,6 +530,90 @@ pub(crate) mod build {
         }
         .encode_to_vec()
     }
+}
+
+/// A small model of every operator `salient` runs (a 5 x 5 input of 3 channels: a
+/// dilated convolution and its Relu, pooling, the shape arithmetic that sizes a resize,
+/// the resize, a channel concat, a 1 x 1 convolution, an add and a sigmoid), with its
+/// weights: the fuzzer's seed and the interpreter's test case. `weights` gives the
+/// convolutions' values: 81 + 3 (first, and its bias) + 6 + 1.
+#[doc(hidden)]
+pub fn sample_model(weights: &[f32]) -> Vec<u8> {
+    use build::*;
+    let at = |from: usize, n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| weights.get(from + i).copied().unwrap_or(0.5))
+            .collect()
+    };
+    let c = |name: &str, t| node("Constant", &[], name, vec![("value", A::T(t))]);
+    let nodes = vec![
+        node(
+            "Conv",
+            &["x", "w1", "b1"],
+            "c1",
+            vec![
+                ("dilations", A::Is(vec![2, 2])),
+                ("pads", A::Is(vec![2; 4])),
+                ("kernel_shape", A::Is(vec![3, 3])),
+            ],
+        ),
+        node("Relu", &["c1"], "r1", vec![]),
+        node(
+            "MaxPool",
+            &["r1"],
+            "p",
+            vec![
+                ("ceil_mode", A::I(1)),
+                ("kernel_shape", A::Is(vec![2, 2])),
+                ("strides", A::Is(vec![2, 2])),
+                ("pads", A::Is(vec![0; 4])),
+            ],
+        ),
+        node("Shape", &["r1"], "sh", vec![]),
+        c("i2", int64s("", &[], &[2])),
+        c("i3", int64s("", &[], &[3])),
+        node("Gather", &["sh", "i2"], "gh", vec![("axis", A::I(0))]),
+        node("Gather", &["sh", "i3"], "gw", vec![("axis", A::I(0))]),
+        node("Unsqueeze", &["gh"], "uh", vec![("axes", A::Is(vec![0]))]),
+        node("Unsqueeze", &["gw"], "uw", vec![("axes", A::Is(vec![0]))]),
+        node("Concat", &["uh", "uw"], "hw", vec![("axis", A::I(0))]),
+        node("Cast", &["hw"], "hw64", vec![("to", A::I(7))]),
+        node("Shape", &["p"], "ps", vec![]),
+        c("s0", int64s("", &[1], &[0])),
+        c("s2", int64s("", &[1], &[2])),
+        node("Slice", &["ps", "s0", "s2", "s0"], "nc", vec![]),
+        node("Concat", &["nc", "hw64"], "sizes", vec![("axis", A::I(0))]),
+        c("roi", floats("", &[0], &[], false)),
+        c("scales", floats("", &[0], &[], false)),
+        node(
+            "Resize",
+            &["p", "roi", "scales", "sizes"],
+            "u",
+            vec![
+                ("mode", A::S("linear")),
+                ("coordinate_transformation_mode", A::S("pytorch_half_pixel")),
+            ],
+        ),
+        node("Concat", &["u", "r1"], "cat", vec![("axis", A::I(1))]),
+        node(
+            "Conv",
+            &["cat", "w2", "b2"],
+            "c2",
+            vec![("kernel_shape", A::Is(vec![1, 1]))],
+        ),
+        node("Add", &["c2", "c2"], "a", vec![]),
+        node("Sigmoid", &["a"], "y", vec![]),
+    ];
+    model(
+        &[1, 3, 5, 5],
+        nodes,
+        vec![
+            floats("w1", &[3, 3, 3, 3], &at(0, 81), true),
+            floats("b1", &[3], &at(81, 3), false),
+            floats("w2", &[1, 6, 1, 1], &at(84, 6), true),
+            floats("b2", &[1], &at(90, 1), true),
+        ],
+    )
 }
 
 #[cfg(test)]

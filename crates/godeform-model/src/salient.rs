@@ -151,6 +151,11 @@ pub const MIN_COVER: f64 = 0.005;
 /// ... or more than this share: the network found no object apart from a background.
 pub const MAX_COVER: f64 = 0.95;
 
+/// The largest input side a network may read.
+const MAX_SIDE: usize = 2048;
+/// The most values a resize may produce (256 MB of f32; U-2-Net's largest map is 6.6 M).
+const MAX_RESIZED: usize = 1 << 26;
+
 /// A salient-object network loaded onto a backend.
 pub struct SalientNet {
     backend: Arc<dyn Backend>,
@@ -224,11 +229,14 @@ impl SalientNet {
             }
         };
         let size = match input.dims.as_slice() {
-            [Some(1) | None, Some(3), Some(h), Some(w)] if h == w && *h > 0 => *h,
+            [Some(1) | None, Some(3), Some(h), Some(w)] if h == w && *h > 0 && *h <= MAX_SIDE => *h,
             dims => {
                 return Err(weights_error(
                     file,
-                    format!("input {} is {dims:?}; expected [1, 3, S, S]", input.name),
+                    format!(
+                        "input {} is {dims:?}; expected [1, 3, S, S] with S at most {MAX_SIDE}",
+                        input.name
+                    ),
                 ));
             }
         };
@@ -482,7 +490,7 @@ impl SalientNet {
                     },
                     _ => return Err(Error::input("salient", "neither sizes nor scales given")),
                 };
-                if oh == 0 || ow == 0 || oh * ow > 1 << 26 {
+                if oh == 0 || ow == 0 || oh.saturating_mul(ow).saturating_mul(c) > MAX_RESIZED {
                     return Err(Error::input(
                         "salient",
                         format!("cannot resize to {oh} x {ow}"),
@@ -1032,7 +1040,7 @@ fn conv(node: &Node, graph: &Graph, backend: &dyn Backend) -> std::result::Resul
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::onnx::build::{A, floats, int64s, model, node};
+    use crate::onnx::build::{A, floats, model, node};
     use godeform_core::rng::Rng;
 
     fn random(rng: &mut Rng, n: usize) -> Vec<f32> {
@@ -1084,91 +1092,19 @@ mod tests {
     fn every_operator_matches_its_definition() {
         let mut rng = Rng::new(3);
         let (h, w) = (5usize, 5usize);
-        let w1 = random(&mut rng, 3 * 3 * 9);
-        let b1 = random(&mut rng, 3);
-        let w2 = random(&mut rng, 6);
-        let b2 = random(&mut rng, 1);
-        let empty = |n: &str| floats(n, &[0], &[], false);
-        let c = |name: &str, t| node("Constant", &[], name, vec![("value", A::T(t))]);
-        let nodes = vec![
-            node(
-                "Conv",
-                &["x", "w1", "b1"],
-                "c1",
-                vec![
-                    ("dilations", A::Is(vec![2, 2])),
-                    ("pads", A::Is(vec![2; 4])),
-                    ("kernel_shape", A::Is(vec![3, 3])),
-                ],
-            ),
-            node("Relu", &["c1"], "r1", vec![]),
-            node(
-                "MaxPool",
-                &["r1"],
-                "p",
-                vec![
-                    ("ceil_mode", A::I(1)),
-                    ("kernel_shape", A::Is(vec![2, 2])),
-                    ("strides", A::Is(vec![2, 2])),
-                    ("pads", A::Is(vec![0; 4])),
-                ],
-            ),
-            node("Shape", &["r1"], "sh", vec![]),
-            c("i2", int64s("", &[], &[2])),
-            c("i3", int64s("", &[], &[3])),
-            node("Gather", &["sh", "i2"], "gh", vec![("axis", A::I(0))]),
-            node("Gather", &["sh", "i3"], "gw", vec![("axis", A::I(0))]),
-            node("Unsqueeze", &["gh"], "uh", vec![("axes", A::Is(vec![0]))]),
-            node("Unsqueeze", &["gw"], "uw", vec![("axes", A::Is(vec![0]))]),
-            node("Concat", &["uh", "uw"], "hw", vec![("axis", A::I(0))]),
-            node("Cast", &["hw"], "hw64", vec![("to", A::I(7))]),
-            node("Shape", &["p"], "ps", vec![]),
-            c("s0", int64s("", &[1], &[0])),
-            c("s2", int64s("", &[1], &[2])),
-            node("Slice", &["ps", "s0", "s2", "s0"], "nc", vec![]),
-            node("Concat", &["nc", "hw64"], "sizes", vec![("axis", A::I(0))]),
-            c("roi", empty("")),
-            c("scales", empty("")),
-            node(
-                "Resize",
-                &["p", "roi", "scales", "sizes"],
-                "u",
-                vec![
-                    ("mode", A::S("linear")),
-                    ("coordinate_transformation_mode", A::S("pytorch_half_pixel")),
-                ],
-            ),
-            node("Concat", &["u", "r1"], "cat", vec![("axis", A::I(1))]),
-            node(
-                "Conv",
-                &["cat", "w2", "b2"],
-                "c2",
-                vec![("kernel_shape", A::Is(vec![1, 1]))],
-            ),
-            node("Add", &["c2", "c2"], "a", vec![]),
-            node("Sigmoid", &["a"], "y", vec![]),
-        ];
-        let bytes = model(
-            &[1, 3, h as i64, w as i64],
-            nodes,
-            vec![
-                floats("w1", &[3, 3, 3, 3], &w1, true),
-                floats("b1", &[3], &b1, false),
-                floats("w2", &[1, 6, 1, 1], &w2, true),
-                floats("b2", &[1], &b2, true),
-            ],
+        let weights = random(&mut rng, 91);
+        let (w1, b1, w2, b2) = (
+            &weights[..81],
+            &weights[81..84],
+            &weights[84..90],
+            &weights[90..],
         );
+        let bytes = onnx::sample_model(&weights);
         let mut g = onnx::parse(&bytes).unwrap();
-        let n = SalientNet::from_graph(&g, "t", Arc::new(godeform_gpu::Cpu)).unwrap();
-        assert!(
-            !n.steps.iter().any(|s| matches!(s.op, Op::Relu)),
-            "the Relu is fused into the convolution"
-        );
         let x = random(&mut rng, h * w * 3);
-        let got = n.run(&x).unwrap();
         // The reference.
         let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
-        let r1: Vec<f64> = conv(&x64, (h, w, 3), &w1, &b1, 3, 2)
+        let r1: Vec<f64> = conv(&x64, (h, w, 3), w1, b1, 3, 2)
             .into_iter()
             .map(|v| v.max(0.0))
             .collect();
@@ -1203,15 +1139,24 @@ mod tests {
                 }
             }
         }
-        let c2 = conv(&cat, (h, w, 6), &w2, &b2, 1, 1);
-        for (i, (&g, &c)) in got.iter().zip(&c2).enumerate() {
-            let want = 1.0 / (1.0 + (-2.0 * c).exp());
+        let c2 = conv(&cat, (h, w, 6), w2, b2, 1, 1);
+        for backend in godeform_gpu::backends_under_test().unwrap() {
+            let n = SalientNet::from_graph(&g, "t", backend.clone()).unwrap();
             assert!(
-                (f64::from(g) - want).abs() < 1e-5,
-                "pixel {i}: {g} instead of {want}"
+                !n.steps.iter().any(|s| matches!(s.op, Op::Relu)),
+                "the Relu is fused into the convolution"
             );
+            let got = n.run(&x).unwrap();
+            assert_eq!(got.len(), h * w);
+            for (i, (&g, &c)) in got.iter().zip(&c2).enumerate() {
+                let want = 1.0 / (1.0 + (-2.0 * c).exp());
+                assert!(
+                    (f64::from(g) - want).abs() < 1e-5,
+                    "{}: pixel {i}: {g} instead of {want}",
+                    backend.name()
+                );
+            }
         }
-        assert_eq!(got.len(), h * w);
         // Masks are found in square inputs of three channels.
         g.inputs[0].dims = vec![Some(1), Some(3), Some(5), Some(7)];
         let e = SalientNet::from_graph(&g, "t", Arc::new(godeform_gpu::Cpu))

@@ -18,7 +18,7 @@ pub struct SalientArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// The photo.
-    #[arg(long, default_value = "assets/examples/photos/coffee.png")]
+    #[arg(long, default_value = "assets/photos/coffee.png")]
     image: PathBuf,
     /// Timed runs after a warm-up (the best is reported).
     #[arg(long, default_value_t = 5)]
