@@ -235,14 +235,16 @@ pub struct Graph {
     pub outputs: Vec<Value>,
 }
 
-/// Reads the ONNX file at `path`.
+/// The largest ONNX file read (the full U-2-Net is 176 MB).
+pub const FILE_LIMIT: u64 = 1 << 30;
+
+/// Reads the ONNX file at `path`: a regular file of at most [`FILE_LIMIT`] bytes.
 pub fn read(path: &Path) -> Result<Graph> {
-    let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|error| Error::Read {
-        file: file.clone(),
-        error,
-    })?;
-    parse(&bytes).map_err(|reason| Error::Weights { file, reason })
+    let bytes = godeform_core::io::read_checked(path, "ONNX model", FILE_LIMIT, |_| Ok(()))?;
+    parse(&bytes).map_err(|reason| Error::Weights {
+        file: path.display().to_string(),
+        reason,
+    })
 }
 
 /// Parses the bytes of an ONNX file; the error says what is wrong.

@@ -47,7 +47,7 @@ pub(crate) fn read_bounded(path: &Path, format: &'static str) -> Result<Vec<u8>>
 /// of at most `limit` bytes whose first bytes (up to 64) `start` accepts: the format's
 /// signature is checked before the rest is read, so a large file of another kind costs
 /// no memory. `format` names the file's kind in the errors.
-pub(crate) fn read_checked(
+pub fn read_checked(
     path: &Path,
     format: &'static str,
     limit: u64,
