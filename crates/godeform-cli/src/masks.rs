@@ -6,7 +6,7 @@ use std::cell::OnceCell;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use godeform_core::io::image::read_mask;
 use godeform_core::render::Image;
 use godeform_gpu::Backend;
@@ -73,15 +73,7 @@ impl MaskFinder {
         }
         let path = match &self.weights {
             Some(p) => p.clone(),
-            None => salient::default_dir()
-                .map(|d| d.join(salient::SMALL.0))
-                .ok_or_else(|| {
-                    anyhow!(
-                        "finding the object's mask needs the salient-object network assets/salient/{}, which is missing: run {}, or give --mask with a mask file",
-                        salient::SMALL.0,
-                        salient::SETUP
-                    )
-                })?,
+            None => salient::default_weights()?,
         };
         let net = SalientNet::open(&path, Arc::clone(&self.backend))?;
         Ok(self.net.get_or_init(|| net))

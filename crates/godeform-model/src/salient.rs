@@ -53,6 +53,20 @@ pub fn default_dir() -> Option<PathBuf> {
         .find(|d| d.join(SMALL.0).exists())
 }
 
+/// The small network's file in [`default_dir`], or an error that names the set-up
+/// command when it is missing.
+pub fn default_weights() -> Result<PathBuf> {
+    default_dir()
+        .map(|d| d.join(SMALL.0))
+        .ok_or_else(|| Error::Read {
+            file: format!("assets/salient/{}", SMALL.0),
+            error: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("the salient-object network is missing: run {SETUP}, or give a mask"),
+            ),
+        })
+}
+
 /// What one node does, its attributes checked and its weights on the backend.
 enum Op {
     /// A convolution padded to keep the size ([`Conv2d`]'s weights `[k^2, Cin, Cout]`),

@@ -246,6 +246,14 @@ pub(crate) fn image_of<T>(
     })
 }
 
+/// The backend a `device` argument names (`"auto"`, `"cpu"`, `"gpu"`).
+pub(crate) fn open_backend(device: &str) -> PyResult<Arc<dyn Backend>> {
+    device
+        .parse::<DeviceChoice>()
+        .and_then(DeviceChoice::open)
+        .py_err()
+}
+
 impl Model {
     fn backend(&self) -> &dyn Backend {
         self.model.backend()
@@ -287,10 +295,7 @@ impl Model {
     #[new]
     #[pyo3(signature = (weights = None, config = None, device = "auto"))]
     fn new(weights: Option<PathBuf>, config: Option<PathBuf>, device: &str) -> PyResult<Self> {
-        let backend: Arc<dyn Backend> = device
-            .parse::<DeviceChoice>()
-            .and_then(DeviceChoice::open)
-            .py_err()?;
+        let backend = open_backend(device)?;
         let weights = match weights {
             Some(w) => w,
             None => godeform_model::default_model_dir()

@@ -2,16 +2,14 @@
 //! (`godeform_model::salient`), on numpy arrays.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
-use godeform_gpu::{Backend, DeviceChoice};
 use godeform_model::salient::{self, PixelBox};
-use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, borrow};
 use crate::error::IntoPy;
-use crate::model::image_of;
+use crate::model::{image_of, open_backend};
 
 /// U-2-Net loaded from its ONNX file (default: the small one in assets/salient/).
 #[pyclass(module = "godeform._native")]
@@ -36,20 +34,10 @@ impl SalientNet {
     #[new]
     #[pyo3(signature = (weights = None, device = "auto"))]
     fn new(weights: Option<PathBuf>, device: &str) -> PyResult<Self> {
-        let backend: Arc<dyn Backend> = device
-            .parse::<DeviceChoice>()
-            .and_then(DeviceChoice::open)
-            .py_err()?;
+        let backend = open_backend(device)?;
         let weights = match weights {
             Some(w) => w,
-            None => salient::default_dir()
-                .map(|d| d.join(salient::SMALL.0))
-                .ok_or_else(|| {
-                    PyFileNotFoundError::new_err(format!(
-                        "no salient-object network in assets/salient/: run {}",
-                        salient::SETUP
-                    ))
-                })?,
+            None => salient::default_weights().py_err()?,
         };
         Ok(SalientNet {
             net: salient::SalientNet::open(&weights, backend).py_err()?,

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use godeform_core::io::image::read_rgb;
 use godeform_gpu::every_backend;
 use godeform_gpu::profile::Counting;
@@ -32,14 +32,7 @@ pub struct SalientArgs {
 pub fn run(args: &SalientArgs) -> Result<()> {
     let path = match &args.model {
         Some(p) => p.clone(),
-        None => salient::default_dir()
-            .map(|d| d.join(salient::SMALL.0))
-            .with_context(|| {
-                format!(
-                    "no salient-object network in assets/salient/: run {}",
-                    salient::SETUP
-                )
-            })?,
+        None => salient::default_weights()?,
     };
     let image = read_rgb(&args.image)?;
     let (mut backends, missing) = every_backend();
