@@ -7,9 +7,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use godeform_core::fit::silhouette::{self, MaskTarget, Refinement};
+use godeform_core::geometry::mesh_deform::{BoundMesh, MeshDeformOptions};
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{read_rgb_cutout, write_mask};
-use godeform_core::io::read_depth_map;
+use godeform_core::io::{MESH_OUTPUT_EXTENSIONS, read_depth_map, read_mesh, write_mesh};
 use godeform_core::render::Image;
 use godeform_core::render::camera::{Camera, Intrinsics};
 use godeform_model::isolate::{TRAINING_FILL, background_mask, isolate};
@@ -21,8 +22,8 @@ use crate::Format;
 use crate::fit::{FitArgs, SilhouetteArgs};
 use crate::masks::{MaskArg, MaskFinder, ObjectMask};
 use crate::outputs::{
-    Deformation, isolated_mask, resized, with_outline, write_deformation_ply, write_mcap,
-    write_panel, write_turntable,
+    Deformation, deformed_surface, isolated_mask, resized, with_outline, write_deformation_ply,
+    write_mcap, write_panel, write_turntable,
 };
 use crate::recording::Recording;
 use crate::report::{self, DeformRun, DeformedImage};
@@ -141,6 +142,17 @@ pub struct Args {
     /// Also write an MCAP recording (Foxglove); with several images, a folder.
     #[arg(long)]
     mcap: Option<PathBuf>,
+    /// Also write the deformed template mesh (.ply, .obj or .glb, by extension; with
+    /// several images, a folder of PLYs): the template's surface moved through the
+    /// deformed points (split where its edges are longer than the points' spacing, ARAP
+    /// elsewhere), with the correspondence colour per vertex; drawn in --render.
+    #[arg(long, value_name = "MESH")]
+    mesh_out: Option<PathBuf>,
+    /// The template's surface for --mesh-out when --template has none of its own (a
+    /// prepared .safetensors or a point-only PLY): a mesh file the template's points
+    /// were sampled from [default: a shape folder's mesh.ply, or the template mesh].
+    #[arg(long, value_name = "MESH", requires = "mesh_out")]
+    template_mesh: Option<PathBuf>,
     /// Print the time, FLOPs and GFLOP/s of each stage (summed over the images) on
     /// stderr (in the JSON with --format json).
     #[arg(long)]
@@ -573,6 +585,45 @@ fn run_recording(
 /// Prints each image's result and the run's totals (text or one JSON object), and with
 /// --profile the time and FLOPs of each stage.
 /// What `run` checked and decided before the network runs.
+/// The template's surface for --mesh-out (--template-mesh, a shape folder's mesh.ply,
+/// or the template mesh itself) bound to the template's N points.
+fn bind_surface(args: &Args, many: bool, template: &PreparedTemplate) -> Result<BoundMesh> {
+    if let Some(out) = args.mesh_out.as_ref().filter(|_| !many) {
+        let ext = out
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_lowercase();
+        if !MESH_OUTPUT_EXTENSIONS.contains(&ext.as_str()) {
+            bail!(
+                "--mesh-out {}: cannot write a mesh as `{ext}` (expected .{})",
+                out.display(),
+                MESH_OUTPUT_EXTENSIONS.join(", .")
+            );
+        }
+    }
+    let path = match &args.template_mesh {
+        Some(p) => p.clone(),
+        None if args.template.is_dir() => args.template.join("mesh.ply"),
+        None => args.template.clone(),
+    };
+    let none = || {
+        anyhow::anyhow!(
+            "--mesh-out needs the template's surface, and {} has no faces: give the mesh its points were sampled from with --template-mesh",
+            path.display()
+        )
+    };
+    if path.extension().is_some_and(|e| e == "safetensors") {
+        return Err(none());
+    }
+    let mesh = read_mesh(&path)?;
+    if mesh.faces.is_empty() {
+        return Err(none());
+    }
+    BoundMesh::bind(&mesh, &template.points, MeshDeformOptions::default())
+        .with_context(|| format!("the template mesh {}", path.display()))
+}
+
 struct Plan {
     images: Vec<PathBuf>,
     /// One per image, or none.
@@ -587,6 +638,8 @@ struct Plan {
     out_base: PathBuf,
     /// Each image's output name.
     names: Vec<String>,
+    /// With --mesh-out, the template's surface bound to its points.
+    surface: Option<BoundMesh>,
 }
 
 impl Plan {
@@ -617,6 +670,7 @@ impl Plan {
             .clone()
             .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
         Ok(Plan {
+            surface: None,
             names: output_names(&images),
             fill: args.mask_fill.unwrap_or(TRAINING_FILL),
             images,
@@ -704,6 +758,14 @@ fn finish(
         deformed,
         Some(&template.source_index),
     )?;
+    let mut mesh = None;
+    if let (Some(surface), Some(at)) = (&plan.surface, &args.mesh_out) {
+        let deformed_mesh = deformed_surface(surface, &template.points, deformed)?;
+        let ext = at.extension().and_then(|e| e.to_str()).unwrap_or("ply");
+        let at = output(at, plan.many, name, if plan.many { "ply" } else { ext })?;
+        write_mesh(&at, &deformed_mesh)?;
+        mesh = Some((at, deformed_mesh));
+    }
     // Drawn from the estimated pose over the input image, else from the primary
     // template view next to the image.
     // The mask's outline drawn over the image: at the pose over the image as given,
@@ -735,6 +797,7 @@ fn finish(
         image: Some(&shown),
         truth: None,
         overlay: posed.is_some(),
+        mesh: mesh.as_ref().map(|m| &m.1),
     };
     if let Some(p) = &args.render {
         write_panel(&output(p, plan.many, name, "png")?, &d)?;
@@ -752,6 +815,7 @@ fn finish(
     Ok(DeformedImage {
         image: path.to_owned(),
         out,
+        mesh: mesh.map(|m| m.0),
         primary_view: primary,
         refinement,
         pose,
@@ -764,11 +828,14 @@ pub fn run(args: &Args) -> Result<()> {
         let template = model.load_prepared(&args.template)?;
         return run_recording(args, &model, &template, input, topic, out);
     }
-    let plan = Plan::new(args)?;
-    let images = &plan.images;
+    let mut plan = Plan::new(args)?;
     let (model, profiler) = args.model.load(args.profile)?;
     let start = Instant::now();
     let template = model.load_prepared(&args.template)?;
+    if args.mesh_out.is_some() {
+        plan.surface = Some(bind_surface(args, plan.many, &template)?);
+    }
+    let images = &plan.images;
     let prepared_in = start.elapsed().as_secs_f64();
     let cams: Vec<Camera> = model.template_cameras()?;
     let bar = crate::progress_bar(

@@ -149,6 +149,7 @@ pub fn run(args: &Args) -> Result<()> {
         image: image.as_ref(),
         truth: truth.as_deref(),
         overlay: false,
+        mesh: None,
     };
     if let Some(path) = &args.render {
         write_panel(path, &deformation)?;

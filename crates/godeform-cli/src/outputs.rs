@@ -8,9 +8,12 @@ use godeform_core::TriMesh;
 use godeform_core::Vec3;
 use godeform_core::geometry::cloud::{PointCloud, Scalars};
 use godeform_core::geometry::frame::Aabb;
+use godeform_core::geometry::mesh_deform::BoundMesh;
 use godeform_core::io::ply::{Encoding, write_ply};
 use godeform_core::render::camera::{Camera, Intrinsics, TEMPLATE_FOV_DEGREES, orbit_camera};
-use godeform_core::render::{Image, splat_colors, splat_points};
+use godeform_core::render::{
+    FaceColors, Image, RenderOptions, render_mesh, splat_colors, splat_points,
+};
 
 use crate::caption::{correspondence_legend, labelled};
 use crate::recording::{Recording, wall_clock_ns};
@@ -37,6 +40,9 @@ pub struct Deformation<'a> {
     /// Whether `camera` is the image's own camera at the object's estimated pose: the
     /// panel then also draws the result over the image.
     pub overlay: bool,
+    /// The deformed template mesh with its correspondence colours, when there is one
+    /// ([`deformed_surface`]).
+    pub mesh: Option<&'a TriMesh>,
 }
 
 /// How much of the overlaid result shows over the image.
@@ -45,9 +51,15 @@ const OVERLAY_OPACITY: f32 = 0.6;
 /// A colour per template point from its position in the template's bounding box, the
 /// same on the template and on its deformation, so correspondences show as colours.
 pub fn correspondence_colors(template: &[Vec3]) -> Result<Vec<[u8; 3]>> {
+    correspondence_colors_in(template, template)
+}
+
+/// The colours of [`correspondence_colors`] for `points` at rest (the template mesh's
+/// vertices), in the bounding box of the template's points `template`.
+pub fn correspondence_colors_in(template: &[Vec3], points: &[Vec3]) -> Result<Vec<[u8; 3]>> {
     let b = Aabb::of(template).context("template points")?;
     let size = (b.max - b.min).max(Vec3::splat(1e-9));
-    Ok(template
+    Ok(points
         .iter()
         .map(|&p| {
             let t = (p - b.min) / size;
@@ -100,6 +112,46 @@ pub fn write_deformation_ply(
     Ok(())
 }
 
+/// The template mesh moved through `deformed` (the images of the template's points
+/// `template`), each vertex coloured by its rest position as [`correspondence_colors`]
+/// colours the points.
+pub fn deformed_surface(
+    surface: &BoundMesh,
+    template: &[Vec3],
+    deformed: &[Vec3],
+) -> Result<TriMesh> {
+    let mut mesh = surface
+        .deform(deformed)
+        .context("deforming the template mesh")?
+        .mesh;
+    mesh.vertices.colors = Some(correspondence_colors_in(
+        template,
+        surface.mesh().positions(),
+    )?);
+    Ok(mesh)
+}
+
+/// `mesh` drawn from `camera`, each face in the mean colour of its vertices.
+fn mesh_tile(mesh: &TriMesh, camera: &Camera) -> Result<Image<[u8; 3]>> {
+    let colors = mesh.vertices.colors.as_deref().unwrap_or_default();
+    let faces: Vec<[u8; 3]> = mesh
+        .faces
+        .iter()
+        .map(|f| {
+            let sum = f.iter().fold([0u32; 3], |acc, &v| {
+                let c = colors.get(v as usize).copied().unwrap_or(TRUTH_COLOR);
+                [0, 1, 2].map(|i| acc[i] + u32::from(c[i]))
+            });
+            sum.map(|x| (x / 3) as u8)
+        })
+        .collect();
+    let options = RenderOptions {
+        background: BACKGROUND,
+        ..RenderOptions::default()
+    };
+    Ok(render_mesh(mesh, FaceColors::PerFace(&faces), camera, &options)?.rgb)
+}
+
 /// The `template_index` property of points whose template points are `index`, as int.
 pub fn template_index(index: &[u32]) -> Result<Scalars> {
     let values = index
@@ -136,6 +188,9 @@ pub fn tiles(d: &Deformation<'_>) -> Result<Vec<Tile>> {
     let draw = |points: &[Vec3]| splat_colors(points, &colors, d.camera, SPLAT_RADIUS, BACKGROUND);
     tiles.push(("template", draw(d.template)?));
     tiles.push(("result", draw(d.deformed)?));
+    if let Some(mesh) = d.mesh {
+        tiles.push(("mesh", mesh_tile(mesh, d.camera)?));
+    }
     if let (true, Some(image)) = (d.overlay, d.image) {
         tiles.push((
             "result over image",

@@ -81,6 +81,40 @@ fn identity_and_perfect_predictions_score_as_they_must_and_runs_resume() {
     );
     let oracle = cell(&all, "identity", false, Selection::Oracle);
     assert!(oracle.part_accuracy.unwrap() > 0.5, "{oracle:?}");
+    // Every template has a mesh: every pair has a mesh CD, and the identity's is that of
+    // the template's own (split) surface, sampled as the truth is.
+    assert!(all.iter().all(|r| r.mesh_cd.is_some()));
+    for r in all.iter().filter(|r| r.method == "identity").take(6) {
+        use godeform_core::geometry::chamfer::{ChamferOptions, chamfer};
+        use godeform_core::geometry::mesh_deform::{BoundMesh, MeshDeformOptions};
+        use godeform_core::io::ply::read_ply;
+        let shape =
+            |id: &str| shape_dir(&root, m.shapes.iter().find(|e| e.id == id).unwrap()).unwrap();
+        let template = shape(&r.template);
+        let points = read_ply(template.join("points.ply"))
+            .unwrap()
+            .vertices
+            .positions;
+        let truth = read_ply(shape(&r.target).join("points.ply"))
+            .unwrap()
+            .vertices
+            .positions;
+        let mesh = read_ply(template.join("mesh.ply")).unwrap();
+        let bound = BoundMesh::bind(&mesh, &points, MeshDeformOptions::default()).unwrap();
+        let samples =
+            godeform_core::geometry::sampling::sample_surface(bound.mesh(), truth.len(), 0)
+                .unwrap()
+                .positions;
+        let want = chamfer(&samples, &truth, ChamferOptions::default())
+            .unwrap()
+            .distance;
+        let got = r.mesh_cd.unwrap();
+        assert!(
+            (got - want).abs() <= 1e-3 * want,
+            "{}: mesh CD {got}, want {want}",
+            r.target
+        );
+    }
     let seen = cell(&all, "identity", true, Selection::Random);
     assert_eq!(
         seen.pairs,
@@ -371,6 +405,7 @@ fn paired_differences_match_a_direct_computation_on_random_results() {
                     category: "c".into(),
                     seen: i % 5 != 0,
                     cd: rng.next_f64() * 1e-2,
+                    mesh_cd: None,
                     emd: rng.next_f64() * 1e-1,
                     siou: rng.next_f64(),
                     part_accuracy: None,

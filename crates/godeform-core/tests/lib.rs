@@ -11,6 +11,7 @@ mod eval;
 mod fit;
 mod grasp;
 mod io;
+mod mesh_deform;
 mod mesh_formats;
 mod neighbors;
 mod render;

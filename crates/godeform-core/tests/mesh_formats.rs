@@ -629,3 +629,42 @@ fn ac3d_reads_old_mac_line_endings_and_keeps_only_the_finest_level_of_detail() {
         .to_string();
     assert!(e.contains("line 4"), "{e}");
 }
+
+/// The mesh writers: every output format read back by this crate's readers (trimesh
+/// reads the same files in tests/python/test_mesh_output.py): the same vertices in
+/// order, faces and, where the format keeps them, colours.
+#[test]
+fn written_meshes_read_back_with_their_faces_and_colours() {
+    let mut rng = Rng::new(5);
+    let (points, faces) = random_mesh(&mut rng, 60, 100);
+    let mut mesh = godeform_core::TriMesh::new(
+        points
+            .iter()
+            .map(|p| godeform_core::Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32))
+            .collect(),
+        faces.clone(),
+    );
+    mesh.vertices.colors = Some(
+        (0..60)
+            .map(|_| [(); 3].map(|_| rng.below(256) as u8))
+            .collect(),
+    );
+    let dir = std::env::temp_dir().join(format!("godeform-mesh-out-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for ext in godeform_core::io::MESH_OUTPUT_EXTENSIONS {
+        let path = dir.join(format!("m.{ext}"));
+        godeform_core::io::write_mesh(&path, &mesh).unwrap();
+        let back = read_mesh_file(&path).unwrap().mesh;
+        assert_eq!(back.positions(), mesh.positions(), "{ext}");
+        assert_eq!(back.faces, faces, "{ext}");
+        if ext != "glb" {
+            assert_eq!(back.vertices.colors, mesh.vertices.colors, "{ext}");
+        }
+    }
+    let err = godeform_core::io::write_mesh(dir.join("m.stl"), &mesh).unwrap_err();
+    assert!(
+        err.to_string().contains("expected .ply, .obj, .glb"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -87,6 +87,7 @@ impl Shown {
             image: Some(&self.image),
             truth: Some(&self.truth),
             overlay: false,
+            mesh: None,
         }
     }
 }

@@ -27,6 +27,8 @@ pub struct DeformedImage {
     pub image: PathBuf,
     /// The deformed template written for it.
     pub out: PathBuf,
+    /// `--mesh-out`: the deformed mesh written for it.
+    pub mesh: Option<PathBuf>,
     /// The template view the network took as primary.
     pub primary_view: usize,
     /// `--depth`: the refinement's energies.
@@ -62,7 +64,7 @@ pub fn print_deform_summary(format: Format, run: &DeformRun) -> Result<()> {
             let results: Vec<_> = run
                 .images
                 .iter()
-                .map(|d| json!({"image": d.image, "out": d.out, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
+                .map(|d| json!({"image": d.image, "out": d.out, "mesh": d.mesh, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
                 .collect();
             let stages: Vec<_> = run
                 .stages
@@ -98,8 +100,12 @@ pub fn print_deform_summary(format: Format, run: &DeformRun) -> Result<()> {
                     ),
                     None => String::new(),
                 };
+                let mesh = match &d.mesh {
+                    Some(m) => format!(", mesh {}", m.display()),
+                    None => String::new(),
+                };
                 outln!(
-                    "{} -> {} (primary view {}{refined}{posed})",
+                    "{} -> {}{mesh} (primary view {}{refined}{posed})",
                     d.image.display(),
                     d.out.display(),
                     d.primary_view
@@ -179,7 +185,7 @@ pub fn print_table(
                 .iter()
                 .map(|(seen, s)| {
                     format!(
-                        "{} {:?}: CD x1e3 / EMD x1e2 / S-IoU % / part acc % (ceiling %)",
+                        "{} {:?}: CD x1e3 (mesh) / EMD x1e2 / S-IoU % / part acc % (ceiling %)",
                         if *seen { "seen" } else { "unseen" },
                         s
                     )
@@ -196,8 +202,12 @@ pub fn print_table(
                         if c.pairs == 0 {
                             "-".into()
                         } else {
+                            let mesh = match c.mesh_cd {
+                                Some(m) => format!(" ({:.2})", m * 1e3),
+                                None => String::new(),
+                            };
                             format!(
-                                "{:.2} / {:.2} / {:.1} / {} ({}) ({} pairs)",
+                                "{:.2}{mesh} / {:.2} / {:.1} / {} ({}) ({} pairs)",
                                 c.cd * 1e3,
                                 c.emd * 1e2,
                                 c.siou * 100.0,

@@ -2,12 +2,14 @@
 //! each method's prediction for every test target under the template selections
 //! `random` (the manifest's seeded pairs), `retrieved` (chosen by an image encoder, given
 //! by the caller) and `oracle` (the template with the lowest ground-truth CD: an upper
-//! bound for retrieval), summarised in the layout of the paper's Table 1. Results are appended to a JSON-lines file as they come, so an
+//! bound for retrieval), and the CD of the template mesh moved through each prediction,
+//! summarised in the layout of the paper's Table 1. Results are appended to a JSON-lines file as they come, so an
 //! interrupted run resumes where it stopped.
 
 use std::collections::{HashMap, HashSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +20,8 @@ use crate::fit::silhouette::{MaskTarget, SilhouetteOptions, rotation_error_degre
 use crate::fit::{FitOptions, fit, refine};
 use crate::geometry::chamfer::{ChamferOptions, chamfer};
 use crate::geometry::emd::{EmdOptions, emd};
+use crate::geometry::mesh_deform::{BoundMesh, MeshDeformOptions};
+use crate::geometry::sampling::sample_surface;
 use crate::io::camera_json::read_camera;
 use crate::io::image::read_depth;
 use crate::io::image::read_mask;
@@ -110,6 +114,11 @@ pub struct PairResult {
     pub seen: bool,
     /// Chamfer distance (squared L2, both ways), canonical units.
     pub cd: f64,
+    /// The Chamfer distance of the template mesh moved through the prediction
+    /// ([`crate::geometry::mesh_deform`]), sampled at as many points as the ground
+    /// truth (seed 0), when the template has a mesh.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh_cd: Option<f64>,
     /// Exact EMD (mean L2 of the optimal bijection).
     pub emd: f64,
     /// Silhouette IoU from the target's camera.
@@ -299,6 +308,33 @@ fn points(path: &Path) -> Result<Vec<Vec3>> {
 struct Labelled {
     points: Vec<Vec3>,
     parts: Option<Vec<String>>,
+    /// The shape folder.
+    dir: PathBuf,
+    /// Its `mesh.ply` bound to `points`, when there is one (bound when first needed).
+    surface: OnceLock<std::result::Result<Option<BoundMesh>, String>>,
+}
+
+impl Labelled {
+    /// The shape's mesh bound to its points, `None` when it has no `mesh.ply`.
+    fn surface(&self) -> Result<Option<&BoundMesh>> {
+        let bound = self.surface.get_or_init(|| {
+            let path = self.dir.join("mesh.ply");
+            if !path.exists() {
+                return Ok(None);
+            }
+            read_ply(&path)
+                .and_then(|mesh| {
+                    BoundMesh::bind(&mesh, &self.points, MeshDeformOptions::default())
+                        .map_err(|e| e.in_file(&path))
+                })
+                .map(Some)
+                .map_err(|e| e.to_string())
+        });
+        match bound {
+            Ok(b) => Ok(b.as_ref()),
+            Err(e) => Err(Error::invalid("template mesh", e.clone())),
+        }
+    }
 }
 
 /// `dir/points.ply` with its part names.
@@ -306,6 +342,8 @@ fn labelled(dir: &Path) -> Result<Labelled> {
     let cloud = read_ply(dir.join("points.ply"))?.vertices;
     let parts = point_parts(dir, &cloud)?;
     Ok(Labelled {
+        dir: dir.to_path_buf(),
+        surface: OnceLock::new(),
         points: cloud.positions,
         parts,
     })
@@ -536,6 +574,14 @@ fn score(
             .points
         }
     };
+    let mesh_cd = match template_of(templates, &template)?.surface()? {
+        Some(surface) => {
+            let moved = surface.deform(&predicted)?;
+            let samples = sample_surface(&moved.mesh, gt.len(), 0)?;
+            Some(chamfer(&samples.positions, gt, ChamferOptions::default())?.distance)
+        }
+        None => None,
+    };
     let part_accuracy = match (template_parts, &truth.parts) {
         (Some(t), Some(g)) if t.len() == predicted.len() => {
             Some(part_accuracy(&predicted, t, gt, g)?)
@@ -559,6 +605,7 @@ fn score(
         part_accuracy,
         part_ceiling,
         pose,
+        mesh_cd,
         cd: chamfer(&predicted, gt, ChamferOptions::default())?.distance,
         emd: emd(&predicted, gt, EmdOptions::default())?.distance,
         siou: silhouette_iou(&predicted, gt, &camera, options.splat_radius)?,
@@ -897,6 +944,11 @@ impl PairResult {
         let share = |v: f64| (0.0..=1.0).contains(&v);
         let checks = [
             ("cd", distance(self.cd), self.cd),
+            (
+                "mesh_cd",
+                self.mesh_cd.is_none_or(distance),
+                self.mesh_cd.unwrap_or(0.0),
+            ),
             ("emd", distance(self.emd), self.emd),
             ("siou", share(self.siou), self.siou),
             (
@@ -924,6 +976,8 @@ impl PairResult {
 pub struct Cell {
     /// Mean CD.
     pub cd: f64,
+    /// Mean [`PairResult::mesh_cd`], when every pair has one.
+    pub mesh_cd: Option<f64>,
     /// Mean EMD.
     pub emd: f64,
     /// Mean S-IoU.
@@ -1084,6 +1138,10 @@ pub fn cell(results: &[PairResult], method: &str, seen: bool, selection: Selecti
     };
     Cell {
         cd: mean(|r| r.cd),
+        mesh_cd: rows
+            .iter()
+            .all(|r| r.mesh_cd.is_some())
+            .then(|| mean(|r| r.mesh_cd.unwrap_or(0.0))),
         emd: mean(|r| r.emd),
         siou: mean(|r| r.siou),
         part_accuracy: mean_of(|r| r.part_accuracy),

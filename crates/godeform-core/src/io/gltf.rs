@@ -1,4 +1,4 @@
-//! glTF 2.0 reading (`.gltf` with its buffers, `.glb`), through the `gltf` crate's
+//! glTF 2.0 reading and writing. Reading (`.gltf` with its buffers, `.glb`) goes through the `gltf` crate's
 //! document model: every mesh primitive of the default scene (or of every scene's root
 //! nodes when none is named the default; or every mesh once when the file has no
 //! nodes), moved by its node's world transform, as triangles (`TRIANGLES`,
@@ -10,6 +10,11 @@
 //! be `FLOAT` `VEC3` accessors (quantised positions, `KHR_mesh_quantization`, are refused),
 //! indices unsigned scalars; sparse accessors are refused. glTF's units are metres and
 //! its up axis is +y.
+//!
+//! Writing ([`encode_glb`]): one binary `.glb` of one node and one mesh primitive:
+//! `POSITION` (`FLOAT` `VEC3` with its bounds), `COLOR_0` (`FLOAT` `VEC3`, linear 0..1,
+//! the colours divided by 255) when the mesh has colours, and `UNSIGNED_INT` indices;
+//! coordinates written as they are (no change of units or axes).
 
 use std::path::Path;
 
@@ -19,6 +24,7 @@ use gltf::accessor::{DataType, Dimensions};
 use gltf::mesh::Mode;
 
 use crate::error::{Error, Result};
+use crate::geometry::mesh::TriMesh;
 use crate::io::polygons::{MeshBuilder, MeshFile};
 
 const FORMAT: &str = "glTF";
@@ -55,6 +61,96 @@ fn check_position_accessors(root: &gltf::json::Root) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// GLB chunk types and the container's magic and version.
+const GLB_MAGIC: &[u8; 4] = b"glTF";
+const GLB_JSON: &[u8; 4] = b"JSON";
+const GLB_BIN: &[u8; 4] = b"BIN\0";
+
+/// Encodes `mesh` as one binary glTF (`.glb`).
+pub fn encode_glb(mesh: &TriMesh) -> Result<Vec<u8>> {
+    mesh.validate()?;
+    let n = mesh.vertices.len();
+    if n == 0 || mesh.faces.is_empty() {
+        return Err(Error::invalid(
+            "mesh",
+            "a glTF mesh needs vertices and faces",
+        ));
+    }
+    let b = crate::geometry::frame::Aabb::of(mesh.positions())?;
+    let mut bin: Vec<u8> = Vec::with_capacity(n * 24 + mesh.faces.len() * 12);
+    let mut views = Vec::new();
+    let mut view = |bin: &mut Vec<u8>, bytes: &[u8], target: u32| {
+        let offset = bin.len();
+        bin.extend_from_slice(bytes);
+        views.push(serde_json::json!({
+            "buffer": 0, "byteOffset": offset, "byteLength": bytes.len(), "target": target,
+        }));
+        views.len() - 1
+    };
+    const ARRAY_BUFFER: u32 = 34962;
+    const ELEMENT_ARRAY_BUFFER: u32 = 34963;
+    const FLOAT: u32 = 5126;
+    const UNSIGNED_INT: u32 = 5125;
+    let floats = |values: &mut dyn Iterator<Item = f32>| -> Vec<u8> {
+        values.flat_map(f32::to_le_bytes).collect()
+    };
+    let positions = floats(&mut mesh.positions().iter().flat_map(|p| p.to_array()));
+    let mut accessors = vec![serde_json::json!({
+        "bufferView": view(&mut bin, &positions, ARRAY_BUFFER), "componentType": FLOAT,
+        "count": n, "type": "VEC3", "min": b.min.to_array(), "max": b.max.to_array(),
+    })];
+    let mut attributes = serde_json::json!({"POSITION": 0});
+    if let Some(colors) = &mesh.vertices.colors {
+        let bytes = floats(&mut colors.iter().flat_map(|c| c.map(|x| f32::from(x) / 255.0)));
+        attributes["COLOR_0"] = accessors.len().into();
+        accessors.push(serde_json::json!({
+            "bufferView": view(&mut bin, &bytes, ARRAY_BUFFER), "componentType": FLOAT,
+            "count": n, "type": "VEC3",
+        }));
+    }
+    let indices: Vec<u8> = mesh
+        .faces
+        .iter()
+        .flatten()
+        .flat_map(|i| i.to_le_bytes())
+        .collect();
+    accessors.push(serde_json::json!({
+        "bufferView": view(&mut bin, &indices, ELEMENT_ARRAY_BUFFER),
+        "componentType": UNSIGNED_INT, "count": mesh.faces.len() * 3, "type": "SCALAR",
+    }));
+    let json = serde_json::json!({
+        "asset": {"version": "2.0", "generator": "godeform"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": "deformed"}],
+        "meshes": [{"primitives": [{
+            "attributes": attributes, "indices": accessors.len() - 1, "mode": 4,
+        }]}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": bin.len()}],
+    });
+    let mut json = serde_json::to_vec(&json)
+        .map_err(|e| Error::invalid("mesh", format!("cannot be encoded as glTF JSON: {e}")))?;
+    // Chunks are padded to 4 bytes: JSON with spaces, the binary chunk with zeros.
+    json.resize(json.len().next_multiple_of(4), b' ');
+    bin.resize(bin.len().next_multiple_of(4), 0);
+    let total = 12 + 8 + json.len() + 8 + bin.len();
+    let length = |x: usize| {
+        u32::try_from(x).map_err(|_| Error::invalid("mesh", "is too large for one GLB file"))
+    };
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(GLB_MAGIC);
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&length(total)?.to_le_bytes());
+    for (kind, chunk) in [(GLB_JSON, &json), (GLB_BIN, &bin)] {
+        out.extend_from_slice(&length(chunk.len())?.to_le_bytes());
+        out.extend_from_slice(kind);
+        out.extend_from_slice(chunk);
+    }
+    Ok(out)
 }
 
 /// Parses a `.glb` or `.gltf` file's bytes. Buffers named by relative URIs are read

@@ -132,6 +132,32 @@ pub fn read_mesh_file(path: impl AsRef<Path>) -> Result<MeshFile> {
     })
 }
 
+/// The extensions [`write_mesh`] writes.
+pub const MESH_OUTPUT_EXTENSIONS: [&str; 3] = ["ply", "obj", "glb"];
+
+/// Writes `mesh` by extension (any case): binary `.ply` (faces, colours as `red green
+/// blue` and every vertex property), `.obj` (colours after the positions) or `.glb`
+/// (colours as `COLOR_0`), atomically ([`write_atomically`]).
+pub fn write_mesh(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<()> {
+    let path = path.as_ref();
+    let bytes = match extension(path).as_str() {
+        "ply" => ply::encode_ply(mesh, ply::Encoding::BinaryLittleEndian),
+        "obj" => obj::encode_obj(mesh),
+        "glb" => gltf::encode_glb(mesh),
+        other => {
+            return Err(Error::invalid(
+                path.display().to_string(),
+                format!(
+                    "cannot write a mesh as `{other}` (expected .{})",
+                    MESH_OUTPUT_EXTENSIONS.join(", .")
+                ),
+            ));
+        }
+    }
+    .map_err(|e| e.in_file(path))?;
+    write_atomically(path, &bytes)
+}
+
 /// Reads a mesh or point cloud by extension ([`read_mesh_file`]); faces skipped for
 /// having fewer than 3 distinct vertices are reported once on stderr with their count,
 /// and each of the reader's warnings on a line of its own.

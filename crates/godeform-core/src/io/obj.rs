@@ -1,10 +1,11 @@
-//! Wavefront OBJ reading: `v` positions (with optional per-vertex colours), `f` faces in
+//! Wavefront OBJ reading and writing. Reading: `v` positions (with optional per-vertex colours), `f` faces in
 //! any of the `i`, `i/t`, `i//n`, `i/t/n` forms with positive or negative (relative)
 //! indices, polygons split into fans of triangles, `o` and `g` names as the faces'
 //! sub-objects. Texture coordinates, normals and materials are skipped. A UTF-8
 //! byte-order mark is ignored; faces with fewer than 3 distinct vertices (`f 12 13`,
 //! which some exporters write for edges) are skipped and counted, as trimesh and assimp
-//! do.
+//! do. Writing ([`encode_obj`]): `v x y z` (with `r g b` in 0..1 after it when the mesh
+//! has colours, the extension MeshLab, trimesh and Open3D read) and `f a b c`, 1-based.
 
 use glam::Vec3;
 
@@ -13,6 +14,27 @@ use crate::geometry::mesh::TriMesh;
 use crate::io::polygons::{MeshBuilder, MeshFile, universal_lines};
 
 const FORMAT: &str = "OBJ";
+
+/// Encodes `mesh` as OBJ text: positions (and colours), then faces.
+pub fn encode_obj(mesh: &TriMesh) -> Result<Vec<u8>> {
+    use std::fmt::Write;
+    mesh.validate()?;
+    let mut out = String::with_capacity(mesh.vertices.len() * 40 + mesh.faces.len() * 24);
+    out.push_str("# written by godeform\n");
+    let colors = mesh.vertices.colors.as_deref();
+    for (i, p) in mesh.positions().iter().enumerate() {
+        let _ = write!(out, "v {} {} {}", p.x, p.y, p.z);
+        if let Some(c) = colors {
+            let [r, g, b] = c[i].map(|x| f32::from(x) / 255.0);
+            let _ = write!(out, " {r:.6} {g:.6} {b:.6}");
+        }
+        out.push('\n');
+    }
+    for f in &mesh.faces {
+        let _ = writeln!(out, "f {} {} {}", f[0] + 1, f[1] + 1, f[2] + 1);
+    }
+    Ok(out.into_bytes())
+}
 
 /// Parses OBJ text into a mesh.
 pub fn parse_obj(data: &[u8]) -> Result<TriMesh> {
