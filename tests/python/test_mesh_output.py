@@ -96,3 +96,62 @@ def test_a_template_without_a_surface_is_refused_with_what_to_do(tmp_path):
         "--out", tmp_path / "d.ply", "--mesh-out", tmp_path / "m.stl",
     )
     assert out.returncode == 2 and "expected .ply, .obj, .glb" in out.stderr, out.stderr
+
+
+def arap_energy(rest, x, edges):
+    """ARAP with uniform weights over directed `edges` (both ways), each vertex's rotation
+    optimal (numpy SVD with the reflection fix), and its gradient with the rotations held."""
+    n = len(rest)
+    e, e2 = rest[edges[:, 0]] - rest[edges[:, 1]], x[edges[:, 0]] - x[edges[:, 1]]
+    s = np.zeros((n, 3, 3))
+    np.add.at(s, edges[:, 0], e[:, :, None] * e2[:, None, :])
+    u, _, vt = np.linalg.svd(s)
+    r = vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)
+    flip = np.linalg.det(r) < 0
+    u[flip, :, -1] *= -1
+    r = vt.transpose(0, 2, 1) @ u.transpose(0, 2, 1)
+    residual = e2 - np.einsum("kij,kj->ki", r[edges[:, 0]], e)
+    gradient = np.zeros_like(x)
+    np.add.at(gradient, edges[:, 0], 2 * residual)
+    np.add.at(gradient, edges[:, 1], -2 * residual)
+    return (residual**2).sum(), gradient
+
+
+def test_bound_mesh_minimises_its_energy_by_an_independent_computation():
+    """On a bumpy grid whose bound points are some of its vertices (no splitting, no
+    pull), godeform's result is where scipy's L-BFGS on the energy written in numpy
+    finds nothing lower, and the numpy gradient vanishes there."""
+    from scipy.optimize import minimize
+
+    import godeform
+
+    rng = np.random.default_rng(3)
+    side = 8
+    i, j = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    rest = np.stack([i.ravel() * 0.1, rng.uniform(0, 0.03, side * side), j.ravel() * 0.1], 1).astype(np.float32)
+    v = (i * side + j)[:-1, :-1].ravel()
+    faces = np.concatenate([np.stack([v, v + 1, v + side], 1), np.stack([v + 1, v + side + 1, v + side], 1)]).astype(np.uint32)
+    chosen = rng.choice(side * side, 20, replace=False)
+    points = rest[chosen]
+    for rigidity in [0.1, 1.0]:
+        bound = godeform.BoundMesh(rest, faces, points, max_edge=1e6, rigidity=rigidity, anchor=0.0, iterations=5000, tolerance=1e-14)
+        np.testing.assert_array_equal(bound.vertices, rest)
+        target = points + np.stack([np.zeros(20), 0.4 * points[:, 0] ** 2, 0.2 * points[:, 0] * points[:, 2]], 1).astype(np.float32)
+        x, energy = bound.deform(target)
+        edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+        edges = np.unique(np.sort(edges, 1), axis=0)
+        edges = np.concatenate([edges, edges[:, ::-1]])
+
+        def total(flat):
+            y = flat.reshape(-1, 3)
+            a, ga = arap_energy(rest.astype(np.float64), y, edges)
+            d = y[chosen] - target
+            g = rigidity * ga
+            np.add.at(g, chosen, 2 * d)
+            return (d**2).sum() + rigidity * a, g.ravel()
+
+        e_godeform, g = total(x.astype(np.float64).ravel())
+        assert abs(e_godeform - energy) <= 1e-5 * e_godeform
+        assert np.abs(g).max() < 1e-3 * np.abs(target - points).max()
+        best = minimize(total, x.astype(np.float64).ravel(), jac=True, method="L-BFGS-B", options={"maxiter": 2000, "gtol": 1e-12})
+        assert best.fun >= e_godeform * (1 - 1e-4), (best.fun, e_godeform)

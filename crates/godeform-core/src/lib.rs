@@ -88,6 +88,7 @@
 //!   chunks).
 //!
 //! With no features the crate depends on glam, bytemuck and thiserror only.
+
 #![warn(missing_docs)]
 
 pub mod cancel;
@@ -112,3 +113,8 @@ pub use parallel::threads;
 
 /// Re-export of the vector type used throughout.
 pub use glam::Vec3;
+
+/// The crate README's examples, compiled and run as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -11,6 +11,7 @@ mod fitting;
 mod grasp;
 mod interrupt;
 mod io;
+mod mesh;
 mod metrics;
 mod model;
 mod neighbors;
@@ -53,5 +54,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PreparedTemplate>()?;
     m.add_class::<salient::SalientNet>()?;
     m.add_class::<neighbors::Graph>()?;
+    m.add_class::<mesh::BoundMesh>()?;
     Ok(())
 }

@@ -13,10 +13,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use base64::Engine;
+use godeform_core::TriMesh;
 use godeform_core::Vec3;
 use godeform_core::data::dataset::{Manifest, read_manifest, shape_dir};
 use godeform_core::data::eval::{PairResult, Selection, cell, merge_results, paired};
 use godeform_core::geometry::frame::Aabb;
+use godeform_core::geometry::mesh_deform::{BoundMesh, MeshDeformOptions};
 use godeform_core::io::camera_json::read_camera;
 use godeform_core::io::image::{encode_rgb, read_rgb};
 use godeform_core::io::ply::read_ply;
@@ -25,7 +27,9 @@ use godeform_core::render::camera::Camera;
 use serde_json::json;
 
 use crate::caption::labelled;
-use crate::outputs::{Deformation, correspondence_colors, resized, side_by_side, stacked, tiles};
+use crate::outputs::{
+    Deformation, correspondence_colors, deformed_surface, resized, side_by_side, stacked, tiles,
+};
 
 /// Arguments of `godeform report`.
 #[derive(clap::Args)]
@@ -76,6 +80,8 @@ pub struct Shown {
     template_points: Vec<Vec3>,
     deformed: Vec<Vec3>,
     truth: Vec<Vec3>,
+    /// The template mesh moved through the prediction, when the template has one.
+    mesh: Option<TriMesh>,
 }
 
 impl Shown {
@@ -87,7 +93,7 @@ impl Shown {
             image: Some(&self.image),
             truth: Some(&self.truth),
             overlay: false,
-            mesh: None,
+            mesh: self.mesh.as_ref(),
         }
     }
 }
@@ -122,6 +128,20 @@ pub fn shown_targets(
         };
         let (target, template) = (shape(&r.target)?, shape(&r.template)?);
         let camera = read_camera(target.join("views/00/camera.json"))?;
+        let template_points = points(template.join("points.ply"))?;
+        let deformed = points(dir.join(format!("{}__{}.ply", r.target, r.template)))?;
+        let surface = template.join("mesh.ply");
+        let mesh = if surface.exists() {
+            let bound = BoundMesh::bind(
+                &read_ply(&surface)?,
+                &template_points,
+                MeshDeformOptions::default(),
+            )
+            .with_context(|| surface.display().to_string())?;
+            Some(deformed_surface(&bound, &template_points, &deformed)?)
+        } else {
+            None
+        };
         shown.push(Shown {
             category: r.category.clone(),
             target: r.target.clone(),
@@ -135,9 +155,10 @@ pub fn shown_targets(
                 intrinsics: camera.intrinsics.resized(GRID_TILE, GRID_TILE),
                 ..camera
             },
-            template_points: points(template.join("points.ply"))?,
-            deformed: points(dir.join(format!("{}__{}.ply", r.target, r.template)))?,
+            template_points,
+            deformed,
             truth: points(target.join("points.ply"))?,
+            mesh,
         });
     }
     Ok(shown)
@@ -203,7 +224,8 @@ fn column_name((seen, s): (bool, Selection)) -> String {
     )
 }
 
-/// Table 1: a row per method, a cell per column: CD x1e3 / EMD x1e2 / S-IoU %.
+/// Table 1: a row per method, a cell per column: CD x1e3 (the moved mesh's, when every
+/// pair has one) / EMD x1e2 / S-IoU %.
 fn table(results: &[PairResult]) -> String {
     let cols = columns(results);
     let mut out = String::from("<table><tr><th>method</th>");
@@ -218,9 +240,13 @@ fn table(results: &[PairResult]) -> String {
             if c.pairs == 0 {
                 out.push_str("<td>-</td>");
             } else {
+                let mesh = match c.mesh_cd {
+                    Some(m) => format!(" ({:.2})", m * 1e3),
+                    None => String::new(),
+                };
                 let _ = write!(
                     out,
-                    "<td>{:.2} / {:.2} / {:.1} <small>({})</small></td>",
+                    "<td>{:.2}{mesh} / {:.2} / {:.1} <small>({})</small></td>",
                     c.cd * 1e3,
                     c.emd * 1e2,
                     c.siou * 100.0,

@@ -1,7 +1,8 @@
 """godeform: shape recovery by template deformation.
 
 This package exposes the Rust geometry core on numpy arrays (``godeform.chamfer``,
-``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, mesh silhouettes, IO) and,
+``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, mesh silhouettes, IO,
+``godeform.BoundMesh``: a template mesh moved through its points' deformation) and,
 in ``godeform.torch``, autograd-ready losses for PyTorch, and the network itself:
 ``godeform.Model`` prepares a template and deforms it onto images (``godeform.pipeline``).
 
@@ -19,6 +20,7 @@ import numpy as np
 
 from . import _native
 from ._native import (
+    BoundMesh,
     Graph,
     KdTree,
     farthest_point_sampling,
@@ -35,6 +37,7 @@ from ._native import (
 from .pipeline import Deformation, Model
 
 __all__ = [
+    "BoundMesh",
     "ChamferResult",
     "Deformation",
     "EmdResult",
