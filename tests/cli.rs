@@ -1025,9 +1025,16 @@ fn eval_scores_the_model_with_retrieved_templates_and_resumes() {
     assert_eq!(rows.len(), 12, "{rows:?}");
     // Generated templates have meshes: each pair's moved mesh is scored too, and the
     // table's cells carry its mean.
-    assert!(rows.iter().all(|r| r.mesh_cd.is_some_and(|m| m > 0.0)), "{rows:?}");
+    assert!(
+        rows.iter().all(|r| r.mesh_cd.is_some_and(|m| m > 0.0)),
+        "{rows:?}"
+    );
     let table: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    assert!(table["table"][0]["cells"][0]["scores"]["mesh_cd"].as_f64().is_some());
+    assert!(
+        table["table"][0]["cells"][0]["scores"]["mesh_cd"]
+            .as_f64()
+            .is_some()
+    );
     let manifest: godeform_core::data::dataset::Manifest =
         serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
             .unwrap();

@@ -236,7 +236,7 @@ def test_export_errors_name_the_key(tiny_setup, tmp_path):
         "missing key 'pose_embed.bias'": {k: v for k, v in state.items() if k != "pose_embed.bias"},
         "unexpected key 'pose_embed.scale'": state | {"pose_embed.scale": torch.ones(3)},
         r"key 'time_embed.fc1.weight' has shape \(64, 3\), expected \(64, 64\)": state | {"time_embed.fc1.weight": torch.ones(64, 3)},
-        "key 'pose_embed.bias' has dtype torch.float16": state | {"pose_embed.bias": state["pose_embed.bias"].half()},
+        "key 'pose_embed.bias' has dtype torch.int32": state | {"pose_embed.bias": state["pose_embed.bias"].int()},
     }
     for message, broken in cases.items():
         save_file(broken, str(tmp_path / "w.safetensors"))

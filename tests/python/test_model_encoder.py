@@ -2,6 +2,7 @@
 tiny configs saved with ``save_pretrained``, loaded into our modules from the safetensors
 file, outputs compared (float32)."""
 
+import copy
 import dataclasses
 import json
 
@@ -111,3 +112,38 @@ def test_bicubic_resize_equals_pillow_on_random_sizes(rng):
 def test_preprocess_rejects_non_uint8_images():
     with pytest.raises(ValueError, match="uint8"):
         preprocess(np.zeros((8, 8, 3), np.float32), C.tiny().encoder, C.tiny().preprocess)
+
+
+def test_hf_checkpoint_folders_load_as_the_cli_reads_them(tmp_path):
+    """Sharded safetensors with their index, bfloat16 and float16 weights (converted to
+    float32), and a pickle-only folder refused with the conversion hint."""
+    from godeform.model.export import WeightsError
+
+    hf, hf_config = saved_hf_model("dinov3", tmp_path / "f32")
+    config = C.EncoderConfig.from_hf(hf_config, image_size=32)
+    for dtype, shard in [(torch.bfloat16, "30KB"), (torch.float16, "10GB")]:
+        folder = tmp_path / str(dtype)
+        copy.deepcopy(hf).to(dtype).save_pretrained(folder, max_shard_size=shard)
+        sharded = (folder / "model.safetensors.index.json").exists()
+        assert sharded == (dtype == torch.bfloat16), list(folder.iterdir())
+        vit = ViT(config)
+        load_weights(vit, folder)
+        want = {k: v.to(dtype).float() for k, v in hf.state_dict().items()}
+        got = vit.state_dict()
+        assert all(torch.equal(got[k], want[k]) for k in got), dtype
+    # An index that puts a key in the wrong shard.
+    folder = tmp_path / str(torch.bfloat16)
+    index = json.loads((folder / "model.safetensors.index.json").read_text())
+    key, shard = next(iter(index["weight_map"].items()))
+    other = next(s for s in set(index["weight_map"].values()) if s != shard)
+    index["weight_map"][key] = other
+    (folder / "model.safetensors.index.json").write_text(json.dumps(index))
+    with pytest.raises(WeightsError, match="against the index"):
+        load_weights(ViT(config), folder)
+    # A pickle checkpoint: refused, saying how to convert it.
+    pickled = tmp_path / "pickle"
+    hf.save_pretrained(pickled, safe_serialization=False)
+    assert (pickled / "pytorch_model.bin").exists()
+    for path in [pickled, pickled / "pytorch_model.bin"]:
+        with pytest.raises(WeightsError, match="pickle.*save_pretrained"):
+            load_weights(ViT(config), path)

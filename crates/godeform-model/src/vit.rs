@@ -206,8 +206,17 @@ fn check_bias(w: &mut Weights, key: &str, present: bool, n: usize) -> Result<Opt
 
 impl Vit {
     /// Loads `dir/config.json` and the weights of `dir` ([`Weights::read_pretrained`]:
-    /// `model.safetensors` or sharded) onto `backend`.
+    /// `model.safetensors` or sharded) onto `backend`. A file in place of the folder is
+    /// an error that says a folder is expected.
     pub fn from_pretrained(dir: &Path, backend: std::sync::Arc<dyn Backend>) -> Result<Vit> {
+        if dir.is_file() {
+            return Err(Error::Weights {
+                file: dir.display().to_string(),
+                reason: "is a file; an image encoder checkpoint is a Hugging Face folder \
+                         (config.json with model.safetensors or its shards): give its folder"
+                    .into(),
+            });
+        }
         let config_path = dir.join("config.json");
         let text = std::fs::read_to_string(&config_path).map_err(|error| Error::Read {
             file: config_path.display().to_string(),

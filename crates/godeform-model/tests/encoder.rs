@@ -122,4 +122,14 @@ fn a_config_that_does_not_fit_the_weights_names_the_key() {
         err.starts_with("w.safetensors: not a safetensors file"),
         "{err}"
     );
+    // The weights file given where the checkpoint folder is expected.
+    let file = dir.join("model.safetensors");
+    let err = Vit::from_pretrained(&file, Arc::new(godeform_gpu::Cpu))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("is a file") && err.contains("give its folder"),
+        "{err}"
+    );
 }

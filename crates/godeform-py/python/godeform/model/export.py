@@ -9,6 +9,7 @@ encoder's are Hugging Face's behind the prefix ``encoder.``, so an HF ``DINOv3Vi
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import torch
@@ -36,27 +37,75 @@ def save(model: GODeform, weights: str | Path, config: str | Path, trained_steps
     Path(config).write_text(model.config.to_json())
 
 
+#: Floating dtypes a weights file may hold: converted to float32 on loading, as the CLI does.
+FLOAT_DTYPES = (torch.float32, torch.float16, torch.bfloat16, torch.float64)
+
+#: Why a pickle checkpoint is refused, and how to convert it (the CLI says the same).
+PICKLE_HINT = (
+    "holds only pytorch_model.bin, a pickle, which godeform does not read; convert it once with "
+    "`python -c \"from transformers import AutoModel; AutoModel.from_pretrained('DIR').save_pretrained('DIR', safe_serialization=True)\"`"
+)
+
+
+def _shards(path: Path) -> list[tuple[Path, set[str] | None]]:
+    """The safetensors files of ``path`` with the keys each must hold (``None``: any):
+    the file itself, or a Hugging Face checkpoint folder's ``model.safetensors`` or the
+    shards its ``model.safetensors.index.json`` names, as the CLI reads them."""
+    if path.suffix in (".bin", ".pt", ".pth") or path.name == "pytorch_model.bin":
+        raise WeightsError(f"{path}: a pickle, which godeform does not read; " + PICKLE_HINT.split("; ", 1)[1])
+    if not path.is_dir():
+        return [(path, None)]
+    if (path / "model.safetensors").exists():
+        return [(path / "model.safetensors", None)]
+    index = path / "model.safetensors.index.json"
+    if not index.exists():
+        if (path / "pytorch_model.bin").exists():
+            raise WeightsError(f"{path}: {PICKLE_HINT}")
+        raise WeightsError(f"{path}: has neither model.safetensors nor model.safetensors.index.json")
+    try:
+        weight_map = json.loads(index.read_text())["weight_map"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise WeightsError(f"{index}: no \"weight_map\" object ({e})") from None
+    if not isinstance(weight_map, dict) or not weight_map:
+        raise WeightsError(f"{index}: the weight_map is empty or not an object")
+    shards: dict[str, set[str]] = {}
+    for key, shard in weight_map.items():
+        if not isinstance(shard, str) or Path(shard).name != shard or shard in ("", ".", ".."):
+            raise WeightsError(f"{index}: weight_map[{key!r}] is not a plain file name: {shard!r}")
+        shards.setdefault(shard, set()).add(key)
+    return [(path / shard, keys) for shard, keys in sorted(shards.items())]
+
+
 def load_weights(module: nn.Module, path: str | Path, may_miss: tuple[str, ...] = ()) -> None:
-    """Loads the safetensors file ``path`` into ``module``: every key of its ``state_dict``
-    must be there with the same shape, in float32, and nothing else; a ``WeightsError``
-    names the first key that is missing, unexpected, or of the wrong shape or dtype. Keys
-    in ``may_miss`` (a fine-tune's new modules) keep the module's values when missing."""
+    """Loads the weights at ``path`` into ``module``: a safetensors file, or a Hugging Face
+    checkpoint folder (``model.safetensors``, or the shards of its index, each key in the
+    shard the index gives it); float16, bfloat16 and float64 tensors are converted to
+    float32. Every key of the module's ``state_dict`` must be there with the same shape,
+    and nothing else; a ``WeightsError`` names the first key that is missing, unexpected,
+    or of the wrong shape or dtype, or says how to convert a pickle checkpoint. Keys in
+    ``may_miss`` (a fine-tune's new modules) keep the module's values when missing."""
+    path = Path(path)
     expected = module.state_dict()
     state = {}
-    with safe_open(str(path), framework="pt") as f:
-        keys = list(f.keys())
-        for key in sorted(set(expected) - set(keys) - set(may_miss)):
-            raise WeightsError(f"{path}: missing key '{key}' (expected shape {tuple(expected[key].shape)})")
-        for key in keys:
-            if key not in expected:
-                raise WeightsError(f"{path}: unexpected key '{key}'")
-            t = f.get_tensor(key)
-            if t.dtype != torch.float32:
-                raise WeightsError(f"{path}: key '{key}' has dtype {t.dtype}, expected torch.float32")
-            if t.shape != expected[key].shape:
-                raise WeightsError(f"{path}: key '{key}' has shape {tuple(t.shape)}, expected {tuple(expected[key].shape)}")
-            state[key] = t
-    for key in set(may_miss) & set(expected) - set(keys):
+    for file, wanted in _shards(path):
+        with safe_open(str(file), framework="pt") as f:
+            held = set(f.keys())
+            if wanted is not None and wanted != held:
+                key = sorted(wanted - held or held - wanted)[0]
+                where = "is not in" if key in wanted else "is in"
+                raise WeightsError(f"{file}: key '{key}' {where} this shard, against the index")
+            for key in sorted(held):
+                if key not in expected:
+                    raise WeightsError(f"{file}: unexpected key '{key}'")
+                t = f.get_tensor(key)
+                if t.dtype not in FLOAT_DTYPES:
+                    raise WeightsError(f"{file}: key '{key}' has dtype {t.dtype}, expected a float (float32, float16, bfloat16 or float64)")
+                if t.shape != expected[key].shape:
+                    raise WeightsError(f"{file}: key '{key}' has shape {tuple(t.shape)}, expected {tuple(expected[key].shape)}")
+                state[key] = t.to(torch.float32)
+    for key in sorted(set(expected) - set(state) - set(may_miss)):
+        raise WeightsError(f"{path}: missing key '{key}' (expected shape {tuple(expected[key].shape)})")
+    for key in set(may_miss) & set(expected) - set(state):
         state[key] = expected[key]
     module.load_state_dict(state, strict=True)
 
