@@ -302,14 +302,47 @@ def test_compressed_and_foxglove_frames_decode_like_the_png(tmp_path):
     common = ["--template", tmp_path / "t.ply", "--weights", tmp_path / "model.safetensors", "--device", "cpu"]
     assert run("deform", *common, "--image", tmp_path / "x.png", "--mask", "none", "--out", tmp_path / "x.ply").returncode == 0
     want = godeform.read_mesh(str(tmp_path / "x.ply"))["vertices"]
+    # Foxglove's protobuf encodings, written by Foxglove's own writer and schemas.
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from mcap_protobuf.writer import Writer as ProtobufWriter
+
+    with open(tmp_path / "pb.mcap", "wb") as f:
+        pw = ProtobufWriter(f)
+        pw.write_message("/pb/raw", RawImage(frame_id="cam_optical", width=56, height=40, encoding="rgb8", step=168, data=im.tobytes()), log_time=1, publish_time=1)
+        pw.write_message("/pb/compressed", CompressedImage(frame_id="cam_optical", format="png", data=buf.getvalue()), log_time=2, publish_time=2)
+        pw.finish()
     from mcap.reader import make_reader
-    for topic in ("/compressed", "/raw"):
-        out = run("deform", *common, "--mcap-in", tmp_path / "log.mcap", "--topic", topic, "--out-mcap", tmp_path / "o.mcap")
+    from mcap_protobuf.decoder import DecoderFactory
+
+    for log, topic in [("log.mcap", "/compressed"), ("log.mcap", "/raw"), ("pb.mcap", "/pb/raw"), ("pb.mcap", "/pb/compressed")]:
+        out = run("deform", *common, "--mcap-in", tmp_path / log, "--topic", topic, "--out-mcap", tmp_path / "o.mcap", "--format", "json")
         assert out.returncode == 0, out.stderr
         with open(tmp_path / "o.mcap", "rb") as f:
-            (data,) = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == "/godeform/deformed"]
+            messages = [(c.topic, m) for _, c, m in make_reader(f).iter_messages()]
+        (data,) = [m.data for t, m in messages if t == "/godeform/deformed"]
         cloud = np.frombuffer(base64.b64decode(json.loads(data)["data"]), dtype=np.uint8).reshape(-1, 16)
         assert np.array_equal(cloud[:, :12].copy().view(np.float32), want), topic
+        # Every input message is copied (the other channel too), and /tf places the
+        # image's frame (its frame_id; "camera" for the JSON frame, which has none) in
+        # the object's at the frame's time.
+        with open(tmp_path / log, "rb") as f:
+            given = sum(1 for _ in make_reader(f).iter_messages())
+        assert json.loads(out.stdout)["copied"] == given == 2
+        assert sorted(t for t, _ in messages if not t.startswith(("/godeform", "/tf"))) == sorted({"log.mcap": ["/compressed", "/raw"], "pb.mcap": ["/pb/raw", "/pb/compressed"]}[log])
+        (tf,) = [json.loads(m.data) for t, m in messages if t == "/tf"]
+        assert tf["parent_frame_id"] == "object" and tf["child_frame_id"] == {"/compressed": "cam", "/raw": "camera"}.get(topic, "cam_optical")
+    # The copied protobuf messages still decode with Foxglove's decoder.
+    with open(tmp_path / "o.mcap", "rb") as f:
+        decoded = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/pb/raw"])]
+    assert decoded[0].width == 56 and decoded[0].frame_id == "cam_optical"
+    # A protobuf message cut short is reported and skipped, not read past its end.
+    with open(tmp_path / "bad.mcap", "wb") as f:
+        pw = ProtobufWriter(f)
+        pw.write_message("/pb/raw", RawImage(width=56, height=40, encoding="rgb8", step=168, data=im.tobytes()[:100]), log_time=1, publish_time=1)
+        pw.finish()
+    out = run("deform", *common, "--mcap-in", tmp_path / "bad.mcap", "--topic", "/pb/raw", "--out-mcap", tmp_path / "b.mcap", "--format", "json")
+    assert out.returncode == 0 and "do not hold a 56 x 40 rgb8 image" in json.loads(out.stdout)["skipped"][0]["reason"], out.stdout
 
 
 def test_a_jpeg_target_deforms_like_the_png_of_its_pixels(tmp_path):

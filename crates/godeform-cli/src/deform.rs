@@ -104,14 +104,16 @@ pub struct Args {
     #[arg(long, requires_all = ["topic", "out_mcap"], conflicts_with_all = ["images", "images_from", "masks", "masks_from", "depths"])]
     mcap_in: Option<PathBuf>,
     /// The image topic of --mcap-in (sensor_msgs/msg/Image or CompressedImage in CDR,
-    /// foxglove.RawImage or CompressedImage in JSON).
+    /// foxglove.RawImage or CompressedImage in JSON or protobuf).
     #[arg(long)]
     topic: Option<String>,
     /// Deform on every k-th frame of the topic.
     #[arg(long, default_value_t = 1)]
     every: usize,
-    /// The output recording: the input image channel and, at each processed frame's
-    /// time, the deformed template as a Foxglove point cloud (`/godeform/deformed`).
+    /// The output recording: every message of the input (all channels) and, at each
+    /// processed frame's time, the deformed template as a Foxglove point cloud
+    /// (`/godeform/deformed`, object frame) and `/tf` placing the camera (the image's
+    /// `frame_id`) in the object's frame as the template view the network took as primary.
     #[arg(long)]
     out_mcap: Option<PathBuf>,
     /// A text file listing target images, one path per line (relative to the file).
@@ -489,8 +491,10 @@ fn write_pose(path: &Path, template: &PreparedTemplate, p: &Posed) -> Result<ser
     Ok(value)
 }
 
-/// `--mcap-in`: deforms on the frames of `topic`, writing the image channel and the
-/// deformed clouds time-aligned; undecodable frames are reported and skipped.
+/// `--mcap-in`: deforms on the frames of `topic`, writing every message of the input
+/// (all channels copied) with, at each processed frame's time, the deformed cloud and
+/// `/tf`, the camera of the template view the network took as primary in the object's
+/// frame (child frame: the image's `frame_id`); undecodable frames are reported and skipped.
 fn run_recording(
     args: &Args,
     model: &GoDeform,
@@ -502,10 +506,11 @@ fn run_recording(
     if args.every == 0 {
         bail!("--every must be at least 1");
     }
-    let mut messages = godeform_core::io::mcap::open(input, |t| t == topic)?;
+    let mut messages = godeform_core::io::mcap::open(input, |_| true)?;
     let colors = crate::outputs::correspondence_colors(&template.points)?;
-    let (mut frames, mut done, mut skipped) = (0usize, 0usize, Vec::new());
-    // Created at the first frame, so that a recording with none leaves no output.
+    let cams = model.template_cameras()?;
+    let (mut frames, mut done, mut skipped, mut copied) = (0usize, 0usize, Vec::new(), 0usize);
+    // Created at the first message; dropped unfinished (no file) when no frame came.
     let mut rec: Option<Recording> = None;
     let began = Instant::now();
     for message in &mut messages {
@@ -514,6 +519,10 @@ fn run_recording(
             None => rec.insert(Recording::create(out)?),
         };
         rec.copy(&message)?;
+        copied += 1;
+        if message.channel.topic != topic {
+            continue;
+        }
         frames += 1;
         if (frames - 1) % args.every != 0 {
             continue;
@@ -529,8 +538,12 @@ fn run_recording(
                 message.channel.message_encoding
             );
         }
-        let image = match godeform_core::io::frames::decode(schema, &message.data) {
-            Ok(im) => im,
+        let frame = match godeform_core::io::frames::decode(
+            schema,
+            &message.channel.message_encoding,
+            &message.data,
+        ) {
+            Ok(frame) => frame,
             Err(e) => {
                 eprintln!(
                     "godeform: skipped the frame at {} ns: {e:#}",
@@ -540,12 +553,17 @@ fn run_recording(
                 continue;
             }
         };
-        let out = model.deform_images(template, &[image], args.steps)?;
-        if let Some(d) = out.first() {
+        let deformed = model.deform_images(template, &[frame.image], args.steps)?;
+        if let Some(d) = deformed.first() {
             rec.points("/godeform/deformed", message.log_time, &d.points, &colors)?;
+            let camera = cams
+                .get(d.primary_view)
+                .context("the primary view is not a template view")?;
+            rec.transform(message.log_time, &frame.frame_id, camera)?;
             done += 1;
         }
     }
+    let rec = rec.filter(|_| frames > 0);
     let damage = messages.damage().cloned();
     let Some(rec) = rec else {
         let damage =
@@ -569,11 +587,12 @@ fn run_recording(
             "{}",
             json!({
                 "out": out, "frames": frames, "deformed": done, "skipped": skipped, "seconds": seconds,
+                "copied": copied,
                 "damage": damage.as_ref().map(|(at, reason)| json!({"byte": at, "reason": reason})),
             })
         ),
         Format::Text => outln!(
-            "{frames} frames on {topic}: {done} deformed, {} skipped, in {seconds:.2} s; wrote {}",
+            "{frames} frames on {topic}: {done} deformed, {} skipped, in {seconds:.2} s; wrote {} (every one of the input's {copied} messages copied)",
             skipped.len(),
             out.display()
         ),

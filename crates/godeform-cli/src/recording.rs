@@ -242,16 +242,23 @@ impl Recording {
                 "P": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
             }),
         )?;
+        self.transform(ns, CAMERA_FRAME, camera)
+    }
+
+    /// `camera`'s pose in the object's frame on `/tf`: the transform from the object
+    /// frame (parent) to the camera frame `frame` (child; [`CAMERA_FRAME`] when empty).
+    pub fn transform(&mut self, ns: u64, frame: &str, camera: &Camera) -> Result<()> {
         let pose = camera.world_from_camera;
         let q = glam::Quat::from_mat3(&pose.rotation);
         let t = pose.translation;
+        let child = if frame.is_empty() { CAMERA_FRAME } else { frame };
         self.write(
             "/tf",
             "foxglove.FrameTransform",
             ns,
             json!({
                 "timestamp": time(ns), "parent_frame_id": OBJECT_FRAME,
-                "child_frame_id": CAMERA_FRAME,
+                "child_frame_id": child,
                 "translation": {"x": t.x, "y": t.y, "z": t.z},
                 "rotation": {"x": q.x, "y": q.y, "z": q.z, "w": q.w},
             }),
@@ -343,7 +350,8 @@ impl Recording {
         )
     }
 
-    /// Writes the summary and closes the file.
+    /// Writes the summary and closes the file; a recording dropped unfinished leaves no
+    /// file (its partial file is removed).
     pub fn finish(mut self) -> Result<()> {
         self.writer
             .finish()
@@ -355,5 +363,13 @@ impl Recording {
             )
         })?;
         Ok(())
+    }
+}
+
+impl Drop for Recording {
+    /// Removes the partial file of a recording that was not finished (after
+    /// [`Recording::finish`] it is gone already).
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.partial);
     }
 }

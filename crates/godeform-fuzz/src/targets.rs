@@ -510,9 +510,10 @@ mod run {
                 .as_ref()
                 .map_or("", |s| s.name.as_str());
             if frames::supported(schema, &message.channel.message_encoding)
-                && let Ok(im) = frames::decode(schema, &message.data)
+                && let Ok(frame) =
+                    frames::decode(schema, &message.channel.message_encoding, &message.data)
             {
-                check_image("frame", &im)?;
+                check_image("frame", &frame.image)?;
             }
         }
         Ok(())
@@ -945,7 +946,29 @@ mod seeds {
         let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
         let raw_json = serde_json::json!({"width": w, "height": h, "step": w * 3, "encoding": "rgb8", "data": b64(&rgb)});
         let compressed_json = serde_json::json!({"format": "png", "data": b64(&png)});
-        let messages: [(&str, &str, &str, Vec<u8>); 4] = [
+        // Protobuf as Foxglove's SDKs write it: (field << 3 | wire type), then the value.
+        let field = |v: &mut Vec<u8>, number: u8, bytes: &[u8]| {
+            v.push(number << 3 | 2);
+            let mut n = bytes.len();
+            while n >= 0x80 {
+                v.push((n as u8 & 0x7f) | 0x80);
+                n >>= 7;
+            }
+            v.push(n as u8);
+            v.extend_from_slice(bytes);
+        };
+        let mut raw_protobuf = Vec::new();
+        for (number, value) in [(2u8, w), (3, h), (5, w * 3)] {
+            raw_protobuf.push(number << 3 | 5);
+            raw_protobuf.extend_from_slice(&value.to_le_bytes());
+        }
+        field(&mut raw_protobuf, 4, b"rgb8");
+        field(&mut raw_protobuf, 6, &rgb);
+        field(&mut raw_protobuf, 7, b"cam");
+        let mut compressed_protobuf = Vec::new();
+        field(&mut compressed_protobuf, 3, b"png");
+        field(&mut compressed_protobuf, 2, &png);
+        let messages: [(&str, &str, &str, Vec<u8>); 6] = [
             ("/ros/raw", "sensor_msgs/msg/Image", "cdr", cdr_image),
             (
                 "/ros/compressed",
@@ -965,6 +988,13 @@ mod seeds {
                 "json",
                 serde_json::to_vec(&compressed_json)?,
             ),
+            ("/pb/raw", "foxglove.RawImage", "protobuf", raw_protobuf),
+            (
+                "/pb/compressed",
+                "foxglove.CompressedImage",
+                "protobuf",
+                compressed_protobuf,
+            ),
         ];
         let mut out = Vec::new();
         for compression in [
@@ -978,10 +1008,10 @@ mod seeds {
             for (n, (topic, schema, encoding, data)) in messages.iter().enumerate() {
                 let schema_id = writer.add_schema(
                     schema,
-                    if *encoding == "cdr" {
-                        "ros2msg"
-                    } else {
-                        "jsonschema"
+                    match *encoding {
+                        "cdr" => "ros2msg",
+                        "protobuf" => "protobuf",
+                        _ => "jsonschema",
                     },
                     b"",
                 )?;

@@ -52,10 +52,10 @@ fn every_seed_is_accepted_by_its_reader() {
                     let mut read = godeform_core::io::mcap::read_bytes(seed, |_| true).unwrap();
                     let messages: Vec<_> = read.by_ref().collect();
                     assert_eq!(read.damage(), None);
-                    messages.len() == 4
+                    messages.len() == 6
                         && messages.iter().all(|m| {
                             let schema = &m.channel.schema.as_ref().unwrap().name;
-                            godeform_core::io::frames::decode(schema, &m.data).is_ok()
+                            godeform_core::io::frames::decode(schema, &m.channel.message_encoding, &m.data).is_ok()
                         })
                 }
                 "manifest" => godeform_core::data::dataset::parse_manifest(text).is_ok(),

@@ -1,6 +1,8 @@
 //! Camera frames from robot recordings (MCAP): ROS 2 `sensor_msgs/msg/Image` and
 //! `sensor_msgs/msg/CompressedImage` (CDR), and Foxglove `RawImage` / `CompressedImage`
-//! (JSON), decoded to RGB. A frame that cannot be decoded is an error for that frame.
+//! (JSON, or protobuf as Foxglove's own SDKs write them: `foxglove.RawImage` width 2,
+//! height 3 and step 5 fixed32, encoding 4, data 6; `foxglove.CompressedImage` data 2,
+//! format 3; other fields skipped), decoded to RGB. A frame that cannot be decoded is an error for that frame.
 //! Raw frames are held to the same pixel limit as image files
 //! ([`super::image::max_pixels`]).
 
@@ -64,13 +66,137 @@ impl<'a> Cdr<'a> {
         self.take(n, 1)
     }
 
-    /// `std_msgs/Header`: stamp (sec, nanosec) and frame id, skipped.
-    fn header(&mut self) -> Result<()> {
+    /// `std_msgs/Header`: stamp (sec, nanosec), skipped, and the frame id.
+    fn header(&mut self) -> Result<String> {
         self.u32()?;
         self.u32()?;
-        self.string()?;
-        Ok(())
+        self.string()
     }
+}
+
+fn protobuf_error(reason: impl Into<String>) -> Error {
+    Error::format("Foxglove image protobuf", reason)
+}
+
+/// A protobuf field's value by wire type.
+#[derive(Clone, Copy, Debug)]
+enum Wire<'a> {
+    Varint(u64),
+    /// Skipped: no Foxglove image field is 64-bit.
+    Fixed64,
+    Bytes(&'a [u8]),
+    Fixed32(u32),
+}
+
+/// The fields of one protobuf message in order: (field number, value). Groups (wire
+/// types 3 and 4, deprecated) and lengths past the end are errors.
+fn protobuf_fields(data: &[u8]) -> Result<Vec<(u64, Wire<'_>)>> {
+    let mut pos = 0usize;
+    let varint = |pos: &mut usize| -> Result<u64> {
+        let mut value = 0u64;
+        for shift in (0..64).step_by(7) {
+            let byte = *data
+                .get(*pos)
+                .ok_or_else(|| protobuf_error("the message ends inside a varint"))?;
+            *pos += 1;
+            value |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                return Ok(value);
+            }
+        }
+        Err(protobuf_error("a varint longer than 10 bytes"))
+    };
+    let take = |pos: &mut usize, n: u64| -> Result<&[u8]> {
+        let end = usize::try_from(n)
+            .ok()
+            .and_then(|n| pos.checked_add(n))
+            .filter(|&e| e <= data.len())
+            .ok_or_else(|| protobuf_error(format!("a field of {n} bytes at byte {pos} ends past the message")))?;
+        let out = &data[*pos..end];
+        *pos = end;
+        Ok(out)
+    };
+    let mut fields = Vec::new();
+    while pos < data.len() {
+        let tag = varint(&mut pos)?;
+        let value = match tag & 7 {
+            0 => Wire::Varint(varint(&mut pos)?),
+            1 => {
+                take(&mut pos, 8)?;
+                Wire::Fixed64
+            }
+            2 => {
+                let n = varint(&mut pos)?;
+                Wire::Bytes(take(&mut pos, n)?)
+            }
+            5 => {
+                let b = take(&mut pos, 4)?;
+                Wire::Fixed32(u32::from_le_bytes(b.try_into().unwrap_or_default()))
+            }
+            other => {
+                return Err(protobuf_error(format!(
+                    "field {} has wire type {other}, which a Foxglove image does not use",
+                    tag >> 3
+                )));
+            }
+        };
+        fields.push((tag >> 3, value));
+    }
+    Ok(fields)
+}
+
+/// A Foxglove `RawImage` or `CompressedImage` in protobuf.
+fn decode_foxglove_protobuf(schema: &str, data: &[u8]) -> Result<Frame> {
+    let fields = protobuf_fields(data)?;
+    // The last occurrence of a field wins, as protobuf parsers do.
+    let last = |number: u64| fields.iter().rev().find(|(n, _)| *n == number).map(|(_, v)| *v);
+    let bytes = |number: u64, name: &str| -> Result<&[u8]> {
+        match last(number) {
+            Some(Wire::Bytes(b)) => Ok(b),
+            None => Ok(&[]),
+            Some(_) => Err(protobuf_error(format!("`{name}` (field {number}) is not length-delimited"))),
+        }
+    };
+    let text = |number: u64, name: &str| -> Result<String> {
+        std::str::from_utf8(bytes(number, name)?)
+            .map(str::to_owned)
+            .map_err(|_| protobuf_error(format!("`{name}` (field {number}) is not UTF-8")))
+    };
+    if schema == "foxglove.RawImage" {
+        let size = |number: u64, name: &str| -> Result<u32> {
+            match last(number) {
+                Some(Wire::Fixed32(v)) => Ok(v),
+                Some(Wire::Varint(v)) => u32::try_from(v)
+                    .map_err(|_| protobuf_error(format!("`{name}` is {v}, not below 2^32"))),
+                None => Ok(0),
+                Some(_) => Err(protobuf_error(format!("`{name}` (field {number}) is not an integer"))),
+            }
+        };
+        Ok(Frame {
+            image: raw(
+                size(2, "width")?,
+                size(3, "height")?,
+                size(5, "step")?,
+                &text(4, "encoding")?,
+                bytes(6, "data")?,
+            )?,
+            frame_id: text(7, "frame_id")?,
+        })
+    } else {
+        Ok(Frame {
+            image: compressed(&text(3, "format")?, bytes(2, "data")?)?,
+            frame_id: text(4, "frame_id")?,
+        })
+    }
+}
+
+/// A decoded camera frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// The image, RGB.
+    pub image: Image<[u8; 3]>,
+    /// The message's coordinate frame (its `frame_id`; empty when it gives none).
+    pub frame_id: String,
 }
 
 /// Raw pixels of `encoding` (`rgb8`, `bgr8`, `rgba8`, `bgra8`, `mono8`) to RGB.
@@ -133,29 +259,49 @@ pub fn supported(schema: &str, encoding: &str) -> bool {
         (
             "sensor_msgs/msg/Image" | "sensor_msgs/msg/CompressedImage",
             "cdr"
-        ) | ("foxglove.RawImage" | "foxglove.CompressedImage", "json")
+        ) | (
+            "foxglove.RawImage" | "foxglove.CompressedImage",
+            "json" | "protobuf"
+        )
     )
 }
 
-/// Decodes one message of `schema` (see [`supported`]).
-pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
+/// Decodes one message of `schema` in `encoding` (see [`supported`]).
+pub fn decode(schema: &str, encoding: &str, data: &[u8]) -> Result<Frame> {
+    if encoding == "protobuf" {
+        return match schema {
+            "foxglove.RawImage" | "foxglove.CompressedImage" => {
+                decode_foxglove_protobuf(schema, data)
+            }
+            other => Err(Error::invalid(
+                format!("schema {other:?} in protobuf"),
+                "not a camera image schema godeform reads",
+            )),
+        };
+    }
     match schema {
         "sensor_msgs/msg/Image" => {
             let mut c = Cdr::new(data)?;
-            c.header()?;
+            let frame_id = c.header()?;
             let (height, width) = (c.u32()?, c.u32()?);
             let encoding = c.string()?;
             if c.u8()? != 0 {
                 return Err(cdr_error("big-endian pixel data is not supported"));
             }
             let step = c.u32()?;
-            raw(width, height, step, &encoding, c.bytes()?)
+            Ok(Frame {
+                image: raw(width, height, step, &encoding, c.bytes()?)?,
+                frame_id,
+            })
         }
         "sensor_msgs/msg/CompressedImage" => {
             let mut c = Cdr::new(data)?;
-            c.header()?;
+            let frame_id = c.header()?;
             let format = c.string()?;
-            compressed(&format, c.bytes()?)
+            Ok(Frame {
+                image: compressed(&format, c.bytes()?)?,
+                frame_id,
+            })
         }
         "foxglove.RawImage" | "foxglove.CompressedImage" => {
             let fail = |reason: String| Error::format("Foxglove image JSON", reason);
@@ -167,7 +313,7 @@ pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
             let bytes = base64::engine::general_purpose::STANDARD
                 .decode(text)
                 .map_err(|e| fail(format!("`data` is not base64: {e}")))?;
-            if schema == "foxglove.RawImage" {
+            let image = if schema == "foxglove.RawImage" {
                 let field = |k: &str| {
                     json[k]
                         .as_u64()
@@ -180,10 +326,14 @@ pub fn decode(schema: &str, data: &[u8]) -> Result<Image<[u8; 3]>> {
                     field("step")?,
                     json["encoding"].as_str().unwrap_or(""),
                     &bytes,
-                )
+                )?
             } else {
-                compressed(json["format"].as_str().unwrap_or(""), &bytes)
-            }
+                compressed(json["format"].as_str().unwrap_or(""), &bytes)?
+            };
+            Ok(Frame {
+                image,
+                frame_id: json["frame_id"].as_str().unwrap_or("").to_owned(),
+            })
         }
         other => Err(Error::invalid(
             format!("schema {other:?}"),
