@@ -40,8 +40,12 @@ def test_the_mesh_reads_the_same_in_every_format_and_passes_through_the_points(t
 
     meshes = {}
     for ext in ["ply", "obj", "glb"]:
-        report = deform(tmp_path, ext)
-        assert report["results"][0]["mesh"] == str(tmp_path / f"mesh.{ext}")
+        report = deform(tmp_path, ext, "--render", tmp_path / "panel.png")
+        result = report["results"][0]
+        assert result["mesh"] == str(tmp_path / f"mesh.{ext}")
+        # Every file written is listed, in the order written, and is there.
+        assert result["files"] == [str(tmp_path / n) for n in ["points.ply", f"mesh.{ext}", "panel.png"]]
+        assert all(Path(f).is_file() for f in result["files"])
         loaded = trimesh.load(str(tmp_path / f"mesh.{ext}"), process=False, force="mesh")
         meshes[ext] = loaded
     ply, obj, glb = meshes["ply"], meshes["obj"], meshes["glb"]

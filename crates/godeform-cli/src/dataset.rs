@@ -177,7 +177,7 @@ fn extra_categories(names: &[String]) -> Result<Vec<Category>> {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} shapes, {eta} left  {msg}");
+    let bar = crate::progress_bar(0, "writing shapes {bar:40} {pos}/{len}, {eta} left  {msg}");
     let progress = |done: usize, total: usize, id: &str| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);

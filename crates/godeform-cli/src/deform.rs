@@ -735,6 +735,8 @@ fn finish(
         refined = r.points;
         deformed = &refined;
     }
+    // Every file written for this image, in the order written.
+    let mut files = Vec::new();
     // The mask the image was seen through, else (a render) its pixels unlike the border.
     let rendered;
     let mask = match &target.mask {
@@ -747,7 +749,9 @@ fn finish(
         None => None,
     };
     if let (Some(at), Some(mask)) = (&args.mask_out, mask) {
-        write_mask(&output(at, plan.many, name, "png")?, mask)?;
+        let at = output(at, plan.many, name, "png")?;
+        write_mask(&at, mask)?;
+        files.push(at);
     }
     let (mut posed, mut pose) = (None, None);
     if let (Some(pose_out), Some(mask)) = (&args.pose_out, mask) {
@@ -761,6 +765,7 @@ fn finish(
             cams,
         )?;
         let at = output(pose_out, plan.many, name, "json")?;
+        files.extend([at.clone(), at.with_extension("camera.ply")]);
         let written = write_pose(&at, template, &p)?;
         pose = Some(json!({"file": at, "pose": written}));
         posed = Some(p);
@@ -771,6 +776,7 @@ fn finish(
         deformed = &refined_points;
     }
     let out = output(&plan.out_base, plan.many, name, "ply")?;
+    files.push(out.clone());
     write_deformation_ply(
         &out,
         &template.points,
@@ -783,6 +789,7 @@ fn finish(
         let ext = at.extension().and_then(|e| e.to_str()).unwrap_or("ply");
         let at = output(at, plan.many, name, if plan.many { "ply" } else { ext })?;
         write_mesh(&at, &deformed_mesh)?;
+        files.push(at.clone());
         mesh = Some((at, deformed_mesh));
     }
     // Drawn from the estimated pose over the input image, else from the primary
@@ -819,22 +826,25 @@ fn finish(
         mesh: mesh.as_ref().map(|m| &m.1),
     };
     if let Some(p) = &args.render {
-        write_panel(&output(p, plan.many, name, "png")?, &d)?;
+        let at = output(p, plan.many, name, "png")?;
+        write_panel(&at, &d)?;
+        files.push(at);
     }
     if let Some(p) = &args.turntable {
-        write_turntable(
-            &output(p, plan.many, name, "png")?,
-            &template.points,
-            deformed,
-        )?;
+        let at = output(p, plan.many, name, "png")?;
+        write_turntable(&at, &template.points, deformed)?;
+        files.push(at);
     }
     if let Some(p) = &args.mcap {
-        write_mcap(&output(p, plan.many, name, "mcap")?, &d)?;
+        let at = output(p, plan.many, name, "mcap")?;
+        write_mcap(&at, &d)?;
+        files.push(at);
     }
     Ok(DeformedImage {
         image: path.to_owned(),
         out,
         mesh: mesh.map(|m| m.0),
+        files,
         primary_view: primary,
         refinement,
         pose,
@@ -859,7 +869,7 @@ pub fn run(args: &Args) -> Result<()> {
     let cams: Vec<Camera> = model.template_cameras()?;
     let bar = crate::progress_bar(
         images.len() as u64,
-        "{bar:40} {pos}/{len} images, {eta} left",
+        "deforming {bar:40} {pos}/{len} images, {eta} left",
     );
     let finder = MaskFinder::new(args.mask_model.clone(), model.shared_backend(), args.region);
     let mut done = Vec::new();

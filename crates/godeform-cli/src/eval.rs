@@ -285,7 +285,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let (all, skipped) = if args.merge {
         (crate::report::html::results_in(&eval_dir)?, Vec::new())
     } else {
-        let bar = crate::progress_bar(0, "{bar:40} {pos}/{len} pairs, {eta} left");
+        let bar = crate::progress_bar(0, "scoring {bar:40} {pos}/{len} pairs, {eta} left");
         let out = evaluate(
             &args.dataset,
             &manifest,

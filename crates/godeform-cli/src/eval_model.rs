@@ -171,7 +171,7 @@ impl Network {
             .iter()
             .filter(|t| !known.contains_key(&t.id))
             .collect();
-        let progress = bar(todo.len(), "retrieval");
+        let progress = bar(todo.len(), "retrieving templates");
         let d = self.model.config.encoder.hidden_size;
         for target in todo {
             let (_, global) = self.encode(target)?;
@@ -233,7 +233,7 @@ impl Network {
                 None => per_target.push((target, vec![template])),
             }
         }
-        let progress = bar(per_target.len(), "model");
+        let progress = bar(per_target.len(), "predicting");
         for (target, templates) in per_target {
             let entry = manifest
                 .shapes

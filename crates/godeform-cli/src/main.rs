@@ -99,33 +99,67 @@ pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
 #[derive(Subcommand)]
 enum Command {
     /// Chamfer distance and EMD between two point clouds or meshes (PLY, OBJ, NPY).
+    #[command(
+        after_help = "Examples:\n  godeform metrics deformed.ply assets/examples/mug/points.ply\n  godeform metrics a.ply b.ply --chamfer-only --format json"
+    )]
     Metrics(metrics::Args),
     /// Benchmarks (`godeform bench kernels`).
+    #[command(
+        after_help = "Examples:\n  godeform bench kernels\n  godeform bench data\n  godeform bench salient --gpu"
+    )]
     Bench(bench::Args),
     /// The procedural shape families (`godeform shapes sheet OUT.png`).
+    #[command(
+        after_help = "Examples:\n  godeform shapes sheet families.png\n  godeform shapes sheet meshes.png --meshes my_meshes/"
+    )]
     Shapes(shapes::Args),
     /// Datasets (`godeform dataset generate OUT`).
+    #[command(
+        after_help = "Examples:\n  godeform dataset generate data/ --shapes-per-category 20\n  godeform dataset import my_meshes/ data/ --up z\n  godeform dataset merge data/"
+    )]
     Dataset(dataset::Args),
     /// CD, EMD and S-IoU of methods over a dataset, in the paper's Table 1 layout.
     ///
     /// Exit status: 0 when every pair was scored, 1 when some could not be (each named
     /// on stderr, the rest scored), 2 on an error.
+    #[command(
+        after_help = "Examples:\n  godeform eval data/ --method model --selection random,retrieved\n  godeform eval data/ --method identity --method fit --report report.html\n  godeform eval data/ --method model --mask auto --limit 5"
+    )]
     Eval(eval::Args),
     /// One self-contained HTML report of a dataset's evaluation results: Table 1,
     /// paired differences, per-category bars, the grid and interactive 3D views.
+    #[command(
+        after_help = "Examples:\n  godeform report data/\n  godeform report data/ --out report.html"
+    )]
     Report(report::html::Args),
     /// The classical baseline: a template fitted to a depth map's partial cloud.
+    #[command(
+        after_help = "Examples:\n  godeform fit --template assets/templates/mug/mug_0000 --depth depth.png --camera camera.json --out fit.ply --render fit.png"
+    )]
     Fit(fit::Args),
     /// The network's deformation of a template onto the object in each image.
+    #[command(
+        after_help = "Examples:\n  godeform deform --template assets/templates/mug/mug_0000 --image assets/examples/mug/rgb.png\n  godeform deform --template t.ply --image photo.jpg --mask auto --mesh-out mug.glb --render panel.png\n  godeform deform --template t.ply --mcap-in log.mcap --topic /camera/image_raw --out-mcap out.mcap"
+    )]
     Deform(Box<deform::Args>),
     /// Templates for the network (`godeform template prepare t.ply`).
+    #[command(after_help = "Examples:\n  godeform template prepare assets/templates/mug/mug_0000")]
     Template(template::Args),
     /// Template attributes and keypoints moved onto a deformed shape (and onto a target).
+    #[command(
+        after_help = "Examples:\n  godeform transfer --template assets/templates/mug/mug_0000 --deformed deformed.ply --attributes contacts.npy --out contacts.ply"
+    )]
     Transfer(transfer::Args),
     /// A grasp moved onto a deformed shape, with its force closure and epsilon quality.
+    #[command(
+        after_help = "Examples:\n  godeform grasp --grasp grasp.json --template assets/templates/mug/mug_0000 --deformed deformed.ply --out moved.json --render grasp.png"
+    )]
     Grasp(grasp::Args),
     /// The shell completion script for bash, zsh, fish, elvish or powershell, on stdout
     /// (`godeform completions bash > ~/.local/share/bash-completion/completions/godeform`).
+    #[command(
+        after_help = "Examples:\n  godeform completions bash > ~/.local/share/bash-completion/completions/godeform\n  godeform completions zsh > ~/.zfunc/_godeform"
+    )]
     Completions {
         /// The shell.
         shell: clap_complete::Shell,
@@ -244,6 +278,38 @@ fn main() -> ExitCode {
         Err(err) => {
             eprintln!("godeform: error: {err:#}");
             ExitCode::from(2)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every subcommand's help has examples, and every example parses as the command line
+    /// it shows (the words before a shell redirection).
+    #[test]
+    fn every_subcommand_has_examples_that_parse() {
+        let cli = Cli::command();
+        for sub in cli.get_subcommands() {
+            let help = sub
+                .get_after_help()
+                .map(|h| h.to_string())
+                .unwrap_or_default();
+            let examples: Vec<&str> = help
+                .strip_prefix("Examples:\n")
+                .unwrap_or_else(|| panic!("{}: no Examples section", sub.get_name()))
+                .lines()
+                .map(str::trim)
+                .collect();
+            assert!(!examples.is_empty(), "{}", sub.get_name());
+            for line in examples {
+                let words: Vec<&str> = line.split_whitespace().take_while(|w| *w != ">").collect();
+                assert_eq!(words.get(1), Some(&sub.get_name()), "{line}");
+                if let Err(e) = Cli::try_parse_from(&words) {
+                    panic!("`{line}` does not parse: {e}");
+                }
+            }
         }
     }
 }

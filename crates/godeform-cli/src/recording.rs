@@ -251,7 +251,11 @@ impl Recording {
         let pose = camera.world_from_camera;
         let q = glam::Quat::from_mat3(&pose.rotation);
         let t = pose.translation;
-        let child = if frame.is_empty() { CAMERA_FRAME } else { frame };
+        let child = if frame.is_empty() {
+            CAMERA_FRAME
+        } else {
+            frame
+        };
         self.write(
             "/tf",
             "foxglove.FrameTransform",

@@ -55,7 +55,12 @@ fn every_seed_is_accepted_by_its_reader() {
                     messages.len() == 6
                         && messages.iter().all(|m| {
                             let schema = &m.channel.schema.as_ref().unwrap().name;
-                            godeform_core::io::frames::decode(schema, &m.channel.message_encoding, &m.data).is_ok()
+                            godeform_core::io::frames::decode(
+                                schema,
+                                &m.channel.message_encoding,
+                                &m.data,
+                            )
+                            .is_ok()
                         })
                 }
                 "manifest" => godeform_core::data::dataset::parse_manifest(text).is_ok(),

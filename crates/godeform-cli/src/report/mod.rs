@@ -29,6 +29,8 @@ pub struct DeformedImage {
     pub out: PathBuf,
     /// `--mesh-out`: the deformed mesh written for it.
     pub mesh: Option<PathBuf>,
+    /// Every file written for it (the PLY, mesh, mask, pose, picture, recording).
+    pub files: Vec<PathBuf>,
     /// The template view the network took as primary.
     pub primary_view: usize,
     /// `--depth`: the refinement's energies.
@@ -64,7 +66,7 @@ pub fn print_deform_summary(format: Format, run: &DeformRun) -> Result<()> {
             let results: Vec<_> = run
                 .images
                 .iter()
-                .map(|d| json!({"image": d.image, "out": d.out, "mesh": d.mesh, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
+                .map(|d| json!({"image": d.image, "out": d.out, "mesh": d.mesh, "files": d.files, "primary_view": d.primary_view, "refinement": d.refinement, "pose": d.pose}))
                 .collect();
             let stages: Vec<_> = run
                 .stages

@@ -111,7 +111,11 @@ fn protobuf_fields(data: &[u8]) -> Result<Vec<(u64, Wire<'_>)>> {
             .ok()
             .and_then(|n| pos.checked_add(n))
             .filter(|&e| e <= data.len())
-            .ok_or_else(|| protobuf_error(format!("a field of {n} bytes at byte {pos} ends past the message")))?;
+            .ok_or_else(|| {
+                protobuf_error(format!(
+                    "a field of {n} bytes at byte {pos} ends past the message"
+                ))
+            })?;
         let out = &data[*pos..end];
         *pos = end;
         Ok(out)
@@ -149,12 +153,20 @@ fn protobuf_fields(data: &[u8]) -> Result<Vec<(u64, Wire<'_>)>> {
 fn decode_foxglove_protobuf(schema: &str, data: &[u8]) -> Result<Frame> {
     let fields = protobuf_fields(data)?;
     // The last occurrence of a field wins, as protobuf parsers do.
-    let last = |number: u64| fields.iter().rev().find(|(n, _)| *n == number).map(|(_, v)| *v);
+    let last = |number: u64| {
+        fields
+            .iter()
+            .rev()
+            .find(|(n, _)| *n == number)
+            .map(|(_, v)| *v)
+    };
     let bytes = |number: u64, name: &str| -> Result<&[u8]> {
         match last(number) {
             Some(Wire::Bytes(b)) => Ok(b),
             None => Ok(&[]),
-            Some(_) => Err(protobuf_error(format!("`{name}` (field {number}) is not length-delimited"))),
+            Some(_) => Err(protobuf_error(format!(
+                "`{name}` (field {number}) is not length-delimited"
+            ))),
         }
     };
     let text = |number: u64, name: &str| -> Result<String> {
@@ -169,7 +181,9 @@ fn decode_foxglove_protobuf(schema: &str, data: &[u8]) -> Result<Frame> {
                 Some(Wire::Varint(v)) => u32::try_from(v)
                     .map_err(|_| protobuf_error(format!("`{name}` is {v}, not below 2^32"))),
                 None => Ok(0),
-                Some(_) => Err(protobuf_error(format!("`{name}` (field {number}) is not an integer"))),
+                Some(_) => Err(protobuf_error(format!(
+                    "`{name}` (field {number}) is not an integer"
+                ))),
             }
         };
         Ok(Frame {
