@@ -103,3 +103,12 @@ def test_report_command_pairs_like_the_reference_script(evaluated, tmp_path):
     # The grid and views are of the model's predictions (the method with a folder).
     assert "Qualitative results of model@" in html
     assert json.loads(re.search(r'<script id="report-data" type="application/json">(.*?)</script>', html, re.S).group(1))["targets"]
+
+
+def test_eval_report_and_the_report_command_write_the_same_file(evaluated, tmp_path):
+    data, report = evaluated
+    out = tmp_path / "same.html"
+    godeform("report", data, "--out", out, "-q")
+    assert out.read_bytes() == report.read_bytes()
+    # The table carries the moved meshes' CD beside the points' (in brackets).
+    assert re.search(r"<td>\d+\.\d\d \(\d+\.\d\d\) / ", report.read_text())

@@ -97,8 +97,9 @@ pub struct Args {
     /// selection: target image, template, prediction, ground truth.
     #[arg(long, value_name = "PNG")]
     grid: Option<PathBuf>,
-    /// Also one self-contained HTML report (see `godeform report`) of the results,
-    /// showing the first method that writes predictions under the first selection.
+    /// Also one self-contained HTML report: the one `godeform report DATASET --show M
+    /// --selection S` writes (every results file of DATASET/eval/, paired against
+    /// identity), M the first method that writes predictions, S the first selection.
     #[arg(long, value_name = "HTML")]
     report: Option<PathBuf>,
     /// Output format.
@@ -319,13 +320,20 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         write_rgb(path, &report::html::grid(&shown)?)?;
     }
     if let Some(path) = &args.report {
+        // The report `godeform report DATASET` writes: every results file of the eval
+        // folder (when the results are kept there), paired against identity.
         let shown = shown_method(&options.methods, "--report").ok();
+        let reported = if results.starts_with(&eval_dir) {
+            crate::report::html::results_in(&eval_dir)?
+        } else {
+            all.clone()
+        };
         report::html::write(
             path,
             &args.dataset,
             &manifest,
-            &all,
-            &wanted[0],
+            &reported,
+            report::html::DEFAULT_BASE,
             shown,
             options.selections[0],
         )?;

@@ -41,7 +41,7 @@ pub struct Args {
     #[arg(long)]
     out: Option<PathBuf>,
     /// The method the paired differences are taken against.
-    #[arg(long, default_value = "identity")]
+    #[arg(long, default_value = DEFAULT_BASE)]
     base: String,
     /// The method whose predictions are shown [default: the first with a predictions
     /// folder, DATASET/eval/predictions/<method>/, or a `predictions:DIR` method].
@@ -51,6 +51,9 @@ pub struct Args {
     #[arg(long, default_value = "random")]
     selection: String,
 }
+
+/// The method paired differences are taken against unless `--base` says otherwise.
+pub const DEFAULT_BASE: &str = "identity";
 
 /// Points per cloud in the 3D views (a stride subsample).
 const VIEW_POINTS: usize = 1024;
