@@ -123,3 +123,17 @@ def test_bad_input_names_what_is_wrong(model, tmp_path):
     with pytest.raises(ValueError, match="3 colours for 2000 points"):
         model.prepare(np.zeros((2000, 3), np.float32), colors=np.zeros((3, 3), np.uint8))
     assert model.deform(prepared, []) == []
+
+
+def test_image_arrays_are_held_to_the_pixel_limit_of_image_files(model, monkeypatch):
+    # A (1, 1e8, 3) array would be 300 MB of pixels copied and resized: the limit image
+    # files are held to applies, before any copy (lowered here to keep the test small).
+    monkeypatch.setenv("GODEFORM_MAX_IMAGE_PIXELS", "1000")
+    prepared = model.prepare(CHAIR)
+    big = np.zeros((40, 40, 3), np.uint8)
+    with pytest.raises(ValueError, match=r"images\[0\]: image array: declares 40 x 40 pixels, more than the limit of 1000"):
+        model.deform(prepared, [big])
+    with pytest.raises(ValueError, match=r"masks\[0\]: .*more than the limit"):
+        model.deform(prepared, [np.zeros((20, 20, 3), np.uint8)], masks=[np.ones((40, 40), bool)])
+    with pytest.raises(ValueError, match="image: .*more than the limit"):
+        model.find_mask(big)

@@ -110,3 +110,24 @@ proptest! {
         check_tree_equals_brute(&points, &queries, k.min(n), 0.4);
     }
 }
+
+/// A batch whose results would not fit the budget is refused before any allocation
+/// (70 000 queries x 70 000 neighbours: 78 GiB), by every entry point.
+#[test]
+fn batch_queries_beyond_the_result_budget_are_refused_up_front() {
+    let mut rng = godeform_core::rng::Rng::new(9);
+    let cloud = crate::common::random_cloud(&mut rng, 70_000, 1.0, 0.0);
+    let err = godeform_core::geometry::neighbors::knn(&cloud, &cloud, 70_000).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("need 73.0 GiB, more than the limit of 4 GiB"),
+        "{err}"
+    );
+    let tree = godeform_core::geometry::neighbors::KdTree::build(&cloud).unwrap();
+    assert!(tree.knn_batch(&cloud, 70_000).is_err());
+    // Within the budget the same cloud answers.
+    assert_eq!(
+        tree.knn_batch(&cloud[..10], 70_000).unwrap().indices.len(),
+        700_000
+    );
+}

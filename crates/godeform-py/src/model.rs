@@ -225,6 +225,23 @@ pub struct Model {
     model: GoDeform,
 }
 
+/// Refuses an image array of more pixels than an image file may declare
+/// (`godeform_core::io::image::max_pixels`), naming the argument `name`.
+pub(crate) fn check_pixels(width: usize, height: usize, name: &str) -> PyResult<()> {
+    godeform_core::io::image::check_size("image array", width as u64, height as u64)
+        .map_err(|e| PyValueError::new_err(format!("{name}: {e}")))
+}
+
+/// The RGB image `(H, W, 3)` uint8 array `image` (the argument `name`) as an image,
+/// within the pixel limit.
+pub(crate) fn rgb_image(image: &Bound<'_, PyAny>, name: &str) -> PyResult<Image<[u8; 3]>> {
+    let im = borrow::<u8>(image, name, 3, &[Some(3)])?;
+    let (h, w) = (im.shape()[0], im.shape()[1]);
+    check_pixels(w, h, name)?;
+    let pixels = im.slice()?.chunks_exact(3).map(|p| [p[0], p[1], p[2]]);
+    image_of(w, h, pixels.collect(), name)
+}
+
 /// An image of `width` x `height` `pixels` (row-major); an empty one is refused, naming
 /// the argument `name`.
 pub(crate) fn image_of<T>(
@@ -401,15 +418,13 @@ impl Model {
         let mut loaded = Vec::with_capacity(images.len());
         for (i, image) in images.iter().enumerate() {
             let name = format!("images[{i}]");
-            let im = borrow::<u8>(image, &name, 3, &[Some(3)])?;
-            let (h, w) = (im.shape()[0], im.shape()[1]);
-            let pixels = im.slice()?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]);
-            let rgb = image_of(w, h, pixels.collect(), &name)?;
+            let rgb = rgb_image(image, &name)?;
             let rgb = match &masks {
                 Some(m) => {
                     let name = format!("masks[{i}]");
                     let mask = borrow::<bool>(&m[i], &name, 2, &[None])?;
                     let (mh, mw) = (mask.shape()[0], mask.shape()[1]);
+                    check_pixels(mw, mh, &name)?;
                     let mask = image_of(mw, mh, mask.slice()?.to_vec(), &name)?;
                     isolate(&rgb, &mask, mask_fill)
                         .map_err(|e| PyValueError::new_err(format!("images[{i}]: {e}")))?
@@ -446,6 +461,7 @@ impl Model {
     ) -> PyResult<Array<'py, f32>> {
         let im = borrow::<u8>(image, "image", 3, &[Some(3)])?;
         let (h, w) = (im.shape()[0], im.shape()[1]);
+        check_pixels(w, h, "image")?;
         let s = self.model.config.encoder.image_size;
         let out = godeform_model::preprocess::preprocess(im.slice()?, w, h, &self.model.config)
             .py_err()?;

@@ -9,24 +9,12 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, borrow};
 use crate::error::IntoPy;
-use crate::model::{image_of, open_backend};
+use crate::model::{open_backend, rgb_image};
 
 /// U-2-Net loaded from its ONNX file (default: the small one in assets/salient/).
 #[pyclass(module = "godeform._native")]
 pub struct SalientNet {
     net: salient::SalientNet,
-}
-
-/// The RGB image `(H, W, 3)` uint8 `image` as an image.
-fn rgb(image: &Bound<'_, PyAny>) -> PyResult<godeform_core::render::Image<[u8; 3]>> {
-    let im = borrow::<u8>(image, "image", 3, &[Some(3)])?;
-    let (h, w) = (im.shape()[0], im.shape()[1]);
-    let pixels = im
-        .slice()?
-        .chunks_exact(3)
-        .map(|p| [p[0], p[1], p[2]])
-        .collect();
-    image_of(w, h, pixels, "image")
 }
 
 #[pymethods]
@@ -65,7 +53,7 @@ impl SalientNet {
         py: Python<'py>,
         image: &Bound<'py, PyAny>,
     ) -> PyResult<Array<'py, u8>> {
-        let im = rgb(image)?;
+        let im = rgb_image(image, "image")?;
         let out = py.detach(|| self.net.soft_mask(&im)).py_err()?;
         array(py, out.pixels, &[im.height as usize, im.width as usize])
     }
@@ -80,7 +68,7 @@ impl SalientNet {
         image: &Bound<'py, PyAny>,
         r#box: Option<(u32, u32, u32, u32)>,
     ) -> PyResult<Array<'py, bool>> {
-        let im = rgb(image)?;
+        let im = rgb_image(image, "image")?;
         let region = r#box
             .map(|(x0, y0, x1, y1)| {
                 format!("{x0},{y0},{x1},{y1}")

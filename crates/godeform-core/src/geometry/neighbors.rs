@@ -117,6 +117,28 @@ fn check_k(k: usize, len: usize) -> Result<()> {
     Ok(())
 }
 
+/// Bytes a batch query may hold for its results (16 per neighbour: the search's rows,
+/// then the indices and squared distances).
+pub const MAX_RESULT_BYTES: u64 = 4 << 30;
+
+/// Refuses a batch of `queries x k` neighbours whose results exceed [`MAX_RESULT_BYTES`],
+/// before anything is allocated.
+fn check_rows(queries: usize, k: usize) -> Result<()> {
+    let bytes = (queries as u64).saturating_mul(k as u64).saturating_mul(16);
+    if bytes > MAX_RESULT_BYTES {
+        return Err(Error::invalid(
+            "k",
+            format!(
+                "{k} neighbours of {queries} queries need {:.1} GiB, more than the limit of {} GiB: \
+                 ask for fewer neighbours, or query in chunks",
+                bytes as f64 / f64::from(1u32 << 30),
+                MAX_RESULT_BYTES >> 30
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// The `k` nearest points of `points` to `query` by brute force, nearest first.
 pub fn knn_brute(points: &[Vec3], query: Vec3, k: usize) -> Result<Vec<Neighbor>> {
     check_k(k, points.len())?;
@@ -169,6 +191,7 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
     #[cfg(not(feature = "kdtree"))]
     {
         check_k(k, points.len())?;
+        check_rows(queries.len(), k)?;
         crate::error::check_finite("queries", queries)?;
         let found = search_rows(queries.len(), k, |i, best| {
             for (j, &p) in points.iter().enumerate() {
@@ -365,6 +388,7 @@ pub(crate) mod kdtree {
             order: &QueryOrder,
         ) -> Result<KnnResult> {
             check_k(k, self.len())?;
+            check_rows(queries.len(), k)?;
             crate::error::check_finite("queries", queries)?;
             let found = search_runs(queries, k, order, |q, limit, row| {
                 self.visit(q, &mut Best::within(row, limit))

@@ -23,8 +23,9 @@ pub fn max_pixels() -> u64 {
         .unwrap_or(DEFAULT_MAX_PIXELS)
 }
 
-/// Refuses a declared `width x height` above [`max_pixels`].
-pub(crate) fn check_size(format: &'static str, width: u64, height: u64) -> Result<()> {
+/// Refuses a declared `width x height` above [`max_pixels`] (of an image file, or of an
+/// array given as an image: `format` names which).
+pub fn check_size(format: &'static str, width: u64, height: u64) -> Result<()> {
     let limit = max_pixels();
     if width.saturating_mul(height) > limit {
         return Err(Error::format(
