@@ -315,3 +315,40 @@ proptest! {
         check_exact(&a, &b);
     }
 }
+
+/// The memory budget holds for a whole batch: pairs run at most as many at once as their
+/// cost matrices fit in it, with the results of one pair at a time.
+#[test]
+fn batches_run_as_many_pairs_at_once_as_the_budget_holds() {
+    use godeform_core::geometry::cloud::Batch;
+    use godeform_core::geometry::emd::{EmdOptions, cost_bytes, emd, emd_batch};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let mut rng = godeform_core::rng::Rng::new(21);
+    let (count, n) = (6, 200);
+    let a = crate::common::random_cloud(&mut rng, count * n, 1.0, 0.0);
+    let b = crate::common::random_cloud(&mut rng, count * n, 1.0, 0.3);
+    let (ba, bb) = (Batch::new(&a, n).unwrap(), Batch::new(&b, n).unwrap());
+    for at_once in [1, 2, 4] {
+        let (flight, most) = (AtomicUsize::new(0), AtomicUsize::new(0));
+        ba.zip_map_at_most(&bb, at_once, |_, _| {
+            let now = flight.fetch_add(1, Ordering::SeqCst) + 1;
+            most.fetch_max(now, Ordering::SeqCst);
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            flight.fetch_sub(1, Ordering::SeqCst);
+            Ok(())
+        })
+        .unwrap();
+        assert!(most.load(Ordering::SeqCst) <= at_once, "{at_once}");
+    }
+    // A budget of one matrix: the same results as the pairs one by one.
+    let options = EmdOptions {
+        max_cost_bytes: Some(cost_bytes(n) + 1),
+        ..EmdOptions::default()
+    };
+    let batched = emd_batch(ba, bb, options).unwrap();
+    for (i, r) in batched.iter().enumerate() {
+        let single = emd(ba.cloud(i), bb.cloud(i), options).unwrap();
+        assert_eq!(r.assignment, single.assignment);
+        assert_eq!(r.distance, single.distance);
+    }
+}

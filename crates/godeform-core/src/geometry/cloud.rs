@@ -192,17 +192,36 @@ impl<'a> Batch<'a> {
         T: Send,
         F: Fn(&[Vec3], &[Vec3]) -> Result<T> + Sync + Send,
     {
+        self.zip_map_at_most(other, usize::MAX, f)
+    }
+
+    /// [`Batch::zip_map`] with at most `at_once` elements in flight (each at least 1): for
+    /// work whose memory is budgeted for the whole call.
+    pub fn zip_map_at_most<T, F>(&self, other: &Batch<'_>, at_once: usize, f: F) -> Result<Vec<T>>
+    where
+        T: Send,
+        F: Fn(&[Vec3], &[Vec3]) -> Result<T> + Sync + Send,
+    {
         if self.len() != other.len() {
             return Err(Error::invalid(
                 "batch",
                 format!("{} clouds in A but {} in B", self.len(), other.len()),
             ));
         }
-        let results = crate::parallel::map_indices(self.len(), |i| {
-            f(self.cloud(i), other.cloud(i))
-                .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
-        });
-        results.into_iter().collect()
+        let at_once = at_once.max(1);
+        let mut out = Vec::with_capacity(self.len());
+        for start in (0..self.len()).step_by(at_once) {
+            let count = at_once.min(self.len() - start);
+            let results = crate::parallel::map_indices(count, |k| {
+                let i = start + k;
+                f(self.cloud(i), other.cloud(i))
+                    .map_err(|e| Error::invalid(format!("batch element {i}"), e.to_string()))
+            });
+            for r in results {
+                out.push(r?);
+            }
+        }
+        Ok(out)
     }
 
     /// The clouds in order.

@@ -207,9 +207,14 @@ fn solve(
     })
 }
 
-/// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch.
+/// EMDs between matching clouds of two batches (`B x N` each), in parallel over the batch,
+/// with as many pairs at once as the memory budget holds dense cost matrices.
 pub fn emd_batch(a: Batch<'_>, b: Batch<'_>, options: EmdOptions) -> Result<Vec<Emd>> {
-    a.zip_map(&b, |x, y| emd(x, y, options))
+    // The memory budget holds for the whole call: as many pairs at once as their dense
+    // cost matrices fit in it (one at least; one over it is refused or solved on the fly).
+    let need = cost_bytes(a.points_per_cloud()).max(1);
+    let at_once = usize::try_from(max_cost_bytes(options) / need).unwrap_or(usize::MAX);
+    a.zip_map_at_most(&b, at_once, |x, y| emd(x, y, options))
 }
 
 /// Epsilon, relative to the largest cost, at which the exact solver hands over from the
