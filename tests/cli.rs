@@ -1442,6 +1442,23 @@ fn oversized_requests_are_refused_before_anything_is_allocated_or_created() {
         "{err}"
     );
     assert!(!dir.join("d").exists(), "a folder was left behind");
+    for (flag, value) in [
+        ("--points", "1000000000"),
+        ("--shapes-per-category", "1000000000"),
+        ("--views", "100000"),
+    ] {
+        let out = godeform(&[
+            "dataset",
+            "generate",
+            dir.join("d").to_str().unwrap(),
+            flag,
+            value,
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains("more than the limit"), "{flag}: {err}");
+        assert!(!dir.join("d").exists(), "{flag}: a folder was left behind");
+    }
     std::fs::create_dir_all(&dir).unwrap();
     let big = dir.join("big.npy");
     let array = godeform_core::io::npy::NpyArray {

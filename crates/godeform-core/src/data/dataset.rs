@@ -132,14 +132,40 @@ fn extra_categories<'de, D: serde::Deserializer<'de>>(
     })
 }
 
+/// Points a shape may be sampled at (`points`, `dense_points`): 2^24, about 400 MB of
+/// points, normals and labels per shape being written, one per thread.
+pub const MAX_POINTS: usize = 1 << 24;
+/// Shapes per category a plan may hold (ShapeNet's largest category has about 8 000):
+/// the manifest lists every one.
+pub const MAX_SHAPES_PER_CATEGORY: usize = 100_000;
+/// Views per shape.
+pub const MAX_VIEWS: usize = 1024;
+
 impl DatasetConfig {
-    /// Checks the settings every dataset needs.
+    /// Checks the settings every dataset needs, before anything is written.
     fn check(&self) -> Result<()> {
         if self.views == 0 || self.points == 0 || self.dense_points == 0 || self.resolution == 0 {
             return Err(Error::invalid(
                 "dataset settings",
                 "views, points and resolution must be positive",
             ));
+        }
+        for (what, value, limit) in [
+            ("points", self.points, MAX_POINTS),
+            ("dense_points", self.dense_points, MAX_POINTS),
+            (
+                "shapes_per_category",
+                self.shapes_per_category,
+                MAX_SHAPES_PER_CATEGORY,
+            ),
+            ("views", self.views, MAX_VIEWS),
+        ] {
+            if value > limit {
+                return Err(Error::invalid(
+                    what,
+                    format!("{value} is more than the limit of {limit}"),
+                ));
+            }
         }
         let pixels = u64::from(self.resolution).pow(2);
         if pixels > crate::io::image::max_pixels() {
