@@ -20,6 +20,7 @@ impl BoundMesh {
     /// `max_edge` times the points' spacing, each point tied to its nearest surface spot.
     /// The solve's weights and stopping rule are `MeshDeformOptions`' (None: its defaults).
     #[new]
+    #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (vertices, faces, points, *, max_edge = None, rigidity = None, anchor = None, iterations = None, tolerance = None))]
     fn new(
         py: Python<'_>,
