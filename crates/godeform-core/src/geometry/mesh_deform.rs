@@ -2,7 +2,7 @@
 //! passes through the deformed points, as rigidly as possible everywhere else.
 //!
 //! [`BoundMesh::bind`] prepares a template mesh once: coincident vertices welded, edges
-//! longer than the points' spacing split (so that a coarse mesh, a box of 8 vertices, can
+//! longer than [`MeshDeformOptions::max_edge`] times the points' spacing split (so that a coarse mesh, a box of 8 vertices, can
 //! bend where the points do), and each template point tied to the spot of the surface
 //! nearest it (a face and barycentric weights `b`). [`BoundMesh::deform`] then minimises,
 //! over the vertex positions `X`,
@@ -18,7 +18,9 @@
 //! neighbours (and is the iteration's start). It is solved by the local-global
 //! iteration of Sorkine and Alexa (2007): the rotations `R_i` for fixed `X`
 //! ([`fit_rotation`]), then `X` for fixed rotations, a sparse symmetric positive definite
-//! system solved by preconditioned conjugate gradients, warm-started. Each step lowers E.
+//! system solved by preconditioned conjugate gradients, warm-started, to a relative
+//! residual of 1e-6. Each exactly solved step lowers E; the loop stops when one lowers it
+//! by less than [`MeshDeformOptions::tolerance`] of itself.
 
 use std::collections::HashMap;
 
@@ -41,7 +43,7 @@ pub struct MeshDeformOptions {
     pub max_faces: usize,
     /// Weight of the ARAP term against the points' term.
     pub rigidity: f64,
-    /// Weight of the pull towards the interpolated displacement.
+    /// Weight of the pull towards each vertex's local rigid fit of its nearest points.
     pub anchor: f64,
     /// Local-global iterations at most.
     pub iterations: usize,
