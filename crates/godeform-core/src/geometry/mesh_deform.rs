@@ -618,9 +618,10 @@ mod tests {
             Vec3::new(1.0, 0.0, 0.0),
             Vec3::new(0.3, 1.0, 0.0),
         ];
-        let w = barycentric(tri, Vec3::new(0.4, 0.3, 0.0));
+        let q = Vec3::new(0.4, 0.3, 0.0);
+        let w = barycentric(tri, q);
         let p: DVec3 = (0..3).map(|c| w[c] * tri[c].as_dvec3()).sum();
-        assert!(p.distance(DVec3::new(0.4, 0.3, 0.0)) < 1e-12);
+        assert!(p.distance(q.as_dvec3()) < 1e-12, "{p}");
         // Outside: clamped onto the triangle, weights non-negative.
         let w = barycentric(tri, Vec3::new(2.0, -1.0, 0.0));
         assert!(w.iter().all(|&x| x >= 0.0) && (w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
