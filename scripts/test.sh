@@ -22,8 +22,10 @@ cargo test --locked -p godeform-core --no-default-features --lib
 RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps -p godeform-core -q
 cargo package --locked -q --allow-dirty -p godeform-core
 # The packaged crate carries its licences (symlinks to the workspace's, packaged as files).
+# (The listing is read whole by grep: `grep -q` would stop early and fail tar under pipefail.)
+packaged="$(tar -tzf target/package/godeform-core-*.crate)"
 for licence in LICENSE-MIT LICENSE-APACHE; do
-  tar -tzf target/package/godeform-core-*.crate | grep -qx "godeform-core-[^/]*/$licence" ||
+  grep -x "godeform-core-[^/]*/$licence" <<<"$packaged" >/dev/null ||
     { echo "the packaged godeform-core lacks $licence" >&2; exit 1; }
 done
 cargo package --locked -q --allow-dirty --no-verify -p godeform-core -p godeform-gpu -p godeform-model -p godeform-cli
