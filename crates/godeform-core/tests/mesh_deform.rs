@@ -46,6 +46,16 @@ fn random_rotation(rng: &mut Rng) -> Quat {
     Quat::from_xyzw(c(), c(), c(), c()).normalize()
 }
 
+/// The farthest any vertex of `moved` lies from `expected` of its rest position.
+fn farthest(moved: &TriMesh, bound: &BoundMesh, expected: impl Fn(Vec3) -> Vec3) -> f32 {
+    moved
+        .positions()
+        .iter()
+        .zip(bound.mesh().positions())
+        .map(|(x, &v)| x.distance(expected(v)))
+        .fold(0.0, f32::max)
+}
+
 #[test]
 fn undeformed_points_leave_the_mesh_where_it_is() {
     for category in [Category::Chair, Category::Mug, Category::Airplane] {
@@ -53,13 +63,7 @@ fn undeformed_points_leave_the_mesh_where_it_is() {
         let points = samples(&shape.mesh, 1024, 1);
         let bound = BoundMesh::bind(&shape.mesh, &points, MeshDeformOptions::default()).unwrap();
         let out = bound.deform(&points).unwrap();
-        let moved = out
-            .mesh
-            .positions()
-            .iter()
-            .zip(bound.mesh().positions())
-            .map(|(a, b)| a.distance(*b))
-            .fold(0.0, f32::max);
+        let moved = farthest(&out.mesh, &bound, |v| v);
         assert!(moved < 1e-4, "{category:?}: a vertex moved {moved}");
         assert_eq!(bound.parents().len(), bound.mesh().faces.len());
     }
@@ -75,13 +79,7 @@ fn a_rigid_motion_of_the_points_moves_the_mesh_rigidly() {
         let (q, t) = (random_rotation(&mut rng), Vec3::new(0.2, -0.1, 0.3));
         let moved: Vec<Vec3> = points.iter().map(|&p| q * p + t).collect();
         let out = bound.deform(&moved).unwrap();
-        let worst = out
-            .mesh
-            .positions()
-            .iter()
-            .zip(bound.mesh().positions())
-            .map(|(x, &v)| x.distance(q * v + t))
-            .fold(0.0, f32::max);
+        let worst = farthest(&out.mesh, &bound, |v| q * v + t);
         assert!(worst < 1e-4, "seed {seed}: {worst} from the rigid motion");
     }
 }
