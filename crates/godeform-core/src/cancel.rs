@@ -1,5 +1,7 @@
 //! Cancelling long computations: a process-wide request that the long solvers (EMD,
-//! `fit`) check between iterations and answer with [`Error::Cancelled`]. The Python
+//! `fit`), the kd-tree's build and batch queries, the brute-force Chamfer kernel and
+//! every op of the network's backends check (at least every few tens of milliseconds
+//! of work) and answer with [`Error::Cancelled`]. The Python
 //! bindings request it on Ctrl-C; a host program may call [`request`] from any thread
 //! (a signal handler included: it only stores an atomic). A request stops every such
 //! computation in flight until [`clear`] is called.
@@ -20,9 +22,15 @@ pub fn clear() {
     REQUESTED.store(false, Ordering::Relaxed);
 }
 
+/// Whether a stop was requested (for loops that skip their remaining work, then
+/// [`check`]).
+pub fn requested() -> bool {
+    REQUESTED.load(Ordering::Relaxed)
+}
+
 /// [`Error::Cancelled`] when a stop was requested.
 pub fn check() -> Result<()> {
-    if REQUESTED.load(Ordering::Relaxed) {
+    if requested() {
         Err(Error::Cancelled)
     } else {
         Ok(())

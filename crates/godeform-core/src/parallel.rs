@@ -2,26 +2,31 @@
 
 /// Calls `f(i, row)` for every `row_len`-long row of `out`, in parallel when the
 /// `parallel` feature is on. Rows are independent, so the result does not depend on
-/// the thread count.
-pub(crate) fn fill_rows<T: Send, F>(out: &mut [T], row_len: usize, f: F)
+/// the thread count. Once a stop is requested ([`crate::cancel`]) the rows not begun
+/// are skipped and the call returns [`crate::Error::Cancelled`].
+pub(crate) fn fill_rows<T: Send, F>(out: &mut [T], row_len: usize, f: F) -> crate::Result<()>
 where
     F: Fn(usize, &mut [T]) + Sync + Send,
 {
     if row_len == 0 {
-        return;
+        return Ok(());
     }
+    let fill = |(i, row): (usize, &mut [T])| {
+        if !crate::cancel::requested() {
+            f(i, row);
+        }
+    };
     #[cfg(feature = "parallel")]
     {
         use rayon::prelude::*;
         out.par_chunks_mut(row_len)
             .with_min_len(64)
             .enumerate()
-            .for_each(|(i, row)| f(i, row));
+            .for_each(fill);
     }
     #[cfg(not(feature = "parallel"))]
-    for (i, row) in out.chunks_mut(row_len).enumerate() {
-        f(i, row);
-    }
+    out.chunks_mut(row_len).enumerate().for_each(fill);
+    crate::cancel::check()
 }
 
 /// `(0..n).map(f).collect()`, in parallel when the `parallel` feature is on; the order

@@ -1,5 +1,7 @@
-//! A cancellation request stops the EMD and `fit` solvers in flight with
-//! `Error::Cancelled`; once cleared, the same calls run to their normal results.
+//! A cancellation request stops the EMD and `fit` solvers in flight, and the kd-tree,
+//! k-NN, Chamfer and farthest-point-sampling calls, with `Error::Cancelled`; once
+//! cleared, the same calls run to their normal results. One test: the request is
+//! process-wide, so no other test of this binary may run beside it.
 
 use std::time::{Duration, Instant};
 
@@ -7,7 +9,10 @@ use godeform_core::Error;
 use godeform_core::Vec3;
 use godeform_core::cancel;
 use godeform_core::fit::{FitOptions, fit};
+use godeform_core::geometry::chamfer::{ChamferOptions, Method, chamfer};
 use godeform_core::geometry::emd::{EmdOptions, emd};
+use godeform_core::geometry::neighbors::{KdTree, knn};
+use godeform_core::geometry::sampling::farthest_point_sampling;
 use godeform_core::rng::Rng;
 
 fn cloud(rng: &mut Rng, n: usize, offset: f32) -> Vec<Vec3> {
@@ -55,6 +60,21 @@ fn a_request_stops_the_solvers_and_clearing_it_lets_them_run() {
     );
     assert_eq!(emd(&a, &b, EmdOptions::default()).unwrap(), reference);
 
+    let big = cloud(&mut rng, 40_000, 0.0);
+    let brute = ChamferOptions {
+        method: Method::BruteForce,
+        ..ChamferOptions::default()
+    };
+    let tree = ChamferOptions {
+        method: Method::KdTree,
+        ..ChamferOptions::default()
+    };
+    let expected = (
+        knn(&a, &b, 4).unwrap(),
+        chamfer(&a, &b, brute).unwrap(),
+        chamfer(&a, &b, tree).unwrap(),
+        farthest_point_sampling(&a, 10, 0).unwrap(),
+    );
     let template = cloud(&mut rng, 400, 0.0);
     let partial: Vec<Vec3> = template.iter().map(|&p| p * 1.2).collect();
     // A pending request stops both at their first check.
@@ -69,6 +89,22 @@ fn a_request_stops_the_solvers_and_clearing_it_lets_them_run() {
         emd(&a[..10], &b[..10], EmdOptions::default()),
         Err(Error::Cancelled)
     ));
+    assert!(matches!(KdTree::build(&big), Err(Error::Cancelled)));
+    assert!(matches!(knn(&a, &b, 4), Err(Error::Cancelled)));
+    assert!(matches!(chamfer(&a, &b, brute), Err(Error::Cancelled)));
+    assert!(matches!(chamfer(&a, &b, tree), Err(Error::Cancelled)));
+    assert!(matches!(
+        farthest_point_sampling(&a, 10, 0),
+        Err(Error::Cancelled)
+    ));
     cancel::clear();
     assert!(fit(&template, &partial, FitOptions::default()).is_ok());
+    assert!(KdTree::build(&big).is_ok());
+    let again = (
+        knn(&a, &b, 4).unwrap(),
+        chamfer(&a, &b, brute).unwrap(),
+        chamfer(&a, &b, tree).unwrap(),
+        farthest_point_sampling(&a, 10, 0).unwrap(),
+    );
+    assert_eq!(again, expected);
 }

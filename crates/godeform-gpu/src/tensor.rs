@@ -54,7 +54,11 @@ impl Tensor {
         Ok((lead.iter().product(), cols))
     }
 
+    /// The values of a CPU tensor, for `op`. Every op reads its inputs through here or
+    /// [`Tensor::gpu`], so these are also where a cancellation request
+    /// (`godeform_core::cancel`) stops a forward pass, between two ops.
     pub(crate) fn host(&self, op: &'static str) -> Result<&[f32]> {
+        godeform_core::cancel::check()?;
         match &self.storage {
             Storage::Host(v) => Ok(v),
             Storage::Gpu(_) => Err(Error::WrongBackend {
@@ -65,7 +69,9 @@ impl Tensor {
         }
     }
 
+    /// The buffer of a GPU tensor, for `op` (see [`Tensor::host`]).
     pub(crate) fn gpu(&self, op: &'static str) -> Result<&crate::gpu::GpuBuffer> {
+        godeform_core::cancel::check()?;
         match &self.storage {
             Storage::Gpu(b) => Ok(b),
             Storage::Host(_) => Err(Error::WrongBackend {

@@ -17,6 +17,10 @@ const POLL: Duration = Duration::from_millis(20);
 /// the smallest of these calls take.
 const INLINE_POINTS: usize = 512;
 
+/// The size network calls give [`interruptible`]: a forward pass takes tens of
+/// milliseconds at least, so it always runs on a thread of its own.
+pub const NETWORK: usize = usize::MAX;
+
 /// Runs `work` on `points` points so that Ctrl-C interrupts it; see the module
 /// documentation.
 pub fn interruptible<T: Send>(

@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, indices, mesh_from, points_array};
 use crate::error::IntoPy;
+use crate::interrupt::interruptible;
 
 /// A template mesh bound to the template's points, moved by [`BoundMesh::deform`]
 /// through their deformation (`godeform_core::geometry::mesh_deform`).
@@ -45,9 +46,10 @@ impl BoundMesh {
             tolerance: tolerance.unwrap_or(d.tolerance),
             ..d
         };
-        let bound = py
-            .detach(|| CoreBoundMesh::bind(&mesh, p, options))
-            .py_err()?;
+        let bound = interruptible(py, mesh.faces.len(), || {
+            CoreBoundMesh::bind(&mesh, p, options)
+        })?
+        .py_err()?;
         Ok(BoundMesh { bound })
     }
 
@@ -81,7 +83,8 @@ impl BoundMesh {
     ) -> PyResult<(Array<'py, f32>, f64)> {
         let d = crate::arrays::points(deformed, "deformed")?;
         let d = d.points()?;
-        let out = py.detach(|| self.bound.deform(d)).py_err()?;
+        let work = self.bound.mesh().faces.len();
+        let out = interruptible(py, work, || self.bound.deform(d))?.py_err()?;
         let v = out.mesh.positions();
         Ok((points_array(py, v, &[v.len()])?, out.energy))
     }

@@ -65,9 +65,10 @@ pub(crate) fn chamfer<'py>(
     let options = chamfer_options(direction, method)?;
     let (a, b) = (points(a, "a")?, points(b, "b")?);
     let (pa, pb) = (a.points()?, b.points()?);
-    let r = py
-        .detach(|| godeform_core::geometry::chamfer::chamfer(pa, pb, options))
-        .py_err()?;
+    let r = interruptible(py, pa.len().max(pb.len()), || {
+        godeform_core::geometry::chamfer::chamfer(pa, pb, options)
+    })?
+    .py_err()?;
     let (na, nb) = (r.nearest_in_b.len(), r.nearest_in_a.len());
     Ok((
         r.distance,
@@ -102,15 +103,14 @@ pub(crate) fn chamfer_batch<'py>(
         )));
     }
     let (pa, pb) = (a.points()?, b.points()?);
-    let results = py
-        .detach(|| {
-            godeform_core::geometry::chamfer::chamfer_batch(
-                Batch::new(pa, sa[1])?,
-                Batch::new(pb, sb[1])?,
-                options,
-            )
-        })
-        .py_err()?;
+    let results = interruptible(py, pa.len().max(pb.len()), || {
+        godeform_core::geometry::chamfer::chamfer_batch(
+            Batch::new(pa, sa[1])?,
+            Batch::new(pb, sb[1])?,
+            options,
+        )
+    })?
+    .py_err()?;
     let distances = results.iter().map(|r| r.distance).collect();
     let near_b: Vec<i64> = results
         .iter()

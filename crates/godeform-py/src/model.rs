@@ -15,6 +15,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, Count, array, borrow};
 use crate::error::IntoPy;
+use crate::interrupt::{NETWORK, interruptible};
 
 /// A prepared template (the cacheable template side), as arrays.
 #[pyclass(module = "godeform._native")]
@@ -350,7 +351,7 @@ impl Model {
     /// surface sampled at N points), a point-only PLY, or a `.safetensors` cache written
     /// by `godeform template prepare` for these weights.
     fn prepare(&self, py: Python<'_>, template: PathBuf) -> PyResult<PreparedTemplate> {
-        let inner = py.detach(|| self.model.load_prepared(&template)).py_err()?;
+        let inner = interruptible(py, NETWORK, || self.model.load_prepared(&template))?.py_err()?;
         Ok(self.wrap(inner))
     }
 
@@ -379,15 +380,14 @@ impl Model {
             None => None,
         };
         let n = self.model.config.template.num_points;
-        let inner = py
-            .detach(|| {
-                let mut template = Template::from_points(p, colors, n)?;
-                if let Some(names) = part_names {
-                    template = template.with_part_names(names)?;
-                }
-                self.model.prepare(&template)
-            })
-            .py_err()?;
+        let inner = interruptible(py, NETWORK, || {
+            let mut template = Template::from_points(p, colors, n)?;
+            if let Some(names) = part_names {
+                template = template.with_part_names(names)?;
+            }
+            self.model.prepare(&template)
+        })?
+        .py_err()?;
         Ok(self.wrap(inner))
     }
 
@@ -435,9 +435,10 @@ impl Model {
         }
         let prepared = &template.inner;
         let n = prepared.points.len();
-        let out = py
-            .detach(|| self.model.deform_images(prepared, &loaded, steps))
-            .py_err()?;
+        let out = interruptible(py, NETWORK, || {
+            self.model.deform_images(prepared, &loaded, steps)
+        })?
+        .py_err()?;
         let primaries = out.iter().map(|d| d.primary_view).collect();
         let flat: Vec<f32> = out
             .iter()
@@ -477,18 +478,17 @@ impl Model {
         let p = borrow::<f32>(pixels, "pixels", 4, &[Some(3), None, None])?;
         let b = self.backend();
         let (values, shape) = (p.slice()?, p.shape().to_vec());
-        let out = py
-            .detach(|| {
-                let x = b.upload(values, &shape)?;
-                let o = self.model.encoder.forward(&x)?;
-                Ok::<_, godeform_model::Error>((
-                    b.download(&o.patches)?,
-                    o.patches.shape().to_vec(),
-                    b.download(&o.global)?,
-                    o.global.shape().to_vec(),
-                ))
-            })
-            .py_err()?;
+        let out = interruptible(py, NETWORK, || {
+            let x = b.upload(values, &shape)?;
+            let o = self.model.encoder.forward(&x)?;
+            Ok::<_, godeform_model::Error>((
+                b.download(&o.patches)?,
+                o.patches.shape().to_vec(),
+                b.download(&o.global)?,
+                o.global.shape().to_vec(),
+            ))
+        })?
+        .py_err()?;
         Ok((array(py, out.0, &out.1)?, array(py, out.2, &out.3)?))
     }
 
@@ -529,9 +529,8 @@ impl Model {
             depth: d.slice()?.to_vec(),
         };
         let pts: Vec<Vec3> = p.points()?.to_vec();
-        let inner = py
-            .detach(|| self.model.prepare_template(&pts, &views))
-            .py_err()?;
+        let inner =
+            interruptible(py, NETWORK, || self.model.prepare_template(&pts, &views))?.py_err()?;
         Ok(self.wrap(inner))
     }
 
@@ -547,12 +546,11 @@ impl Model {
         let (tokens, global) = self.tokens(target_tokens, target_global)?;
         let refs: Vec<&Prepared> = templates.iter().map(|t| &t.inner).collect();
         let b = self.backend();
-        let (values, shape) = py
-            .detach(|| {
-                let c = self.model.condition(&refs, &tokens, &global)?;
-                Ok::<_, godeform_model::Error>((b.download(&c)?, c.shape().to_vec()))
-            })
-            .py_err()?;
+        let (values, shape) = interruptible(py, NETWORK, || {
+            let c = self.model.condition(&refs, &tokens, &global)?;
+            Ok::<_, godeform_model::Error>((b.download(&c)?, c.shape().to_vec()))
+        })?
+        .py_err()?;
         array(py, values, &shape)
     }
 
@@ -569,12 +567,11 @@ impl Model {
         let steps = steps.0;
         let (tokens, global) = self.tokens(target_tokens, target_global)?;
         let refs: Vec<&Prepared> = templates.iter().map(|t| &t.inner).collect();
-        let clouds = py
-            .detach(|| {
-                let c = self.model.condition(&refs, &tokens, &global)?;
-                self.model.deform(&refs, &c, steps)
-            })
-            .py_err()?;
+        let clouds = interruptible(py, NETWORK, || {
+            let c = self.model.condition(&refs, &tokens, &global)?;
+            self.model.deform(&refs, &c, steps)
+        })?
+        .py_err()?;
         let n = clouds.first().map_or(0, Vec::len);
         let flat: Vec<f32> = clouds
             .iter()
@@ -596,13 +593,12 @@ impl Model {
         let cs = borrow::<f32>(c, "c", 3, &[None, None])?;
         let b = self.backend();
         let (xv, tv, cv, cshape) = (xs.slice()?, ts.slice()?, cs.slice()?, cs.shape().to_vec());
-        let (values, shape) = py
-            .detach(|| {
-                let ct = b.upload(cv, &cshape)?;
-                let v = self.model.velocity(xv, tv, &ct)?;
-                Ok::<_, godeform_model::Error>((b.download(&v)?, v.shape().to_vec()))
-            })
-            .py_err()?;
+        let (values, shape) = interruptible(py, NETWORK, || {
+            let ct = b.upload(cv, &cshape)?;
+            let v = self.model.velocity(xv, tv, &ct)?;
+            Ok::<_, godeform_model::Error>((b.download(&v)?, v.shape().to_vec()))
+        })?
+        .py_err()?;
         array(py, values, &shape)
     }
 }

@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, Count, array, borrow, indices, mesh_from};
 use crate::error::IntoPy;
+use crate::interrupt::interruptible;
 
 /// The `k` nearest points of `points` (N, 3) to each query (Q, 3), nearest first, ties
 /// to the lower index. Returns `(indices (Q, k) int64, sq_dists (Q, k) float32)`.
@@ -24,9 +25,10 @@ pub(crate) fn knn<'py>(
         crate::arrays::points(queries, "queries")?,
     );
     let (p, q) = (p.points()?, q.points()?);
-    let r = py
-        .detach(|| godeform_core::geometry::neighbors::knn(p, q, k))
-        .py_err()?;
+    let r = interruptible(py, p.len().max(q.len()), || {
+        godeform_core::geometry::neighbors::knn(p, q, k)
+    })?
+    .py_err()?;
     knn_arrays(py, r, q.len())
 }
 
@@ -55,7 +57,7 @@ impl KdTree {
     fn new(py: Python<'_>, points: &Bound<'_, PyAny>) -> PyResult<KdTree> {
         let p = crate::arrays::points(points, "points")?;
         let slice = p.points()?;
-        let tree = py.detach(|| CoreKdTree::build(slice)).py_err()?;
+        let tree = interruptible(py, slice.len(), || CoreKdTree::build(slice))?.py_err()?;
         Ok(KdTree { tree })
     }
 
@@ -74,7 +76,8 @@ impl KdTree {
         let k = k.0;
         let q = crate::arrays::points(queries, "queries")?;
         let slice = q.points()?;
-        let r = py.detach(|| self.tree.knn_batch(slice, k)).py_err()?;
+        let work = self.tree.len().max(slice.len());
+        let r = interruptible(py, work, || self.tree.knn_batch(slice, k))?.py_err()?;
         knn_arrays(py, r, slice.len())
     }
 
@@ -88,9 +91,9 @@ impl KdTree {
     ) -> PyResult<(Array<'py, i64>, Array<'py, i64>, Array<'py, f32>)> {
         let q = crate::arrays::points(queries, "queries")?;
         let slice = q.points()?;
-        let (offsets, found) = py
-            .detach(|| self.tree.radius_batch(slice, radius))
-            .py_err()?;
+        let work = self.tree.len().max(slice.len());
+        let (offsets, found) =
+            interruptible(py, work, || self.tree.radius_batch(slice, radius))?.py_err()?;
         let offsets: Vec<i64> = offsets.iter().map(|&o| o as i64).collect();
         let idx: Vec<i64> = found.iter().map(|n| i64::from(n.index)).collect();
         let d: Vec<f32> = found.iter().map(|n| n.sq_dist).collect();
@@ -120,7 +123,7 @@ impl Graph {
         let p = crate::arrays::points(points, "points")?;
         let slice = p.points()?;
         Ok(Graph {
-            graph: py.detach(|| CoreGraph::knn(slice, k)).py_err()?,
+            graph: interruptible(py, slice.len(), || CoreGraph::knn(slice, k))?.py_err()?,
         })
     }
 

@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, borrow, mesh_from};
 use crate::error::IntoPy;
+use crate::interrupt::interruptible;
 
 /// The silhouettes of a mesh (`vertices` (V, 3) float32, `faces` (F, 3) uint32) in K
 /// pinhole cameras: `intrinsics` (K, 4) float32 `fx, fy, cx, cy` in pixels of a `width`
@@ -62,10 +63,13 @@ pub(crate) fn render_masks<'py>(
         })
         .collect::<godeform_core::Result<Vec<Camera>>>()
         .py_err()?;
-    let masks = py
-        .detach(|| -> godeform_core::Result<Vec<bool>> {
+    let masks = interruptible(
+        py,
+        cameras.len() * (width * height) as usize,
+        || -> godeform_core::Result<Vec<bool>> {
             let mut out = Vec::with_capacity(cameras.len() * (width * height) as usize);
             for camera in &cameras {
+                godeform_core::cancel::check()?;
                 let r = render_mesh(
                     &mesh,
                     FaceColors::Uniform([0; 3]),
@@ -75,7 +79,8 @@ pub(crate) fn render_masks<'py>(
                 out.extend(r.mask.pixels);
             }
             Ok(out)
-        })
-        .py_err()?;
+        },
+    )?
+    .py_err()?;
     array(py, masks, &[count, height as usize, width as usize])
 }

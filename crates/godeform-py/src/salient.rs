@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, array, borrow};
 use crate::error::IntoPy;
+use crate::interrupt::{NETWORK, interruptible};
 use crate::model::{open_backend, rgb_image};
 
 /// U-2-Net loaded from its ONNX file (default: the small one in assets/salient/).
@@ -43,7 +44,7 @@ impl SalientNet {
         let s = self.net.size();
         let x = borrow::<f32>(input, "input", 3, &[Some(s), Some(s), Some(3)])?;
         let values = x.slice()?;
-        let out = py.detach(|| self.net.run(values)).py_err()?;
+        let out = interruptible(py, NETWORK, || self.net.run(values))?.py_err()?;
         array(py, out, &[s, s])
     }
 
@@ -54,7 +55,7 @@ impl SalientNet {
         image: &Bound<'py, PyAny>,
     ) -> PyResult<Array<'py, u8>> {
         let im = rgb_image(image, "image")?;
-        let out = py.detach(|| self.net.soft_mask(&im)).py_err()?;
+        let out = interruptible(py, NETWORK, || self.net.soft_mask(&im))?.py_err()?;
         array(py, out.pixels, &[im.height as usize, im.width as usize])
     }
 
@@ -76,7 +77,7 @@ impl SalientNet {
                     .map_err(|e| PyValueError::new_err(format!("box: {e}")))
             })
             .transpose()?;
-        let out = py.detach(|| self.net.mask(&im, region)).py_err()?;
+        let out = interruptible(py, NETWORK, || self.net.mask(&im, region))?.py_err()?;
         array(py, out.pixels, &[im.height as usize, im.width as usize])
     }
 }

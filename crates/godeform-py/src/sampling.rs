@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 use crate::arrays::{Array, Count, array, indices, mesh_from, points_array};
 use crate::error::IntoPy;
+use crate::interrupt::interruptible;
 
 /// Farthest point sampling: `count` distinct indices into `points`, from `start`.
 #[pyfunction]
@@ -18,9 +19,10 @@ pub(crate) fn farthest_point_sampling<'py>(
     let (count, start) = (count.0, start.0);
     let p = crate::arrays::points(points, "points")?;
     let slice = p.points()?;
-    let picked = py
-        .detach(|| sampling::farthest_point_sampling(slice, count, start))
-        .py_err()?;
+    let picked = interruptible(py, slice.len(), || {
+        sampling::farthest_point_sampling(slice, count, start)
+    })?
+    .py_err()?;
     array(py, indices(&picked), &[count])
 }
 

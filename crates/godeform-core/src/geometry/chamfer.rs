@@ -74,7 +74,7 @@ pub fn chamfer(a: &[Vec3], b: &[Vec3], options: ChamferOptions) -> Result<Chamfe
     let (nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b) =
         match resolve(options.method, a.len(), b.len())? {
             Method::KdTree => kdtree_nearest(a, b, both)?,
-            _ => brute::nearest_both(a, b, both),
+            _ => brute::nearest_both(a, b, both)?,
         };
     let mean = |d: &[f32]| {
         if d.is_empty() {
@@ -157,6 +157,9 @@ mod brute {
     const ROWS_512: usize = 8;
     /// Below this many pairs one thread does the whole job.
     const PARALLEL_MIN_PAIRS: usize = 1 << 17;
+    /// Pairs a task compares between two checks for a cancellation request
+    /// ([`crate::cancel`]): about 10 ms of work.
+    const CANCEL_CHECK_PAIRS: usize = 1 << 25;
 
     /// Structure-of-arrays copy of a cloud, padded with NaN (never nearer than anything).
     struct Soa {
@@ -190,7 +193,7 @@ mod brute {
 
     /// Nearest point of `b` for every point of `a` and, if `both`, of `a` for every
     /// point of `b`: `(nearest_in_b, sq_dist_a, nearest_in_a, sq_dist_b)`.
-    pub(super) fn nearest_both(a: &[Vec3], b: &[Vec3], both: bool) -> Nearest {
+    pub(super) fn nearest_both(a: &[Vec3], b: &[Vec3], both: bool) -> Result<Nearest> {
         if a.len() * b.len() >= PARALLEL_MIN_PAIRS {
             crate::parallel::wake();
         }
@@ -216,7 +219,16 @@ mod brute {
                 best: vec![f32::INFINITY; sb.x.len()],
                 index: vec![0; sb.x.len()],
             };
-            kernel_dispatch(&sa, &sb, start, ri, rb, both.then_some(&mut cols));
+            // Rows in blocks, in order (the column minima keep the lower row on ties),
+            // checking for a stop between blocks.
+            let block = (CANCEL_CHECK_PAIRS / sb.x.len().max(1)).max(1).div_ceil(ROWS_512) * ROWS_512;
+            for (at, (ri, rb)) in ri.chunks_mut(block).zip(rb.chunks_mut(block)).enumerate() {
+                if crate::cancel::requested() {
+                    break;
+                }
+                let cols = both.then_some(&mut cols);
+                kernel_dispatch(&sa, &sb, start + at * block, ri, rb, cols);
+            }
             cols
         };
         #[cfg(feature = "parallel")]
@@ -227,10 +239,11 @@ mod brute {
         #[cfg(not(feature = "parallel"))]
         let columns: Vec<Columns> = tasks.into_iter().map(run).collect();
 
+        crate::cancel::check()?;
         row_index.truncate(a.len());
         row_best.truncate(a.len());
         if !both {
-            return (row_index, row_best, Vec::new(), Vec::new());
+            return Ok((row_index, row_best, Vec::new(), Vec::new()));
         }
         // Merge the tasks' column minima in row order, so ties keep the lower row.
         let mut merged = Columns {
@@ -245,7 +258,7 @@ mod brute {
                 }
             }
         }
-        (row_index, row_best, merged.index, merged.best)
+        Ok((row_index, row_best, merged.index, merged.best))
     }
 
     fn kernel_dispatch(

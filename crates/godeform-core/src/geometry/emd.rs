@@ -60,7 +60,7 @@ pub struct Emd {
 /// The EMD between `a` and `b`, which must be non-empty, finite and of equal size.
 pub fn emd(a: &[Vec3], b: &[Vec3], options: EmdOptions) -> Result<Emd> {
     let dense = check_clouds(a, b, options)?;
-    let cost = CostMatrix::new(a, b, None, dense);
+    let cost = CostMatrix::new(a, b, None, dense)?;
     solve(&cost, options, |i, j| f64::from(a[i].distance(b[j])))
 }
 
@@ -100,7 +100,7 @@ pub fn emd_with_labels(
             format!("must be finite and at least 0, got {}", labels.mismatch),
         ));
     }
-    let cost = CostMatrix::new(a, b, Some(labels), dense);
+    let cost = CostMatrix::new(a, b, Some(labels), dense)?;
     let (la, lb, m) = (labels.a, labels.b, f64::from(labels.mismatch));
     solve(&cost, options, |i, j| {
         f64::from(a[i].distance(b[j])) + if la[i] == lb[j] { 0.0 } else { m }
@@ -260,7 +260,7 @@ impl<'p> CostMatrix<'p> {
         b: &[Vec3],
         labels: Option<LabelPenalty<'p>>,
         dense: bool,
-    ) -> CostMatrix<'p> {
+    ) -> Result<CostMatrix<'p>> {
         let n = a.len();
         let (lo, hi) = a
             .iter()
@@ -283,10 +283,10 @@ impl<'p> CostMatrix<'p> {
         };
         if dense {
             let mut data = vec![f32::INFINITY; n * cost.stride];
-            crate::parallel::fill_rows(&mut data, cost.stride, |i, row| cost.fill_row(i, row));
+            crate::parallel::fill_rows(&mut data, cost.stride, |i, row| cost.fill_row(i, row))?;
             cost.dense = data;
         }
-        cost
+        Ok(cost)
     }
 
     /// Writes the costs of row `i` into the first `n` entries of `row`.

@@ -194,7 +194,7 @@ impl BoundMesh {
         while iterations < self.options.iterations {
             iterations += 1;
             let rhs = system.rhs(&rest, &rotations, &targets, &anchors);
-            conjugate_gradients(&system, &diagonal, &rhs, &mut x);
+            conjugate_gradients(&system, &diagonal, &rhs, &mut x)?;
             rotations = self.rotations(&rest, &x);
             let before = energy;
             energy = self.energy(&rest, &x, &rotations, &targets, &anchors);
@@ -355,8 +355,14 @@ const CG_TOLERANCE: f64 = 1e-6;
 const CG_ITERATIONS: usize = 2000;
 
 /// Solves `A x = rhs` in place from the `x` given, three independent right-hand sides
-/// (the coordinates) with the Jacobi preconditioner `diagonal`.
-fn conjugate_gradients(system: &System<'_>, diagonal: &[f64], rhs: &[DVec3], x: &mut [DVec3]) {
+/// (the coordinates) with the Jacobi preconditioner `diagonal`; stops with
+/// [`Error::Cancelled`] when asked to (`crate::cancel`).
+fn conjugate_gradients(
+    system: &System<'_>,
+    diagonal: &[f64],
+    rhs: &[DVec3],
+    x: &mut [DVec3],
+) -> Result<()> {
     let n = x.len();
     let dot = |a: &[DVec3], b: &[DVec3]| -> DVec3 { a.iter().zip(b).map(|(p, q)| *p * *q).sum() };
     let mut ax = vec![DVec3::ZERO; n];
@@ -367,6 +373,7 @@ fn conjugate_gradients(system: &System<'_>, diagonal: &[f64], rhs: &[DVec3], x: 
     let mut rz = dot(&r, &z);
     let scale = dot(rhs, rhs).max(DVec3::splat(f64::MIN_POSITIVE));
     for _ in 0..CG_ITERATIONS {
+        crate::cancel::check()?;
         let rr = dot(&r, &r);
         if (rr / scale).max_element() <= CG_TOLERANCE * CG_TOLERANCE {
             break;
@@ -387,6 +394,7 @@ fn conjugate_gradients(system: &System<'_>, diagonal: &[f64], rhs: &[DVec3], x: 
             p[i] = z[i] + beta * p[i];
         }
     }
+    Ok(())
 }
 
 /// The mesh with vertices at bitwise-equal positions merged (-0 as 0), faces that

@@ -200,7 +200,7 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
                     sq_dist: sq_dist(p, queries[i]),
                 });
             }
-        });
+        })?;
         let (indices, sq_dists) = split_rows(found.chunks(k), found.len());
         Ok(KnnResult {
             k,
@@ -213,13 +213,13 @@ pub fn knn(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<KnnResult> {
 /// Runs `search(i, best)` for each of `count` queries, in parallel, and returns the
 /// `k` best of each, nearest first, as `count x k` rows.
 #[cfg(not(feature = "kdtree"))]
-fn search_rows<F>(count: usize, k: usize, search: F) -> Vec<Neighbor>
+fn search_rows<F>(count: usize, k: usize, search: F) -> Result<Vec<Neighbor>>
 where
     F: Fn(usize, &mut Best<'_>) + Sync + Send,
 {
     let mut found = empty_row(count * k);
-    crate::parallel::fill_rows(&mut found, k, |i, row| search(i, &mut Best::new(row)));
-    found
+    crate::parallel::fill_rows(&mut found, k, |i, row| search(i, &mut Best::new(row)))?;
+    Ok(found)
 }
 
 /// `len` placeholder neighbours, to be overwritten (a search with `k <= points` fills
@@ -297,7 +297,7 @@ pub(crate) mod kdtree {
             }
             let mut items: Vec<Item> = points.iter().copied().zip(0..).collect();
             let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
-            build_node(&mut items, 0, &mut nodes);
+            build_node(&mut items, 0, &mut nodes)?;
             let coord = |axis: usize| items.iter().map(|(p, _)| p[axis]).collect();
             Ok(KdTree {
                 xs: coord(0),
@@ -366,7 +366,7 @@ pub(crate) mod kdtree {
                 };
                 self.visit(q, &mut best);
                 row[0] = best;
-            });
+            })?;
             Ok(order.restore(&found, 1))
         }
 
@@ -392,7 +392,7 @@ pub(crate) mod kdtree {
             crate::error::check_finite("queries", queries)?;
             let found = search_runs(queries, k, order, |q, limit, row| {
                 self.visit(q, &mut Best::within(row, limit))
-            });
+            })?;
             let (indices, sq_dists) = order.restore(&found, k);
             Ok(KnnResult {
                 k,
@@ -574,7 +574,12 @@ pub(crate) mod kdtree {
     /// The `k` best of every query, `queries x k` rows in processing order, in parallel
     /// over runs: `search(query, limit, row)` fills `row` (nearest first) with the points
     /// within the squared distance `limit`, of which there are at least `k`.
-    fn search_runs<F>(queries: &[Vec3], k: usize, order: &QueryOrder, search: F) -> Vec<Neighbor>
+    fn search_runs<F>(
+        queries: &[Vec3],
+        k: usize,
+        order: &QueryOrder,
+        search: F,
+    ) -> Result<Vec<Neighbor>>
     where
         F: Fn(Vec3, f32, &mut [Neighbor]) + Sync + Send,
     {
@@ -587,8 +592,8 @@ pub(crate) mod kdtree {
                 search(q, limit, row);
                 previous = Some((q, row[k - 1].sq_dist));
             }
-        });
-        found
+        })?;
+        Ok(found)
     }
 
     /// A squared distance from `q` within which lie all the points within `kth` (squared)
@@ -694,13 +699,17 @@ pub(crate) mod kdtree {
     #[cfg(feature = "parallel")]
     const PARALLEL_BUILD_MIN: usize = 1 << 15;
 
+    /// Subtrees at least this large check for a cancellation request ([`crate::cancel`])
+    /// before they are built: a few milliseconds of work apart.
+    const CANCEL_CHECK_MIN: usize = 1 << 15;
+
     /// A point and its index in the cloud, moved as one while the tree is built: the
     /// median selections compare contiguous values rather than chase indices.
     type Item = (Vec3, u32);
 
     /// Builds the subtree over `items` (which starts at tree position `start`) and
     /// returns its node index.
-    fn build_node(items: &mut [Item], start: usize, nodes: &mut Vec<Node>) -> u32 {
+    fn build_node(items: &mut [Item], start: usize, nodes: &mut Vec<Node>) -> Result<u32> {
         let id = nodes.len() as u32;
         let len = items.len();
         if len <= LEAF_SIZE {
@@ -711,7 +720,10 @@ pub(crate) mod kdtree {
                 a,
                 b,
             });
-            return id;
+            return Ok(id);
+        }
+        if len >= CANCEL_CHECK_MIN {
+            crate::cancel::check()?;
         }
         let (split, dim, mid) = split_node(items);
         nodes.push(Node {
@@ -723,27 +735,27 @@ pub(crate) mod kdtree {
         let (left, right) = items.split_at_mut(mid);
         #[cfg(feature = "parallel")]
         let (a, b) = if len >= PARALLEL_BUILD_MIN {
-            let build = |part: &mut [Item], at: usize| {
+            let build = |part: &mut [Item], at: usize| -> Result<Vec<Node>> {
                 let mut sub = Vec::with_capacity(2 * part.len() / LEAF_SIZE + 1);
-                build_node(part, at, &mut sub);
-                sub
+                build_node(part, at, &mut sub)?;
+                Ok(sub)
             };
             let (l, r) = rayon::join(|| build(left, start), || build(right, start + mid));
-            (append_subtree(nodes, l), append_subtree(nodes, r))
+            (append_subtree(nodes, l?), append_subtree(nodes, r?))
         } else {
             (
-                build_node(left, start, nodes),
-                build_node(right, start + mid, nodes),
+                build_node(left, start, nodes)?,
+                build_node(right, start + mid, nodes)?,
             )
         };
         #[cfg(not(feature = "parallel"))]
         let (a, b) = (
-            build_node(left, start, nodes),
-            build_node(right, start + mid, nodes),
+            build_node(left, start, nodes)?,
+            build_node(right, start + mid, nodes)?,
         );
         nodes[id as usize].a = a;
         nodes[id as usize].b = b;
-        id
+        Ok(id)
     }
 
     /// Appends a subtree built on its own (node indices from 0) and returns the index

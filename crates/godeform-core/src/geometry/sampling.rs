@@ -83,6 +83,7 @@ pub fn farthest_point_sampling(points: &[Vec3], count: usize, start: usize) -> R
     let mut nearest = vec![f32::INFINITY; points.len()];
     let mut current = start;
     for _ in 0..count {
+        crate::cancel::check()?;
         picked.push(current as u32);
         // Picked points sit below every distance so that they are never picked again,
         // even among duplicate points.
