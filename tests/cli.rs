@@ -2280,3 +2280,83 @@ fn cutouts_use_their_alpha_as_the_mask_and_tiny_images_are_warned_about() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// An output that cannot be written is refused before any work, and nothing is written;
+/// a write that fails after others names the files already written.
+#[test]
+fn a_deform_that_cannot_write_an_output_writes_none_or_names_what_it_wrote() {
+    let dir = fresh_dir("godeform-cli-outputs");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let (out, pose) = (dir.join("o.ply"), dir.join("p.json"));
+    let base = |extra: &[String]| {
+        let mut args: Vec<String> = [
+            "deform",
+            "--device",
+            "cpu",
+            "--template",
+            "assets/templates/mug/mug_0000",
+            "--image",
+            "assets/examples/mug/rgb.png",
+        ]
+        .map(String::from)
+        .to_vec();
+        args.extend(extra.iter().cloned());
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        godeform(&args)
+    };
+    let refused = [
+        ("--render", s(&dir.join("missing/r.png")), "does not exist"),
+        ("--turntable", s(&dir.join("missing/t.png")), "does not exist"),
+        ("--mesh-out", s(&dir), "is a folder"),
+        ("--mask-out", s(&dir.join("nowhere/m.png")), "does not exist"),
+    ];
+    for (flag, at, why) in refused {
+        let r = base(&[
+            "--out".into(),
+            s(&out),
+            "--pose-out".into(),
+            s(&pose),
+            flag.into(),
+            at.clone(),
+        ]);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{flag} {at}: {stderr}");
+        assert!(stderr.contains(flag) && stderr.contains(why), "{stderr}");
+        let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+        assert!(left.is_empty(), "{flag}: wrote {left:?}");
+    }
+    // Several images: a folder output that is a file is refused the same way.
+    let file = dir.join("file");
+    std::fs::write(&file, b"x").unwrap();
+    let r = base(&[
+        "--image".into(),
+        "assets/examples/chair/rgb.png".into(),
+        "--out".into(),
+        s(&dir.join("many")),
+        "--render".into(),
+        s(&file),
+    ]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("is a file"), "{stderr}");
+    std::fs::remove_file(&file).unwrap();
+    // A folder no file can be made in (procfs, even for root): the write fails after the
+    // PLY and the pose were written, and the error names them.
+    if Path::new("/proc/self").is_dir() {
+        let r = base(&[
+            "--out".into(),
+            s(&out),
+            "--pose-out".into(),
+            s(&pose),
+            "--render".into(),
+            "/proc/godeform-render.png".into(),
+        ]);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{stderr}");
+        for written in [&out, &pose] {
+            assert!(written.is_file() && stderr.contains(&s(written)), "{stderr}");
+        }
+        assert!(stderr.contains("/proc/godeform-render.png"), "{stderr}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

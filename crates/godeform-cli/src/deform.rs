@@ -284,6 +284,71 @@ fn output(path: &Path, many: bool, name: &str, ext: &str) -> Result<PathBuf> {
     Ok(path.join(format!("{name}.{ext}")))
 }
 
+/// Refuses, before any work, an output that cannot be written where it is asked for:
+/// with one image, a file path whose folder does not exist or that is a folder; with
+/// several, a folder path that is a file or cannot be created (the folders are made here). (A write that fails later still names the
+/// files written before it: [`stopped_after`].)
+fn check_destinations(args: &Args, out_base: &Path, many: bool) -> Result<()> {
+    let named = [
+        ("--out", Some(out_base)),
+        ("--mask-out", args.mask_out.as_deref()),
+        ("--pose-out", args.pose_out.as_deref()),
+        ("--mesh-out", args.mesh_out.as_deref()),
+        ("--render", args.render.as_deref()),
+        ("--turntable", args.turntable.as_deref()),
+        ("--mcap", args.mcap.as_deref()),
+    ];
+    for (flag, path) in named {
+        let Some(path) = path else { continue };
+        if many {
+            if path.exists() && !path.is_dir() {
+                bail!(
+                    "{flag} {}: is a file; with several images it is the folder their outputs go in",
+                    path.display()
+                );
+            }
+            std::fs::create_dir_all(path)
+                .with_context(|| format!("{flag} {}: cannot create the folder", path.display()))?;
+            continue;
+        }
+        if path.is_dir() {
+            bail!("{flag} {}: is a folder; give a file name", path.display());
+        }
+        let folder = match path.parent() {
+            Some(f) if !f.as_os_str().is_empty() => f,
+            _ => Path::new("."),
+        };
+        if !folder.is_dir() {
+            bail!(
+                "{flag} {}: the folder {} does not exist",
+                path.display(),
+                folder.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The error of a run that failed after writing some of its outputs, naming them: each
+/// is complete (written atomically), but the run's output is not.
+fn stopped_after(e: anyhow::Error, done: &[DeformedImage], partial: &[PathBuf]) -> anyhow::Error {
+    let mut notes = Vec::new();
+    if !done.is_empty() {
+        notes.push(format!(
+            "the outputs of the {} images before it are complete",
+            done.len()
+        ));
+    }
+    if !partial.is_empty() {
+        let names: Vec<String> = partial.iter().map(|p| p.display().to_string()).collect();
+        notes.push(format!("this image's {} were written", names.join(", ")));
+    }
+    if notes.is_empty() {
+        return e;
+    }
+    e.context(format!("stopped ({})", notes.join("; ")))
+}
+
 /// The depth map and camera of each image (`--depth`, `--camera`), checked for count.
 fn depth_inputs(args: &Args, images: usize) -> Result<Vec<(Image<f32>, Camera)>> {
     if args.depths.is_empty() {
@@ -688,6 +753,7 @@ impl Plan {
             .out
             .clone()
             .unwrap_or_else(|| PathBuf::from(if many { "deformed" } else { "deformed.ply" }));
+        check_destinations(args, &out_base, many)?;
         Ok(Plan {
             surface: None,
             names: output_names(&images),
@@ -714,6 +780,7 @@ fn finish(
     path: &Path,
     target: &Target,
     result: &godeform_model::Deformation,
+    files: &mut Vec<PathBuf>,
 ) -> Result<DeformedImage> {
     let name = &plan.names[index];
     let (mut deformed, primary) = (&result.points, result.primary_view);
@@ -735,8 +802,6 @@ fn finish(
         refined = r.points;
         deformed = &refined;
     }
-    // Every file written for this image, in the order written.
-    let mut files = Vec::new();
     // The mask the image was seen through, else (a render) its pixels unlike the border.
     let rendered;
     let mask = match &target.mask {
@@ -765,8 +830,8 @@ fn finish(
             cams,
         )?;
         let at = output(pose_out, plan.many, name, "json")?;
-        files.extend([at.clone(), at.with_extension("camera.ply")]);
         let written = write_pose(&at, template, &p)?;
+        files.extend([at.clone(), at.with_extension("camera.ply")]);
         pose = Some(json!({"file": at, "pose": written}));
         posed = Some(p);
     }
@@ -776,13 +841,13 @@ fn finish(
         deformed = &refined_points;
     }
     let out = output(&plan.out_base, plan.many, name, "ply")?;
-    files.push(out.clone());
     write_deformation_ply(
         &out,
         &template.points,
         deformed,
         Some(&template.source_index),
     )?;
+    files.push(out.clone());
     let mut mesh = None;
     if let (Some(surface), Some(at)) = (&plan.surface, &args.mesh_out) {
         let deformed_mesh = deformed_surface(surface, &template.points, deformed)?;
@@ -844,7 +909,7 @@ fn finish(
         image: path.to_owned(),
         out,
         mesh: mesh.map(|m| m.0),
-        files,
+        files: files.clone(),
         primary_view: primary,
         refinement,
         pose,
@@ -873,33 +938,44 @@ pub fn run(args: &Args) -> Result<()> {
     );
     let finder = MaskFinder::new(args.mask_model.clone(), model.shared_backend(), args.region);
     let mut done = Vec::new();
+    // The files written for the image being finished.
+    let mut partial = Vec::new();
     let began = Instant::now();
-    for (c, chunk) in images.chunks(args.batch).enumerate() {
-        if let Some(p) = &profiler {
-            p.start()?;
+    let outcome = (|| -> Result<()> {
+        for (c, chunk) in images.chunks(args.batch).enumerate() {
+            if let Some(p) = &profiler {
+                p.start()?;
+            }
+            let first = c * args.batch;
+            let loaded: Vec<Target> = chunk
+                .iter()
+                .enumerate()
+                .map(|(i, p)| target_image(p, plan.masks.get(first + i), plan.fill, &finder))
+                .collect::<Result<_>>()?;
+            let inputs: Vec<Image<[u8; 3]>> = loaded.iter().map(|t| t.input.clone()).collect();
+            let results = model.deform_images(&template, &inputs, args.steps)?;
+            for (i, ((path, target), result)) in chunk.iter().zip(&loaded).zip(&results).enumerate()
+            {
+                let index = first + i;
+                let image = finish(
+                    args,
+                    &plan,
+                    &template,
+                    &cams,
+                    index,
+                    path,
+                    target,
+                    result,
+                    &mut partial,
+                )?;
+                done.push(image);
+                partial.clear();
+                bar.inc(1);
+            }
         }
-        let first = c * args.batch;
-        let loaded: Vec<Target> = chunk
-            .iter()
-            .enumerate()
-            .map(|(i, p)| target_image(p, plan.masks.get(first + i), plan.fill, &finder))
-            .collect::<Result<_>>()?;
-        let inputs: Vec<Image<[u8; 3]>> = loaded.iter().map(|t| t.input.clone()).collect();
-        let results = model.deform_images(&template, &inputs, args.steps)?;
-        for (i, ((path, target), result)) in chunk.iter().zip(&loaded).zip(&results).enumerate() {
-            done.push(finish(
-                args,
-                &plan,
-                &template,
-                &cams,
-                first + i,
-                path,
-                target,
-                result,
-            )?);
-            bar.inc(1);
-        }
-    }
+        Ok(())
+    })();
+    outcome.map_err(|e| stopped_after(e, &done, &partial))?;
     bar.finish_and_clear();
     let seconds = began.elapsed().as_secs_f64();
     let stages: Vec<_> = profiler.map(|p| p.take()).unwrap_or_default();
