@@ -851,3 +851,39 @@ def test_part_labels_are_learnt_from_a_start_without_them(dataset, tmp_path):
     assert torch.count_nonzero(dropped.part_embed.weight[1:]) == 0
     with pytest.raises(ValueError, match="part_dropout"):
         labelled.replace(part_dropout=1.5)
+
+
+def test_average_interpolates_two_networks_of_one_config_and_refuses_others(tmp_path):
+    """``python -m godeform.train average``: every weight is (1 - w) A + w B, checked
+    against the two state dicts; the metadata keeps the larger trained steps; networks of
+    different configs and shares outside [0, 1] are refused with exit code 2."""
+    from safetensors import safe_open
+
+    from godeform.model import save
+    from test_model import small_encoder
+
+    config = small_encoder(tiny())
+    folders = []
+    for seed, steps in ((0, 100), (1, 300)):
+        torch.manual_seed(seed)
+        folder = tmp_path / f"net{seed}"
+        folder.mkdir()
+        save(GODeform(config), folder / "model.safetensors", folder / "model.json", trained_steps=steps)
+        folders.append(folder)
+    out = tmp_path / "mixed"
+    assert main(["average", str(folders[0]), str(folders[1]), str(out), "--weight", "0.25"]) == 0
+    a, b, mixed = (load(f / "model.safetensors", f / "model.json").state_dict() for f in (*folders, out))
+    assert set(mixed) == set(a)
+    for key, value in mixed.items():
+        want = a[key].double() * 0.75 + b[key].double() * 0.25
+        torch.testing.assert_close(value.double(), want, rtol=0, atol=1e-6, msg=key)
+    assert (out / "model.json").read_text() == (folders[0] / "model.json").read_text()
+    with safe_open(str(out / "model.safetensors"), framework="pt") as f:
+        assert f.metadata()["godeform.trained_steps"] == "300"
+
+    other = tmp_path / "other"
+    other.mkdir()
+    save(GODeform(config.replace(encoder=dataclasses.replace(config.encoder, num_layers=1))), other / "model.safetensors", other / "model.json")
+    assert main(["average", str(folders[0]), str(other), str(tmp_path / "x")]) == 2
+    assert main(["average", str(folders[0]), str(folders[1]), str(tmp_path / "y"), "--weight", "1.5"]) == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

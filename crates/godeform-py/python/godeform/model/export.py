@@ -20,7 +20,7 @@ from torch import nn
 from .config import GODeformConfig
 from .network import GODeform
 
-__all__ = ["WeightsError", "load", "load_weights", "save"]
+__all__ = ["WeightsError", "average", "load", "load_weights", "save"]
 
 
 class WeightsError(ValueError):
@@ -115,3 +115,35 @@ def load(weights: str | Path, config: str | Path) -> GODeform:
     model = GODeform(GODeformConfig.from_json(Path(config).read_text()))
     load_weights(model, weights)
     return model.eval()
+
+
+def _trained_steps(weights: Path) -> int:
+    with safe_open(str(weights), framework="pt") as f:
+        text = (f.metadata() or {}).get("godeform.trained_steps", "0")
+    try:
+        return int(text)
+    except ValueError:
+        raise WeightsError(f"{weights}: metadata godeform.trained_steps is {text!r}, not an integer") from None
+
+
+def average(a: str | Path, b: str | Path, weight: float, out: str | Path) -> tuple[Path, Path]:
+    """Writes ``(1 - weight) * A + weight * B`` of two networks of one config (folders with
+    ``model.safetensors`` and ``model.json``) to ``out``: the weight-space interpolation of
+    a fine-tune and the network it started from (WiSE-FT, Wortsman et al. 2022), which can
+    keep most of a fine-tune's gain on the new data and most of the start's skill on the
+    old. The configs must be equal and ``weight`` in [0, 1]; the metadata's trained steps
+    are the larger of the two."""
+    if not 0.0 <= weight <= 1.0:
+        raise ValueError(f"--weight {weight}: expected a share in [0, 1]")
+    a, b, out = Path(a), Path(b), Path(out)
+    configs = [GODeformConfig.from_json((d / "model.json").read_text()) for d in (a, b)]
+    if configs[0].to_json() != configs[1].to_json():
+        raise WeightsError(f"{a / 'model.json'} and {b / 'model.json'} describe different networks; only networks of one config can be averaged")
+    first, second = load(a / "model.safetensors", a / "model.json"), load(b / "model.safetensors", b / "model.json")
+    mixed = {k: torch.lerp(v, second.state_dict()[k], weight) if v.is_floating_point() else v for k, v in first.state_dict().items()}
+    first.load_state_dict(mixed, strict=True)
+    steps = max(_trained_steps(a / "model.safetensors"), _trained_steps(b / "model.safetensors"))
+    out.mkdir(parents=True, exist_ok=True)
+    save(first, out / "model.safetensors", out / "model.json", trained_steps=steps)
+    return out / "model.safetensors", out / "model.json"
+

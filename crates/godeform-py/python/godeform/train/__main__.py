@@ -5,6 +5,7 @@
                                              [--threads N]
     python -m godeform.train config            # the default trainer config as JSON
     python -m godeform.train export CHECKPOINT OUT
+    python -m godeform.train average MODEL_A MODEL_B OUT [--weight 0.5]
     python -m godeform.train predict MODEL_DIR DATASET OUT [--selection random|RETRIEVED.json]
                                              [--switch view_aggregation=false] [--steps 1]
 
@@ -24,7 +25,7 @@ from safetensors import SafetensorError
 
 from .config import TrainConfig
 from .dataset import Dataset, DatasetError
-from ..model.export import WeightsError
+from ..model.export import WeightsError, average
 from .predict import load_network, pairs, predict
 from .trainer import CheckpointError, export_checkpoint, train
 
@@ -76,6 +77,11 @@ def main(argv=None) -> int:
     export = sub.add_parser("export", help="write a checkpoint's weights as model.safetensors + model.json")
     export.add_argument("checkpoint")
     export.add_argument("out")
+    avg = sub.add_parser("average", help="write the weight average (1 - w) A + w B of two networks of one config (a fine-tune and its start: WiSE-FT)")
+    avg.add_argument("a", help="folder with model.safetensors and model.json")
+    avg.add_argument("b", help="folder with model.safetensors and model.json (the same config as A)")
+    avg.add_argument("out", help="folder to write model.safetensors + model.json")
+    avg.add_argument("--weight", type=float, default=0.5, help="B's share w in [0, 1] (default 0.5)")
     pred = sub.add_parser("predict", help="write a network's deformations of a dataset's test targets as PLY files")
     pred.add_argument("model", help="folder with model.safetensors and model.json (a run folder, or an export)")
     pred.add_argument("dataset")
@@ -91,6 +97,9 @@ def main(argv=None) -> int:
             sys.stdout.write(TrainConfig().to_json())
         elif args.command == "export":
             weights, config = export_checkpoint(args.checkpoint, args.out)
+            print(f"{weights}\n{config}")
+        elif args.command == "average":
+            weights, config = average(Path(args.a), Path(args.b), args.weight, Path(args.out))
             print(f"{weights}\n{config}")
         elif args.command == "predict":
             if args.threads is not None:
