@@ -2306,9 +2306,17 @@ fn a_deform_that_cannot_write_an_output_writes_none_or_names_what_it_wrote() {
     };
     let refused = [
         ("--render", s(&dir.join("missing/r.png")), "does not exist"),
-        ("--turntable", s(&dir.join("missing/t.png")), "does not exist"),
+        (
+            "--turntable",
+            s(&dir.join("missing/t.png")),
+            "does not exist",
+        ),
         ("--mesh-out", s(&dir), "is a folder"),
-        ("--mask-out", s(&dir.join("nowhere/m.png")), "does not exist"),
+        (
+            "--mask-out",
+            s(&dir.join("nowhere/m.png")),
+            "does not exist",
+        ),
     ];
     for (flag, at, why) in refused {
         let r = base(&[
@@ -2354,7 +2362,10 @@ fn a_deform_that_cannot_write_an_output_writes_none_or_names_what_it_wrote() {
         let stderr = String::from_utf8_lossy(&r.stderr);
         assert_eq!(r.status.code(), Some(2), "{stderr}");
         for written in [&out, &pose] {
-            assert!(written.is_file() && stderr.contains(&s(written)), "{stderr}");
+            assert!(
+                written.is_file() && stderr.contains(&s(written)),
+                "{stderr}"
+            );
         }
         assert!(stderr.contains("/proc/godeform-render.png"), "{stderr}");
     }

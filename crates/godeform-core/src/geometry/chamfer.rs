@@ -221,7 +221,10 @@ mod brute {
             };
             // Rows in blocks, in order (the column minima keep the lower row on ties),
             // checking for a stop between blocks.
-            let block = (CANCEL_CHECK_PAIRS / sb.x.len().max(1)).max(1).div_ceil(ROWS_512) * ROWS_512;
+            let block = (CANCEL_CHECK_PAIRS / sb.x.len().max(1))
+                .max(1)
+                .div_ceil(ROWS_512)
+                * ROWS_512;
             for (at, (ri, rb)) in ri.chunks_mut(block).zip(rb.chunks_mut(block)).enumerate() {
                 if crate::cancel::requested() {
                     break;
