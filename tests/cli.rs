@@ -1211,8 +1211,8 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
 
     // Links inside the dataset to files outside it: a shape's points.ply, the results
     // file, its lock, the eval folder. Each is refused naming the link (a file in a
-    // shape folder as that pair's failure, the others before anything is written), and
-    // the outside files are untouched.
+    // shape folder as that pair's failure, the others before anything is written), by
+    // eval and by report, and the outside files are untouched.
     let victim = sentinel.join("victim.txt");
     std::fs::write(&victim, "precious\nunterminated").unwrap();
     let before = snapshot(&sentinel);
@@ -1255,6 +1255,18 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
             "{name}: {err}"
         );
         assert_eq!(snapshot(&sentinel), before, "{name}: files outside changed");
+        // `godeform report` reads the results files and writes eval/report.html: the
+        // same links are refused, and nothing outside is written.
+        if name != "results.jsonl.lock" {
+            let out = godeform(&["report", data.to_str().unwrap()]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "report, {name}: {err}");
+            assert!(
+                err.contains(name) && err.contains("leads outside"),
+                "report, {name}: {err}"
+            );
+            assert_eq!(snapshot(&sentinel), before, "report, {name}: files outside changed");
+        }
         if eval.is_symlink() {
             std::fs::remove_file(&eval).unwrap();
         } else {

@@ -261,6 +261,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     // What eval writes inside the dataset stays inside it (a linked eval/ or predictions/
     // folder is refused before anything is written).
     godeform_core::paths::confine(&args.dataset, &model.1)?;
+    for output in [&args.grid, &args.report].into_iter().flatten() {
+        godeform_core::paths::confine_if_inside(&args.dataset, output)?;
+    }
     if let Some(net) = network.as_mut().filter(|_| !args.merge) {
         let targets = test_targets(&manifest, &options);
         if options.selections.contains(&Selection::Retrieved) {

@@ -111,6 +111,17 @@ pub fn confine(root: &Path, path: &Path) -> Result<()> {
     }
 }
 
+/// [`confine`] for an output path the user chose: checked when it lies under `root` as
+/// written (a report written into the dataset's `eval/`), left alone elsewhere (where
+/// the user's outputs go is the user's choice).
+pub fn confine_if_inside(root: &Path, path: &Path) -> Result<()> {
+    if path.starts_with(root) {
+        confine(root, path)
+    } else {
+        Ok(())
+    }
+}
+
 /// [`confine`] for a folder and every symlink inside it, down to `depth` levels (a
 /// shape folder's files and its `views/NN/` files at depth 3): a link to a file outside
 /// the dataset, such as `points.ply -> /etc/passwd`, is refused before anything reads it.

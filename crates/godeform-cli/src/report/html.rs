@@ -62,7 +62,8 @@ const GRID_TILE: u32 = 192;
 /// The viewer page, with `/*REPORT_DATA*/` and `<!--REPORT_BODY-->` to fill.
 const PAGE: &str = include_str!("report.html");
 
-/// Every results file (`*.jsonl`) in `eval_dir`, merged.
+/// Every results file (`*.jsonl`) in `eval_dir`, merged; a file that is a link out of
+/// `eval_dir` is refused.
 pub fn results_in(eval_dir: &Path) -> Result<Vec<PairResult>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(eval_dir)
         .with_context(|| format!("{}: no results", eval_dir.display()))?
@@ -70,6 +71,9 @@ pub fn results_in(eval_dir: &Path) -> Result<Vec<PairResult>> {
         .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
         .collect();
     files.sort();
+    for file in &files {
+        godeform_core::paths::confine(eval_dir, file)?;
+    }
     Ok(merge_results(&files)?)
 }
 
@@ -508,6 +512,8 @@ pub fn predictions_dir(eval_dir: &Path, name: &str) -> Option<PathBuf> {
 pub fn run(args: &Args) -> Result<()> {
     let manifest = read_manifest(&args.dataset)?;
     let eval_dir = args.dataset.join("eval");
+    // What the report reads and writes inside the dataset stays inside it.
+    godeform_core::paths::confine(&args.dataset, &eval_dir)?;
     let results = results_in(&eval_dir)?;
     let selection = crate::eval::parse_selection(&args.selection)?;
     let shown = match &args.show {
@@ -530,6 +536,7 @@ pub fn run(args: &Args) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| eval_dir.join("report.html"));
+    godeform_core::paths::confine_if_inside(&args.dataset, &out)?;
     write(
         &out,
         &args.dataset,
