@@ -1265,7 +1265,11 @@ fn hostile_manifests_are_refused_and_nothing_outside_the_dataset_is_touched() {
                 err.contains(name) && err.contains("leads outside"),
                 "report, {name}: {err}"
             );
-            assert_eq!(snapshot(&sentinel), before, "report, {name}: files outside changed");
+            assert_eq!(
+                snapshot(&sentinel),
+                before,
+                "report, {name}: files outside changed"
+            );
         }
         if eval.is_symlink() {
             std::fs::remove_file(&eval).unwrap();
@@ -2382,4 +2386,174 @@ fn a_deform_that_cannot_write_an_output_writes_none_or_names_what_it_wrote() {
         assert!(stderr.contains("/proc/godeform-render.png"), "{stderr}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `grasp --hand shadow`: the whole chain from an image (the network's deformation, the
+/// template's contact map carried to it) to a Shadow Hand configuration, the same for a
+/// seed; its joints named and within their limits, the posed hand as a mesh, a picture;
+/// the object given directly as --shape; bad objects refused by name.
+#[test]
+fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
+    use godeform_core::io::npy::{NpyArray, NpyData, write_npy};
+    let dir = fresh_dir("godeform-cli-hand-grasp");
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let template = root().join("assets/templates/mug/mug_0000");
+    let cloud = godeform_core::io::ply::read_ply(template.join("points.ply"))
+        .unwrap()
+        .vertices;
+    let parts = cloud.property("part").unwrap();
+    // The outside of the mug (part 0), where a hand holds it.
+    let contact: Vec<f32> = (0..cloud.len())
+        .map(|i| f32::from(parts.get_f64(i) == Some(0.0)))
+        .collect();
+    let map = dir.join("contact.npy");
+    write_npy(
+        &map,
+        &NpyArray::new(vec![contact.len()], NpyData::F32(contact.clone())).unwrap(),
+    )
+    .unwrap();
+    let out = |name: &str| dir.join(name).to_string_lossy().into_owned();
+    let run = |json: &str| {
+        godeform_json(&[
+            "grasp",
+            "--hand",
+            "shadow",
+            "--template",
+            &s(&template),
+            "--image",
+            &s(&root().join("assets/examples/mug/rgb.png")),
+            "--contacts",
+            &s(&map),
+            "--object-size",
+            "0.15",
+            "--starts",
+            "4",
+            "--out",
+            &out(json),
+            "--hand-mesh",
+            &out("hand.glb"),
+            "--render",
+            &out("hand.png"),
+            "--format",
+            "json",
+        ])
+    };
+    let first = run("a.json");
+    let grasp = &first["grasp"];
+    let hand =
+        godeform_core::hand::read_hand(&root().join("assets/hands/shadow/hand.xml")).unwrap();
+    let joints = grasp["joints"].as_object().unwrap();
+    assert_eq!(joints.len(), hand.joints.len());
+    for j in &hand.joints {
+        let v = joints[&j.name].as_f64().unwrap();
+        let (lo, hi) = j.range.unwrap();
+        assert!(
+            v >= lo - 1e-12 && v <= hi + 1e-12,
+            "{}: {v} outside [{lo}, {hi}]",
+            j.name
+        );
+        assert!(grasp["close"][&j.name].is_number());
+    }
+    let rows: Vec<Vec<f64>> = serde_json::from_value(grasp["object_from_hand"].clone()).unwrap();
+    let m = glam::DMat4::from_cols_array_2d(&std::array::from_fn(|c| {
+        std::array::from_fn(|r| rows[r][c])
+    }));
+    godeform_core::hand::Frame::from_matrix(m).expect("a rigid wrist pose");
+    assert_eq!(grasp["fingertips"].as_array().unwrap().len(), 5);
+    assert!(grasp["penetration"].as_f64().unwrap() < 0.02, "{grasp}");
+    let mesh = godeform_core::io::read_mesh(dir.join("hand.glb")).unwrap();
+    assert!(mesh.faces.len() > 1000, "{} faces", mesh.faces.len());
+    assert!(godeform_core::io::image::read_rgb(dir.join("hand.png")).is_ok());
+    // The same seed, the same grasp (the timings aside).
+    let second = run("b.json");
+    let strip = |mut v: serde_json::Value| {
+        v["grasp"]["seconds"] = serde_json::Value::Null;
+        v["out"] = serde_json::Value::Null;
+        v
+    };
+    assert_eq!(strip(first), strip(second));
+
+    // The object as points with normals and its own map.
+    let direct = godeform_json(&[
+        "grasp",
+        "--hand",
+        "shadow",
+        "--shape",
+        &s(&template.join("points.ply")),
+        "--contacts",
+        &s(&map),
+        "--object-size",
+        "0.15",
+        "--starts",
+        "2",
+        "--out",
+        &out("c.json"),
+        "--format",
+        "json",
+    ]);
+    assert!(direct["grasp"]["joints"].is_object());
+
+    let refused = |args: &[&str], why: &str| {
+        let o = godeform(args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(why), "{args:?}: {err}");
+    };
+    let base = ["grasp", "--hand", "shadow", "--shape"];
+    refused(
+        &[
+            &base[..],
+            &[&s(&template.join("points.ply")), "--contacts", &s(&map)],
+        ]
+        .concat(),
+        "--object-size",
+    );
+    let zeros = dir.join("zeros.npy");
+    write_npy(
+        &zeros,
+        &NpyArray::new(vec![contact.len()], NpyData::F32(vec![0.0; contact.len()])).unwrap(),
+    )
+    .unwrap();
+    refused(
+        &[
+            &base[..],
+            &[
+                &s(&template.join("points.ply")),
+                "--contacts",
+                &s(&zeros),
+                "--object-size",
+                "0.1",
+            ],
+        ]
+        .concat(),
+        "contact map: is empty",
+    );
+    let bare = dir.join("bare.ply");
+    godeform_core::io::ply::write_ply_cloud(
+        &bare,
+        &godeform_core::PointCloud::from_positions(cloud.positions.clone()),
+        godeform_core::io::ply::Encoding::Ascii,
+    )
+    .unwrap();
+    refused(
+        &[
+            &base[..],
+            &[&s(&bare), "--contacts", &s(&map), "--object-size", "0.1"],
+        ]
+        .concat(),
+        "no normals",
+    );
+    refused(
+        &[
+            "grasp",
+            "--hand",
+            "shadow",
+            "--template",
+            &s(&template),
+            "--deformed",
+            &s(&bare),
+            "--object-size",
+            "0.1",
+        ],
+        "--contacts",
+    );
 }

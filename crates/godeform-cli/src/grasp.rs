@@ -1,7 +1,8 @@
 //! `godeform grasp --grasp g.json --template t.ply --image x.png`: a grasp given on the
 //! template moved onto the target through the deformation's correspondence, with its
 //! force closure and Ferrari-Canny quality before and after, written for a planner
-//! (grasp JSON) and for a person (PNG, MCAP scene with contact arrows).
+//! (grasp JSON) and for a person (PNG, MCAP scene with contact arrows). With `--hand`,
+//! a multi-fingered grasp synthesised instead (`crate::hand_grasp`).
 
 use std::path::PathBuf;
 
@@ -26,36 +27,41 @@ use crate::transfer::Source;
 pub struct Args {
     /// The grasp on the template (JSON: friction, contacts with position and inward
     /// normal; see docs/GRASPS.md).
-    #[arg(long)]
-    grasp: PathBuf,
+    #[arg(long, required_unless_present = "hand", conflicts_with = "hand")]
+    grasp: Option<PathBuf>,
     #[command(flatten)]
     source: Source,
+    #[command(flatten)]
+    hand: crate::hand_grasp::HandArgs,
     /// A target cloud or mesh (its vertices): the transferred contacts' normals are
     /// estimated on it instead of on the deformed template.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "hand")]
     onto: Option<PathBuf>,
     /// Neighbours of the plane fitted for a contact normal.
     #[arg(long, default_value_t = 16)]
     neighbors: usize,
-    /// The transferred grasp (grasp JSON, for a planner).
+    /// The transferred grasp (grasp JSON, for a planner); with --hand, the hand's
+    /// configuration (docs/GRASPS.md).
     #[arg(long, default_value = "grasp.json")]
     out: PathBuf,
     /// The object's pose in a camera (the JSON of `godeform deform --pose-out`): the
     /// transferred grasp is also written in that camera's frame, to --out-camera; with
     /// the camera's intrinsics in it, --render adds the result seen from that camera
     /// (over the --image) and --mcap the camera and image, so Foxglove shows the object
-    /// and its contacts over the image.
+    /// and its contacts over the image. With --hand, the wrist pose in the camera is
+    /// written too (`camera_from_hand`).
     #[arg(long)]
     pose: Option<PathBuf>,
     /// Where the grasp in the camera frame goes (with --pose) [default: the --out name
     /// with `.camera.json`].
-    #[arg(long, requires = "pose")]
+    #[arg(long, requires = "pose", conflicts_with = "hand")]
     out_camera: Option<PathBuf>,
-    /// Also a PNG: the grasp on the template and on the deformed shape.
+    /// Also a PNG: the grasp on the template and on the deformed shape (with --hand, the
+    /// hand on the object from two sides).
     #[arg(long)]
     render: Option<PathBuf>,
     /// Also an MCAP scene for Foxglove: both clouds and the contacts as arrows.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "hand")]
     mcap: Option<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
@@ -136,7 +142,22 @@ fn tile(
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let grasp = read_grasp(&args.grasp)?;
+    let grasp_path = match (&args.grasp, &args.hand.hand) {
+        (_, Some(name)) => {
+            return crate::hand_grasp::run(
+                &args.hand,
+                name,
+                &args.source,
+                &args.out,
+                args.pose.as_deref(),
+                args.render.as_deref(),
+                args.format,
+            );
+        }
+        (Some(path), None) => path,
+        (None, None) => anyhow::bail!("give --grasp g.json, or --hand shadow to synthesise one"),
+    };
+    let grasp = read_grasp(grasp_path)?;
     let source = args.source.load()?;
     let deformed = source.in_template_order();
     let template = &source.template.positions;

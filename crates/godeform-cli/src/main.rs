@@ -31,6 +31,7 @@ mod eval;
 mod eval_model;
 mod fit;
 mod grasp;
+mod hand_grasp;
 mod masks;
 mod metrics;
 mod outputs;
@@ -150,9 +151,10 @@ enum Command {
         after_help = "Examples:\n  godeform transfer --template assets/templates/mug/mug_0000 --deformed deformed.ply --attributes contacts.npy --out contacts.ply"
     )]
     Transfer(transfer::Args),
-    /// A grasp moved onto a deformed shape, with its force closure and epsilon quality.
+    /// A grasp moved onto a deformed shape, with its force closure and epsilon quality;
+    /// or, with --hand, a multi-fingered hand grasp synthesised on it.
     #[command(
-        after_help = "Examples:\n  godeform grasp --grasp grasp.json --template assets/templates/mug/mug_0000 --deformed deformed.ply --out moved.json --render grasp.png"
+        after_help = "Examples:\n  godeform grasp --grasp grasp.json --template assets/templates/mug/mug_0000 --deformed deformed.ply --out moved.json --render grasp.png\n  godeform grasp --hand shadow --template assets/templates/mug/mug_0000 --image assets/examples/mug/rgb.png --contacts contact.npy --object-size 0.15 --out hand.json --hand-mesh hand.glb --render hand.png"
     )]
     Grasp(grasp::Args),
     /// The shell completion script for bash, zsh, fish, elvish or powershell, on stdout

@@ -27,7 +27,7 @@ pub struct Source {
     /// The template whose points carry what is transferred (a point cloud, a dataset
     /// shape folder, or a mesh sampled at --points).
     #[arg(long)]
-    template: PathBuf,
+    template: Option<PathBuf>,
     /// Points sampled from a mesh template [default: 1024; with --image, the network's
     /// own count, and no other].
     #[arg(long)]
@@ -74,9 +74,14 @@ impl Deformed {
 impl Source {
     /// Reads the template and its deformation (running the network for --image).
     pub fn load(&self) -> Result<Deformed> {
+        let Some(template_path) = &self.template else {
+            bail!(
+                "give the template: --template t.ply (a point cloud, a dataset shape folder or a mesh)"
+            );
+        };
         match (&self.deformed, &self.image) {
             (Some(path), _) => {
-                let template = read_points(&self.template, self.points.unwrap_or(1024))?;
+                let template = read_points(template_path, self.points.unwrap_or(1024))?;
                 let cloud = read_ply(path)?.vertices;
                 let index = match cloud.property("template_index") {
                     Some(Scalars::U32(v)) => v.clone(),
@@ -111,7 +116,7 @@ impl Source {
                         "--points {p}: with --image the network samples a mesh template at its own {n} points"
                     );
                 }
-                let template = Template::read(&self.template, n)?;
+                let template = Template::read(template_path, n)?;
                 let prepared = model.prepare(&template)?;
                 let im = godeform_core::io::image::read_rgb(image)?;
                 let out = model.deform_images(&prepared, &[im], 1)?;
@@ -160,7 +165,13 @@ pub struct Args {
 /// Properties written by godeform's own outputs, not template attributes.
 const NOT_ATTRIBUTES: [&str; 4] = ["template_index", "dx", "dy", "dz"];
 
-fn attributes(args: &Args, template: &PointCloud) -> Result<Vec<(String, Scalars)>> {
+/// Per-point attributes of `cloud`: from `path` (a .npy of one value per point, named
+/// after the file, or a PLY whose extra vertex properties are taken), else the cloud's
+/// own extra properties.
+pub fn read_attributes(
+    path: Option<&std::path::Path>,
+    cloud: &PointCloud,
+) -> Result<Vec<(String, Scalars)>> {
     let from_cloud = |cloud: &PointCloud| -> Vec<(String, Scalars)> {
         cloud
             .properties
@@ -169,8 +180,8 @@ fn attributes(args: &Args, template: &PointCloud) -> Result<Vec<(String, Scalars
             .map(|p| (p.name.clone(), p.values.clone()))
             .collect()
     };
-    let found = match &args.attributes {
-        None => from_cloud(template),
+    let found = match path {
+        None => from_cloud(cloud),
         Some(path) if path.extension().is_some_and(|e| e == "npy") => {
             let a = read_npy(path)?;
             let name = path
@@ -197,11 +208,11 @@ fn attributes(args: &Args, template: &PointCloud) -> Result<Vec<(String, Scalars
         bail!("no attributes: give --attributes (a .npy or a PLY with extra vertex properties)");
     }
     for (name, v) in &found {
-        if v.len() != template.len() {
+        if v.len() != cloud.len() {
             bail!(
-                "attribute {name:?} has {} values for {} template points",
+                "attribute {name:?} has {} values for {} points",
                 v.len(),
-                template.len()
+                cloud.len()
             );
         }
     }
@@ -240,7 +251,7 @@ fn range(values: &Scalars) -> (f64, f64) {
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let source = args.source.load()?;
-    let attrs = attributes(args, &source.template)?;
+    let attrs = read_attributes(args.attributes.as_deref(), &source.template)?;
     let (template, deformed, index) = (&source.template, &source.points, &source.index);
     let mut result = PointCloud::from_positions(deformed.clone());
     let mut moved = Vec::new();

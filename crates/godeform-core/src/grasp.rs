@@ -750,28 +750,48 @@ pub fn transfer(
         .collect();
     let moved = crate::geometry::transfer::keypoints(&named, template, deformed)?;
     let at: Vec<Vec3> = moved.iter().map(|m| m.2).collect();
-    let k = neighbors.clamp(3, surface.len().max(3));
-    let near = crate::geometry::neighbors::knn(surface, &at, k)?;
-    let contacts = grasp
-        .contacts
-        .iter()
-        .zip(&at)
-        .enumerate()
-        .map(|(i, (c, &position))| {
-            let idx = &near.indices[i * k..(i + 1) * k];
-            let normal = plane_normal(idx.iter().map(|&j| surface[j as usize]));
-            let normal = if normal.dot(c.normal) < 0.0 {
-                -normal
-            } else {
-                normal
-            };
-            Contact { position, normal }
-        })
+    let like: Vec<Vec3> = grasp.contacts.iter().map(|c| c.normal).collect();
+    let normals = normals_at(surface, &at, &like, neighbors)?;
+    let contacts = at
+        .into_iter()
+        .zip(normals)
+        .map(|(position, normal)| Contact { position, normal })
         .collect();
     Ok(Grasp {
         contacts,
         ..grasp.clone()
     })
+}
+
+/// The unit normal of `surface` at each point of `at`: the normal of the plane fitted to
+/// its `neighbors` nearest surface points (at least 3), turned to agree with `like`.
+pub fn normals_at(
+    surface: &[Vec3],
+    at: &[Vec3],
+    like: &[Vec3],
+    neighbors: usize,
+) -> Result<Vec<Vec3>> {
+    if like.len() != at.len() {
+        return Err(Error::invalid(
+            "reference normals",
+            format!("{} for {} points", like.len(), at.len()),
+        ));
+    }
+    let k = neighbors.clamp(3, surface.len().max(3));
+    let near = crate::geometry::neighbors::knn(surface, at, k)?;
+    Ok(like
+        .iter()
+        .enumerate()
+        .map(|(i, &reference)| {
+            let idx = &near.indices[i * k..(i + 1) * k];
+            let normal = plane_normal(idx.iter().map(|&j| surface[j as usize]));
+            if normal.dot(reference) < 0.0 {
+                -normal
+            } else {
+                normal
+            }
+        })
+        .collect())
 }
 
 /// The unit normal of the least-squares plane through points (the covariance's

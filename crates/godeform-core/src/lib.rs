@@ -9,6 +9,7 @@
 //! - [`render`]: cameras, the CPU rasteriser, ray-cast visibility;
 //! - [`fit`]: the `fit` baseline, `model+fit`, the silhouette refinement and its L-BFGS;
 //! - [`grasp`]: force closure and grasp quality;
+//! - [`hand`]: multi-fingered hands read from MJCF, their kinematics, grasp synthesis;
 //! - [`io`]: mesh, array, image, camera, grasp and recording formats;
 //! - [`data`]: the procedural shapes, the dataset protocol and its appearances, evaluation;
 //!
@@ -98,6 +99,8 @@ pub mod fit;
 pub mod geometry;
 #[cfg(feature = "grasp")]
 pub mod grasp;
+#[cfg(feature = "hand")]
+pub mod hand;
 #[cfg(feature = "io")]
 pub mod io;
 mod parallel;

@@ -9,6 +9,7 @@ mod energies;
 mod error;
 mod fitting;
 mod grasp;
+mod hand;
 mod interrupt;
 mod io;
 mod mesh;
@@ -55,5 +56,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<salient::SalientNet>()?;
     m.add_class::<neighbors::Graph>()?;
     m.add_class::<mesh::BoundMesh>()?;
+    m.add_class::<hand::Hand>()?;
     Ok(())
 }

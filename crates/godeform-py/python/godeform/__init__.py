@@ -2,7 +2,8 @@
 
 This package exposes the Rust geometry core on numpy arrays (``godeform.chamfer``,
 ``godeform.emd``, ``godeform.KdTree``, ``godeform.Graph``, energies, sampling, mesh silhouettes, IO,
-``godeform.BoundMesh``: a template mesh moved through its points' deformation) and,
+``godeform.BoundMesh``: a template mesh moved through its points' deformation,
+``godeform.Hand``: a multi-fingered hand read from MJCF with its forward kinematics) and,
 in ``godeform.torch``, autograd-ready losses for PyTorch, and the network itself:
 ``godeform.Model`` prepares a template and deforms it onto images (``godeform.pipeline``).
 
@@ -22,6 +23,7 @@ from . import _native
 from ._native import (
     BoundMesh,
     Graph,
+    Hand,
     KdTree,
     farthest_point_sampling,
     normalize,
@@ -42,6 +44,7 @@ __all__ = [
     "Deformation",
     "EmdResult",
     "Graph",
+    "Hand",
     "KdTree",
     "arap",
     "chamfer",

@@ -1,0 +1,332 @@
+//! `godeform grasp --hand shadow`: a multi-fingered grasp synthesised on a deformed
+//! shape to touch its contact map (`godeform_core::hand::grasp`), written for a robot
+//! (JSON: wrist pose in the object and the camera, joints by name, closing targets) and
+//! for a person (the posed hand as a mesh beside the shape, a picture).
+//!
+//! The object comes either as `--shape` (points with normals and their contact values)
+//! or as a template and its deformation (`--template` with `--deformed` or `--image`),
+//! the contact map given on the template and carried by the correspondence.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use glam::{DMat4, DQuat, DVec3, Vec3};
+use godeform_core::geometry::cloud::{PointCloud, Scalars};
+use godeform_core::hand::{Configuration, GraspOptions, Hand, HandGrasp, Object, read_hand};
+use godeform_core::io::ply::read_ply;
+use godeform_core::render::camera::{Intrinsics, orbit_camera};
+use godeform_core::render::splat_colors;
+use serde_json::json;
+
+use crate::Format;
+use crate::deform::read_pose;
+use crate::outputs::labelled_panel;
+use crate::transfer::{Source, read_attributes};
+
+/// The hand-grasp arguments of `godeform grasp`.
+#[derive(clap::Args)]
+pub struct HandArgs {
+    /// Synthesise a grasp for this hand: `shadow` (the Shadow Hand, assets/hands/shadow)
+    /// or an MJCF file.
+    #[arg(long)]
+    pub hand: Option<String>,
+    /// The contact map: a .npy of one value per point (per template point with
+    /// --template, per --shape point with --shape), or a PLY whose `contact` property (or
+    /// only extra property) holds it. Default: the --shape's own `contact` property.
+    #[arg(long, requires = "hand")]
+    contacts: Option<PathBuf>,
+    /// The object as points with outward normals (a PLY with nx ny nz), instead of a
+    /// template and its deformation.
+    #[arg(long, requires = "hand", conflicts_with_all = ["template", "deformed", "image"])]
+    shape: Option<PathBuf>,
+    /// The object's bounding-box diagonal in metres: the shape is scaled to it (a
+    /// canonical shape has diagonal 1).
+    #[arg(long, requires = "hand", value_name = "METRES")]
+    object_size: Option<f64>,
+    /// Independent starts of the search; the best is kept.
+    #[arg(long, default_value_t = 16, requires = "hand")]
+    starts: usize,
+    /// Iterations per start, at most.
+    #[arg(long, default_value_t = 200, requires = "hand")]
+    iterations: usize,
+    /// Seed of the starts (the same seed, the same grasp).
+    #[arg(long, default_value_t = 0, requires = "hand")]
+    seed: u64,
+    /// Coulomb friction of the fingertips, for the force-closure test.
+    #[arg(long, default_value_t = 0.5, requires = "hand")]
+    friction: f64,
+    /// The posed hand as a mesh (.ply, .obj or .glb), in the shape's frame and units so
+    /// that it overlays the shape file.
+    #[arg(long, requires = "hand")]
+    hand_mesh: Option<PathBuf>,
+}
+
+/// The hand named `name`: `shadow` under assets/ (of the current directory, else of the
+/// source tree), or an MJCF file.
+fn hand_file(name: &str) -> PathBuf {
+    if name != "shadow" {
+        return PathBuf::from(name);
+    }
+    let local = PathBuf::from("assets/hands/shadow/hand.xml");
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/hands/shadow/hand.xml");
+    if local.is_file() { local } else { built }
+}
+
+/// The object to grasp, in its file's frame and units.
+struct Shape {
+    points: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    contact: Vec<f64>,
+}
+
+/// The contact values among `attrs` (the one named `contact`, or the only one).
+fn contact_values(attrs: Vec<(String, Scalars)>, from: &str) -> Result<Vec<f64>> {
+    let names: Vec<String> = attrs.iter().map(|(n, _)| n.clone()).collect();
+    let chosen = match attrs.iter().position(|(n, _)| n == "contact") {
+        Some(i) => Some(i),
+        None if attrs.len() == 1 => Some(0),
+        None => None,
+    };
+    let Some(i) = chosen else {
+        bail!("{from}: no `contact` property among {names:?}; give the map as --contacts map.npy");
+    };
+    let values = &attrs[i].1;
+    Ok((0..values.len())
+        .map(|j| values.get_f64(j).unwrap_or(f64::NAN))
+        .collect())
+}
+
+/// A cloud's normals, or an error saying where they are missing.
+fn normals_of(cloud: &PointCloud, what: &str) -> Result<Vec<Vec3>> {
+    cloud.normals.clone().with_context(|| {
+        format!("{what} has no normals (nx ny nz): the grasp needs the object's outward normals")
+    })
+}
+
+impl HandArgs {
+    /// Reads the object: the --shape, or the template's deformation with its map carried.
+    fn shape(&self, source: &Source) -> Result<Shape> {
+        if let Some(path) = &self.shape {
+            let cloud = read_ply(path)?.vertices;
+            let normals = normals_of(&cloud, &path.display().to_string())?;
+            let attrs = read_attributes(self.contacts.as_deref(), &cloud)
+                .with_context(|| format!("the contact map of {}", path.display()))?;
+            let from = self.contacts.as_deref().unwrap_or(path);
+            return Ok(Shape {
+                contact: contact_values(attrs, &from.display().to_string())?,
+                points: cloud.positions,
+                normals,
+            });
+        }
+        let Some(contacts) = &self.contacts else {
+            bail!(
+                "--hand with a template: give the template's contact map as --contacts (a .npy of one value per template point)"
+            );
+        };
+        let deformed = source.load()?;
+        let template = &deformed.template;
+        let attrs = read_attributes(Some(contacts), template)?;
+        let contact = contact_values(attrs, &contacts.display().to_string())?;
+        let like = normals_of(template, "the template")?;
+        let points = deformed.in_template_order();
+        // The template's normals, re-estimated on the deformed surface.
+        let normals = godeform_core::grasp::normals_at(&points, &points, &like, 16)?;
+        Ok(Shape {
+            points,
+            normals,
+            contact,
+        })
+    }
+}
+
+/// The bounding-box diagonal of `points`.
+fn diagonal(points: &[Vec3]) -> f32 {
+    let (lo, hi) = points.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+    );
+    (hi - lo).length()
+}
+
+fn matrix_rows(m: DMat4) -> Vec<[f64; 4]> {
+    let t = m.transpose().to_cols_array_2d();
+    t.to_vec()
+}
+
+/// The grasp as JSON for a planner.
+fn grasp_json(
+    hand: &Hand,
+    g: &HandGrasp,
+    scale: f64,
+    in_camera: Option<DMat4>,
+    hand_path: &Path,
+) -> serde_json::Value {
+    let named = |q: &[f64]| -> serde_json::Map<String, serde_json::Value> {
+        hand.joints
+            .iter()
+            .zip(q)
+            .map(|(j, v)| (j.name.clone(), json!(v)))
+            .collect()
+    };
+    json!({
+        "hand": hand_path,
+        "units": "metres",
+        "scale": scale,
+        "object_from_hand": matrix_rows(g.configuration.root.to_matrix()),
+        "camera_from_hand": in_camera.map(matrix_rows),
+        "joints": named(&g.configuration.q),
+        "close": named(&g.close),
+        "force_closure": g.force_closure(),
+        "epsilon": g.quality.map(|q| q.epsilon.epsilon),
+        "penetration": g.penetration,
+        "self_penetration": g.self_penetration,
+        "agreement": g.agreement,
+        "fingertips": g.fingertips.iter().map(|f| json!({
+            "body": hand.bodies[f.body].name, "position": f.position.to_array(),
+            "distance": f.distance, "contact": f.contact, "touches": f.touches,
+        })).collect::<Vec<_>>(),
+        "energy": {
+            "contact": g.terms.contact, "facing": g.terms.facing, "closure": g.terms.closure,
+            "penetration": g.terms.penetration, "self_collision": g.terms.self_collision,
+            "tendons": g.terms.tendons, "total": g.terms.total(),
+        },
+        "start": g.start,
+    })
+}
+
+/// Contact values as colours: blue (none) to red (the largest).
+fn contact_colors(contact: &[f64]) -> Vec<[u8; 3]> {
+    let top = contact.iter().copied().fold(0.0, f64::max).max(1e-12);
+    contact
+        .iter()
+        .map(|&c| {
+            let t = (c / top).clamp(0.0, 1.0);
+            [
+                (40.0 + 215.0 * t) as u8,
+                60,
+                (40.0 + 215.0 * (1.0 - t)) as u8,
+            ]
+        })
+        .collect()
+}
+
+/// Colour of the hand in the picture.
+const HAND_COLOR: [u8; 3] = [150, 150, 160];
+
+/// Two views of the object (coloured by contact) and the hand, in units of the object's
+/// diagonal about its box centre.
+fn picture(hand: &Hand, shape: &Shape, c: &Configuration, scale: f64, path: &Path) -> Result<()> {
+    let k = hand.forward(c)?;
+    let diag = f64::from(diagonal(&shape.points));
+    let centre = shape.points.iter().fold(Vec3::ZERO, |s, p| s + *p) / shape.points.len() as f32;
+    let mut points: Vec<Vec3> = shape
+        .points
+        .iter()
+        .map(|p| (*p - centre) / diag as f32)
+        .collect();
+    let mut colors = contact_colors(&shape.contact);
+    for s in hand.surface_points(0.003)? {
+        let x = k.point(s.body, s.local) / scale;
+        points.push((x.as_vec3() - centre) / diag as f32);
+        colors.push(HAND_COLOR);
+    }
+    let mut tiles = Vec::new();
+    for (label, azimuth) in [("front", 30.0), ("side", 120.0)] {
+        let camera = orbit_camera(azimuth, 25.0, 2.5, Intrinsics::from_fov(40.0, 320, 320)?)?;
+        tiles.push((
+            label,
+            splat_colors(&points, &colors, &camera, 0.008, [255; 3])?,
+        ));
+    }
+    godeform_core::io::image::write_rgb(path, &labelled_panel(&tiles)?)?;
+    Ok(())
+}
+
+/// Runs the hand mode of `godeform grasp`.
+pub fn run(
+    args: &HandArgs,
+    name: &str,
+    source: &Source,
+    out: &Path,
+    pose: Option<&Path>,
+    render: Option<&Path>,
+    format: Format,
+) -> Result<()> {
+    let started = Instant::now();
+    let path = hand_file(name);
+    let hand = read_hand(&path).with_context(|| format!("--hand {name}"))?;
+    let Some(size) = args.object_size else {
+        bail!(
+            "--hand needs --object-size METRES, the object's bounding-box diagonal in metres (the hand is in metres, a canonical shape has diagonal 1)"
+        );
+    };
+    if !(size > 0.0 && size.is_finite()) {
+        bail!("--object-size {size}: must be a positive length in metres");
+    }
+    let pose = pose.map(read_pose).transpose()?;
+    let shape = args.shape(source)?;
+    let read_s = started.elapsed().as_secs_f64();
+    if shape.points.len() != shape.contact.len() {
+        bail!(
+            "the contact map has {} values for {} points",
+            shape.contact.len(),
+            shape.points.len()
+        );
+    }
+    let diag = diagonal(&shape.points);
+    if !(diag > 0.0) {
+        bail!("the shape has no extent: all its points coincide");
+    }
+    let scale = size / f64::from(diag);
+    let metres: Vec<DVec3> = shape.points.iter().map(|p| p.as_dvec3() * scale).collect();
+    let normals: Vec<DVec3> = shape.normals.iter().map(|n| n.as_dvec3()).collect();
+    let object = Object::new(&metres, &normals, &shape.contact)?;
+    let options = GraspOptions {
+        starts: args.starts,
+        iterations: args.iterations,
+        seed: args.seed,
+        friction: args.friction,
+        ..GraspOptions::default()
+    };
+    let searched = Instant::now();
+    let g = hand.grasp(&object, &options)?;
+    let grasp_s = searched.elapsed().as_secs_f64();
+    let in_camera = pose.as_ref().map(|p| {
+        let r = p.camera_from_object.rotation.as_dmat3();
+        let t = p.camera_from_object.translation.as_dvec3() * scale;
+        DMat4::from_rotation_translation(DQuat::from_mat3(&r).normalize(), t)
+            * g.configuration.root.to_matrix()
+    });
+    let mut doc = grasp_json(&hand, &g, scale, in_camera, &path);
+    doc["seconds"] = json!({"read": read_s, "grasp": grasp_s});
+    godeform_core::io::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+    if let Some(mesh_path) = &args.hand_mesh {
+        let k = hand.forward(&g.configuration)?;
+        godeform_core::io::write_mesh(mesh_path, &hand.posed_mesh(&k, 1.0 / scale))?;
+    }
+    if let Some(path) = render {
+        picture(&hand, &shape, &g.configuration, scale, path)?;
+    }
+    match format {
+        Format::Json => outln!("{}", json!({"out": out, "grasp": doc})),
+        Format::Text => {
+            let touching = g.fingertips.iter().filter(|f| f.touches).count();
+            outln!(
+                "{} of {} fingertips touch; force closure {}, epsilon {:.4}; penetration {:.1} mm; contact agreement {:.2}",
+                touching,
+                g.fingertips.len(),
+                if g.force_closure() { "yes" } else { "no" },
+                g.quality.map_or(0.0, |q| q.epsilon.epsilon),
+                g.penetration * 1e3,
+                g.agreement
+            );
+            outln!(
+                "searched {} starts in {grasp_s:.2} s (reading {read_s:.2} s)",
+                options.starts
+            );
+            outln!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,1008 @@
+//! Grasp synthesis: a wrist pose and joint values that put a hand's fingertips on an
+//! object's high-contact region without going into the object or into itself, in force
+//! closure.
+//!
+//! The energy is a sum of squared residuals, minimised by Levenberg-Marquardt from
+//! several starts, the joints projected onto their limits after every step, the best
+//! start kept. Lengths are metres; the residuals (each times its weight in
+//! [`Weights`]) are:
+//! - contact: each fingertip point to the nearest point of the contact region (the
+//!   object points whose contact value is at least half the largest);
+//! - facing: each fingertip pad's outward normal plus the object's outward normal at
+//!   the nearest object point (zero when the pad faces the surface);
+//! - closure: the net wrench of unit inward forces at the fingertips, torques over the
+//!   object's radius (DexGraspNet's differentiable force-closure term);
+//! - penetration: the depth of every hand surface point under the object's surface
+//!   (its signed distance to the tangent plane of the nearest object point), and of
+//!   every object point inside a capsule or sphere of the hand;
+//! - self-collision: the overlap of capsules and spheres on links neither of which
+//!   carries the other;
+//! - tendons: how far each limited fixed tendon is outside its range.
+//!
+//! The result is scored with the exact force-closure test and Ferrari-Canny epsilon of
+//! [`crate::grasp`] on the fingertips that touch (within [`GraspOptions::touch`] of the
+//! surface), and carries the joint targets that close the hand on the object
+//! ([`HandGrasp::close`]: each touching fingertip moved [`GraspOptions::squeeze`]
+//! further in), which position control needs to press.
+
+use glam::{DQuat, DVec3, Vec3};
+use nalgebra::{DMatrix, DVector};
+
+use super::kinematics::{Configuration, Frame, Kinematics};
+use super::{Hand, Shape, SurfacePoint};
+use crate::error::{Error, Result};
+use crate::geometry::neighbors::KdTree;
+use crate::grasp::{Contact, Grasp, Quality, WrenchFrame, quality};
+use crate::rng::Rng;
+
+/// An object to grasp: points on its surface with outward normals and a contact value
+/// each, metres.
+#[derive(Clone, Debug)]
+pub struct Object {
+    points: Vec<DVec3>,
+    normals: Vec<DVec3>,
+    contact: Vec<f64>,
+    tree: KdTree,
+    /// The contact region's point indices, and a tree over them.
+    region: Vec<usize>,
+    region_tree: KdTree,
+    centre: DVec3,
+    radius: f64,
+}
+
+impl Object {
+    /// An object from its surface points (metres), unit outward normals and per-point
+    /// contact values (any scale; the region is where the value is at least half the
+    /// largest, which must be positive).
+    pub fn new(points: &[DVec3], normals: &[DVec3], contact: &[f64]) -> Result<Object> {
+        if points.is_empty() {
+            return Err(Error::invalid("object", "has no points"));
+        }
+        if normals.len() != points.len() || contact.len() != points.len() {
+            return Err(Error::invalid(
+                "object",
+                format!(
+                    "{} points, {} normals and {} contact values: one of each per point",
+                    points.len(),
+                    normals.len(),
+                    contact.len()
+                ),
+            ));
+        }
+        if let Some(i) = points.iter().position(|p| !p.is_finite()) {
+            return Err(Error::invalid(format!("object point {i}"), "is not finite"));
+        }
+        let normals: Vec<DVec3> = normals
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                n.try_normalize().ok_or_else(|| {
+                    Error::invalid(format!("object normal {i}"), "is zero or not finite")
+                })
+            })
+            .collect::<Result<_>>()?;
+        if let Some(i) = contact.iter().position(|c| !c.is_finite()) {
+            return Err(Error::invalid(
+                format!("contact value {i}"),
+                "is not finite",
+            ));
+        }
+        let top = contact.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if top <= 0.0 {
+            return Err(Error::invalid(
+                "contact map",
+                "is empty: no point has a positive contact value",
+            ));
+        }
+        let region: Vec<usize> = (0..points.len())
+            .filter(|&i| contact[i] >= 0.5 * top)
+            .collect();
+        let as_f32 =
+            |idx: &[usize]| -> Vec<Vec3> { idx.iter().map(|&i| points[i].as_vec3()).collect() };
+        let all: Vec<usize> = (0..points.len()).collect();
+        let tree = KdTree::build(&as_f32(&all))?;
+        let region_tree = KdTree::build(&as_f32(&region))?;
+        let centre = points.iter().sum::<DVec3>() / points.len() as f64;
+        let radius = points
+            .iter()
+            .map(|p| p.distance(centre))
+            .fold(0.0, f64::max);
+        if radius <= 0.0 {
+            return Err(Error::invalid("object", "all its points coincide"));
+        }
+        Ok(Object {
+            points: points.to_vec(),
+            normals,
+            contact: contact.to_vec(),
+            tree,
+            region,
+            region_tree,
+            centre,
+            radius,
+        })
+    }
+
+    /// The nearest object point to `x`.
+    fn nearest(&self, x: DVec3) -> usize {
+        self.tree.nearest(x.as_vec3()).index as usize
+    }
+
+    /// The signed distance of `x` to the tangent plane of its nearest object point
+    /// (negative inside), and that point.
+    pub fn signed_distance(&self, x: DVec3) -> (f64, usize) {
+        let i = self.nearest(x);
+        ((x - self.points[i]).dot(self.normals[i]), i)
+    }
+
+    /// The nearest point of the contact region to `x`.
+    fn nearest_in_region(&self, x: DVec3) -> DVec3 {
+        let j = self.region_tree.nearest(x.as_vec3()).index as usize;
+        self.points[self.region[j]]
+    }
+}
+
+/// The weights of the energy's residuals (each residual is multiplied by its weight
+/// before squaring).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Weights {
+    /// Fingertip to contact region (per metre).
+    pub contact: f64,
+    /// Pad normal against the surface normal (per unit of normal difference).
+    pub facing: f64,
+    /// Net wrench of the fingertips' unit forces.
+    pub closure: f64,
+    /// Depth of the hand in the object and the object in the hand (per metre).
+    pub penetration: f64,
+    /// Overlap of the hand's links (per metre).
+    pub self_collision: f64,
+    /// Tendon lengths outside their ranges (per metre).
+    pub tendons: f64,
+}
+
+impl Default for Weights {
+    fn default() -> Weights {
+        Weights {
+            contact: 1.0,
+            facing: 0.01,
+            closure: 0.01,
+            penetration: 3.0,
+            self_collision: 3.0,
+            tendons: 10.0,
+        }
+    }
+}
+
+/// How a grasp is searched for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GraspOptions {
+    /// Independent starts; the best result is kept.
+    pub starts: usize,
+    /// Levenberg-Marquardt iterations per start, at most.
+    pub iterations: usize,
+    /// Seeds the starts: the same seed gives the same grasp.
+    pub seed: u64,
+    /// Coulomb friction of the fingertips on the object, for the force-closure test.
+    pub friction: f64,
+    /// Spacing of the hand's surface points in the penetration test, metres.
+    pub spacing: f64,
+    /// A fingertip within this distance of the surface touches it, metres.
+    pub touch: f64,
+    /// How far [`HandGrasp::close`] moves each touching fingertip into the object,
+    /// metres.
+    pub squeeze: f64,
+    /// Distance of the palm from the surface at the start, metres.
+    pub standoff: f64,
+    /// The energy's weights.
+    pub weights: Weights,
+}
+
+impl Default for GraspOptions {
+    fn default() -> GraspOptions {
+        GraspOptions {
+            starts: 16,
+            iterations: 200,
+            seed: 0,
+            friction: 0.5,
+            spacing: 0.006,
+            touch: 0.005,
+            squeeze: 0.02,
+            standoff: 0.05,
+            weights: Weights::default(),
+        }
+    }
+}
+
+impl GraspOptions {
+    fn check(&self) -> Result<()> {
+        let positive = [
+            ("spacing", self.spacing),
+            ("touch", self.touch),
+            ("standoff", self.standoff),
+        ];
+        for (name, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::invalid(
+                    name,
+                    format!("must be a positive length, got {v}"),
+                ));
+            }
+        }
+        if !(self.friction >= 0.0 && self.friction.is_finite()) {
+            return Err(Error::invalid(
+                "friction",
+                format!("must be at least 0, got {}", self.friction),
+            ));
+        }
+        if !(self.squeeze >= 0.0 && self.squeeze.is_finite()) {
+            return Err(Error::invalid(
+                "squeeze",
+                format!("must be a length of at least 0, got {}", self.squeeze),
+            ));
+        }
+        if self.starts == 0 || self.iterations == 0 {
+            return Err(Error::invalid(
+                "starts and iterations",
+                "must be at least 1",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A fingertip of the result.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fingertip {
+    /// The body (distal link) it is on.
+    pub body: usize,
+    /// Its contact point in the object frame, metres.
+    pub position: DVec3,
+    /// Its signed distance to the object's surface, metres (negative inside).
+    pub distance: f64,
+    /// The contact value at its nearest object point.
+    pub contact: f64,
+    /// Whether it touches (|distance| within [`GraspOptions::touch`]).
+    pub touches: bool,
+}
+
+/// The energy's terms at a configuration (each the sum of its squared weighted
+/// residuals).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Terms {
+    /// Fingertips to the contact region.
+    pub contact: f64,
+    /// Pads facing the surface.
+    pub facing: f64,
+    /// The net wrench.
+    pub closure: f64,
+    /// Hand and object going into each other.
+    pub penetration: f64,
+    /// The hand going into itself.
+    pub self_collision: f64,
+    /// Tendons outside their ranges.
+    pub tendons: f64,
+}
+
+impl Terms {
+    /// Their sum.
+    pub fn total(&self) -> f64 {
+        self.contact
+            + self.facing
+            + self.closure
+            + self.penetration
+            + self.self_collision
+            + self.tendons
+    }
+}
+
+/// A synthesised grasp.
+#[derive(Clone, Debug)]
+pub struct HandGrasp {
+    /// The wrist pose (the hand's frame in the object's) and joint values.
+    pub configuration: Configuration,
+    /// The joint targets that close the hand onto the object (for position control).
+    pub close: Vec<f64>,
+    /// The energy's terms at the result.
+    pub terms: Terms,
+    /// The deepest point of the hand in the object or of the object in the hand, metres
+    /// (0 when they do not overlap).
+    pub penetration: f64,
+    /// The deepest overlap of the hand's own links, metres.
+    pub self_penetration: f64,
+    /// The fingertips.
+    pub fingertips: Vec<Fingertip>,
+    /// Force closure and epsilon of the touching fingertips (`None` with fewer than two).
+    pub quality: Option<Quality>,
+    /// The mean contact value under the touching fingertips, over the largest value (0
+    /// when none touches).
+    pub agreement: f64,
+    /// Which start it came from.
+    pub start: usize,
+}
+
+/// What synthesis needs of a hand, prepared once.
+struct Prepared<'a> {
+    hand: &'a Hand,
+    /// Fingertip contact points (one per distal pad link).
+    tips: Vec<SurfacePoint>,
+    /// Points on every collision geom.
+    surface: Vec<SurfacePoint>,
+    /// The surface points by geom: (body, local centre, radius, range in `surface`).
+    patches: Vec<(usize, DVec3, f64, std::ops::Range<usize>)>,
+    /// Capsules and spheres: (body, local end a, local end b, radius).
+    cores: Vec<(usize, DVec3, DVec3, f64)>,
+    /// Pairs of cores that may not overlap.
+    pairs: Vec<(usize, usize)>,
+    /// The palm's pad centre and direction in its frame, and its body.
+    palm: Option<(usize, DVec3, DVec3)>,
+}
+
+impl<'a> Prepared<'a> {
+    fn new(hand: &'a Hand, spacing: f64) -> Result<Prepared<'a>> {
+        let candidates = hand.contact_candidates(spacing)?;
+        let pads = hand.pad_directions();
+        let carries = |upper: usize, mut b: usize| {
+            while let Some(p) = hand.bodies[b].parent {
+                if p == upper {
+                    return true;
+                }
+                b = p;
+            }
+            false
+        };
+        let mut tips = Vec::new();
+        for b in 0..hand.bodies.len() {
+            let distal = pads[b].is_some()
+                && !(0..hand.bodies.len()).any(|c| pads[c].is_some() && carries(b, c));
+            let on: Vec<&SurfacePoint> = candidates.iter().filter(|p| p.body == b).collect();
+            if !distal || on.is_empty() {
+                continue;
+            }
+            let mean = on.iter().map(|p| p.local).sum::<DVec3>() / on.len() as f64;
+            let nearest = on
+                .iter()
+                .min_by(|x, y| x.local.distance(mean).total_cmp(&y.local.distance(mean)));
+            tips.extend(nearest.map(|p| **p));
+        }
+        if tips.len() < 2 {
+            return Err(Error::invalid(
+                "hand",
+                format!(
+                    "has {} fingertip pad(s); a grasp needs at least two",
+                    tips.len()
+                ),
+            ));
+        }
+        let mut cores = Vec::new();
+        for g in hand.geoms.iter().filter(|g| g.collides) {
+            let (half, radius) = match g.shape {
+                Shape::Capsule { radius, half } => (half, radius),
+                Shape::Sphere { radius } => (0.0, radius),
+                _ => continue,
+            };
+            let axis = g.quat * DVec3::Z * half;
+            cores.push((g.body, g.pos - axis, g.pos + axis, radius));
+        }
+        let related = |a: usize, b: usize| a == b || carries(a, b) || carries(b, a);
+        let mut pairs = Vec::new();
+        for i in 0..cores.len() {
+            for j in i + 1..cores.len() {
+                // Links on one chain meet at their joints by design.
+                if !related(cores[i].0, cores[j].0) {
+                    pairs.push((i, j));
+                }
+            }
+        }
+        // The palm: the pad link that carries the most other pad links.
+        let carried = |b: usize| {
+            (0..hand.bodies.len())
+                .filter(|&c| pads[c].is_some() && carries(b, c))
+                .count()
+        };
+        let palm = (0..hand.bodies.len())
+            .filter(|&b| pads[b].is_some() && carried(b) > 0)
+            .max_by_key(|&b| (carried(b), std::cmp::Reverse(b)))
+            .and_then(|b| {
+                let on: Vec<DVec3> = candidates
+                    .iter()
+                    .filter(|p| p.body == b)
+                    .map(|p| p.local)
+                    .collect();
+                let d = pads[b]?;
+                (!on.is_empty()).then(|| (b, on.iter().sum::<DVec3>() / on.len() as f64, d))
+            });
+        let surface = hand.surface_points(spacing)?;
+        let mut patches = Vec::new();
+        let mut start = 0;
+        while start < surface.len() {
+            let geom = surface[start].geom;
+            let end = start
+                + surface[start..]
+                    .iter()
+                    .take_while(|p| p.geom == geom)
+                    .count();
+            let part = &surface[start..end];
+            let centre = part.iter().map(|p| p.local).sum::<DVec3>() / part.len() as f64;
+            let radius = part
+                .iter()
+                .map(|p| p.local.distance(centre))
+                .fold(0.0, f64::max);
+            patches.push((part[0].body, centre, radius, start..end));
+            start = end;
+        }
+        Ok(Prepared {
+            hand,
+            tips,
+            surface,
+            patches,
+            cores,
+            pairs,
+            palm,
+        })
+    }
+}
+
+/// The normal equations of a least-squares problem, accumulated row by row.
+struct Normal {
+    h: DMatrix<f64>,
+    g: DVector<f64>,
+    energy: f64,
+}
+
+impl Normal {
+    fn new(n: usize) -> Normal {
+        Normal {
+            h: DMatrix::zeros(n, n),
+            g: DVector::zeros(n),
+            energy: 0.0,
+        }
+    }
+
+    /// A residual `r` with gradient `row` (already weighted).
+    fn add(&mut self, r: f64, row: &[f64]) {
+        self.energy += r * r;
+        for (i, &a) in row.iter().enumerate().filter(|(_, a)| **a != 0.0) {
+            self.g[i] += a * r;
+            for (j, &b) in row.iter().enumerate() {
+                self.h[(i, j)] += a * b;
+            }
+        }
+    }
+}
+
+/// `u . column` for every column.
+fn project(u: DVec3, columns: &[DVec3]) -> Vec<f64> {
+    columns.iter().map(|c| u.dot(*c)).collect()
+}
+
+/// The closest points of segments `[a0, a1]` and `[b0, b1]`: the parameters on each.
+fn closest_on_segments(a0: DVec3, a1: DVec3, b0: DVec3, b1: DVec3) -> (f64, f64) {
+    let (d1, d2, r) = (a1 - a0, b1 - b0, a0 - b0);
+    let (a, e, f) = (d1.length_squared(), d2.length_squared(), d2.dot(r));
+    if a <= 1e-18 && e <= 1e-18 {
+        return (0.0, 0.0);
+    }
+    if a <= 1e-18 {
+        return (0.0, (f / e).clamp(0.0, 1.0));
+    }
+    let c = d1.dot(r);
+    if e <= 1e-18 {
+        return ((-c / a).clamp(0.0, 1.0), 0.0);
+    }
+    let b = d1.dot(d2);
+    let denom = a * e - b * b;
+    let mut s = if denom > 1e-18 {
+        ((b * f - c * e) / denom).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let mut t = (b * s + f) / e;
+    if t < 0.0 {
+        t = 0.0;
+        s = (-c / a).clamp(0.0, 1.0);
+    } else if t > 1.0 {
+        t = 1.0;
+        s = ((b - c) / a).clamp(0.0, 1.0);
+    }
+    (s, t)
+}
+
+/// The closest point of segment `[a, b]` to `p`, as its parameter.
+fn closest_on_segment(a: DVec3, b: DVec3, p: DVec3) -> f64 {
+    let d = b - a;
+    let l = d.length_squared();
+    if l <= 1e-18 {
+        0.0
+    } else {
+        ((p - a).dot(d) / l).clamp(0.0, 1.0)
+    }
+}
+
+/// What an evaluation measured besides the energy.
+#[derive(Default)]
+struct Measured {
+    terms: Terms,
+    penetration: f64,
+    self_penetration: f64,
+}
+
+impl Prepared<'_> {
+    /// The energy at `c`, and with `normal` its normal equations.
+    fn evaluate(
+        &self,
+        object: &Object,
+        c: &Configuration,
+        w: &Weights,
+        mut normal: Option<&mut Normal>,
+    ) -> Result<Measured> {
+        let k = self.hand.forward(c)?;
+        let n = 6 + c.q.len();
+        let mut m = Measured::default();
+        let mut add = |term: &mut f64, r: f64, row: &dyn Fn() -> Vec<f64>| {
+            *term += r * r;
+            if let Some(normal) = normal.as_deref_mut() {
+                normal.add(r, &row());
+            }
+        };
+        let mut wrench = [0.0f64; 6];
+        let mut wrench_rows = vec![vec![0.0; n]; 6];
+        for tip in &self.tips {
+            let (x, jx) = k.point_jacobian(tip.body, tip.local);
+            let target = object.nearest_in_region(x);
+            for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
+                let r = w.contact * axis.dot(x - target);
+                add(&mut m.terms.contact, r, &|| project(axis * w.contact, &jx));
+            }
+            let i = object.nearest(x);
+            let outward = object.normals[i];
+            let (pad, jn) = normal_jacobian(&k, tip, &jx);
+            for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
+                let r = w.facing * axis.dot(pad + outward);
+                add(&mut m.terms.facing, r, &|| project(axis * w.facing, &jn));
+            }
+            let force = -outward;
+            let torque = (x - object.centre).cross(force) / object.radius;
+            for d in 0..3 {
+                wrench[d] += force[d];
+                wrench[3 + d] += torque[d];
+            }
+            // d torque / dx v = v x force / rho.
+            for (col, v) in jx.iter().enumerate() {
+                let dt = v.cross(force) / object.radius;
+                for d in 0..3 {
+                    wrench_rows[3 + d][col] += dt[d];
+                }
+            }
+        }
+        for d in 0..6 {
+            let row: Vec<f64> = wrench_rows[d].iter().map(|v| v * w.closure).collect();
+            add(&mut m.terms.closure, w.closure * wrench[d], &|| row.clone());
+        }
+        for (body, centre, radius, range) in &self.patches {
+            // A patch whose bounding ball is outside the object and clear of its surface
+            // has no point inside.
+            let (depth, i) = object.signed_distance(k.point(*body, *centre));
+            if depth > 0.0 && k.point(*body, *centre).distance(object.points[i]) > *radius {
+                continue;
+            }
+            for s in &self.surface[range.clone()] {
+                let x = k.point(s.body, s.local);
+                let (depth, i) = object.signed_distance(x);
+                if depth < 0.0 {
+                    m.penetration = m.penetration.max(-depth);
+                    let normal_i = object.normals[i];
+                    add(&mut m.terms.penetration, w.penetration * depth, &|| {
+                        let (_, jx) = k.point_jacobian(s.body, s.local);
+                        project(normal_i * w.penetration, &jx)
+                    });
+                }
+            }
+        }
+        for &(body, a, b, radius) in &self.cores {
+            let (wa, wb) = (k.point(body, a), k.point(body, b));
+            let reach = (0.5 * wa.distance(wb) + radius) as f32;
+            let centre = (0.5 * (wa + wb)).as_vec3();
+            for hit in object.tree.within_radius(centre, reach) {
+                let p = object.points[hit.index as usize];
+                let t = closest_on_segment(wa, wb, p);
+                let s = wa.lerp(wb, t);
+                let dist = p.distance(s);
+                if dist < radius && dist > 1e-12 {
+                    m.penetration = m.penetration.max(radius - dist);
+                    let u = (p - s) / dist;
+                    let local = a.lerp(b, t);
+                    add(
+                        &mut m.terms.penetration,
+                        w.penetration * (radius - dist),
+                        &|| {
+                            let (_, js) = k.point_jacobian(body, local);
+                            project(u * w.penetration, &js)
+                        },
+                    );
+                }
+            }
+        }
+        for &(i, j) in &self.pairs {
+            let (bi, ai0, ai1, ri) = self.cores[i];
+            let (bj, aj0, aj1, rj) = self.cores[j];
+            let (wi0, wi1, wj0, wj1) = (
+                k.point(bi, ai0),
+                k.point(bi, ai1),
+                k.point(bj, aj0),
+                k.point(bj, aj1),
+            );
+            let (s, t) = closest_on_segments(wi0, wi1, wj0, wj1);
+            let (pi, pj) = (wi0.lerp(wi1, s), wj0.lerp(wj1, t));
+            let dist = pi.distance(pj);
+            let overlap = ri + rj - dist;
+            if overlap > 0.0 && dist > 1e-12 {
+                m.self_penetration = m.self_penetration.max(overlap);
+                let u = (pi - pj) / dist;
+                add(
+                    &mut m.terms.self_collision,
+                    w.self_collision * overlap,
+                    &|| {
+                        let (_, ji) = k.point_jacobian(bi, ai0.lerp(ai1, s));
+                        let (_, jj) = k.point_jacobian(bj, aj0.lerp(aj1, t));
+                        ji.iter()
+                            .zip(&jj)
+                            .map(|(a, b)| -w.self_collision * u.dot(*a - *b))
+                            .collect()
+                    },
+                );
+            }
+        }
+        for tendon in &self.hand.tendons {
+            let Some((lo, hi)) = tendon.range else {
+                continue;
+            };
+            let length: f64 = tendon.terms.iter().map(|&(j, coef)| coef * c.q[j]).sum();
+            let excess = if length > hi {
+                length - hi
+            } else if length < lo {
+                length - lo
+            } else {
+                continue;
+            };
+            add(&mut m.terms.tendons, w.tendons * excess, &|| {
+                let mut row = vec![0.0; n];
+                for &(j, coef) in &tendon.terms {
+                    row[6 + j] += w.tendons * coef;
+                }
+                row
+            });
+        }
+        Ok(m)
+    }
+}
+
+/// A fingertip's outward pad normal in the object frame and its derivative (the
+/// difference of the point jacobians at `local + normal` and `local`: only rotations
+/// turn it).
+fn normal_jacobian(k: &Kinematics, tip: &SurfacePoint, jx: &[DVec3]) -> (DVec3, Vec<DVec3>) {
+    let (tipped, jt) = k.point_jacobian(tip.body, tip.local + tip.normal);
+    let pad = tipped - k.point(tip.body, tip.local);
+    (pad, jt.iter().zip(jx).map(|(a, b)| *a - *b).collect())
+}
+
+/// The configuration moved by the step `delta` (translation, rotation vector about the
+/// wrist origin, joints), joints clamped to their limits.
+fn retract(hand: &Hand, c: &Configuration, delta: &DVector<f64>) -> Configuration {
+    let dt = DVec3::new(delta[0], delta[1], delta[2]);
+    let dtheta = DVec3::new(delta[3], delta[4], delta[5]);
+    let turn = DQuat::from_scaled_axis(dtheta);
+    let q: Vec<f64> =
+        c.q.iter()
+            .enumerate()
+            .map(|(j, v)| v + delta[6 + j])
+            .collect();
+    Configuration {
+        root: Frame::new(
+            (turn * c.root.rotation).normalize(),
+            c.root.translation + dt,
+        ),
+        q: hand.clamp(&q),
+    }
+}
+
+/// Minimises the energy from `start` by Levenberg-Marquardt.
+fn descend(
+    p: &Prepared,
+    object: &Object,
+    start: Configuration,
+    options: &GraspOptions,
+) -> Result<(Configuration, Measured)> {
+    let n = 6 + start.q.len();
+    let mut c = start;
+    let mut lambda = 1e-3;
+    let mut current = p.evaluate(object, &c, &options.weights, None)?;
+    for _ in 0..options.iterations {
+        crate::cancel::check()?;
+        let mut eq = Normal::new(n);
+        p.evaluate(object, &c, &options.weights, Some(&mut eq))?;
+        let mut improved = false;
+        while lambda < 1e10 {
+            let mut a = eq.h.clone();
+            for i in 0..n {
+                a[(i, i)] += lambda * (eq.h[(i, i)] + 1e-6);
+            }
+            let Some(chol) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let delta = -chol.solve(&eq.g);
+            let next = retract(p.hand, &c, &delta);
+            let measured = p.evaluate(object, &next, &options.weights, None)?;
+            if measured.terms.total() < current.terms.total() {
+                let gain = current.terms.total() - measured.terms.total();
+                let converged = gain <= 1e-7 * current.terms.total().max(1e-12);
+                c = next;
+                current = measured;
+                lambda = (lambda / 3.0).max(1e-9);
+                improved = !converged;
+                break;
+            }
+            lambda *= 4.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    Ok((c, current))
+}
+
+/// A start: the palm `standoff` above a contact-region point drawn by contact value,
+/// facing it, turned at random about the normal; flexion joints a little closed.
+fn initial(p: &Prepared, object: &Object, rng: &mut Rng, standoff: f64) -> Result<Configuration> {
+    let hand = p.hand;
+    let weights: Vec<f64> = object.region.iter().map(|&i| object.contact[i]).collect();
+    let total: f64 = weights.iter().sum();
+    let mut pick = rng.next_f64() * total;
+    let mut at = object.region[0];
+    for (&i, &w) in object.region.iter().zip(&weights) {
+        at = i;
+        pick -= w;
+        if pick <= 0.0 {
+            break;
+        }
+    }
+    // The mean normal of the region around the point steadies the approach direction.
+    let around = object
+        .tree
+        .knn(object.points[at].as_vec3(), 16.min(object.points.len()))?;
+    let outward = around
+        .iter()
+        .map(|nb| object.normals[nb.index as usize])
+        .sum::<DVec3>()
+        .try_normalize()
+        .unwrap_or(object.normals[at]);
+    let q: Vec<f64> = hand
+        .joints
+        .iter()
+        .map(|j| match j.range {
+            Some((lo, hi)) if (0.5 * (lo + hi)).abs() >= super::surface::FLEXION_MIN => {
+                let open = if lo.abs() <= hi.abs() { lo } else { hi };
+                open + (0.1 + 0.25 * rng.next_f64()) * (hi - lo) * (lo + hi).signum()
+            }
+            // Abduction and the thumb's rotation anywhere in the middle of their range:
+            // the starts differ in where the thumb opposes the fingers.
+            Some((lo, hi)) => 0.5 * (lo + hi) + 0.6 * (hi - lo) * (rng.next_f64() - 0.5),
+            None => j.reference,
+        })
+        .collect();
+    let q = hand.clamp(&q);
+    let rest = hand.forward(&Configuration {
+        root: Frame::IDENTITY,
+        q: q.clone(),
+    })?;
+    let (centre, facing) = match p.palm {
+        Some((b, local, d)) => (rest.point(b, local), rest.bodies[b].rotation * d),
+        None => {
+            let tips: Vec<DVec3> = p.tips.iter().map(|t| rest.point(t.body, t.local)).collect();
+            let mean = tips.iter().sum::<DVec3>() / tips.len() as f64;
+            let pads = p
+                .tips
+                .iter()
+                .map(|t| rest.bodies[t.body].rotation * t.normal)
+                .sum::<DVec3>();
+            (mean, pads.try_normalize().unwrap_or(DVec3::Z))
+        }
+    };
+    let turn = DQuat::from_rotation_arc(facing, -outward);
+    let roll = DQuat::from_axis_angle(outward, std::f64::consts::TAU * rng.next_f64());
+    let rotation = (roll * turn).normalize();
+    let translation = object.points[at] + outward * standoff - rotation * centre;
+    Ok(Configuration {
+        root: Frame::new(rotation, translation),
+        q,
+    })
+}
+
+/// The joint targets that move every touching fingertip `squeeze` further into the
+/// object (damped least squares on the joints alone), within the limits.
+fn closing(
+    p: &Prepared,
+    object: &Object,
+    c: &Configuration,
+    tips: &[Fingertip],
+    squeeze: f64,
+) -> Result<Vec<f64>> {
+    let k = p.hand.forward(c)?;
+    let nj = c.q.len();
+    // Each finger closes by its own joints: those that move one fingertip alone (the
+    // wrist's move them all, and would carry the object rather than press it).
+    let jacobians: Vec<(DVec3, Vec<DVec3>)> = p
+        .tips
+        .iter()
+        .map(|t| k.point_jacobian(t.body, t.local))
+        .collect();
+    let moves = |j: usize| {
+        jacobians
+            .iter()
+            .filter(|(_, jx)| jx[6 + j].length_squared() > 0.0)
+            .count()
+    };
+    let own: Vec<bool> = (0..nj).map(|j| moves(j) == 1).collect();
+    let mut eq = Normal::new(nj);
+    for ((x, jx), _) in jacobians.iter().zip(tips).filter(|(_, f)| f.touches) {
+        let inward = -object.normals[object.nearest(*x)];
+        for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
+            let row: Vec<f64> = (0..nj)
+                .map(|j| if own[j] { axis.dot(jx[6 + j]) } else { 0.0 })
+                .collect();
+            eq.add(-axis.dot(inward) * squeeze, &row);
+        }
+    }
+    let mut a = eq.h.clone();
+    for i in 0..nj {
+        a[(i, i)] += 1e-4;
+    }
+    let delta = a
+        .cholesky()
+        .map(|chol| -chol.solve(&eq.g))
+        .unwrap_or_else(|| DVector::zeros(nj));
+    Ok(p.hand.clamp(
+        &c.q.iter()
+            .zip(delta.iter())
+            .map(|(q, d)| q + d)
+            .collect::<Vec<_>>(),
+    ))
+}
+
+/// Scores a configuration: fingertips, force closure of those that touch, agreement.
+fn score(
+    p: &Prepared,
+    object: &Object,
+    c: Configuration,
+    measured: Measured,
+    start: usize,
+    options: &GraspOptions,
+) -> Result<HandGrasp> {
+    let k = p.hand.forward(&c)?;
+    let top = object
+        .contact
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let fingertips: Vec<Fingertip> = p
+        .tips
+        .iter()
+        .map(|t| {
+            let x = k.point(t.body, t.local);
+            let (distance, i) = object.signed_distance(x);
+            Fingertip {
+                body: t.body,
+                position: x,
+                distance,
+                contact: object.contact[i],
+                touches: distance.abs() <= options.touch,
+            }
+        })
+        .collect();
+    let touching: Vec<&Fingertip> = fingertips.iter().filter(|f| f.touches).collect();
+    let quality = if touching.len() >= 2 {
+        let grasp = Grasp {
+            contacts: touching
+                .iter()
+                .map(|f| Contact {
+                    position: f.position.as_vec3(),
+                    normal: (-object.normals[object.nearest(f.position)]).as_vec3(),
+                })
+                .collect(),
+            friction: options.friction,
+            torque_scale: None,
+        };
+        let frame = WrenchFrame {
+            center: object.centre.as_vec3(),
+            torque_scale: object.radius,
+        };
+        Some(quality(&grasp, &frame)?)
+    } else {
+        None
+    };
+    let agreement = if touching.is_empty() {
+        0.0
+    } else {
+        touching.iter().map(|f| f.contact).sum::<f64>() / touching.len() as f64 / top
+    };
+    let close = closing(p, object, &c, &fingertips, options.squeeze)?;
+    Ok(HandGrasp {
+        configuration: c,
+        close,
+        terms: measured.terms,
+        penetration: measured.penetration,
+        self_penetration: measured.self_penetration,
+        fingertips,
+        quality,
+        agreement,
+        start,
+    })
+}
+
+impl HandGrasp {
+    /// Whether the touching fingertips are in force closure.
+    pub fn force_closure(&self) -> bool {
+        self.quality.is_some_and(|q| q.closure.force_closure)
+    }
+}
+
+/// The order in which results are preferred: force closure first, then the energy.
+fn better(a: &HandGrasp, b: &HandGrasp) -> bool {
+    match (a.force_closure(), b.force_closure()) {
+        (true, false) => true,
+        (false, true) => false,
+        _ => a.terms.total() < b.terms.total(),
+    }
+}
+
+impl Hand {
+    /// A grasp of `object`: the best of `options.starts` descents (see the module
+    /// documentation), deterministic for `options.seed`.
+    pub fn grasp(&self, object: &Object, options: &GraspOptions) -> Result<HandGrasp> {
+        options.check()?;
+        let p = Prepared::new(self, options.spacing)?;
+        let results = crate::parallel::map_indices(options.starts, |s| -> Result<HandGrasp> {
+            let mut rng = Rng::new(
+                options
+                    .seed
+                    .wrapping_mul(0x9e37_79b9)
+                    .wrapping_add(s as u64),
+            );
+            let start = initial(&p, object, &mut rng, options.standoff)?;
+            let (c, measured) = descend(&p, object, start, options)?;
+            score(&p, object, c, measured, s, options)
+        });
+        let mut best: Option<HandGrasp> = None;
+        for r in results {
+            let r = r?;
+            if best.as_ref().is_none_or(|b| better(&r, b)) {
+                best = Some(r);
+            }
+        }
+        best.ok_or_else(|| Error::invalid("starts", "must be at least 1"))
+    }
+
+    /// The energy's terms at `c` (see the module documentation).
+    pub fn grasp_energy(
+        &self,
+        object: &Object,
+        c: &Configuration,
+        options: &GraspOptions,
+    ) -> Result<Terms> {
+        let p = Prepared::new(self, options.spacing)?;
+        Ok(p.evaluate(object, c, &options.weights, None)?.terms)
+    }
+
+    /// The energy at `c` and its gradient (one entry per parameter, ordered as
+    /// [`Kinematics::point_jacobian`]'s columns): `2 J^T r`.
+    pub fn grasp_gradient(
+        &self,
+        object: &Object,
+        c: &Configuration,
+        options: &GraspOptions,
+    ) -> Result<(f64, Vec<f64>)> {
+        let p = Prepared::new(self, options.spacing)?;
+        let mut eq = Normal::new(6 + c.q.len());
+        p.evaluate(object, c, &options.weights, Some(&mut eq))?;
+        Ok((eq.energy, eq.g.iter().map(|g| 2.0 * g).collect()))
+    }
+}
