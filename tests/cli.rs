@@ -2459,7 +2459,8 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
         std::array::from_fn(|r| rows[r][c])
     }));
     godeform_core::hand::Frame::from_matrix(m).expect("a rigid wrist pose");
-    assert_eq!(grasp["fingertips"].as_array().unwrap().len(), 5);
+    // Five fingertips and the palm.
+    assert_eq!(grasp["contacts"].as_array().unwrap().len(), 6);
     assert!(grasp["penetration"].as_f64().unwrap() < 0.02, "{grasp}");
     let mesh = godeform_core::io::read_mesh(dir.join("hand.glb")).unwrap();
     assert!(mesh.faces.len() > 1000, "{} faces", mesh.faces.len());

@@ -1,9 +1,9 @@
 """``godeform.Hand``: the Shadow Hand of assets/hands/shadow read from MJCF, its forward
 kinematics against MuJoCo's own (``mujoco`` from PyPI) on random configurations and
 wrist poses, its derivatives against finite differences, and bad files refused by name;
-grasp synthesis: the energy's gradient against finite differences, the simulation
-protocol of scripts/grasp_sim.py against free fall, CoACD's pieces, and bad objects
-refused."""
+grasp synthesis: the energy's gradient against finite differences, grasps on a sphere
+and a box that hold in MuJoCo, the simulation protocol of scripts/grasp_sim.py against
+free fall, CoACD's pieces, and bad objects refused."""
 
 import sys
 from pathlib import Path
@@ -228,6 +228,55 @@ def test_grasp_energy_gradient_matches_finite_differences(both):
     assert checked["contact"] and checked["facing"] and checked["closure"], checked
 
 
+def box_object(half, spacing=0.004):
+    """Points on a box of half-sizes `half`, about `spacing` apart, with face normals."""
+    points, normals = [], []
+    for axis in range(3):
+        u, v = (axis + 1) % 3, (axis + 2) % 3
+        gu = np.arange(-half[u] + spacing / 2, half[u], spacing)
+        gv = np.arange(-half[v] + spacing / 2, half[v], spacing)
+        uu, vv = np.meshgrid(gu, gv)
+        for sign in (-1, 1):
+            p = np.zeros((uu.size, 3))
+            p[:, axis] = sign * half[axis]
+            p[:, u], p[:, v] = uu.ravel(), vv.ravel()
+            n = np.zeros_like(p)
+            n[:, axis] = sign
+            points.append(p)
+            normals.append(n)
+    return np.concatenate(points), np.concatenate(normals)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "box"])
+def test_grasps_synthesised_on_a_sphere_and_a_box_hold_in_mujoco(both, kind):
+    """Four seeds on a 7 cm ball and on a 5 x 5 x 8 cm box: every grasp barely inside
+    the object, and some hold against the six pulls of scripts/grasp_sim.py: at least
+    three of the ball's, at least one of the box's (over eight seeds 7 and 2 hold;
+    docs/GRASPS.md)."""
+    import trimesh
+
+    hand, _ = both
+    if kind == "sphere":
+        points, normals = sphere_object(0.035)
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.035)
+    else:
+        half = np.array([0.025, 0.025, 0.04])
+        points, normals = box_object(half)
+        mesh = trimesh.creation.box(extents=2 * half)
+    pieces = grasp_sim.convex_pieces(mesh.vertices, mesh.faces, convex=True)
+    held = []
+    for seed in range(4):
+        g = hand.grasp(points, normals, np.ones(len(points)), seed=seed)
+        assert g["penetration"] < 0.003, (seed, g["penetration"])
+        grasp = {
+            "object_from_hand": g["root"].tolist(),
+            "joints": dict(zip(hand.joint_names, g["q"].tolist())),
+            "close": dict(zip(hand.joint_names, g["close"].tolist())),
+        }
+        held.append(grasp_sim.simulate(SHADOW, grasp, pieces)["success"])
+    assert sum(held) >= (3 if kind == "sphere" else 1), held
+
+
 def test_the_simulation_lets_an_ungrasped_object_fall_as_physics_says():
     """The protocol's pull on an object the hand does not touch: it moves as a free
     body under its weight, 0.5 g t^2 in each pull (semi-implicit Euler's error is one
@@ -277,6 +326,10 @@ def test_bad_objects_and_hands_are_refused_by_name(both, tmp_path):
         n = normals.copy()
         n[3] = 0
         hand.grasp(points, n, np.ones(len(points)))
+    with pytest.raises(ValueError, match='no weight named "grip"'):
+        hand.grasp(points, normals, np.ones(len(points)), weights={"grip": 1.0})
+    with pytest.raises(ValueError, match="closure must be a finite value"):
+        hand.grasp(points, normals, np.ones(len(points)), weights={"closure": -1.0})
     with pytest.raises(ValueError, match="contact value 5"):
         c = np.ones(len(points))
         c[5] = np.nan

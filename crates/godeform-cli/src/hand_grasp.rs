@@ -182,7 +182,7 @@ fn grasp_json(
         "penetration": g.penetration,
         "self_penetration": g.self_penetration,
         "agreement": g.agreement,
-        "fingertips": g.fingertips.iter().map(|f| json!({
+        "contacts": g.contacts.iter().map(|f| json!({
             "body": hand.bodies[f.body].name, "position": f.position.to_array(),
             "distance": f.distance, "contact": f.contact, "touches": f.touches,
         })).collect::<Vec<_>>(),
@@ -192,6 +192,7 @@ fn grasp_json(
             "tendons": g.terms.tendons, "total": g.terms.total(),
         },
         "start": g.start,
+        "iterations": g.iterations,
     })
 }
 
@@ -311,11 +312,11 @@ pub fn run(
     match format {
         Format::Json => outln!("{}", json!({"out": out, "grasp": doc})),
         Format::Text => {
-            let touching = g.fingertips.iter().filter(|f| f.touches).count();
+            let touching = g.contacts.iter().filter(|f| f.touches).count();
             outln!(
                 "{} of {} fingertips touch; force closure {}, epsilon {:.4}; penetration {:.1} mm; contact agreement {:.2}",
                 touching,
-                g.fingertips.len(),
+                g.contacts.len(),
                 if g.force_closure() { "yes" } else { "no" },
                 g.quality.map_or(0.0, |q| q.epsilon.epsilon),
                 g.penetration * 1e3,

@@ -1,11 +1,12 @@
 //! Multi-fingered hands read from MJCF, and their forward kinematics (`godeform.Hand`).
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 
 use glam::{DMat4, DVec3};
 use godeform_core::hand::{
     Configuration, Frame, GraspOptions, Hand as CoreHand, HandGrasp, Kinematics, Object,
-    SurfacePoint, Terms,
+    SurfacePoint, Terms, Weights,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -94,22 +95,48 @@ fn object(
     .py_err()
 }
 
-/// The options of a grasp call, from its keyword arguments.
+/// The options of a grasp call, from its keyword arguments; `weights` replaces the
+/// named weights of the energy (`contact`, `facing`, `closure`, `penetration`,
+/// `self_collision`, `tendons`).
 fn options(
     starts: usize,
     iterations: usize,
     seed: u64,
     friction: f64,
     spacing: f64,
-) -> GraspOptions {
-    GraspOptions {
+    weights: Option<HashMap<String, f64>>,
+) -> PyResult<GraspOptions> {
+    let mut w = Weights::default();
+    for (name, value) in weights.unwrap_or_default() {
+        let slot = match name.as_str() {
+            "contact" => &mut w.contact,
+            "facing" => &mut w.facing,
+            "closure" => &mut w.closure,
+            "penetration" => &mut w.penetration,
+            "self_collision" => &mut w.self_collision,
+            "tendons" => &mut w.tendons,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "weights: no weight named {other:?} (contact, facing, closure, penetration, self_collision, tendons)"
+                )));
+            }
+        };
+        if !(value >= 0.0 && value.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "weights: {name} must be a finite value of at least 0, got {value}"
+            )));
+        }
+        *slot = value;
+    }
+    Ok(GraspOptions {
         starts,
         iterations,
         seed,
         friction,
         spacing,
+        weights: w,
         ..GraspOptions::default()
-    }
+    })
 }
 
 fn terms_dict<'py>(py: Python<'py>, t: &Terms) -> PyResult<Bound<'py, PyDict>> {
@@ -150,7 +177,7 @@ fn grasp_dict<'py>(
     d.set_item("terms", terms_dict(py, &g.terms)?)?;
     d.set_item("penetration", g.penetration)?;
     d.set_item("self_penetration", g.self_penetration)?;
-    let tips = g.fingertips.iter().map(|f| {
+    let tips = g.contacts.iter().map(|f| {
         let t = PyDict::new(py);
         t.set_item("body", hand.bodies[f.body].name.clone())?;
         t.set_item("position", f.position.to_array().to_vec())?;
@@ -159,11 +186,12 @@ fn grasp_dict<'py>(
         t.set_item("touches", f.touches)?;
         Ok(t)
     });
-    d.set_item("fingertips", tips.collect::<PyResult<Vec<_>>>()?)?;
+    d.set_item("contacts", tips.collect::<PyResult<Vec<_>>>()?)?;
     d.set_item("force_closure", g.force_closure())?;
     d.set_item("epsilon", g.quality.map(|q| q.epsilon.epsilon))?;
     d.set_item("agreement", g.agreement)?;
     d.set_item("start", g.start)?;
+    d.set_item("iterations", g.iterations)?;
     Ok(d)
 }
 
@@ -276,8 +304,9 @@ impl Hand {
     /// `normals` (N, 3) and a `contact` value (N,) per point
     /// (`godeform_core::hand::grasp`): a dict with the wrist pose `root` (4, 4), the
     /// joints `q` and the closing targets `close`, the energy's `terms`, `penetration`,
-    /// `fingertips`, `force_closure`, `epsilon` and `agreement`.
-    #[pyo3(signature = (points, normals, contact, *, starts=16, iterations=200, seed=0, friction=0.5, spacing=0.006))]
+    /// `contacts`, `force_closure`, `epsilon` and `agreement`. `weights` replaces some of
+    /// the energy's weights by name.
+    #[pyo3(signature = (points, normals, contact, *, starts=16, iterations=200, seed=0, friction=0.5, spacing=0.006, weights=None))]
     #[allow(clippy::too_many_arguments)]
     fn grasp<'py>(
         &self,
@@ -290,9 +319,10 @@ impl Hand {
         seed: u64,
         friction: f64,
         spacing: f64,
+        weights: Option<HashMap<String, f64>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let object = object(points, normals, contact)?;
-        let options = options(starts, iterations, seed, friction, spacing);
+        let options = options(starts, iterations, seed, friction, spacing, weights)?;
         let g = interruptible(py, NETWORK, || self.hand.grasp(&object, &options))?.py_err()?;
         grasp_dict(py, &self.hand, &g)
     }
@@ -313,7 +343,7 @@ impl Hand {
     ) -> PyResult<(f64, Array<'py, f64>, Bound<'py, PyDict>)> {
         let c = Hand::configuration(root, q)?;
         let object = object(points, normals, contact)?;
-        let options = options(1, 1, 0, 0.5, spacing);
+        let options = options(1, 1, 0, 0.5, spacing, None)?;
         let (e, g) = self.hand.grasp_gradient(&object, &c, &options).py_err()?;
         let terms = self.hand.grasp_energy(&object, &c, &options).py_err()?;
         let n = g.len();

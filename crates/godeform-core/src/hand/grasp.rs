@@ -6,8 +6,10 @@
 //! several starts, the joints projected onto their limits after every step, the best
 //! start kept. Lengths are metres; the residuals (each times its weight in
 //! [`Weights`]) are:
-//! - contact: each fingertip point to the nearest point of the contact region (the
-//!   object points whose contact value is at least half the largest);
+//! - contact: each contact point (fingertips and palm) to the tangent plane of the
+//!   nearest point of the contact region (the object points whose contact value is at
+//!   least half the largest), and along the plane to that point from farther than the
+//!   points' spacing;
 //! - facing: each fingertip pad's outward normal plus the object's outward normal at
 //!   the nearest object point (zero when the pad faces the surface);
 //! - closure: the net wrench of unit inward forces at the fingertips, torques over the
@@ -25,7 +27,7 @@
 //! ([`HandGrasp::close`]: each touching fingertip moved [`GraspOptions::squeeze`]
 //! further in), which position control needs to press.
 
-use glam::{DQuat, DVec3, Vec3};
+use glam::{DMat3, DQuat, DVec3, Vec3};
 use nalgebra::{DMatrix, DVector};
 
 use super::kinematics::{Configuration, Frame, Kinematics};
@@ -34,6 +36,10 @@ use crate::error::{Error, Result};
 use crate::geometry::neighbors::KdTree;
 use crate::grasp::{Contact, Grasp, Quality, WrenchFrame, quality};
 use crate::rng::Rng;
+
+/// How far outside the object the hand's surface is kept, metres: the object's points
+/// sample its surface, and between them a link could go in by about this much unseen.
+pub const CLEARANCE: f64 = 0.001;
 
 /// An object to grasp: points on its surface with outward normals and a contact value
 /// each, metres.
@@ -48,6 +54,8 @@ pub struct Object {
     region_tree: KdTree,
     centre: DVec3,
     radius: f64,
+    /// The typical distance between neighbouring points, metres.
+    spacing: f64,
 }
 
 impl Object {
@@ -103,6 +111,16 @@ impl Object {
         let tree = KdTree::build(&as_f32(&all))?;
         let region_tree = KdTree::build(&as_f32(&region))?;
         let centre = points.iter().sum::<DVec3>() / points.len() as f64;
+        // The median distance from a point to its nearest other point.
+        let mut gaps: Vec<f64> = (0..points.len())
+            .step_by((points.len() / 256).max(1))
+            .filter_map(|i| {
+                let near = tree.knn(points[i].as_vec3(), 2.min(points.len())).ok()?;
+                near.get(1).map(|nb| f64::from(nb.sq_dist).sqrt())
+            })
+            .collect();
+        gaps.sort_by(f64::total_cmp);
+        let spacing = gaps.get(gaps.len() / 2).copied().unwrap_or(0.0);
         let radius = points
             .iter()
             .map(|p| p.distance(centre))
@@ -119,6 +137,7 @@ impl Object {
             region_tree,
             centre,
             radius,
+            spacing,
         })
     }
 
@@ -134,10 +153,116 @@ impl Object {
         ((x - self.points[i]).dot(self.normals[i]), i)
     }
 
-    /// The nearest point of the contact region to `x`.
-    fn nearest_in_region(&self, x: DVec3) -> DVec3 {
-        let j = self.region_tree.nearest(x.as_vec3()).index as usize;
-        self.points[self.region[j]]
+    /// The surface near `x`, blended from the object's points (`region`: the contact
+    /// region's only) so that it moves continuously with `x`.
+    fn local(&self, x: DVec3, region: bool) -> Result<Local> {
+        let (tree, map) = if region {
+            (&self.region_tree, Some(&self.region[..]))
+        } else {
+            (&self.tree, None)
+        };
+        let k = BLEND.min(tree.len());
+        let near = tree.knn(x.as_vec3(), k)?;
+        let index = |nb: &crate::geometry::neighbors::Neighbor| {
+            map.map_or(nb.index as usize, |m| m[nb.index as usize])
+        };
+        Ok(Local::blend(
+            x,
+            near.iter()
+                .map(|nb| (self.points[index(nb)], self.normals[index(nb)])),
+        ))
+    }
+}
+
+/// Neighbours blended into the local surface: the farthest has weight 0, so the surface
+/// stays continuous as the neighbours change.
+const BLEND: usize = 6;
+
+/// The object's surface near a point `x`: a point and unit normal blended from the
+/// nearest object points, weights `d_far - d_i` (`d_far` the distance of the farthest
+/// blended neighbour), and their derivatives with respect to `x`.
+struct Local {
+    point: DVec3,
+    normal: DVec3,
+    /// d point / d x.
+    dpoint: DMat3,
+    /// d normal / d x.
+    dnormal: DMat3,
+}
+
+impl Local {
+    fn blend(x: DVec3, near: impl Iterator<Item = (DVec3, DVec3)>) -> Local {
+        let near: Vec<(DVec3, DVec3)> = near.collect();
+        let unit = |p: DVec3| (x - p).try_normalize().unwrap_or(DVec3::ZERO);
+        let (far, rest) = match near.split_last() {
+            Some((far, rest)) if !rest.is_empty() => (*far, rest),
+            _ => {
+                let (p, n) = near.first().copied().unwrap_or((x, DVec3::Z));
+                return Local {
+                    point: p,
+                    normal: n,
+                    dpoint: DMat3::ZERO,
+                    dnormal: DMat3::ZERO,
+                };
+            }
+        };
+        let d_far = x.distance(far.0);
+        let u_far = unit(far.0);
+        let weights: Vec<(f64, DVec3)> = rest
+            .iter()
+            .map(|(p, _)| (d_far - x.distance(*p), u_far - unit(*p)))
+            .collect();
+        let total: f64 = weights.iter().map(|w| w.0).sum();
+        if total <= 1e-15 {
+            // Equidistant neighbours: their plain mean, held fixed.
+            let n = rest.len() as f64;
+            let point = rest.iter().map(|r| r.0).sum::<DVec3>() / n;
+            let normal = rest
+                .iter()
+                .map(|r| r.1)
+                .sum::<DVec3>()
+                .try_normalize()
+                .unwrap_or(rest[0].1);
+            return Local {
+                point,
+                normal,
+                dpoint: DMat3::ZERO,
+                dnormal: DMat3::ZERO,
+            };
+        }
+        let point = rest
+            .iter()
+            .zip(&weights)
+            .map(|((p, _), w)| *p * w.0)
+            .sum::<DVec3>()
+            / total;
+        let mean = rest
+            .iter()
+            .zip(&weights)
+            .map(|((_, n), w)| *n * w.0)
+            .sum::<DVec3>()
+            / total;
+        let outer = |a: DVec3, b: DVec3| DMat3::from_cols(a * b.x, a * b.y, a * b.z);
+        // d(sum w_i v_i / W) = sum (v_i - mean) dw_i^T / W.
+        let dpoint = rest
+            .iter()
+            .zip(&weights)
+            .fold(DMat3::ZERO, |acc, ((p, _), w)| acc + outer(*p - point, w.1))
+            * (1.0 / total);
+        let dmean = rest
+            .iter()
+            .zip(&weights)
+            .fold(DMat3::ZERO, |acc, ((_, n), w)| acc + outer(*n - mean, w.1))
+            * (1.0 / total);
+        let length = mean.length().max(1e-12);
+        let normal = mean / length;
+        let dnormal = (DMat3::IDENTITY - outer(normal, normal)) * dmean * (1.0 / length);
+        Local {
+            point,
+            normal,
+            dpoint,
+            dnormal,
+        }
     }
 }
 
@@ -145,7 +270,7 @@ impl Object {
 /// before squaring).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Weights {
-    /// Fingertip to contact region (per metre).
+    /// HandContact to contact region (per metre).
     pub contact: f64,
     /// Pad normal against the surface normal (per unit of normal difference).
     pub facing: f64,
@@ -164,7 +289,7 @@ impl Default for Weights {
         Weights {
             contact: 1.0,
             facing: 0.01,
-            closure: 0.01,
+            closure: 0.03,
             penetration: 3.0,
             self_collision: 3.0,
             tendons: 10.0,
@@ -249,9 +374,9 @@ impl GraspOptions {
     }
 }
 
-/// A fingertip of the result.
+/// A contact point of the result (a fingertip or the palm).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Fingertip {
+pub struct HandContact {
     /// The body (distal link) it is on.
     pub body: usize,
     /// Its contact point in the object frame, metres.
@@ -308,8 +433,8 @@ pub struct HandGrasp {
     pub penetration: f64,
     /// The deepest overlap of the hand's own links, metres.
     pub self_penetration: f64,
-    /// The fingertips.
-    pub fingertips: Vec<Fingertip>,
+    /// The hand's contact points: the fingertips, then the palm.
+    pub contacts: Vec<HandContact>,
     /// Force closure and epsilon of the touching fingertips (`None` with fewer than two).
     pub quality: Option<Quality>,
     /// The mean contact value under the touching fingertips, over the largest value (0
@@ -317,12 +442,14 @@ pub struct HandGrasp {
     pub agreement: f64,
     /// Which start it came from.
     pub start: usize,
+    /// The iterations its descent took.
+    pub iterations: usize,
 }
 
 /// What synthesis needs of a hand, prepared once.
 struct Prepared<'a> {
     hand: &'a Hand,
-    /// Fingertip contact points (one per distal pad link).
+    /// HandContact contact points (one per distal pad link).
     tips: Vec<SurfacePoint>,
     /// Points on every collision geom.
     surface: Vec<SurfacePoint>,
@@ -428,6 +555,16 @@ impl<'a> Prepared<'a> {
                 .fold(0.0, f64::max);
             patches.push((part[0].body, centre, radius, start..end));
             start = end;
+        }
+        // The palm touches too: a grasp that presses the object onto it holds against
+        // pulls that fingertips alone let slip.
+        if let Some((b, centre, _)) = palm {
+            let nearest = candidates.iter().filter(|p| p.body == b).min_by(|x, y| {
+                x.local
+                    .distance(centre)
+                    .total_cmp(&y.local.distance(centre))
+            });
+            tips.extend(nearest.copied());
         }
         Ok(Prepared {
             hand,
@@ -547,28 +684,51 @@ impl Prepared<'_> {
         let mut wrench_rows = vec![vec![0.0; n]; 6];
         for tip in &self.tips {
             let (x, jx) = k.point_jacobian(tip.body, tip.local);
-            let target = object.nearest_in_region(x);
-            for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
-                let r = w.contact * axis.dot(x - target);
-                add(&mut m.terms.contact, r, &|| project(axis * w.contact, &jx));
+            // Onto the region's tangent plane; along it only from farther than the
+            // points' spacing.
+            let r = object.local(x, true)?;
+            let gap = x - r.point;
+            let off = gap.dot(r.normal);
+            // d off / dx = n - dp^T n + dn^T (x - p).
+            let doff = r.normal - r.dpoint.transpose() * r.normal + r.dnormal.transpose() * gap;
+            add(&mut m.terms.contact, w.contact * off, &|| {
+                project(doff * w.contact, &jx)
+            });
+            let along = gap - r.normal * off;
+            let slide = along.length() - object.spacing;
+            if slide > 0.0 {
+                let u = along / along.length();
+                // d |along| / dx = (I - dp)^T u - off dn^T u (u is normal to n).
+                let dslide =
+                    (DMat3::IDENTITY - r.dpoint).transpose() * u - r.dnormal.transpose() * u * off;
+                add(&mut m.terms.contact, w.contact * slide, &|| {
+                    project(dslide * w.contact, &jx)
+                });
             }
-            let i = object.nearest(x);
-            let outward = object.normals[i];
+            let s = object.local(x, false)?;
             let (pad, jn) = normal_jacobian(&k, tip, &jx);
             for axis in [DVec3::X, DVec3::Y, DVec3::Z] {
-                let r = w.facing * axis.dot(pad + outward);
-                add(&mut m.terms.facing, r, &|| project(axis * w.facing, &jn));
+                let value = w.facing * axis.dot(pad + s.normal);
+                let through = s.dnormal.transpose() * axis;
+                add(&mut m.terms.facing, value, &|| {
+                    jn.iter()
+                        .zip(&jx)
+                        .map(|(a, b)| w.facing * (axis.dot(*a) + through.dot(*b)))
+                        .collect()
+                });
             }
-            let force = -outward;
+            let force = -s.normal;
             let torque = (x - object.centre).cross(force) / object.radius;
             for d in 0..3 {
                 wrench[d] += force[d];
                 wrench[3 + d] += torque[d];
             }
-            // d torque / dx v = v x force / rho.
+            // d force = -dn dx; d torque = (dx x force + (x - c) x d force) / rho.
             for (col, v) in jx.iter().enumerate() {
-                let dt = v.cross(force) / object.radius;
+                let dforce = -(s.dnormal * *v);
+                let dt = (v.cross(force) + (x - object.centre).cross(dforce)) / object.radius;
                 for d in 0..3 {
+                    wrench_rows[d][col] += dforce[d];
                     wrench_rows[3 + d][col] += dt[d];
                 }
             }
@@ -581,25 +741,31 @@ impl Prepared<'_> {
             // A patch whose bounding ball is outside the object and clear of its surface
             // has no point inside.
             let (depth, i) = object.signed_distance(k.point(*body, *centre));
-            if depth > 0.0 && k.point(*body, *centre).distance(object.points[i]) > *radius {
+            if depth > CLEARANCE
+                && k.point(*body, *centre).distance(object.points[i]) > *radius + CLEARANCE
+            {
                 continue;
             }
             for s in &self.surface[range.clone()] {
                 let x = k.point(s.body, s.local);
                 let (depth, i) = object.signed_distance(x);
-                if depth < 0.0 {
+                if depth < CLEARANCE {
                     m.penetration = m.penetration.max(-depth);
                     let normal_i = object.normals[i];
-                    add(&mut m.terms.penetration, w.penetration * depth, &|| {
-                        let (_, jx) = k.point_jacobian(s.body, s.local);
-                        project(normal_i * w.penetration, &jx)
-                    });
+                    add(
+                        &mut m.terms.penetration,
+                        w.penetration * (depth - CLEARANCE),
+                        &|| {
+                            let (_, jx) = k.point_jacobian(s.body, s.local);
+                            project(normal_i * w.penetration, &jx)
+                        },
+                    );
                 }
             }
         }
         for &(body, a, b, radius) in &self.cores {
             let (wa, wb) = (k.point(body, a), k.point(body, b));
-            let reach = (0.5 * wa.distance(wb) + radius) as f32;
+            let reach = (0.5 * wa.distance(wb) + radius + CLEARANCE) as f32;
             let centre = (0.5 * (wa + wb)).as_vec3();
             for hit in object.tree.within_radius(centre, reach) {
                 let p = object.points[hit.index as usize];
@@ -704,21 +870,50 @@ fn retract(hand: &Hand, c: &Configuration, delta: &DVector<f64>) -> Configuratio
     }
 }
 
-/// Minimises the energy from `start` by Levenberg-Marquardt.
+/// Takes the joints at a limit that the descent direction pushes past it out of the step
+/// (their rows and columns of the normal equations cleared): the projection would undo
+/// their part of the step, and the rest of it would no longer lower the energy.
+fn freeze_at_limits(hand: &Hand, q: &[f64], eq: &mut Normal) {
+    for (j, joint) in hand.joints.iter().enumerate() {
+        let Some((lo, hi)) = joint.range else {
+            continue;
+        };
+        let i = 6 + j;
+        // The descent direction is -g.
+        let outward =
+            (q[j] >= hi - 1e-12 && eq.g[i] < 0.0) || (q[j] <= lo + 1e-12 && eq.g[i] > 0.0);
+        if outward {
+            eq.h.row_mut(i).fill(0.0);
+            eq.h.column_mut(i).fill(0.0);
+            eq.h[(i, i)] = 1.0;
+            eq.g[i] = 0.0;
+        }
+    }
+}
+
+/// Consecutive steps that each lower the energy by under a millionth end a descent.
+const STALLED: usize = 5;
+
+/// Minimises the energy from `start` by Levenberg-Marquardt: the result, its
+/// measurements and the iterations taken.
 fn descend(
     p: &Prepared,
     object: &Object,
     start: Configuration,
     options: &GraspOptions,
-) -> Result<(Configuration, Measured)> {
+) -> Result<(Configuration, Measured, usize)> {
     let n = 6 + start.q.len();
     let mut c = start;
     let mut lambda = 1e-3;
     let mut current = p.evaluate(object, &c, &options.weights, None)?;
+    let mut done = 0;
+    let mut small = 0;
     for _ in 0..options.iterations {
+        done += 1;
         crate::cancel::check()?;
         let mut eq = Normal::new(n);
         p.evaluate(object, &c, &options.weights, Some(&mut eq))?;
+        freeze_at_limits(p.hand, &c.q, &mut eq);
         let mut improved = false;
         while lambda < 1e10 {
             let mut a = eq.h.clone();
@@ -734,11 +929,15 @@ fn descend(
             let measured = p.evaluate(object, &next, &options.weights, None)?;
             if measured.terms.total() < current.terms.total() {
                 let gain = current.terms.total() - measured.terms.total();
-                let converged = gain <= 1e-7 * current.terms.total().max(1e-12);
+                small = if gain <= 1e-6 * current.terms.total().max(1e-12) {
+                    small + 1
+                } else {
+                    0
+                };
                 c = next;
                 current = measured;
                 lambda = (lambda / 3.0).max(1e-9);
-                improved = !converged;
+                improved = small < STALLED;
                 break;
             }
             lambda *= 4.0;
@@ -747,7 +946,7 @@ fn descend(
             break;
         }
     }
-    Ok((c, current))
+    Ok((c, current, done))
 }
 
 /// A start: the palm `standoff` above a contact-region point drawn by contact value,
@@ -823,7 +1022,7 @@ fn closing(
     p: &Prepared,
     object: &Object,
     c: &Configuration,
-    tips: &[Fingertip],
+    tips: &[HandContact],
     squeeze: f64,
 ) -> Result<Vec<f64>> {
     let k = p.hand.forward(c)?;
@@ -883,13 +1082,13 @@ fn score(
         .iter()
         .copied()
         .fold(f64::NEG_INFINITY, f64::max);
-    let fingertips: Vec<Fingertip> = p
+    let contacts: Vec<HandContact> = p
         .tips
         .iter()
         .map(|t| {
             let x = k.point(t.body, t.local);
             let (distance, i) = object.signed_distance(x);
-            Fingertip {
+            HandContact {
                 body: t.body,
                 position: x,
                 distance,
@@ -898,7 +1097,7 @@ fn score(
             }
         })
         .collect();
-    let touching: Vec<&Fingertip> = fingertips.iter().filter(|f| f.touches).collect();
+    let touching: Vec<&HandContact> = contacts.iter().filter(|f| f.touches).collect();
     let quality = if touching.len() >= 2 {
         let grasp = Grasp {
             contacts: touching
@@ -924,17 +1123,18 @@ fn score(
     } else {
         touching.iter().map(|f| f.contact).sum::<f64>() / touching.len() as f64 / top
     };
-    let close = closing(p, object, &c, &fingertips, options.squeeze)?;
+    let close = closing(p, object, &c, &contacts, options.squeeze)?;
     Ok(HandGrasp {
         configuration: c,
         close,
         terms: measured.terms,
         penetration: measured.penetration,
         self_penetration: measured.self_penetration,
-        fingertips,
+        contacts,
         quality,
         agreement,
         start,
+        iterations: 0,
     })
 }
 
@@ -945,12 +1145,15 @@ impl HandGrasp {
     }
 }
 
-/// The order in which results are preferred: force closure first, then the energy.
+/// The order in which results are preferred: force closure first; among grasps in
+/// closure the larger epsilon, among the others the lower energy.
 fn better(a: &HandGrasp, b: &HandGrasp) -> bool {
+    let epsilon = |g: &HandGrasp| g.quality.map_or(0.0, |q| q.epsilon.epsilon);
     match (a.force_closure(), b.force_closure()) {
         (true, false) => true,
         (false, true) => false,
-        _ => a.terms.total() < b.terms.total(),
+        (true, true) => epsilon(a) > epsilon(b),
+        (false, false) => a.terms.total() < b.terms.total(),
     }
 }
 
@@ -968,8 +1171,10 @@ impl Hand {
                     .wrapping_add(s as u64),
             );
             let start = initial(&p, object, &mut rng, options.standoff)?;
-            let (c, measured) = descend(&p, object, start, options)?;
-            score(&p, object, c, measured, s, options)
+            let (c, measured, iterations) = descend(&p, object, start, options)?;
+            let mut g = score(&p, object, c, measured, s, options)?;
+            g.iterations = iterations;
+            Ok(g)
         });
         let mut best: Option<HandGrasp> = None;
         for r in results {

@@ -21,7 +21,7 @@ use glam::{DQuat, DVec3};
 
 use crate::error::{Error, Result};
 
-pub use grasp::{Fingertip, GraspOptions, HandGrasp, Object, Terms, Weights};
+pub use grasp::{GraspOptions, HandContact, HandGrasp, Object, Terms, Weights};
 pub use kinematics::{Configuration, Frame, Kinematics};
 pub use mjcf::read_hand;
 pub use surface::SurfacePoint;
