@@ -115,6 +115,7 @@ def test_bad_hand_files_are_refused_naming_the_file_and_element(tmp_path, both):
         "two_orientations.xml": ("<mujoco><worldbody><body quat='1 0 0 0' euler='0 0 0'><joint/></body></worldbody></mujoco>", "orientation twice"),
         "missing_mesh.xml": ("<mujoco><worldbody><body><joint/><geom type='mesh' mesh='m'/></body></worldbody></mujoco>", "mesh \"m\""),
         "loop.xml": ("<mujoco><include file='loop.xml'/></mujoco>", "nest deeper"),
+        "huge.xml": ("<mujoco><worldbody><body pos='0 1e7 0'><joint/></body></worldbody></mujoco>", "within"),
     }
     for name, (text, why) in cases.items():
         path = tmp_path / name
@@ -326,6 +327,8 @@ def test_bad_objects_and_hands_are_refused_by_name(both, tmp_path):
         n = normals.copy()
         n[3] = 0
         hand.grasp(points, n, np.ones(len(points)))
+    with pytest.raises(ValueError, match="over the 2000000 allowed"):
+        hand.surface_points(1e-6)
     with pytest.raises(ValueError, match='no weight named "grip"'):
         hand.grasp(points, normals, np.ones(len(points)), weights={"grip": 1.0})
     with pytest.raises(ValueError, match="closure must be a finite value"):

@@ -21,7 +21,7 @@ use serde_json::json;
 
 use crate::Format;
 use crate::deform::read_pose;
-use crate::outputs::labelled_panel;
+use crate::outputs::labelled_row;
 use crate::transfer::{Source, read_attributes};
 
 /// The hand-grasp arguments of `godeform grasp`.
@@ -233,14 +233,14 @@ fn picture(hand: &Hand, shape: &Shape, c: &Configuration, scale: f64, path: &Pat
         colors.push(HAND_COLOR);
     }
     let mut tiles = Vec::new();
-    for (label, azimuth) in [("front", 30.0), ("side", 120.0)] {
+    for (label, azimuth) in [("front (red: contact)", 30.0), ("side", 120.0)] {
         let camera = orbit_camera(azimuth, 25.0, 2.5, Intrinsics::from_fov(40.0, 320, 320)?)?;
         tiles.push((
             label,
             splat_colors(&points, &colors, &camera, 0.008, [255; 3])?,
         ));
     }
-    godeform_core::io::image::write_rgb(path, &labelled_panel(&tiles)?)?;
+    godeform_core::io::image::write_rgb(path, &labelled_row(&tiles))?;
     Ok(())
 }
 

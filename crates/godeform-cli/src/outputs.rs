@@ -252,9 +252,15 @@ fn axis_ramp(axis: usize, t: f32) -> [u8; 3] {
     c
 }
 
-/// The tiles side by side, each under its label, over the colours' legend.
+/// The tiles side by side, each under its label.
+pub fn labelled_row(tiles: &[(&str, Image<[u8; 3]>)]) -> Image<[u8; 3]> {
+    side_by_side(&labelled(tiles))
+}
+
+/// The tiles side by side, each under its label, over the correspondence colours'
+/// legend.
 pub fn labelled_panel(tiles: &[(&str, Image<[u8; 3]>)]) -> Result<Image<[u8; 3]>> {
-    let row = side_by_side(&labelled(tiles));
+    let row = labelled_row(tiles);
     let legend = correspondence_legend(row.width, axis_ramp);
     stacked(&[row, legend])
 }

@@ -285,6 +285,31 @@ pub fn all() -> Vec<Target> {
             seeds: seeds::grasp,
             run: run::grasp,
         },
+        Target {
+            name: "mjcf",
+            about: "MJCF hands (classes, orientations, joints, geoms, sites, fixed tendons): core::hand::mjcf",
+            tokens: &[
+                "<body>",
+                "</body>",
+                "<joint/>",
+                "<geom size=\"0.01\"/>",
+                " type=\"slide\"",
+                " class=\"c\"",
+                " childclass=\"c\"",
+                " range=\"-1 1\"",
+                " euler=\"1 2 3\"",
+                " fromto=\"0 0 0 0 0 1\"",
+                " quat=\"0 0 0 0\"",
+                "<default class=\"d\">",
+                "</default>",
+                "<include file=\"seed.xml\"/>",
+                "1e6",
+                "-",
+                "\"",
+            ],
+            seeds: seeds::mjcf,
+            run: run::mjcf,
+        },
     ]
 }
 
@@ -537,6 +562,46 @@ mod run {
             camera_json::camera_to_json(&camera).and_then(|t| camera_json::camera_from_json(&t));
         reads_back("camera", again, |c| {
             c.intrinsics.width == camera.intrinsics.width
+        })
+    }
+
+    /// An accepted hand: its kinematics finite at the joints' clamped zeros, and its
+    /// surface points, pad candidates and posed mesh made or refused without a panic,
+    /// the points on real bodies and the mesh's faces on its vertices.
+    pub fn mjcf(data: &[u8]) -> Broken {
+        use godeform_core::hand::{Configuration, Frame, parse_hand};
+        let Some(hand) = std::str::from_utf8(data)
+            .ok()
+            .and_then(|t| parse_hand(t, std::path::Path::new("fuzz.xml")).ok())
+        else {
+            return Ok(());
+        };
+        let q = hand.clamp(&vec![0.0; hand.joints.len()]);
+        let k = hand
+            .forward(&Configuration {
+                root: Frame::IDENTITY,
+                q,
+            })
+            .map_err(|e| format!("mjcf: an accepted hand has no kinematics: {e}"))?;
+        promise(
+            k.bodies
+                .iter()
+                .all(|f| f.translation.is_finite() && f.rotation.is_finite()),
+            || "mjcf: a body frame is not finite".into(),
+        )?;
+        if let Ok(points) = hand.surface_points(0.01) {
+            promise(
+                points
+                    .iter()
+                    .all(|p| p.body < hand.bodies.len() && p.local.is_finite()),
+                || "mjcf: a surface point off the hand".into(),
+            )?;
+        }
+        let _ = hand.contact_candidates(0.01);
+        let mesh = hand.posed_mesh(&k, 1.0);
+        let n = mesh.vertices.len() as u32;
+        promise(mesh.faces.iter().flatten().all(|&i| i < n), || {
+            "mjcf: a posed-mesh face off its vertices".into()
         })
     }
 
@@ -1051,6 +1116,56 @@ mod seeds {
             .join("../../assets/examples/mug/camera.json");
         out.push(std::fs::read(example)?);
         Ok(out)
+    }
+
+    /// Hands without mesh files: two fingers on a palm with every orientation form,
+    /// classes, both joint kinds, every primitive geom, a site and a coupling tendon; and
+    /// a one-link hand in degrees.
+    pub fn mjcf() -> Result<Vec<Vec<u8>>> {
+        let two_fingers = r#"<mujoco model="two">
+  <compiler angle="radian" eulerseq="zyx"/>
+  <default>
+    <joint limited="true" range="0 1.5"/>
+    <default class="finger"><geom type="capsule" size="0.008 0.02" contype="1"/></default>
+  </default>
+  <worldbody>
+    <body name="palm" pos="0 0 0.1" quat="1 0 0 0">
+      <geom type="box" size="0.04 0.01 0.05"/>
+      <joint name="slide" type="slide" axis="0 0 1" range="-0.05 0.05"/>
+      <body name="a" pos="0.02 0 0.05" euler="0.1 0.2 0.3" childclass="finger">
+        <joint name="a1" axis="1 0 0" ref="0.1"/>
+        <geom pos="0 0 0.02"/>
+        <body name="a2" pos="0 0 0.04" axisangle="0 1 0 0.2">
+          <joint name="a2" axis="1 0 0"/>
+          <geom fromto="0 0 0 0 0 0.03" size="0.007"/>
+          <site name="tip_a" pos="0 -0.007 0.03"/>
+        </body>
+      </body>
+      <body name="b" pos="-0.02 0 0.05" xyaxes="1 0 0 0 0 1">
+        <joint name="b1" axis="1 0 0" range="-1.5 0"/>
+        <geom type="cylinder" size="0.008 0.02" pos="0 0 0.02"/>
+        <body name="b2" pos="0 0 0.04" zaxis="0 0.1 1">
+          <joint name="b2" axis="1 0 0" range="-1.5 0"/>
+          <geom type="ellipsoid" size="0.008 0.006 0.015"/>
+          <geom type="sphere" size="0.006" pos="0 0 0.015" contype="0" conaffinity="0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <tendon>
+    <fixed name="couple" limited="true" range="-0.01 0.01">
+      <joint joint="a1" coef="0.01"/>
+      <joint joint="a2" coef="-0.01"/>
+    </fixed>
+  </tendon>
+</mujoco>"#;
+        let degrees = r#"<mujoco><worldbody><body name="b" euler="0 90 0">
+  <joint name="j" range="0 90" limited="true"/><geom size="0.01"/>
+</body></worldbody></mujoco>"#;
+        Ok(vec![
+            two_fingers.as_bytes().to_vec(),
+            degrees.as_bytes().to_vec(),
+        ])
     }
 
     pub fn grasp() -> Result<Vec<Vec<u8>>> {

@@ -66,6 +66,7 @@ fn every_seed_is_accepted_by_its_reader() {
                 "manifest" => godeform_core::data::dataset::parse_manifest(text).is_ok(),
                 "camera" => camera_json::camera_from_json(text).is_ok(),
                 "grasp" => grasp_json::grasp_from_json(text).is_ok(),
+                "mjcf" => godeform_core::hand::parse_hand(text, Path::new("seed.xml")).is_ok(),
                 other => panic!("a target this test does not know: {other}"),
             };
             assert!(

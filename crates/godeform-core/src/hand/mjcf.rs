@@ -57,6 +57,10 @@ impl Element {
     }
 }
 
+/// The largest magnitude of a number in a hand file (metres, radians, scales): a hand
+/// beyond it is no hand, and its kinematics would overflow.
+const NUMBER_LIMIT: f64 = 1e6;
+
 /// Reads `path` and expands its `<include file="...">` elements (paths relative to
 /// the folder of `main`, as MuJoCo resolves them) into the children they hold.
 fn load(path: &Path, main: &Path, depth: usize) -> Result<Element> {
@@ -69,7 +73,22 @@ fn load(path: &Path, main: &Path, depth: usize) -> Result<Element> {
     let bytes = crate::io::read_checked(path, "MJCF", XML_LIMIT, |_| Ok(()))?;
     let text = String::from_utf8(bytes)
         .map_err(|e| Error::format("MJCF", format!("not UTF-8: {e}")).in_file(path))?;
-    let doc = roxmltree::Document::parse(&text)
+    parse(&text, path, main, depth)
+}
+
+/// Parses `text`, the contents of `path`, expanding its includes as [`load`] does.
+fn parse(text: &str, path: &Path, main: &Path, depth: usize) -> Result<Element> {
+    if text.len() as u64 > XML_LIMIT {
+        return Err(Error::format(
+            "MJCF",
+            format!(
+                "the text has {} bytes, over the {XML_LIMIT}-byte limit of MJCF files",
+                text.len()
+            ),
+        )
+        .in_file(path));
+    }
+    let doc = roxmltree::Document::parse(text)
         .map_err(|e| Error::format("MJCF", e.to_string()).in_file(path))?;
     let root = doc.root_element();
     if root.tag_name().name() != "mujoco" {
@@ -190,10 +209,11 @@ impl<'a> Attrs<'a> {
             .map(|t| {
                 t.parse::<f64>()
                     .ok()
-                    .filter(|v| v.is_finite())
+                    .filter(|v| v.abs() <= NUMBER_LIMIT)
                     .ok_or_else(|| {
-                        self.element
-                            .error(format!("{key}=\"{text}\": not finite numbers"))
+                        self.element.error(format!(
+                            "{key}=\"{text}\": not numbers within +-{NUMBER_LIMIT:e}"
+                        ))
                     })
             })
             .collect::<Result<Vec<_>>>()
@@ -283,7 +303,17 @@ fn nonzero(e: &Element, v: DVec3) -> Result<DVec3> {
 
 /// Reads the hand of an MJCF file: see the module documentation.
 pub fn read_hand(path: &Path) -> Result<Hand> {
-    let root = load(path, path, 0)?;
+    hand_from(load(path, path, 0)?, path)
+}
+
+/// The hand of MJCF `text`, read as the file `path` (its includes and meshes are found
+/// beside that path; the file itself is not read).
+pub fn parse_hand(text: &str, path: &Path) -> Result<Hand> {
+    hand_from(parse(text, path, path, 0)?, path)
+}
+
+/// The hand of the expanded document `root` of the file `path`.
+fn hand_from(root: Element, path: &Path) -> Result<Hand> {
     let folder = path.parent().unwrap_or(Path::new("."));
     let mut compiler = Compiler {
         angle: std::f64::consts::PI / 180.0,

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 
 pub use grasp::{GraspOptions, HandContact, HandGrasp, Object, Terms, Weights};
 pub use kinematics::{Configuration, Frame, Kinematics};
-pub use mjcf::read_hand;
+pub use mjcf::{parse_hand, read_hand};
 pub use surface::SurfacePoint;
 
 /// A rigid link of the hand.

@@ -43,6 +43,20 @@ impl Hand {
                 format!("must be a positive length, got {spacing}"),
             ));
         }
+        let planned: f64 = self
+            .geoms
+            .iter()
+            .filter(|g| g.collides)
+            .map(|g| planned_points(&g.shape, spacing))
+            .sum();
+        if planned > MAX_SURFACE_POINTS as f64 {
+            return Err(Error::invalid(
+                "spacing",
+                format!(
+                    "{spacing} m would put {planned:.3e} points on the hand's collision geoms, over the {MAX_SURFACE_POINTS} allowed (a hand this large needs a coarser spacing)"
+                ),
+            ));
+        }
         let mut out = Vec::new();
         for (g, geom) in self.geoms.iter().enumerate().filter(|(_, g)| g.collides) {
             for (p, n) in shape_points(&geom.shape, spacing)? {
@@ -156,6 +170,44 @@ impl Hand {
             out.push((parent * b.quat).normalize());
         }
         out
+    }
+}
+
+/// The most surface points a hand may be sampled with.
+pub const MAX_SURFACE_POINTS: usize = 2_000_000;
+
+/// How many points [`shape_points`] puts on `shape` at spacing `s` (in floating point,
+/// so that a hostile size cannot overflow it).
+fn planned_points(shape: &Shape, s: f64) -> f64 {
+    use std::f64::consts::PI;
+    let count = |area: f64| (area / (s * s)).ceil().max(1.0);
+    let cells = |length: f64| (length / s).ceil().max(1.0);
+    match shape {
+        Shape::Sphere { radius } => count(4.0 * PI * radius * radius),
+        Shape::Capsule { radius, half } => {
+            cells(2.0 * PI * radius) * cells(2.0 * half) + count(4.0 * PI * radius * radius)
+        }
+        Shape::Cylinder { radius, half } => {
+            cells(2.0 * PI * radius) * cells(2.0 * half) + 2.0 * count(PI * radius * radius)
+        }
+        Shape::Box { half } => (0..3)
+            .map(|a| 2.0 * cells(2.0 * half[(a + 1) % 3]) * cells(2.0 * half[(a + 2) % 3]))
+            .sum(),
+        Shape::Ellipsoid { radii } => {
+            let r = radii.max_element();
+            count(4.0 * PI * r * r)
+        }
+        Shape::Mesh { vertices, faces } => {
+            let area: f64 = faces
+                .iter()
+                .map(|f| {
+                    let [a, b, c] =
+                        f.map(|i| vertices.get(i as usize).copied().unwrap_or_default());
+                    0.5 * (b - a).cross(c - a).length()
+                })
+                .sum();
+            count(area)
+        }
     }
 }
 
