@@ -186,11 +186,8 @@ fn grasp_json(
             "body": hand.bodies[f.body].name, "position": f.position.to_array(),
             "distance": f.distance, "contact": f.contact, "touches": f.touches,
         })).collect::<Vec<_>>(),
-        "energy": {
-            "contact": g.terms.contact, "facing": g.terms.facing, "closure": g.terms.closure,
-            "penetration": g.terms.penetration, "self_collision": g.terms.self_collision,
-            "tendons": g.terms.tendons, "total": g.terms.total(),
-        },
+        "energy": g.terms.named().into_iter().chain([("total", g.terms.total())])
+            .map(|(k, v)| (k.to_owned(), json!(v))).collect::<serde_json::Map<_, _>>(),
         "start": g.start,
         "iterations": g.iterations,
     })
@@ -314,7 +311,7 @@ pub fn run(
         Format::Text => {
             let touching = g.contacts.iter().filter(|f| f.touches).count();
             outln!(
-                "{} of {} fingertips touch; force closure {}, epsilon {:.4}; penetration {:.1} mm; contact agreement {:.2}",
+                "{} of {} contact points (fingertips, palm) touch; force closure {}, epsilon {:.4}; penetration {:.1} mm; contact agreement {:.2}",
                 touching,
                 g.contacts.len(),
                 if g.force_closure() { "yes" } else { "no" },

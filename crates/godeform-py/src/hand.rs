@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use glam::{DMat4, DVec3};
 use godeform_core::hand::{
     Configuration, Frame, GraspOptions, Hand as CoreHand, HandGrasp, Kinematics, Object,
-    SurfacePoint, Terms, Weights,
+    SurfacePoint, TERM_NAMES, Terms, Weights,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -108,25 +108,19 @@ fn options(
 ) -> PyResult<GraspOptions> {
     let mut w = Weights::default();
     for (name, value) in weights.unwrap_or_default() {
-        let slot = match name.as_str() {
-            "contact" => &mut w.contact,
-            "facing" => &mut w.facing,
-            "closure" => &mut w.closure,
-            "penetration" => &mut w.penetration,
-            "self_collision" => &mut w.self_collision,
-            "tendons" => &mut w.tendons,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "weights: no weight named {other:?} (contact, facing, closure, penetration, self_collision, tendons)"
-                )));
-            }
+        let mut named = w.named_mut();
+        let Some((_, slot)) = named.iter_mut().find(|(n, _)| *n == name) else {
+            return Err(PyValueError::new_err(format!(
+                "weights: no weight named {name:?} ({})",
+                TERM_NAMES.join(", ")
+            )));
         };
         if !(value >= 0.0 && value.is_finite()) {
             return Err(PyValueError::new_err(format!(
                 "weights: {name} must be a finite value of at least 0, got {value}"
             )));
         }
-        *slot = value;
+        **slot = value;
     }
     Ok(GraspOptions {
         starts,
@@ -141,15 +135,7 @@ fn options(
 
 fn terms_dict<'py>(py: Python<'py>, t: &Terms) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    for (k, v) in [
-        ("contact", t.contact),
-        ("facing", t.facing),
-        ("closure", t.closure),
-        ("penetration", t.penetration),
-        ("self_collision", t.self_collision),
-        ("tendons", t.tendons),
-        ("total", t.total()),
-    ] {
+    for (k, v) in t.named().into_iter().chain([("total", t.total())]) {
         d.set_item(k, v)?;
     }
     Ok(d)
@@ -344,9 +330,8 @@ impl Hand {
         let c = Hand::configuration(root, q)?;
         let object = object(points, normals, contact)?;
         let options = options(1, 1, 0, 0.5, spacing, None)?;
-        let (e, g) = self.hand.grasp_gradient(&object, &c, &options).py_err()?;
-        let terms = self.hand.grasp_energy(&object, &c, &options).py_err()?;
+        let (terms, g) = self.hand.grasp_energy(&object, &c, &options).py_err()?;
         let n = g.len();
-        Ok((e, array(py, g, &[n])?, terms_dict(py, &terms)?))
+        Ok((terms.total(), array(py, g, &[n])?, terms_dict(py, &terms)?))
     }
 }

@@ -270,11 +270,11 @@ impl Local {
 /// before squaring).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Weights {
-    /// HandContact to contact region (per metre).
+    /// Contact points to the contact region (per metre).
     pub contact: f64,
     /// Pad normal against the surface normal (per unit of normal difference).
     pub facing: f64,
-    /// Net wrench of the fingertips' unit forces.
+    /// Net wrench of the contact points' unit forces.
     pub closure: f64,
     /// Depth of the hand in the object and the object in the hand (per metre).
     pub penetration: f64,
@@ -407,7 +407,49 @@ pub struct Terms {
     pub tendons: f64,
 }
 
+/// The names of the energy's terms (and of their weights), in [`Terms::named`]'s order.
+pub const TERM_NAMES: [&str; 6] = [
+    "contact",
+    "facing",
+    "closure",
+    "penetration",
+    "self_collision",
+    "tendons",
+];
+
+impl Weights {
+    /// Each weight by its name in [`TERM_NAMES`].
+    pub fn named_mut(&mut self) -> [(&'static str, &mut f64); 6] {
+        let values = [
+            &mut self.contact,
+            &mut self.facing,
+            &mut self.closure,
+            &mut self.penetration,
+            &mut self.self_collision,
+            &mut self.tendons,
+        ];
+        let mut i = 0;
+        values.map(|v| {
+            i += 1;
+            (TERM_NAMES[i - 1], v)
+        })
+    }
+}
+
 impl Terms {
+    /// Each term by its name in [`TERM_NAMES`].
+    pub fn named(&self) -> [(&'static str, f64); 6] {
+        let values = [
+            self.contact,
+            self.facing,
+            self.closure,
+            self.penetration,
+            self.self_collision,
+            self.tendons,
+        ];
+        std::array::from_fn(|i| (TERM_NAMES[i], values[i]))
+    }
+
     /// Their sum.
     pub fn total(&self) -> f64 {
         self.contact
@@ -1186,28 +1228,18 @@ impl Hand {
         best.ok_or_else(|| Error::invalid("starts", "must be at least 1"))
     }
 
-    /// The energy's terms at `c` (see the module documentation).
+    /// The energy's terms at `c` (see the module documentation) and the energy's
+    /// gradient, `2 J^T r`: one entry per parameter, ordered as
+    /// [`Kinematics::point_jacobian`]'s columns.
     pub fn grasp_energy(
         &self,
         object: &Object,
         c: &Configuration,
         options: &GraspOptions,
-    ) -> Result<Terms> {
-        let p = Prepared::new(self, options.spacing)?;
-        Ok(p.evaluate(object, c, &options.weights, None)?.terms)
-    }
-
-    /// The energy at `c` and its gradient (one entry per parameter, ordered as
-    /// [`Kinematics::point_jacobian`]'s columns): `2 J^T r`.
-    pub fn grasp_gradient(
-        &self,
-        object: &Object,
-        c: &Configuration,
-        options: &GraspOptions,
-    ) -> Result<(f64, Vec<f64>)> {
+    ) -> Result<(Terms, Vec<f64>)> {
         let p = Prepared::new(self, options.spacing)?;
         let mut eq = Normal::new(6 + c.q.len());
-        p.evaluate(object, c, &options.weights, Some(&mut eq))?;
-        Ok((eq.energy, eq.g.iter().map(|g| 2.0 * g).collect()))
+        let measured = p.evaluate(object, c, &options.weights, Some(&mut eq))?;
+        Ok((measured.terms, eq.g.iter().map(|g| 2.0 * g).collect()))
     }
 }

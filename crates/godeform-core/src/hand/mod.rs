@@ -21,7 +21,7 @@ use glam::{DQuat, DVec3};
 
 use crate::error::{Error, Result};
 
-pub use grasp::{GraspOptions, HandContact, HandGrasp, Object, Terms, Weights};
+pub use grasp::{GraspOptions, HandContact, HandGrasp, Object, TERM_NAMES, Terms, Weights};
 pub use kinematics::{Configuration, Frame, Kinematics};
 pub use mjcf::{parse_hand, read_hand};
 pub use surface::SurfacePoint;
