@@ -41,6 +41,10 @@ PULL = 1.0
 HOLD = 0.02
 #: CoACD's concavity threshold (its default).
 CONCAVITY = 0.05
+#: CoACD's tree search, a third of its default (150 iterations, 20 nodes, 50 voxels in
+#: the preprocessing): three times faster on the dataset's mugs (45 s -> 14 s) at the
+#: same concavity threshold.
+SEARCH = {"mcts_iterations": 60, "mcts_nodes": 10, "preprocess_resolution": 30}
 
 
 def convex_pieces(vertices: np.ndarray, faces: np.ndarray, *, convex: bool = False, seed: int = 0):
@@ -53,7 +57,7 @@ def convex_pieces(vertices: np.ndarray, faces: np.ndarray, *, convex: bool = Fal
     import coacd
 
     coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(vertices, faces), threshold=CONCAVITY, seed=seed)
+    parts = coacd.run_coacd(coacd.Mesh(vertices, faces), threshold=CONCAVITY, seed=seed, **SEARCH)
     return [(np.asarray(v, np.float64), np.asarray(f, np.int64)) for v, f in parts]
 
 
@@ -90,9 +94,11 @@ def build(hand_xml: str | Path, pieces, hand_from_object: np.ndarray):
     return spec.compile()
 
 
-def simulate(hand_xml, grasp: dict, pieces) -> dict:
+def simulate(hand_xml, grasp: dict, pieces, *, every_pull: bool = False) -> dict:
     """Runs the protocol for a grasp (the JSON of ``godeform grasp --hand``) on an object
-    given as convex pieces in the object frame, metres."""
+    given as convex pieces in the object frame, metres. The pulls stop at the first that
+    moves the object :data:`HOLD` or more (the grasp has failed), unless ``every_pull``;
+    ``moved`` holds the displacement of each pull made."""
     import mujoco
 
     object_from_hand = np.asarray(grasp["object_from_hand"], np.float64)
@@ -110,6 +116,7 @@ def simulate(hand_xml, grasp: dict, pieces) -> dict:
     obj = model.body("object").id
     mujoco.mj_forward(model, data)
     start = data.xpos[obj].copy()
+    depth = penetration(model, data, obj)
     steps = lambda seconds: int(round(seconds / model.opt.timestep))
     for _ in range(steps(SETTLE)):
         mujoco.mj_step(model, data)
@@ -118,6 +125,8 @@ def simulate(hand_xml, grasp: dict, pieces) -> dict:
     weight = MASS * 9.81
     moved = []
     for axis in range(6):
+        if not every_pull and (drift >= HOLD or (moved and moved[-1] >= HOLD)):
+            break
         data.qpos[:], data.qvel[:] = settled[0], settled[1]
         mujoco.mj_forward(model, data)
         before = data.xpos[obj].copy()
@@ -129,9 +138,31 @@ def simulate(hand_xml, grasp: dict, pieces) -> dict:
         data.xfrc_applied[obj] = 0
         moved.append(float(np.linalg.norm(data.xpos[obj] - before)))
     return {
-        "success": bool(max(moved) < HOLD and drift < HOLD),
+        "success": bool(len(moved) == 6 and max(moved) < HOLD and drift < HOLD),
         "moved": moved,
         "settle_drift": drift,
+        "penetration": depth,
+    }
+
+
+def penetration(model, data, body: int) -> float:
+    """The deepest overlap (metres, >= 0) of the hand with the object's pieces in the
+    current state: MuJoCo's contact distances of the geoms of ``body``."""
+    deepest = 0.0
+    for c in data.contact[: data.ncon]:
+        if body in (model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]):
+            deepest = max(deepest, -float(c.dist))
+    return deepest
+
+
+def from_synthesis(hand, g: dict) -> dict:
+    """The grasp of ``godeform.Hand.grasp``'s result ``g`` in the JSON form of ``godeform
+    grasp --hand`` that :func:`simulate` reads (``object_from_hand``, ``joints`` and
+    ``close`` by name)."""
+    return {
+        "object_from_hand": np.asarray(g["root"]).tolist(),
+        "joints": dict(zip(hand.joint_names, np.asarray(g["q"]).tolist())),
+        "close": dict(zip(hand.joint_names, np.asarray(g["close"]).tolist())),
     }
 
 
@@ -159,8 +190,9 @@ def main(argv=None) -> int:
         print(json.dumps(result))
     else:
         verdict = "holds" if result["success"] else "slips"
-        print(f"{verdict}: moved {max(result['moved']) * 100:.2f} cm at most "
-              f"(settling {result['settle_drift'] * 100:.2f} cm); {len(pieces)} convex pieces")
+        print(f"{verdict}: moved {max(result['moved'], default=0.0) * 100:.2f} cm at most "
+              f"(settling {result['settle_drift'] * 100:.2f} cm, penetrating {result['penetration'] * 1000:.1f} mm at the start); "
+              f"{len(pieces)} convex pieces")
     return 0 if result["success"] else 1
 
 

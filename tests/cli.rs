@@ -2462,6 +2462,9 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
     // Five fingertips and the palm.
     assert_eq!(grasp["contacts"].as_array().unwrap().len(), 6);
     assert!(grasp["penetration"].as_f64().unwrap() < 0.02, "{grasp}");
+    // The shape folder's mesh, moved with the template, is the surface penetration is
+    // measured to.
+    assert_eq!(grasp["penetration_to"], "mesh");
     let mesh = godeform_core::io::read_mesh(dir.join("hand.glb")).unwrap();
     assert!(mesh.faces.len() > 1000, "{} faces", mesh.faces.len());
     assert!(godeform_core::io::image::read_rgb(dir.join("hand.png")).is_ok());
@@ -2474,25 +2477,39 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
     };
     assert_eq!(strip(first), strip(second));
 
-    // The object as points with normals and its own map.
-    let direct = godeform_json(&[
-        "grasp",
-        "--hand",
-        "shadow",
-        "--shape",
-        &s(&template.join("points.ply")),
-        "--contacts",
-        &s(&map),
-        "--object-size",
-        "0.15",
-        "--starts",
-        "2",
-        "--out",
-        &out("c.json"),
-        "--format",
-        "json",
-    ]);
+    // The object as points with normals and its own map, without and with its mesh (the
+    // template's own: the shape is the undeformed template).
+    let (shape, map_path) = (s(&template.join("points.ply")), s(&map));
+    let on_shape = |extra: &[&str], json: &str| {
+        let out = out(json);
+        let args = [
+            &[
+                "grasp",
+                "--hand",
+                "shadow",
+                "--shape",
+                &shape,
+                "--contacts",
+                &map_path,
+                "--object-size",
+                "0.15",
+                "--starts",
+                "2",
+                "--out",
+                &out,
+                "--format",
+                "json",
+            ][..],
+            extra,
+        ]
+        .concat();
+        godeform_json(&args)
+    };
+    let direct = on_shape(&[], "c.json");
     assert!(direct["grasp"]["joints"].is_object());
+    assert_eq!(direct["grasp"]["penetration_to"], "points");
+    let meshed = on_shape(&["--mesh", &s(&template.join("mesh.ply"))], "d.json");
+    assert_eq!(meshed["grasp"]["penetration_to"], "mesh");
 
     let refused = |args: &[&str], why: &str| {
         let o = godeform(args);
@@ -2507,6 +2524,22 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
         ]
         .concat(),
         "--object-size",
+    );
+    refused(
+        &[
+            &base[..],
+            &[
+                &s(&template.join("points.ply")),
+                "--contacts",
+                &s(&map),
+                "--object-size",
+                "0.1",
+                "--mesh",
+                &s(&template.join("points.ply")),
+            ],
+        ]
+        .concat(),
+        "has no faces",
     );
     let zeros = dir.join("zeros.npy");
     write_npy(

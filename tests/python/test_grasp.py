@@ -105,3 +105,26 @@ def test_bad_inputs_are_named():
         _native.grasp_quality(p, np.ones((2, 3), np.float32), 0.5, cones="cubic")
     with pytest.raises(ValueError, match="friction"):
         _native.grasp_quality(p, np.ones((2, 3), np.float32), -0.5)
+
+
+def test_normals_at_are_the_least_squares_planes_of_the_nearest_points():
+    """`normals_at` against numpy: the smallest-eigenvalue eigenvector of the covariance
+    of each query's k nearest surface points (scipy's kd-tree), turned to agree with the
+    reference normal, on a noisy random surface."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-1, 1, size=(600, 2))
+    surface = np.column_stack([xy, 0.3 * np.sin(2 * xy[:, 0]) * np.cos(xy[:, 1]) + 0.01 * rng.normal(size=600)])
+    surface = surface.astype(np.float32)
+    at = surface[rng.choice(600, 80, replace=False)] + 0.005 * rng.normal(size=(80, 3)).astype(np.float32)
+    like = rng.normal(size=(80, 3)).astype(np.float32)
+    got = _native.normals_at(surface, np.ascontiguousarray(at), like, neighbors=12)
+    _, idx = cKDTree(surface.astype(np.float64)).query(at.astype(np.float64), k=12)
+    for i in range(80):
+        q = surface[idx[i]].astype(np.float64)
+        _, vecs = np.linalg.eigh(np.cov((q - q.mean(0)).T))
+        n = vecs[:, 0] * np.sign(vecs[:, 0] @ like[i])
+        np.testing.assert_allclose(got[i], n, atol=2e-4)
+    with pytest.raises(ValueError, match="reference normals"):
+        _native.normals_at(surface, np.ascontiguousarray(at), like[:5])

@@ -12,9 +12,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use glam::{DMat4, DQuat, DVec3, Vec3};
+use godeform_core::TriMesh;
 use godeform_core::geometry::cloud::{PointCloud, Scalars};
+use godeform_core::geometry::mesh_deform::{BoundMesh, MeshDeformOptions};
 use godeform_core::hand::{Configuration, GraspOptions, Hand, HandGrasp, Object, read_hand};
 use godeform_core::io::ply::read_ply;
+use godeform_core::io::read_mesh;
 use godeform_core::render::camera::{Intrinsics, orbit_camera};
 use godeform_core::render::splat_colors;
 use serde_json::json;
@@ -56,6 +59,13 @@ pub struct HandArgs {
     /// Coulomb friction of the fingertips, for the force-closure test.
     #[arg(long, default_value_t = 0.5, requires = "hand")]
     friction: f64,
+    /// The object's surface, to which the hand's penetration is measured: with --shape,
+    /// the shape's mesh (its frame and units); with --template, the template's mesh,
+    /// moved with its points. Default with --template: a shape folder's mesh.ply, or the
+    /// template file itself when it has faces; without a mesh, the tangent planes of the
+    /// points stand in for the surface.
+    #[arg(long, requires = "hand", value_name = "MESH")]
+    mesh: Option<PathBuf>,
     /// The posed hand as a mesh (.ply, .obj or .glb), in the shape's frame and units so
     /// that it overlays the shape file.
     #[arg(long, requires = "hand")]
@@ -78,6 +88,32 @@ struct Shape {
     points: Vec<Vec3>,
     normals: Vec<Vec3>,
     contact: Vec<f64>,
+    /// Its surface, when known.
+    mesh: Option<TriMesh>,
+}
+
+/// A mesh file with faces, or an error naming it.
+fn read_surface(path: &Path) -> Result<TriMesh> {
+    let mesh = read_mesh(path)?;
+    if mesh.faces.is_empty() {
+        bail!("--mesh {}: has no faces", path.display());
+    }
+    Ok(mesh)
+}
+
+/// The template's own mesh when it has one: a shape folder's mesh.ply, or the template
+/// file when it has faces.
+fn template_surface(template: &Path) -> Result<Option<TriMesh>> {
+    let path = if template.is_dir() {
+        template.join("mesh.ply")
+    } else {
+        template.to_path_buf()
+    };
+    if !path.is_file() || path.extension().is_some_and(|e| e == "safetensors") {
+        return Ok(None);
+    }
+    let mesh = read_mesh(&path)?;
+    Ok((!mesh.faces.is_empty()).then_some(mesh))
 }
 
 /// The contact values among `attrs` (the one named `contact`, or the only one).
@@ -117,6 +153,7 @@ impl HandArgs {
                 contact: contact_values(attrs, &from.display().to_string())?,
                 points: cloud.positions,
                 normals,
+                mesh: self.mesh.as_deref().map(read_surface).transpose()?,
             });
         }
         let Some(contacts) = &self.contacts else {
@@ -132,10 +169,26 @@ impl HandArgs {
         let points = deformed.in_template_order();
         // The template's normals, re-estimated on the deformed surface.
         let normals = godeform_core::grasp::normals_at(&points, &points, &like, 16)?;
+        let surface = match (&self.mesh, source.template_path()) {
+            (Some(path), _) => Some((read_surface(path)?, path.clone())),
+            (None, Some(t)) => template_surface(t)?.map(|m| (m, t.to_path_buf())),
+            (None, None) => None,
+        };
+        // The template's mesh moved with its points.
+        let mesh = match surface {
+            Some((mesh, path)) => {
+                let bound =
+                    BoundMesh::bind(&mesh, &template.positions, MeshDeformOptions::default())
+                        .with_context(|| format!("the template mesh {}", path.display()))?;
+                Some(bound.deform(&points)?.mesh)
+            }
+            None => None,
+        };
         Ok(Shape {
             points,
             normals,
             contact,
+            mesh,
         })
     }
 }
@@ -279,7 +332,15 @@ pub fn run(
     let scale = size / f64::from(diag);
     let metres: Vec<DVec3> = shape.points.iter().map(|p| p.as_dvec3() * scale).collect();
     let normals: Vec<DVec3> = shape.normals.iter().map(|n| n.as_dvec3()).collect();
-    let object = Object::new(&metres, &normals, &shape.contact)?;
+    let mut object = Object::new(&metres, &normals, &shape.contact)?;
+    if let Some(mesh) = &shape.mesh {
+        let vertices: Vec<DVec3> = mesh
+            .positions()
+            .iter()
+            .map(|p| p.as_dvec3() * scale)
+            .collect();
+        object = object.with_mesh(&vertices, &mesh.faces)?;
+    }
     let options = GraspOptions {
         starts: args.starts,
         iterations: args.iterations,
@@ -297,6 +358,11 @@ pub fn run(
             * g.configuration.root.to_matrix()
     });
     let mut doc = grasp_json(&hand, &g, scale, in_camera, &path);
+    doc["penetration_to"] = json!(if shape.mesh.is_some() {
+        "mesh"
+    } else {
+        "points"
+    });
     doc["seconds"] = json!({"read": read_s, "grasp": grasp_s});
     godeform_core::io::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
     if let Some(mesh_path) = &args.hand_mesh {

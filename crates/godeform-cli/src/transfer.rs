@@ -47,6 +47,11 @@ impl Source {
     pub fn image(&self) -> Option<&std::path::Path> {
         self.image.as_deref()
     }
+
+    /// The template's path (`--template`).
+    pub fn template_path(&self) -> Option<&std::path::Path> {
+        self.template.as_deref()
+    }
 }
 
 /// A template and its deformation.

@@ -339,6 +339,22 @@ impl Prepared {
     }
 }
 
+/// An orthonormal basis of the wrenches spanned by the force columns: the eigenvectors
+/// of `sum_c w_c w_c^T` whose eigenvalues are above 1e-10 of the largest.
+fn wrench_basis(columns: &[(usize, usize, [f64; 6], f64)]) -> Vec<[f64; 6]> {
+    let mut gram = Matrix6::<f64>::zeros();
+    for &(_, _, w, _) in columns {
+        let w = nalgebra::Vector6::from_column_slice(&w);
+        gram += w * w.transpose();
+    }
+    let eig = SymmetricEigen::new(gram);
+    let top = eig.eigenvalues.iter().fold(0f64, |a, &b| a.max(b));
+    (0..6)
+        .filter(|&k| eig.eigenvalues[k] > 1e-10 * top.max(1e-300))
+        .map(|k| std::array::from_fn(|d| eig.eigenvectors[(d, k)]))
+        .collect()
+}
+
 /// The friction coefficient of a pyramid's edges.
 fn pyramid_mu(mu: f64, cones: Cones) -> f64 {
     match cones {
@@ -494,15 +510,21 @@ pub fn force_closure_with(grasp: &Grasp, frame: &WrenchFrame, cones: Cones) -> R
     let columns = force_columns(&p, cones);
     let s = columns.len();
     let mut prog = Program::new(s + 1);
-    // Zero net wrench and unit total normal force.
-    let mut rows: Vec<(Vec<(usize, f64)>, f64)> = (0..6)
-        .map(|d| (columns.iter().map(|&(_, c, w, _)| (c, w[d])).collect(), 0.0))
+    // Zero net wrench, written on a basis of the wrenches the forces span (six redundant
+    // rows stall the interior-point solver on grasps of rank below 6), and unit total
+    // normal force.
+    let mut rows: Vec<(Vec<(usize, f64)>, f64)> = wrench_basis(&columns)
+        .into_iter()
+        .map(|b| {
+            let row = columns.iter().map(|&(_, c, w, _)| (c, dot(&b, &w)));
+            (row.collect(), 0.0)
+        })
         .collect();
     rows.push((
         columns.iter().map(|&(_, c, _, fn_)| (c, fn_)).collect(),
         1.0,
     ));
-    prog.push(ZeroConeT(7), rows);
+    prog.push(ZeroConeT(rows.len()), rows);
     friction_constraints(&mut prog, &p, cones, &columns, Some(s));
     // s <= 1 keeps the program bounded when the friction is 0 and no force is needed.
     prog.push(NonnegativeConeT(1), vec![(vec![(s, 1.0)], 1.0)]);

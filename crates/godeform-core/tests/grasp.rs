@@ -69,6 +69,92 @@ fn two_antipodal_contacts_are_not_in_force_closure() {
 }
 
 #[test]
+fn two_contacts_sharing_a_normal_have_no_balanced_forces() {
+    // Met by the hand grasp search: two fingertips on one flat patch. The solver used to
+    // stall on the six dependent rows of this rank-5 grasp map instead of answering.
+    let n = Vec3::new(-0.29028517, 0.0, 0.9569402);
+    let g = Grasp {
+        contacts: vec![
+            Contact {
+                position: Vec3::new(0.00043251153, -4.3139065e-5, -0.039896518),
+                normal: n,
+            },
+            Contact {
+                position: Vec3::new(-0.00085675303, 0.020738553, -0.043847043),
+                normal: n,
+            },
+        ],
+        friction: 0.5,
+        torque_scale: None,
+    };
+    let frame = WrenchFrame {
+        center: Vec3::new(-0.004855502, -0.005612679, 0.001247317),
+        torque_scale: 0.056122930170034904,
+    };
+    let c = force_closure(&g, &frame).unwrap();
+    assert_eq!((c.rank, c.margin, c.force_closure), (5, None, false));
+}
+
+#[test]
+fn two_finger_margins_follow_the_friction_cones() {
+    // Two contacts balance strictly inside their cones exactly when the line between
+    // them lies inside both (the classic two-finger condition): random pairs, normals
+    // tilted off that line by up to twice the cone's half-angle, away from the boundary.
+    let mut rng = Rng::new(11);
+    let mut checked = [0, 0];
+    for _ in 0..200 {
+        let mu = 0.2 + 0.8 * rng.next_f64();
+        let half = mu.atan();
+        let p1 = Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        );
+        let p2 = Vec3::new(
+            rng.normal() as f32,
+            rng.normal() as f32,
+            rng.normal() as f32,
+        );
+        let line = (p2 - p1).normalize();
+        let tilted = |axis: Vec3, angle: f64, rng: &mut Rng| {
+            let side = axis.any_orthonormal_vector();
+            let turn =
+                glam::Quat::from_axis_angle(axis, (std::f64::consts::TAU * rng.next_f64()) as f32);
+            let off = turn * side;
+            (axis * (angle.cos() as f32) + off * (angle.sin() as f32)).normalize()
+        };
+        let (a1, a2) = (2.0 * half * rng.next_f64(), 2.0 * half * rng.next_f64());
+        if (a1 - half).abs() < 0.03 || (a2 - half).abs() < 0.03 {
+            continue;
+        }
+        let g = Grasp {
+            contacts: vec![
+                Contact {
+                    position: p1,
+                    normal: tilted(line, a1, &mut rng),
+                },
+                Contact {
+                    position: p2,
+                    normal: tilted(-line, a2, &mut rng),
+                },
+            ],
+            friction: mu,
+            torque_scale: None,
+        };
+        let c = force_closure(&g, &UNIT).unwrap();
+        let inside = a1 < half && a2 < half;
+        assert_eq!(
+            c.margin.is_some_and(|m| m > 1e-7),
+            inside,
+            "mu {mu}, angles {a1} {a2}: {c:?}"
+        );
+        assert!(!c.force_closure);
+        checked[usize::from(inside)] += 1;
+    }
+    assert!(checked[0] > 40 && checked[1] > 20, "{checked:?}");
+}
+
+#[test]
 fn three_contacts_at_120_degrees_are_in_force_closure_and_epsilon_is_invariant() {
     let g = ring(3, 0.5);
     let q = quality(&g, &UNIT).unwrap();

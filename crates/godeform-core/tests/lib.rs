@@ -10,6 +10,7 @@ mod energies;
 mod eval;
 mod fit;
 mod grasp;
+mod hand;
 mod io;
 mod mesh_deform;
 mod mesh_formats;

@@ -5,7 +5,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{Count, array, points};
+use crate::arrays::{Array, Count, array, points, points_array};
 use crate::error::IntoPy;
 
 /// The cone model named by `cones` (`"exact"`) and `edges` (`"inscribed"` or
@@ -83,4 +83,29 @@ pub(crate) fn grasp_quality<'py>(
     out.set_item("direction", array(py, e.direction.to_vec(), &[6])?)?;
     out.set_item("radial", e.radial)?;
     Ok(out)
+}
+
+/// The unit normal of `surface` (M, 3) at each point of `at` (N, 3): the normal of the
+/// plane fitted to its `neighbors` nearest surface points, turned to agree with `like`
+/// (N, 3), the rule by which `godeform grasp` and `transfer` re-estimate a template's
+/// normals on a deformed shape. (N, 3) float32.
+#[pyfunction]
+#[pyo3(signature = (surface, at, like, neighbors = Count(16)))]
+pub(crate) fn normals_at<'py>(
+    py: Python<'py>,
+    surface: &Bound<'py, PyAny>,
+    at: &Bound<'py, PyAny>,
+    like: &Bound<'py, PyAny>,
+    neighbors: Count,
+) -> PyResult<Array<'py, f32>> {
+    let (s, a, l) = (
+        points(surface, "surface")?,
+        points(at, "at")?,
+        points(like, "like")?,
+    );
+    let (s, a, l) = (s.points()?, a.points()?, l.points()?);
+    let normals = py
+        .detach(|| godeform_core::grasp::normals_at(s, a, l, neighbors.0))
+        .py_err()?;
+    points_array(py, &normals, &[normals.len()])
 }

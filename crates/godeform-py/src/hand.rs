@@ -78,6 +78,7 @@ fn object(
     points: &Bound<'_, PyAny>,
     normals: &Bound<'_, PyAny>,
     contact: &Bound<'_, PyAny>,
+    mesh: Option<(Bound<'_, PyAny>, Bound<'_, PyAny>)>,
 ) -> PyResult<Object> {
     let vectors = |a: &Bound<'_, PyAny>, name: &str| -> PyResult<Vec<DVec3>> {
         let b = borrow::<f64>(a, name, 2, &[Some(3)])?;
@@ -87,12 +88,24 @@ fn object(
             .collect())
     };
     let c = borrow::<f64>(contact, "contact", 1, &[])?;
-    Object::new(
+    let object = Object::new(
         &vectors(points, "points")?,
         &vectors(normals, "normals")?,
         c.slice()?,
     )
-    .py_err()
+    .py_err()?;
+    let Some((vertices, faces)) = mesh else {
+        return Ok(object);
+    };
+    let f = borrow::<u32>(&faces, "mesh faces", 2, &[Some(3)])?;
+    let faces: Vec<[u32; 3]> = f
+        .slice()?
+        .chunks_exact(3)
+        .map(|t| [t[0], t[1], t[2]])
+        .collect();
+    object
+        .with_mesh(&vectors(&vertices, "mesh vertices")?, &faces)
+        .py_err()
 }
 
 /// The options of a grasp call, from its keyword arguments; `weights` replaces the
@@ -290,9 +303,11 @@ impl Hand {
     /// `normals` (N, 3) and a `contact` value (N,) per point
     /// (`godeform_core::hand::grasp`): a dict with the wrist pose `root` (4, 4), the
     /// joints `q` and the closing targets `close`, the energy's `terms`, `penetration`,
-    /// `contacts`, `force_closure`, `epsilon` and `agreement`. `weights` replaces some of
-    /// the energy's weights by name.
-    #[pyo3(signature = (points, normals, contact, *, starts=16, iterations=200, seed=0, friction=0.5, spacing=0.006, weights=None))]
+    /// `contacts`, `force_closure`, `epsilon` and `agreement`. `mesh`: the object's
+    /// surface as `(vertices (V, 3) float64 metres, faces (F, 3) uint32)`, to which the
+    /// penetration is then measured exactly. `weights` replaces some of the energy's
+    /// weights by name.
+    #[pyo3(signature = (points, normals, contact, *, mesh=None, starts=16, iterations=200, seed=0, friction=0.5, spacing=0.006, weights=None))]
     #[allow(clippy::too_many_arguments)]
     fn grasp<'py>(
         &self,
@@ -300,6 +315,7 @@ impl Hand {
         points: &Bound<'py, PyAny>,
         normals: &Bound<'py, PyAny>,
         contact: &Bound<'py, PyAny>,
+        mesh: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
         starts: usize,
         iterations: usize,
         seed: u64,
@@ -307,7 +323,7 @@ impl Hand {
         spacing: f64,
         weights: Option<HashMap<String, f64>>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let object = object(points, normals, contact)?;
+        let object = object(points, normals, contact, mesh)?;
         let options = options(starts, iterations, seed, friction, spacing, weights)?;
         let g = interruptible(py, NETWORK, || self.hand.grasp(&object, &options))?.py_err()?;
         grasp_dict(py, &self.hand, &g)
@@ -315,7 +331,7 @@ impl Hand {
 
     /// The grasp energy at `root` (4, 4), `q` (J,) on the object (as for
     /// [`Hand::grasp`]) and its gradient (6 + J,): `(energy, gradient, terms)`.
-    #[pyo3(signature = (root, q, points, normals, contact, *, spacing=0.006))]
+    #[pyo3(signature = (root, q, points, normals, contact, *, mesh=None, spacing=0.006))]
     #[allow(clippy::too_many_arguments)]
     fn grasp_energy<'py>(
         &self,
@@ -325,10 +341,11 @@ impl Hand {
         points: &Bound<'py, PyAny>,
         normals: &Bound<'py, PyAny>,
         contact: &Bound<'py, PyAny>,
+        mesh: Option<(Bound<'py, PyAny>, Bound<'py, PyAny>)>,
         spacing: f64,
     ) -> PyResult<(f64, Array<'py, f64>, Bound<'py, PyDict>)> {
         let c = Hand::configuration(root, q)?;
-        let object = object(points, normals, contact)?;
+        let object = object(points, normals, contact, mesh)?;
         let options = options(1, 1, 0, 0.5, spacing, None)?;
         let (terms, g) = self.hand.grasp_energy(&object, &c, &options).py_err()?;
         let n = g.len();

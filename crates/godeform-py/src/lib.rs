@@ -41,6 +41,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fitting::fit, m)?)?;
     m.add_function(wrap_pyfunction!(fitting::refine_silhouette, m)?)?;
     m.add_function(wrap_pyfunction!(grasp::grasp_quality, m)?)?;
+    m.add_function(wrap_pyfunction!(grasp::normals_at, m)?)?;
     m.add_function(wrap_pyfunction!(sampling::sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(sampling::normalize, m)?)?;
     m.add_function(wrap_pyfunction!(render::render_masks, m)?)?;

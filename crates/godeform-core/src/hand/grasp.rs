@@ -3,9 +3,10 @@
 //! closure.
 //!
 //! The energy is a sum of squared residuals, minimised by Levenberg-Marquardt from
-//! several starts, the joints projected onto their limits after every step, the best
-//! start kept. Lengths are metres; the residuals (each times its weight in
-//! [`Weights`]) are:
+//! several starts (each backed off until the hand is clear of the object), the joints
+//! projected onto their limits after every step, then again with the penetration
+//! weighed more, the best start kept. Lengths are metres; the residuals (each times its
+//! weight in [`Weights`]) are:
 //! - contact: each contact point (fingertips and palm) to the tangent plane of the
 //!   nearest point of the contact region (the object points whose contact value is at
 //!   least half the largest), and along the plane to that point from farther than the
@@ -15,8 +16,9 @@
 //! - closure: the net wrench of unit inward forces at the fingertips, torques over the
 //!   object's radius (DexGraspNet's differentiable force-closure term);
 //! - penetration: the depth of every hand surface point under the object's surface
-//!   (its signed distance to the tangent plane of the nearest object point), and of
-//!   every object point inside a capsule or sphere of the hand;
+//!   (its signed distance to the object's mesh, [`Object::with_mesh`], else to the
+//!   tangent plane of the nearest object point), and of every object point inside a
+//!   capsule or sphere of the hand;
 //! - self-collision: the overlap of capsules and spheres on links neither of which
 //!   carries the other;
 //! - tendons: how far each limited fixed tendon is outside its range.
@@ -40,6 +42,51 @@ use crate::rng::Rng;
 /// How far outside the object the hand's surface is kept, metres: the object's points
 /// sample its surface, and between them a link could go in by about this much unseen.
 pub const CLEARANCE: f64 = 0.001;
+/// The point of triangle `abc` closest to `p` (Ericson, Real-Time Collision Detection,
+/// 5.1.5: the Voronoi region of `p` among the corners, edges and face).
+fn closest_on_triangle(a: DVec3, b: DVec3, c: DVec3, p: DVec3) -> DVec3 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let total = va + vb + vc;
+    if total.abs() < 1e-300 {
+        return a;
+    }
+    a + ab * (vb / total) + ac * (vc / total)
+}
+
+/// The side of the cells that group the hand's surface points into patches, metres.
+const PATCH: f64 = 0.02;
+/// How much more the penetration weighs in the second descent.
+const PUSH_OUT: f64 = 10.0;
+/// A start that goes into the object backs off along its approach by this, metres ...
+const BACK_OFF: f64 = 0.01;
+/// ... at most this many times.
+const BACK_OFF_STEPS: usize = 10;
 
 /// An object to grasp: points on its surface with outward normals and a contact value
 /// each, metres.
@@ -56,6 +103,9 @@ pub struct Object {
     radius: f64,
     /// The typical distance between neighbouring points, metres.
     spacing: f64,
+    /// The surface as a triangle mesh, for exact signed distances ([`Object::with_mesh`]),
+    /// and the largest distance of a point from it, metres.
+    mesh: Option<(parry3d::shape::TriMesh, f32)>,
 }
 
 impl Object {
@@ -138,7 +188,49 @@ impl Object {
             centre,
             radius,
             spacing,
+            mesh: None,
         })
+    }
+
+    /// The object with its surface as a triangle mesh (`vertices` in metres, in the
+    /// points' frame; faces wound counter-clockwise seen from outside): the hand's
+    /// penetration and its contacts' distances are then measured to the mesh, exactly,
+    /// instead of to the tangent plane of the nearest point, which near thin walls and
+    /// rims puts points that are outside under the surface.
+    pub fn with_mesh(mut self, vertices: &[DVec3], faces: &[[u32; 3]]) -> Result<Object> {
+        if faces.is_empty() {
+            return Err(Error::invalid("object mesh", "has no faces"));
+        }
+        if let Some(i) = vertices.iter().position(|v| !v.is_finite()) {
+            return Err(Error::invalid(
+                format!("object mesh vertex {i}"),
+                "is not finite",
+            ));
+        }
+        if let Some((f, _)) = faces
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.iter().any(|&v| v as usize >= vertices.len()))
+        {
+            return Err(Error::invalid(
+                format!("object mesh face {f}"),
+                format!("names a vertex beyond the {} vertices", vertices.len()),
+            ));
+        }
+        let flags = parry3d::shape::TriMeshFlags::ORIENTED
+            | parry3d::shape::TriMeshFlags::MERGE_DUPLICATE_VERTICES
+            | parry3d::shape::TriMeshFlags::DELETE_DEGENERATE_TRIANGLES;
+        let positions: Vec<Vec3> = vertices.iter().map(|v| v.as_vec3()).collect();
+        let mesh = parry3d::shape::TriMesh::with_flags(positions, faces.to_vec(), flags)
+            .map_err(|e| Error::invalid("object mesh", format!("cannot be queried: {e}")))?;
+        use parry3d::query::PointQuery;
+        let offset = self
+            .points
+            .iter()
+            .map(|p| mesh.distance_to_local_point(p.as_vec3(), false))
+            .fold(0.0f32, f32::max);
+        self.mesh = Some((mesh, offset));
+        Ok(self)
     }
 
     /// The nearest object point to `x`.
@@ -146,11 +238,39 @@ impl Object {
         self.tree.nearest(x.as_vec3()).index as usize
     }
 
-    /// The signed distance of `x` to the tangent plane of its nearest object point
-    /// (negative inside), and that point.
-    pub fn signed_distance(&self, x: DVec3) -> (f64, usize) {
+    /// The signed distance of `x` to the surface (negative inside) and its gradient,
+    /// the outward unit direction: to the mesh when the object has one, else to the
+    /// tangent plane of the nearest object point.
+    pub fn signed_distance(&self, x: DVec3) -> (f64, DVec3) {
         let i = self.nearest(x);
-        ((x - self.points[i]).dot(self.normals[i]), i)
+        let Some((mesh, offset)) = &self.mesh else {
+            return ((x - self.points[i]).dot(self.normals[i]), self.normals[i]);
+        };
+        use parry3d::query::PointQueryWithLocation;
+        // The nearest object point and its distance from the mesh bound the distance to
+        // the mesh, which prunes the search.
+        let xf = x.as_vec3();
+        let bound = (x.distance(self.points[i]) as f32 + offset) * 1.001 + 1e-6;
+        let (projection, (face, _)) = mesh
+            .project_local_point_and_get_location_with_max_dist(xf, false, bound)
+            .unwrap_or_else(|| mesh.project_local_point_and_get_location(xf, false));
+        // The side from parry (its pseudo-normals); the distance in double precision
+        // on the triangle it found, so the energy is smooth to the optimiser's precision.
+        let [a, b, c] = mesh.triangle(face).vertices().map(|v| v.as_dvec3());
+        let away = x - closest_on_triangle(a, b, c, x);
+        let sign = if projection.is_inside { -1.0 } else { 1.0 };
+        let gradient = (away * sign).try_normalize().unwrap_or(self.normals[i]);
+        (sign * away.length(), gradient)
+    }
+
+    /// Whether the ball of `radius` about `x` lies outside the object without touching
+    /// its surface.
+    fn clear_of(&self, x: DVec3, radius: f64) -> bool {
+        let (depth, _) = self.signed_distance(x);
+        match &self.mesh {
+            Some(_) => depth > radius,
+            None => depth > CLEARANCE && x.distance(self.points[self.nearest(x)]) > radius,
+        }
     }
 
     /// The surface near `x`, blended from the object's points (`region`: the contact
@@ -317,6 +437,9 @@ pub struct GraspOptions {
     pub squeeze: f64,
     /// Distance of the palm from the surface at the start, metres.
     pub standoff: f64,
+    /// The deepest penetration of a usable grasp, metres: a start in force closure that
+    /// ends deeper in the object is kept only when none in closure ends clear of it.
+    pub max_penetration: f64,
     /// The energy's weights.
     pub weights: Weights,
 }
@@ -332,6 +455,7 @@ impl Default for GraspOptions {
             touch: 0.005,
             squeeze: 0.02,
             standoff: 0.05,
+            max_penetration: 0.003,
             weights: Weights::default(),
         }
     }
@@ -343,6 +467,7 @@ impl GraspOptions {
             ("spacing", self.spacing),
             ("touch", self.touch),
             ("standoff", self.standoff),
+            ("max_penetration", self.max_penetration),
         ];
         for (name, v) in positive {
             if !(v > 0.0 && v.is_finite()) {
@@ -579,15 +704,19 @@ impl<'a> Prepared<'a> {
                 let d = pads[b]?;
                 (!on.is_empty()).then(|| (b, on.iter().sum::<DVec3>() / on.len() as f64, d))
             });
-        let surface = hand.surface_points(spacing)?;
+        // Patches: the points of one geom in one PATCH-sized cell of its body's frame,
+        // small enough that most of a hand near the object skips its queries.
+        let mut surface = hand.surface_points(spacing)?;
+        let cell = |p: &SurfacePoint| (p.local / PATCH).floor().as_i64vec3().to_array();
+        surface.sort_by_key(|p| (p.geom, cell(p)));
         let mut patches = Vec::new();
         let mut start = 0;
         while start < surface.len() {
-            let geom = surface[start].geom;
+            let key = (surface[start].geom, cell(&surface[start]));
             let end = start
                 + surface[start..]
                     .iter()
-                    .take_while(|p| p.geom == geom)
+                    .take_while(|p| (p.geom, cell(p)) == key)
                     .count();
             let part = &surface[start..end];
             let centre = part.iter().map(|p| p.local).sum::<DVec3>() / part.len() as f64;
@@ -782,24 +911,20 @@ impl Prepared<'_> {
         for (body, centre, radius, range) in &self.patches {
             // A patch whose bounding ball is outside the object and clear of its surface
             // has no point inside.
-            let (depth, i) = object.signed_distance(k.point(*body, *centre));
-            if depth > CLEARANCE
-                && k.point(*body, *centre).distance(object.points[i]) > *radius + CLEARANCE
-            {
+            if object.clear_of(k.point(*body, *centre), *radius + CLEARANCE) {
                 continue;
             }
             for s in &self.surface[range.clone()] {
                 let x = k.point(s.body, s.local);
-                let (depth, i) = object.signed_distance(x);
+                let (depth, outward) = object.signed_distance(x);
                 if depth < CLEARANCE {
                     m.penetration = m.penetration.max(-depth);
-                    let normal_i = object.normals[i];
                     add(
                         &mut m.terms.penetration,
                         w.penetration * (depth - CLEARANCE),
                         &|| {
                             let (_, jx) = k.point_jacobian(s.body, s.local);
-                            project(normal_i * w.penetration, &jx)
+                            project(outward * w.penetration, &jx)
                         },
                     );
                 }
@@ -993,7 +1118,12 @@ fn descend(
 
 /// A start: the palm `standoff` above a contact-region point drawn by contact value,
 /// facing it, turned at random about the normal; flexion joints a little closed.
-fn initial(p: &Prepared, object: &Object, rng: &mut Rng, standoff: f64) -> Result<Configuration> {
+fn initial(
+    p: &Prepared,
+    object: &Object,
+    rng: &mut Rng,
+    options: &GraspOptions,
+) -> Result<Configuration> {
     let hand = p.hand;
     let weights: Vec<f64> = object.region.iter().map(|&i| object.contact[i]).collect();
     let total: f64 = weights.iter().sum();
@@ -1051,11 +1181,22 @@ fn initial(p: &Prepared, object: &Object, rng: &mut Rng, standoff: f64) -> Resul
     let turn = DQuat::from_rotation_arc(facing, -outward);
     let roll = DQuat::from_axis_angle(outward, std::f64::consts::TAU * rng.next_f64());
     let rotation = (roll * turn).normalize();
-    let translation = object.points[at] + outward * standoff - rotation * centre;
-    Ok(Configuration {
-        root: Frame::new(rotation, translation),
+    let mut c = Configuration {
+        root: Frame::new(
+            rotation,
+            object.points[at] + outward * options.standoff - rotation * centre,
+        ),
         q,
-    })
+    };
+    // A hand that starts inside the object rarely finds its way out (a finger through a
+    // thin wall is pushed from both sides): back off along the approach until clear.
+    for _ in 0..BACK_OFF_STEPS {
+        if p.evaluate(object, &c, &options.weights, None)?.penetration <= 0.0 {
+            break;
+        }
+        c.root = Frame::new(rotation, c.root.translation + outward * BACK_OFF);
+    }
+    Ok(c)
 }
 
 /// The joint targets that move every touching fingertip `squeeze` further into the
@@ -1129,7 +1270,8 @@ fn score(
         .iter()
         .map(|t| {
             let x = k.point(t.body, t.local);
-            let (distance, i) = object.signed_distance(x);
+            let (distance, _) = object.signed_distance(x);
+            let i = object.nearest(x);
             HandContact {
                 body: t.body,
                 position: x,
@@ -1187,15 +1329,22 @@ impl HandGrasp {
     }
 }
 
-/// The order in which results are preferred: force closure first; among grasps in
-/// closure the larger epsilon, among the others the lower energy.
-fn better(a: &HandGrasp, b: &HandGrasp) -> bool {
+/// The order in which results are preferred: grasps in force closure first, and among
+/// them those within `max_penetration` of the surface; then, in closure, the larger
+/// epsilon if within it and the shallower penetration if not; out of closure, the
+/// lower energy.
+fn better(a: &HandGrasp, b: &HandGrasp, max_penetration: f64) -> bool {
+    let tier = |g: &HandGrasp| match (g.force_closure(), g.penetration <= max_penetration) {
+        (true, true) => 2,
+        (true, false) => 1,
+        (false, _) => 0,
+    };
     let epsilon = |g: &HandGrasp| g.quality.map_or(0.0, |q| q.epsilon.epsilon);
-    match (a.force_closure(), b.force_closure()) {
-        (true, false) => true,
-        (false, true) => false,
-        (true, true) => epsilon(a) > epsilon(b),
-        (false, false) => a.terms.total() < b.terms.total(),
+    match (tier(a), tier(b)) {
+        (x, y) if x != y => x > y,
+        (2, _) => epsilon(a) > epsilon(b),
+        (1, _) => a.penetration < b.penetration,
+        _ => a.terms.total() < b.terms.total(),
     }
 }
 
@@ -1212,8 +1361,15 @@ impl Hand {
                     .wrapping_mul(0x9e37_79b9)
                     .wrapping_add(s as u64),
             );
-            let start = initial(&p, object, &mut rng, options.standoff)?;
-            let (c, measured, iterations) = descend(&p, object, start, options)?;
+            let start = initial(&p, object, &mut rng, options)?;
+            let (c, _, first) = descend(&p, object, start, options)?;
+            // Then out of the object: the same descent with the penetration weighed
+            // PUSH_OUT times more, from where the first one stopped.
+            let mut out = *options;
+            out.weights.penetration *= PUSH_OUT;
+            let (c, _, second) = descend(&p, object, c, &out)?;
+            let measured = p.evaluate(object, &c, &options.weights, None)?;
+            let iterations = first + second;
             let mut g = score(&p, object, c, measured, s, options)?;
             g.iterations = iterations;
             Ok(g)
@@ -1221,7 +1377,10 @@ impl Hand {
         let mut best: Option<HandGrasp> = None;
         for r in results {
             let r = r?;
-            if best.as_ref().is_none_or(|b| better(&r, b)) {
+            if best
+                .as_ref()
+                .is_none_or(|b| better(&r, b, options.max_penetration))
+            {
                 best = Some(r);
             }
         }
@@ -1241,5 +1400,39 @@ impl Hand {
         let mut eq = Normal::new(6 + c.q.len());
         let measured = p.evaluate(object, c, &options.weights, Some(&mut eq))?;
         Ok((measured.terms, eq.g.iter().map(|g| 2.0 * g).collect()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closest_on_triangle_is_the_nearest_of_a_dense_sampling() {
+        // Brute force: the nearest of the triangle's barycentric samples is at least as
+        // far as the closest point, and within the samples' spacing of it.
+        let mut rng = Rng::new(9);
+        let v = |rng: &mut Rng| DVec3::new(rng.normal(), rng.normal(), rng.normal());
+        for _ in 0..60 {
+            let (a, b, c, p) = (v(&mut rng), v(&mut rng), v(&mut rng), 2.0 * v(&mut rng));
+            let exact = closest_on_triangle(a, b, c, p).distance(p);
+            let n = 200;
+            let mut sampled = f64::INFINITY;
+            for i in 0..=n {
+                for j in 0..=n - i {
+                    let (u, w) = (i as f64 / n as f64, j as f64 / n as f64);
+                    sampled = sampled.min((a + (b - a) * u + (c - a) * w).distance(p));
+                }
+            }
+            let spacing = [(b - a).length(), (c - a).length(), (c - b).length()]
+                .into_iter()
+                .fold(0.0, f64::max)
+                / n as f64;
+            assert!(exact <= sampled + 1e-12, "{exact} > {sampled}");
+            assert!(
+                sampled - exact <= spacing,
+                "{sampled} - {exact} > {spacing}"
+            );
+        }
     }
 }
