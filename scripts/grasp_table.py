@@ -275,7 +275,12 @@ def main(argv=None) -> int:
         ap.error(f"--categories {','.join(unknown)}: no held part known (known: {', '.join(HAND_PART)})")
     if args.targets < 1:
         ap.error("--targets must be at least 1")
-    args.out = args.out or args.dataset / "eval" / "hand_grasps.jsonl"
+    if args.out is None:
+        # Inside the dataset, as godeform eval writes: a linked eval/ must not lead out.
+        eval_dir = args.dataset / "eval"
+        if eval_dir.exists() and not eval_dir.resolve().is_relative_to(args.dataset.resolve()):
+            ap.error(f"{eval_dir}: leads outside {args.dataset} (to {eval_dir.resolve()}); give --out")
+        args.out = eval_dir / "hand_grasps.jsonl"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = table(run(args))
     if args.format == "json":

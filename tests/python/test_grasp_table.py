@@ -62,3 +62,13 @@ def test_bad_options_are_refused(data, capsys):
         with pytest.raises(SystemExit):
             grasp_table.main([str(data), *args])
         assert why in capsys.readouterr().err
+
+
+def test_a_linked_eval_folder_leading_out_of_the_dataset_is_refused(tmp_path, capsys):
+    data, outside = tmp_path / "data", tmp_path / "elsewhere"
+    data.mkdir()
+    outside.mkdir()
+    (data / "eval").symlink_to(outside)
+    with pytest.raises(SystemExit):
+        grasp_table.main([str(data), "--categories", "mug"])
+    assert "leads outside" in capsys.readouterr().err and not any(outside.iterdir())

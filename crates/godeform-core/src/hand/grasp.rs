@@ -266,11 +266,12 @@ impl Object {
     /// Whether the ball of `radius` about `x` lies outside the object without touching
     /// its surface.
     fn clear_of(&self, x: DVec3, radius: f64) -> bool {
-        let (depth, _) = self.signed_distance(x);
-        match &self.mesh {
-            Some(_) => depth > radius,
-            None => depth > CLEARANCE && x.distance(self.points[self.nearest(x)]) > radius,
+        if self.mesh.is_some() {
+            return self.signed_distance(x).0 > radius;
         }
+        // One nearest-point query for the plane's side and the distance to the points.
+        let i = self.nearest(x);
+        (x - self.points[i]).dot(self.normals[i]) > CLEARANCE && x.distance(self.points[i]) > radius
     }
 
     /// The surface near `x`, blended from the object's points (`region`: the contact
