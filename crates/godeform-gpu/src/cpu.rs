@@ -1,5 +1,8 @@
 //! The CPU backend: gemm for matrix products, rayon for the row-wise kernels.
 
+mod direct_conv;
+pub(crate) mod pool;
+
 use std::sync::Arc;
 
 use rayon::prelude::*;
@@ -7,7 +10,8 @@ use rayon::prelude::*;
 use crate::error::Result;
 use crate::ops::{self, Activation, Attention, Backend, Matmul, Segment};
 use crate::sparse::NeighborTable;
-use crate::tensor::{Storage, Tensor, check_len};
+use crate::tensor::{HostBuf, Storage, Tensor, check_len};
+use pool::POOL;
 
 /// The CPU backend, always available.
 #[derive(Clone, Copy, Debug, Default)]
@@ -16,7 +20,7 @@ pub struct Cpu;
 fn host(shape: Vec<usize>, data: Vec<f32>) -> Tensor {
     Tensor {
         shape,
-        storage: Storage::Host(Arc::new(data)),
+        storage: Storage::Host(Arc::new(HostBuf(data))),
     }
 }
 
@@ -109,7 +113,7 @@ unsafe fn written_by_gemm(len: usize, k: usize, write: impl FnOnce(*mut f32)) ->
     if len == 0 || k == 0 {
         return vec![0.0; len];
     }
-    let mut out = Vec::with_capacity(len);
+    let mut out = POOL.with_capacity(len);
     write(out.as_mut_ptr());
     // SAFETY: `write` initialised the `len` values (the caller's contract).
     unsafe { out.set_len(len) };
@@ -196,7 +200,7 @@ impl Backend for Cpu {
     fn l2_normalize(&self, x: &Tensor) -> Result<Tensor> {
         let (_, cols) = x.rows_cols("l2_normalize")?;
         let xv = x.host("l2_normalize")?;
-        let mut out = vec![0f32; xv.len()];
+        let mut out = POOL.zeroed(xv.len());
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
             .with_min_len(rows_per_task(cols))
@@ -224,7 +228,7 @@ impl Backend for Cpu {
         let h = spec.heads;
         let scale = spec.scale_for(d.dq);
         let (q_rs, v_rs) = (h * d.dq, h * d.dv);
-        let mut out = vec![0f32; d.batch * d.nq * v_rs];
+        let mut out = POOL.zeroed(d.batch * d.nq * v_rs);
         // One task per (batch, head, block of queries); each writes its own output rows.
         let blocks = d.nq.div_ceil(QUERY_BLOCK);
         let tasks: Vec<(usize, usize, usize)> = (0..d.batch)
@@ -343,7 +347,7 @@ impl Backend for Cpu {
             gamma.host("layer_norm")?,
             beta.host("layer_norm")?,
         );
-        let mut out = vec![0f32; xv.len()];
+        let mut out = POOL.zeroed(xv.len());
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
             .with_min_len(rows_per_task(cols))
@@ -385,7 +389,7 @@ impl Backend for Cpu {
     fn softmax(&self, x: &Tensor) -> Result<Tensor> {
         let (_, cols) = x.rows_cols("softmax")?;
         let xv = x.host("softmax")?;
-        let mut out = vec![0f32; xv.len()];
+        let mut out = POOL.zeroed(xv.len());
         out.par_chunks_mut(cols.max(1))
             .zip(xv.par_chunks(cols.max(1)))
             .with_min_len(rows_per_task(cols))
@@ -400,17 +404,27 @@ impl Backend for Cpu {
         let shape = ops::concat_shape(parts)?;
         let cols = shape[shape.len() - 1];
         let rows: usize = shape[..shape.len() - 1].iter().product();
-        let mut out = vec![0f32; rows * cols];
-        let mut offset = 0;
-        for p in parts {
-            let (_, pc) = p.rows_cols("concat")?;
-            let pv = p.host("concat")?;
-            for r in 0..rows {
-                out[r * cols + offset..r * cols + offset + pc]
-                    .copy_from_slice(&pv[r * pc..(r + 1) * pc]);
-            }
-            offset += pc;
-        }
+        let mut out = POOL.with_capacity(rows * cols);
+        // SAFETY: every value is written below (each row is the parts' rows side by
+        // side, and their widths add up to `cols`), before `out` is read.
+        #[allow(clippy::uninit_vec)]
+        unsafe {
+            out.set_len(rows * cols)
+        };
+        let parts = parts
+            .iter()
+            .map(|p| Ok((p.rows_cols("concat")?.1, p.host("concat")?)))
+            .collect::<Result<Vec<_>>>()?;
+        out.par_chunks_mut(cols.max(1))
+            .enumerate()
+            .with_min_len(rows_per_task(cols))
+            .for_each(|(r, row)| {
+                let mut offset = 0;
+                for (pc, pv) in &parts {
+                    row[offset..offset + pc].copy_from_slice(&pv[r * pc..(r + 1) * pc]);
+                    offset += pc;
+                }
+            });
         Ok(host(shape, out))
     }
 
@@ -418,7 +432,7 @@ impl Backend for Cpu {
         let (rows, cols) = x.rows_cols("gather_rows")?;
         ops::check_rows(indices, rows)?;
         let xv = x.host("gather_rows")?;
-        let mut out = Vec::with_capacity(indices.len() * cols);
+        let mut out = POOL.with_capacity(indices.len() * cols);
         for &i in indices {
             out.extend_from_slice(&xv[i as usize * cols..(i as usize + 1) * cols]);
         }
@@ -428,7 +442,7 @@ impl Backend for Cpu {
     fn bilinear(&self, grid: &Tensor, points: &Tensor) -> Result<Tensor> {
         let (b, h, w, c, n) = ops::check_bilinear(grid, points)?;
         let (g, p) = (grid.host("bilinear")?, points.host("bilinear")?);
-        let mut out = vec![0f32; b * n * c];
+        let mut out = POOL.zeroed(b * n * c);
         out.par_chunks_mut(c.max(1))
             .enumerate()
             .with_min_len(rows_per_task(c))
@@ -455,7 +469,7 @@ impl Backend for Cpu {
         let (b, c, h, w) = ops::check_patchify(images, patch)?;
         let img = images.host("patchify")?;
         let (pw, patches, cols) = (w / patch, (h / patch) * (w / patch), c * patch * patch);
-        let mut out = vec![0f32; b * patches * cols];
+        let mut out = POOL.zeroed(b * patches * cols);
         out.par_chunks_mut(cols.max(1))
             .enumerate()
             .with_min_len(rows_per_task(cols))
@@ -524,7 +538,7 @@ impl Backend for Cpu {
         let (cin, cout) = ops::check_sparse_conv(x, nb, weight, bias)?;
         let (xv, wv) = (x.host("sparse_conv")?, weight.host("sparse_conv")?);
         let n = nb.n;
-        let mut out = vec![0f32; n * cout];
+        let mut out = POOL.zeroed(n * cout);
         if let Some(b) = bias {
             let b = b.host("sparse_conv")?;
             out.par_chunks_mut(cout.max(1))
@@ -592,12 +606,13 @@ impl Backend for Cpu {
         Ok(host(vec![n, cout], out))
     }
 
-    /// Over a padded buffer: the image zero-padded by `p = d (k - 1) / 2` on every side
-    /// and stored with rows of `w + 2p` pixels, the output computed on that wider grid
-    /// (its extra columns dropped at the end), where each kernel offset's inputs for a
-    /// run of output rows are one contiguous block of the buffer. Each block of
-    /// [`CONV_ROWS`] output rows (one task) copies its k^2 offsets' blocks side by side
-    /// and runs one product of inner dimension k^2 Cin.
+    /// Directly from the image where the CPU and the channel count allow
+    /// (`direct_conv`). Otherwise over a padded buffer: the image zero-padded by
+    /// `p = d (k - 1) / 2` on every side and stored with rows of `w + 2p` pixels, the
+    /// output computed on that wider grid (its extra columns dropped at the end), where
+    /// each kernel offset's inputs for a run of output rows are one contiguous block of
+    /// the buffer. Each block of [`CONV_ROWS`] output rows (one task) copies its k^2
+    /// offsets' blocks side by side and runs one product of inner dimension k^2 Cin.
     fn conv2d(
         &self,
         x: &Tensor,
@@ -608,37 +623,60 @@ impl Backend for Cpu {
         let (k, cin, cout) = spec.dims(x, weight, bias)?;
         let (xv, wv) = (x.host("conv2d")?, weight.host("conv2d")?);
         let (h, w, d) = (spec.height, spec.width, spec.dilation);
+        let bias = bias.map(|b| b.host("conv2d")).transpose()?;
+        // Every value of `dst` set to its channel's bias, or 0.
+        let with_bias = |dst: &mut [f32]| match bias {
+            Some(b) => dst
+                .chunks_exact_mut(cout)
+                .for_each(|row| row.copy_from_slice(b)),
+            None => dst.fill(0.0),
+        };
+        if let Some(conv) = direct_conv::Conv::new(xv, wv, (h, w), k, d, cin, cout) {
+            // Whole image rows per task, about CONV_ROWS pixels.
+            let rows = CONV_ROWS.div_ceil(w).max(1);
+            let mut out = POOL.with_capacity(h * w * cout);
+            // SAFETY: every task sets all of its values (`with_bias`) before it adds in.
+            #[allow(clippy::uninit_vec)]
+            unsafe {
+                out.set_len(h * w * cout)
+            };
+            out.par_chunks_mut(rows * w * cout)
+                .enumerate()
+                .for_each(|(task, dst)| {
+                    with_bias(dst);
+                    conv.rows(task * rows, dst);
+                    spec.activation.apply_all(dst);
+                });
+            return Ok(host(vec![h * w, cout], out));
+        }
         let p = d * (k / 2);
         let wp = w + 2 * p;
         // Rows h + 2p, and 2p pixels more: the last offset's block runs past the last row.
-        let mut padded = vec![0f32; ((h + 2 * p) * wp + 2 * p) * cin];
+        let mut padded = POOL.zeroed(((h + 2 * p) * wp + 2 * p) * cin);
         padded[p * wp * cin..]
             .par_chunks_mut(wp * cin)
             .take(h)
             .zip(xv.par_chunks(w * cin))
             .for_each(|(row, src)| row[p * cin..(p + w) * cin].copy_from_slice(src));
         let rows = h * wp;
-        let bias = bias.map(|b| b.host("conv2d")).transpose()?;
-        let mut wide = vec![0f32; rows * cout];
+        let mut wide = POOL.zeroed(rows * cout);
+        let k2 = k * k;
         // Blocks of CONV_ROWS output rows, one per task, each in cache while it is made.
         wide.par_chunks_mut(CONV_ROWS * cout.max(1))
             .enumerate()
             .for_each(|(block, dst)| {
                 let first = block * CONV_ROWS;
                 let m = dst.len() / cout.max(1);
-                if let Some(b) = bias {
-                    dst.chunks_exact_mut(cout)
-                        .for_each(|row| row.copy_from_slice(b));
-                }
+                with_bias(dst);
                 if cin == 0 || cout == 0 {
                     return;
                 }
                 // The block's k^2 shifted inputs side by side, `[m, k^2 Cin]` (offset-major,
                 // as the weights' rows), so that one product with inner dimension k^2 Cin
                 // does the block.
-                let k2 = k * k;
                 let mut cols = vec![0f32; m * k2 * cin];
-                for (t, offset) in (0..k2).map(|t| (t, ((t / k) * d * wp + (t % k) * d) * cin)) {
+                for t in 0..k2 {
+                    let offset = ((t / k) * d * wp + (t % k) * d) * cin;
                     let src = &padded[first * cin + offset..];
                     for r in 0..m {
                         cols[(r * k2 + t) * cin..(r * k2 + t + 1) * cin]
@@ -665,13 +703,15 @@ impl Backend for Cpu {
                     )
                 }
             });
-        let mut out = vec![0f32; h * w * cout];
+        let mut out = POOL.zeroed(h * w * cout);
         out.par_chunks_mut(w * cout)
             .zip(wide.par_chunks(wp * cout))
             .for_each(|(dst, src)| {
                 dst.copy_from_slice(&src[..w * cout]);
                 spec.activation.apply_all(dst);
             });
+        POOL.keep(padded);
+        POOL.keep(wide);
         Ok(host(vec![h * w, cout], out))
     }
 
@@ -680,7 +720,7 @@ impl Backend for Cpu {
         ops::check_segments(offsets, rows)?;
         let xv = x.host("segment_reduce")?;
         let segments = offsets.len() - 1;
-        let mut out = vec![0f32; segments * c];
+        let mut out = POOL.zeroed(segments * c);
         out.par_chunks_mut(c.max(1))
             .enumerate()
             .with_min_len(rows_per_task(c))

@@ -15,9 +15,20 @@ pub struct Tensor {
 #[derive(Clone, Debug)]
 pub(crate) enum Storage {
     /// Host memory, for the CPU backend.
-    Host(Arc<Vec<f32>>),
+    Host(Arc<HostBuf>),
     /// A buffer of the wgpu backend.
     Gpu(Arc<crate::gpu::GpuBuffer>),
+}
+
+/// A CPU tensor's values. A large buffer goes back to the CPU backend's pool
+/// (`cpu::pool`) when the last tensor holding it is dropped.
+#[derive(Debug)]
+pub(crate) struct HostBuf(pub(crate) Vec<f32>);
+
+impl Drop for HostBuf {
+    fn drop(&mut self) {
+        crate::cpu::pool::POOL.keep(std::mem::take(&mut self.0));
+    }
 }
 
 impl Tensor {
@@ -60,7 +71,7 @@ impl Tensor {
     pub(crate) fn host(&self, op: &'static str) -> Result<&[f32]> {
         godeform_core::cancel::check()?;
         match &self.storage {
-            Storage::Host(v) => Ok(v),
+            Storage::Host(v) => Ok(&v.0),
             Storage::Gpu(_) => Err(Error::WrongBackend {
                 op,
                 found: "the GPU",

@@ -867,13 +867,18 @@ fn image_convolution_matches_a_direct_sum() {
     let mut rng = Rng::new(12);
     // Odd and even sides, kernels 1, 3 and 5, dilations up to past the image's side
     // (every tap but the centre in the padding), channel counts around the products'
-    // blocking.
+    // blocking, and multiples of 16 output channels (the CPU's direct kernel on x86-64
+    // with AVX2: tiles of 6 pixels, the pixels left over one at a time).
     let cases = [
         (7usize, 5usize, 3usize, 1usize, 4usize, 9usize),
         (9, 12, 3, 2, 17, 3),
         (6, 6, 3, 8, 5, 6),
         (5, 11, 5, 1, 3, 16),
         (13, 4, 1, 1, 33, 7),
+        (10, 7, 3, 1, 13, 32),
+        (8, 9, 3, 2, 20, 64),
+        (3, 3, 3, 4, 1, 16),
+        (1, 1, 1, 1, 2, 48),
     ];
     for Under { backend, tol } in all() {
         for &(h, w, k, d, cin, cout) in &cases {
