@@ -2413,7 +2413,8 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
     )
     .unwrap();
     let out = |name: &str| dir.join(name).to_string_lossy().into_owned();
-    let run = |json: &str| {
+    let map_path = s(&map);
+    let run_with = |contacts: [&str; 2], json: &str| {
         godeform_json(&[
             "grasp",
             "--hand",
@@ -2422,8 +2423,8 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
             &s(&template),
             "--image",
             &s(&root().join("assets/examples/mug/rgb.png")),
-            "--contacts",
-            &s(&map),
+            contacts[0],
+            contacts[1],
             "--object-size",
             "0.15",
             "--starts",
@@ -2438,6 +2439,7 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
             "json",
         ])
     };
+    let run = |json: &str| run_with(["--contacts", &map_path], json);
     let first = run("a.json");
     let grasp = &first["grasp"];
     let hand =
@@ -2468,6 +2470,22 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
     let mesh = godeform_core::io::read_mesh(dir.join("hand.glb")).unwrap();
     assert!(mesh.faces.len() > 1000, "{} faces", mesh.faces.len());
     assert!(godeform_core::io::image::read_rgb(dir.join("hand.png")).is_ok());
+    // Every stage of the chain timed, in seconds, and their total.
+    let seconds = grasp["seconds"].as_object().unwrap();
+    let mut keys: Vec<&str> = seconds.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        ["deform", "hand", "search", "total", "transfer"],
+        "{seconds:?}"
+    );
+    let sum: f64 = ["hand", "deform", "transfer", "search"]
+        .iter()
+        .map(|k| seconds[*k].as_f64().unwrap())
+        .inspect(|t| assert!(*t >= 0.0))
+        .sum();
+    assert!((seconds["total"].as_f64().unwrap() - sum).abs() < 1e-9);
+    assert!(seconds["search"].as_f64().unwrap() > 0.0);
     // The same seed, the same grasp (the timings aside).
     let second = run("b.json");
     let strip = |mut v: serde_json::Value| {
@@ -2475,11 +2493,15 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
         v["out"] = serde_json::Value::Null;
         v
     };
-    assert_eq!(strip(first), strip(second));
+    let first = strip(first);
+    assert_eq!(first, strip(second));
+    // The same map named as the template's part: the same grasp.
+    let by_part = run_with(["--contact-part", "outside"], "by-part.json");
+    assert_eq!(strip(by_part), first);
 
     // The object as points with normals and its own map, without and with its mesh (the
     // template's own: the shape is the undeformed template).
-    let (shape, map_path) = (s(&template.join("points.ply")), s(&map));
+    let shape = s(&template.join("points.ply"));
     let on_shape = |extra: &[&str], json: &str| {
         let out = out(json);
         let args = [
@@ -2508,6 +2530,15 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
     let direct = on_shape(&[], "c.json");
     assert!(direct["grasp"]["joints"].is_object());
     assert_eq!(direct["grasp"]["penetration_to"], "points");
+    // A shape read, not deformed: its stage is `read`.
+    let mut keys: Vec<&str> = direct["grasp"]["seconds"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    keys.sort_unstable();
+    assert_eq!(keys, ["hand", "read", "search", "total"]);
     let meshed = on_shape(&["--mesh", &s(&template.join("mesh.ply"))], "d.json");
     assert_eq!(meshed["grasp"]["penetration_to"], "mesh");
 
@@ -2589,5 +2620,33 @@ fn grasp_with_a_hand_synthesises_a_configuration_from_an_image() {
             "0.1",
         ],
         "--contacts",
+    );
+    // A part the template does not have, named with the ones it has; a template file
+    // without part labels.
+    let template_points = template.join("points.ply");
+    let by_part = |template: &str| {
+        vec![
+            "grasp".to_owned(),
+            "--hand".into(),
+            "shadow".into(),
+            "--template".into(),
+            template.into(),
+            "--deformed".into(),
+            s(&template_points),
+            "--contact-part".into(),
+            "rim".into(),
+            "--object-size".into(),
+            "0.1".into(),
+        ]
+    };
+    let args = by_part(&s(&template));
+    refused(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        r#"its parts are ["handle", "inside", "outside"]"#,
+    );
+    let args = by_part(&s(&template_points));
+    refused(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "must be a dataset shape folder with part labels",
     );
 }

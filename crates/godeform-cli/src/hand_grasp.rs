@@ -37,8 +37,13 @@ pub struct HandArgs {
     /// The contact map: a .npy of one value per point (per template point with
     /// --template, per --shape point with --shape), or a PLY whose `contact` property (or
     /// only extra property) holds it. Default: the --shape's own `contact` property.
-    #[arg(long, requires = "hand")]
+    #[arg(long, requires = "hand", conflicts_with = "contact_part")]
     contacts: Option<PathBuf>,
+    /// The contact map as one of the template's parts (its `parts.json` names, e.g.
+    /// `outside` of a mug, `body` of a bottle): 1 on that part's points, 0 elsewhere.
+    /// With --template a dataset shape folder whose points carry part labels.
+    #[arg(long, requires = "hand", conflicts_with = "shape", value_name = "PART")]
+    contact_part: Option<String>,
     /// The object as points with outward normals (a PLY with nx ny nz), instead of a
     /// template and its deformation.
     #[arg(long, requires = "hand", conflicts_with_all = ["template", "deformed", "image"])]
@@ -90,6 +95,10 @@ struct Shape {
     contact: Vec<f64>,
     /// Its surface, when known.
     mesh: Option<TriMesh>,
+    /// Seconds of each stage that made it, in order: `read` (a --shape), or `deform`
+    /// (the template read and deformed) and `transfer` (the contact map, normals and
+    /// mesh carried onto the deformation).
+    stages: Vec<(&'static str, f64)>,
 }
 
 /// A mesh file with faces, or an error naming it.
@@ -133,6 +142,35 @@ fn contact_values(attrs: Vec<(String, Scalars)>, from: &str) -> Result<Vec<f64>>
         .collect())
 }
 
+/// The contact map that is 1 on the template's points of part `part`, 0 elsewhere.
+fn part_contact(source: &Source, template: &PointCloud, part: &str) -> Result<Vec<f64>> {
+    let folder = source
+        .template_path()
+        .filter(|p| p.is_dir())
+        .with_context(|| {
+            format!("--contact-part {part}: the template must be a dataset shape folder with part labels (points.ply's `part`, parts.json)")
+        })?;
+    let Some(names) = godeform_core::data::dataset::point_parts(folder, template)? else {
+        bail!(
+            "--contact-part {part}: {} has no part labels (points.ply's `part` and parts.json)",
+            folder.display()
+        );
+    };
+    if !names.iter().any(|n| n == part) {
+        let mut known: Vec<&str> = names.iter().map(String::as_str).collect();
+        known.sort_unstable();
+        known.dedup();
+        bail!(
+            "--contact-part {part}: {} has no such part; its parts are {known:?}",
+            folder.display()
+        );
+    }
+    Ok(names
+        .iter()
+        .map(|n| f64::from(u8::from(n == part)))
+        .collect())
+}
+
 /// A cloud's normals, or an error saying where they are missing.
 fn normals_of(cloud: &PointCloud, what: &str) -> Result<Vec<Vec3>> {
     cloud.normals.clone().with_context(|| {
@@ -143,6 +181,7 @@ fn normals_of(cloud: &PointCloud, what: &str) -> Result<Vec<Vec3>> {
 impl HandArgs {
     /// Reads the object: the --shape, or the template's deformation with its map carried.
     fn shape(&self, source: &Source) -> Result<Shape> {
+        let started = Instant::now();
         if let Some(path) = &self.shape {
             let cloud = read_ply(path)?.vertices;
             let normals = normals_of(&cloud, &path.display().to_string())?;
@@ -154,17 +193,28 @@ impl HandArgs {
                 points: cloud.positions,
                 normals,
                 mesh: self.mesh.as_deref().map(read_surface).transpose()?,
+                stages: vec![("read", started.elapsed().as_secs_f64())],
             });
         }
-        let Some(contacts) = &self.contacts else {
-            bail!(
-                "--hand with a template: give the template's contact map as --contacts (a .npy of one value per template point)"
-            );
+        // The map's source, checked before the deformation runs.
+        let map = match (&self.contacts, &self.contact_part) {
+            (Some(file), _) => Ok(file),
+            (None, Some(part)) => Err(part),
+            (None, None) => bail!(
+                "--hand with a template: give the template's contact map as --contacts (a .npy of one value per template point) or --contact-part PART"
+            ),
         };
         let deformed = source.load()?;
+        let deform_s = started.elapsed().as_secs_f64();
+        let transferred = Instant::now();
         let template = &deformed.template;
-        let attrs = read_attributes(Some(contacts), template)?;
-        let contact = contact_values(attrs, &contacts.display().to_string())?;
+        let contact = match map {
+            Ok(file) => contact_values(
+                read_attributes(Some(file), template)?,
+                &file.display().to_string(),
+            )?,
+            Err(part) => part_contact(source, template, part)?,
+        };
         let like = normals_of(template, "the template")?;
         let points = deformed.in_template_order();
         // The template's normals, re-estimated on the deformed surface.
@@ -189,6 +239,10 @@ impl HandArgs {
             normals,
             contact,
             mesh,
+            stages: vec![
+                ("deform", deform_s),
+                ("transfer", transferred.elapsed().as_secs_f64()),
+            ],
         })
     }
 }
@@ -307,6 +361,7 @@ pub fn run(
     let started = Instant::now();
     let path = hand_file(name);
     let hand = read_hand(&path).with_context(|| format!("--hand {name}"))?;
+    let hand_s = started.elapsed().as_secs_f64();
     let Some(size) = args.object_size else {
         bail!(
             "--hand needs --object-size METRES, the object's bounding-box diagonal in metres (the hand is in metres, a canonical shape has diagonal 1)"
@@ -317,7 +372,6 @@ pub fn run(
     }
     let pose = pose.map(read_pose).transpose()?;
     let shape = args.shape(source)?;
-    let read_s = started.elapsed().as_secs_f64();
     if shape.points.len() != shape.contact.len() {
         bail!(
             "the contact map has {} values for {} points",
@@ -363,7 +417,17 @@ pub fn run(
     } else {
         "points"
     });
-    doc["seconds"] = json!({"read": read_s, "grasp": grasp_s});
+    // Each stage's seconds and their total.
+    let mut stages = vec![("hand", hand_s)];
+    stages.extend(shape.stages.iter().copied());
+    stages.push(("search", grasp_s));
+    let total: f64 = stages.iter().map(|(_, t)| t).sum();
+    let mut seconds: serde_json::Map<_, _> = stages
+        .iter()
+        .map(|(k, t)| ((*k).to_owned(), json!(t)))
+        .collect();
+    seconds.insert("total".to_owned(), json!(total));
+    doc["seconds"] = seconds.into();
     godeform_core::io::write_atomically(out, serde_json::to_string_pretty(&doc)?.as_bytes())?;
     if let Some(mesh_path) = &args.hand_mesh {
         let k = hand.forward(&g.configuration)?;
@@ -385,9 +449,14 @@ pub fn run(
                 g.penetration * 1e3,
                 g.agreement
             );
+            let times: Vec<String> = stages
+                .iter()
+                .map(|(k, t)| format!("{k} {t:.2} s"))
+                .collect();
             outln!(
-                "searched {} starts in {grasp_s:.2} s (reading {read_s:.2} s)",
-                options.starts
+                "{} starts searched; {} (total {total:.2} s)",
+                options.starts,
+                times.join(", ")
             );
             outln!("wrote {}", out.display());
         }

@@ -154,7 +154,7 @@ enum Command {
     /// A grasp moved onto a deformed shape, with its force closure and epsilon quality;
     /// or, with --hand, a multi-fingered hand grasp synthesised on it.
     #[command(
-        after_help = "Examples:\n  godeform grasp --grasp grasp.json --template assets/templates/mug/mug_0000 --deformed deformed.ply --out moved.json --render grasp.png\n  godeform grasp --hand shadow --template assets/templates/mug/mug_0000 --image assets/examples/mug/rgb.png --contacts contact.npy --object-size 0.15 --out hand.json --hand-mesh hand.glb --render hand.png"
+        after_help = "Examples:\n  godeform grasp --grasp grasp.json --template assets/templates/mug/mug_0000 --deformed deformed.ply --out moved.json --render grasp.png\n  godeform grasp --hand shadow --template assets/templates/mug/mug_0000 --image assets/examples/mug/rgb.png --contacts contact.npy --object-size 0.15 --out hand.json --hand-mesh hand.glb --render hand.png\n  godeform grasp --hand shadow --template assets/templates/mug/mug_0000 --image assets/photos/coffee.png --contact-part outside --object-size 0.14 --out hand.json"
     )]
     Grasp(grasp::Args),
     /// The shell completion script for bash, zsh, fish, elvish or powershell, on stdout
