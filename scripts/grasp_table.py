@@ -103,11 +103,8 @@ def depth_cloud(view: Path) -> np.ndarray:
     (the partial cloud ``godeform eval --method model+fit`` fits)."""
     depth = ds.read_png(view / "depth.png", "depth")
     camera = ds.read_camera(view / "camera.json")
-    fx, fy, cx, cy = camera.intrinsics
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    local = np.stack([(u + 0.5 - cx) / fx * z, (v + 0.5 - cy) / fy * z, z, np.ones_like(z)], axis=1)
-    return np.ascontiguousarray((local @ camera.world_from_camera.T)[:, :3], np.float32)
+    return godeform.depth_points(np.ascontiguousarray(depth, np.float32), np.asarray(camera.intrinsics, np.float32),
+                                 np.asarray(camera.world_from_camera, np.float32))
 
 
 def model_fit(prediction: np.ndarray, template: np.ndarray, partial: np.ndarray) -> np.ndarray:

@@ -48,6 +48,20 @@ def test_one_target_gets_four_rows_simulated_and_a_rerun_resumes(data, capsys):
     assert out.read_text() == before and "| all | truth | 1 |" in capsys.readouterr().out
 
 
+def test_the_depth_cloud_lies_on_the_shape_it_saw(data):
+    import godeform
+
+    folder = next(p for p in sorted((data / "shapes").glob("*/*")) if (p / "views" / "00" / "depth.png").exists())
+    cloud = grasp_table.depth_cloud(folder / "views" / "00")
+    mesh = godeform.read_mesh(str(folder / "mesh.ply"))
+    surface, _, _ = godeform.sample_surface(mesh["vertices"], mesh["faces"], 50000, seed=0)
+    assert cloud.dtype == np.float32 and cloud.shape[1] == 3 and len(cloud) > 100
+    # Every covered pixel's point is on the surface, within the samples' spacing (about
+    # 3 mm on a shape of diagonal 1) and the depth PNG's 0.1 mm steps.
+    _, sq = godeform.KdTree(np.ascontiguousarray(surface, np.float32)).knn(cloud, 1)
+    assert np.sqrt(sq.max()) < 0.008, np.sqrt(sq.max())
+
+
 def test_the_table_counts_rates_and_their_standard_errors():
     records = [{"category": "mug", "row": "truth", "success": s, "penetration": p, "agreement": 1.0, "seconds": 2.0}
                for s, p in [(True, 0.001), (True, 0.009), (False, 0.0), (False, 0.002)]]

@@ -1,6 +1,7 @@
 """``godeform.render_masks`` against a brute-force point-in-triangle test of every pixel
 centre, on random triangles in front of random cameras, and against the dataset's own
-``mask.png``."""
+``mask.png``; ``godeform.depth_points`` against the pinhole back-projection written out
+in numpy."""
 
 import subprocess
 from pathlib import Path
@@ -98,3 +99,48 @@ def test_bad_cameras_and_sizes_are_refused_naming_them():
         godeform.render_masks(v, f, k, e, 0, 8)
     with pytest.raises((TypeError, ValueError), match="intrinsics"):
         godeform.render_masks(v, f, np.ones((2, 3), np.float32), e, 8, 8)
+
+
+def test_depth_points_are_the_pixel_centres_back_projected():
+    rng = np.random.default_rng(5)
+    for trial in range(3):
+        height, width = 24 + trial, 31
+        depth = rng.uniform(1.5, 3.0, (height, width)).astype(np.float32)
+        depth[rng.random((height, width)) < 0.4] = 0.0
+        k = np.array([40.0 + trial, 42.0, 15.3, 12.1], np.float32)
+        pose = look_at(rng.normal(size=3) * 2.0)
+        got = godeform.depth_points(depth, k, pose)
+        # Row by row, through each covered pixel's centre, z along the camera's axis.
+        v, u = np.nonzero(depth > 0)
+        z = depth[v, u].astype(np.float64)
+        local = np.stack([(u + 0.5 - k[2]) / k[0] * z, (v + 0.5 - k[3]) / k[1] * z, z, np.ones_like(z)], 1)
+        want = (local @ pose.astype(np.float64).T)[:, :3]
+        assert got.shape == want.shape and got.dtype == np.float32
+        np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-5)
+        # Each point is at its depth in front of the camera.
+        cam = (got.astype(np.float64) - pose[:3, 3]) @ pose[:3, :3].astype(np.float64)
+        np.testing.assert_allclose(cam[:, 2], z, rtol=1e-5)
+    assert godeform.depth_points(np.zeros((4, 5), np.float32), k, pose).shape == (0, 3)
+
+
+def test_bad_depths_and_cameras_are_refused_naming_them():
+    depth = np.ones((4, 5), np.float32)
+    k = np.array([10.0, 10.0, 2.5, 2.0], np.float32)
+    pose = np.eye(4, dtype=np.float32)
+    bad = depth.copy()
+    bad[1, 2] = -1.0
+    with pytest.raises(ValueError, match="depth image: pixel 7 holds -1"):
+        godeform.depth_points(bad, k, pose)
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="depth image: pixel 7"):
+        godeform.depth_points(bad, k, pose)
+    with pytest.raises(TypeError, match="depth must have dtype float32"):
+        godeform.depth_points(depth.astype(np.float64), k, pose)
+    with pytest.raises(ValueError, match="empty"):
+        godeform.depth_points(np.ones((0, 5), np.float32), k, pose)
+    with pytest.raises((TypeError, ValueError), match="intrinsics"):
+        godeform.depth_points(depth, k[:3], pose)
+    sheared = pose.copy()
+    sheared[0, 1] = 0.5
+    with pytest.raises(ValueError, match="rigid|rotation"):
+        godeform.depth_points(depth, k, sheared)

@@ -45,6 +45,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sampling::sample_surface, m)?)?;
     m.add_function(wrap_pyfunction!(sampling::normalize, m)?)?;
     m.add_function(wrap_pyfunction!(render::render_masks, m)?)?;
+    m.add_function(wrap_pyfunction!(render::depth_points, m)?)?;
     m.add_function(wrap_pyfunction!(io::read_image, m)?)?;
     m.add_function(wrap_pyfunction!(io::read_mask, m)?)?;
     m.add("TRAINING_FILL", godeform_model::isolate::TRAINING_FILL)?;
