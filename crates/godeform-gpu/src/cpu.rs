@@ -611,7 +611,7 @@ impl Backend for Cpu {
     /// `p = d (k - 1) / 2` on every side and stored with rows of `w + 2p` pixels, the
     /// output computed on that wider grid (its extra columns dropped at the end), where
     /// each kernel offset's inputs for a run of output rows are one contiguous block of
-    /// the buffer. Each block of [`CONV_ROWS`] output rows (one task) copies its k^2
+    /// the buffer. Each block of `CONV_ROWS` output rows (one task) copies its k^2
     /// offsets' blocks side by side and runs one product of inner dimension k^2 Cin.
     fn conv2d(
         &self,

@@ -166,7 +166,7 @@ fn attention_weights_body(row: &mut [f32], scale: f32, mask: Option<&[f32]>) -> 
 
 /// Layer norm of row `r` into `o` with weights `g` and biases `b` (all of one length):
 /// `(r - mean) / sqrt(var + eps) * g + b`, the mean and the (biased) variance summed in
-/// [`LANES`] accumulators so that they vectorise.
+/// `LANES` accumulators so that they vectorise.
 pub fn layer_norm_row(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
     #[cfg(target_arch = "x86_64")]
     if avx2() {

@@ -32,7 +32,7 @@ impl Activation {
 
     /// Applies the activation to every value of `xs` in place: one match, then a loop
     /// the compiler can vectorise (8 lanes wide where the CPU has AVX2:
-    /// [`crate::math::avx2`]).
+    /// `crate::math::avx2`).
     pub fn apply_all(self, xs: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if crate::math::avx2() {
