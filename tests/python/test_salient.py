@@ -18,6 +18,7 @@ from godeform import _native
 ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target" / "release" / "godeform"
 SMALL = ROOT / "assets" / "salient" / "u2netp.onnx"
+TUNED = ROOT / "assets" / "salient" / "u2netp-godeform.onnx"
 LARGE = ROOT / "assets" / "salient" / "u2net.onnx"
 PHOTO = ROOT / "assets" / "photos" / "coffee.png"
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
@@ -55,7 +56,7 @@ def run(*args):
     return subprocess.run([str(BINARY), *map(str, args)], capture_output=True, text=True)
 
 
-@pytest.mark.parametrize("path", [SMALL, LARGE], ids=["u2netp", "u2net"])
+@pytest.mark.parametrize("path", [SMALL, TUNED, LARGE], ids=["u2netp", "u2netp-godeform", "u2net"])
 def test_the_network_matches_onnxruntime_on_a_photo_and_on_noise(path):
     if path == LARGE and not LARGE.exists():
         pytest.skip("the large network is fetched only by scripts/setup.sh --large-mask")
@@ -100,7 +101,8 @@ def test_automatic_masks_of_random_renders_overlap_their_stored_masks(tmp_path):
         auto = model.find_mask(view / "rgb.png")
         ious.append((auto & stored).sum() / (auto | stored).sum())
     # docs/RESULTS.md "Automatic masks": over the 227 targets of the seed-200 test set the
-    # mean IoU is 0.83 on seen categories and 0.89 on unseen ones, the median 0.93 / 0.95.
+    # default (fine-tuned) network's mean IoU is 0.87 on seen categories and 0.92 on
+    # unseen ones, the median 0.96 / 0.97 (the original's: 0.83 / 0.89, 0.93 / 0.95).
     assert len(ious) >= 10 and np.mean(ious) > 0.75 and np.median(ious) > 0.85, ious
 
 
@@ -168,6 +170,10 @@ def test_the_python_model_finds_masks_as_the_cli_does(tmp_path):
     given = model.deform(prepared, [image], masks=[mask])[0].points
     assert np.array_equal(auto, given)
     assert np.allclose(godeform.read_mesh(str(tmp_path / "mug.ply"))["vertices"], auto, atol=1e-5)
-    # A flat grey image holds no object: refused, not deformed into garbage.
-    with pytest.raises(ValueError, match="no object was found"):
-        model.find_mask(np.full((64, 64, 3), 128, np.uint8) + np.random.default_rng(0).integers(0, 2, (64, 64, 3), dtype=np.uint8))
+    # A flat image holds no object: refused, not deformed into garbage. (rembg's min-max
+    # scaling alone would stretch the fine-tuned network's response of 0.003 on the light
+    # one into a mask of a fifth of the image.)
+    for level in (60, 128, 200):
+        flat = np.full((64, 64, 3), level, np.uint8) + np.random.default_rng(0).integers(0, 2, (64, 64, 3), dtype=np.uint8)
+        with pytest.raises(ValueError, match="no object was found"):
+            model.find_mask(flat)

@@ -59,7 +59,8 @@ pub struct Args {
     #[arg(long, value_name = "PNG")]
     mask_out: Option<PathBuf>,
     /// The salient-object network's ONNX file for automatic masks [default:
-    /// assets/salient/u2netp.onnx, fetched by scripts/setup.sh].
+    /// assets/salient/u2netp-godeform.onnx, the small U-2-Net fine-tuned on renders;
+    /// the original, u2netp.onnx, is fetched by scripts/setup.sh].
     #[arg(long, value_name = "ONNX")]
     mask_model: Option<PathBuf>,
     /// A text file listing masks, one path per line (relative to the file), after any

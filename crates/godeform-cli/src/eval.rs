@@ -50,7 +50,7 @@ pub struct Args {
     #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "stored", value_name = "stored|auto")]
     mask: Option<EvalMask>,
     /// With --mask auto: the salient-object network's ONNX file [default:
-    /// assets/salient/u2netp.onnx]; a network other than the default is named in the
+    /// assets/salient/u2netp-godeform.onnx]; a network other than the default is named in the
     /// method (`+automask-<file stem>`).
     #[arg(long, value_name = "ONNX")]
     mask_model: Option<PathBuf>,

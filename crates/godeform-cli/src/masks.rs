@@ -52,7 +52,7 @@ pub struct MaskFinder {
 }
 
 impl MaskFinder {
-    /// The network at `weights` (default: the small one in assets/salient/) on `backend`,
+    /// The network at `weights` (default: [`salient::TUNED`] in assets/salient/) on `backend`,
     /// looking inside `region` when given (`--box`).
     pub fn new(
         weights: Option<PathBuf>,

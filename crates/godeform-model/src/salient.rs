@@ -35,6 +35,11 @@ pub const SMALL: (&str, &str) = (
     "309c8469258dda742793dce0ebea8e6dd393174f89934733ecc8b14c76f4ddd8",
 );
 
+/// The default network: the small U-2-Net fine-tuned by godeform on its renders, held
+/// to the original's outputs on photos (`scripts/salient_finetune.py`; docs/MODEL.md
+/// "Automatic masks"). It is committed in `assets/salient/`; [`SMALL`] is its base.
+pub const TUNED: &str = "u2netp-godeform.onnx";
+
 /// The command that fetches the weights.
 pub const SETUP: &str = "scripts/setup.sh (or scripts/fetch_salient.sh) in godeform's source tree";
 
@@ -44,25 +49,28 @@ const STD: [f64; 3] = [0.229, 0.224, 0.225];
 
 /// The folder of the salient networks: `assets/salient` under the current directory,
 /// or the one of the source tree this crate was built in; `None` when neither holds
-/// the small network.
+/// the default network ([`TUNED`]).
 pub fn default_dir() -> Option<PathBuf> {
     let local = PathBuf::from("assets/salient");
     let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/salient");
-    [local, built]
-        .into_iter()
-        .find(|d| d.join(SMALL.0).exists())
+    [local, built].into_iter().find(|d| d.join(TUNED).exists())
 }
 
-/// The small network's file in [`default_dir`], or an error that names the set-up
-/// command when it is missing.
+/// The default network's file ([`TUNED`] in [`default_dir`]), or an error that says
+/// where it comes from when it is missing.
 pub fn default_weights() -> Result<PathBuf> {
     default_dir()
-        .map(|d| d.join(SMALL.0))
+        .map(|d| d.join(TUNED))
         .ok_or_else(|| Error::Read {
-            file: format!("assets/salient/{}", SMALL.0),
+            file: format!("assets/salient/{TUNED}"),
             error: std::io::Error::new(
                 std::io::ErrorKind::NotFound,
-                format!("the salient-object network is missing: run {SETUP}, or give a mask"),
+                format!(
+                    "the salient-object network is missing: it comes with godeform's source \
+                     tree (run godeform from it), or give a mask or --mask-model (the \
+                     original {} is fetched by {SETUP})",
+                    SMALL.0
+                ),
             ),
         })
 }
@@ -164,6 +172,12 @@ impl std::str::FromStr for PixelBox {
 pub const MIN_COVER: f64 = 0.005;
 /// ... or more than this share: the network found no object apart from a background.
 pub const MAX_COVER: f64 = 0.95;
+
+/// ... and when the network's strongest response (its output, a probability, before
+/// rembg's min-max scaling) is under this: a flat grey image gives 0.002 to
+/// 0.007, the objects of the test renders (procedural and real meshes, 459 views) and
+/// photos 0.09 to 1.
+pub const MIN_RESPONSE: f32 = 0.05;
 
 /// The largest input side a network may read.
 const MAX_SIDE: usize = 2048;
@@ -671,7 +685,8 @@ impl SalientNet {
     }
 
     /// The network's soft mask of `image` as `rembg` computes it: 0..255, the image's
-    /// size.
+    /// size. Refused when the network's output stays under [`MIN_RESPONSE`] (rembg
+    /// would stretch that to a full-range mask of nothing).
     pub fn soft_mask(&self, image: &Image<[u8; 3]>) -> Result<Image<u8>> {
         let (w, h) = (image.width as usize, image.height as usize);
         if w == 0 || h == 0 || image.pixels.len() != w * h {
@@ -704,6 +719,14 @@ impl SalientNet {
                 format!("the network's output is flat ({lo}): it sees no object"),
             ));
         }
+        if hi < MIN_RESPONSE {
+            return Err(Error::input(
+                "mask",
+                format!(
+                    "the network's strongest response is {hi:.3}, under {MIN_RESPONSE}: no object was found (give --mask, or --box around the object)"
+                ),
+            ));
+        }
         let scaled: Vec<u8> = pred
             .iter()
             .map(|&v| ((v - lo) / (hi - lo) * 255.0) as u8)
@@ -716,9 +739,10 @@ impl SalientNet {
     }
 
     /// The object's mask in `image`: the soft mask above 127; within `region` when given,
-    /// its largest 8-connected part there. Refused when it covers under [`MIN_COVER`]
-    /// or over [`MAX_COVER`] of the image (or of the region), or the region is not
-    /// inside the image.
+    /// its largest 8-connected part there. Refused when the network responds to nothing
+    /// ([`MIN_RESPONSE`]), when the mask covers under [`MIN_COVER`] or over
+    /// [`MAX_COVER`] of the image (or of the region), or the region is not inside the
+    /// image.
     pub fn mask(&self, image: &Image<[u8; 3]>, region: Option<PixelBox>) -> Result<Image<bool>> {
         if let Some(r) = region
             && (r.x1 > image.width || r.y1 > image.height)

@@ -14,7 +14,7 @@ use godeform_model::salient::{self, SalientNet};
 /// Arguments of `godeform bench salient`.
 #[derive(clap::Args)]
 pub struct SalientArgs {
-    /// The network's ONNX file [default: assets/salient/u2netp.onnx].
+    /// The network's ONNX file [default: assets/salient/u2netp-godeform.onnx].
     #[arg(long)]
     model: Option<PathBuf>,
     /// The photo.
