@@ -136,13 +136,20 @@ def preprocess(rgb: Image.Image) -> np.ndarray:
 
 
 def training_views(dataset: Path) -> list[Path]:
+    """The view folders (rgb.png, mask.png) of the dataset's training shapes; a view whose
+    files lead outside the dataset (a link, or `..` in the manifest) is refused."""
     manifest = json.loads((dataset / "manifest.json").read_text())
+    root = dataset.resolve()
     views = []
     for e in manifest["shapes"]:
         if e["role"] != "train":
             continue
         folder = dataset / "shapes" / e["category"] / e["id"] / "views"
-        views += sorted(p for p in folder.iterdir() if (p / "mask.png").exists())
+        for view in sorted(p for p in folder.iterdir() if (p / "mask.png").exists()):
+            for f in (view / "rgb.png", view / "mask.png"):
+                if not f.resolve().is_relative_to(root):
+                    sys.exit(f"{f}: leads outside the dataset {dataset} (to {f.resolve()}); refusing it")
+            views.append(view)
     if not views:
         sys.exit(f"{dataset}: no training views with a mask.png")
     return views

@@ -111,6 +111,22 @@ def test_photo_crops_keep_a_quarter_to_all_of_the_photo():
     assert (spans > 0.2).all(), spans
 
 
+def test_a_view_linked_outside_the_dataset_is_refused(tmp_path):
+    data = tmp_path / "data"
+    view = data / "shapes" / "mug" / "mug_0000" / "views" / "00"
+    view.mkdir(parents=True)
+    (data / "manifest.json").write_text(json.dumps({"shapes": [{"role": "train", "category": "mug", "id": "mug_0000"}]}))
+    Image.new("RGB", (8, 8)).save(view / "rgb.png")
+    Image.new("L", (8, 8)).save(tmp_path / "elsewhere.png")
+    (view / "mask.png").symlink_to(tmp_path / "elsewhere.png")
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "salient_finetune.py"), str(data),
+                          str(tmp_path / "run"), "--weights", str(SMALL)], capture_output=True, text=True)
+    assert out.returncode != 0 and "leads outside the dataset" in out.stderr, out.stderr
+    (view / "mask.png").unlink()
+    Image.new("L", (8, 8)).save(view / "mask.png")
+    assert finetune.training_views(data) == [view]
+
+
 def test_a_dataset_without_training_views_is_refused(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"shapes": []}))
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "salient_finetune.py"), str(tmp_path),
